@@ -1,0 +1,52 @@
+# cablecal: set-up, demo pipeline, tests, benchmarks.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+DEMO   ?= out/demo
+CONFIG ?= configs/default.toml
+export XLA_FLAGS ?= --xla_cpu_multi_thread_eigen=true
+export PYTHONUNBUFFERED := 1
+
+.PHONY: install demo test bench lint clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+## demo: simulate three payloads, fit 17 kg, transfer to 33 kg with 20 samples,
+## evaluate against the linear baseline, export a table, verify it in closed loop.
+demo: $(STAMP)
+	$(BIN)/cablecal simulate --config $(CONFIG) --payload 5 --payload 17 --payload 33 \
+	    --samples 2000 --sampling sobol --seed 0 --out $(DEMO)/sim
+	$(BIN)/cablecal simulate --config $(CONFIG) --payload 33 --samples 1000 \
+	    --sampling uniform --seed 1 --out $(DEMO)/test --prefix test
+	$(BIN)/cablecal fit $(DEMO)/sim/sim_17kg.csv --out $(DEMO)/models/m17
+	$(BIN)/cablecal fit $(DEMO)/sim/sim_33kg.csv --out $(DEMO)/models/m33_n20 \
+	    --init $(DEMO)/models/m17 --samples 20 --seed 0
+	$(BIN)/cablecal fit $(DEMO)/sim/sim_33kg.csv --out $(DEMO)/models/m33_full
+	$(BIN)/cablecal evaluate $(DEMO)/models/m33_n20 $(DEMO)/test/test_33kg.csv \
+	    --plot $(DEMO)/errors_33kg_n20.png
+	$(BIN)/cablecal evaluate $(DEMO)/models/m33_full $(DEMO)/test/test_33kg.csv
+	$(BIN)/cablecal export $(DEMO)/models/m33_full --out $(DEMO)/table_33kg.csv --config $(CONFIG)
+	$(BIN)/cablecal verify $(DEMO)/table_33kg.csv --config $(CONFIG) --payload 33 \
+	    --model $(DEMO)/models/m33_full --samples 500 --seed 2
+	@echo "demo artefacts in $(DEMO)/"
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/simulate_bench.py --quick
+	$(BIN)/python benchmarks/fit_bench.py --quick
+
+lint: $(STAMP)
+	$(BIN)/ruff check cablecal tests benchmarks
+	$(BIN)/ruff format --check cablecal tests benchmarks
+
+clean:
+	rm -rf out .pytest_cache .ruff_cache

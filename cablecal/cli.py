@@ -1,0 +1,294 @@
+"""The cablecal command line: parse, call one library function, render.
+
+The only module that imports Typer and Rich. Library errors (:class:`CablecalError`) become one
+red line on stderr and exit code 1; usage errors exit 2 (Typer/Click); Ctrl-C / SIGTERM exit
+130 / 143 with nothing half-written (the library writes atomically). Progress bars and tables go
+to stderr, so ``--json`` output on stdout stays machine-readable.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import json
+import os
+import signal
+import sys
+from collections.abc import Callable, Iterator
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from . import __version__
+from .errors import CablecalError, InputError
+
+err_console = Console(stderr=True, highlight=False)
+out_console = Console(highlight=False)
+
+app = typer.Typer(
+    name="cablecal",
+    help="Calibration of cable-driven parallel robots: simulate, fit, evaluate, export.",
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+)
+
+ProgressFn = Callable[[int, int, dict[str, Any]], None]
+
+
+# ----------------------------------------------------------------------------- plumbing
+
+
+def _fail(message: str, code: int = 1) -> typer.Exit:
+    err_console.print(f"[red]error:[/red] {message}", markup=True, soft_wrap=True)
+    return typer.Exit(code)
+
+
+def command(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Map library errors to one stderr line and an exit code; no tracebacks."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except (typer.Exit, typer.Abort):
+            raise
+        except CablecalError as exc:
+            raise _fail(str(exc), exc.exit_code) from None
+        except KeyboardInterrupt:
+            raise _fail("interrupted; nothing was written", 130) from None
+        except OSError as exc:
+            name = f"{exc.filename}: " if exc.filename else ""
+            raise _fail(f"{name}{exc.strerror or exc}") from None
+        except Exception as exc:  # a bug: still one line, traceback on request
+            if os.environ.get("CABLECAL_DEBUG"):
+                raise
+            raise _fail(
+                f"internal error: {type(exc).__name__}: {exc} (CABLECAL_DEBUG=1 shows the traceback)"
+            ) from None
+
+    return wrapper
+
+
+@contextlib.contextmanager
+def progress_bar(description: str, *, enabled: bool = True) -> Iterator[ProgressFn]:
+    """A Rich progress bar on stderr, as a ``progress(done, total, info)`` callback."""
+    if not enabled or not err_console.is_terminal and os.environ.get("CABLECAL_PROGRESS") != "1":
+        yield lambda done, total, info: None
+        return
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[info]}"),
+    )
+    with Progress(*columns, console=err_console, transient=False) as prog:
+        task = prog.add_task(description, total=None, info="")
+
+        def update(done: int, total: int, info: dict[str, Any]) -> None:
+            text = "  ".join(
+                f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in info.items()
+            )
+            prog.update(task, completed=done, total=total, info=text)
+
+        yield update
+
+
+def emit(result: dict[str, Any], *, as_json: bool, render: Callable[[dict[str, Any]], None]):
+    """Print ``result`` as JSON on stdout, or render it for a person."""
+    if as_json:
+        sys.stdout.write(json.dumps(result, indent=2, sort_keys=True, default=_json_default) + "\n")
+    else:
+        render(result)
+
+
+def _json_default(obj: Any) -> Any:
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def table(title: str, columns: list[str], rows: list[list[Any]]) -> None:
+    """Render a simple table on stdout."""
+    t = Table(title=title, title_justify="left")
+    for c in columns:
+        t.add_column(c, justify="right" if c not in ("method", "payload", "path") else "left")
+    for r in rows:
+        t.add_row(*[f"{v:.3f}" if isinstance(v, float) else str(v) for v in r])
+    out_console.print(t)
+
+
+def parse_floats(text: str, n: int | None, option: str) -> list[float]:
+    """Parse ``"1,2,3"``; raise a usage error naming ``option`` when malformed."""
+    try:
+        vals = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise typer.BadParameter(f"expected comma-separated numbers, got {text!r}") from None
+    if n is not None and len(vals) != n:
+        raise typer.BadParameter(f"expected {n} comma-separated numbers, got {text!r}")
+    return vals
+
+
+def parse_ints(text: str, option: str) -> list[int]:
+    """Parse ``"64,64"`` into whole numbers >= 1 (usage error otherwise)."""
+    vals = parse_floats(text, None, option)
+    if not vals or any(v != int(v) or v < 1 for v in vals):
+        raise typer.BadParameter(f"expected comma-separated whole numbers >= 1, got {text!r}")
+    return [int(v) for v in vals]
+
+
+def _version(value: bool) -> None:
+    if value:
+        out_console.print(f"cablecal {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _main(
+    version: Annotated[
+        bool,
+        typer.Option("--version", callback=_version, is_eager=True, help="Print the version."),
+    ] = False,
+) -> None:
+    """cablecal: learn and export the error compensation of a cable-driven parallel robot.
+
+    Workflow: simulate (or import) -> fit -> evaluate / curve -> export -> verify.
+    """
+
+
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")]
+SeedOpt = Annotated[int, typer.Option("--seed", help="Random seed (same seed, same result).")]
+
+
+class Sampling(str, Enum):
+    grid = "grid"
+    uniform = "uniform"
+    sobol = "sobol"
+    halton = "halton"
+
+
+class Transfer(str, Enum):
+    auto = "auto"
+    full = "full"
+    head = "head"
+    offset = "offset"
+    affine = "affine"
+
+
+class TableFormat(str, Enum):
+    csv = "csv"
+    json = "json"
+    c = "c"
+
+
+def not_ready(what: str) -> InputError:
+    from .errors import NotReadyError
+
+    return NotReadyError(f"'{what}' is not implemented in cablecal {__version__} yet")
+
+
+# ----------------------------------------------------------------------------- commands
+
+
+@app.command("simulate")
+@command
+def simulate_cmd(
+    config: Annotated[Path, typer.Option("--config", help="Robot config (TOML).")] = Path(
+        "configs/default.toml"
+    ),
+    payload: Annotated[
+        list[float] | None,
+        typer.Option("--payload", help="Payload mass (kg); repeat for several. Default: config."),
+    ] = None,
+    samples: Annotated[int, typer.Option("--samples", min=1, help="Targets per payload.")] = 2000,
+    sampling: Annotated[Sampling, typer.Option("--sampling", help="Target sampler.")] = (
+        Sampling.uniform
+    ),
+    seed: SeedOpt = 0,
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("datasets/sim"),
+    as_json: JsonOpt = False,
+) -> None:
+    """Simulate (target, measured) datasets per payload with MuJoCo MJX.
+
+    Example: cablecal simulate --config configs/default.toml --payload 5 --payload 33
+    --samples 2000 --sampling uniform --seed 0 --out datasets/sim/
+    """
+    raise not_ready("simulate")
+
+
+@app.command("fit")
+@command
+def fit_cmd(
+    data: Annotated[Path, typer.Argument(help="Training dataset (CSV).")],
+    out: Annotated[Path, typer.Option("--out", help="Model directory to write.")],
+    init: Annotated[
+        Path | None, typer.Option("--init", help="Warm-start from this model directory.")
+    ] = None,
+    transfer: Annotated[
+        Transfer, typer.Option("--transfer", help="Warm-start strategy (with --init).")
+    ] = Transfer.auto,
+    samples: Annotated[
+        int | None, typer.Option("--samples", help="Train on a random subset of N rows.")
+    ] = None,
+    seed: SeedOpt = 0,
+    as_json: JsonOpt = False,
+) -> None:
+    """Fit the error compensator (and the linear baseline) and write a model directory.
+
+    Example: cablecal fit datasets/sim/sim_33kg.csv --out models/m33 --init models/m17
+    --samples 20
+    """
+    raise not_ready("fit")
+
+
+@app.command("evaluate")
+@command
+def evaluate_cmd(
+    model: Annotated[Path, typer.Argument(help="Model directory.")],
+    data: Annotated[Path, typer.Argument(help="Dataset to evaluate on (CSV).")],
+    plot: Annotated[Path | None, typer.Option("--plot", help="Write an error plot (PNG).")] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Report raw, linear-baseline and model errors on a dataset.
+
+    Example: cablecal evaluate models/m33 datasets/sim/test_33kg.csv --json
+    """
+    raise not_ready("evaluate")
+
+
+@app.command("export")
+@command
+def export_cmd(
+    model: Annotated[Path, typer.Argument(help="Model directory.")],
+    out: Annotated[Path, typer.Option("--out", help="Table file to write.")],
+    as_json: JsonOpt = False,
+) -> None:
+    """Export a correction table (grid of targets -> commands and cable lengths).
+
+    Example: cablecal export models/m33 --out table.csv --grid 13,13,7
+    """
+    raise not_ready("export")
+
+
+def main() -> None:
+    """Console-script entry point (SIGTERM is turned into a clean interrupted exit)."""
+
+    def on_term(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
+    app()
+
+
+if __name__ == "__main__":
+    main()
