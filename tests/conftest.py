@@ -1,0 +1,40 @@
+"""Shared fixtures: paths, the default robot, a CLI runner, the paper's data folder."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+os.environ.setdefault("SOURCE_DATE_EPOCH", "1765000000")
+
+ROOT = Path(__file__).resolve().parents[1]
+SEED_DATA = ROOT.parent / "shared" / "seed-data"
+
+
+@pytest.fixture(scope="session")
+def default_config() -> Path:
+    return ROOT / "configs" / "default.toml"
+
+
+@pytest.fixture(scope="session")
+def robot(default_config):
+    from cablecal.robot import load_robot
+
+    return load_robot(default_config)
+
+
+@pytest.fixture()
+def runner():
+    from typer.testing import CliRunner
+
+    return CliRunner()
+
+
+@pytest.fixture(scope="session")
+def seed_data() -> Path:
+    if not (SEED_DATA / "datasets" / "final").is_dir():
+        pytest.skip("../shared/seed-data is not present")
+    return SEED_DATA
