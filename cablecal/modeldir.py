@@ -1,0 +1,259 @@
+"""Model directories: write them atomically, load them back as a :class:`Compensator`.
+
+Layout of ``models/m33/``::
+
+    model.json       architecture, scalers, linear baseline, provenance, CV scores, metrics
+    weights.msgpack  flax.serialization msgpack: {"params": {"layers/0/kernel": (K, 3, 64), ...},
+                     "post": (K, 7, 3)}  (K = ensemble size; float32)
+    history.json     training history (loss per chunk of iterations, CV scores)
+
+Everything is in metres, robot frame. ``model.json["weights_sha256"]`` is checked on load, so a
+truncated or edited weights file is refused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import nnx, serialization
+
+from .atomic import atomic_directory, sha256_bytes
+from .errors import InputError
+from .model import (
+    N_POST,
+    LinearBaseline,
+    ModelConfig,
+    Scaler,
+    create_model,
+    predict_standardised,
+)
+
+__all__ = [
+    "FORMAT",
+    "Compensator",
+    "load_compensator",
+    "save_model_dir",
+    "read_model_json",
+    "template_state",
+    "params_to_flat",
+    "flat_to_params",
+]
+
+FORMAT = "cablecal-model/1"
+WEIGHTS = "weights.msgpack"
+
+
+def _key(path: tuple[Any, ...]) -> str:
+    parts = []
+    for p in path:
+        parts.append(str(getattr(p, "key", getattr(p, "idx", p))))
+    return "/".join(parts)
+
+
+def template_state(cfg: ModelConfig, ensemble: int = 1) -> tuple[Any, Any]:
+    """(graphdef, params) of ``cfg`` with a leading ensemble axis of size ``ensemble``."""
+    graphdef, state = nnx.split(create_model(cfg, 0))
+    stacked = jax.tree.map(lambda a: jnp.stack([a] * ensemble), state)
+    return graphdef, stacked
+
+
+def params_to_flat(params: Any) -> dict[str, np.ndarray]:
+    """nnx.State (any leading axes) -> {"layers/0/kernel": array, ...}."""
+    pure = nnx.to_pure_dict(params)
+    leaves = jax.tree_util.tree_flatten_with_path(pure)[0]
+    return {_key(path): np.asarray(v, dtype=np.float32) for path, v in leaves}
+
+
+def flat_to_params(cfg: ModelConfig, flat: dict[str, Any], ensemble: int) -> Any:
+    """Inverse of :func:`params_to_flat`; ValueError on a missing key or a wrong shape."""
+    _, template = template_state(cfg, ensemble)
+    pure = nnx.to_pure_dict(template)
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(pure)
+    new = []
+    for path, ref in leaves:
+        k = _key(path)
+        if k not in flat:
+            raise ValueError(f"weights lack {k!r}")
+        v = np.asarray(flat[k], dtype=np.float32)
+        if v.shape != ref.shape:
+            raise ValueError(f"weights {k!r} have shape {v.shape}, architecture needs {ref.shape}")
+        new.append(jnp.asarray(v))
+    nnx.replace_by_pure_dict(template, jax.tree_util.tree_unflatten(treedef, new))
+    return template
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _predict(graphdef: Any, params: Any, post: jax.Array, xn: jax.Array) -> jax.Array:
+    """(K, ...) params, (K, 7, 3) post, (N, 3) xn -> (K, N, 3) standardised outputs."""
+    return jax.vmap(predict_standardised, in_axes=(None, 0, 0, None))(graphdef, params, post, xn)
+
+
+@dataclasses.dataclass(frozen=True)
+class Compensator:
+    """A loaded model directory: the error field e(p) = command - reached, in metres.
+
+    Attributes:
+      meta: the model.json content.
+      config: the architecture.
+      graphdef: static NNX graph of the network.
+      params: network weights with a leading ensemble axis (K, ...).
+      post: (K, 7, 3) post-correction (zero unless ``offset``/``affine`` warm start).
+      in_scaler: input standardisation (m).
+      out_scaler: output standardisation (m).
+      linear: the affine baseline fitted on the same rows.
+    """
+
+    meta: dict[str, Any]
+    config: ModelConfig
+    graphdef: Any
+    params: Any
+    post: np.ndarray
+    in_scaler: Scaler
+    out_scaler: Scaler
+    linear: LinearBaseline
+
+    @property
+    def ensemble(self) -> int:
+        return int(self.post.shape[0])
+
+    def members_error_m(self, position_m: np.ndarray) -> np.ndarray:
+        """(N, 3) positions (m) -> (K, N, 3) error of each ensemble member (m)."""
+        p = np.asarray(position_m, dtype=np.float64).reshape(-1, 3)
+        xn = jnp.asarray(self.in_scaler.transform(p), dtype=jnp.float32)
+        yn = np.asarray(_predict(self.graphdef, self.params, jnp.asarray(self.post), xn))
+        return self.out_scaler.inverse(yn.astype(np.float64))
+
+    def error_m(self, position_m: np.ndarray) -> np.ndarray:
+        """(N, 3) positions (m) -> (N, 3) predicted command - reached (m), ensemble mean."""
+        return self.members_error_m(position_m).mean(axis=0)
+
+    def error_spread_m(self, position_m: np.ndarray) -> np.ndarray | None:
+        """(N, 3) ensemble standard deviation of the error (m), or None for a single model."""
+        if self.ensemble < 2:
+            return None
+        return self.members_error_m(position_m).std(axis=0)
+
+    def command_m(self, target_m: np.ndarray) -> np.ndarray:
+        """(N, 3) desired targets (m) -> (N, 3) commands t + e(t) (m)."""
+        t = np.asarray(target_m, dtype=np.float64).reshape(-1, 3)
+        return t + self.error_m(t)
+
+    def linear_error_m(self, position_m: np.ndarray) -> np.ndarray:
+        """(N, 3) error predicted by the linear baseline (m)."""
+        return self.linear.error_m(np.asarray(position_m, dtype=np.float64).reshape(-1, 3))
+
+    def linear_command_m(self, target_m: np.ndarray) -> np.ndarray:
+        """(N, 3) commands of the linear baseline, t + e_lin(t) (m)."""
+        t = np.asarray(target_m, dtype=np.float64).reshape(-1, 3)
+        return t + self.linear_error_m(t)
+
+
+def read_model_json(model_dir: str | os.PathLike[str]) -> dict[str, Any]:
+    """model.json of ``model_dir`` (InputError when missing or not a cablecal model)."""
+    d = Path(model_dir)
+    if not d.exists():
+        raise InputError(f"{d}: model directory not found")
+    if not d.is_dir():
+        raise InputError(f"{d}: not a directory (expected a model directory from 'cablecal fit')")
+    mj = d / "model.json"
+    if not mj.is_file():
+        raise InputError(f"{mj}: missing; {d} is not a cablecal model directory")
+    try:
+        meta = json.loads(mj.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{mj}: not valid JSON: {exc}") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise InputError(f"{mj}: not a {FORMAT} model.json (key 'format')")
+    return meta
+
+
+def load_compensator(model_dir: str | os.PathLike[str]) -> Compensator:
+    """Load a model directory written by ``cablecal fit``.
+
+    Args:
+      model_dir: the directory.
+
+    Returns:
+      The compensator (see :class:`Compensator`).
+
+    Raises:
+      InputError: missing directory, missing/corrupted weights, or a bad model.json.
+    """
+    d = Path(model_dir)
+    meta = read_model_json(d)
+    mj = d / "model.json"
+    try:
+        cfg = ModelConfig.from_dict(meta["architecture"])
+        k = int(meta["ensemble"])
+        in_sc = Scaler.from_dict(meta["input_scaler"])
+        out_sc = Scaler.from_dict(meta["output_scaler"])
+        lin = LinearBaseline.from_dict(meta["linear"])
+        if meta.get("units") != "m" or meta.get("frame") != "robot":
+            raise ValueError("units must be 'm' and frame 'robot'")
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{mj}: bad or missing entry: {exc}") from None
+    wf = d / WEIGHTS
+    if not wf.is_file():
+        raise InputError(f"{wf}: weights file missing")
+    raw = wf.read_bytes()
+    if meta.get("weights_sha256") and sha256_bytes(raw) != meta["weights_sha256"]:
+        raise InputError(f"{wf}: corrupted (SHA-256 differs from model.json 'weights_sha256')")
+    try:
+        blob = serialization.msgpack_restore(raw)
+        params = flat_to_params(cfg, blob["params"], k)
+        post = np.asarray(blob["post"], dtype=np.float32)
+        if post.shape != (k, N_POST, 3):
+            raise ValueError(f"post has shape {post.shape}, expected {(k, N_POST, 3)}")
+    except Exception as exc:  # msgpack raises many types on garbage
+        raise InputError(f"{wf}: unreadable or inconsistent weights: {exc}") from None
+    graphdef, _ = nnx.split(create_model(cfg, 0))
+    return Compensator(meta, cfg, graphdef, params, post, in_sc, out_sc, lin)
+
+
+def save_model_dir(
+    out_dir: str | os.PathLike[str],
+    meta: dict[str, Any],
+    params: Any,
+    post: np.ndarray,
+    history: dict[str, Any],
+) -> Path:
+    """Write a model directory atomically (old directory kept until the new one is complete).
+
+    Args:
+      out_dir: destination directory.
+      meta: model.json content without ``format``/``weights_sha256`` (added here).
+      params: stacked network weights (K, ...) as an nnx.State.
+      post: (K, 7, 3) post-correction.
+      history: training history (JSON-ready).
+
+    Returns:
+      The directory path.
+    """
+    blob = {"params": params_to_flat(params), "post": np.asarray(post, dtype=np.float32)}
+    raw = serialization.msgpack_serialize(blob)
+    full = dict(meta, format=FORMAT, weights_sha256=sha256_bytes(raw), weights_file=WEIGHTS)
+    with atomic_directory(out_dir) as tmp:
+        (tmp / WEIGHTS).write_bytes(raw)
+        (tmp / "model.json").write_text(
+            json.dumps(full, indent=2, sort_keys=True, default=_jd) + "\n", encoding="utf-8"
+        )
+        (tmp / "history.json").write_text(
+            json.dumps(history, indent=2, sort_keys=True, default=_jd) + "\n", encoding="utf-8"
+        )
+    return Path(out_dir)
+
+
+def _jd(obj: Any) -> Any:
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
