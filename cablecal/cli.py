@@ -70,7 +70,8 @@ def command(fn: Callable[..., Any]) -> Callable[..., Any]:
             if os.environ.get("CABLECAL_DEBUG"):
                 raise
             raise _fail(
-                f"internal error: {type(exc).__name__}: {exc} (CABLECAL_DEBUG=1 shows the traceback)"
+                f"internal error: {type(exc).__name__}: {exc} "
+                "(CABLECAL_DEBUG=1 shows the traceback)"
             ) from None
 
     return wrapper
@@ -263,7 +264,25 @@ def evaluate_cmd(
 
     Example: cablecal evaluate models/m33 datasets/sim/test_33kg.csv --json
     """
-    raise not_ready("evaluate")
+    from .evaluate import evaluate_model
+
+    result = evaluate_model(model, data, plot=plot)
+    for w in result["warnings"]:
+        err_console.print(f"[yellow]warning:[/yellow] {w}")
+    emit(result, as_json=as_json, render=_render_metrics("evaluate", ("raw", "linear", "model")))
+
+
+def _render_metrics(title: str, methods: tuple[str, ...]) -> Callable[[dict[str, Any]], None]:
+    keys = ["mae_mm", "euclid_mm", "p95_mm", "max_mm", "mae_x_mm", "mae_y_mm", "mae_z_mm"]
+
+    def render(result: dict[str, Any]) -> None:
+        rows = [[m] + [result[m][k] for k in keys] for m in methods if m in result]
+        title_n = f"{title}: {result['n']} points (mm; mae = mean over x, y, z)"
+        table(title_n, ["method", *keys], rows)
+        if "spread_mm" in result.get("model", {}):
+            out_console.print(f"ensemble spread: {result['model']['spread_mm']:.3f} mm")
+
+    return render
 
 
 @app.command("export")
@@ -271,13 +290,95 @@ def evaluate_cmd(
 def export_cmd(
     model: Annotated[Path, typer.Argument(help="Model directory.")],
     out: Annotated[Path, typer.Option("--out", help="Table file to write.")],
+    grid: Annotated[
+        str | None,
+        typer.Option("--grid", help="Points per axis nx,ny,nz (default: 13,13,7 refined "
+                     "until --tolerance holds)."),
+    ] = None,
+    lo: Annotated[str | None, typer.Option("--lo", help="Grid corner x,y,z (m).")] = None,
+    hi: Annotated[str | None, typer.Option("--hi", help="Grid corner x,y,z (m).")] = None,
+    fmt: Annotated[TableFormat, typer.Option("--format", help="Table format.")] = TableFormat.csv,
+    config: Annotated[
+        Path, typer.Option("--config", help="Robot config (workspace, IK).")
+    ] = Path("configs/default.toml"),
+    tolerance: Annotated[
+        float, typer.Option("--tolerance", help="Max interpolation error accepted (mm).")
+    ] = 0.1,
     as_json: JsonOpt = False,
 ) -> None:
     """Export a correction table (grid of targets -> commands and cable lengths).
 
-    Example: cablecal export models/m33 --out table.csv --grid 13,13,7
+    Example: cablecal export models/m33 --out table.csv --grid 13,13,7 --format csv
     """
-    raise not_ready("export")
+    from .export import export_table
+
+    shape = tuple(parse_ints(grid, "--grid")) if grid else None
+    if shape is not None and len(shape) != 3:
+        raise typer.BadParameter("--grid needs three numbers nx,ny,nz")
+    with progress_bar("export", enabled=not as_json) as progress:
+        result = export_table(
+            model,
+            out=out,
+            config=config,
+            grid=shape,
+            lo_m=parse_floats(lo, 3, "--lo") if lo else None,
+            hi_m=parse_floats(hi, 3, "--hi") if hi else None,
+            fmt=fmt.value,
+            tolerance_mm=tolerance,
+            progress=progress,
+        )
+    for w in result["warnings"]:
+        err_console.print(f"[yellow]warning:[/yellow] {w}")
+
+    def render(r: dict[str, Any]) -> None:
+        table(
+            f"export: {r['path']}",
+            ["format", "grid", "rows", "interp mean mm", "interp max mm", "extrapolated"],
+            [[r["format"], "x".join(map(str, r["grid"])), r["rows"], r["interp_mean_mm"],
+              r["interp_max_mm"], r["extrapolated"]]],
+        )
+
+    emit(result, as_json=as_json, render=render)
+
+
+@app.command("verify")
+@command
+def verify_cmd(
+    table_file: Annotated[Path, typer.Argument(help="Table from 'cablecal export' (csv/json).")],
+    config: Annotated[Path, typer.Option("--config", help="Robot config to simulate.")] = Path(
+        "configs/default.toml"
+    ),
+    payload: Annotated[float, typer.Option("--payload", help="Payload mass (kg).")] = 17.0,
+    model: Annotated[
+        Path | None, typer.Option("--model", help="Model dir: adds linear and direct rows.")
+    ] = None,
+    samples: Annotated[int, typer.Option("--samples", help="Random targets.")] = 500,
+    seed: SeedOpt = 0,
+    as_json: JsonOpt = False,
+) -> None:
+    """Closed loop in simulation: drive the robot with the table's commands, report reach.
+
+    Example: cablecal verify table.csv --config configs/default.toml --payload 33
+    --model models/m33
+    """
+    from .verify import verify_table
+
+    with progress_bar("verify", enabled=not as_json) as progress:
+        result = verify_table(
+            table_file, config=config, payload_kg=payload, model_dir=model, samples=samples,
+            seed=seed, progress=progress,
+        )
+    if result["unsettled"]:
+        err_console.print(f"[yellow]warning:[/yellow] {result['unsettled']} worlds unsettled")
+
+    def render(r: dict[str, Any]) -> None:
+        _render_metrics(
+            f"verify (reached error, {r['payload_kg']:g} kg)",
+            ("uncompensated", "linear", "model", "table"),
+        )(r)
+        out_console.print(f"table / uncompensated: {100 * r['table_vs_uncompensated']:.1f} %")
+
+    emit(result, as_json=as_json, render=render)
 
 
 class ImportLayout(str, Enum):

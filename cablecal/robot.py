@@ -266,7 +266,7 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
         raise ConfigError(f"{source}: configuration must be a table")
     parsed: dict[str, dict[str, Any]] = {}
     for section in cfg:
-        if section not in _SCHEMA and not (section in _SCHEMA[""]):
+        if section not in _SCHEMA and section not in _SCHEMA[""]:
             raise ConfigError(f"{source}: unknown section '{section}'")
     for section, keys in _SCHEMA.items():
         table = cfg if section == "" else cfg.get(section, {})

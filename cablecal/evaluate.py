@@ -1,0 +1,146 @@
+"""``cablecal evaluate``: raw, linear-baseline and model errors of a model on a dataset.
+
+For every row (target t = the command that was sent, measured m = where the robot landed) the
+compensator predicts the command that would reach m: ``m + e(m)``. Its residual is
+``t - (m + e(m))`` — how far the predicted command is from the one that really reached m. Raw
+is ``t - m`` (no compensation), linear uses the model directory's affine baseline. All in m,
+reported in mm (see :mod:`cablecal.metrics`).
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .atomic import atomic_write_bytes
+from .dataset import Dataset, read_dataset
+from .errors import InputError
+from .metrics import error_metrics
+
+__all__ = ["check_compatible", "evaluate_model", "residuals", "plot_error_field"]
+
+
+def check_compatible(model_meta: dict[str, Any], data: Dataset) -> list[str]:
+    """Refuse data whose units or frame differ from the model's; warn on other mismatches.
+
+    Only keys that both sides declare are compared (plain CSVs without a sidecar pass).
+
+    Args:
+      model_meta: the model's ``model.json``.
+      data: the dataset (its ``meta`` is the sidecar).
+
+    Returns:
+      Warnings (robot config hash differs, payload differs).
+
+    Raises:
+      InputError: units or frame differ.
+    """
+    warnings: list[str] = []
+    for key in ("units", "frame"):
+        a, b = model_meta.get(key), data.meta.get(key)
+        if a is not None and b is not None and a != b:
+            raise InputError(
+                f"{data.source}: {key} {b!r} do not match the model's {key} {a!r}; "
+                "import/convert the data into the model's frame first"
+            )
+    a, b = model_meta.get("robot_config_hash"), data.meta.get("robot_config_hash")
+    if a and b and a != b:
+        warnings.append("the data's robot config differs from the model's training config")
+    a, b = model_meta.get("payload_kg"), data.meta.get("payload_kg")
+    if a is not None and b is not None and not np.isclose(float(a), float(b)):
+        warnings.append(f"data payload {b} kg differs from the model's training payload {a} kg")
+    return warnings
+
+
+def residuals(comp: Any, data: Dataset) -> dict[str, np.ndarray]:
+    """(N, 3) residuals (m) of raw, linear and model compensation on ``data``."""
+    m, err = data.measured_m, data.error_m
+    return {
+        "raw": err,
+        "linear": err - np.asarray(comp.linear_error_m(m)),
+        "model": err - np.asarray(comp.error_m(m)),
+    }
+
+
+def evaluate_model(
+    model_dir: str | Path,
+    data_path: str | Path,
+    *,
+    plot: str | Path | None = None,
+) -> dict[str, Any]:
+    """Evaluate a model directory on a dataset.
+
+    Args:
+      model_dir: directory written by ``cablecal fit``.
+      data_path: dataset CSV.
+      plot: optional PNG path for the before/after error field.
+
+    Returns:
+      ``{"n", "raw", "linear", "model", ...}``; each of raw/linear/model holds the metrics of
+      :func:`cablecal.metrics.error_metrics`. ``model`` also has ``spread_mm`` (mean ensemble
+      spread) when the model is an ensemble; ``extrapolated`` counts rows outside the
+      training inputs' bounding box.
+    """
+    from .modeldir import load_compensator
+
+    comp = load_compensator(model_dir)
+    data = read_dataset(data_path)
+    warnings = check_compatible(comp.meta, data)
+    res = residuals(comp, data)
+    out: dict[str, Any] = {"n": len(data), "model_dir": str(model_dir), "data": str(data_path)}
+    for name, r in res.items():
+        out[name] = error_metrics(r)
+    spread = comp.error_spread_m(data.measured_m)
+    if spread is not None:
+        out["model"]["spread_mm"] = float(np.linalg.norm(np.asarray(spread), axis=1).mean() * 1e3)
+    lo, hi = comp.meta.get("train_lo_m"), comp.meta.get("train_hi_m")
+    if lo is not None and hi is not None:
+        outside = np.any((data.measured_m < np.asarray(lo)) | (data.measured_m > np.asarray(hi)), 1)
+        out["extrapolated"] = int(outside.sum())
+        if outside.any():
+            warnings.append(f"{int(outside.sum())} rows lie outside the model's training box")
+    out["warnings"] = warnings
+    if plot is not None:
+        plot_error_field(data, res, plot)
+        out["plot"] = str(plot)
+    return out
+
+
+def plot_error_field(data: Dataset, res: dict[str, np.ndarray], path: str | Path) -> Path:
+    """Top-view scatter of the Euclidean error per point, before and after (PNG, atomic).
+
+    Args:
+      data: the dataset (for positions).
+      res: residuals by method (m), as from :func:`residuals`.
+      path: PNG to write.
+
+    Returns:
+      The PNG path.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(res)
+    mags = {k: np.linalg.norm(v, axis=1) * 1e3 for k, v in res.items()}
+    fig, axes = plt.subplots(1, len(names), figsize=(5 * len(names), 3.6), constrained_layout=True)
+    xy = data.measured_m
+    for ax, name in zip(np.atleast_1d(axes), names, strict=True):
+        vmax = max(float(np.percentile(mags[name], 99)), 1e-6)
+        sc = ax.scatter(xy[:, 0], xy[:, 1], c=mags[name], s=8, cmap="viridis", vmin=0, vmax=vmax)
+        r = res[name]
+        ax.quiver(xy[:, 0], xy[:, 1], r[:, 0], r[:, 1], angles="xy", color="k", alpha=0.4,
+                  width=0.002)
+        ax.set_title(f"{name}: mean {mags[name].mean():.2f} mm, max {mags[name].max():.2f} mm")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_aspect("equal")
+        fig.colorbar(sc, ax=ax, label="|error| (mm)")
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())

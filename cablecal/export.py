@@ -1,0 +1,189 @@
+"""``cablecal export``: build a correction table from a model and check its interpolation.
+
+For each grid target t the command is ``t + e(t)`` (the model's inverse map) and the cable
+lengths are the controller's IK of that command. The table is accepted only if trilinear
+interpolation between grid points reproduces the model's own command within ``tolerance_mm``
+at random off-grid points; without an explicit grid the grid is refined until it does.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .atomic import sha256_file
+from .dataset import created_at
+from .errors import InputError
+from .robot import Robot, command_lengths, load_robot
+from .table import Table, grid_targets, trilinear, write_table
+
+__all__ = ["build_table", "interpolation_error", "suggest_grid", "export_table", "model_hash"]
+
+DEFAULT_GRID = (13, 13, 7)
+MAX_AUTO_POINTS = 400_000
+
+
+def model_hash(model_dir: str | Path) -> str:
+    """SHA-256 over the model directory's files (names and bytes), sorted."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for f in sorted(Path(model_dir).iterdir()):
+        if f.is_file():
+            h.update(f.name.encode())
+            h.update(sha256_file(f).encode())
+    return h.hexdigest()
+
+
+def build_table(comp: Any, robot: Robot, lo_m, hi_m, shape, meta: dict | None = None) -> Table:
+    """Evaluate the compensator on a grid.
+
+    Args:
+      comp: a loaded compensator (``command_m``, ``meta``).
+      robot: robot config (for the cable lengths of each command).
+      lo_m, hi_m: (3,) grid corners (m).
+      shape: (nx, ny, nz).
+      meta: grid metadata to store.
+
+    Returns:
+      The table.
+    """
+    lo, hi = np.asarray(lo_m, float), np.asarray(hi_m, float)
+    targets = grid_targets(lo, hi, shape)
+    command = np.asarray(comp.command_m(targets), dtype=np.float64)
+    cables = np.asarray(command_lengths(robot, command), dtype=np.float64)
+    tlo, thi = comp.meta.get("train_lo_m"), comp.meta.get("train_hi_m")
+    if tlo is not None and thi is not None:
+        extra = np.any((targets < np.asarray(tlo) - 1e-9) | (targets > np.asarray(thi) + 1e-9), 1)
+    else:
+        extra = np.zeros(len(targets), bool)
+    return Table(lo, hi, tuple(shape), targets, command, cables, extra, dict(meta or {}))
+
+
+def interpolation_error(comp: Any, table: Table, *, points: int = 2000, seed: int = 0):
+    """Mean and max (mm) of |trilinear(table) - model command| at random off-grid points."""
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(table.lo_m, table.hi_m, size=(points, 3))
+    interp = trilinear(table.lo_m, table.hi_m, table.shape, table.command_m, p)
+    err = np.linalg.norm(interp - np.asarray(comp.command_m(p)), axis=1) * 1e3
+    return float(err.mean()), float(err.max())
+
+
+def suggest_grid(shape, max_mm: float, tolerance_mm: float) -> tuple[int, int, int]:
+    """Grid that should meet the tolerance (trilinear error falls with the spacing squared)."""
+    factor = math.sqrt(max(max_mm, 1e-12) / tolerance_mm) * 1.15
+    return tuple(max(n, int(math.ceil((n - 1) * factor)) + 1) for n in shape)
+
+
+def export_table(
+    model_dir: str | Path,
+    *,
+    out: str | Path,
+    config: str | Path = "configs/default.toml",
+    grid: tuple[int, int, int] | None = None,
+    lo_m: list[float] | None = None,
+    hi_m: list[float] | None = None,
+    fmt: str = "csv",
+    tolerance_mm: float = 0.1,
+    check_points: int = 2000,
+    seed: int = 0,
+    progress: Callable[[int, int, dict], None] | None = None,
+) -> dict[str, Any]:
+    """Write a correction table for a model directory.
+
+    Args:
+      model_dir: directory written by ``cablecal fit``.
+      out: table file (written atomically, only once the interpolation check passes).
+      config: robot config (workspace box, controller IK for the cable lengths).
+      grid: (nx, ny, nz) points per axis (>= 2 each); None = start at 13x13x7 and refine
+        until the interpolation error is within tolerance.
+      lo_m, hi_m: override the config's workspace box (may reach beyond it).
+      fmt: ``csv``, ``json`` or ``c``.
+      tolerance_mm: largest accepted interpolation error (mm).
+      check_points: random off-grid points of the interpolation check.
+      seed: seed of those points.
+      progress: ``progress(done, total, info)``.
+
+    Returns:
+      Summary dict (path, grid, lo/hi, interpolation mean/max mm, extrapolated count, warnings).
+
+    Raises:
+      InputError: bad grid/box, or an explicit grid that misses the tolerance (with a
+        suggested grid); nothing is written then.
+    """
+    from .modeldir import load_compensator
+
+    if fmt not in ("csv", "json", "c"):
+        raise InputError(f"--format: unknown table format {fmt!r} (csv, json or c)")
+    if tolerance_mm <= 0:
+        raise InputError(f"--tolerance must be > 0 mm, got {tolerance_mm}")
+    if grid is not None and (len(grid) != 3 or any(int(n) < 2 for n in grid)):
+        raise InputError(f"--grid needs at least 2 points on every axis, got {list(grid)}")
+    robot = load_robot(config)
+    comp = load_compensator(model_dir)
+    lo = np.asarray(robot.workspace_lo_m if lo_m is None else lo_m, float)
+    hi = np.asarray(robot.workspace_hi_m if hi_m is None else hi_m, float)
+    if lo.shape != (3,) or hi.shape != (3,):
+        raise InputError("--lo/--hi need three numbers x,y,z (m)")
+    if np.any(lo >= hi):
+        raise InputError(f"--lo {lo.tolist()} must be below --hi {hi.tolist()} on every axis")
+    warnings: list[str] = []
+    rhash = comp.meta.get("robot_config_hash")
+    if rhash and rhash != robot.config_hash:
+        warnings.append(f"{config}: differs from the robot config the model was trained on")
+    meta = {
+        "units": "m",
+        "frame": "robot",
+        "model_dir": str(model_dir),
+        "model_hash": model_hash(model_dir),
+        "robot_config_hash": robot.config_hash,
+        "created_at": created_at(),
+    }
+    shape = tuple(int(n) for n in (grid or DEFAULT_GRID))
+    tries = 0
+    while True:
+        tries += 1
+        if progress:
+            progress(tries, tries, {"grid": "x".join(map(str, shape))})
+        table = build_table(comp, robot, lo, hi, shape, {**meta, "shape": list(shape)})
+        mean_mm, max_mm = interpolation_error(comp, table, points=check_points, seed=seed)
+        if max_mm <= tolerance_mm:
+            break
+        better = suggest_grid(shape, max_mm, tolerance_mm)
+        if grid is not None:
+            raise InputError(
+                f"--grid {','.join(map(str, shape))}: interpolation error {max_mm:.3f} mm exceeds "
+                f"--tolerance {tolerance_mm} mm; try --grid {','.join(map(str, better))}"
+            )
+        if math.prod(better) > MAX_AUTO_POINTS:
+            raise InputError(
+                f"{model_dir}: the model's correction is too rough for a table within "
+                f"{tolerance_mm} mm (needs grid {better}); raise --tolerance"
+            )
+        shape = better
+    table.meta.update(interp_mean_mm=mean_mm, interp_max_mm=max_mm, tolerance_mm=tolerance_mm)
+    n_extra = int(table.extrapolated.sum())
+    if n_extra:
+        warnings.append(f"{n_extra} of {len(table.target_m)} grid points lie outside the model's "
+                        "training box (extrapolated)")
+    path = write_table(table, out, fmt)
+    return {
+        "path": str(path),
+        "format": fmt,
+        "grid": list(shape),
+        "rows": len(table.target_m),
+        "lo_m": lo.tolist(),
+        "hi_m": hi.tolist(),
+        "interp_mean_mm": mean_mm,
+        "interp_max_mm": max_mm,
+        "tolerance_mm": tolerance_mm,
+        "extrapolated": n_extra,
+        "max_correction_mm": float(
+            np.linalg.norm(table.command_m - table.target_m, axis=1).max() * 1e3
+        ),
+        "warnings": warnings,
+    }

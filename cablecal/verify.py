@@ -1,0 +1,93 @@
+"""``cablecal verify``: closed-loop check of an exported table in simulation.
+
+Random targets inside the table's box (and the workspace) are turned into commands by trilinear
+interpolation of the table, the simulated robot (the same MJX simulator as ``simulate``, same
+config and payload) is driven with them, and the *reached* error ``target - reached`` is reported
+beside the uncompensated reach (command = target) and, with a model directory, the linear
+baseline's and the model's own (non-interpolated) commands. Reached positions are the true
+settled positions (no tracker noise): this is the accuracy the shop floor sees.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+from .metrics import error_metrics
+from .robot import load_robot
+from .table import read_table, trilinear
+
+__all__ = ["verify_table"]
+
+
+def verify_table(
+    table_path: str | Path,
+    *,
+    config: str | Path,
+    payload_kg: float,
+    model_dir: str | Path | None = None,
+    samples: int = 500,
+    seed: int = 0,
+    progress: Callable[[int, int, dict], None] | None = None,
+) -> dict[str, Any]:
+    """Drive the simulated robot with a table's commands and measure where it lands.
+
+    Args:
+      table_path: CSV or JSON table from ``cablecal export``.
+      config: robot config to simulate.
+      payload_kg: payload of the simulated robot (kg).
+      model_dir: optional model directory, to add its linear baseline and direct model rows.
+      samples: random targets (>= 1).
+      seed: seed of the targets and of the simulation.
+      progress: ``progress(done, total, info)``.
+
+    Returns:
+      ``{"n", "payload_kg", "uncompensated", "table", ["linear", "model"], "unsettled",
+      "table_vs_uncompensated"}``; each method holds :func:`cablecal.metrics.error_metrics`.
+    """
+    from .sim import reach
+
+    if samples < 1:
+        raise InputError(f"--samples must be >= 1, got {samples}")
+    if payload_kg <= 0:
+        raise InputError(f"--payload must be > 0 kg, got {payload_kg}")
+    robot = load_robot(config)
+    table = read_table(table_path)
+    lo = np.maximum(table.lo_m, np.asarray(robot.workspace_lo_m))
+    hi = np.minimum(table.hi_m, np.asarray(robot.workspace_hi_m))
+    if np.any(lo >= hi):
+        raise InputError(f"{table_path}: the table's box does not overlap {config}'s workspace")
+    rng = np.random.default_rng(seed)
+    targets = rng.uniform(lo, hi, size=(samples, 3))
+    commands = {
+        "uncompensated": targets,
+        "table": trilinear(table.lo_m, table.hi_m, table.shape, table.command_m, targets),
+    }
+    if model_dir is not None:
+        from .modeldir import load_compensator
+
+        comp = load_compensator(model_dir)
+        commands["linear"] = np.asarray(comp.linear_command_m(targets))
+        commands["model"] = np.asarray(comp.command_m(targets))
+    names = list(commands)
+    stacked = np.concatenate([commands[k] for k in names], axis=0)
+    result = reach(robot, stacked, float(payload_kg), seed=seed, noise=False, progress=progress)
+    reached = np.asarray(result.measured_m).reshape(len(names), samples, 3)
+    settled = np.asarray(result.settled).reshape(len(names), samples)
+    ok = settled.all(axis=0)
+    if not ok.any():
+        raise InputError("no simulated world settled; check the config's [sim] settings")
+    out: dict[str, Any] = {
+        "n": int(ok.sum()),
+        "payload_kg": float(payload_kg),
+        "table": str(table_path),
+        "unsettled": int((~ok).sum()),
+    }
+    for i, name in enumerate(names):
+        out[name] = error_metrics((targets - reached[i])[ok])
+    out["table_vs_uncompensated"] = out["table"]["mae_mm"] / out["uncompensated"]["mae_mm"]
+    return out

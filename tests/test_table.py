@@ -1,0 +1,135 @@
+"""Correction tables: grid order, trilinear interpolation (Python and C), formats, grid choice."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from cablecal.errors import InputError
+from cablecal.export import build_table, interpolation_error, suggest_grid
+from cablecal.table import C_INTERP, grid_targets, read_table, table_to_text, trilinear, write_table
+
+from .conftest import ROOT
+
+
+class SmoothComp:
+    """A stand-in compensator: a smooth command field (no training needed)."""
+
+    def __init__(self, amp_m=0.02, lo=None, hi=None):
+        self.amp = amp_m
+        self.meta = {"train_lo_m": lo, "train_hi_m": hi}
+
+    def command_m(self, t):
+        t = np.asarray(t, float)
+        e = self.amp * np.stack(
+            [np.sin(t[:, 0]), np.cos(0.7 * t[:, 1]) * t[:, 2], 0.5 * t[:, 0] * t[:, 1]], 1
+        )
+        return t + e
+
+
+def test_grid_order_x_fastest():
+    g = grid_targets(np.zeros(3), np.array([1.0, 2.0, 3.0]), (2, 3, 4))
+    assert g.shape == (24, 3)
+    np.testing.assert_allclose(g[0], [0, 0, 0])
+    np.testing.assert_allclose(g[1], [1, 0, 0])  # x fastest
+    np.testing.assert_allclose(g[2], [0, 1, 0])
+    np.testing.assert_allclose(g[6], [0, 0, 1])
+    np.testing.assert_allclose(g[-1], [1, 2, 3])
+
+
+def test_trilinear_exact_on_nodes_and_affine_fields():
+    lo, hi, shape = np.array([-1.0, -2, 0]), np.array([3.0, 1, 1.2]), (5, 4, 3)
+    g = grid_targets(lo, hi, shape)
+    a = np.array([[1.0, 2, 3], [0.5, -1, 0], [2, 0, -3]])
+    vals = g @ a + np.array([0.1, 0.2, 0.3])
+    np.testing.assert_allclose(trilinear(lo, hi, shape, vals, g), vals, atol=1e-12)
+    p = np.random.default_rng(0).uniform(lo, hi, (200, 3))
+    np.testing.assert_allclose(trilinear(lo, hi, shape, vals, p), p @ a + [0.1, 0.2, 0.3],
+                               atol=1e-12)
+    # clamped outside the box
+    out = trilinear(lo, hi, shape, vals, np.array([[10.0, 10, 10]]))
+    np.testing.assert_allclose(out, (hi @ a + [0.1, 0.2, 0.3])[None], atol=1e-12)
+
+
+def _table(shape=(9, 7, 5)):
+    comp = SmoothComp(lo=[-3.0, -1.5, 0.0], hi=[3.0, 1.5, 1.2])
+    from cablecal.robot import load_robot
+
+    robot = load_robot(ROOT / "configs" / "default.toml")
+    t = build_table(comp, robot, [-3.5, -1.5, 0], [3.5, 1.5, 1.2], shape, {"units": "m"})
+    return comp, t
+
+
+def test_build_table_flags_extrapolation_and_has_cables():
+    comp, t = _table()
+    assert t.values.shape == (9 * 7 * 5, 10)
+    assert t.extrapolated.sum() == 2 * 7 * 5  # x = +-3.5 planes lie outside +-3.0
+    assert np.all(t.cables_m > 0.5)
+
+
+def test_interpolation_error_falls_with_grid_and_suggestion_works():
+    comp, coarse = _table((5, 4, 3))
+    _, fine = _table((21, 13, 7))
+    m_coarse, x_coarse = interpolation_error(comp, coarse)
+    m_fine, x_fine = interpolation_error(comp, fine)
+    assert x_fine < x_coarse / 4
+    sugg = suggest_grid((5, 4, 3), x_coarse, x_coarse / 16)
+    _, t_s = _table(sugg)
+    assert interpolation_error(comp, t_s)[1] <= x_coarse / 16
+
+
+@pytest.mark.parametrize("fmt", ["csv", "json"])
+def test_table_round_trip(tmp_path, fmt):
+    _, t = _table()
+    path = write_table(t, tmp_path / f"t.{fmt}", fmt)
+    back = read_table(path)
+    assert back.shape == t.shape
+    np.testing.assert_allclose(back.command_m, t.command_m, atol=1e-9)
+    np.testing.assert_allclose(back.lo_m, t.lo_m)
+    if fmt == "json":
+        doc = json.loads(path.read_text())
+        assert doc["shape"] == [9, 7, 5] and doc["units"] == "m"
+        assert sum(doc["extrapolated"]) == int(t.extrapolated.sum())
+
+
+def test_read_table_rejects_non_grid(tmp_path):
+    p = tmp_path / "t.csv"
+    p.write_text("target_x,target_y,target_z,command_x,command_y,command_z\n0,0,0,0,0,0\n"
+                 "1,0,0,1,0,0\n0,1,0,0,1,0\n")
+    with pytest.raises(InputError, match="regular grid"):
+        read_table(p)
+    p.write_text("a,b\n1,2\n")
+    with pytest.raises(InputError, match="not a cablecal table"):
+        read_table(p)
+    with pytest.raises(InputError, match="not found"):
+        read_table(tmp_path / "missing.csv")
+
+
+def test_readme_holds_the_c_reference_function():
+    assert C_INTERP.strip() in (ROOT / "README.md").read_text()
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
+def test_c_header_compiles_and_matches_python(tmp_path):
+    _, t = _table()
+    (tmp_path / "table.h").write_text(table_to_text(t, "c"))
+    pts = np.random.default_rng(1).uniform([-3.5, -1.5, 0], [3.5, 1.5, 1.2], (50, 3))
+    rows = ",\n".join("{%.9ff, %.9ff, %.9ff}" % tuple(p) for p in pts)
+    (tmp_path / "main.c").write_text(
+        '#include <stdio.h>\n#include "table.h"\n'
+        f"static const float pts[50][3] = {{{rows}}};\n"
+        "int main(void) { float c[3]; for (int i = 0; i < 50; ++i) {"
+        ' cablecal_command(pts[i], c); printf("%.7f %.7f %.7f\\n", c[0], c[1], c[2]); }'
+        " return 0; }\n"
+    )
+    exe = tmp_path / "main"
+    subprocess.run(["cc", "-std=c99", "-Wall", "-Werror", "-O1", "-o", str(exe),
+                    str(tmp_path / "main.c")], check=True, capture_output=True)
+    out = subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout
+    c_vals = np.array([[float(v) for v in line.split()] for line in out.splitlines()])
+    py_vals = trilinear(t.lo_m, t.hi_m, t.shape, t.command_m, pts)
+    np.testing.assert_allclose(c_vals, py_vals, atol=2e-6)
