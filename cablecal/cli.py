@@ -204,9 +204,7 @@ def not_ready(what: str) -> InputError:
 @app.command("simulate")
 @command
 def simulate_cmd(
-    config: Annotated[Path, typer.Option("--config", help="Robot config (TOML).")] = Path(
-        "configs/default.toml"
-    ),
+    config: Annotated[Path, typer.Option("--config", help="Robot config (TOML) or built-in robot name.")] = Path("default"),
     payload: Annotated[
         list[float] | None,
         typer.Option("--payload", help="Payload mass (kg); repeat for several. Default: config."),
@@ -299,8 +297,8 @@ def export_cmd(
     hi: Annotated[str | None, typer.Option("--hi", help="Grid corner x,y,z (m).")] = None,
     fmt: Annotated[TableFormat, typer.Option("--format", help="Table format.")] = TableFormat.csv,
     config: Annotated[
-        Path, typer.Option("--config", help="Robot config (workspace, IK).")
-    ] = Path("configs/default.toml"),
+        Path, typer.Option("--config", help="Robot config (TOML, or a built-in name) for the workspace and IK.")
+    ] = Path("default"),
     tolerance: Annotated[
         float, typer.Option("--tolerance", help="Max interpolation error accepted (mm).")
     ] = 0.1,
@@ -345,9 +343,9 @@ def export_cmd(
 @command
 def verify_cmd(
     table_file: Annotated[Path, typer.Argument(help="Table from 'cablecal export' (csv/json).")],
-    config: Annotated[Path, typer.Option("--config", help="Robot config to simulate.")] = Path(
-        "configs/default.toml"
-    ),
+    config: Annotated[
+        Path, typer.Option("--config", help="Robot config (TOML, or a built-in name) to simulate.")
+    ] = Path("default"),
     payload: Annotated[float, typer.Option("--payload", help="Payload mass (kg).")] = 17.0,
     model: Annotated[
         Path | None, typer.Option("--model", help="Model dir: adds linear and direct rows.")
@@ -405,16 +403,19 @@ def _render_import(r: dict[str, Any]) -> None:
         out_console.print(
             f"transform ({r['register']}, tracker -> robot): rotation roll {a['roll_x']:.4f}, "
             f"pitch {a['pitch_y']:.4f}, yaw {a['yaw_z']:.4f} deg (angle {a['angle']:.4f} deg); "
-            f"translation ({tx:.2f}, {ty:.2f}, {tz:.2f}) mm; scale {t['scale_ppm']:+.0f} ppm"
+            f"translation ({tx:.2f}, {ty:.2f}, {tz:.2f}) mm; scale {t['scale_ppm']:+.0f} ppm",
+            soft_wrap=True,
         )
     rows = [["raw (as read)", *(r["raw_error_mm"][k] for k in ("mean", "max", "mae_axis"))]]
     if t is not None:
         rows.append(["registered", *(r["residual_mm"][k] for k in ("mean", "max", "mae_axis"))])
     table("|target - measured| (mm)", ["method", "mean", "max", "MAE/axis"], rows)
     if r["repeated_targets"]:
-        out_console.print(f"repeated targets (lines): {r['repeated_targets']}")
+        out_console.print(f"repeated targets (lines): {r['repeated_targets']}", soft_wrap=True)
     if r["outliers"]:
-        out_console.print(f"outliers (lines): {r['outliers']}; dropped: {r['dropped']}")
+        out_console.print(
+            f"outliers (lines): {r['outliers']}; dropped: {r['dropped']}", soft_wrap=True
+        )
     out_console.print(f"wrote {r['rows_out']} of {r['rows_in']} rows to {r['out']}")
     if r["transform_out"]:
         out_console.print(f"wrote transform to {r['transform_out']}")

@@ -83,7 +83,7 @@ def export_table(
     model_dir: str | Path,
     *,
     out: str | Path,
-    config: str | Path = "configs/default.toml",
+    config: str | Path = "default",
     grid: tuple[int, int, int] | None = None,
     lo_m: list[float] | None = None,
     hi_m: list[float] | None = None,
@@ -123,8 +123,8 @@ def export_table(
         raise InputError(f"--tolerance must be > 0 mm, got {tolerance_mm}")
     if grid is not None and (len(grid) != 3 or any(int(n) < 2 for n in grid)):
         raise InputError(f"--grid needs at least 2 points on every axis, got {list(grid)}")
-    robot = load_robot(config)
     comp = load_compensator(model_dir)
+    robot = load_robot(config)
     lo = np.asarray(robot.workspace_lo_m if lo_m is None else lo_m, float)
     hi = np.asarray(robot.workspace_hi_m if hi_m is None else hi_m, float)
     if lo.shape != (3,) or hi.shape != (3,):

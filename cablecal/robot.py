@@ -33,6 +33,8 @@ __all__ = [
     "Randomization",
     "SimSettings",
     "load_robot",
+    "builtin_robots",
+    "resolve_config",
     "robot_from_dict",
     "ik",
     "command_lengths",
@@ -342,11 +344,28 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
     )
 
 
+BUILTIN_DIR = Path(__file__).with_name("robots")
+
+
+def builtin_robots() -> list[str]:
+    """Names of the robot configs shipped inside the package (``default``, ...)."""
+    return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
+
+
+def resolve_config(path: str | Path) -> Path:
+    """A config path, or the name of a built-in robot (``default``) when no such file exists."""
+    p = Path(path)
+    if not p.exists() and p.suffix == "" and (BUILTIN_DIR / f"{p.name}.toml").is_file():
+        return BUILTIN_DIR / f"{p.name}.toml"
+    return p
+
+
 def load_robot(path: str | Path) -> Robot:
     """Load and validate a robot configuration file (TOML).
 
     Args:
-      path: the ``.toml`` file.
+      path: the ``.toml`` file, or the name of a built-in robot (``default``; see
+        :func:`builtin_robots`), used when no file of that name exists.
 
     Returns:
       The robot.
@@ -354,9 +373,10 @@ def load_robot(path: str | Path) -> Robot:
     Raises:
       ConfigError: file missing/unreadable/not TOML, or a bad key (named in the message).
     """
-    p = Path(path)
+    p = resolve_config(path)
     if not p.exists():
-        raise ConfigError(f"{p}: config file not found")
+        hint = f" (built-in robots: {', '.join(builtin_robots())})" if p.suffix == "" else ""
+        raise ConfigError(f"{p}: config file not found{hint}")
     if p.is_dir():
         raise ConfigError(f"{p}: is a directory, expected a .toml file")
     try:

@@ -55,8 +55,8 @@ def verify_table(
         raise InputError(f"--samples must be >= 1, got {samples}")
     if payload_kg <= 0:
         raise InputError(f"--payload must be > 0 kg, got {payload_kg}")
-    robot = load_robot(config)
     table = read_table(table_path)
+    robot = load_robot(config)
     lo = np.maximum(table.lo_m, np.asarray(robot.workspace_lo_m))
     hi = np.minimum(table.hi_m, np.asarray(robot.workspace_hi_m))
     if np.any(lo >= hi):

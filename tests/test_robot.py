@@ -153,3 +153,17 @@ def test_load_robot_file_errors(tmp_path):
     bad.write_text("[frame\nanchors = 1")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_robot(bad)
+
+
+def test_builtin_default_robot_matches_configs_folder(default_config):
+    from cablecal.robot import BUILTIN_DIR, builtin_robots
+
+    assert "default" in builtin_robots()
+    for shipped in BUILTIN_DIR.glob("*.toml"):
+        assert shipped.read_text() == (default_config.parent / shipped.name).read_text()
+    assert load_robot("default").config_hash == load_robot(default_config).config_hash
+
+
+def test_unknown_builtin_name_lists_the_builtins():
+    with pytest.raises(ConfigError, match="built-in robots: default"):
+        load_robot("no-such-robot")
