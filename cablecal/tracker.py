@@ -38,11 +38,11 @@ from .registration import (
     Transform,
     apply_transform,
     load_transform,
-    register,
     residuals_mm,
     save_transform,
     transform_to_dict,
 )
+from .registration import register as fit_transform
 
 __all__ = [
     "LAYOUTS",
@@ -170,7 +170,7 @@ def read_table(
     delimiter: str | None = None,
     expect_header: tuple[str, ...] = (),
 ) -> Table:
-    """Read one delimited text file into metres.
+    """Read one delimited text file into metres (blank lines and ``#`` comments skipped).
 
     Args:
       src: the file.
@@ -311,17 +311,17 @@ def _lines(idx: np.ndarray | list[int], lines: np.ndarray) -> list[int]:
 def _load(
     src: str | os.PathLike[str],
     *,
-    layout: str | None,
-    columns: list[str] | None,
-    units: str | None,
-    header: bool | None,
-    delimiter: str | None,
-    paired: str | os.PathLike[str] | None,
-    register_mode: str | None,
-    transform: Transform | str | os.PathLike[str] | None,
-    payload_kg: float | None,
-    drop_outliers: bool,
-    outlier_k: float,
+    layout: str | None = None,
+    columns: list[str] | None = None,
+    units: str | None = None,
+    header: bool | None = None,
+    delimiter: str | None = None,
+    paired: str | os.PathLike[str] | None = None,
+    register: str | None = None,
+    transform: Transform | str | os.PathLike[str] | None = None,
+    payload_kg: float | None = None,
+    drop_outliers: bool = False,
+    outlier_k: float = OUTLIER_K,
 ) -> tuple[Dataset, dict[str, Any], Transform | None]:
     if layout is not None and layout not in LAYOUTS:
         raise InputError(f"--layout: unknown {layout!r}; choose one of {', '.join(LAYOUTS)}")
@@ -381,13 +381,14 @@ def _load(
 
     applied = transform is not None
     if applied:
-        if register_mode not in (None, "none"):
+        if register not in (None, "none"):
             raise InputError("--transform applies a saved transform; drop --register")
         T = transform if isinstance(transform, Transform) else load_transform(transform)
         mode = "applied"
     else:
-        mode = register_mode or (lay.register if lay else "none")
-        T = register(target, measured, mode=mode) if mode != "none" else None
+        mode = register or (lay.register if lay else "none")
+        T = fit_transform(target, measured, mode=mode) if mode != "none" else None
+    frame = "tracker" if T is None and lay and lay.frame == "tracker" else "robot"
     mapped = apply_transform(T, measured) if T is not None else measured
     outliers = mad_outliers(target - mapped, k=outlier_k)
     outlier_lines = _lines(outliers, lines)
@@ -400,12 +401,14 @@ def _load(
         cables = None if cables is None else cables[keep]
         payload = None if payload is None else payload[keep]
         if T is not None and not applied:  # refit on the inliers
-            T = register(target, measured, mode=mode)
+            T = fit_transform(target, measured, mode=mode)
         mapped = apply_transform(T, measured) if T is not None else measured
     residual = residuals_mm(target, mapped)
     repeated = [_lines(g, lines) for g in repeated_targets(target, tol_m=1e-6)]
 
     warnings = []
+    if frame == "tracker":
+        warnings.append(f"{tab.src}: --register none: measured kept in the tracker frame")
     if repeated:
         shown = "; ".join(",".join(map(str, g)) for g in repeated[:5])
         more = f" and {len(repeated) - 5} more" if len(repeated) > 5 else ""
@@ -438,6 +441,7 @@ def _load(
         "warnings": warnings,
     }
     meta = _make_meta(
+        frame=frame,
         source=tab.src,
         source_sha256=tab.sha256,
         paired=ptab.src if ptab else None,
@@ -512,7 +516,7 @@ def read_external(
         header=header,
         delimiter=delimiter,
         paired=paired,
-        register_mode=register,
+        register=register,
         transform=transform,
         payload_kg=payload_kg,
         drop_outliers=drop_outliers,
@@ -548,30 +552,13 @@ def import_file(
     dest = Path(out)
     if dest.suffix.lower() != ".csv":
         raise InputError(f"--out: {dest} must end in .csv (the sidecar is the .json beside it)")
+    written = (dest.resolve(), dest.with_suffix(".json").resolve())
     for other in (src, options.get("paired"), options.get("transform")):
-        if isinstance(other, str | os.PathLike) and Path(other).resolve() == dest.resolve():
-            raise InputError(f"--out: {dest} would overwrite the input {other}")
-    if save_transform_to is not None and Path(save_transform_to).resolve() in (
-        dest.resolve(),
-        dest.with_suffix(".json").resolve(),
-    ):
+        if isinstance(other, str | os.PathLike) and Path(other).resolve() in written:
+            raise InputError(f"--out: {dest} (or its sidecar) would overwrite the input {other}")
+    if save_transform_to is not None and Path(save_transform_to).resolve() in written:
         raise InputError(f"--save-transform: {save_transform_to} clashes with --out {dest}")
-    ds, report, T = _load(
-        src,
-        layout=options.pop("layout", None),
-        columns=options.pop("columns", None),
-        units=options.pop("units", None),
-        header=options.pop("header", None),
-        delimiter=options.pop("delimiter", None),
-        paired=options.pop("paired", None),
-        register_mode=options.pop("register", None),
-        transform=options.pop("transform", None),
-        payload_kg=options.pop("payload_kg", None),
-        drop_outliers=options.pop("drop_outliers", False),
-        outlier_k=options.pop("outlier_k", OUTLIER_K),
-    )
-    if options:
-        raise TypeError(f"import_file: unknown options {sorted(options)}")
+    ds, report, T = _load(src, **options)
     if save_transform_to is not None and T is None:
         raise InputError("--save-transform: no transform to save; pass --register rigid|similarity")
     path = _write_dataset(dest, ds, ds.meta)
@@ -579,6 +566,9 @@ def import_file(
     report["sidecar"] = str(path.with_suffix(".json"))
     report["transform_out"] = None
     if save_transform_to is not None and T is not None:
-        fitted_on = {"fitted_on": report["source"], "fitted_on_sha256": ds.meta["source_sha256"]}
-        report["transform_out"] = str(save_transform(save_transform_to, T, **fitted_on))
+        if report["register"] == "applied":
+            prov = {"copied_from": ds.meta["transform_file"]}
+        else:
+            prov = {"fitted_on": report["source"], "fitted_on_sha256": ds.meta["source_sha256"]}
+        report["transform_out"] = str(save_transform(save_transform_to, T, **prov))
     return report
