@@ -45,6 +45,10 @@ ProgressFn = Callable[[int, int, dict[str, Any]], None]
 # ----------------------------------------------------------------------------- plumbing
 
 
+class Terminated(KeyboardInterrupt):
+    """Raised in the main thread on SIGTERM, so atomic writers clean up before exit 143."""
+
+
 def _fail(message: str, code: int = 1) -> typer.Exit:
     err_console.print(f"[red]error:[/red] {message}", markup=True, soft_wrap=True)
     return typer.Exit(code)
@@ -61,6 +65,8 @@ def command(fn: Callable[..., Any]) -> Callable[..., Any]:
             raise
         except CablecalError as exc:
             raise _fail(str(exc), exc.exit_code) from None
+        except Terminated:
+            raise _fail("terminated; nothing was written", 143) from None
         except KeyboardInterrupt:
             raise _fail("interrupted; nothing was written", 130) from None
         except OSError as exc:
@@ -485,7 +491,7 @@ def import_cmd(
     Example: cablecal import real_33kg.csv --layout paper-real --register rigid
     --save-transform T33.json --payload-kg 33 --out datasets/real/real_33kg.csv
     """
-    from .tracker import import_file
+    from .importer import import_file
 
     result = import_file(
         src,
@@ -511,7 +517,7 @@ def main() -> None:
     """Console-script entry point (SIGTERM is turned into a clean interrupted exit)."""
 
     def on_term(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
+        raise Terminated
 
     signal.signal(signal.SIGTERM, on_term)
     app()
