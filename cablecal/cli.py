@@ -513,6 +513,33 @@ def import_cmd(
     emit(result, as_json=as_json, render=_render_import)
 
 
+@app.command("summary")
+@command
+def summary_cmd(
+    results: Annotated[
+        list[Path],
+        typer.Argument(help="JSON files from evaluate/verify --json.", metavar="RESULT.json..."),
+    ],
+    as_json: JsonOpt = False,
+) -> None:
+    """One comparison table from the --json results of evaluate and verify.
+
+    Example: cablecal summary out/eval_m33.json out/verify_m33.json
+    """
+    from .summary import summarize
+
+    def render(r: dict[str, Any]) -> None:
+        keys = ["mae_mm", "euclid_mm", "p95_mm", "max_mm"]
+        table(
+            "summary (mm; evaluate = prediction error on data, verify = reached error)",
+            ["source", "kind", "method", "n", *keys],
+            [[row["source"], row["kind"], row["method"], row["n"], *[row[k] for k in keys]]
+             for row in r["rows"]],
+        )
+
+    emit(summarize(results), as_json=as_json, render=render)
+
+
 def main() -> None:
     """Console-script entry point (SIGTERM is turned into a clean interrupted exit)."""
 

@@ -135,7 +135,10 @@ def export_table(
     rhash = comp.meta.get("robot_config_hash")
     if rhash and rhash != robot.config_hash:
         warnings.append(f"{config}: differs from the robot config the model was trained on")
+    from . import __version__
+
     meta = {
+        "cablecal_version": __version__,
         "units": "m",
         "frame": "robot",
         "model_dir": str(model_dir),
