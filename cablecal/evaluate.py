@@ -18,6 +18,7 @@ import numpy as np
 from .atomic import atomic_write_bytes
 from .dataset import Dataset, read_dataset
 from .errors import InputError
+from .export import extrapolated
 from .metrics import error_metrics
 
 __all__ = ["check_compatible", "evaluate_model", "residuals", "plot_error_field"]
@@ -82,7 +83,7 @@ def evaluate_model(
       ``{"n", "raw", "linear", "model", ...}``; each of raw/linear/model holds the metrics of
       :func:`cablecal.metrics.error_metrics`. ``model`` also has ``spread_mm`` (mean ensemble
       spread) when the model is an ensemble; ``extrapolated`` counts rows outside the
-      training inputs' bounding box.
+      training inputs' bounding box (grown by 5 % of its extent per axis).
     """
     from .modeldir import load_compensator
 
@@ -96,12 +97,10 @@ def evaluate_model(
     spread = comp.error_spread_m(data.measured_m)
     if spread is not None:
         out["model"]["spread_mm"] = float(np.linalg.norm(np.asarray(spread), axis=1).mean() * 1e3)
-    lo, hi = comp.meta.get("train_lo_m"), comp.meta.get("train_hi_m")
-    if lo is not None and hi is not None:
-        outside = np.any((data.measured_m < np.asarray(lo)) | (data.measured_m > np.asarray(hi)), 1)
-        out["extrapolated"] = int(outside.sum())
-        if outside.any():
-            warnings.append(f"{int(outside.sum())} rows lie outside the model's training box")
+    outside = extrapolated(comp.meta, data.measured_m)
+    out["extrapolated"] = int(outside.sum())
+    if outside.any():
+        warnings.append(f"{int(outside.sum())} rows lie outside the model's training box")
     out["warnings"] = warnings
     if plot is not None:
         plot_error_field(data, res, plot)

@@ -21,7 +21,7 @@ from .errors import InputError
 from .robot import Robot, command_lengths, load_robot
 from .table import Table, grid_targets, trilinear, write_table
 
-__all__ = ["build_table", "interpolation_error", "suggest_grid", "export_table", "model_hash"]
+__all__ = ["extrapolated", "build_table", "interpolation_error", "suggest_grid", "export_table", "model_hash"]
 
 DEFAULT_GRID = (13, 13, 7)
 MAX_AUTO_POINTS = 400_000
@@ -37,6 +37,20 @@ def model_hash(model_dir: str | Path) -> str:
             h.update(f.name.encode())
             h.update(sha256_file(f).encode())
     return h.hexdigest()
+
+
+EXTRAPOLATION_MARGIN = 0.05
+"""Points further outside the training inputs' box than this fraction of its extent are flagged."""
+
+
+def extrapolated(model_meta: dict[str, Any], points_m: np.ndarray) -> np.ndarray:
+    """(N,) True where a point lies outside the model's training box (grown by 5 % per axis)."""
+    lo, hi = model_meta.get("train_lo_m"), model_meta.get("train_hi_m")
+    if lo is None or hi is None:
+        return np.zeros(len(points_m), bool)
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    margin = EXTRAPOLATION_MARGIN * (hi - lo)
+    return np.any((points_m < lo - margin) | (points_m > hi + margin), axis=1)
 
 
 def build_table(comp: Any, robot: Robot, lo_m, hi_m, shape, meta: dict | None = None) -> Table:
@@ -56,11 +70,7 @@ def build_table(comp: Any, robot: Robot, lo_m, hi_m, shape, meta: dict | None = 
     targets = grid_targets(lo, hi, shape)
     command = np.asarray(comp.command_m(targets), dtype=np.float64)
     cables = np.asarray(command_lengths(robot, command), dtype=np.float64)
-    tlo, thi = comp.meta.get("train_lo_m"), comp.meta.get("train_hi_m")
-    if tlo is not None and thi is not None:
-        extra = np.any((targets < np.asarray(tlo) - 1e-9) | (targets > np.asarray(thi) + 1e-9), 1)
-    else:
-        extra = np.zeros(len(targets), bool)
+    extra = extrapolated(comp.meta, targets)
     return Table(lo, hi, tuple(shape), targets, command, cables, extra, dict(meta or {}))
 
 

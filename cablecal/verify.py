@@ -75,7 +75,10 @@ def verify_table(
         commands["model"] = np.asarray(comp.command_m(targets))
     names = list(commands)
     stacked = np.concatenate([commands[k] for k in names], axis=0)
-    result = reach(robot, stacked, float(payload_kg), seed=seed, noise=False, progress=progress)
+    result = reach(
+        robot, stacked, float(payload_kg), seed=seed, noise=False, progress=progress,
+        randomize_worlds=False,
+    )
     reached = np.asarray(result.measured_m).reshape(len(names), samples, 3)
     settled = np.asarray(result.settled).reshape(len(names), samples)
     ok = settled.all(axis=0)

@@ -67,7 +67,7 @@ def _table(shape=(9, 7, 5)):
 def test_build_table_flags_extrapolation_and_has_cables():
     comp, t = _table()
     assert t.values.shape == (9 * 7 * 5, 10)
-    assert t.extrapolated.sum() == 2 * 7 * 5  # x = +-3.5 planes lie outside +-3.0
+    assert t.extrapolated.sum() == 2 * 7 * 5  # x = +-3.5 lie beyond +-3.0 grown by 5 % (0.3 m)
     assert np.all(t.cables_m > 0.5)
 
 
