@@ -219,16 +219,64 @@ def simulate_cmd(
     sampling: Annotated[Sampling, typer.Option("--sampling", help="Target sampler.")] = (
         Sampling.uniform
     ),
+    grid: Annotated[
+        str | None,
+        typer.Option(
+            "--grid",
+            help="Grid shape NX,NY,NZ for --sampling grid (default: about --samples points, "
+            "equally spaced on every axis).",
+        ),
+    ] = None,
     seed: SeedOpt = 0,
     out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("datasets/sim"),
+    prefix: Annotated[
+        str, typer.Option("--prefix", help="File-name prefix: PREFIX_5kg.csv (+ .json).")
+    ] = "sim",
     as_json: JsonOpt = False,
 ) -> None:
     """Simulate (target, measured) datasets per payload with MuJoCo MJX.
 
+    Writes OUT/PREFIX_<kg>.csv and its .json sidecar per payload (same seed, same CSV bytes).
+    Worlds that do not settle are reported and left out.
+
     Example: cablecal simulate --config configs/default.toml --payload 5 --payload 33
     --samples 2000 --sampling uniform --seed 0 --out datasets/sim/
     """
-    raise not_ready("simulate")
+    from .robot import load_robot
+    from .simulate import simulate_datasets
+
+    shape = None
+    if grid is not None:
+        shape = parse_ints(grid, "--grid")
+        if len(shape) != 3:
+            raise typer.BadParameter(f"expected NX,NY,NZ, got {grid!r}", param_hint="--grid")
+    robot = load_robot(config)
+    with progress_bar("simulate", enabled=not as_json) as progress:
+        result = simulate_datasets(
+            robot,
+            out_dir=out,
+            payloads_kg=payload,
+            samples=samples,
+            sampling=sampling.value,
+            seed=seed,
+            prefix=prefix,
+            grid=None if shape is None else (shape[0], shape[1], shape[2]),
+            config_source=str(config),
+            progress=progress,
+        )
+    for w in result["warnings"]:
+        err_console.print(f"[yellow]warning:[/yellow] {w}", markup=True, soft_wrap=True)
+
+    def render(r: dict[str, Any]) -> None:
+        rows = [
+            [f"{d['payload_kg']:g} kg", d["samples"], d["mean_error_mm"], d["max_error_mm"],
+             d["settle_failures"], d["path"] or "(not written)"]
+            for d in r["datasets"]
+        ]
+        cols = ["payload", "samples", "mean error mm", "max error mm", "settle failures", "path"]
+        table(f"simulated datasets ({r['sampling']}, seed {r['seed']})", cols, rows)
+
+    emit(result, as_json=as_json, render=render)
 
 
 @app.command("fit")

@@ -91,6 +91,8 @@ class SimSettings:
       check_every: steps between two settle checks.
       settle_speed_m_per_s: a world is settled when its speed is below this.
       damping_per_sqrt_kg: joint damping coefficient c = damping_per_sqrt_kg * sqrt(m) (N s/m).
+      predictor_iterations: Newton iterations of the static predictor that gives the settle's
+        initial state (0: start at the commanded pose).
     """
 
     dt_s: float = struct.field(pytree_node=False, default=0.01)
@@ -98,6 +100,7 @@ class SimSettings:
     check_every: int = struct.field(pytree_node=False, default=25)
     settle_speed_m_per_s: float = struct.field(pytree_node=False, default=1e-5)
     damping_per_sqrt_kg: float = struct.field(pytree_node=False, default=120.0)
+    predictor_iterations: int = struct.field(pytree_node=False, default=12)
 
 
 @struct.dataclass
@@ -194,6 +197,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "check_every": ("posint", 25),
         "settle_speed_m_per_s": ("pos", 1e-5),
         "damping_per_sqrt_kg": ("pos", 120.0),
+        "predictor_iterations": ("posint", 12),
     },
 }
 

@@ -1,0 +1,98 @@
+"""Target samplers over the workspace box: grid, uniform, Sobol and Halton.
+
+All samplers are deterministic functions of their seed and return (N, 3) float64 points in the
+robot frame (m) inside ``[lo, hi]``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.stats import qmc
+
+from .errors import InputError
+
+__all__ = ["SAMPLERS", "default_grid_shape", "grid_points", "sample_targets"]
+
+SAMPLERS = ("grid", "uniform", "sobol", "halton")
+
+
+def default_grid_shape(lo_m: np.ndarray, hi_m: np.ndarray, samples: int) -> tuple[int, ...]:
+    """A grid shape with about ``samples`` points, spaced about equally on every axis.
+
+    Each axis gets ``max(2, round(s * extent))`` points with ``s = (samples / volume)^(1/3)``,
+    so the product is close to (not always equal to) ``samples``.
+
+    Args:
+      lo_m: (3,) lower workspace corner (m).
+      hi_m: (3,) upper workspace corner (m).
+      samples: wanted number of points (>= 1).
+
+    Returns:
+      (nx, ny, nz).
+
+    Example:
+      >>> default_grid_shape(np.zeros(3), np.array([7.0, 3.0, 1.2]), 2000)
+      (29, 12, 5)
+    """
+    ext = np.asarray(hi_m, float) - np.asarray(lo_m, float)
+    s = (samples / float(np.prod(ext))) ** (1.0 / 3.0)
+    return tuple(max(2, int(round(s * e))) for e in ext)
+
+
+def grid_points(lo_m: np.ndarray, hi_m: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """(prod(shape), 3) points of a regular grid including the box corners (x slowest)."""
+    axes = [
+        np.linspace(lo, hi, n) if n > 1 else np.array([(lo + hi) / 2.0])
+        for lo, hi, n in zip(lo_m, hi_m, shape, strict=True)
+    ]
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.stack([m.reshape(-1) for m in mesh], axis=-1)
+
+
+def sample_targets(
+    lo_m: np.ndarray,
+    hi_m: np.ndarray,
+    samples: int,
+    sampling: str,
+    *,
+    seed: int = 0,
+    grid: tuple[int, ...] | None = None,
+) -> np.ndarray:
+    """Targets in the workspace box.
+
+    Args:
+      lo_m: (3,) lower corner (m).
+      hi_m: (3,) upper corner (m).
+      samples: number of points (ignored by ``grid`` when ``grid`` is given).
+      sampling: one of :data:`SAMPLERS`.
+      seed: random seed (uniform; scrambling of Sobol/Halton).
+      grid: (nx, ny, nz) for ``sampling="grid"``; default :func:`default_grid_shape`.
+
+    Returns:
+      (N, 3) targets (m); N = samples, or prod(grid) for the grid sampler.
+
+    Raises:
+      InputError: unknown sampler, samples < 1, or a bad grid shape.
+    """
+    lo = np.asarray(lo_m, dtype=np.float64)
+    hi = np.asarray(hi_m, dtype=np.float64)
+    if sampling not in SAMPLERS:
+        raise InputError(f"--sampling: unknown sampler {sampling!r}; use one of {SAMPLERS}")
+    if sampling == "grid":
+        shape = default_grid_shape(lo, hi, samples) if grid is None else tuple(grid)
+        if len(shape) != 3 or any(int(n) != n or n < 1 for n in shape):
+            raise InputError(f"--grid: expected 3 whole numbers >= 1, got {shape}")
+        return grid_points(lo, hi, tuple(int(n) for n in shape))
+    if samples < 1:
+        raise InputError(f"--samples: must be >= 1, got {samples}")
+    if sampling == "uniform":
+        unit = np.random.default_rng(seed).random((samples, 3))
+    elif sampling == "sobol":
+        eng = qmc.Sobol(d=3, scramble=True, seed=seed)
+        m = math.ceil(math.log2(samples)) if samples > 1 else 0
+        unit = eng.random_base2(m)[:samples]
+    else:
+        unit = qmc.Halton(d=3, scramble=True, seed=seed).random(samples)
+    return lo + unit * (hi - lo)

@@ -1,0 +1,179 @@
+"""The ``simulate`` workflow: one simulated (target, measured) dataset per payload.
+
+For every payload the same targets (from the chosen sampler) are commanded to the simulated true
+robot (:func:`cablecal.sim.reach`, tracker noise on); the rest positions become ``measured``.
+Worlds that did not settle within ``sim.max_steps`` are counted, reported and never written.
+Everything is simulated before anything is written, so a failure leaves no partial output.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .dataset import Dataset, make_meta, write_dataset
+from .errors import InputError
+from .robot import Robot, command_lengths
+from .sampling import SAMPLERS, default_grid_shape, sample_targets
+
+__all__ = ["format_kg", "dataset_name", "simulate_datasets"]
+
+ProgressFn = Callable[[int, int, dict[str, Any]], None]
+
+
+def format_kg(payload_kg: float) -> str:
+    """Payload as it appears in file names: 5 -> ``5kg``, 2.5 -> ``2.5kg``.
+
+    Example:
+      >>> format_kg(5.0), format_kg(2.5)
+      ('5kg', '2.5kg')
+    """
+    return np.format_float_positional(float(payload_kg), trim="-") + "kg"
+
+
+def dataset_name(prefix: str, payload_kg: float) -> str:
+    """File name of one payload's dataset: ``<prefix>_<kg>.csv`` (``sim_5kg.csv``)."""
+    return f"{prefix}_{format_kg(payload_kg)}.csv"
+
+
+def _check_inputs(
+    payloads: list[float], samples: int, sampling: str, prefix: str, out_dir: Path
+) -> None:
+    if samples < 1:
+        raise InputError(f"--samples: must be >= 1, got {samples}")
+    if not payloads:
+        raise InputError("--payload: no payload given and the config lists none")
+    for p in payloads:
+        if not (np.isfinite(p) and p > 0):
+            raise InputError(f"--payload: must be > 0 kg, got {p:g}")
+    names = [format_kg(p) for p in payloads]
+    if len(set(names)) != len(names):
+        raise InputError(f"--payload: repeated payload in {[float(p) for p in payloads]}")
+    if sampling not in SAMPLERS:
+        raise InputError(f"--sampling: unknown sampler {sampling!r}; use one of {SAMPLERS}")
+    if not prefix or any(c in prefix for c in "/\\:") or prefix.startswith("."):
+        raise InputError(f"--prefix: must be a plain file-name prefix, got {prefix!r}")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"--out: {out_dir} exists and is not a folder")
+
+
+def simulate_datasets(
+    robot: Robot,
+    *,
+    out_dir: str | Path,
+    payloads_kg: list[float] | None = None,
+    samples: int = 2000,
+    sampling: str = "uniform",
+    seed: int = 0,
+    prefix: str = "sim",
+    grid: tuple[int, int, int] | None = None,
+    config_source: str = "",
+    progress: ProgressFn | None = None,
+) -> dict[str, Any]:
+    """Simulate and write one dataset per payload.
+
+    Args:
+      robot: the robot (nominal description, errors, randomisation, sim settings).
+      out_dir: output folder (created if missing).
+      payloads_kg: payloads (kg); default the config's ``payload.masses_kg``.
+      samples: targets per payload (the grid sampler uses ``grid`` or a shape derived from it:
+        :func:`cablecal.sampling.default_grid_shape`).
+      sampling: ``grid``, ``uniform``, ``sobol`` or ``halton``.
+      seed: seed of the targets, world draws and tracker noise (same seed, same CSV bytes).
+      prefix: file-name prefix: ``<prefix>_<kg>.csv`` plus the ``.json`` sidecar.
+      grid: (nx, ny, nz) grid shape for ``sampling="grid"``.
+      config_source: where the config came from (recorded in the sidecar).
+      progress: ``progress(done, total, info)`` over all payloads' worlds.
+
+    Returns:
+      ``{"datasets": [{payload_kg, path, samples, mean_error_mm, max_error_mm,
+      settle_failures}], "warnings": [...], "sampling", "seed", "targets", "grid"}``. ``samples``
+      counts the rows written (settled worlds); errors are Euclidean |target - measured|.
+
+    Raises:
+      InputError: bad samples, payload, sampler, prefix, grid or output folder.
+    """
+    from .sim import reach
+
+    out = Path(out_dir)
+    payloads = [float(p) for p in (robot.payloads_kg if payloads_kg is None else payloads_kg)]
+    _check_inputs(payloads, samples, sampling, prefix, out)
+    lo, hi = np.asarray(robot.workspace_lo_m), np.asarray(robot.workspace_hi_m)
+    shape = None
+    if sampling == "grid":
+        shape = tuple(grid) if grid is not None else default_grid_shape(lo, hi, samples)
+    elif grid is not None:
+        raise InputError("--grid: only used with --sampling grid")
+    targets = sample_targets(lo, hi, samples, sampling, seed=seed, grid=shape)
+    n = targets.shape[0]
+    cables = np.asarray(command_lengths(robot, targets.astype(np.float32)), dtype=np.float64)
+    total = n * len(payloads)
+
+    results = []
+    for i, p in enumerate(payloads):
+
+        def part(
+            done: int, _total: int, info: dict[str, Any], base: int = i * n, kg: float = p
+        ) -> None:
+            if progress is not None:
+                progress(base + done, total, {"payload_kg": kg, **info})
+
+        results.append(reach(robot, targets, p, seed=seed, noise=True, progress=part))
+
+    out.mkdir(parents=True, exist_ok=True)
+    rows, warnings = [], []
+    for p, res in zip(payloads, results, strict=True):
+        ok = res.settled
+        failures = int(np.sum(~ok))
+        path = out / dataset_name(prefix, p)
+        err_mm = np.linalg.norm(targets[ok] - res.measured_m[ok], axis=1) * 1e3
+        if failures:
+            warnings.append(
+                f"{format_kg(p)}: {failures} of {n} worlds did not settle within "
+                f"{robot.sim.max_steps} steps; they are left out of {path.name}"
+            )
+        if not np.any(ok):
+            warnings.append(f"{format_kg(p)}: no world settled; {path.name} was not written")
+            written = None
+        else:
+            ds = Dataset(
+                target_m=targets[ok],
+                measured_m=res.measured_m[ok],
+                payload_kg=np.full(int(ok.sum()), p),
+                cables_m=cables[ok],
+            )
+            meta = make_meta(
+                kind="simulated",
+                payload_kg=p,
+                seed=seed,
+                sampler=sampling,
+                grid=list(shape) if shape else None,
+                requested_samples=n,
+                settle_failures=failures,
+                config=config_source,
+                config_hash=robot.config_hash,
+                robot=robot.config,
+                simulator="mujoco-mjx (cablecal.sim)",
+            )
+            written = write_dataset(path, ds, meta)
+        rows.append(
+            {
+                "payload_kg": p,
+                "path": str(written) if written is not None else None,
+                "samples": int(ok.sum()),
+                "mean_error_mm": float(err_mm.mean()) if err_mm.size else None,
+                "max_error_mm": float(err_mm.max()) if err_mm.size else None,
+                "settle_failures": failures,
+            }
+        )
+    return {
+        "datasets": rows,
+        "warnings": warnings,
+        "sampling": sampling,
+        "seed": seed,
+        "targets": n,
+        "grid": list(shape) if shape else None,
+    }
