@@ -273,7 +273,7 @@ def simulate_cmd(
              d["settle_failures"], d["path"] or "(not written)"]
             for d in r["datasets"]
         ]
-        cols = ["payload", "samples", "mean error mm", "max error mm", "settle failures", "path"]
+        cols = ["payload", "samples", "mean err mm", "max err mm", "unsettled", "path"]
         table(f"simulated datasets ({r['sampling']}, seed {r['seed']})", cols, rows)
 
     emit(result, as_json=as_json, render=render)

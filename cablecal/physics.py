@@ -93,16 +93,19 @@ def newton_step(
     radius_m: float | jax.Array = 0.0,
     pulley: bool = False,
     line_search: int = 8,
+    max_step_m: float = 0.25,
 ) -> jax.Array:
     """One damped Newton step on E from ``x_m`` (the linearised static predictor).
 
     The step length is the largest of 1, 1/2, ..., 2^-(line_search-1) whose directional
     derivative of E is still <= 0 (so E decreases); the Hessian gets a tiny ridge so that slack
-    cables cannot make it singular.
+    cables cannot make it singular; steps longer than ``max_step_m`` are shortened to it (a
+    payload on slack cables falls at most that far per step).
 
     Args:
       x_m: (3,) start point (m). Other arguments as in :func:`energy`.
       line_search: number of step lengths tried.
+      max_step_m: trust-region radius (m).
 
     Returns:
       (3,) the new point (m).
@@ -114,10 +117,11 @@ def newton_step(
     h = jax.hessian(energy)(x_m, *args, **kw)
     ridge = 1e-6 * jnp.trace(h) / 3.0 + 1e-3
     d = -jnp.linalg.solve(h + ridge * jnp.eye(3, dtype=h.dtype), g)
+    d = d * jnp.minimum(1.0, max_step_m / (jnp.linalg.norm(d) + 1e-30))
     ts = 0.5 ** jnp.arange(line_search, dtype=x_m.dtype)
     slopes = jax.vmap(lambda t: jnp.dot(grad(x_m + t * d, *args, **kw), d))(ts)
     ok = slopes <= 0.0
-    t = jnp.where(jnp.any(ok), ts[jnp.argmax(ok)], ts[-1])
+    t = jnp.where(jnp.any(ok), ts[jnp.argmax(ok)], ts[-1])  # none: the shortest step
     return x_m + t * d
 
 

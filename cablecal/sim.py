@@ -35,7 +35,7 @@ from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
 from .errors import InputError
-from .physics import newton_step
+from .physics import equilibrium, newton_step
 from .robot import Randomization, Robot, command_lengths, pulley_geometry
 
 __all__ = [
@@ -53,6 +53,8 @@ __all__ = [
     "chunk_size",
     "batch_fn",
     "reach",
+    "payload_key",
+    "oracle_reach",
 ]
 
 
@@ -428,6 +430,38 @@ def batch_fn(
     return fn
 
 
+def payload_key(seed: int, payload_kg: float) -> jax.Array:
+    """(2,) base PRNG key of one payload's worlds; world i uses ``fold_in(key, i)``."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), int(round(payload_kg * 1000)))
+
+
+def oracle_reach(
+    robot: Robot,
+    command_m: np.ndarray,
+    payload_kg: float,
+    *,
+    seed: int = 0,
+    randomize_worlds: bool = True,
+) -> np.ndarray:
+    """(N, 3) exact static rest positions (no noise) of the same worlds :func:`reach` simulates.
+
+    Uses :func:`cablecal.physics.equilibrium` with the exact pulley law (no frozen exits).
+    """
+    cmd = jnp.asarray(command_m, jnp.float32)
+    index = jnp.arange(cmd.shape[0], dtype=jnp.int32)
+    keys = jax.vmap(
+        lambda i: jax.random.split(jax.random.fold_in(payload_key(seed, payload_kg), i))[0]
+    )(index)
+    nominal = robot if randomize_worlds else robot.replace(randomization=Randomization())
+    world = draw_worlds(nominal, keys, payload_kg)
+    rest, k = rest_lengths(world, command_lengths(robot, cmd))
+    off = jnp.asarray(robot.attach_offset_m, jnp.float32)
+    r = float(np.asarray(robot.pulley_radius_m))
+    solve = jax.vmap(lambda x, a, L, kk, m: equilibrium(x, a, L, kk, m, radius_m=r, pulley=r > 0.0))
+    x = solve(cmd + off, world.anchors_m, rest, k, world.mass_kg)
+    return np.asarray(x - off, dtype=np.float64)
+
+
 def reach(
     robot: Robot,
     command_m: np.ndarray,
@@ -468,7 +502,7 @@ def reach(
     n = cmd.shape[0]
     chunk = chunk_size(n, max_chunk=max_chunk)
     fn = batch_fn(robot, chunk, noise=noise, randomize_worlds=randomize_worlds, max_steps=max_steps)
-    key = jax.random.fold_in(jax.random.PRNGKey(seed), int(round(payload_kg * 1000)))
+    key = payload_key(seed, payload_kg)
     outs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     unsettled = 0
     for start in range(0, n, chunk):

@@ -1,0 +1,140 @@
+"""The MJX settle against the static oracle; settle detection; randomisation; sharding."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cablecal.robot import load_robot
+from cablecal.sampling import sample_targets
+
+ROOT = Path(__file__).resolve().parents[1]
+N = 96
+PAYLOADS = (5.0, 17.0, 33.0)
+
+
+@pytest.fixture(scope="module")
+def targets(robot):
+    return sample_targets(robot.workspace_lo_m, robot.workspace_hi_m, N, "uniform", seed=3)
+
+
+@pytest.fixture(scope="module")
+def settled(robot, targets):
+    """reach() without noise for three payloads: one compiled function shared by the tests."""
+    from cablecal import sim
+
+    return {m: sim.reach(robot, targets, m, seed=1, noise=False) for m in PAYLOADS}
+
+
+@pytest.mark.parametrize("payload", PAYLOADS)
+def test_mjx_agrees_with_static_oracle(robot, targets, settled, payload):
+    from cablecal import sim
+
+    res = settled[payload]
+    assert res.measured_m.shape == (N, 3) and res.settled.shape == (N,)
+    assert res.settled.all()
+    oracle = sim.oracle_reach(robot, targets, payload, seed=1)
+    gap_mm = np.linalg.norm(res.measured_m - oracle, axis=1) * 1e3
+    assert gap_mm.max() <= 0.1, f"max MJX-oracle gap {gap_mm.max():.4f} mm"
+    # and the errors themselves are realistic (mm to cm), mostly a sag
+    err = np.linalg.norm(targets - res.measured_m, axis=1) * 1e3
+    assert 5.0 < err.mean() < 100.0
+
+
+def test_payload_changes_the_error(settled):
+    z5 = settled[5.0].measured_m[:, 2]
+    z33 = settled[33.0].measured_m[:, 2]
+    assert np.mean(z5 - z33) > 5e-3  # heavier payload sags more (m)
+
+
+def test_settle_detection_flags_too_few_steps(robot, targets):
+    from cablecal import sim
+
+    cold = robot.replace(sim=dataclasses.replace(robot.sim, predictor_iterations=0))
+    res = sim.reach(cold, targets, 17.0, noise=False, max_steps=cold.sim.check_every)
+    assert (~res.settled).sum() > N // 2
+    assert np.all(res.steps == cold.sim.check_every)
+
+
+def test_reach_is_deterministic_and_seeded(robot, targets):
+    from cablecal import sim
+
+    a = sim.reach(robot, targets[:50], 17.0, seed=4, noise=False)
+    b = sim.reach(robot, targets[:50], 17.0, seed=4, noise=False)
+    np.testing.assert_array_equal(a.measured_m, b.measured_m)
+
+
+def test_reach_rejects_bad_input(robot):
+    from cablecal import sim
+    from cablecal.errors import InputError
+
+    with pytest.raises(InputError):
+        sim.reach(robot, np.zeros((0, 3)), 5.0)
+    with pytest.raises(InputError):
+        sim.reach(robot, np.zeros((4, 3)), -1.0)
+
+
+def test_randomize_draws_per_world_fields():
+    import jax
+    import jax.numpy as jnp
+
+    from cablecal import sim
+    from cablecal.robot import command_lengths
+
+    fam = load_robot(ROOT / "configs" / "family.toml")
+    _, mjx_model = sim.make_mjx_model(fam)
+    cmd = jnp.asarray(sample_targets(fam.workspace_lo_m, fam.workspace_hi_m, 8, "uniform"))
+    keys = jax.random.split(jax.random.PRNGKey(0), 8)
+    model_b, in_axes = sim.randomize(
+        mjx_model,
+        keys,
+        robot=fam,
+        payload_kg=17.0,
+        lengths_m=command_lengths(fam, cmd),
+        command_m=cmd,
+    )
+    assert in_axes.body_mass == 0 and in_axes.tendon_stiffness == 0
+    assert in_axes.geom_size is None
+    mass = np.asarray(model_b.body_mass)[:, 1]
+    assert mass.shape == (8,) and np.std(mass) > 0.0  # payload spread
+    assert np.std(np.asarray(model_b.tendon_stiffness)[:, 0]) > 0.0  # EA spread
+    x, ok, _ = jax.jit(lambda m: sim.settle(m, in_axes, fam))(model_b)
+    assert np.asarray(ok).all() and np.all(np.isfinite(np.asarray(x)))
+
+
+def test_world_axis_is_sharded_over_devices(tmp_path):
+    code = textwrap.dedent(
+        """
+        import json, sys, jax, numpy as np
+        from cablecal.robot import load_robot
+        from cablecal.sampling import sample_targets
+        from cablecal import sim
+        r = load_robot(sys.argv[1])
+        t = sample_targets(r.workspace_lo_m, r.workspace_hi_m, 40, "halton", seed=2)
+        res = sim.reach(r, t, 17.0, seed=5, noise=False)
+        print(json.dumps({"ndev": len(jax.devices()), "m": res.measured_m.tolist(),
+                          "ok": bool(res.settled.all())}))
+        """
+    )
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    env["JAX_PLATFORMS"] = "cpu"
+    cfg = str(ROOT / "configs" / "default.toml")
+    out = subprocess.run(
+        [sys.executable, "-c", code, cfg], env=env, capture_output=True, text=True, check=True
+    )
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["ndev"] == 4 and got["ok"]
+    from cablecal import sim
+
+    r = load_robot(cfg)
+    t = sample_targets(r.workspace_lo_m, r.workspace_hi_m, 40, "halton", seed=2)
+    oracle = sim.oracle_reach(r, t, 17.0, seed=5)
+    assert np.abs(np.asarray(got["m"]) - oracle).max() < 1e-4
