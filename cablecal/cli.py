@@ -210,7 +210,9 @@ def not_ready(what: str) -> InputError:
 @app.command("simulate")
 @command
 def simulate_cmd(
-    config: Annotated[Path, typer.Option("--config", help="Robot config (TOML) or built-in robot name.")] = Path("default"),
+    config: Annotated[
+        Path, typer.Option("--config", help="Robot config (TOML) or built-in robot name.")
+    ] = Path("default"),
     payload: Annotated[
         list[float] | None,
         typer.Option("--payload", help="Payload mass (kg); repeat for several. Default: config."),
