@@ -28,6 +28,7 @@ SCRATCH_L2_GRID = (1e-3, 1e-2, 1e-1, 1.0)
 TRANSFER_L2_GRID = (0.1, 1.0, 10.0, 100.0)
 CV_MAX_ROWS = 1000
 CHUNK = 50
+LINESEARCH = "zoom"
 ProgressFn = Callable[[int, int, dict[str, Any]], None]
 
 
@@ -199,7 +200,8 @@ def run_fit(
 
     def spec_for(steps: int) -> LoopSpec:
         return LoopSpec(optimizer=optimizer, loss=loss, steps=max(steps, 1),
-                        chunk=min(CHUNK, max(steps, 1)), lr=lr, batch=batch)
+                        chunk=min(CHUNK, max(steps, 1)), lr=lr, batch=batch,
+                        linesearch=LINESEARCH)
 
     loop_c = [c for c in cands if c in ("scratch", "full", "head")]
     total = sum(cv_budget if c == "scratch" else budget_w for c in loop_c) if do_cv else 0

@@ -128,7 +128,7 @@ def apply_network(graphdef: Any, params: Any, xn: jax.Array) -> jax.Array:
 
 def post_features(xn: jax.Array, fn: jax.Array) -> jax.Array:
     """(N, 7) features [fn, xn, 1] of the post-correction (standardised units)."""
-    ones = jnp.ones(xn.shape[:-1] + (1,), dtype=xn.dtype)
+    ones = jnp.ones_like(xn[..., :1])
     return jnp.concatenate([fn, xn, ones], axis=-1)
 
 

@@ -217,10 +217,13 @@ def run_loop(
         loss = np.asarray(loss)
         hist["step"].append((c + 1) * spec.chunk)
         hist["loss"].append(loss)
-        info: dict[str, Any] = {"phase": phase, "loss": float(np.nanmean(loss))}
+        finite = loss[np.isfinite(loss)]
+        info: dict[str, Any] = {"phase": phase, "loss": float(finite.mean()) if finite.size else
+                                float("nan")}
         if wvj is not None:
             hist["val_mae_mm"].append(val())
-            info["val_mm"] = float(np.nanmin(hist["val_mae_mm"][-1]))
+            vv = hist["val_mae_mm"][-1]
+            info["val_mm"] = float(vv[np.isfinite(vv)].min()) if np.isfinite(vv).any() else None
         if progress is not None:
             progress((c + 1) * spec.chunk, n_chunks * spec.chunk, info)
     out = {k: np.asarray(v) for k, v in hist.items() if len(v)}

@@ -1,0 +1,75 @@
+"""`cablecal fit` end to end in-process: exit codes, files, --json keys, refusals."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from cablecal.cli import app
+from cablecal.dataset import Dataset, make_meta, write_dataset
+
+
+def _write(path, n, mass, seed):
+    rng = np.random.default_rng(seed)
+    meas = rng.uniform([-1.2, -3.5, 0.0], [1.2, 3.5, 2.0], (n, 3))
+    err = np.stack([0.004 * np.sin(1.5 * meas[:, 0]), 0.003 * np.cos(meas[:, 1]),
+                    0.002 * mass * (1 + 0.3 * np.cos(meas[:, 0]))], 1)
+    write_dataset(path, Dataset(meas + err, meas), make_meta(payload_kg=mass))
+    return path
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fitcli")
+    return d, _write(d / "a.csv", 80, 1.0, 0), _write(d / "b.csv", 50, 2.0, 1)
+
+
+FAST = ["--hidden", "8,8", "--epochs", "60", "--l2", "0.01"]
+
+
+def test_fit_json_then_warm_start(files, runner, monkeypatch):
+    monkeypatch.setenv("CABLECAL_JAX_CACHE", "0")
+    d, a, b = files
+    res = runner.invoke(app, ["fit", str(a), "--out", str(d / "ma"), "--json", *FAST])
+    assert res.exit_code == 0, res.output
+    rep = json.loads(res.stdout)
+    for key in ("out", "rows", "rows_train", "strategy", "cv", "metrics", "seconds"):
+        assert key in rep
+    assert set(rep["metrics"]) == {"train", "val"}
+    assert {"raw", "linear", "model"} <= set(rep["metrics"]["train"])
+    assert {"raw_mae_mm", "linear_mae_mm", "model_mae_mm"} <= set(rep["metrics"]["val"])
+    for f in ("model.json", "weights.msgpack", "history.json"):
+        assert (d / "ma" / f).is_file()
+    meta = json.loads((d / "ma" / "model.json").read_text())
+    assert meta["payload_kg"] == 1.0 and meta["data_sha256"]
+    res = runner.invoke(app, ["fit", str(b), "--out", str(d / "mb"), "--init", str(d / "ma"),
+                              "--transfer", "offset", "--samples", "20", "--seed", "1"])
+    assert res.exit_code == 0, res.output
+    assert "model" in res.stdout and "val" in res.stdout
+    meta = json.loads((d / "mb" / "model.json").read_text())
+    assert meta["strategy"] == "offset" and meta["rows_train"] == 20
+    assert meta["source_model"]["path"] == str(d / "ma")
+
+
+def test_fit_refusals(files, runner):
+    d, a, b = files
+    res = runner.invoke(app, ["fit", str(b), "--out", str(d / "x"), "--transfer", "magic"])
+    assert res.exit_code == 2
+    res = runner.invoke(app, ["fit", str(b), "--out", str(d / "x"), "--samples", "51"])
+    assert res.exit_code == 1 and "--samples" in res.output
+    res = runner.invoke(app, ["fit", str(b), "--out", str(d / "x"), "--init", str(d / "none")])
+    assert res.exit_code == 1 and "not found" in res.output
+    res = runner.invoke(app, ["fit", str(b), "--out", str(d / "x"), "--hidden", "a,b"])
+    assert res.exit_code == 2
+    res = runner.invoke(app, ["fit", str(d / "nope.csv"), "--out", str(d / "x")])
+    assert res.exit_code == 1
+    assert not (d / "x").exists()
+
+
+def test_fit_help(runner):
+    res = runner.invoke(app, ["fit", "--help"])
+    assert res.exit_code == 0
+    for flag in ("--init", "--transfer", "--samples", "--ensemble", "--loss", "--hidden"):
+        assert flag in res.output
