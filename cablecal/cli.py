@@ -29,6 +29,8 @@ from .errors import CablecalError, InputError
 
 err_console = Console(stderr=True, highlight=False)
 out_console = Console(highlight=False)
+if not out_console.is_terminal:  # pipes and logs: wide enough for the metric tables
+    out_console = Console(highlight=False, width=132)
 
 app = typer.Typer(
     name="cablecal",
@@ -61,7 +63,7 @@ def command(fn: Callable[..., Any]) -> Callable[..., Any]:
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return fn(*args, **kwargs)
-        except (typer.Exit, typer.Abort):
+        except (typer.Exit, typer.Abort, typer.TyperException):
             raise
         except CablecalError as exc:
             raise _fail(str(exc), exc.exit_code) from None
@@ -140,9 +142,13 @@ def parse_floats(text: str, n: int | None, option: str) -> list[float]:
     try:
         vals = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise typer.BadParameter(f"expected comma-separated numbers, got {text!r}") from None
+        raise typer.BadParameter(
+            f"expected comma-separated numbers, got {text!r}", param_hint=option
+        ) from None
     if n is not None and len(vals) != n:
-        raise typer.BadParameter(f"expected {n} comma-separated numbers, got {text!r}")
+        raise typer.BadParameter(
+            f"expected {n} comma-separated numbers, got {text!r}", param_hint=option
+        )
     return vals
 
 
@@ -150,7 +156,9 @@ def parse_ints(text: str, option: str) -> list[int]:
     """Parse ``"64,64"`` into whole numbers >= 1 (usage error otherwise)."""
     vals = parse_floats(text, None, option)
     if not vals or any(v != int(v) or v < 1 for v in vals):
-        raise typer.BadParameter(f"expected comma-separated whole numbers >= 1, got {text!r}")
+        raise typer.BadParameter(
+            f"expected comma-separated whole numbers >= 1, got {text!r}", param_hint=option
+        )
     return [int(v) for v in vals]
 
 
@@ -381,6 +389,73 @@ def fit_cmd(
     emit(result, as_json=as_json, render=render)
 
 
+@app.command("curve")
+@command
+def curve_cmd(
+    data: Annotated[Path, typer.Argument(help="Target dataset (CSV): training pool.")],
+    out: Annotated[Path, typer.Option("--out", help="Curve JSON to write.")],
+    init: Annotated[
+        Path | None, typer.Option("--init", help="Source model: adds the transfer methods.")
+    ] = None,
+    test: Annotated[
+        Path | None, typer.Option("--test", help="Fixed test set (CSV); else --test-fraction.")
+    ] = None,
+    test_fraction: Annotated[
+        float, typer.Option("--test-fraction", help="Held-out fraction of DATA without --test.")
+    ] = 0.4,
+    sizes: Annotated[
+        str, typer.Option("--sizes", help="Training sizes, comma-separated.")
+    ] = "10,20,50,100,200,500",
+    seeds: Annotated[int, typer.Option("--seeds", min=1, help="Random subsets per size.")] = 5,
+    seed: SeedOpt = 0,
+    hidden: Annotated[
+        str | None, typer.Option("--hidden", help="Hidden widths for scratch, e.g. 64,64.")
+    ] = None,
+    epochs: Annotated[
+        int | None, typer.Option("--epochs", help="Fixed iteration budget (default: by size).")
+    ] = None,
+    plot: Annotated[Path | None, typer.Option("--plot", help="Write the curve (PNG).")] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Learning curves: test MAE vs training rows for linear, scratch and transfer methods.
+
+    Example: cablecal curve datasets/sim/sim_33kg.csv --init models/m17 --test-fraction 0.4
+    --sizes 10,20,50,100 --seeds 5 --out curve.json --plot curve.png
+    """
+    from .curve import learning_curve, plot_curve, write_curve
+    from .dataset import read_dataset
+
+    size_list = parse_ints(sizes, "--sizes")
+    widths = tuple(parse_ints(hidden, "--hidden")) if hidden is not None else None
+    ds = read_dataset(data)
+    ts = read_dataset(test) if test is not None else None
+    _enable_compile_cache()
+    with progress_bar("curve", enabled=not as_json) as prog:
+        result = learning_curve(
+            ds, test=ts, test_fraction=test_fraction, init=init, sizes=size_list, seeds=seeds,
+            seed=seed, hidden=widths, epochs=epochs, progress=prog,
+        )
+    result["out"] = str(out)
+    write_curve(result, out)
+    if plot is not None:
+        plot_curve(result, plot)
+        result["plot"] = str(plot)
+
+    def render(r: dict[str, Any]) -> None:
+        methods = list(r["methods"])
+        rows = [
+            [n, *[f"{r['methods'][m][str(n)]['mean']:.2f} ± {r['methods'][m][str(n)]['std']:.2f}"
+                  for m in methods]]
+            for n in r["sizes"]
+        ]
+        table(f"learning curve: test MAE (mm), {r['seeds']} seeds, {r['test_rows']} test rows",
+              ["rows", *methods], rows)
+        if r["skipped"]:
+            err_console.print(f"skipped sizes larger than the pool: {r['skipped']}")
+
+    emit(result, as_json=as_json, render=render)
+
+
 @app.command("evaluate")
 @command
 def evaluate_cmd(
@@ -428,11 +503,18 @@ def export_cmd(
     hi: Annotated[str | None, typer.Option("--hi", help="Grid corner x,y,z (m).")] = None,
     fmt: Annotated[TableFormat, typer.Option("--format", help="Table format.")] = TableFormat.csv,
     config: Annotated[
-        Path, typer.Option("--config", help="Robot config (TOML, or a built-in name) for the workspace and IK.")
+        Path,
+        typer.Option("--config", help="Robot config (TOML, or a built-in name): workspace, IK."),
     ] = Path("default"),
     tolerance: Annotated[
         float, typer.Option("--tolerance", help="Max interpolation error accepted (mm).")
     ] = 0.1,
+    strict: Annotated[
+        bool, typer.Option("--strict", help="Refuse (write nothing) if --tolerance is missed.")
+    ] = False,
+    max_rows: Annotated[
+        int, typer.Option("--max-rows", min=8, help="Row cap of the automatic grid refinement.")
+    ] = 100_000,
     as_json: JsonOpt = False,
 ) -> None:
     """Export a correction table (grid of targets -> commands and cable lengths).
@@ -443,7 +525,7 @@ def export_cmd(
 
     shape = tuple(parse_ints(grid, "--grid")) if grid else None
     if shape is not None and len(shape) != 3:
-        raise typer.BadParameter("--grid needs three numbers nx,ny,nz")
+        raise typer.BadParameter("needs three numbers nx,ny,nz", param_hint="--grid")
     with progress_bar("export", enabled=not as_json) as progress:
         result = export_table(
             model,
@@ -454,6 +536,8 @@ def export_cmd(
             hi_m=parse_floats(hi, 3, "--hi") if hi else None,
             fmt=fmt.value,
             tolerance_mm=tolerance,
+            strict=strict,
+            max_rows=max_rows,
             progress=progress,
         )
     for w in result["warnings"]:
@@ -462,9 +546,9 @@ def export_cmd(
     def render(r: dict[str, Any]) -> None:
         table(
             f"export: {r['path']}",
-            ["format", "grid", "rows", "interp mean mm", "interp max mm", "extrapolated"],
+            ["format", "grid", "rows", "interp mean mm", "p99 mm", "max mm", "extrapolated"],
             [[r["format"], "x".join(map(str, r["grid"])), r["rows"], r["interp_mean_mm"],
-              r["interp_max_mm"], r["extrapolated"]]],
+              r["interp_p99_mm"], r["interp_max_mm"], r["extrapolated"]]],
         )
 
     emit(result, as_json=as_json, render=render)

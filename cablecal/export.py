@@ -1,9 +1,12 @@
 """``cablecal export``: build a correction table from a model and check its interpolation.
 
 For each grid target t the command is ``t + e(t)`` (the model's inverse map) and the cable
-lengths are the controller's IK of that command. The table is accepted only if trilinear
-interpolation between grid points reproduces the model's own command within ``tolerance_mm``
-at random off-grid points; without an explicit grid the grid is refined until it does.
+lengths are the controller's IK of that command. Trilinear interpolation of the table is
+compared with the model's own command at random off-grid points; without an explicit grid the
+spacing is halved until the largest error is within ``tolerance_mm`` (or a row cap is hit).
+A table that misses the tolerance is written with a loud warning and a suggested grid, or
+refused with ``strict`` (the cable-robot error field has kinks where a cable goes slack near
+the workspace edge, which no regular grid resolves cheaply).
 """
 
 from __future__ import annotations
@@ -21,10 +24,18 @@ from .errors import InputError
 from .robot import Robot, command_lengths, load_robot
 from .table import Table, grid_targets, trilinear, write_table
 
-__all__ = ["extrapolated", "build_table", "interpolation_error", "suggest_grid", "export_table", "model_hash"]
+__all__ = [
+    "extrapolated",
+    "build_table",
+    "interpolation_error",
+    "suggest_grid",
+    "refine",
+    "export_table",
+    "model_hash",
+]
 
 DEFAULT_GRID = (13, 13, 7)
-MAX_AUTO_POINTS = 400_000
+MAX_AUTO_ROWS = 100_000
 
 
 def model_hash(model_dir: str | Path) -> str:
@@ -74,19 +85,44 @@ def build_table(comp: Any, robot: Robot, lo_m, hi_m, shape, meta: dict | None = 
     return Table(lo, hi, tuple(shape), targets, command, cables, extra, dict(meta or {}))
 
 
-def interpolation_error(comp: Any, table: Table, *, points: int = 2000, seed: int = 0):
-    """Mean and max (mm) of |trilinear(table) - model command| at random off-grid points."""
+def interpolation_error(
+    comp: Any, table: Table, *, points: int = 2000, seed: int = 0, tolerance_mm: float = 0.1
+) -> dict[str, Any]:
+    """|trilinear(table) - model command| at random off-grid points of the table's box.
+
+    Args:
+      comp: the compensator.
+      table: the table.
+      points: number of random check points.
+      seed: their seed.
+      tolerance_mm: for the fraction of points above it.
+
+    Returns:
+      ``mean_mm``, ``p99_mm``, ``max_mm``, ``above_tolerance`` (fraction) and ``worst_m``
+      (the check point with the largest error).
+    """
     rng = np.random.default_rng(seed)
     p = rng.uniform(table.lo_m, table.hi_m, size=(points, 3))
     interp = trilinear(table.lo_m, table.hi_m, table.shape, table.command_m, p)
     err = np.linalg.norm(interp - np.asarray(comp.command_m(p)), axis=1) * 1e3
-    return float(err.mean()), float(err.max())
+    return {
+        "mean_mm": float(err.mean()),
+        "p99_mm": float(np.percentile(err, 99)),
+        "max_mm": float(err.max()),
+        "above_tolerance": float(np.mean(err > tolerance_mm)),
+        "worst_m": p[int(np.argmax(err))].tolist(),
+    }
 
 
 def suggest_grid(shape, max_mm: float, tolerance_mm: float) -> tuple[int, int, int]:
     """Grid that should meet the tolerance (trilinear error falls with the spacing squared)."""
     factor = math.sqrt(max(max_mm, 1e-12) / tolerance_mm) * 1.15
     return tuple(max(n, int(math.ceil((n - 1) * factor)) + 1) for n in shape)
+
+
+def refine(shape) -> tuple[int, int, int]:
+    """Halve the grid spacing: n -> 2n - 1 points per axis (old points stay grid points)."""
+    return tuple(2 * n - 1 for n in shape)
 
 
 def export_table(
@@ -101,6 +137,8 @@ def export_table(
     tolerance_mm: float = 0.1,
     check_points: int = 2000,
     seed: int = 0,
+    strict: bool = False,
+    max_rows: int = MAX_AUTO_ROWS,
     progress: Callable[[int, int, dict], None] | None = None,
 ) -> dict[str, Any]:
     """Write a correction table for a model directory.
@@ -109,20 +147,24 @@ def export_table(
       model_dir: directory written by ``cablecal fit``.
       out: table file (written atomically, only once the interpolation check passes).
       config: robot config (workspace box, controller IK for the cable lengths).
-      grid: (nx, ny, nz) points per axis (>= 2 each); None = start at 13x13x7 and refine
-        until the interpolation error is within tolerance.
+      grid: (nx, ny, nz) points per axis (>= 2 each); None = start at 13x13x7 and halve
+        the spacing until the interpolation error is within tolerance or the next grid would
+        have more than ``max_rows`` rows.
       lo_m, hi_m: override the config's workspace box (may reach beyond it).
       fmt: ``csv``, ``json`` or ``c``.
-      tolerance_mm: largest accepted interpolation error (mm).
+      tolerance_mm: largest accepted interpolation error (mm) at the check points.
       check_points: random off-grid points of the interpolation check.
       seed: seed of those points.
+      strict: refuse (write nothing) when the tolerance is not met; otherwise warn loudly
+        with a suggested grid.
+      max_rows: row cap of the automatic refinement.
       progress: ``progress(done, total, info)``.
 
     Returns:
       Summary dict (path, grid, lo/hi, interpolation mean/max mm, extrapolated count, warnings).
 
     Raises:
-      InputError: bad grid/box, or an explicit grid that misses the tolerance (with a
+      InputError: bad grid/box, or (``strict``) a table that misses the tolerance (with a
         suggested grid); nothing is written then.
     """
     from .modeldir import load_compensator
@@ -163,22 +205,31 @@ def export_table(
         if progress:
             progress(tries, tries, {"grid": "x".join(map(str, shape))})
         table = build_table(comp, robot, lo, hi, shape, {**meta, "shape": list(shape)})
-        mean_mm, max_mm = interpolation_error(comp, table, points=check_points, seed=seed)
-        if max_mm <= tolerance_mm:
+        check = interpolation_error(
+            comp, table, points=check_points, seed=seed, tolerance_mm=tolerance_mm
+        )
+        if check["max_mm"] <= tolerance_mm or grid is not None:
             break
-        better = suggest_grid(shape, max_mm, tolerance_mm)
-        if grid is not None:
-            raise InputError(
-                f"--grid {','.join(map(str, shape))}: interpolation error {max_mm:.3f} mm exceeds "
-                f"--tolerance {tolerance_mm} mm; try --grid {','.join(map(str, better))}"
-            )
-        if math.prod(better) > MAX_AUTO_POINTS:
-            raise InputError(
-                f"{model_dir}: the model's correction is too rough for a table within "
-                f"{tolerance_mm} mm (needs grid {better}); raise --tolerance"
-            )
-        shape = better
-    table.meta.update(interp_mean_mm=mean_mm, interp_max_mm=max_mm, tolerance_mm=tolerance_mm)
+        finer = refine(shape)
+        if math.prod(finer) > max_rows:
+            break
+        shape = finer
+    within = check["max_mm"] <= tolerance_mm
+    if not within:
+        better = suggest_grid(shape, check["max_mm"], tolerance_mm)
+        msg = (
+            f"interpolation error of grid {','.join(map(str, shape))}: max {check['max_mm']:.3f} "
+            f"mm (mean {check['mean_mm']:.3f}, p99 {check['p99_mm']:.3f}; "
+            f"{100 * check['above_tolerance']:.1f} % of check points) exceeds --tolerance "
+            f"{tolerance_mm} mm, worst near {np.round(check['worst_m'], 2).tolist()} m; "
+            f"suggested --grid {','.join(map(str, better))}"
+        )
+        if strict:
+            raise InputError(f"{model_dir}: {msg}")
+        warnings.append("TOLERANCE NOT MET: " + msg)
+    table.meta.update(
+        interp_mean_mm=check["mean_mm"], interp_max_mm=check["max_mm"], tolerance_mm=tolerance_mm
+    )
     n_extra = int(table.extrapolated.sum())
     if n_extra:
         warnings.append(f"{n_extra} of {len(table.target_m)} grid points lie outside the model's "
@@ -191,9 +242,11 @@ def export_table(
         "rows": len(table.target_m),
         "lo_m": lo.tolist(),
         "hi_m": hi.tolist(),
-        "interp_mean_mm": mean_mm,
-        "interp_max_mm": max_mm,
+        "interp_mean_mm": check["mean_mm"],
+        "interp_p99_mm": check["p99_mm"],
+        "interp_max_mm": check["max_mm"],
         "tolerance_mm": tolerance_mm,
+        "within_tolerance": within,
         "extrapolated": n_extra,
         "max_correction_mm": float(
             np.linalg.norm(table.command_m - table.target_m, axis=1).max() * 1e3

@@ -74,12 +74,12 @@ def test_build_table_flags_extrapolation_and_has_cables():
 def test_interpolation_error_falls_with_grid_and_suggestion_works():
     comp, coarse = _table((5, 4, 3))
     _, fine = _table((21, 13, 7))
-    m_coarse, x_coarse = interpolation_error(comp, coarse)
-    m_fine, x_fine = interpolation_error(comp, fine)
+    x_coarse = interpolation_error(comp, coarse)["max_mm"]
+    x_fine = interpolation_error(comp, fine)["max_mm"]
     assert x_fine < x_coarse / 4
     sugg = suggest_grid((5, 4, 3), x_coarse, x_coarse / 16)
     _, t_s = _table(sugg)
-    assert interpolation_error(comp, t_s)[1] <= x_coarse / 16
+    assert interpolation_error(comp, t_s)["max_mm"] <= x_coarse / 16
 
 
 @pytest.mark.parametrize("fmt", ["csv", "json"])
