@@ -444,7 +444,7 @@ def curve_cmd(
     def render(r: dict[str, Any]) -> None:
         methods = list(r["methods"])
         rows = [
-            [n, *[f"{r['methods'][m][str(n)]['mean']:.2f} ± {r['methods'][m][str(n)]['std']:.2f}"
+            [n, *[f"{r['methods'][m][str(n)]['mean']:.2f}±{r['methods'][m][str(n)]['std']:.2f}"
                   for m in methods]]
             for n in r["sizes"]
         ]

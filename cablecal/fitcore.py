@@ -28,7 +28,7 @@ SCRATCH_L2_GRID = (1e-3, 1e-2, 1e-1, 1.0)
 TRANSFER_L2_GRID = (0.1, 1.0, 10.0, 100.0)
 CV_MAX_ROWS = 1000
 CHUNK = 50
-LINESEARCH = "zoom"
+LINESEARCH = "backtracking"
 ProgressFn = Callable[[int, int, dict[str, Any]], None]
 
 
@@ -163,6 +163,7 @@ def run_fit(
     lr: float = 1e-3,
     batch: int | None = None,
     progress: ProgressFn | None = None,
+    also: tuple[str, ...] | None = None,
 ) -> dict[str, Any]:
     """Score the candidates by CV, fit the chosen one on all rows (see module docstring).
 
@@ -172,10 +173,12 @@ def run_fit(
       transfer: "scratch" (no source) or one of auto/full/head/offset/affine.
       seed, epochs, ensemble, loss, optimizer, l2, folds, lr, batch: see ``train.fit_model``.
       progress: ``progress(done, total, info)``.
+      also: further candidates to fit on all rows (learning curves); see ``others``.
 
     Returns:
-      Dict: params (K, ...), post (K, 7, 3), config, in_scaler, out_scaler, strategy, hyper,
-      cv, history, train_pred_m (N, 3), linear_cv_mm.
+      Dict: params (K, ...), post (K, 7, 3), config, graphdef, in_scaler, out_scaler, strategy,
+      hyper, cv, history, train_pred_m (N, 3), linear_cv_mm, and ``others``: {candidate: the
+      same fitted-model keys} for the chosen one and every candidate of ``also``.
     """
     n = len(x_m)
     warm = src is not None
@@ -262,58 +265,72 @@ def run_fit(
             best = {"offset": best["offset"]}  # too few rows to choose: the safest candidate
     order = [c for c in cands if c in best]
     chosen = min(order, key=lambda c: (best[c][0] if np.isfinite(best[c][0]) else np.inf))
-    hyper = best[chosen][1]
-    sc = sc_scratch if chosen == "scratch" else sc_warm
-    xn, yn = xs_ys(sc)
     kk = int(ensemble)
     gd = graphdef_of(cfg)
-    final_hist: dict[str, Any] = {}
-    if chosen in ("offset", "affine"):
-        params = _stack_state([_member(src.params, i % src.ensemble) for i in range(kk)])
-        posts = []
-        wb = _bootstrap(n, kk, seed)
-        for i in range(kk):
-            pi = np.asarray(src.post[i % src.ensemble], dtype=np.float64)
-            full = np.asarray(_predict(gd, _stack_state([_member(params, i)]),
-                                       jnp.asarray(pi[None], jnp.float32),
-                                       jnp.asarray(xn, jnp.float32)))[0].astype(np.float64)
-            if chosen == "offset":
-                w = fit_offset(full, yn, wb[i])
-            else:
-                w = fit_affine(xn, full, yn, hyper["ridge"], wb[i])
-            posts.append(_compose_post(pi, w))
-        post = np.stack(posts)
-    else:
-        steps = int(hyper["steps"])
-        if chosen == "scratch":
-            params0 = _stack_state([_state_of(cfg, seed + i) for i in range(kk)])
-            anchor = jax.tree.map(jnp.zeros_like, params0)
-            w = np.ones((kk, n))
+
+    def final(c: str, report: bool) -> dict[str, Any]:
+        hyper = best[c][1]
+        sc = sc_scratch if c == "scratch" else sc_warm
+        xn, yn = xs_ys(sc)
+        final_hist: dict[str, Any] = {}
+        if c in ("offset", "affine"):
+            params = _stack_state([_member(src.params, i % src.ensemble) for i in range(kk)])
+            posts = []
+            wb = _bootstrap(n, kk, seed)
+            for i in range(kk):
+                pi = np.asarray(src.post[i % src.ensemble], dtype=np.float64)
+                full = np.asarray(_predict(gd, _stack_state([_member(params, i)]),
+                                           jnp.asarray(pi[None], jnp.float32),
+                                           jnp.asarray(xn, jnp.float32)))[0].astype(np.float64)
+                if c == "offset":
+                    w = fit_offset(full, yn, wb[i])
+                else:
+                    w = fit_affine(xn, full, yn, hyper["ridge"], wb[i])
+                posts.append(_compose_post(pi, w))
+            post = np.stack(posts)
         else:
-            params0 = _stack_state([_member(src.params, i % src.ensemble) for i in range(kk)])
-            anchor = params0
-            w = _bootstrap(n, kk, seed)
-        post = np.zeros((kk, N_POST, 3))
-        params = params0
-        if steps > 0:
-            tmask = _tree_mask(_member(params0, 0), head_only=(chosen == "head"))
-            lam = np.full(kk, float(hyper["l2"]))
-            prog.total = prog.offset + steps
-            params, h = run_loop(gd, params0, anchor, tmask, xn, yn, w, lam, spec_for(steps),
-                                 seed=seed, progress=prog.phase(steps), phase="fit")
-            final_hist = {"step": h["step"].tolist(), "loss": h["loss"].tolist()}
-            if not np.all(np.isfinite(h["loss"])):
-                raise NumericalError(
-                    "fit diverged (NaN/inf loss); nothing was written. Try the default "
-                    "optimizer (lbfgs), a smaller --lr or check the data for outliers"
-                )
-    pred = np.asarray(_predict(gd, params, jnp.asarray(post, jnp.float32),
-                               jnp.asarray(xn, jnp.float32))).astype(np.float64)
-    train_pred = sc[1].inverse(pred).mean(axis=0)
-    if not np.all(np.isfinite(train_pred)) or not all(
-        bool(jnp.all(jnp.isfinite(a))) for a in jax.tree.leaves(params)
-    ):
-        raise NumericalError("fit diverged (NaN/inf weights); nothing was written")
+            steps = int(hyper["steps"])
+            if c == "scratch":
+                params0 = _stack_state([_state_of(cfg, seed + i) for i in range(kk)])
+                anchor = jax.tree.map(jnp.zeros_like, params0)
+                w = np.ones((kk, n))
+            else:
+                params0 = _stack_state([_member(src.params, i % src.ensemble)
+                                        for i in range(kk)])
+                anchor = params0
+                w = _bootstrap(n, kk, seed)
+            post = np.zeros((kk, N_POST, 3))
+            params = params0
+            if steps > 0:
+                tmask = _tree_mask(_member(params0, 0), head_only=(c == "head"))
+                lam = np.full(kk, float(hyper["l2"]))
+                cb = None
+                if report:
+                    prog.total = prog.offset + steps
+                    cb = prog.phase(steps)
+                params, h = run_loop(gd, params0, anchor, tmask, xn, yn, w, lam,
+                                     spec_for(steps), seed=seed, progress=cb, phase="fit")
+                final_hist = {"step": h["step"].tolist(), "loss": h["loss"].tolist()}
+                if not np.all(np.isfinite(h["loss"])):
+                    raise NumericalError(
+                        "fit diverged (NaN/inf loss); nothing was written. Try the default "
+                        "optimizer (lbfgs), a smaller --lr or check the data for outliers"
+                    )
+        pred = np.asarray(_predict(gd, params, jnp.asarray(post, jnp.float32),
+                                   jnp.asarray(xn, jnp.float32))).astype(np.float64)
+        train_pred = sc[1].inverse(pred).mean(axis=0)
+        if not np.all(np.isfinite(train_pred)) or not all(
+            bool(jnp.all(jnp.isfinite(a))) for a in jax.tree.leaves(params)
+        ):
+            raise NumericalError("fit diverged (NaN/inf weights); nothing was written")
+        return {"params": params, "post": post, "in_scaler": sc[0], "out_scaler": sc[1],
+                "hyper": hyper, "history": final_hist, "train_pred_m": train_pred,
+                "config": cfg, "graphdef": gd}
+
+    res = final(chosen, True)
+    others = {c: final(c, False) for c in (also or ()) if c in best and c != chosen}
+    others[chosen] = res
+    final_hist = res["history"]
     lin_cv = None
     if do_cv:
         err = np.zeros((len(idx), 3))
@@ -331,8 +348,5 @@ def run_fit(
         "chosen": chosen,
         "best_mm": best[chosen][0] if do_cv else None,
     }
-    return {
-        "params": params, "post": post, "config": cfg, "in_scaler": sc[0],
-        "out_scaler": sc[1], "strategy": chosen, "hyper": hyper, "cv": cv,
-        "history": history, "train_pred_m": train_pred, "linear_cv_mm": lin_cv,
-    }
+    return dict(res, strategy=chosen, cv=cv, history=history, linear_cv_mm=lin_cv,
+                others=others)

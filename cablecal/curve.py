@@ -1,0 +1,191 @@
+"""Learning curves: test error vs number of training rows, per method (paper Fig. 9 / 12).
+
+For each training size n and seed s, the same random n rows of the training pool are given to
+every method: ``linear``, ``scratch`` and, with a source model, ``offset``, ``affine``,
+``head``, ``full`` and ``auto``. One CV pass per (n, s) scores all warm-start candidates
+(networks vmapped over folds x L2 strengths) and every candidate is then fitted on the n rows,
+so ``auto`` is exactly "the candidate with the best CV score". All methods are scored on one
+fixed held-out test set (per-axis MAE, mm).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax.numpy as jnp
+import numpy as np
+
+from .atomic import atomic_write_bytes, atomic_write_json
+from .dataset import Dataset
+from .errors import InputError
+from .fitcore import run_fit
+from .model import fit_linear
+from .modeldir import _predict, load_compensator
+from .train import select_rows
+
+__all__ = ["DEFAULT_SIZES", "WARM_METHODS", "learning_curve", "plot_curve", "write_curve"]
+
+DEFAULT_SIZES = (10, 20, 50, 100, 200, 500)
+WARM_METHODS = ("offset", "affine", "head", "full", "auto")
+ProgressFn = Callable[[int, int, dict[str, Any]], None]
+
+
+def _predict_m(fit: dict[str, Any], x_m: np.ndarray) -> np.ndarray:
+    xn = jnp.asarray(fit["in_scaler"].transform(x_m), jnp.float32)
+    yn = np.asarray(_predict(fit["graphdef"], fit["params"], jnp.asarray(fit["post"],
+                                                                         jnp.float32), xn))
+    return fit["out_scaler"].inverse(yn.astype(np.float64)).mean(axis=0)
+
+
+def _mae_mm(e_m: np.ndarray, pred_m: np.ndarray) -> float:
+    return float(np.abs(e_m - pred_m).mean() * 1e3)
+
+
+def learning_curve(
+    data: Dataset,
+    *,
+    test: Dataset | None = None,
+    test_fraction: float = 0.4,
+    init: str | os.PathLike[str] | None = None,
+    sizes: tuple[int, ...] | list[int] = DEFAULT_SIZES,
+    seeds: int = 5,
+    seed: int = 0,
+    hidden: tuple[int, ...] | None = None,
+    epochs: int | None = None,
+    loss: str = "l2",
+    progress: ProgressFn | None = None,
+) -> dict[str, Any]:
+    """Sweep training sizes x seeds x methods against a fixed test set.
+
+    Args:
+      data: the target dataset (training pool; also the test source without ``test``).
+      test: a separate test dataset; else ``test_fraction`` of ``data`` is held out (seeded).
+      test_fraction: held-out fraction when ``test`` is None, in (0, 1).
+      init: source model directory (adds the warm-start methods).
+      sizes: training sizes; sizes larger than the pool are skipped (listed in ``skipped``).
+      seeds: number of random subsets per size (seeds ``seed .. seed + seeds - 1``).
+      seed: first seed (also seeds the test split).
+      hidden: hidden widths for ``scratch`` (default 64, 64).
+      epochs: fixed iteration budget (default: by size, early stopping by CV).
+      loss: "l2" or "l1".
+      progress: ``progress(done, total, info)`` after every (size, seed).
+
+    Returns:
+      {"sizes", "seeds", "methods": {method: {size: {"mean", "std", "per_seed"}}},
+      "auto_choice": {size: [strategy per seed]}, "test_rows", "pool_rows", "raw_test_mae_mm",
+      "skipped", "metric", "init"}; sizes are string keys (JSON).
+
+    Raises:
+      InputError: bad sizes, seeds, test fraction, or source model.
+    """
+    if seeds < 1:
+        raise InputError(f"--seeds: must be >= 1, got {seeds}")
+    if not sizes or any(int(s) < 1 for s in sizes):
+        raise InputError(f"--sizes: need whole numbers >= 1, got {list(sizes)}")
+    if test is None:
+        if not 0.0 < test_fraction < 1.0:
+            raise InputError(f"--test-fraction: must be in (0, 1), got {test_fraction}")
+        perm = np.random.default_rng([seed, 7]).permutation(len(data))
+        n_test = max(1, int(round(test_fraction * len(data))))
+        test, pool = data.subset(np.sort(perm[:n_test])), data.subset(np.sort(perm[n_test:]))
+    else:
+        pool = data
+    src = load_compensator(init) if init is not None else None
+    if src is not None and hidden is not None and tuple(hidden) != src.config.hidden:
+        raise InputError(f"--hidden {list(hidden)} does not match --init {init}")
+    ok = sorted({int(s) for s in sizes if int(s) <= len(pool)})
+    skipped = sorted({int(s) for s in sizes if int(s) > len(pool)})
+    if not ok:
+        raise InputError(f"--sizes: all sizes exceed the {len(pool)} training rows")
+    methods = ["linear", "scratch"] + (list(WARM_METHODS) if src is not None else [])
+    per: dict[str, dict[int, list[float]]] = {m: {n: [] for n in ok} for m in methods}
+    choice: dict[int, list[str]] = {n: [] for n in ok}
+    e_test, x_test = test.error_m, test.measured_m
+    from .model import ModelConfig
+
+    cfg = ModelConfig(tuple(hidden)) if hidden is not None else None
+    total, done = len(ok) * seeds, 0
+    for n in ok:
+        for s in range(seed, seed + seeds):
+            rows = select_rows(len(pool), n, s)
+            x_m, e_m = pool.measured_m[rows], pool.error_m[rows]
+            per["linear"][n].append(_mae_mm(e_test, fit_linear(x_m, e_m).error_m(x_test)))
+            common = dict(x_m=x_m, e_m=e_m, req_cfg=cfg, seed=s, epochs=epochs, ensemble=1,
+                          loss=loss, optimizer="lbfgs", l2=None, folds=None)
+            if src is None:
+                r = run_fit(src=None, transfer="scratch", **common)
+                per["scratch"][n].append(_mae_mm(e_test, _predict_m(r, x_test)))
+            else:
+                also = ("offset", "affine", "head", "full", "scratch")
+                r = run_fit(src=src, transfer="auto", also=also, **common)
+                if "scratch" not in r["others"]:  # too few rows for CV: fit it anyway
+                    r["others"]["scratch"] = run_fit(src=None, transfer="scratch", **common)
+                for m in ("offset", "affine", "head", "full", "scratch"):
+                    if m not in r["others"]:
+                        one = run_fit(src=src, transfer=m, **common)
+                        r["others"][m] = one
+                    per[m][n].append(_mae_mm(e_test, _predict_m(r["others"][m], x_test)))
+                per["auto"][n].append(_mae_mm(e_test, _predict_m(r, x_test)))
+                choice[n].append(r["strategy"])
+            done += 1
+            if progress is not None:
+                info = {"n": n, "seed": s}
+                info.update({m: per[m][n][-1] for m in methods})
+                progress(done, total, info)
+    out_methods = {
+        m: {str(n): {"mean": float(np.mean(v)), "std": float(np.std(v)),
+                     "per_seed": [float(x) for x in v]} for n, v in per[m].items()}
+        for m in methods
+    }
+    return {
+        "metric": "per-axis MAE on the test set (mm)",
+        "sizes": ok,
+        "skipped": skipped,
+        "seeds": int(seeds),
+        "first_seed": int(seed),
+        "init": None if init is None else str(init),
+        "test_rows": len(test),
+        "pool_rows": len(pool),
+        "raw_test_mae_mm": float(np.abs(e_test).mean() * 1e3),
+        "methods": out_methods,
+        "auto_choice": {str(n): v for n, v in choice.items()} if src is not None else {},
+    }
+
+
+def plot_curve(result: dict[str, Any], path: str | os.PathLike[str], *, title: str = "") -> Path:
+    """PNG of MAE vs training rows (log x), one line per method with a +-1 std band."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    sizes = result["sizes"]
+    for m, by_n in result["methods"].items():
+        mean = np.array([by_n[str(n)]["mean"] for n in sizes])
+        std = np.array([by_n[str(n)]["std"] for n in sizes])
+        (line,) = ax.plot(sizes, mean, marker="o", ms=3, label=m)
+        ax.fill_between(sizes, mean - std, mean + std, color=line.get_color(), alpha=0.15)
+    ax.axhline(result["raw_test_mae_mm"], color="grey", ls=":", lw=1, label="raw")
+    ax.set_xscale("log")
+    ax.set_xlabel("training rows")
+    ax.set_ylabel("test per-axis MAE (mm)")
+    ax.set_title(title or f"learning curve ({result['seeds']} seeds, {result['test_rows']} "
+                          f"test rows)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    buf = io.BytesIO()
+    fig.tight_layout()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def write_curve(result: dict[str, Any], path: str | os.PathLike[str]) -> Path:
+    """Write the curve JSON atomically."""
+    return atomic_write_json(path, result)
