@@ -18,24 +18,32 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-## demo: simulate three payloads, fit 17 kg, transfer to 33 kg with 20 samples,
-## evaluate against the linear baseline, export a table, verify it in closed loop.
+## demo: simulate three payloads, fit 17 kg, transfer to 33 kg with 20 samples (beside
+## scratch and linear), fit 33 kg on all rows, evaluate on a held-out set, export a table,
+## verify it in closed loop, and print one summary table.
 demo: $(STAMP)
+	@mkdir -p $(DEMO)/results
 	$(BIN)/cablecal simulate --config $(CONFIG) --payload 5 --payload 17 --payload 33 \
 	    --samples 2000 --sampling sobol --seed 0 --out $(DEMO)/sim
 	$(BIN)/cablecal simulate --config $(CONFIG) --payload 33 --samples 1000 \
 	    --sampling uniform --seed 1 --out $(DEMO)/test --prefix test
 	$(BIN)/cablecal fit $(DEMO)/sim/sim_17kg.csv --out $(DEMO)/models/m17
-	$(BIN)/cablecal fit $(DEMO)/sim/sim_33kg.csv --out $(DEMO)/models/m33_n20 \
+	$(BIN)/cablecal fit $(DEMO)/sim/sim_33kg.csv --out $(DEMO)/models/m33_transfer_n20 \
 	    --init $(DEMO)/models/m17 --samples 20 --seed 0
+	$(BIN)/cablecal fit $(DEMO)/sim/sim_33kg.csv --out $(DEMO)/models/m33_scratch_n20 \
+	    --samples 20 --seed 0
 	$(BIN)/cablecal fit $(DEMO)/sim/sim_33kg.csv --out $(DEMO)/models/m33_full
-	$(BIN)/cablecal evaluate $(DEMO)/models/m33_n20 $(DEMO)/test/test_33kg.csv \
-	    --plot $(DEMO)/errors_33kg_n20.png
-	$(BIN)/cablecal evaluate $(DEMO)/models/m33_full $(DEMO)/test/test_33kg.csv
+	for m in m33_transfer_n20 m33_scratch_n20 m33_full; do \
+	    $(BIN)/cablecal evaluate $(DEMO)/models/$$m $(DEMO)/test/test_33kg.csv --json \
+	        > $(DEMO)/results/$$m.json || exit 1; done
+	$(BIN)/cablecal evaluate $(DEMO)/models/m33_transfer_n20 $(DEMO)/test/test_33kg.csv \
+	    --plot $(DEMO)/errors_33kg_transfer_n20.png > /dev/null
 	$(BIN)/cablecal export $(DEMO)/models/m33_full --out $(DEMO)/table_33kg.csv --config $(CONFIG)
 	$(BIN)/cablecal verify $(DEMO)/table_33kg.csv --config $(CONFIG) --payload 33 \
-	    --model $(DEMO)/models/m33_full --samples 500 --seed 2
-	@echo "demo artefacts in $(DEMO)/"
+	    --model $(DEMO)/models/m33_full --samples 1000 --seed 2 --json \
+	    > $(DEMO)/results/closed_loop_m33_full.json
+	$(BIN)/cablecal summary $(DEMO)/results/*.json
+	@echo "demo artefacts in $(DEMO)/ (datasets, models, table_33kg.csv, results/*.json, plot)"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -154,7 +154,7 @@ def simulate_datasets(
                 requested_samples=n,
                 settle_failures=failures,
                 config=config_source,
-                config_hash=robot.config_hash,
+                robot_config_hash=robot.config_hash,
                 robot=robot.config,
                 simulator="mujoco-mjx (cablecal.sim)",
             )
