@@ -35,8 +35,9 @@ ProgressFn = Callable[[int, int, dict[str, Any]], None]
 
 def _predict_m(fit: dict[str, Any], x_m: np.ndarray) -> np.ndarray:
     xn = jnp.asarray(fit["in_scaler"].transform(x_m), jnp.float32)
-    yn = np.asarray(_predict(fit["graphdef"], fit["params"], jnp.asarray(fit["post"],
-                                                                         jnp.float32), xn))
+    yn = np.asarray(
+        _predict(fit["graphdef"], fit["params"], jnp.asarray(fit["post"], jnp.float32), xn)
+    )
     return fit["out_scaler"].inverse(yn.astype(np.float64)).mean(axis=0)
 
 
@@ -113,8 +114,18 @@ def learning_curve(
             rows = select_rows(len(pool), n, s)
             x_m, e_m = pool.measured_m[rows], pool.error_m[rows]
             per["linear"][n].append(_mae_mm(e_test, fit_linear(x_m, e_m).error_m(x_test)))
-            common = dict(x_m=x_m, e_m=e_m, req_cfg=cfg, seed=s, epochs=epochs, ensemble=1,
-                          loss=loss, optimizer="lbfgs", l2=None, folds=None)
+            common = dict(
+                x_m=x_m,
+                e_m=e_m,
+                req_cfg=cfg,
+                seed=s,
+                epochs=epochs,
+                ensemble=1,
+                loss=loss,
+                optimizer="lbfgs",
+                l2=None,
+                folds=None,
+            )
             if src is None:
                 r = run_fit(src=None, transfer="scratch", **common)
                 per["scratch"][n].append(_mae_mm(e_test, _predict_m(r, x_test)))
@@ -136,8 +147,14 @@ def learning_curve(
                 info.update({m: per[m][n][-1] for m in methods})
                 progress(done, total, info)
     out_methods = {
-        m: {str(n): {"mean": float(np.mean(v)), "std": float(np.std(v)),
-                     "per_seed": [float(x) for x in v]} for n, v in per[m].items()}
+        m: {
+            str(n): {
+                "mean": float(np.mean(v)),
+                "std": float(np.std(v)),
+                "per_seed": [float(x) for x in v],
+            }
+            for n, v in per[m].items()
+        }
         for m in methods
     }
     return {
@@ -175,8 +192,9 @@ def plot_curve(result: dict[str, Any], path: str | os.PathLike[str], *, title: s
     ax.set_xscale("log")
     ax.set_xlabel("training rows")
     ax.set_ylabel("test per-axis MAE (mm)")
-    ax.set_title(title or f"learning curve ({result['seeds']} seeds, {result['test_rows']} "
-                          f"test rows)")
+    ax.set_title(
+        title or f"learning curve ({result['seeds']} seeds, {result['test_rows']} test rows)"
+    )
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     buf = io.BytesIO()

@@ -27,6 +27,8 @@ DEFAULT_HIDDEN = (64, 64)
 SCRATCH_L2_GRID = (1e-3, 1e-2, 1e-1, 1.0)
 TRANSFER_L2_GRID = (0.1, 1.0, 10.0, 100.0)
 CV_MAX_ROWS = 1000
+SMALL_N = 50
+CV_REPEATS_SMALL = 3
 CHUNK = 50
 LINESEARCH = "backtracking"
 ProgressFn = Callable[[int, int, dict[str, Any]], None]
@@ -112,8 +114,20 @@ def _loop_cv(kind, cfg, p_start, xn, yn, fmask, lams, spec, seed, out_std, prog)
     wv = np.tile(fmask, (len(lams), 1)).astype(np.float64)
     lam = np.repeat(np.asarray(lams, dtype=np.float64), k)
     _, hist = run_loop(
-        graphdef_of(cfg), params0, anchor, tmask, xn, yn, w, lam, spec, seed=seed,
-        w_val=wv, out_std=out_std, progress=prog, phase=f"cv {kind}",
+        graphdef_of(cfg),
+        params0,
+        anchor,
+        tmask,
+        xn,
+        yn,
+        w,
+        lam,
+        spec,
+        seed=seed,
+        w_val=wv,
+        out_std=out_std,
+        progress=prog,
+        phase=f"cv {kind}",
     )
     cnt = fmask.sum(axis=1).astype(np.float64)
     v = hist["val_mae_mm"].reshape(-1, len(lams), k)
@@ -196,15 +210,22 @@ def run_fit(
     rng = np.random.default_rng([seed, 3])
     cv_rows = np.sort(rng.choice(n, CV_MAX_ROWS, replace=False)) if n > CV_MAX_ROWS else None
     idx = np.arange(n) if cv_rows is None else cv_rows
-    fmask = make_folds(len(idx), k, seed) if do_cv else None
+    repeats = CV_REPEATS_SMALL if n <= SMALL_N else 1
+    fmask = make_folds(len(idx), k, seed, repeats) if do_cv else None
     budget = _budget(n, optimizer, epochs, warm=False)
     budget_w = _budget(n, optimizer, epochs, warm=True)
     cv_budget = budget if n <= 200 or epochs is not None else min(budget, 1000)
 
     def spec_for(steps: int) -> LoopSpec:
-        return LoopSpec(optimizer=optimizer, loss=loss, steps=max(steps, 1),
-                        chunk=min(CHUNK, max(steps, 1)), lr=lr, batch=batch,
-                        linesearch=LINESEARCH)
+        return LoopSpec(
+            optimizer=optimizer,
+            loss=loss,
+            steps=max(steps, 1),
+            chunk=min(CHUNK, max(steps, 1)),
+            lr=lr,
+            batch=batch,
+            linesearch=LINESEARCH,
+        )
 
     loop_c = [c for c in cands if c in ("scratch", "full", "head")]
     total = sum(cv_budget if c == "scratch" else budget_w for c in loop_c) if do_cv else 0
@@ -224,8 +245,14 @@ def run_fit(
             xn, yn = xs_ys(sc)
             xv, yv = xn[idx], yn[idx]
             if c in ("offset", "affine"):
-                fn = np.asarray(_predict(graphdef_of(cfg), src.params, jnp.asarray(src.post),
-                                         jnp.asarray(xv, jnp.float32)))[0].astype(np.float64)
+                fn = np.asarray(
+                    _predict(
+                        graphdef_of(cfg),
+                        src.params,
+                        jnp.asarray(src.post),
+                        jnp.asarray(xv, jnp.float32),
+                    )
+                )[0].astype(np.float64)
                 cf = cv_closed_form(xv, fn, yv, fmask, sc[1].std)
                 for name, v in cf.items():
                     if name.startswith(c):
@@ -235,12 +262,26 @@ def run_fit(
                 hyper = {} if c == "offset" else {"ridge": float(nm.split("=")[1].rstrip("]"))}
                 best[c] = (cf[nm], hyper)
                 continue
-            lams = (l2,) if l2 is not None else (
-                SCRATCH_L2_GRID if c == "scratch" else TRANSFER_L2_GRID)
+            lams = (
+                (l2,)
+                if l2 is not None
+                else (SCRATCH_L2_GRID if c == "scratch" else TRANSFER_L2_GRID)
+            )
             start = _state_of(cfg, seed) if c == "scratch" else src_p
             steps = cv_budget if c == "scratch" else budget_w
-            res, oof = _loop_cv(c, cfg, start, xv, yv, fmask, lams, spec_for(steps), seed,
-                                sc[1].std, prog.phase(steps))
+            res, oof = _loop_cv(
+                c,
+                cfg,
+                start,
+                xv,
+                yv,
+                fmask,
+                lams,
+                spec_for(steps),
+                seed,
+                sc[1].std,
+                prog.phase(steps),
+            )
             for lm, (v, _st) in res.items():
                 scores[f"{c}[l2={lm:g}]"] = v
             lm = min(res, key=lambda q: res[q][0])
@@ -250,21 +291,23 @@ def run_fit(
             if epochs is not None:
                 st = int(epochs)
             best[c] = (v, {"l2": lm, "steps": int(st)})
-            history["cv"][c] = {"l2": list(lams), "oof_mae_mm": oof.tolist(),
-                                "chunk": spec_for(steps).chunk}
+            history["cv"][c] = {
+                "l2": list(lams),
+                "oof_mae_mm": oof.tolist(),
+                "chunk": spec_for(steps).chunk,
+            }
     else:
         for c in cands:
             if c == "scratch":
                 best[c] = (float("nan"), {"l2": l2 if l2 is not None else 0.1, "steps": budget})
             elif c in ("full", "head"):
-                best[c] = (float("nan"), {"l2": l2 if l2 is not None else 10.0,
-                                          "steps": budget_w})
+                best[c] = (float("nan"), {"l2": l2 if l2 is not None else 10.0, "steps": budget_w})
             else:
                 best[c] = (float("nan"), {} if c == "offset" else {"ridge": 30.0})
         if transfer == "auto":
             best = {"offset": best["offset"]}  # too few rows to choose: the safest candidate
     order = [c for c in cands if c in best]
-    chosen = min(order, key=lambda c: (best[c][0] if np.isfinite(best[c][0]) else np.inf))
+    chosen = min(order, key=lambda c: best[c][0] if np.isfinite(best[c][0]) else np.inf)
     kk = int(ensemble)
     gd = graphdef_of(cfg)
 
@@ -279,9 +322,14 @@ def run_fit(
             wb = _bootstrap(n, kk, seed)
             for i in range(kk):
                 pi = np.asarray(src.post[i % src.ensemble], dtype=np.float64)
-                full = np.asarray(_predict(gd, _stack_state([_member(params, i)]),
-                                           jnp.asarray(pi[None], jnp.float32),
-                                           jnp.asarray(xn, jnp.float32)))[0].astype(np.float64)
+                full = np.asarray(
+                    _predict(
+                        gd,
+                        _stack_state([_member(params, i)]),
+                        jnp.asarray(pi[None], jnp.float32),
+                        jnp.asarray(xn, jnp.float32),
+                    )
+                )[0].astype(np.float64)
                 if c == "offset":
                     w = fit_offset(full, yn, wb[i])
                 else:
@@ -295,8 +343,7 @@ def run_fit(
                 anchor = jax.tree.map(jnp.zeros_like, params0)
                 w = np.ones((kk, n))
             else:
-                params0 = _stack_state([_member(src.params, i % src.ensemble)
-                                        for i in range(kk)])
+                params0 = _stack_state([_member(src.params, i % src.ensemble) for i in range(kk)])
                 anchor = params0
                 w = _bootstrap(n, kk, seed)
             post = np.zeros((kk, N_POST, 3))
@@ -308,24 +355,45 @@ def run_fit(
                 if report:
                     prog.total = prog.offset + steps
                     cb = prog.phase(steps)
-                params, h = run_loop(gd, params0, anchor, tmask, xn, yn, w, lam,
-                                     spec_for(steps), seed=seed, progress=cb, phase="fit")
+                params, h = run_loop(
+                    gd,
+                    params0,
+                    anchor,
+                    tmask,
+                    xn,
+                    yn,
+                    w,
+                    lam,
+                    spec_for(steps),
+                    seed=seed,
+                    progress=cb,
+                    phase="fit",
+                )
                 final_hist = {"step": h["step"].tolist(), "loss": h["loss"].tolist()}
                 if not np.all(np.isfinite(h["loss"])):
                     raise NumericalError(
                         "fit diverged (NaN/inf loss); nothing was written. Try the default "
                         "optimizer (lbfgs), a smaller --lr or check the data for outliers"
                     )
-        pred = np.asarray(_predict(gd, params, jnp.asarray(post, jnp.float32),
-                                   jnp.asarray(xn, jnp.float32))).astype(np.float64)
+        pred = np.asarray(
+            _predict(gd, params, jnp.asarray(post, jnp.float32), jnp.asarray(xn, jnp.float32))
+        ).astype(np.float64)
         train_pred = sc[1].inverse(pred).mean(axis=0)
         if not np.all(np.isfinite(train_pred)) or not all(
             bool(jnp.all(jnp.isfinite(a))) for a in jax.tree.leaves(params)
         ):
             raise NumericalError("fit diverged (NaN/inf weights); nothing was written")
-        return {"params": params, "post": post, "in_scaler": sc[0], "out_scaler": sc[1],
-                "hyper": hyper, "history": final_hist, "train_pred_m": train_pred,
-                "config": cfg, "graphdef": gd}
+        return {
+            "params": params,
+            "post": post,
+            "in_scaler": sc[0],
+            "out_scaler": sc[1],
+            "hyper": hyper,
+            "history": final_hist,
+            "train_pred_m": train_pred,
+            "config": cfg,
+            "graphdef": gd,
+        }
 
     res = final(chosen, True)
     others = {c: final(c, False) for c in (also or ()) if c in best and c != chosen}
@@ -333,14 +401,16 @@ def run_fit(
     final_hist = res["history"]
     lin_cv = None
     if do_cv:
-        err = np.zeros((len(idx), 3))
+        tot, cnt = 0.0, 0
         for v in fmask:
             lin = fit_linear(x_m[idx][~v], e_m[idx][~v])
-            err[v] = e_m[idx][v] - lin.error_m(x_m[idx][v])
-        lin_cv = float(np.abs(err).mean() * 1e3)
+            err = e_m[idx][v] - lin.error_m(x_m[idx][v])
+            tot, cnt = tot + float(np.abs(err).sum()), cnt + err.size
+        lin_cv = tot / cnt * 1e3
     history["final"] = final_hist
     cv = {
-        "method": f"{k}-fold" if do_cv else None,
+        "method": (f"{k}-fold" + (f" x{repeats}" if repeats > 1 else "")) if do_cv else None,
+        "repeats": repeats if do_cv else None,
         "folds": k if do_cv else None,
         "rows": int(len(idx)) if do_cv else 0,
         "scores_mm": scores,
@@ -348,5 +418,4 @@ def run_fit(
         "chosen": chosen,
         "best_mm": best[chosen][0] if do_cv else None,
     }
-    return dict(res, strategy=chosen, cv=cv, history=history, linear_cv_mm=lin_cv,
-                others=others)
+    return dict(res, strategy=chosen, cv=cv, history=history, linear_cv_mm=lin_cv, others=others)

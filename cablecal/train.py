@@ -41,8 +41,15 @@ def select_rows(n: int, samples: int | None, seed: int) -> np.ndarray:
     return np.sort(np.random.default_rng([seed, 0]).choice(n, samples, replace=False))
 
 
-def _check_args(data: Dataset, transfer: str, samples: int | None, loss: str, optimizer: str,
-                ensemble: int, epochs: int | None) -> None:
+def _check_args(
+    data: Dataset,
+    transfer: str,
+    samples: int | None,
+    loss: str,
+    optimizer: str,
+    ensemble: int,
+    epochs: int | None,
+) -> None:
     if transfer not in STRATEGIES:
         raise InputError(f"--transfer: unknown strategy {transfer!r}; use one of {STRATEGIES}")
     if loss not in LOSSES:
@@ -136,9 +143,21 @@ def fit_model(
     from .fitcore import run_fit
 
     result = run_fit(
-        x_m=x_m, e_m=e_m, src=src, req_cfg=req_cfg, transfer=transfer if src else "scratch",
-        seed=seed, epochs=epochs, ensemble=ensemble, loss=loss, optimizer=optimizer,
-        l2=l2, folds=folds, lr=lr, batch=batch, progress=progress,
+        x_m=x_m,
+        e_m=e_m,
+        src=src,
+        req_cfg=req_cfg,
+        transfer=transfer if src else "scratch",
+        seed=seed,
+        epochs=epochs,
+        ensemble=ensemble,
+        loss=loss,
+        optimizer=optimizer,
+        l2=l2,
+        folds=folds,
+        lr=lr,
+        batch=batch,
+        progress=progress,
     )
     lin = fit_linear(x_m, e_m)
     meta = _meta(data, rows, result, lin, seed, init, src, loss, optimizer)
@@ -180,8 +199,11 @@ def _meta(data, rows, result, lin, seed, init, src, loss, optimizer) -> dict[str
         payload = float(vals[0]) if len(vals) == 1 else None
     source = None
     if src is not None:
-        source = {"path": str(init), "hash": src.meta.get("weights_sha256"),
-                  "data_sha256": src.meta.get("data_sha256")}
+        source = {
+            "path": str(init),
+            "hash": src.meta.get("weights_sha256"),
+            "data_sha256": src.meta.get("data_sha256"),
+        }
     cfg: ModelConfig = result["config"]
     return {
         "architecture": cfg.to_dict(),

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.flatten_util import ravel_pytree
 
 from .model import apply_network
 
@@ -108,6 +109,17 @@ def _make_chunk(graphdef, spec: LoopSpec, n_rows: int) -> tuple[Callable[..., An
 
         bsz = n_rows if spec.batch is None else min(spec.batch, n_rows)
         nb = -(-n_rows // bsz)
+        # Adam runs on one flat parameter vector: far fewer tiny ops per step on CPU.
+        flat, unravel = ravel_pytree(p)
+        af = ravel_pytree(anchor)[0]
+        mf = ravel_pytree(jax.tree.map(lambda m, a: m * jnp.ones_like(a), tmask, p))[0]
+
+        def fobj(z, xb, yb, wb):
+            z_eff = mf * z + (1.0 - mf) * jax.lax.stop_gradient(z)
+            r = apply_network(graphdef, unravel(z_eff), xb) - yb
+            sw = jnp.maximum(jnp.sum(wb), 1e-12)
+            data = jnp.sum(wb[:, None] * _rho(r, spec.loss, False)) / (3.0 * sw)
+            return data + lam * jnp.sum(mf * (z - af) ** 2) / jnp.maximum(jnp.sum(w), 1e-12)
 
         def epoch(carry, _):
             q, st, k = carry
@@ -115,25 +127,20 @@ def _make_chunk(graphdef, spec: LoopSpec, n_rows: int) -> tuple[Callable[..., An
             perm = jax.random.permutation(sub, n_rows)
             perm = jnp.concatenate([perm, jnp.full((nb * bsz - n_rows,), -1, perm.dtype)])
             perm = perm.reshape(nb, bsz)
+            ii = jnp.maximum(perm, 0)
+            wb = w[ii] * (perm >= 0).astype(x.dtype)
 
-            def batch(c, idx):
+            def batch(c, b):
                 q2, st2 = c
-                valid = (idx >= 0).astype(x.dtype)
-                ii = jnp.maximum(idx, 0)
-                wb = w[ii] * valid
-                val, g = jax.value_and_grad(
-                    lambda z: _objective(
-                        graphdef, spec, z, anchor, tmask, x[ii], y[ii], wb, lam, smooth=False
-                    )
-                )(q2)
+                val, g = jax.value_and_grad(fobj)(q2, *b)
                 upd, st2 = tx.update(g, st2, q2)
                 return (optax.apply_updates(q2, upd), st2), val
 
-            (q, st), vals = jax.lax.scan(batch, (q, st), perm)
+            (q, st), vals = jax.lax.scan(batch, (q, st), (x[ii], y[ii], wb))
             return (q, st, k), jnp.mean(vals)
 
-        (p, s, key), vals = jax.lax.scan(epoch, (p, s, key), None, length=spec.chunk)
-        return p, s, key, vals[-1]
+        (flat, s, key), vals = jax.lax.scan(epoch, (flat, s, key), None, length=spec.chunk)
+        return unravel(flat), s, key, vals[-1]
 
     vm = jax.vmap(one, in_axes=(0, 0, 0, 0, None, None, None, 0, 0))
     return jax.jit(vm), tx
@@ -147,6 +154,7 @@ def _total_updates(spec: LoopSpec, n_rows: int) -> int:
 @functools.partial(jax.jit, static_argnums=0)
 def _val_mae(graphdef, params, x, y, wv):
     """(M,) weighted mean |error| per model on rows weighted by wv (M, N), standardised."""
+
     def one(p, w):
         r = jnp.abs(apply_network(graphdef, p, x) - y)
         return jnp.sum(w[:, None] * r, axis=0) / jnp.maximum(jnp.sum(w), 1e-12)
@@ -198,7 +206,10 @@ def run_loop(
     wj, lj = jnp.asarray(w, jnp.float32), jnp.asarray(lam, jnp.float32)
     key_spec = dataclasses.replace(spec, steps=0) if spec.optimizer == "lbfgs" else spec
     chunk_fn, tx = _make_chunk(graphdef, key_spec, int(x.shape[0]))
-    st = jax.vmap(tx.init)(params0)
+    if spec.optimizer == "lbfgs":
+        st = jax.vmap(tx.init)(params0)
+    else:
+        st = jax.vmap(lambda q: tx.init(ravel_pytree(q)[0]))(params0)
     keys = jax.random.split(jax.random.key(seed), m)
     scale = 1e3 * (np.ones(3) if out_std is None else np.asarray(out_std))
     p = params0
@@ -218,8 +229,10 @@ def run_loop(
         hist["step"].append((c + 1) * spec.chunk)
         hist["loss"].append(loss)
         finite = loss[np.isfinite(loss)]
-        info: dict[str, Any] = {"phase": phase, "loss": float(finite.mean()) if finite.size else
-                                float("nan")}
+        info: dict[str, Any] = {
+            "phase": phase,
+            "loss": float(finite.mean()) if finite.size else float("nan"),
+        }
         if wvj is not None:
             hist["val_mae_mm"].append(val())
             vv = hist["val_mae_mm"][-1]

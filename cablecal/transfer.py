@@ -27,12 +27,18 @@ AFFINE_RIDGE_GRID = (1.0, 3.0, 10.0, 30.0, 100.0, 300.0)
 """Ridge strengths tried by cross-validation for ``affine`` (standardised units)."""
 
 
-def make_folds(n: int, k: int, seed: int) -> np.ndarray:
-    """(k, n) boolean validation masks of a seeded k-fold split (each row in one fold)."""
-    perm = np.random.default_rng([seed, 1]).permutation(n)
-    masks = np.zeros((k, n), dtype=bool)
-    for f in range(k):
-        masks[f, perm[f::k]] = True
+def make_folds(n: int, k: int, seed: int, repeats: int = 1) -> np.ndarray:
+    """(repeats * k, n) boolean validation masks: ``repeats`` seeded k-fold partitions.
+
+    Every partition puts each row in exactly one validation fold, so a score summed over all
+    masks counts each row ``repeats`` times (repeated k-fold: less noisy on few rows).
+    """
+    rng = np.random.default_rng([seed, 1])
+    masks = np.zeros((repeats * k, n), dtype=bool)
+    for r in range(repeats):
+        perm = rng.permutation(n)
+        for f in range(k):
+            masks[r * k + f, perm[f::k]] = True
     return masks
 
 
@@ -96,13 +102,15 @@ def cv_closed_form(
     cands: list[tuple[str, float | None]] = [("offset", None)]
     cands += [(f"affine[ridge={r:g}]", r) for r in AFFINE_RIDGE_GRID]
     for name, ridge in cands:
-        err = np.zeros_like(yn)
+        total, count = 0.0, 0
         for v in folds:
             t = ~v
             if ridge is None:
                 post = fit_offset(fn[t], yn[t])
             else:
                 post = fit_affine(xn[t], fn[t], yn[t], ridge)
-            err[v] = post_predict(xn[v], fn[v], post) - yn[v]
-        scores[name] = float((np.abs(err) * out_std).mean() * 1e3)
+            err = post_predict(xn[v], fn[v], post) - yn[v]
+            total += float((np.abs(err) * out_std).sum())
+            count += err.size
+        scores[name] = total / count * 1e3
     return scores

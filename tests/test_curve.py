@@ -18,8 +18,14 @@ FAST = {"hidden": (8, 8), "epochs": 40}
 def _make(n: int, mass: float, seed: int) -> Dataset:
     rng = np.random.default_rng(seed)
     meas = rng.uniform([-1.2, -3.5, 0.0], [1.2, 3.5, 2.0], (n, 3))
-    err = np.stack([0.004 * np.sin(1.5 * meas[:, 0]), 0.003 * np.cos(meas[:, 1]),
-                    0.002 * mass * (1 + 0.3 * np.cos(meas[:, 0]))], 1)
+    err = np.stack(
+        [
+            0.004 * np.sin(1.5 * meas[:, 0]),
+            0.003 * np.cos(meas[:, 1]),
+            0.002 * mass * (1 + 0.3 * np.cos(meas[:, 0])),
+        ],
+        1,
+    )
     return Dataset(meas + err, meas)
 
 
@@ -32,8 +38,14 @@ def src(tmp_path_factory):
 
 def test_learning_curve_library(src):
     seen = []
-    r = learning_curve(_make(40, 2.0, 1), init=src, sizes=[3, 8, 1000], seeds=2,
-                       epochs=40, progress=lambda d, t, i: seen.append((d, t)))
+    r = learning_curve(
+        _make(40, 2.0, 1),
+        init=src,
+        sizes=[3, 8, 1000],
+        seeds=2,
+        epochs=40,
+        progress=lambda d, t, i: seen.append((d, t)),
+    )
     assert r["sizes"] == [3, 8] and r["skipped"] == [1000]
     assert set(r["methods"]) == {"linear", "scratch", "offset", "affine", "head", "full", "auto"}
     for by_n in r["methods"].values():
@@ -45,14 +57,32 @@ def test_curve_cli_smoke(src, tmp_path, runner, monkeypatch):
     monkeypatch.setenv("CABLECAL_JAX_CACHE", "0")
     csv = tmp_path / "b.csv"
     write_dataset(csv, _make(30, 2.0, 2))
-    res = runner.invoke(app, ["curve", str(csv), "--out", str(tmp_path / "c.json"),
-                              "--sizes", "5,10", "--seeds", "1", "--hidden", "8,8",
-                              "--epochs", "30", "--plot", str(tmp_path / "c.png"), "--json"])
+    res = runner.invoke(
+        app,
+        [
+            "curve",
+            str(csv),
+            "--out",
+            str(tmp_path / "c.json"),
+            "--sizes",
+            "5,10",
+            "--seeds",
+            "1",
+            "--hidden",
+            "8,8",
+            "--epochs",
+            "30",
+            "--plot",
+            str(tmp_path / "c.png"),
+            "--json",
+        ],
+    )
     assert res.exit_code == 0, res.output
     rep = json.loads(res.stdout)
     assert set(rep["methods"]) == {"linear", "scratch"}
     assert json.loads((tmp_path / "c.json").read_text())["sizes"] == [5, 10]
     assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
-    res = runner.invoke(app, ["curve", str(csv), "--out", str(tmp_path / "d.json"),
-                              "--sizes", "0,5"])
+    res = runner.invoke(
+        app, ["curve", str(csv), "--out", str(tmp_path / "d.json"), "--sizes", "0,5"]
+    )
     assert res.exit_code == 2

@@ -14,8 +14,14 @@ from cablecal.dataset import Dataset, make_meta, write_dataset
 def _write(path, n, mass, seed):
     rng = np.random.default_rng(seed)
     meas = rng.uniform([-1.2, -3.5, 0.0], [1.2, 3.5, 2.0], (n, 3))
-    err = np.stack([0.004 * np.sin(1.5 * meas[:, 0]), 0.003 * np.cos(meas[:, 1]),
-                    0.002 * mass * (1 + 0.3 * np.cos(meas[:, 0]))], 1)
+    err = np.stack(
+        [
+            0.004 * np.sin(1.5 * meas[:, 0]),
+            0.003 * np.cos(meas[:, 1]),
+            0.002 * mass * (1 + 0.3 * np.cos(meas[:, 0])),
+        ],
+        1,
+    )
     write_dataset(path, Dataset(meas + err, meas), make_meta(payload_kg=mass))
     return path
 
@@ -44,8 +50,23 @@ def test_fit_json_then_warm_start(files, runner, monkeypatch):
         assert (d / "ma" / f).is_file()
     meta = json.loads((d / "ma" / "model.json").read_text())
     assert meta["payload_kg"] == 1.0 and meta["data_sha256"]
-    res = runner.invoke(app, ["fit", str(b), "--out", str(d / "mb"), "--init", str(d / "ma"),
-                              "--transfer", "offset", "--samples", "20", "--seed", "1"])
+    res = runner.invoke(
+        app,
+        [
+            "fit",
+            str(b),
+            "--out",
+            str(d / "mb"),
+            "--init",
+            str(d / "ma"),
+            "--transfer",
+            "offset",
+            "--samples",
+            "20",
+            "--seed",
+            "1",
+        ],
+    )
     assert res.exit_code == 0, res.output
     assert "model" in res.stdout and "val" in res.stdout
     meta = json.loads((d / "mb" / "model.json").read_text())

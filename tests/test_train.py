@@ -56,9 +56,25 @@ def test_scratch_beats_linear_and_writes_model_dir(source):
     assert tr["model"]["mae_mm"] < 0.3 * tr["linear"]["mae_mm"]
     assert r["metrics"]["val"]["model_mae_mm"] < 0.4 * r["metrics"]["val"]["linear_mae_mm"]
     meta = json.loads((d / "model.json").read_text())
-    for key in ("architecture", "input_scaler", "output_scaler", "linear", "units", "frame",
-                "robot_config_hash", "data_sha256", "payload_kg", "seed", "strategy",
-                "source_model", "cv", "metrics", "cablecal_version", "train_lo_m", "train_hi_m"):
+    for key in (
+        "architecture",
+        "input_scaler",
+        "output_scaler",
+        "linear",
+        "units",
+        "frame",
+        "robot_config_hash",
+        "data_sha256",
+        "payload_kg",
+        "seed",
+        "strategy",
+        "source_model",
+        "cv",
+        "metrics",
+        "cablecal_version",
+        "train_lo_m",
+        "train_hi_m",
+    ):
         assert key in meta, key
     assert meta["units"] == "m" and meta["frame"] == "robot" and meta["payload_kg"] == 1.0
     assert (d / "history.json").is_file() and (d / "weights.msgpack").is_file()
@@ -134,7 +150,6 @@ def test_refusals(source, tmp_path):
 def test_divergence_raises_and_writes_nothing(tmp_path):
     ds = make(40, 1.0, 6)
     with pytest.raises(NumericalError):
-        fit_model(ds, out_dir=tmp_path / "m", optimizer="adam", lr=1e30, epochs=20, l2=1.0,
-                  **SMALL)
+        fit_model(ds, out_dir=tmp_path / "m", optimizer="adam", lr=1e30, epochs=20, l2=1.0, **SMALL)
     assert not (tmp_path / "m").exists()
     assert not list(tmp_path.iterdir())
