@@ -103,6 +103,17 @@ class Spans:
     mass_kg: jax.Array
 
 
+BATCHED_FIELDS = (
+    "site_pos",
+    "tendon_stiffness",
+    "tendon_lengthspring",
+    "body_mass",
+    "dof_damping",
+    "body_pos",
+)
+"""The MJX model fields that :func:`randomize` sets per world."""
+
+
 def model_xml(robot: Robot) -> str:
     """MJCF text of the cable robot (nominal anchors; worlds override them)."""
     s = robot.sim
@@ -286,12 +297,19 @@ def _apply_spans(mjx_model: Any, sp: Spans, robot: Robot, x0: jax.Array) -> tupl
         "body_pos": jnp.broadcast_to(jnp.asarray(mjx_model.body_pos), (b, 2, 3)).at[:, 1].set(x0),
     }
     in_axes = jax.tree_util.tree_map(lambda _: None, mjx_model)
+    assert set(fields) == set(BATCHED_FIELDS)
     in_axes = in_axes.tree_replace(dict.fromkeys(fields, 0))
     return mjx_model.tree_replace(fields), in_axes
 
 
 def settle(
-    batched_model: Any, in_axes: Any, robot: Robot, *, max_steps: int | None = None
+    batched_model: Any,
+    in_axes: Any,
+    robot: Robot,
+    *,
+    max_steps: int | None = None,
+    first_steps: int | None = None,
+    tail_fraction: float = 0.125,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Step every world from rest at q = 0 until it settles (or the budget is spent).
 
@@ -300,11 +318,17 @@ def settle(
     below ``sim.settle_speed_m_per_s`` and its instantaneous speed below 10x that. Settled
     worlds stop (``lax.while_loop``; under ``vmap`` finished worlds are frozen).
 
+    A vmapped while loop runs as long as its slowest world, so the settle runs in two phases:
+    all worlds for ``first_steps``, then only the stragglers, gathered into a batch of
+    ``tail_fraction`` of the worlds (all worlds again if there are more stragglers than that).
+
     Args:
       batched_model: per-world models from :func:`randomize`.
       in_axes: their ``in_axes``.
       robot: the robot (``sim`` settings).
       max_steps: override of ``robot.sim.max_steps``.
+      first_steps: steps of the first phase (default 2 * ``check_every``).
+      tail_fraction: size of the straggler batch relative to all worlds (0: one phase).
 
     Returns:
       ``(x_m, settled, steps)``: (B, 3) final attachment points (m), (B,) bool settled,
@@ -313,16 +337,18 @@ def settle(
     _, mjx = import_mjx()
     s = robot.sim
     budget = s.max_steps if max_steps is None else max_steps
+    first = min(budget, 2 * s.check_every if first_steps is None else first_steps)
     tol = s.settle_speed_m_per_s
     span_s = s.check_every * s.dt_s
 
-    def one(model: Any) -> tuple[jax.Array, jax.Array, jax.Array]:
+    def init(model: Any) -> Any:
         data = mjx.make_data(model)
-        data = data.replace(qpos=jnp.zeros_like(data.qpos), qvel=jnp.zeros_like(data.qvel))
+        return data.replace(qpos=jnp.zeros_like(data.qpos), qvel=jnp.zeros_like(data.qvel))
 
+    def run(model: Any, data: Any, done0: jax.Array, steps0: jax.Array, limit: int):
         def cond(c: tuple[Any, jax.Array, jax.Array]) -> jax.Array:
             _, done, steps = c
-            return jnp.logical_and(~done, steps < budget)
+            return jnp.logical_and(~done, steps < limit)
 
         def body(c: tuple[Any, jax.Array, jax.Array]) -> tuple[Any, jax.Array, jax.Array]:
             d0, _, steps = c
@@ -331,10 +357,40 @@ def settle(
             done = (mean_speed < tol) & (jnp.linalg.norm(d.qvel) < 10.0 * tol)
             return d, done, steps + s.check_every
 
-        d, done, steps = jax.lax.while_loop(cond, body, (data, jnp.array(False), jnp.int32(0)))
-        return model.body_pos[1] + d.qpos, done, steps
+        return jax.lax.while_loop(cond, body, (data, done0, steps0))
 
-    return jax.vmap(one, in_axes=(in_axes,))(batched_model)
+    def run_all(model: Any, data: Any, done: jax.Array, steps: jax.Array, limit: int):
+        return jax.vmap(lambda m, d, o, t: run(m, d, o, t, limit), in_axes=(in_axes, 0, 0, 0))(
+            model, data, done, steps
+        )
+
+    b = batched_model.body_mass.shape[0]
+    data = jax.vmap(init, in_axes=(in_axes,))(batched_model)
+    zeros = jnp.zeros(b, jnp.int32)
+    data, done, steps = run_all(batched_model, data, jnp.zeros(b, bool), zeros, first)
+    cap = int(b * tail_fraction)
+    if budget > first and cap >= 1:
+        batched = [k for k in BATCHED_FIELDS if getattr(in_axes, k) == 0]
+
+        def tail(c: tuple[Any, jax.Array, jax.Array]) -> tuple[Any, jax.Array, jax.Array]:
+            d, o, t = c
+            idx = jnp.nonzero(~o, size=cap, fill_value=b)[0]
+            take = jnp.minimum(idx, b - 1)
+            sub_m = batched_model.tree_replace(
+                {k: getattr(batched_model, k)[take] for k in batched}
+            )
+            sub = jax.tree_util.tree_map(lambda x: x[take], (d, o, t))
+            sub = run_all(sub_m, *sub, budget)
+            return jax.tree_util.tree_map(
+                lambda full, part: full.at[idx].set(part, mode="drop"), (d, o, t), sub
+            )
+
+        def everyone(c: tuple[Any, jax.Array, jax.Array]) -> tuple[Any, jax.Array, jax.Array]:
+            return run_all(batched_model, *c, budget)
+
+        few = jnp.sum(~done) <= cap
+        data, done, steps = jax.lax.cond(few, tail, everyone, (data, done, steps))
+    return batched_model.body_pos[:, 1] + data.qpos, done, steps
 
 
 # ----------------------------------------------------------------------------- batch driver
