@@ -67,12 +67,18 @@ def _check_args(
         raise InputError(f"--epochs: must be >= 1, got {epochs}")
 
 
-def _check_source(src: Compensator, init: Path, cfg: ModelConfig | None) -> None:
+def _check_source(src: Compensator, init: Path, hidden: Any, activation: str | None) -> None:
+    """Refuse a source whose architecture differs from the requested one."""
     arch = src.config
-    if cfg is not None and (cfg.hidden, cfg.activation) != (arch.hidden, arch.activation):
+    bad = (hidden is not None and tuple(hidden) != arch.hidden) or (
+        activation is not None and activation != arch.activation
+    )
+    if bad:
+        want = f"{list(hidden) if hidden is not None else list(arch.hidden)} "
+        want += activation or arch.activation
         raise InputError(
             f"--init {init}: architecture {list(arch.hidden)} {arch.activation} does not match "
-            f"the requested {list(cfg.hidden)} {cfg.activation} (drop --hidden/--activation)"
+            f"the requested {want} (drop --hidden/--activation)"
         )
 
 
@@ -139,7 +145,7 @@ def fit_model(
     src = None
     if init is not None:
         src = load_compensator(init)
-        _check_source(src, Path(init), req_cfg)
+        _check_source(src, Path(init), hidden, activation)
     from .fitcore import run_fit
 
     result = run_fit(
