@@ -327,7 +327,7 @@ def settle(
       in_axes: their ``in_axes``.
       robot: the robot (``sim`` settings).
       max_steps: override of ``robot.sim.max_steps``.
-      first_steps: steps of the first phase (default 2 * ``check_every``).
+      first_steps: steps of the first phase (default ``check_every``: one settle test).
       tail_fraction: size of the straggler batch relative to all worlds (0: one phase).
 
     Returns:
@@ -337,7 +337,7 @@ def settle(
     _, mjx = import_mjx()
     s = robot.sim
     budget = s.max_steps if max_steps is None else max_steps
-    first = min(budget, 2 * s.check_every if first_steps is None else first_steps)
+    first = min(budget, s.check_every if first_steps is None else first_steps)
     tol = s.settle_speed_m_per_s
     span_s = s.check_every * s.dt_s
 
