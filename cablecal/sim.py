@@ -16,7 +16,9 @@ the micrometre range of the exact pulley law (checked against :mod:`cablecal.phy
 Settling starts at rest from a static predictor (``sim.predictor_iterations`` Newton steps of
 the oracle's energy, :mod:`cablecal.physics`) and runs ``check_every`` steps at a time inside a
 ``lax.while_loop`` until every world's speed is below ``sim.settle_speed_m_per_s`` or
-``sim.max_steps`` is spent; worlds still moving are reported unsettled.
+``sim.max_steps`` is spent; worlds still moving are reported unsettled. After the first check
+the few stragglers are gathered into a batch of 1/8 the size, so the vmapped loop does not run
+every world as long as the slowest one. Worlds are sharded over all ``jax.devices()``.
 """
 
 from __future__ import annotations
