@@ -190,6 +190,7 @@ def plot_curve(result: dict[str, Any], path: str | os.PathLike[str], *, title: s
         ax.fill_between(sizes, mean - std, mean + std, color=line.get_color(), alpha=0.15)
     ax.axhline(result["raw_test_mae_mm"], color="grey", ls=":", lw=1, label="raw")
     ax.set_xscale("log")
+    ax.set_yscale("log")
     ax.set_xlabel("training rows")
     ax.set_ylabel("test per-axis MAE (mm)")
     ax.set_title(
