@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cablecal import sim
-from cablecal.robot import load_robot
+from cablecal.config import load_robot
 from cablecal.sampling import sample_targets
 
 ROOT = Path(__file__).resolve().parents[1]

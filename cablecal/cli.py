@@ -252,7 +252,7 @@ def simulate_cmd(
     Example: cablecal simulate --config configs/default.toml --payload 5 --payload 33
     --samples 2000 --sampling uniform --seed 0 --out datasets/sim/
     """
-    from .robot import load_robot
+    from .config import load_robot
     from .simulate import simulate_datasets
 
     shape = None

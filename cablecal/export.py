@@ -19,9 +19,10 @@ from typing import Any
 import numpy as np
 
 from .atomic import sha256_file
+from .config import load_robot
 from .dataset import created_at
 from .errors import InputError
-from .robot import Robot, command_lengths, load_robot
+from .robot import Robot, command_lengths
 from .table import Table, grid_targets, trilinear, write_table
 
 __all__ = [

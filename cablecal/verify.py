@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
+from .config import load_robot
 from .errors import InputError
 from .metrics import error_metrics
-from .robot import load_robot
 from .table import read_table, trilinear
 
 __all__ = ["verify_table"]

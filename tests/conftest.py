@@ -21,7 +21,7 @@ def default_config() -> Path:
 
 @pytest.fixture(scope="session")
 def robot(default_config):
-    from cablecal.robot import load_robot
+    from cablecal.config import load_robot
 
     return load_robot(default_config)
 

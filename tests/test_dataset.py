@@ -29,7 +29,9 @@ def _ds(n=5, seed=0, **kw):
 
 
 def test_round_trip_with_optional_columns(tmp_path):
-    ds = _ds(7, payload_kg=np.full(7, 17.0), cables_m=np.random.default_rng(1).uniform(1, 8, (7, 4)))
+    ds = _ds(
+        7, payload_kg=np.full(7, 17.0), cables_m=np.random.default_rng(1).uniform(1, 8, (7, 4))
+    )
     path = write_dataset(tmp_path / "d.csv", ds, make_meta(payload_kg=17.0, seed=3))
     back = read_dataset(path)
     np.testing.assert_allclose(back.target_m, ds.target_m, atol=1e-9)
@@ -70,10 +72,14 @@ def test_subset(tmp_path):
         ("", "empty file"),
         ("   \n", "empty file"),
         (HEADER + "\n", "header only"),
-        ("target_x,target_y,target_z,measured_x,measured_y\n1,2,3,4,5\n",
-         "missing required column 'measured_z'"),
-        ("target_x,target_y,target_z,measured_x,measured_y,mesured_z\n1,2,3,4,5,6\n",
-         "did you mean 'mesured_z'"),
+        (
+            "target_x,target_y,target_z,measured_x,measured_y\n1,2,3,4,5\n",
+            "missing required column 'measured_z'",
+        ),
+        (
+            "target_x,target_y,target_z,measured_x,measured_y,mesured_z\n1,2,3,4,5,6\n",
+            "did you mean 'mesured_z'",
+        ),
         (HEADER + "\n1,2,3,1,2,3\n1,2,nan,1,2,3\n", ":3: column 'target_z': value is nan"),
         (HEADER + "\n1,2,3,1,2,inf\n", ":2: column 'measured_z'"),
         (HEADER + "\n1,2,abc,1,2,3\n", ":2: column 'target_z': not a number: 'abc'"),
@@ -121,7 +127,9 @@ def test_repeated_targets_reported():
     assert repeated_targets(t) == [[0, 2], [1, 4]]
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(st.binary(max_size=400))
 def test_reader_never_crashes_on_random_bytes(tmp_path, data):
     p = tmp_path / "fuzz.csv"
@@ -132,7 +140,9 @@ def test_reader_never_crashes_on_random_bytes(tmp_path, data):
         pass
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(st.text(alphabet=st.sampled_from(list("0123456789.,-e\nabn ")), max_size=200))
 def test_reader_never_crashes_on_csv_like_text(tmp_path, text):
     p = tmp_path / "fuzz.csv"

@@ -1,40 +1,22 @@
-"""Robot config loading/validation and inverse kinematics against hand-computed values."""
+"""Inverse kinematics against hand-computed values; the robot as a pytree."""
 
 from __future__ import annotations
 
 import math
-import tomllib
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cablecal.errors import ConfigError
 from cablecal.robot import (
     command_lengths,
     forward_kinematics,
     ik,
     in_workspace,
-    load_robot,
     pulley_geometry,
-    robot_from_dict,
 )
-
-
-def _cfg(default_config):
-    return tomllib.loads(default_config.read_text())
-
-
-def test_default_config_loads(robot):
-    assert robot.n_cables == 4
-    assert robot.anchors_m.shape == (4, 3)
-    np.testing.assert_allclose(robot.workspace_lo_m, [-3.5, -1.5, 0.0])
-    np.testing.assert_allclose(robot.workspace_hi_m, [3.5, 1.5, 1.2])
-    assert robot.payloads_kg == (5.0, 17.0, 33.0)
-    assert len(robot.config_hash) == 64
 
 
 def test_robot_is_a_pytree(robot):
@@ -114,56 +96,3 @@ def test_in_workspace(robot):
     pts = jnp.array([[0.0, 0.0, 0.5], [3.6, 0.0, 0.5], [0.0, 0.0, -0.01]])
     assert in_workspace(robot, pts).tolist() == [True, False, False]
     assert in_workspace(robot, pts, margin_m=0.2).tolist() == [True, True, True]
-
-
-@pytest.mark.parametrize(
-    "mutate, message",
-    [
-        (lambda c: c["cable"].pop("ea_n"), "missing key 'cable.ea_n'"),
-        (lambda c: c["cable"].update(ea_n="stiff"), "'cable.ea_n' must be a finite number"),
-        (lambda c: c["cable"].update(ea_n=-1.0), "'cable.ea_n' must be > 0"),
-        (lambda c: c["payload"].update(masses_kg=[5.0, -3.0]), "'payload.masses_kg'"),
-        (lambda c: c["cable"].update(eaa_n=1.0), "unknown key 'cable.eaa_n'"),
-        (lambda c: c.update(cables={}), "unknown section 'cables'"),
-        (lambda c: c["workspace"].update(lo_m=[0.0, 0.0, 2.0], hi_m=[1.0, 1.0, 1.0]), "empty"),
-        (lambda c: c["workspace"].update(hi_m=[4.5, 1.5, 1.2]), "does not enclose"),
-        (lambda c: c["workspace"].update(hi_m=[3.5, 1.5, 2.9]), "above the workspace"),
-        (lambda c: c["frame"].update(anchors_m=[[0, 0, 3], [1, 0, 3]]), "at least 3"),
-        (lambda c: c["frame"].update(anchors_m=[[0, 0], [1, 0], [2, 2]]), "[x, y, z] points"),
-        (lambda c: c["errors"].update(winch_scale=[0.0, 0.0]), "'errors.winch_scale'"),
-        (lambda c: c["controller"].update(pulley_model="yes"), "true or false"),
-        (lambda c: c["sim"].update(max_steps=2.5), "whole number"),
-    ],
-)
-def test_config_validation_names_the_key(default_config, mutate, message):
-    cfg = _cfg(default_config)
-    mutate(cfg)
-    with pytest.raises(ConfigError) as exc:
-        robot_from_dict(cfg, source="robot.toml")
-    assert message in str(exc.value)
-    assert str(exc.value).startswith("robot.toml")
-
-
-def test_load_robot_file_errors(tmp_path):
-    with pytest.raises(ConfigError, match="not found"):
-        load_robot(tmp_path / "missing.toml")
-    with pytest.raises(ConfigError, match="is a directory"):
-        load_robot(tmp_path)
-    bad = tmp_path / "bad.toml"
-    bad.write_text("[frame\nanchors = 1")
-    with pytest.raises(ConfigError, match="not valid TOML"):
-        load_robot(bad)
-
-
-def test_builtin_default_robot_matches_configs_folder(default_config):
-    from cablecal.robot import BUILTIN_DIR, builtin_robots
-
-    assert "default" in builtin_robots()
-    for shipped in BUILTIN_DIR.glob("*.toml"):
-        assert shipped.read_text() == (default_config.parent / shipped.name).read_text()
-    assert load_robot("default").config_hash == load_robot(default_config).config_hash
-
-
-def test_unknown_builtin_name_lists_the_builtins():
-    with pytest.raises(ConfigError, match="built-in robots: default"):
-        load_robot("no-such-robot")

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cablecal.robot import load_robot
+from cablecal.config import load_robot
 from cablecal.sampling import sample_targets
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -114,7 +114,7 @@ def test_world_axis_is_sharded_over_devices(tmp_path):
     code = textwrap.dedent(
         """
         import json, sys, jax, numpy as np
-        from cablecal.robot import load_robot
+        from cablecal.config import load_robot
         from cablecal.sampling import sample_targets
         from cablecal import sim
         r = load_robot(sys.argv[1])

@@ -57,7 +57,7 @@ def test_trilinear_exact_on_nodes_and_affine_fields():
 
 def _table(shape=(9, 7, 5)):
     comp = SmoothComp(lo=[-3.0, -1.5, 0.0], hi=[3.0, 1.5, 1.2])
-    from cablecal.robot import load_robot
+    from cablecal.config import load_robot
 
     robot = load_robot(ROOT / "configs" / "default.toml")
     t = build_table(comp, robot, [-3.5, -1.5, 0], [3.5, 1.5, 1.2], shape, {"units": "m"})

@@ -1,0 +1,250 @@
+"""Robot configuration files (TOML): schema, validation with clear errors, built-in robots.
+
+A config names every value with its unit (``anchors_m``, ``ea_n``, ``masses_kg``). Unknown
+sections and keys are refused (typos are errors), missing required keys, wrong types, negative
+masses/stiffnesses, an empty workspace and anchors that do not enclose the workspace are refused
+with the file and key in the message. ``default`` (and the other names in
+:func:`builtin_robots`) are shipped inside the package.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import ConfigError
+from .robot import Randomization, Robot, RobotErrors, SimSettings
+
+__all__ = ["load_robot", "robot_from_dict", "builtin_robots", "resolve_config", "BUILTIN_DIR"]
+
+_SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
+    # section -> key -> (kind, default); default _REQ means required
+    "": {"name": ("str", "robot")},
+    "frame": {
+        "anchors_m": ("points", "REQ"),
+        "attach_offset_m": ("vec3", [0.0, 0.0, 0.0]),
+        "pulley_radius_m": ("nonneg", 0.0),
+    },
+    "controller": {"pulley_model": ("bool", False)},
+    "workspace": {"lo_m": ("vec3", "REQ"), "hi_m": ("vec3", "REQ")},
+    "cable": {"ea_n": ("pos", "REQ")},
+    "payload": {"masses_kg": ("posvec", "REQ")},
+    "measurement": {
+        "noise_base_m": ("nonneg", 0.0),
+        "noise_per_m": ("nonneg", 0.0),
+        "tracker_m": ("vec3", [0.0, 0.0, 0.0]),
+    },
+    "errors": {
+        "anchor_offset_m": ("points", None),
+        "winch_scale": ("vecn", None),
+        "winch_homing_m": ("vecn", None),
+    },
+    "randomize": {
+        "payload_rel": ("nonneg", 0.0),
+        "ea_rel": ("nonneg", 0.0),
+        "anchor_m": ("nonneg", 0.0),
+        "winch_scale": ("nonneg", 0.0),
+        "winch_homing_m": ("nonneg", 0.0),
+    },
+    "sim": {
+        "dt_s": ("pos", 0.01),
+        "max_steps": ("posint", 600),
+        "check_every": ("posint", 25),
+        "settle_speed_m_per_s": ("pos", 1e-5),
+        "damping_per_sqrt_kg": ("pos", 120.0),
+        "predictor_iterations": ("posint", 12),
+    },
+}
+
+
+def _is_num(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check(src: str, key: str, kind: str, v: Any) -> Any:
+    where = f"{src}: key '{key}'"
+    if kind == "bool":
+        if not isinstance(v, bool):
+            raise ConfigError(f"{where} must be true or false, got {v!r}")
+        return v
+    if kind == "str":
+        if not isinstance(v, str):
+            raise ConfigError(f"{where} must be a string, got {type(v).__name__}")
+        return v
+    if kind in ("pos", "nonneg", "posint"):
+        if not _is_num(v):
+            raise ConfigError(f"{where} must be a finite number, got {v!r}")
+        if kind == "pos" and v <= 0:
+            raise ConfigError(f"{where} must be > 0, got {v}")
+        if kind == "nonneg" and v < 0:
+            raise ConfigError(f"{where} must be >= 0, got {v}")
+        if kind == "posint" and (int(v) != v or v < 1):
+            raise ConfigError(f"{where} must be a whole number >= 1, got {v}")
+        return int(v) if kind == "posint" else float(v)
+    if kind in ("vec3", "vecn", "posvec"):
+        if not isinstance(v, list) or not all(_is_num(x) for x in v):
+            raise ConfigError(f"{where} must be a list of finite numbers, got {v!r}")
+        if kind == "vec3" and len(v) != 3:
+            raise ConfigError(f"{where} must have 3 numbers (x, y, z), got {len(v)}")
+        if kind == "posvec" and (not v or any(x <= 0 for x in v)):
+            raise ConfigError(f"{where} must be a non-empty list of numbers > 0, got {v!r}")
+        return [float(x) for x in v]
+    if kind == "points":
+        ok = isinstance(v, list) and all(
+            isinstance(p, list) and len(p) == 3 and all(_is_num(x) for x in p) for p in v
+        )
+        if not ok:
+            raise ConfigError(f"{where} must be a list of [x, y, z] points, got {v!r}")
+        return [[float(x) for x in p] for p in v]
+    raise AssertionError(kind)
+
+
+def _inside_hull_2d(points: np.ndarray, hull: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """True where each 2-D point lies inside the convex hull of ``hull`` points (inclusive)."""
+    c = hull.mean(0)
+    order = np.argsort(np.arctan2(hull[:, 1] - c[1], hull[:, 0] - c[0]))
+    h = hull[order]
+    e = np.roll(h, -1, axis=0) - h
+    rel = points[:, None, :] - h[None, :, :]
+    cross = e[None, :, 0] * rel[..., 1] - e[None, :, 1] * rel[..., 0]
+    return np.all(cross >= -tol, axis=1)
+
+
+def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
+    """Validate a parsed TOML dict and build a :class:`Robot`.
+
+    Args:
+      cfg: the parsed configuration.
+      source: name used in error messages (usually the file path).
+
+    Returns:
+      The robot.
+
+    Raises:
+      ConfigError: naming the bad key and what is wrong with it.
+    """
+    if not isinstance(cfg, dict):
+        raise ConfigError(f"{source}: configuration must be a table")
+    parsed: dict[str, dict[str, Any]] = {}
+    for section in cfg:
+        if section not in _SCHEMA and section not in _SCHEMA[""]:
+            raise ConfigError(f"{source}: unknown section '{section}'")
+    for section, keys in _SCHEMA.items():
+        table = cfg if section == "" else cfg.get(section, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"{source}: '{section}' must be a table")
+        if section:
+            for k in table:
+                if k not in keys:
+                    raise ConfigError(f"{source}: unknown key '{section}.{k}'")
+        out = {}
+        for k, (kind, default) in keys.items():
+            full = f"{section}.{k}" if section else k
+            if k in table:
+                out[k] = _check(source, full, kind, table[k])
+            elif default == "REQ":
+                raise ConfigError(f"{source}: missing key '{full}'")
+            else:
+                out[k] = default
+        parsed[section] = out
+
+    anchors = np.asarray(parsed["frame"]["anchors_m"], dtype=np.float64)
+    n = anchors.shape[0]
+    if n < 3:
+        raise ConfigError(f"{source}: key 'frame.anchors_m' needs at least 3 anchors, got {n}")
+    lo = np.asarray(parsed["workspace"]["lo_m"])
+    hi = np.asarray(parsed["workspace"]["hi_m"])
+    if np.any(lo >= hi):
+        axis = "xyz"[int(np.argmax(lo >= hi))]
+        raise ConfigError(
+            f"{source}: workspace is empty: 'workspace.lo_m' must be below 'workspace.hi_m' "
+            f"on every axis ({axis}: {lo['xyz'.index(axis)]} >= {hi['xyz'.index(axis)]})"
+        )
+    corners = np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
+    off = np.asarray(parsed["frame"]["attach_offset_m"])
+    if not np.all(_inside_hull_2d(corners + off[:2], anchors[:, :2])):
+        raise ConfigError(
+            f"{source}: key 'frame.anchors_m': the anchors' horizontal hull does not enclose "
+            f"the workspace {lo.tolist()}..{hi.tolist()}"
+        )
+    if np.any(anchors[:, 2] <= hi[2] + off[2]):
+        raise ConfigError(
+            f"{source}: key 'frame.anchors_m': every anchor must be above the workspace top "
+            f"(z > {hi[2] + off[2]:g} m at the attachment point)"
+        )
+
+    err = parsed["errors"]
+    errs = {}
+    for k, shape in (("anchor_offset_m", (n, 3)), ("winch_scale", (n,)), ("winch_homing_m", (n,))):
+        v = np.zeros(shape) if err[k] is None else np.asarray(err[k], dtype=np.float64)
+        if v.shape != shape:
+            raise ConfigError(f"{source}: key 'errors.{k}' must have shape {shape}, got {v.shape}")
+        errs[k] = v
+    meas = parsed["measurement"]
+    canonical = {s: v for s, v in parsed.items() if s}
+    canonical["name"] = parsed[""]["name"]
+    return Robot(
+        anchors_m=anchors,
+        attach_offset_m=off,
+        pulley_radius_m=np.float64(parsed["frame"]["pulley_radius_m"]),
+        workspace_lo_m=lo,
+        workspace_hi_m=hi,
+        cable_ea_n=np.float64(parsed["cable"]["ea_n"]),
+        noise_base_m=np.float64(meas["noise_base_m"]),
+        noise_per_m=np.float64(meas["noise_per_m"]),
+        tracker_m=np.asarray(meas["tracker_m"]),
+        errors=RobotErrors(**errs),
+        randomization=Randomization(**parsed["randomize"]),
+        sim=SimSettings(**parsed["sim"]),
+        controller_pulley=parsed["controller"]["pulley_model"],
+        payloads_kg=tuple(parsed["payload"]["masses_kg"]),
+        name=parsed[""]["name"],
+        config_json=json.dumps(canonical, sort_keys=True),
+    )
+
+
+BUILTIN_DIR = Path(__file__).with_name("robots")
+
+
+def builtin_robots() -> list[str]:
+    """Names of the robot configs shipped inside the package (``default``, ...)."""
+    return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
+
+
+def resolve_config(path: str | Path) -> Path:
+    """A config path, or the name of a built-in robot (``default``) when no such file exists."""
+    p = Path(path)
+    if not p.exists() and p.suffix == "" and (BUILTIN_DIR / f"{p.name}.toml").is_file():
+        return BUILTIN_DIR / f"{p.name}.toml"
+    return p
+
+
+def load_robot(path: str | Path) -> Robot:
+    """Load and validate a robot configuration file (TOML).
+
+    Args:
+      path: the ``.toml`` file, or the name of a built-in robot (``default``; see
+        :func:`builtin_robots`), used when no file of that name exists.
+
+    Returns:
+      The robot.
+
+    Raises:
+      ConfigError: file missing/unreadable/not TOML, or a bad key (named in the message).
+    """
+    p = resolve_config(path)
+    if not p.exists():
+        hint = f" (built-in robots: {', '.join(builtin_robots())})" if p.suffix == "" else ""
+        raise ConfigError(f"{p}: config file not found{hint}")
+    if p.is_dir():
+        raise ConfigError(f"{p}: is a directory, expected a .toml file")
+    try:
+        cfg = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    return robot_from_dict(cfg, source=str(p))
