@@ -11,8 +11,8 @@ import pytest
 from cablecal.cli import app
 from cablecal.dataset import read_dataset
 from cablecal.errors import InputError
-from cablecal.registration import Transform, load_transform
 from cablecal.importer import import_file, read_external
+from cablecal.registration import Transform, load_transform
 
 ROT = np.array(  # 2 degrees about z
     [[math.cos(0.035), -math.sin(0.035), 0], [math.sin(0.035), math.cos(0.035), 0], [0, 0, 1]]

@@ -118,7 +118,7 @@ def test_c_header_compiles_and_matches_python(tmp_path):
     _, t = _table()
     (tmp_path / "table.h").write_text(table_to_text(t, "c"))
     pts = np.random.default_rng(1).uniform([-3.5, -1.5, 0], [3.5, 1.5, 1.2], (50, 3))
-    rows = ",\n".join("{%.9ff, %.9ff, %.9ff}" % tuple(p) for p in pts)
+    rows = ",\n".join("{" + ", ".join(f"{v:.9f}f" for v in p) + "}" for p in pts)
     (tmp_path / "main.c").write_text(
         '#include <stdio.h>\n#include "table.h"\n'
         f"static const float pts[50][3] = {{{rows}}};\n"
