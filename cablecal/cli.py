@@ -347,6 +347,10 @@ def fit_cmd(
         float | None, typer.Option("--l2", help="Fixed L2 prior strength (default: by CV).")
     ] = None,
     lr: Annotated[float, typer.Option("--lr", help="Adam learning rate.")] = 1e-3,
+    allow_other_robot: Annotated[
+        bool,
+        typer.Option("--allow-other-robot", help="Accept an --init trained on another robot."),
+    ] = False,
     as_json: JsonOpt = False,
 ) -> None:
     """Fit the error compensator (and the linear baseline) and write a model directory.
@@ -368,7 +372,8 @@ def fit_cmd(
         result = fit_model(
             ds, out_dir=out, init=init, transfer=transfer.value, samples=samples, seed=seed,
             epochs=epochs, hidden=widths, ensemble=ensemble, loss=loss.value,
-            activation=activation, optimizer=optimizer.value, l2=l2, lr=lr, progress=prog,
+            activation=activation, optimizer=optimizer.value, l2=l2, lr=lr,
+            allow_other_robot=allow_other_robot, progress=prog,
         )
 
     def render(r: dict[str, Any]) -> None:

@@ -82,6 +82,17 @@ def _check_source(src: Compensator, init: Path, hidden: Any, activation: str | N
         )
 
 
+def _check_robot(src: Compensator, init: Path, data: Dataset, allow: bool) -> None:
+    """Refuse a source trained on another robot config than the data's (both must declare it)."""
+    a, b = src.meta.get("robot_config_hash"), data.meta.get("robot_config_hash")
+    if a and b and a != b and not allow:
+        raise InputError(
+            f"--init {init}: the source was trained on another robot config than "
+            f"{data.source or 'the data'} (robot_config_hash {a[:12]} vs {b[:12]}); "
+            "pass --allow-other-robot to transfer across robots on purpose"
+        )
+
+
 def fit_model(
     data: Dataset,
     *,
@@ -100,6 +111,7 @@ def fit_model(
     folds: int | None = None,
     lr: float = 1e-3,
     batch: int | None = None,
+    allow_other_robot: bool = False,
     progress: ProgressFn | None = None,
 ) -> dict[str, Any]:
     """Fit the compensator and the linear baseline on ``data``; write ``out_dir``.
@@ -120,6 +132,8 @@ def fit_model(
       l2: fixed L2 prior strength (skips its CV choice).
       folds: number of CV folds (default 5 up to 200 rows, else 3).
       lr: Adam learning rate.  batch: Adam minibatch size (None: full batch).
+      allow_other_robot: accept an ``init`` trained on another robot config (e.g. a
+        randomised family) than the one ``data`` declares.
       progress: ``progress(done, total, info)``.
 
     Returns:
@@ -146,6 +160,7 @@ def fit_model(
     if init is not None:
         src = load_compensator(init)
         _check_source(src, Path(init), hidden, activation)
+        _check_robot(src, Path(init), data, allow_other_robot)
     from .fitcore import run_fit
 
     result = run_fit(
