@@ -98,13 +98,17 @@ def main() -> int:
 
     def record(name: str, values: list[float]) -> None:
         rows[name] = {"mean": float(np.mean(values)), "std": float(np.std(values)), "n": values}
-        print(f"  {name}: {np.mean(values):.3f} ± {np.std(values):.3f} mm "
-              f"({time.time() - t0:.0f} s)", flush=True)
+        print(
+            f"  {name}: {np.mean(values):.3f} ± {np.std(values):.3f} mm ({time.time() - t0:.0f} s)",
+            flush=True,
+        )
 
     sim1 = read_external(SEED_DATA / "simulated_kinematicsMass1.csv", layout="paper-sim")
     sim2 = read_external(SEED_DATA / "simulated_kinematicsMass2.csv", layout="paper-sim")
-    real = {kg: read_external(SEED_DATA / f"real_{kg}kg.csv", layout="paper-real",
-                              register="none") for kg in (17, 33)}
+    real = {
+        kg: read_external(SEED_DATA / f"real_{kg}kg.csv", layout="paper-real", register="none")
+        for kg in (17, 33)
+    }
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         print("A. sim Mass1, full data (20 % train / 80 % test)", flush=True)
@@ -116,18 +120,21 @@ def main() -> int:
 
         print("B. sim Mass1 -> Mass2 transfer curve", flush=True)
         pool, te = split(len(sim2), 0.2, 0)
-        curves["B"] = learning_curve(sim2.subset(pool), test=sim2.subset(te),
-                                     init=tmp / "sim1_0", sizes=sizes, seeds=seeds)
-        plot_curve(curves["B"], out.with_name("paper_repro_B.png"),
-                   title="sim Mass1 -> Mass2 (paper data)")
+        curves["B"] = learning_curve(
+            sim2.subset(pool), test=sim2.subset(te), init=tmp / "sim1_0", sizes=sizes, seeds=seeds
+        )
+        plot_curve(
+            curves["B"], out.with_name("paper_repro_B.png"), title="sim Mass1 -> Mass2 (paper data)"
+        )
 
         print("C. real 17 kg and 33 kg, full data (60/40)", flush=True)
         for kg in (17, 33):
             vals = []
             for s in range(splits):
                 tr, te = split(len(real[kg]), 0.6, s)
-                vals.append(full_fit(real[kg].subset(tr), real[kg].subset(te),
-                                     tmp / f"real{kg}_{s}", s))
+                vals.append(
+                    full_fit(real[kg].subset(tr), real[kg].subset(te), tmp / f"real{kg}_{s}", s)
+                )
             record(f"C real {kg} kg full", vals)
 
         print("D. real 17 -> 33 kg transfer curve (fixed 474-row test set)", flush=True)
@@ -135,10 +142,18 @@ def main() -> int:
 
         fit_model(real[17], out_dir=tmp / "real17_all", seed=0)
         pool, te = split(len(real[33]), 0.6, 0)
-        curves["D"] = learning_curve(real[33].subset(pool), test=real[33].subset(te),
-                                     init=tmp / "real17_all", sizes=sizes, seeds=seeds)
-        plot_curve(curves["D"], out.with_name("paper_repro_D.png"),
-                   title="real 17 kg -> 33 kg (paper data)")
+        curves["D"] = learning_curve(
+            real[33].subset(pool),
+            test=real[33].subset(te),
+            init=tmp / "real17_all",
+            sizes=sizes,
+            seeds=seeds,
+        )
+        plot_curve(
+            curves["D"],
+            out.with_name("paper_repro_D.png"),
+            title="real 17 kg -> 33 kg (paper data)",
+        )
 
     for key, label in (("B", "B sim Mass1->Mass2"), ("D", "D real 17->33 kg")):
         for n in sizes:
@@ -146,8 +161,10 @@ def main() -> int:
             rows[f"{label} n={n}"] = {
                 meth: m[meth][str(n)]["mean"] for meth in m if str(n) in m[meth]
             }
-    print(f"\n{'experiment':32s} {'paper':>6s} {'repro':>6s} {'cablecal':>9s} {'target':>7s}  "
-          "(per-axis MAE, mm; cablecal = default fit / transfer 'auto')")
+    print(
+        f"\n{'experiment':32s} {'paper':>6s} {'repro':>6s} {'cablecal':>9s} {'target':>7s}  "
+        "(per-axis MAE, mm; cablecal = default fit / transfer 'auto')"
+    )
     for name, val in rows.items():
         ours = val["mean"] if "mean" in val else val.get("auto")
         paper, repro = PAPER.get(name, (None, None))
@@ -158,8 +175,16 @@ def main() -> int:
         if "mean" not in val:
             extra = "  " + ", ".join(f"{k} {v:.2f}" for k, v in sorted(val.items()))
         print(f"{name:32s} {fmt(paper)} {fmt(repro)} {ours:9.2f} {fmt(tgt):>7s}{flag}{extra}")
-    doc = {"rows": rows, "curves": curves, "paper": PAPER, "targets": TARGETS,
-           "splits": splits, "seeds": seeds, "sizes": sizes, "wall_s": time.time() - t0}
+    doc = {
+        "rows": rows,
+        "curves": curves,
+        "paper": PAPER,
+        "targets": TARGETS,
+        "splits": splits,
+        "seeds": seeds,
+        "sizes": sizes,
+        "wall_s": time.time() - t0,
+    }
     out.write_text(json.dumps(doc, indent=1, default=float) + "\n")
     print(f"\nwrote {out} ({time.time() - t0:.0f} s)")
     return 0

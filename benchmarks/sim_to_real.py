@@ -61,37 +61,95 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
         for kg, other in ((17, 33), (33, 17)):
-            run(["import", str(SEED_DATA / f"real_{other}kg.csv"), "--layout", "paper-real",
-                 "--register", "rigid", "--save-transform", str(d / f"T{other}.json"),
-                 "--out", str(d / f"reg_{other}.csv")])
-            run(["import", str(SEED_DATA / f"real_{kg}kg.csv"), "--layout", "paper-real",
-                 "--transform", str(d / f"T{other}.json"), "--payload-kg", str(kg),
-                 "--out", str(d / f"real_{kg}kg.csv")])
+            run(
+                [
+                    "import",
+                    str(SEED_DATA / f"real_{other}kg.csv"),
+                    "--layout",
+                    "paper-real",
+                    "--register",
+                    "rigid",
+                    "--save-transform",
+                    str(d / f"T{other}.json"),
+                    "--out",
+                    str(d / f"reg_{other}.csv"),
+                ]
+            )
+            run(
+                [
+                    "import",
+                    str(SEED_DATA / f"real_{kg}kg.csv"),
+                    "--layout",
+                    "paper-real",
+                    "--transform",
+                    str(d / f"T{other}.json"),
+                    "--payload-kg",
+                    str(kg),
+                    "--out",
+                    str(d / f"real_{kg}kg.csv"),
+                ]
+            )
         for kg in payloads:
             for config in ("default", "family"):
                 cfg = str(ROOT / "configs" / f"{config}.toml")
-                run(["simulate", "--config", cfg, "--payload", str(kg), "--samples",
-                     str(args.sim_samples), "--sampling", "sobol", "--seed", "0",
-                     "--out", str(d / f"sim_{config}")])
-                run(["fit", str(d / f"sim_{config}" / f"sim_{kg}kg.csv"),
-                     "--out", str(d / f"m_{config}_{kg}")])
-                res = run(["curve", str(d / f"real_{kg}kg.csv"), "--init",
-                           str(d / f"m_{config}_{kg}"), "--test-fraction", "0.4",
-                           "--sizes", sizes, "--seeds", str(seeds),
-                           "--out", str(d / f"curve_{config}_{kg}.json"),
-                           "--plot", str(out.with_name(f"sim_to_real_{config}_{kg}kg.png"))])
+                run(
+                    [
+                        "simulate",
+                        "--config",
+                        cfg,
+                        "--payload",
+                        str(kg),
+                        "--samples",
+                        str(args.sim_samples),
+                        "--sampling",
+                        "sobol",
+                        "--seed",
+                        "0",
+                        "--out",
+                        str(d / f"sim_{config}"),
+                    ]
+                )
+                run(
+                    [
+                        "fit",
+                        str(d / f"sim_{config}" / f"sim_{kg}kg.csv"),
+                        "--out",
+                        str(d / f"m_{config}_{kg}"),
+                    ]
+                )
+                res = run(
+                    [
+                        "curve",
+                        str(d / f"real_{kg}kg.csv"),
+                        "--init",
+                        str(d / f"m_{config}_{kg}"),
+                        "--test-fraction",
+                        "0.4",
+                        "--sizes",
+                        sizes,
+                        "--seeds",
+                        str(seeds),
+                        "--out",
+                        str(d / f"curve_{config}_{kg}.json"),
+                        "--plot",
+                        str(out.with_name(f"sim_to_real_{config}_{kg}kg.png")),
+                    ]
+                )
                 results[f"{config} -> real {kg} kg"] = res
                 print(f"  done in {time.time() - t0:.0f} s", flush=True)
-    print("\nper-axis MAE on held-out real rows (mm), mean over seeds; "
-          "transfer = source pretrained on simulation")
+    print(
+        "\nper-axis MAE on held-out real rows (mm), mean over seeds; "
+        "transfer = source pretrained on simulation"
+    )
     for name, res in results.items():
         methods = res["methods"]
         print(f"\n{name} (test rows {res['test_rows']}, raw {res['raw_test_mae_mm']:.1f} mm)")
         print(f"{'n':>5s} " + " ".join(f"{m:>8s}" for m in methods))
         for n in res["sizes"]:
             cells = [methods[m].get(str(n), {}).get("mean") for m in methods]
-            print(f"{n:5d} " + " ".join(f"{c:8.2f}" if c is not None else "       -"
-                                        for c in cells))
+            print(
+                f"{n:5d} " + " ".join(f"{c:8.2f}" if c is not None else "       -" for c in cells)
+            )
     out.write_text(json.dumps({"results": results, "wall_s": time.time() - t0}, indent=1) + "\n")
     print(f"\nwrote {out} ({time.time() - t0:.0f} s)")
     return 0

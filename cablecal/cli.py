@@ -279,8 +279,14 @@ def simulate_cmd(
 
     def render(r: dict[str, Any]) -> None:
         rows = [
-            [f"{d['payload_kg']:g} kg", d["samples"], d["mean_error_mm"], d["max_error_mm"],
-             d["settle_failures"], d["path"] or "(not written)"]
+            [
+                f"{d['payload_kg']:g} kg",
+                d["samples"],
+                d["mean_error_mm"],
+                d["max_error_mm"],
+                d["settle_failures"],
+                d["path"] or "(not written)",
+            ]
             for d in r["datasets"]
         ]
         cols = ["payload", "samples", "mean err mm", "max err mm", "unsettled", "path"]
@@ -370,10 +376,22 @@ def fit_cmd(
     _enable_compile_cache()
     with progress_bar("fit", enabled=not as_json) as prog:
         result = fit_model(
-            ds, out_dir=out, init=init, transfer=transfer.value, samples=samples, seed=seed,
-            epochs=epochs, hidden=widths, ensemble=ensemble, loss=loss.value,
-            activation=activation, optimizer=optimizer.value, l2=l2, lr=lr,
-            allow_other_robot=allow_other_robot, progress=prog,
+            ds,
+            out_dir=out,
+            init=init,
+            transfer=transfer.value,
+            samples=samples,
+            seed=seed,
+            epochs=epochs,
+            hidden=widths,
+            ensemble=ensemble,
+            loss=loss.value,
+            activation=activation,
+            optimizer=optimizer.value,
+            l2=l2,
+            lr=lr,
+            allow_other_robot=allow_other_robot,
+            progress=prog,
         )
 
     def render(r: dict[str, Any]) -> None:
@@ -382,10 +400,20 @@ def fit_cmd(
             ["train", tr["raw"]["mae_mm"], tr["linear"]["mae_mm"], tr["model"]["mae_mm"]],
         ]
         if va.get("model_mae_mm") is not None:
-            rows.append([f"val ({va['method']} CV)", va["raw_mae_mm"], va["linear_mae_mm"],
-                         va["model_mae_mm"]])
-        table(f"fit {r['out']}: {r['rows_train']} of {r['rows']} rows, strategy "
-              f"{r['strategy']} (per-axis MAE, mm)", ["set", "raw", "linear", "model"], rows)
+            rows.append(
+                [
+                    f"val ({va['method']} CV)",
+                    va["raw_mae_mm"],
+                    va["linear_mae_mm"],
+                    va["model_mae_mm"],
+                ]
+            )
+        table(
+            f"fit {r['out']}: {r['rows_train']} of {r['rows']} rows, strategy "
+            f"{r['strategy']} (per-axis MAE, mm)",
+            ["set", "raw", "linear", "model"],
+            rows,
+        )
         cands = r["cv"].get("candidates_mm") or {}
         if len(cands) > 1:
             text = ", ".join(f"{k} {v:.3f}" for k, v in sorted(cands.items(), key=lambda kv: kv[1]))
@@ -437,8 +465,16 @@ def curve_cmd(
     _enable_compile_cache()
     with progress_bar("curve", enabled=not as_json) as prog:
         result = learning_curve(
-            ds, test=ts, test_fraction=test_fraction, init=init, sizes=size_list, seeds=seeds,
-            seed=seed, hidden=widths, epochs=epochs, progress=prog,
+            ds,
+            test=ts,
+            test_fraction=test_fraction,
+            init=init,
+            sizes=size_list,
+            seeds=seeds,
+            seed=seed,
+            hidden=widths,
+            epochs=epochs,
+            progress=prog,
         )
     result["out"] = str(out)
     write_curve(result, out)
@@ -449,12 +485,20 @@ def curve_cmd(
     def render(r: dict[str, Any]) -> None:
         methods = list(r["methods"])
         rows = [
-            [n, *[f"{r['methods'][m][str(n)]['mean']:.2f}±{r['methods'][m][str(n)]['std']:.2f}"
-                  for m in methods]]
+            [
+                n,
+                *[
+                    f"{r['methods'][m][str(n)]['mean']:.2f}±{r['methods'][m][str(n)]['std']:.2f}"
+                    for m in methods
+                ],
+            ]
             for n in r["sizes"]
         ]
-        table(f"learning curve: test MAE (mm), {r['seeds']} seeds, {r['test_rows']} test rows",
-              ["rows", *methods], rows)
+        table(
+            f"learning curve: test MAE (mm), {r['seeds']} seeds, {r['test_rows']} test rows",
+            ["rows", *methods],
+            rows,
+        )
         if r["skipped"]:
             err_console.print(f"skipped sizes larger than the pool: {r['skipped']}")
 
@@ -501,8 +545,10 @@ def export_cmd(
     out: Annotated[Path, typer.Option("--out", help="Table file to write.")],
     grid: Annotated[
         str | None,
-        typer.Option("--grid", help="Points per axis nx,ny,nz (default: 13,13,7 refined "
-                     "until --tolerance holds)."),
+        typer.Option(
+            "--grid",
+            help="Points per axis nx,ny,nz (default: 13,13,7 refined until --tolerance holds).",
+        ),
     ] = None,
     lo: Annotated[str | None, typer.Option("--lo", help="Grid corner x,y,z (m).")] = None,
     hi: Annotated[str | None, typer.Option("--hi", help="Grid corner x,y,z (m).")] = None,
@@ -552,8 +598,17 @@ def export_cmd(
         table(
             f"export: {r['path']}",
             ["format", "grid", "rows", "interp mean mm", "p99 mm", "max mm", "extrapolated"],
-            [[r["format"], "x".join(map(str, r["grid"])), r["rows"], r["interp_mean_mm"],
-              r["interp_p99_mm"], r["interp_max_mm"], r["extrapolated"]]],
+            [
+                [
+                    r["format"],
+                    "x".join(map(str, r["grid"])),
+                    r["rows"],
+                    r["interp_mean_mm"],
+                    r["interp_p99_mm"],
+                    r["interp_max_mm"],
+                    r["extrapolated"],
+                ]
+            ],
         )
 
     emit(result, as_json=as_json, render=render)
@@ -583,8 +638,13 @@ def verify_cmd(
 
     with progress_bar("verify", enabled=not as_json) as progress:
         result = verify_table(
-            table_file, config=config, payload_kg=payload, model_dir=model, samples=samples,
-            seed=seed, progress=progress,
+            table_file,
+            config=config,
+            payload_kg=payload,
+            model_dir=model,
+            samples=samples,
+            seed=seed,
+            progress=progress,
         )
     if result["unsettled"]:
         err_console.print(f"[yellow]warning:[/yellow] {result['unsettled']} worlds unsettled")
@@ -747,8 +807,10 @@ def summary_cmd(
         table(
             "summary (mm; evaluate = prediction error on data, verify = reached error)",
             ["source", "kind", "method", "n", *keys],
-            [[row["source"], row["kind"], row["method"], row["n"], *[row[k] for k in keys]]
-             for row in r["rows"]],
+            [
+                [row["source"], row["kind"], row["method"], row["n"], *[row[k] for k in keys]]
+                for row in r["rows"]
+            ],
         )
 
     emit(summarize(results), as_json=as_json, render=render)

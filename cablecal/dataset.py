@@ -220,9 +220,7 @@ def read_dataset(path: str | os.PathLike[str], *, check_units: bool = True) -> D
         if not row or all(not c.strip() for c in row):
             continue
         if len(row) < len(header):
-            raise InputError(
-                f"{src}:{line_no}: expected {len(header)} columns, found {len(row)}"
-            )
+            raise InputError(f"{src}:{line_no}: expected {len(header)} columns, found {len(row)}")
         vals = [_parse_float(src, line_no, c, row[index[c]]) for c in wanted]
         if check_units:
             for c, v in zip(wanted, vals, strict=True):

@@ -233,8 +233,10 @@ def export_table(
     )
     n_extra = int(table.extrapolated.sum())
     if n_extra:
-        warnings.append(f"{n_extra} of {len(table.target_m)} grid points lie outside the model's "
-                        "training box (extrapolated)")
+        warnings.append(
+            f"{n_extra} of {len(table.target_m)} grid points lie outside the model's "
+            "training box (extrapolated)"
+        )
     path = write_table(table, out, fmt)
     return {
         "path": str(path),

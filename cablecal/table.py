@@ -59,7 +59,12 @@ class Table:
     def columns(self) -> list[str]:
         n = self.cables_m.shape[1]
         return [
-            "target_x", "target_y", "target_z", "command_x", "command_y", "command_z",
+            "target_x",
+            "target_y",
+            "target_z",
+            "command_x",
+            "command_y",
+            "command_z",
             *[f"cable_{i + 1}" for i in range(n)],
         ]
 
@@ -215,8 +220,14 @@ def read_table(path: str | Path) -> Table:
             meta = {k: doc[k] for k in doc if k not in ("rows", "extrapolated")}
         else:
             header = text.splitlines()[0].split(",")
-            if header[:6] != ["target_x", "target_y", "target_z", "command_x", "command_y",
-                              "command_z"]:
+            if header[:6] != [
+                "target_x",
+                "target_y",
+                "target_z",
+                "command_x",
+                "command_y",
+                "command_z",
+            ]:
                 raise InputError(f"{p}:1: not a cablecal table (header {','.join(header[:6])})")
             vals = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)
             meta = {}

@@ -76,7 +76,12 @@ def verify_table(
     names = list(commands)
     stacked = np.concatenate([commands[k] for k in names], axis=0)
     result = reach(
-        robot, stacked, float(payload_kg), seed=seed, noise=False, progress=progress,
+        robot,
+        stacked,
+        float(payload_kg),
+        seed=seed,
+        noise=False,
+        progress=progress,
         randomize_worlds=False,
     )
     reached = np.asarray(result.measured_m).reshape(len(names), samples, 3)

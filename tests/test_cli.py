@@ -65,7 +65,9 @@ def test_missing_inputs_give_one_line_exit_1(runner, tmp_path, monkeypatch, args
 def test_console_script_exit_code_and_stderr(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "cablecal.cli", "evaluate", str(tmp_path / "nope"), "x.csv"],
-        capture_output=True, text=True, cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
     )
     assert proc.returncode == 1
     assert proc.stdout == ""

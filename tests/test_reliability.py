@@ -87,10 +87,14 @@ def _write(folder: Path, name: str, text: str) -> Path:
 BAD_CSVS = {
     "empty.csv": ("", "empty file"),
     "header_only.csv": (HEADER + "\n", "header only"),
-    "missing_col.csv": ("target_x,target_y,target_z,measured_x,measured_y\n1,2,3,1,2\n",
-                        "missing required column 'measured_z'"),
-    "misspelled.csv": (HEADER.replace("measured_y", "measurd_y") + "\n1,2,0.5,1,2,0.5\n",
-                       "did you mean 'measurd_y'"),
+    "missing_col.csv": (
+        "target_x,target_y,target_z,measured_x,measured_y\n1,2,3,1,2\n",
+        "missing required column 'measured_z'",
+    ),
+    "misspelled.csv": (
+        HEADER.replace("measured_y", "measurd_y") + "\n1,2,0.5,1,2,0.5\n",
+        "did you mean 'measurd_y'",
+    ),
     "nan.csv": (HEADER + "\n1,1,0.5,1,1,0.5\n1,1,nan,1,1,0.5\n", ":3: column 'target_z'"),
     "inf.csv": (HEADER + "\n1,1,0.5,1,1,-inf\n", ":2: column 'measured_z'"),
     "text.csv": (HEADER + "\n1,1,0.5,1,x1,0.5\n", "not a number: 'x1'"),
@@ -113,18 +117,34 @@ def test_evaluate_refuses_bad_csv(runner, tmp_path, model_dir, name):
 
 
 def test_missing_file_and_directory(runner, tmp_path):
-    _check_refused(runner, ["fit", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "m")],
-                   tmp_path, "nope.csv: file not found")
+    _check_refused(
+        runner,
+        ["fit", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "m")],
+        tmp_path,
+        "nope.csv: file not found",
+    )
     (tmp_path / "adir").mkdir()
-    _check_refused(runner, ["fit", str(tmp_path / "adir"), "--out", str(tmp_path / "m")],
-                   tmp_path, "is a directory")
+    _check_refused(
+        runner,
+        ["fit", str(tmp_path / "adir"), "--out", str(tmp_path / "m")],
+        tmp_path,
+        "is a directory",
+    )
 
 
 def test_metres_given_as_mm_on_import(runner, tmp_path):
-    src = _write(tmp_path, "m.csv", HEADER + "\n1,1,0.5,1.01,1,0.49\n2,1,0.5,2.01,1,0.49\n"
-                 "1,0,0.5,1.01,0,0.49\n0,1,1,0.01,1,0.99\n")
-    _check_refused(runner, ["import", str(src), "--units", "mm", "--out", str(tmp_path / "o.csv")],
-                   tmp_path, "m.csv")
+    src = _write(
+        tmp_path,
+        "m.csv",
+        HEADER + "\n1,1,0.5,1.01,1,0.49\n2,1,0.5,2.01,1,0.49\n"
+        "1,0,0.5,1.01,0,0.49\n0,1,1,0.01,1,0.99\n",
+    )
+    _check_refused(
+        runner,
+        ["import", str(src), "--units", "mm", "--out", str(tmp_path / "o.csv")],
+        tmp_path,
+        "m.csv",
+    )
 
 
 def _copy_model(model_dir: Path, dest: Path) -> Path:
@@ -143,8 +163,9 @@ def test_model_dir_missing_or_corrupt_weights(runner, tmp_path, work, model_dir)
     w2 = m2 / weights.name
     w2.write_bytes(w2.read_bytes()[: len(w2.read_bytes()) // 2] + b"garbage")
     _check_refused(runner, ["evaluate", str(m2), str(work / "test.csv")], tmp_path, "m_corrupt")
-    _check_refused(runner, ["export", str(m2), "--out", str(tmp_path / "t.csv")], tmp_path,
-                   "m_corrupt")
+    _check_refused(
+        runner, ["export", str(m2), "--out", str(tmp_path / "t.csv")], tmp_path, "m_corrupt"
+    )
     m3 = _copy_model(model_dir, tmp_path / "m_json")
     (m3 / "model.json").write_text("{not json")
     _check_refused(runner, ["evaluate", str(m3), str(work / "test.csv")], tmp_path, "m_json")
@@ -152,14 +173,19 @@ def test_model_dir_missing_or_corrupt_weights(runner, tmp_path, work, model_dir)
 
 def test_init_from_other_architecture_units_or_robot(runner, tmp_path, work, model_dir):
     out = str(tmp_path / "new")
-    _check_refused(runner, ["fit", str(work / "train.csv"), "--out", out, "--init", str(model_dir),
-                            "--hidden", "16"], tmp_path, "hidden")
+    _check_refused(
+        runner,
+        ["fit", str(work / "train.csv"), "--out", out, "--init", str(model_dir), "--hidden", "16"],
+        tmp_path,
+        "hidden",
+    )
     m = _copy_model(model_dir, tmp_path / "m_mm")
     meta = json.loads((m / "model.json").read_text())
     meta["units"] = "mm"
     (m / "model.json").write_text(json.dumps(meta))
-    _check_refused(runner, ["fit", str(work / "train.csv"), "--out", out, "--init", str(m)],
-                   tmp_path, "units")
+    _check_refused(
+        runner, ["fit", str(work / "train.csv"), "--out", out, "--init", str(m)], tmp_path, "units"
+    )
     m = _copy_model(model_dir, tmp_path / "m_robot")
     meta = json.loads((m / "model.json").read_text())
     meta["robot_config_hash"] = "0" * 64
@@ -171,14 +197,31 @@ def test_init_from_other_architecture_units_or_robot(runner, tmp_path, work, mod
 
 @pytest.mark.parametrize("samples, needle", [("0", "--samples"), ("100000", "--samples")])
 def test_samples_out_of_range(runner, tmp_path, work, samples, needle):
-    _check_refused(runner, ["fit", str(work / "train.csv"), "--out", str(tmp_path / "m"),
-                            "--samples", samples], tmp_path, needle)
+    _check_refused(
+        runner,
+        ["fit", str(work / "train.csv"), "--out", str(tmp_path / "m"), "--samples", samples],
+        tmp_path,
+        needle,
+    )
 
 
 def test_unknown_transfer_is_usage_error(runner, tmp_path, work, model_dir):
-    _check_refused(runner, ["fit", str(work / "train.csv"), "--out", str(tmp_path / "m"),
-                            "--init", str(model_dir), "--transfer", "magic"], tmp_path,
-                   "--transfer", code=2)
+    _check_refused(
+        runner,
+        [
+            "fit",
+            str(work / "train.csv"),
+            "--out",
+            str(tmp_path / "m"),
+            "--init",
+            str(model_dir),
+            "--transfer",
+            "magic",
+        ],
+        tmp_path,
+        "--transfer",
+        code=2,
+    )
 
 
 @pytest.mark.parametrize(
@@ -227,13 +270,21 @@ def _config(tmp_path: Path, mutate) -> Path:
 def test_simulate_refuses_bad_config(runner, tmp_path, mutate, needle):
     cfg = _config(tmp_path, mutate)
     out = tmp_path / "sim"
-    _check_refused(runner, ["simulate", "--config", str(cfg), "--samples", "10", "--out", str(out)],
-                   tmp_path, needle)
+    _check_refused(
+        runner,
+        ["simulate", "--config", str(cfg), "--samples", "10", "--out", str(out)],
+        tmp_path,
+        needle,
+    )
 
 
 def test_simulate_refuses_negative_payload(runner, tmp_path):
-    _check_refused(runner, ["simulate", "--payload", "-5", "--samples", "10", "--out",
-                            str(tmp_path / "sim")], tmp_path, "payload")
+    _check_refused(
+        runner,
+        ["simulate", "--payload", "-5", "--samples", "10", "--out", str(tmp_path / "sim")],
+        tmp_path,
+        "payload",
+    )
 
 
 def test_repeated_targets_and_outside_workspace_are_not_errors(runner, tmp_path, model_dir):
@@ -251,8 +302,20 @@ def test_repeated_targets_and_outside_workspace_are_not_errors(runner, tmp_path,
 def test_fit_is_reproducible(runner, tmp_path, work):
     outs = []
     for name in ("a", "b"):
-        res = runner.invoke(app, ["fit", str(work / "train.csv"), "--out", str(tmp_path / name),
-                                  "--samples", "40", "--seed", "3", "--json"])
+        res = runner.invoke(
+            app,
+            [
+                "fit",
+                str(work / "train.csv"),
+                "--out",
+                str(tmp_path / name),
+                "--samples",
+                "40",
+                "--seed",
+                "3",
+                "--json",
+            ],
+        )
         assert res.exit_code == 0, res.output
         outs.append(json.loads(res.stdout))
     a, b = (tmp_path / "a", tmp_path / "b")
@@ -280,9 +343,25 @@ def test_interrupted_fit_leaves_nothing(tmp_path, work, sig, code):
     out = tmp_path / "m"
     env = dict(os.environ, CABLECAL_PROGRESS="1", PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cablecal.cli", "fit", str(big), "--out", str(out),
-         "--ensemble", "4", "--epochs", "20000", "--optimizer", "adam"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=tmp_path,
+        [
+            sys.executable,
+            "-m",
+            "cablecal.cli",
+            "fit",
+            str(big),
+            "--out",
+            str(out),
+            "--ensemble",
+            "4",
+            "--epochs",
+            "20000",
+            "--optimizer",
+            "adam",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+        cwd=tmp_path,
     )
     time.sleep(6.0)  # imports, data, compile: the fit is running now
     assert proc.poll() is None, proc.communicate()

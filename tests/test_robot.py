@@ -83,9 +83,7 @@ def test_ik_vectorised_shapes(robot):
 
 
 @settings(max_examples=25, deadline=None)
-@given(
-    st.floats(-3.5, 3.5), st.floats(-1.4, 1.4), st.floats(0.0, 1.2), st.booleans()
-)
+@given(st.floats(-3.5, 3.5), st.floats(-1.4, 1.4), st.floats(0.0, 1.2), st.booleans())
 def test_ik_forward_round_trip(robot, x, y, z, pulley):
     t = jnp.array([x, y, z])
     back = forward_kinematics(robot, ik(robot, t, pulley=pulley), pulley=pulley)

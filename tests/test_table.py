@@ -48,8 +48,9 @@ def test_trilinear_exact_on_nodes_and_affine_fields():
     vals = g @ a + np.array([0.1, 0.2, 0.3])
     np.testing.assert_allclose(trilinear(lo, hi, shape, vals, g), vals, atol=1e-12)
     p = np.random.default_rng(0).uniform(lo, hi, (200, 3))
-    np.testing.assert_allclose(trilinear(lo, hi, shape, vals, p), p @ a + [0.1, 0.2, 0.3],
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        trilinear(lo, hi, shape, vals, p), p @ a + [0.1, 0.2, 0.3], atol=1e-12
+    )
     # clamped outside the box
     out = trilinear(lo, hi, shape, vals, np.array([[10.0, 10, 10]]))
     np.testing.assert_allclose(out, (hi @ a + [0.1, 0.2, 0.3])[None], atol=1e-12)
@@ -98,8 +99,10 @@ def test_table_round_trip(tmp_path, fmt):
 
 def test_read_table_rejects_non_grid(tmp_path):
     p = tmp_path / "t.csv"
-    p.write_text("target_x,target_y,target_z,command_x,command_y,command_z\n0,0,0,0,0,0\n"
-                 "1,0,0,1,0,0\n0,1,0,0,1,0\n")
+    p.write_text(
+        "target_x,target_y,target_z,command_x,command_y,command_z\n0,0,0,0,0,0\n"
+        "1,0,0,1,0,0\n0,1,0,0,1,0\n"
+    )
     with pytest.raises(InputError, match="regular grid"):
         read_table(p)
     p.write_text("a,b\n1,2\n")
@@ -127,8 +130,11 @@ def test_c_header_compiles_and_matches_python(tmp_path):
         " return 0; }\n"
     )
     exe = tmp_path / "main"
-    subprocess.run(["cc", "-std=c99", "-Wall", "-Werror", "-O1", "-o", str(exe),
-                    str(tmp_path / "main.c")], check=True, capture_output=True)
+    subprocess.run(
+        ["cc", "-std=c99", "-Wall", "-Werror", "-O1", "-o", str(exe), str(tmp_path / "main.c")],
+        check=True,
+        capture_output=True,
+    )
     out = subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout
     c_vals = np.array([[float(v) for v in line.split()] for line in out.splitlines()])
     py_vals = trilinear(t.lo_m, t.hi_m, t.shape, t.command_m, pts)

@@ -23,17 +23,65 @@ def _ok(args: list[str]) -> dict:
 def pipeline(tmp_path_factory) -> dict:
     d = tmp_path_factory.mktemp("wf")
     out: dict = {"dir": d}
-    out["sim"] = _ok(["simulate", "--payload", "33", "--samples", "400", "--sampling", "sobol",
-                      "--seed", "0", "--out", str(d / "sim")])
-    out["test"] = _ok(["simulate", "--payload", "33", "--samples", "200", "--sampling", "uniform",
-                       "--seed", "1", "--out", str(d / "test"), "--prefix", "test"])
+    out["sim"] = _ok(
+        [
+            "simulate",
+            "--payload",
+            "33",
+            "--samples",
+            "400",
+            "--sampling",
+            "sobol",
+            "--seed",
+            "0",
+            "--out",
+            str(d / "sim"),
+        ]
+    )
+    out["test"] = _ok(
+        [
+            "simulate",
+            "--payload",
+            "33",
+            "--samples",
+            "200",
+            "--sampling",
+            "uniform",
+            "--seed",
+            "1",
+            "--out",
+            str(d / "test"),
+            "--prefix",
+            "test",
+        ]
+    )
     out["fit"] = _ok(["fit", str(d / "sim" / "sim_33kg.csv"), "--out", str(d / "m33")])
-    out["eval"] = _ok(["evaluate", str(d / "m33"), str(d / "test" / "test_33kg.csv"),
-                       "--plot", str(d / "err.png")])
-    out["export"] = _ok(["export", str(d / "m33"), "--out", str(d / "table.csv"),
-                         "--max-rows", "10000"])
-    out["verify"] = _ok(["verify", str(d / "table.csv"), "--payload", "33", "--model",
-                         str(d / "m33"), "--samples", "200", "--seed", "3"])
+    out["eval"] = _ok(
+        [
+            "evaluate",
+            str(d / "m33"),
+            str(d / "test" / "test_33kg.csv"),
+            "--plot",
+            str(d / "err.png"),
+        ]
+    )
+    out["export"] = _ok(
+        ["export", str(d / "m33"), "--out", str(d / "table.csv"), "--max-rows", "10000"]
+    )
+    out["verify"] = _ok(
+        [
+            "verify",
+            str(d / "table.csv"),
+            "--payload",
+            "33",
+            "--model",
+            str(d / "m33"),
+            "--samples",
+            "200",
+            "--seed",
+            "3",
+        ]
+    )
     return out
 
 
@@ -60,8 +108,9 @@ def test_export_table(pipeline):
     ex = pipeline["export"]
     path = Path(ex["path"])
     header = path.read_text().splitlines()[0]
-    assert header == ("target_x,target_y,target_z,command_x,command_y,command_z,"
-                      "cable_1,cable_2,cable_3,cable_4")
+    assert header == (
+        "target_x,target_y,target_z,command_x,command_y,command_z,cable_1,cable_2,cable_3,cable_4"
+    )
     assert ex["rows"] == len(path.read_text().splitlines()) - 1
     assert ex["rows"] <= 10000 and ex["interp_mean_mm"] < 1.0
 
@@ -90,8 +139,18 @@ def test_summary_of_results(pipeline, tmp_path):
 @pytest.mark.parametrize("fmt", ["json", "c"])
 def test_export_other_formats(pipeline, tmp_path, fmt):
     out = tmp_path / f"table.{fmt if fmt == 'json' else 'h'}"
-    res = _ok(["export", str(pipeline["dir"] / "m33"), "--out", str(out), "--format", fmt,
-               "--grid", "9,7,5"])
+    res = _ok(
+        [
+            "export",
+            str(pipeline["dir"] / "m33"),
+            "--out",
+            str(out),
+            "--format",
+            fmt,
+            "--grid",
+            "9,7,5",
+        ]
+    )
     assert res["grid"] == [9, 7, 5] and out.is_file()
     text = out.read_text()
     if fmt == "json":
