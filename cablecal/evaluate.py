@@ -132,9 +132,10 @@ def plot_error_field(data: Dataset, res: dict[str, np.ndarray], path: str | Path
         vmax = max(float(np.percentile(mags[name], 99)), 1e-6)
         sc = ax.scatter(xy[:, 0], xy[:, 1], c=mags[name], s=8, cmap="viridis", vmin=0, vmax=vmax)
         r = res[name]
-        ax.quiver(
-            xy[:, 0], xy[:, 1], r[:, 0], r[:, 1], angles="xy", color="k", alpha=0.4, width=0.002
-        )
+        if np.any(r[:, :2] != 0):  # arrows: horizontal part of the residual (auto-scaled)
+            ax.quiver(
+                xy[:, 0], xy[:, 1], r[:, 0], r[:, 1], angles="xy", color="k", alpha=0.4, width=0.002
+            )
         ax.set_title(f"{name}: mean {mags[name].mean():.2f} mm, max {mags[name].max():.2f} mm")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
