@@ -21,6 +21,7 @@ from .atomic import atomic_write_text
 from .errors import InputError
 
 __all__ = [
+    "POSITION_COLUMNS",
     "Table",
     "grid_targets",
     "trilinear",
@@ -29,6 +30,10 @@ __all__ = [
     "read_table",
     "C_INTERP",
 ]
+
+
+POSITION_COLUMNS = ("target_x", "target_y", "target_z", "command_x", "command_y", "command_z")
+"""The first six columns of every table (m); the cable lengths follow."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,15 +63,7 @@ class Table:
     @property
     def columns(self) -> list[str]:
         n = self.cables_m.shape[1]
-        return [
-            "target_x",
-            "target_y",
-            "target_z",
-            "command_x",
-            "command_y",
-            "command_z",
-            *[f"cable_{i + 1}" for i in range(n)],
-        ]
+        return [*POSITION_COLUMNS, *[f"cable_{i + 1}" for i in range(n)]]
 
     @property
     def values(self) -> np.ndarray:
@@ -220,14 +217,7 @@ def read_table(path: str | Path) -> Table:
             meta = {k: doc[k] for k in doc if k not in ("rows", "extrapolated")}
         else:
             header = text.splitlines()[0].split(",")
-            if header[:6] != [
-                "target_x",
-                "target_y",
-                "target_z",
-                "command_x",
-                "command_y",
-                "command_z",
-            ]:
+            if tuple(header[:6]) != POSITION_COLUMNS:
                 raise InputError(f"{p}:1: not a cablecal table (header {','.join(header[:6])})")
             vals = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)
             meta = {}
