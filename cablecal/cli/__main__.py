@@ -1,0 +1,5 @@
+"""``python -m cablecal.cli``."""
+
+from . import main
+
+main()

@@ -1,0 +1,222 @@
+"""The Typer app and its plumbing: error mapping, progress bars, JSON output, shared options.
+
+Library errors (:class:`CablecalError`) become one red line on stderr and exit code 1; usage
+errors exit 2 (Typer/Click); Ctrl-C / SIGTERM exit 130 / 143 with nothing half-written (the
+library writes atomically). Progress bars and tables go to stderr/stdout through Rich, so
+``--json`` output on stdout stays machine-readable.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import json
+import os
+import signal
+import sys
+from collections.abc import Callable, Iterator
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from .. import __version__
+from ..errors import CablecalError, InputError
+
+err_console = Console(stderr=True, highlight=False)
+out_console = Console(highlight=False)
+if not out_console.is_terminal:  # pipes and logs: wide enough for the metric tables
+    out_console = Console(highlight=False, width=132)
+
+app = typer.Typer(
+    name="cablecal",
+    help="Calibration of cable-driven parallel robots: simulate, fit, evaluate, export.",
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+)
+
+ProgressFn = Callable[[int, int, dict[str, Any]], None]
+
+
+# ----------------------------------------------------------------------------- plumbing
+
+
+class Terminated(KeyboardInterrupt):
+    """Raised in the main thread on SIGTERM, so atomic writers clean up before exit 143."""
+
+
+def _fail(message: str, code: int = 1) -> typer.Exit:
+    err_console.print(f"[red]error:[/red] {message}", markup=True, soft_wrap=True)
+    return typer.Exit(code)
+
+
+def command(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Map library errors to one stderr line and an exit code; no tracebacks."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except (typer.Exit, typer.Abort, typer.TyperException):
+            raise
+        except CablecalError as exc:
+            raise _fail(str(exc), exc.exit_code) from None
+        except Terminated:
+            raise _fail("terminated; nothing was written", 143) from None
+        except KeyboardInterrupt:
+            raise _fail("interrupted; nothing was written", 130) from None
+        except OSError as exc:
+            name = f"{exc.filename}: " if exc.filename else ""
+            raise _fail(f"{name}{exc.strerror or exc}") from None
+        except Exception as exc:  # a bug: still one line, traceback on request
+            if os.environ.get("CABLECAL_DEBUG"):
+                raise
+            raise _fail(
+                f"internal error: {type(exc).__name__}: {exc} "
+                "(CABLECAL_DEBUG=1 shows the traceback)"
+            ) from None
+
+    return wrapper
+
+
+@contextlib.contextmanager
+def progress_bar(description: str, *, enabled: bool = True) -> Iterator[ProgressFn]:
+    """A Rich progress bar on stderr, as a ``progress(done, total, info)`` callback."""
+    if not enabled or not err_console.is_terminal and os.environ.get("CABLECAL_PROGRESS") != "1":
+        yield lambda done, total, info: None
+        return
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[info]}"),
+    )
+    with Progress(*columns, console=err_console, transient=False) as prog:
+        task = prog.add_task(description, total=None, info="")
+
+        def update(done: int, total: int, info: dict[str, Any]) -> None:
+            text = "  ".join(
+                f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in info.items()
+            )
+            prog.update(task, completed=done, total=total, info=text)
+
+        yield update
+
+
+def emit(result: dict[str, Any], *, as_json: bool, render: Callable[[dict[str, Any]], None]):
+    """Print ``result`` as JSON on stdout, or render it for a person."""
+    if as_json:
+        sys.stdout.write(json.dumps(result, indent=2, sort_keys=True, default=_json_default) + "\n")
+    else:
+        render(result)
+
+
+def _json_default(obj: Any) -> Any:
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def table(title: str, columns: list[str], rows: list[list[Any]]) -> None:
+    """Render a simple table on stdout."""
+    t = Table(title=title, title_justify="left")
+    for c in columns:
+        t.add_column(c, justify="right" if c not in ("method", "payload", "path") else "left")
+    for r in rows:
+        t.add_row(*[f"{v:.3f}" if isinstance(v, float) else str(v) for v in r])
+    out_console.print(t)
+
+
+def parse_floats(text: str, n: int | None, option: str) -> list[float]:
+    """Parse ``"1,2,3"``; raise a usage error naming ``option`` when malformed."""
+    try:
+        vals = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise typer.BadParameter(
+            f"expected comma-separated numbers, got {text!r}", param_hint=option
+        ) from None
+    if n is not None and len(vals) != n:
+        raise typer.BadParameter(
+            f"expected {n} comma-separated numbers, got {text!r}", param_hint=option
+        )
+    return vals
+
+
+def parse_ints(text: str, option: str) -> list[int]:
+    """Parse ``"64,64"`` into whole numbers >= 1 (usage error otherwise)."""
+    vals = parse_floats(text, None, option)
+    if not vals or any(v != int(v) or v < 1 for v in vals):
+        raise typer.BadParameter(
+            f"expected comma-separated whole numbers >= 1, got {text!r}", param_hint=option
+        )
+    return [int(v) for v in vals]
+
+
+def _version(value: bool) -> None:
+    if value:
+        out_console.print(f"cablecal {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _main(
+    version: Annotated[
+        bool,
+        typer.Option("--version", callback=_version, is_eager=True, help="Print the version."),
+    ] = False,
+) -> None:
+    """cablecal: learn and export the error compensation of a cable-driven parallel robot.
+
+    Workflow: simulate (or import) -> fit -> evaluate / curve -> export -> verify.
+    """
+
+
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")]
+SeedOpt = Annotated[int, typer.Option("--seed", help="Random seed (same seed, same result).")]
+
+
+class Sampling(str, Enum):
+    grid = "grid"
+    uniform = "uniform"
+    sobol = "sobol"
+    halton = "halton"
+
+
+class Transfer(str, Enum):
+    auto = "auto"
+    full = "full"
+    head = "head"
+    offset = "offset"
+    affine = "affine"
+
+
+class TableFormat(str, Enum):
+    csv = "csv"
+    json = "json"
+    c = "c"
+
+
+def not_ready(what: str) -> InputError:
+    from ..errors import NotReadyError
+
+    return NotReadyError(f"'{what}' is not implemented in cablecal {__version__} yet")
+
+
+def main() -> None:
+    """Console-script entry point (SIGTERM is turned into a clean interrupted exit)."""
+
+    def on_term(signum: int, frame: Any) -> None:
+        raise Terminated
+
+    signal.signal(signal.SIGTERM, on_term)
+    app()

@@ -1,0 +1,231 @@
+"""Commands that make datasets: ``simulate`` (MJX) and ``import`` (tracker files)."""
+
+from __future__ import annotations
+
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from ._app import (
+    JsonOpt,
+    Sampling,
+    SeedOpt,
+    app,
+    command,
+    emit,
+    err_console,
+    out_console,
+    parse_ints,
+    progress_bar,
+    table,
+)
+
+
+@app.command("simulate")
+@command
+def simulate_cmd(
+    config: Annotated[
+        Path, typer.Option("--config", help="Robot config (TOML) or built-in robot name.")
+    ] = Path("default"),
+    payload: Annotated[
+        list[float] | None,
+        typer.Option("--payload", help="Payload mass (kg); repeat for several. Default: config."),
+    ] = None,
+    samples: Annotated[int, typer.Option("--samples", min=1, help="Targets per payload.")] = 2000,
+    sampling: Annotated[Sampling, typer.Option("--sampling", help="Target sampler.")] = (
+        Sampling.uniform
+    ),
+    grid: Annotated[
+        str | None,
+        typer.Option(
+            "--grid",
+            help="Grid shape NX,NY,NZ for --sampling grid (default: about --samples points, "
+            "equally spaced on every axis).",
+        ),
+    ] = None,
+    seed: SeedOpt = 0,
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("datasets/sim"),
+    prefix: Annotated[
+        str, typer.Option("--prefix", help="File-name prefix: PREFIX_5kg.csv (+ .json).")
+    ] = "sim",
+    as_json: JsonOpt = False,
+) -> None:
+    """Simulate (target, measured) datasets per payload with MuJoCo MJX.
+
+    Writes OUT/PREFIX_<kg>.csv and its .json sidecar per payload (same seed, same CSV bytes).
+    Worlds that do not settle are reported and left out.
+
+    Example: cablecal simulate --config configs/default.toml --payload 5 --payload 33
+    --samples 2000 --sampling uniform --seed 0 --out datasets/sim/
+    """
+    from ..config import load_robot
+    from ..simulate import simulate_datasets
+
+    shape = None
+    if grid is not None:
+        shape = parse_ints(grid, "--grid")
+        if len(shape) != 3:
+            raise typer.BadParameter(f"expected NX,NY,NZ, got {grid!r}", param_hint="--grid")
+    robot = load_robot(config)
+    with progress_bar("simulate", enabled=not as_json) as progress:
+        result = simulate_datasets(
+            robot,
+            out_dir=out,
+            payloads_kg=payload,
+            samples=samples,
+            sampling=sampling.value,
+            seed=seed,
+            prefix=prefix,
+            grid=None if shape is None else (shape[0], shape[1], shape[2]),
+            config_source=str(config),
+            progress=progress,
+        )
+    for w in result["warnings"]:
+        err_console.print(f"[yellow]warning:[/yellow] {w}", markup=True, soft_wrap=True)
+
+    def render(r: dict[str, Any]) -> None:
+        rows = [
+            [
+                f"{d['payload_kg']:g} kg",
+                d["samples"],
+                d["mean_error_mm"],
+                d["max_error_mm"],
+                d["settle_failures"],
+                d["path"] or "(not written)",
+            ]
+            for d in r["datasets"]
+        ]
+        cols = ["payload", "samples", "mean err mm", "max err mm", "unsettled", "path"]
+        table(f"simulated datasets ({r['sampling']}, seed {r['seed']})", cols, rows)
+
+    emit(result, as_json=as_json, render=render)
+
+
+class ImportLayout(str, Enum):
+    paper_real = "paper-real"
+    paper_sim = "paper-sim"
+
+
+class ImportUnits(str, Enum):
+    m = "m"
+    mm = "mm"
+
+
+class RegisterMode(str, Enum):
+    none = "none"
+    rigid = "rigid"
+    similarity = "similarity"
+
+
+def _render_import(r: dict[str, Any]) -> None:
+    t = r["transform"]
+    if t is not None:
+        a = t["rotation_deg"]
+        tx, ty, tz = t["translation_mm"]
+        out_console.print(
+            f"transform ({r['register']}, tracker -> robot): rotation roll {a['roll_x']:.4f}, "
+            f"pitch {a['pitch_y']:.4f}, yaw {a['yaw_z']:.4f} deg (angle {a['angle']:.4f} deg); "
+            f"translation ({tx:.2f}, {ty:.2f}, {tz:.2f}) mm; scale {t['scale_ppm']:+.0f} ppm",
+            soft_wrap=True,
+        )
+    rows = [["raw (as read)", *(r["raw_error_mm"][k] for k in ("mean", "max", "mae_axis"))]]
+    if t is not None:
+        rows.append(["registered", *(r["residual_mm"][k] for k in ("mean", "max", "mae_axis"))])
+    table("|target - measured| (mm)", ["method", "mean", "max", "MAE/axis"], rows)
+    if r["repeated_targets"]:
+        out_console.print(f"repeated targets (lines): {r['repeated_targets']}", soft_wrap=True)
+    if r["outliers"]:
+        out_console.print(
+            f"outliers (lines): {r['outliers']}; dropped: {r['dropped']}", soft_wrap=True
+        )
+    out_console.print(f"wrote {r['rows_out']} of {r['rows_in']} rows to {r['out']}")
+    if r["transform_out"]:
+        out_console.print(f"wrote transform to {r['transform_out']}")
+
+
+@app.command("import")
+@command
+def import_cmd(
+    src: Annotated[Path, typer.Argument(help="External file (CSV / text) to convert.")],
+    out: Annotated[Path, typer.Option("--out", help="Dataset CSV to write (+ sidecar).")],
+    columns: Annotated[
+        str | None,
+        typer.Option(
+            "--columns",
+            help="Dataset name per source column, comma separated, e.g. "
+            "measured_x,measured_y,measured_z,target_x,target_y,target_z; skip (or empty) "
+            "ignores a column. Default: the layout's, or the header's names.",
+        ),
+    ] = None,
+    units: Annotated[
+        ImportUnits | None, typer.Option("--units", help="Source units (default: layout's, m).")
+    ] = None,
+    header: Annotated[
+        bool | None,
+        typer.Option("--header/--no-header", help="First row is a header (default: detect)."),
+    ] = None,
+    delimiter: Annotated[
+        str | None,
+        typer.Option("--delimiter", help="',', ';', tab or space (default: detect)."),
+    ] = None,
+    layout: Annotated[
+        ImportLayout | None,
+        typer.Option("--layout", help="Preset: paper-real (tracker, mm) or paper-sim (Unity, m)."),
+    ] = None,
+    register: Annotated[
+        RegisterMode | None,
+        typer.Option(
+            "--register",
+            help="Fit tracker -> robot on this file's pairs (default: rigid for paper-real, "
+            "else none). similarity also fits a scale, which absorbs robot error.",
+        ),
+    ] = None,
+    transform: Annotated[
+        Path | None, typer.Option("--transform", help="Apply a saved transform (JSON).")
+    ] = None,
+    save_transform: Annotated[
+        Path | None, typer.Option("--save-transform", help="Write the transform used (JSON).")
+    ] = None,
+    payload_kg: Annotated[
+        float | None, typer.Option("--payload-kg", help="Payload of every row (kg).")
+    ] = None,
+    paired: Annotated[
+        Path | None,
+        typer.Option(
+            "--paired",
+            help="Second file, row by row, with the coordinates SRC lacks (SRC targets, "
+            "this file measured by default).",
+        ),
+    ] = None,
+    drop_outliers: Annotated[
+        bool, typer.Option("--drop-outliers", help="Drop rows flagged by the MAD rule.")
+    ] = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Convert an external file (laser tracker export, the paper's data) into a dataset.
+
+    Example: cablecal import real_33kg.csv --layout paper-real --register rigid
+    --save-transform T33.json --payload-kg 33 --out datasets/real/real_33kg.csv
+    """
+    from ..importer import import_file
+
+    result = import_file(
+        src,
+        out=out,
+        save_transform_to=save_transform,
+        columns=None if columns is None else columns.split(","),
+        units=None if units is None else units.value,
+        header=header,
+        delimiter=delimiter,
+        layout=None if layout is None else layout.value,
+        register=None if register is None else register.value,
+        transform=transform,
+        payload_kg=payload_kg,
+        paired=paired,
+        drop_outliers=drop_outliers,
+    )
+    for w in result["warnings"]:
+        err_console.print(f"[yellow]warning:[/yellow] {w}", markup=True, soft_wrap=True)
+    emit(result, as_json=as_json, render=_render_import)

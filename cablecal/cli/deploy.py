@@ -1,0 +1,207 @@
+"""Commands that judge and ship a model: ``evaluate``, ``export``, ``verify``, ``summary``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from ._app import (
+    JsonOpt,
+    SeedOpt,
+    TableFormat,
+    app,
+    command,
+    emit,
+    err_console,
+    out_console,
+    parse_floats,
+    parse_ints,
+    progress_bar,
+    table,
+)
+
+
+@app.command("evaluate")
+@command
+def evaluate_cmd(
+    model: Annotated[Path, typer.Argument(help="Model directory.")],
+    data: Annotated[Path, typer.Argument(help="Dataset to evaluate on (CSV).")],
+    plot: Annotated[Path | None, typer.Option("--plot", help="Write an error plot (PNG).")] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Report raw, linear-baseline and model errors on a dataset.
+
+    Example: cablecal evaluate models/m33 datasets/sim/test_33kg.csv --json
+    """
+    from ..evaluate import evaluate_model
+
+    result = evaluate_model(model, data, plot=plot)
+    for w in result["warnings"]:
+        err_console.print(f"[yellow]warning:[/yellow] {w}")
+    emit(result, as_json=as_json, render=_render_metrics("evaluate", ("raw", "linear", "model")))
+
+
+def _render_metrics(title: str, methods: tuple[str, ...]) -> Callable[[dict[str, Any]], None]:
+    keys = ["mae_mm", "euclid_mm", "p95_mm", "max_mm", "mae_x_mm", "mae_y_mm", "mae_z_mm"]
+
+    def render(result: dict[str, Any]) -> None:
+        rows = [[m] + [result[m][k] for k in keys] for m in methods if m in result]
+        title_n = f"{title}: {result['n']} points (mm; mae = mean over x, y, z)"
+        table(title_n, ["method", *keys], rows)
+        if "spread_mm" in result.get("model", {}):
+            out_console.print(f"ensemble spread: {result['model']['spread_mm']:.3f} mm")
+
+    return render
+
+
+@app.command("export")
+@command
+def export_cmd(
+    model: Annotated[Path, typer.Argument(help="Model directory.")],
+    out: Annotated[Path, typer.Option("--out", help="Table file to write.")],
+    grid: Annotated[
+        str | None,
+        typer.Option(
+            "--grid",
+            help="Points per axis nx,ny,nz (default: 13,13,7 refined until --tolerance holds).",
+        ),
+    ] = None,
+    lo: Annotated[str | None, typer.Option("--lo", help="Grid corner x,y,z (m).")] = None,
+    hi: Annotated[str | None, typer.Option("--hi", help="Grid corner x,y,z (m).")] = None,
+    fmt: Annotated[TableFormat, typer.Option("--format", help="Table format.")] = TableFormat.csv,
+    config: Annotated[
+        Path,
+        typer.Option("--config", help="Robot config (TOML, or a built-in name): workspace, IK."),
+    ] = Path("default"),
+    tolerance: Annotated[
+        float, typer.Option("--tolerance", help="Max interpolation error accepted (mm).")
+    ] = 0.1,
+    strict: Annotated[
+        bool, typer.Option("--strict", help="Refuse (write nothing) if --tolerance is missed.")
+    ] = False,
+    max_rows: Annotated[
+        int, typer.Option("--max-rows", min=8, help="Row cap of the automatic grid refinement.")
+    ] = 100_000,
+    as_json: JsonOpt = False,
+) -> None:
+    """Export a correction table (grid of targets -> commands and cable lengths).
+
+    Example: cablecal export models/m33 --out table.csv --grid 13,13,7 --format csv
+    """
+    from ..export import export_table
+
+    shape = tuple(parse_ints(grid, "--grid")) if grid else None
+    if shape is not None and len(shape) != 3:
+        raise typer.BadParameter("needs three numbers nx,ny,nz", param_hint="--grid")
+    with progress_bar("export", enabled=not as_json) as progress:
+        result = export_table(
+            model,
+            out=out,
+            config=config,
+            grid=shape,
+            lo_m=parse_floats(lo, 3, "--lo") if lo else None,
+            hi_m=parse_floats(hi, 3, "--hi") if hi else None,
+            fmt=fmt.value,
+            tolerance_mm=tolerance,
+            strict=strict,
+            max_rows=max_rows,
+            progress=progress,
+        )
+    for w in result["warnings"]:
+        err_console.print(f"[yellow]warning:[/yellow] {w}")
+
+    def render(r: dict[str, Any]) -> None:
+        table(
+            f"export: {r['path']}",
+            ["format", "grid", "rows", "interp mean mm", "p99 mm", "max mm", "extrapolated"],
+            [
+                [
+                    r["format"],
+                    "x".join(map(str, r["grid"])),
+                    r["rows"],
+                    r["interp_mean_mm"],
+                    r["interp_p99_mm"],
+                    r["interp_max_mm"],
+                    r["extrapolated"],
+                ]
+            ],
+        )
+
+    emit(result, as_json=as_json, render=render)
+
+
+@app.command("verify")
+@command
+def verify_cmd(
+    table_file: Annotated[Path, typer.Argument(help="Table from 'cablecal export' (csv/json).")],
+    config: Annotated[
+        Path, typer.Option("--config", help="Robot config (TOML, or a built-in name) to simulate.")
+    ] = Path("default"),
+    payload: Annotated[float, typer.Option("--payload", help="Payload mass (kg).")] = 17.0,
+    model: Annotated[
+        Path | None, typer.Option("--model", help="Model dir: adds linear and direct rows.")
+    ] = None,
+    samples: Annotated[int, typer.Option("--samples", help="Random targets.")] = 500,
+    seed: SeedOpt = 0,
+    as_json: JsonOpt = False,
+) -> None:
+    """Closed loop in simulation: drive the robot with the table's commands, report reach.
+
+    Example: cablecal verify table.csv --config configs/default.toml --payload 33
+    --model models/m33
+    """
+    from ..verify import verify_table
+
+    with progress_bar("verify", enabled=not as_json) as progress:
+        result = verify_table(
+            table_file,
+            config=config,
+            payload_kg=payload,
+            model_dir=model,
+            samples=samples,
+            seed=seed,
+            progress=progress,
+        )
+    if result["unsettled"]:
+        err_console.print(f"[yellow]warning:[/yellow] {result['unsettled']} worlds unsettled")
+
+    def render(r: dict[str, Any]) -> None:
+        _render_metrics(
+            f"verify (reached error, {r['payload_kg']:g} kg)",
+            ("uncompensated", "linear", "model", "table"),
+        )(r)
+        out_console.print(f"table / uncompensated: {100 * r['table_vs_uncompensated']:.1f} %")
+
+    emit(result, as_json=as_json, render=render)
+
+
+@app.command("summary")
+@command
+def summary_cmd(
+    results: Annotated[
+        list[Path],
+        typer.Argument(help="JSON files from evaluate/verify --json.", metavar="RESULT.json..."),
+    ],
+    as_json: JsonOpt = False,
+) -> None:
+    """One comparison table from the --json results of evaluate and verify.
+
+    Example: cablecal summary out/eval_m33.json out/verify_m33.json
+    """
+    from ..summary import summarize
+
+    def render(r: dict[str, Any]) -> None:
+        keys = ["mae_mm", "euclid_mm", "p95_mm", "max_mm"]
+        table(
+            "summary (mm; evaluate = prediction error on data, verify = reached error)",
+            ["source", "kind", "method", "n", *keys],
+            [
+                [row["source"], row["kind"], row["method"], row["n"], *[row[k] for k in keys]]
+                for row in r["rows"]
+            ],
+        )
+
+    emit(summarize(results), as_json=as_json, render=render)

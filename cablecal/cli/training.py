@@ -1,0 +1,235 @@
+"""Commands that learn: ``fit`` (compensator + linear baseline) and ``curve`` (learning curves)."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from ._app import (
+    JsonOpt,
+    SeedOpt,
+    Transfer,
+    app,
+    command,
+    emit,
+    err_console,
+    out_console,
+    parse_ints,
+    progress_bar,
+    table,
+)
+
+
+class LossKind(str, Enum):
+    l2 = "l2"
+    l1 = "l1"
+
+
+class OptimizerKind(str, Enum):
+    lbfgs = "lbfgs"
+    adam = "adam"
+
+
+def _enable_compile_cache() -> None:
+    """Persist jitted training loops across runs (a fresh fit then starts in seconds)."""
+    import jax
+
+    cache = os.environ.get("CABLECAL_JAX_CACHE", str(Path.home() / ".cache" / "cablecal" / "jax"))
+    if cache and cache != "0":
+        with contextlib.suppress(Exception):
+            jax.config.update("jax_compilation_cache_dir", cache)
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+@app.command("fit")
+@command
+def fit_cmd(
+    data: Annotated[Path, typer.Argument(help="Training dataset (CSV).")],
+    out: Annotated[Path, typer.Option("--out", help="Model directory to write.")],
+    init: Annotated[
+        Path | None, typer.Option("--init", help="Warm-start from this model directory.")
+    ] = None,
+    transfer: Annotated[
+        Transfer,
+        typer.Option("--transfer", help="Warm-start strategy (with --init); auto = best by CV."),
+    ] = Transfer.auto,
+    samples: Annotated[
+        int | None, typer.Option("--samples", help="Train on a random subset of N rows.")
+    ] = None,
+    seed: SeedOpt = 0,
+    epochs: Annotated[
+        int | None,
+        typer.Option("--epochs", help="Iterations (L-BFGS) / epochs (Adam); default by size."),
+    ] = None,
+    hidden: Annotated[
+        str | None, typer.Option("--hidden", help="Hidden widths, e.g. 64,64 (default).")
+    ] = None,
+    activation: Annotated[
+        str | None, typer.Option("--activation", help="tanh (default), relu, gelu, silu.")
+    ] = None,
+    ensemble: Annotated[
+        int, typer.Option("--ensemble", min=1, help="Train K members at once; mean + spread.")
+    ] = 1,
+    loss: Annotated[LossKind, typer.Option("--loss", help="Training loss.")] = LossKind.l2,
+    optimizer: Annotated[
+        OptimizerKind, typer.Option("--optimizer", help="lbfgs (full batch) or adam.")
+    ] = OptimizerKind.lbfgs,
+    l2: Annotated[
+        float | None, typer.Option("--l2", help="Fixed L2 prior strength (default: by CV).")
+    ] = None,
+    lr: Annotated[float, typer.Option("--lr", help="Adam learning rate.")] = 1e-3,
+    allow_other_robot: Annotated[
+        bool,
+        typer.Option("--allow-other-robot", help="Accept an --init trained on another robot."),
+    ] = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Fit the error compensator (and the linear baseline) and write a model directory.
+
+    The model learns the inverse map: input = reached position, output = target - reached.
+    Regularisation and iterations are chosen by k-fold cross-validation on the training rows;
+    'val' in the table is that cross-validated MAE.
+
+    Example: cablecal fit datasets/sim/sim_33kg.csv --out models/m33 --init models/m17
+    --samples 20
+    """
+    from ..dataset import read_dataset
+    from ..train import fit_model
+
+    widths = parse_ints(hidden, "--hidden") if hidden is not None else None
+    ds = read_dataset(data)
+    _enable_compile_cache()
+    with progress_bar("fit", enabled=not as_json) as prog:
+        result = fit_model(
+            ds,
+            out_dir=out,
+            init=init,
+            transfer=transfer.value,
+            samples=samples,
+            seed=seed,
+            epochs=epochs,
+            hidden=widths,
+            ensemble=ensemble,
+            loss=loss.value,
+            activation=activation,
+            optimizer=optimizer.value,
+            l2=l2,
+            lr=lr,
+            allow_other_robot=allow_other_robot,
+            progress=prog,
+        )
+
+    def render(r: dict[str, Any]) -> None:
+        tr, va = r["metrics"]["train"], r["metrics"]["val"]
+        rows = [
+            ["train", tr["raw"]["mae_mm"], tr["linear"]["mae_mm"], tr["model"]["mae_mm"]],
+        ]
+        if va.get("model_mae_mm") is not None:
+            rows.append(
+                [
+                    f"val ({va['method']} CV)",
+                    va["raw_mae_mm"],
+                    va["linear_mae_mm"],
+                    va["model_mae_mm"],
+                ]
+            )
+        table(
+            f"fit {r['out']}: {r['rows_train']} of {r['rows']} rows, strategy "
+            f"{r['strategy']} (per-axis MAE, mm)",
+            ["set", "raw", "linear", "model"],
+            rows,
+        )
+        cands = r["cv"].get("candidates_mm") or {}
+        if len(cands) > 1:
+            text = ", ".join(f"{k} {v:.3f}" for k, v in sorted(cands.items(), key=lambda kv: kv[1]))
+            out_console.print(f"CV scores (mm): {text}")
+
+    emit(result, as_json=as_json, render=render)
+
+
+@app.command("curve")
+@command
+def curve_cmd(
+    data: Annotated[Path, typer.Argument(help="Target dataset (CSV): training pool.")],
+    out: Annotated[Path, typer.Option("--out", help="Curve JSON to write.")],
+    init: Annotated[
+        Path | None, typer.Option("--init", help="Source model: adds the transfer methods.")
+    ] = None,
+    test: Annotated[
+        Path | None, typer.Option("--test", help="Fixed test set (CSV); else --test-fraction.")
+    ] = None,
+    test_fraction: Annotated[
+        float, typer.Option("--test-fraction", help="Held-out fraction of DATA without --test.")
+    ] = 0.4,
+    sizes: Annotated[
+        str, typer.Option("--sizes", help="Training sizes, comma-separated.")
+    ] = "10,20,50,100,200,500",
+    seeds: Annotated[int, typer.Option("--seeds", min=1, help="Random subsets per size.")] = 5,
+    seed: SeedOpt = 0,
+    hidden: Annotated[
+        str | None, typer.Option("--hidden", help="Hidden widths for scratch, e.g. 64,64.")
+    ] = None,
+    epochs: Annotated[
+        int | None, typer.Option("--epochs", help="Fixed iteration budget (default: by size).")
+    ] = None,
+    plot: Annotated[Path | None, typer.Option("--plot", help="Write the curve (PNG).")] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Learning curves: test MAE vs training rows for linear, scratch and transfer methods.
+
+    Example: cablecal curve datasets/sim/sim_33kg.csv --init models/m17 --test-fraction 0.4
+    --sizes 10,20,50,100 --seeds 5 --out curve.json --plot curve.png
+    """
+    from ..curve import learning_curve, plot_curve, write_curve
+    from ..dataset import read_dataset
+
+    size_list = parse_ints(sizes, "--sizes")
+    widths = tuple(parse_ints(hidden, "--hidden")) if hidden is not None else None
+    ds = read_dataset(data)
+    ts = read_dataset(test) if test is not None else None
+    _enable_compile_cache()
+    with progress_bar("curve", enabled=not as_json) as prog:
+        result = learning_curve(
+            ds,
+            test=ts,
+            test_fraction=test_fraction,
+            init=init,
+            sizes=size_list,
+            seeds=seeds,
+            seed=seed,
+            hidden=widths,
+            epochs=epochs,
+            progress=prog,
+        )
+    result["out"] = str(out)
+    write_curve(result, out)
+    if plot is not None:
+        plot_curve(result, plot)
+        result["plot"] = str(plot)
+
+    def render(r: dict[str, Any]) -> None:
+        methods = list(r["methods"])
+        rows = [
+            [
+                n,
+                *[
+                    f"{r['methods'][m][str(n)]['mean']:.2f}±{r['methods'][m][str(n)]['std']:.2f}"
+                    for m in methods
+                ],
+            ]
+            for n in r["sizes"]
+        ]
+        table(
+            f"learning curve: test MAE (mm), {r['seeds']} seeds, {r['test_rows']} test rows",
+            ["rows", *methods],
+            rows,
+        )
+        if r["skipped"]:
+            err_console.print(f"skipped sizes larger than the pool: {r['skipped']}")
+
+    emit(result, as_json=as_json, render=render)
