@@ -7,7 +7,7 @@ in red on stderr and exits with :attr:`CablecalError.exit_code`.
 
 from __future__ import annotations
 
-__all__ = ["CablecalError", "InputError", "ConfigError", "NumericalError", "NotReadyError"]
+__all__ = ["CablecalError", "InputError", "ConfigError", "NumericalError"]
 
 
 class CablecalError(Exception):
@@ -26,7 +26,3 @@ class ConfigError(CablecalError):
 
 class NumericalError(CablecalError):
     """A computation diverged (NaN loss, unsettled simulation) and nothing was written."""
-
-
-class NotReadyError(CablecalError):
-    """A capability that is not implemented in this version."""

@@ -25,7 +25,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from .. import __version__
-from ..errors import CablecalError, InputError
+from ..errors import CablecalError
 
 err_console = Console(stderr=True, highlight=False)
 out_console = Console(highlight=False)
@@ -204,12 +204,6 @@ class TableFormat(str, Enum):
     csv = "csv"
     json = "json"
     c = "c"
-
-
-def not_ready(what: str) -> InputError:
-    from ..errors import NotReadyError
-
-    return NotReadyError(f"'{what}' is not implemented in cablecal {__version__} yet")
 
 
 def main() -> None:
