@@ -21,6 +21,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "atomic_write_json",
+    "json_default",
     "atomic_directory",
     "sha256_file",
     "sha256_bytes",
@@ -68,9 +69,19 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
+def json_default(obj: Any) -> Any:
+    """``json.dumps(default=...)`` for the artefacts: arrays as lists, paths as strings."""
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
 def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> Path:
-    """Write ``obj`` as indented, key-sorted JSON atomically."""
-    return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
+    """Write ``obj`` as indented, key-sorted JSON atomically (arrays and paths allowed)."""
+    text = json.dumps(obj, indent=2, sort_keys=True, default=json_default)
+    return atomic_write_text(path, text + "\n")
 
 
 @contextlib.contextmanager

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx, serialization
 
-from .atomic import atomic_directory, sha256_bytes
+from .atomic import atomic_directory, json_default, sha256_bytes
 from .errors import InputError
 from .model import (
     N_POST,
@@ -243,17 +243,11 @@ def save_model_dir(
     with atomic_directory(out_dir) as tmp:
         (tmp / WEIGHTS).write_bytes(raw)
         (tmp / "model.json").write_text(
-            json.dumps(full, indent=2, sort_keys=True, default=_jd) + "\n", encoding="utf-8"
+            json.dumps(full, indent=2, sort_keys=True, default=json_default) + "\n",
+            encoding="utf-8",
         )
         (tmp / "history.json").write_text(
-            json.dumps(history, indent=2, sort_keys=True, default=_jd) + "\n", encoding="utf-8"
+            json.dumps(history, indent=2, sort_keys=True, default=json_default) + "\n",
+            encoding="utf-8",
         )
     return Path(out_dir)
-
-
-def _jd(obj: Any) -> Any:
-    if hasattr(obj, "tolist"):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

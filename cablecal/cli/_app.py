@@ -16,7 +16,6 @@ import signal
 import sys
 from collections.abc import Callable, Iterator
 from enum import Enum
-from pathlib import Path
 from typing import Annotated, Any
 
 import typer
@@ -25,6 +24,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from .. import __version__
+from ..atomic import json_default
 from ..errors import CablecalError
 
 err_console = Console(stderr=True, highlight=False)
@@ -114,17 +114,9 @@ def progress_bar(description: str, *, enabled: bool = True) -> Iterator[Progress
 def emit(result: dict[str, Any], *, as_json: bool, render: Callable[[dict[str, Any]], None]):
     """Print ``result`` as JSON on stdout, or render it for a person."""
     if as_json:
-        sys.stdout.write(json.dumps(result, indent=2, sort_keys=True, default=_json_default) + "\n")
+        sys.stdout.write(json.dumps(result, indent=2, sort_keys=True, default=json_default) + "\n")
     else:
         render(result)
-
-
-def _json_default(obj: Any) -> Any:
-    if hasattr(obj, "tolist"):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
 def table(title: str, columns: list[str], rows: list[list[Any]]) -> None:
