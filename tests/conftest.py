@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -38,3 +39,20 @@ def seed_data() -> Path:
     if not (SEED_DATA / "datasets" / "final").is_dir():
         pytest.skip("../shared/seed-data is not present")
     return SEED_DATA
+
+
+def payload_field(n: int, mass: float, seed: int):
+    """A smooth synthetic dataset whose error grows with ``mass`` (for fit / curve tests, m)."""
+    from cablecal.dataset import Dataset
+
+    rng = np.random.default_rng(seed)
+    meas = rng.uniform([-1.2, -3.5, 0.0], [1.2, 3.5, 2.0], (n, 3))
+    err = np.stack(
+        [
+            0.004 * np.sin(1.5 * meas[:, 0]),
+            0.003 * np.cos(meas[:, 1]),
+            0.002 * mass * (1 + 0.3 * np.cos(meas[:, 0])),
+        ],
+        1,
+    )
+    return Dataset(meas + err, meas)

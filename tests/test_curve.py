@@ -9,24 +9,15 @@ import pytest
 
 from cablecal.cli import app
 from cablecal.curve import learning_curve
-from cablecal.dataset import Dataset, write_dataset
+from cablecal.dataset import write_dataset
 from cablecal.train import fit_model
+
+from .conftest import payload_field
 
 FAST = {"hidden": (8, 8), "epochs": 40}
 
 
-def _make(n: int, mass: float, seed: int) -> Dataset:
-    rng = np.random.default_rng(seed)
-    meas = rng.uniform([-1.2, -3.5, 0.0], [1.2, 3.5, 2.0], (n, 3))
-    err = np.stack(
-        [
-            0.004 * np.sin(1.5 * meas[:, 0]),
-            0.003 * np.cos(meas[:, 1]),
-            0.002 * mass * (1 + 0.3 * np.cos(meas[:, 0])),
-        ],
-        1,
-    )
-    return Dataset(meas + err, meas)
+_make = payload_field
 
 
 @pytest.fixture(scope="module")

@@ -4,25 +4,16 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
 from cablecal.cli import app
-from cablecal.dataset import Dataset, make_meta, write_dataset
+from cablecal.dataset import make_meta, write_dataset
+
+from .conftest import payload_field
 
 
 def _write(path, n, mass, seed):
-    rng = np.random.default_rng(seed)
-    meas = rng.uniform([-1.2, -3.5, 0.0], [1.2, 3.5, 2.0], (n, 3))
-    err = np.stack(
-        [
-            0.004 * np.sin(1.5 * meas[:, 0]),
-            0.003 * np.cos(meas[:, 1]),
-            0.002 * mass * (1 + 0.3 * np.cos(meas[:, 0])),
-        ],
-        1,
-    )
-    write_dataset(path, Dataset(meas + err, meas), make_meta(payload_kg=mass))
+    write_dataset(path, payload_field(n, mass, seed), make_meta(payload_kg=mass))
     return path
 
 
