@@ -6,12 +6,15 @@ Speed (default): on the paper's simulated Mass1 file (robot frame, 20% train / 8
     2-core machine (../shared/notes/paper-baselines.md);
   - cablecal default: ``fit_model`` with no options (64x64 tanh, L2 loss, L-BFGS, CV-chosen L2
     prior strength and iterations, final refit), wall time including CV and compilation.
+  Each thread setting of ``--threads`` (default "0,1": all cores, then one) runs both recipes in
+  a fresh child process with the compile cache off, so the wall times include compilation and
+  the rows of the table are measured side by side in one run.
 Accuracy (``--accuracy``): the issue-#4 targets with the paper's real data (tracker frame
 registered by a similarity transform fitted on the training rows only):
   real 33 kg full (711/474 split), real 17 -> 33 kg at n = 20, sim Mass1 -> Mass2 at n = 20.
 
   python benchmarks/fit_bench.py --quick              # make bench: 999 paper epochs, fast fit
-  python benchmarks/fit_bench.py --out benchmarks/out/fit_bench.json
+  python benchmarks/fit_bench.py --out benchmarks/out/fit_bench.json   # all cores and 1 thread
   python benchmarks/fit_bench.py --accuracy --seeds 5
 Skips (exit 0) when ../shared/seed-data is absent. Never writes seed data into the repository.
 """
@@ -22,6 +25,7 @@ import argparse
 import json
 import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
@@ -115,7 +119,8 @@ def default_recipe(x_tr, t_tr, x_te, t_te, **kw) -> dict:
     }
 
 
-def speed(quick: bool) -> dict:
+def speed_one(quick: bool) -> dict:
+    """Both recipes in this process (its CPU threads are set before JAX starts)."""
     m, t = sim_file(1)
     tr, te = split(len(m), 0.2, 0)
     epochs = 999 if quick else 9990
@@ -132,6 +137,21 @@ def speed(quick: bool) -> dict:
         "paper_recipe_speedup_vs_keras": KERAS_S / est,
         "quick": quick,
     }
+
+
+def speed(quick: bool, threads: list[int]) -> dict:
+    """``speed_one`` in one fresh child process per thread setting (0 = all cores), in turn."""
+    out: dict = {}
+    for th in threads:
+        with tempfile.TemporaryDirectory() as tmp:
+            res = Path(tmp) / "speed.json"
+            cmd = [sys.executable, __file__, "--speed-child", str(res), "--threads", str(th)]
+            if quick:
+                cmd.append("--quick")
+            env = dict(os.environ, CABLECAL_JAX_CACHE="0")
+            subprocess.run(cmd, check=True, env=env)
+            out[str(th)] = json.loads(res.read_text())
+    return out
 
 
 def accuracy(seeds: int) -> dict:
@@ -198,33 +218,57 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="999 paper epochs, short default fit")
     ap.add_argument("--accuracy", action="store_true", help="issue-#4 accuracy targets")
     ap.add_argument("--seeds", type=int, default=5, help="seeds for the n = 20 transfers")
+    ap.add_argument(
+        "--threads",
+        default="0,1",
+        help="CPU thread settings to time side by side (0 = all cores), e.g. 0,1",
+    )
+    ap.add_argument("--speed-child", type=Path, help=argparse.SUPPRESS)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out" / "fit_bench.json")
     args = ap.parse_args()
     if not SEED.is_dir():
         print(f"skipped: {SEED} not found (the paper's data is not shipped)")
         return 0
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    sys.path.insert(0, str(ROOT))
+    from cablecal.threads import available_cpus, limit_cpu_threads
+
+    if args.speed_child is not None:
+        n = limit_cpu_threads(int(args.threads))
+        r = speed_one(args.quick)
+        r["cpus"] = n
+        args.speed_child.write_text(json.dumps(r))
+        return 0
     result = {
         "machine": f"{platform.node()} {platform.processor() or platform.machine()}, "
-        f"{os.cpu_count()} CPUs",
+        f"{available_cpus()} CPUs",
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     }
     if args.accuracy:
         result["accuracy"] = accuracy(args.seeds)
     else:
-        result["speed"] = sp = speed(args.quick)
-        p, d = sp["paper_recipe"], sp["cablecal_default"]
-        print(f"{'recipe':<34}{'wall s':>10}{'test MAE mm':>13}")
-        print(f"{'Keras 3-8-3 (reference, 9990 ep)':<34}{KERAS_S:>10.1f}{'0.76-0.85':>13}")
-        label = f"paper 3-8-3 in JAX ({p['epochs']} ep)"
-        print(f"{label:<34}{p['seconds']:>10.2f}{p['test_mae_mm']:>13.3f}")
+        threads = [int(v) for v in args.threads.split(",") if v.strip()]
+        result["speed"] = runs = speed(args.quick, threads)
+        print(f"{'recipe':<36}{'threads':>8}{'wall s':>10}{'x Keras':>9}{'test MAE mm':>13}")
+        keras = "Keras 3-8-3 (reference, 9990 ep)"
+        print(f"{keras:<36}{2:>8}{KERAS_S:>10.1f}{1:>9}{'0.76-0.85':>13}")
+        for sp in runs.values():
+            p = sp["paper_recipe"]
+            label = f"paper 3-8-3 in JAX ({p['epochs']} ep)"
+            print(
+                f"{label:<36}{sp['cpus']:>8}{p['seconds']:>10.2f}"
+                f"{sp['paper_recipe_speedup_vs_keras']:>9.0f}{p['test_mae_mm']:>13.3f}"
+            )
+        for sp in runs.values():
+            d = sp["cablecal_default"]
+            print(
+                f"{'cablecal default (64x64 L-BFGS+CV)':<36}{sp['cpus']:>8}{d['seconds']:>10.2f}"
+                f"{KERAS_S / d['seconds']:>9.0f}{d['test_mae_mm']:>13.3f}"
+            )
+        sp = next(iter(runs.values()))
         print(
-            f"{'cablecal default (64x64 L-BFGS+CV)':<34}{d['seconds']:>10.2f}"
-            f"{d['test_mae_mm']:>13.3f}"
-        )
-        print(
-            f"paper recipe speed-up vs Keras: {sp['paper_recipe_speedup_vs_keras']:.0f}x "
-            f"({sp['rows_train']} train rows, {sp['rows_test']} test rows)"
+            f"({sp['rows_train']} train rows, {sp['rows_test']} test rows; "
+            "x Keras of a --quick run is extrapolated to 9,990 epochs)"
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")

@@ -25,6 +25,7 @@ from .errors import InputError
 from .metrics import error_metrics
 from .model import ModelConfig, fit_linear
 from .modeldir import Compensator, load_compensator, save_model_dir
+from .threads import available_cpus
 
 __all__ = ["STRATEGIES", "LOSSES", "OPTIMIZERS", "fit_model", "select_rows"]
 
@@ -192,6 +193,7 @@ def fit_model(
         "cv": result["cv"],
         "metrics": meta["metrics"],
         "seconds": round(time.time() - t0, 3),
+        "cpu_threads": meta["cpu_threads"],
     }
     return report
 
@@ -251,6 +253,7 @@ def _meta(data, rows, result, lin, seed, init, src, loss, optimizer) -> dict[str
         "cv": result["cv"],
         "metrics": metrics,
         "cablecal_version": __version__,
+        "cpu_threads": available_cpus(),
         "train_lo_m": [float(v) for v in x_m.min(axis=0)],
         "train_hi_m": [float(v) for v in x_m.max(axis=0)],
     }

@@ -26,6 +26,7 @@ from rich.table import Table
 from .. import __version__
 from ..atomic import json_default
 from ..errors import CablecalError
+from ..threads import limit_cpu_threads, threads_from_env
 
 err_console = Console(stderr=True, highlight=False)
 out_console = Console(highlight=False)
@@ -166,11 +167,23 @@ def _main(
         bool,
         typer.Option("--version", callback=_version, is_eager=True, help="Print the version."),
     ] = False,
+    threads: Annotated[
+        int | None,
+        typer.Option(
+            "--threads",
+            help="CPU cores for JAX (default: all; env CABLECAL_THREADS). 1 is faster for "
+            "tiny nets trained with minibatch Adam.",
+        ),
+    ] = None,
 ) -> None:
     """cablecal: learn and export the error compensation of a cable-driven parallel robot.
 
     Workflow: simulate (or import) -> fit -> evaluate / curve -> export -> verify.
     """
+    try:
+        limit_cpu_threads(threads_from_env(threads))
+    except CablecalError as exc:
+        raise _fail(str(exc), exc.exit_code) from None
 
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")]
