@@ -120,7 +120,7 @@ def learning_curve(
                 req_cfg=cfg,
                 seed=s,
                 epochs=epochs,
-                ensemble=1,
+                ensemble=None,  # as fit: by data size / the source's members
                 loss=loss,
                 optimizer="lbfgs",
                 l2=None,

@@ -21,14 +21,23 @@ from .modeldir import Compensator, _predict
 from .trainloop import LoopSpec, run_loop
 from .transfer import cv_closed_form, fit_affine, fit_offset, make_folds
 
-__all__ = ["DEFAULT_HIDDEN", "SCRATCH_L2_GRID", "TRANSFER_L2_GRID", "run_fit"]
+__all__ = [
+    "DEFAULT_HIDDEN",
+    "SCRATCH_L2_GRID",
+    "TRANSFER_L2_GRID",
+    "cv_folds",
+    "default_ensemble",
+    "run_fit",
+]
 
 DEFAULT_HIDDEN = (64, 64)
 SCRATCH_L2_GRID = (1e-3, 1e-2, 1e-1, 1.0)
 TRANSFER_L2_GRID = (0.1, 1.0, 10.0, 100.0)
 CV_MAX_ROWS = 1000
 SMALL_N = 50
-CV_REPEATS_SMALL = 3
+SMALL_N_FOLDS = 20
+ENSEMBLE_MAX = 5
+ENSEMBLE_ROWS = 20_000
 CHUNK = 50
 LINESEARCH = "backtracking"
 ProgressFn = Callable[[int, int, dict[str, Any]], None]
@@ -49,6 +58,31 @@ def _budget(n: int, optimizer: str, epochs: int | None, warm: bool) -> int:
     return 2000 if n <= 5000 else 1000
 
 
+def cv_folds(n: int) -> int:
+    """Default number of CV folds for ``n`` training rows.
+
+    Leave-one-out up to 20 rows and 20 folds up to ``SMALL_N`` rows: every fold then trains on
+    >= 95 % of the rows, so flexible candidates (``full``) are not judged on a much smaller
+    set than they are finally fitted on (5-fold CV at n = 20 trains on 16 rows and favoured the
+    stiffer ``affine``). 5 folds up to 200 rows, 3 above (on at most ``CV_MAX_ROWS`` rows).
+    """
+    if n <= SMALL_N:
+        return min(n, SMALL_N_FOLDS)
+    return 5 if n <= 200 else 3
+
+
+def default_ensemble(n: int, src_members: int | None) -> int:
+    """Default ensemble size: the source's member count for a warm start, else by data size.
+
+    From scratch, members differ by their initial weights and all see every row; 5 members
+    up to 4,000 rows, then fewer so the final fit stays within ~``ENSEMBLE_ROWS`` row-members
+    (1 member from 20,000 rows). A warm start fine-tunes each source member once (no bootstrap).
+    """
+    if src_members is not None:
+        return int(src_members)
+    return int(np.clip(ENSEMBLE_ROWS // max(n, 1), 1, ENSEMBLE_MAX))
+
+
 def _stack_state(states: list[Any]) -> Any:
     return jax.tree.map(lambda *a: jnp.stack(a), *states)
 
@@ -66,11 +100,12 @@ def _tree_mask(one: Any, head_only: bool) -> Any:
     return jax.tree_util.tree_unflatten(treedef, [jnp.float32(f) for f in flags])
 
 
-def _bootstrap(n: int, k: int, seed: int) -> np.ndarray:
-    """(k, n) bootstrap counts; member 0 keeps every row once."""
+def _bootstrap(n: int, k: int, seed: int, distinct: int = 1) -> np.ndarray:
+    """(k, n) row counts: members below ``distinct`` (those that start from distinct source
+    members) keep every row once; the others get bootstrap counts for diversity."""
     w = np.ones((k, n))
     rng = np.random.default_rng([seed, 2])
-    for i in range(1, k):
+    for i in range(max(distinct, 1), k):
         w[i] = np.bincount(rng.integers(0, n, n), minlength=n)
     return w
 
@@ -169,7 +204,7 @@ def run_fit(
     transfer: str,
     seed: int,
     epochs: int | None,
-    ensemble: int,
+    ensemble: int | None,
     loss: str,
     optimizer: str,
     l2: float | None,
@@ -205,12 +240,12 @@ def run_fit(
         cands = ["offset", "affine", "head", "full", "scratch"]
     else:
         cands = [transfer]
-    k = min(folds or (5 if n <= 200 else 3), n)
+    k = min(folds or cv_folds(n), n)
     do_cv = n >= 4 and k >= 2
     rng = np.random.default_rng([seed, 3])
     cv_rows = np.sort(rng.choice(n, CV_MAX_ROWS, replace=False)) if n > CV_MAX_ROWS else None
     idx = np.arange(n) if cv_rows is None else cv_rows
-    repeats = CV_REPEATS_SMALL if n <= SMALL_N else 1
+    repeats = 1
     fmask = make_folds(len(idx), k, seed, repeats) if do_cv else None
     budget = _budget(n, optimizer, epochs, warm=False)
     budget_w = _budget(n, optimizer, epochs, warm=True)
@@ -308,7 +343,12 @@ def run_fit(
             best = {"offset": best["offset"]}  # too few rows to choose: the safest candidate
     order = [c for c in cands if c in best]
     chosen = min(order, key=lambda c: best[c][0] if np.isfinite(best[c][0]) else np.inf)
-    kk = int(ensemble)
+    kk = (
+        int(ensemble)
+        if ensemble is not None
+        else default_ensemble(n, src.ensemble if warm else None)
+    )
+    distinct = min(src.ensemble, kk) if warm else kk
     gd = graphdef_of(cfg)
 
     def final(c: str, report: bool) -> dict[str, Any]:
@@ -319,7 +359,7 @@ def run_fit(
         if c in ("offset", "affine"):
             params = _stack_state([_member(src.params, i % src.ensemble) for i in range(kk)])
             posts = []
-            wb = _bootstrap(n, kk, seed)
+            wb = _bootstrap(n, kk, seed, distinct)
             for i in range(kk):
                 pi = np.asarray(src.post[i % src.ensemble], dtype=np.float64)
                 full = np.asarray(
@@ -345,7 +385,7 @@ def run_fit(
             else:
                 params0 = _stack_state([_member(src.params, i % src.ensemble) for i in range(kk)])
                 anchor = params0
-                w = _bootstrap(n, kk, seed)
+                w = _bootstrap(n, kk, seed, distinct)
             post = np.zeros((kk, N_POST, 3))
             params = params0
             if steps > 0:

@@ -48,7 +48,7 @@ def _check_args(
     samples: int | None,
     loss: str,
     optimizer: str,
-    ensemble: int,
+    ensemble: int | None,
     epochs: int | None,
 ) -> None:
     if transfer not in STRATEGIES:
@@ -62,7 +62,7 @@ def _check_args(
             f"--samples: {samples} is out of range; {data.source or 'the dataset'} has "
             f"{len(data)} rows (use 1..{len(data)})"
         )
-    if ensemble < 1:
+    if ensemble is not None and ensemble < 1:
         raise InputError(f"--ensemble: must be >= 1, got {ensemble}")
     if epochs is not None and epochs < 1:
         raise InputError(f"--epochs: must be >= 1, got {epochs}")
@@ -104,7 +104,7 @@ def fit_model(
     seed: int = 0,
     epochs: int | None = None,
     hidden: tuple[int, ...] | list[int] | None = None,
-    ensemble: int = 1,
+    ensemble: int | None = None,
     loss: str | None = None,
     activation: str | None = None,
     optimizer: str = "lbfgs",
@@ -126,7 +126,9 @@ def fit_model(
       seed: seed of the subset, the folds, the initial weights and the bootstrap.
       epochs: iteration budget (L-BFGS iterations / Adam epochs); disables early stopping.
       hidden: hidden widths (default 64, 64; with ``init`` it must match the source).
-      ensemble: number of members trained at once (vmap); prediction is their mean.
+      ensemble: number of members trained at once (vmap); prediction is their mean. None:
+        the source's member count with ``init``, else 5 up to 4,000 rows, fewer above
+        (``fitcore.default_ensemble``).
       loss: "l2" (default) or "l1" (the paper's).
       activation: "tanh" (default) or another key of ``model.ACTIVATIONS``.
       optimizer: "lbfgs" (default, full batch) or "adam" (cosine decay).
@@ -194,6 +196,7 @@ def fit_model(
         "metrics": meta["metrics"],
         "seconds": round(time.time() - t0, 3),
         "cpu_threads": meta["cpu_threads"],
+        "ensemble": meta["ensemble"],
     }
     return report
 

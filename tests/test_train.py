@@ -127,6 +127,45 @@ def test_same_seed_same_weights_and_ensemble(tmp_path):
     assert spread.shape == (10, 3) and np.all(spread > 0)
 
 
+def test_default_folds_and_ensemble_by_size():
+    from cablecal.fitcore import cv_folds, default_ensemble
+
+    assert [cv_folds(n) for n in (5, 20, 21, 50, 51, 200, 201, 5000)] == [5, 20, 20, 20, 5, 5, 3, 3]
+    assert [default_ensemble(n, None) for n in (20, 711, 4000, 5000, 10000, 20000, 90000)] == [
+        5,
+        5,
+        5,
+        4,
+        2,
+        1,
+        1,
+    ]
+    assert default_ensemble(20, 3) == 3  # a warm start fine-tunes each source member
+
+
+def test_default_ensemble_scratch_then_warm(tmp_path):
+    """No --ensemble: 5 distinct members from scratch on few rows; a warm start from them keeps
+    5 members, each fine-tuned from its own source member on every row (no bootstrap)."""
+    src = fit_model(make(60, 1.0, 6), out_dir=tmp_path / "s", epochs=60, l2=1e-2, **SMALL)
+    c = load_compensator(tmp_path / "s")
+    assert src["ensemble"] == c.ensemble == 5
+    flat = params_to_flat(c.params)
+    k0 = next(iter(flat))
+    assert not np.array_equal(flat[k0][0], flat[k0][1])  # different initial weights
+    r = fit_model(make(20, 2.0, 7), out_dir=tmp_path / "w", init=tmp_path / "s", transfer="full")
+    assert r["ensemble"] == 5 and r["cv"]["method"] == "20-fold"
+    w = load_compensator(tmp_path / "w")
+    assert w.ensemble == 5 and np.all(w.error_spread_m(TEST.measured_m[:5]) > 0)
+
+
+def test_bootstrap_only_for_repeated_source_members():
+    from cablecal.fitcore import _bootstrap
+
+    w = _bootstrap(30, 4, seed=0, distinct=2)
+    assert np.all(w[:2] == 1) and w.sum(axis=1).tolist() == [30, 30, 30, 30]
+    assert not np.all(w[2] == 1) and not np.all(w[3] == 1)
+
+
 def test_refusals(source, tmp_path):
     d, _ = source
     ds = make(30, 2.0, 5)

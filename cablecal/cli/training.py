@@ -73,8 +73,14 @@ def fit_cmd(
         str | None, typer.Option("--activation", help="tanh (default), relu, gelu, silu.")
     ] = None,
     ensemble: Annotated[
-        int, typer.Option("--ensemble", min=1, help="Train K members at once; mean + spread.")
-    ] = 1,
+        int | None,
+        typer.Option(
+            "--ensemble",
+            min=1,
+            help="Train K members at once; mean + spread (default: the --init model's count, "
+            "else 5 up to 4,000 rows, fewer above).",
+        ),
+    ] = None,
     loss: Annotated[LossKind, typer.Option("--loss", help="Training loss.")] = LossKind.l2,
     optimizer: Annotated[
         OptimizerKind, typer.Option("--optimizer", help="lbfgs (full batch) or adam.")
