@@ -146,7 +146,8 @@ def fit_cmd(
             )
         table(
             f"fit {r['out']}: {r['rows_train']} of {r['rows']} rows, strategy "
-            f"{r['strategy']} (per-axis MAE, mm)",
+            f"{r['strategy']}, ensemble of {r['ensemble']} (per-axis MAE, mm; val: CV of one "
+            "member)",
             ["set", "raw", "linear", "model"],
             rows,
         )
