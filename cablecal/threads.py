@@ -3,8 +3,8 @@
 XLA:CPU sizes its thread pool from the process's CPU affinity when the backend starts. For
 tiny networks trained with many small sequential steps (the paper's 3-8-3 net, minibatch Adam)
 the per-kernel hand-off between pool threads costs more than the arithmetic: one thread is
-faster (measured in ``benchmarks/RESULTS.md``: 10.2 s vs 14.5 s on a 2-core machine). For the
-default full-batch L-BFGS fit of a 64x64 net the extra cores pay (38.6 s on 2 cores vs 47.1 s
+faster (measured in ``benchmarks/RESULTS.md``: 10.05 s vs 12.4 s on a 2-core machine). For the
+default full-batch L-BFGS fit of 64x64 nets the extra cores pay (59.4 s on 2 cores vs 75.8 s
 on one), so the default is every core the process may use.
 
 ``limit_cpu_threads`` must run before JAX's first computation; the CLI calls it from the
