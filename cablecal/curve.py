@@ -57,6 +57,7 @@ def learning_curve(
     hidden: tuple[int, ...] | None = None,
     epochs: int | None = None,
     loss: str = "l2",
+    ensemble: int | None = None,
     progress: ProgressFn | None = None,
 ) -> dict[str, Any]:
     """Sweep training sizes x seeds x methods against a fixed test set.
@@ -72,18 +73,21 @@ def learning_curve(
       hidden: hidden widths for ``scratch`` (default 64, 64).
       epochs: fixed iteration budget (default: by size, early stopping by CV).
       loss: "l2" or "l1".
+      ensemble: members per fit (None: as ``fit``, the source's count or by data size).
       progress: ``progress(done, total, info)`` after every (size, seed).
 
     Returns:
       {"sizes", "seeds", "methods": {method: {size: {"mean", "std", "per_seed"}}},
       "auto_choice": {size: [strategy per seed]}, "test_rows", "pool_rows", "raw_test_mae_mm",
-      "skipped", "metric", "init"}; sizes are string keys (JSON).
+      "skipped", "metric", "init", "ensemble"}; sizes are string keys (JSON).
 
     Raises:
       InputError: bad sizes, seeds, test fraction, or source model.
     """
     if seeds < 1:
         raise InputError(f"--seeds: must be >= 1, got {seeds}")
+    if ensemble is not None and ensemble < 1:
+        raise InputError(f"--ensemble: must be >= 1, got {ensemble}")
     if not sizes or any(int(s) < 1 for s in sizes):
         raise InputError(f"--sizes: need whole numbers >= 1, got {list(sizes)}")
     if test is None:
@@ -120,7 +124,7 @@ def learning_curve(
                 req_cfg=cfg,
                 seed=s,
                 epochs=epochs,
-                ensemble=None,  # as fit: by data size / the source's members
+                ensemble=ensemble,  # None: as fit (by data size / the source's members)
                 loss=loss,
                 optimizer="lbfgs",
                 l2=None,
@@ -163,6 +167,7 @@ def learning_curve(
         "skipped": skipped,
         "seeds": int(seeds),
         "first_seed": int(seed),
+        "ensemble": "default (as fit)" if ensemble is None else int(ensemble),
         "init": None if init is None else str(init),
         "test_rows": len(test),
         "pool_rows": len(pool),

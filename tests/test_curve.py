@@ -63,6 +63,8 @@ def test_curve_cli_smoke(src, tmp_path, runner, monkeypatch):
             "8,8",
             "--epochs",
             "30",
+            "--ensemble",
+            "1",
             "--plot",
             str(tmp_path / "c.png"),
             "--json",
@@ -71,7 +73,8 @@ def test_curve_cli_smoke(src, tmp_path, runner, monkeypatch):
     assert res.exit_code == 0, res.output
     rep = json.loads(res.stdout)
     assert set(rep["methods"]) == {"linear", "scratch"}
-    assert json.loads((tmp_path / "c.json").read_text())["sizes"] == [5, 10]
+    saved = json.loads((tmp_path / "c.json").read_text())
+    assert saved["sizes"] == [5, 10] and saved["ensemble"] == 1
     assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
     res = runner.invoke(
         app, ["curve", str(csv), "--out", str(tmp_path / "d.json"), "--sizes", "0,5"]

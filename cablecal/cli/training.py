@@ -184,6 +184,9 @@ def curve_cmd(
     epochs: Annotated[
         int | None, typer.Option("--epochs", help="Fixed iteration budget (default: by size).")
     ] = None,
+    ensemble: Annotated[
+        int | None, typer.Option("--ensemble", min=1, help="Members per fit (default: as fit).")
+    ] = None,
     plot: Annotated[Path | None, typer.Option("--plot", help="Write the curve (PNG).")] = None,
     as_json: JsonOpt = False,
 ) -> None:
@@ -211,6 +214,7 @@ def curve_cmd(
             seed=seed,
             hidden=widths,
             epochs=epochs,
+            ensemble=ensemble,
             progress=prog,
         )
     result["out"] = str(out)
