@@ -18,69 +18,24 @@ import numpy as np
 from .errors import NumericalError
 from .model import N_POST, ModelConfig, Scaler, create_model, fit_linear
 from .modeldir import Compensator, _predict
+from .schedule import (
+    CV_MAX_ROWS,
+    SCRATCH_L2_GRID,
+    TRANSFER_L2_GRID,
+    cv_folds,
+    default_ensemble,
+    iteration_budget,
+    member_row_weights,
+)
 from .trainloop import LoopSpec, run_loop
-from .transfer import cv_closed_form, fit_affine, fit_offset, make_folds
+from .transfer import compose_post, cv_closed_form, fit_affine, fit_offset, make_folds
 
-__all__ = [
-    "DEFAULT_HIDDEN",
-    "SCRATCH_L2_GRID",
-    "TRANSFER_L2_GRID",
-    "cv_folds",
-    "default_ensemble",
-    "run_fit",
-]
+__all__ = ["DEFAULT_HIDDEN", "graphdef_of", "run_fit"]
 
 DEFAULT_HIDDEN = (64, 64)
-SCRATCH_L2_GRID = (1e-3, 1e-2, 1e-1, 1.0)
-TRANSFER_L2_GRID = (0.1, 1.0, 10.0, 100.0)
-CV_MAX_ROWS = 1000
-SMALL_N = 50
-SMALL_N_FOLDS = 20
-ENSEMBLE_MAX = 5
-ENSEMBLE_ROWS = 20_000
 CHUNK = 50
 LINESEARCH = "backtracking"
 ProgressFn = Callable[[int, int, dict[str, Any]], None]
-
-
-def _budget(n: int, optimizer: str, epochs: int | None, warm: bool) -> int:
-    """Iteration budget by data size (L-BFGS iterations or Adam epochs)."""
-    if epochs is not None:
-        return int(epochs)
-    if optimizer == "adam":
-        return 3000
-    if warm:
-        return 300
-    if n <= 100:
-        return 500
-    if n <= 300:
-        return 1000
-    return 2000 if n <= 5000 else 1000
-
-
-def cv_folds(n: int) -> int:
-    """Default number of CV folds for ``n`` training rows.
-
-    Leave-one-out up to 20 rows and 20 folds up to ``SMALL_N`` rows: every fold then trains on
-    >= 95 % of the rows, so flexible candidates (``full``) are not judged on a much smaller
-    set than they are finally fitted on (5-fold CV at n = 20 trains on 16 rows and favoured the
-    stiffer ``affine``). 5 folds up to 200 rows, 3 above (on at most ``CV_MAX_ROWS`` rows).
-    """
-    if n <= SMALL_N:
-        return min(n, SMALL_N_FOLDS)
-    return 5 if n <= 200 else 3
-
-
-def default_ensemble(n: int, src_members: int | None) -> int:
-    """Default ensemble size: the source's member count for a warm start, else by data size.
-
-    From scratch, members differ by their initial weights and all see every row; 5 members
-    up to 4,000 rows, then fewer so the final fit stays within ~``ENSEMBLE_ROWS`` row-members
-    (1 member from 20,000 rows). A warm start fine-tunes each source member once (no bootstrap).
-    """
-    if src_members is not None:
-        return int(src_members)
-    return int(np.clip(ENSEMBLE_ROWS // max(n, 1), 1, ENSEMBLE_MAX))
 
 
 def _stack_state(states: list[Any]) -> Any:
@@ -98,26 +53,6 @@ def _tree_mask(one: Any, head_only: bool) -> Any:
     last = max(layer)
     flags = [1.0 if (not head_only or li == last) else 0.0 for li in layer]
     return jax.tree_util.tree_unflatten(treedef, [jnp.float32(f) for f in flags])
-
-
-def _bootstrap(n: int, k: int, seed: int, distinct: int = 1) -> np.ndarray:
-    """(k, n) row counts: members below ``distinct`` (those that start from distinct source
-    members) keep every row once; the others get bootstrap counts for diversity."""
-    w = np.ones((k, n))
-    rng = np.random.default_rng([seed, 2])
-    for i in range(max(distinct, 1), k):
-        w[i] = np.bincount(rng.integers(0, n, n), minlength=n)
-    return w
-
-
-def _compose_post(p_src: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Post of ``f_src + [f_src, x, 1] @ w`` where ``f_src = f + [f, x, 1] @ p_src``."""
-    m = np.zeros((N_POST, N_POST))
-    m[:, :3] = p_src
-    m[:3, :3] += np.eye(3)
-    m[3:6, 3:6] = np.eye(3)
-    m[6, 6] = 1.0
-    return p_src + m @ w
 
 
 class _Progress:
@@ -247,8 +182,8 @@ def run_fit(
     idx = np.arange(n) if cv_rows is None else cv_rows
     repeats = 1
     fmask = make_folds(len(idx), k, seed, repeats) if do_cv else None
-    budget = _budget(n, optimizer, epochs, warm=False)
-    budget_w = _budget(n, optimizer, epochs, warm=True)
+    budget = iteration_budget(n, optimizer, epochs, warm=False)
+    budget_w = iteration_budget(n, optimizer, epochs, warm=True)
     cv_budget = budget if n <= 200 or epochs is not None else min(budget, 1000)
 
     def spec_for(steps: int) -> LoopSpec:
@@ -359,7 +294,7 @@ def run_fit(
         if c in ("offset", "affine"):
             params = _stack_state([_member(src.params, i % src.ensemble) for i in range(kk)])
             posts = []
-            wb = _bootstrap(n, kk, seed, distinct)
+            wb = member_row_weights(n, kk, seed, distinct)
             for i in range(kk):
                 pi = np.asarray(src.post[i % src.ensemble], dtype=np.float64)
                 full = np.asarray(
@@ -374,7 +309,7 @@ def run_fit(
                     w = fit_offset(full, yn, wb[i])
                 else:
                     w = fit_affine(xn, full, yn, hyper["ridge"], wb[i])
-                posts.append(_compose_post(pi, w))
+                posts.append(compose_post(pi, w))
             post = np.stack(posts)
         else:
             steps = int(hyper["steps"])
@@ -385,7 +320,7 @@ def run_fit(
             else:
                 params0 = _stack_state([_member(src.params, i % src.ensemble) for i in range(kk)])
                 anchor = params0
-                w = _bootstrap(n, kk, seed, distinct)
+                w = member_row_weights(n, kk, seed, distinct)
             post = np.zeros((kk, N_POST, 3))
             params = params0
             if steps > 0:

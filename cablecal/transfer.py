@@ -21,6 +21,7 @@ __all__ = [
     "fit_affine",
     "post_predict",
     "cv_closed_form",
+    "compose_post",
 ]
 
 AFFINE_RIDGE_GRID = (1.0, 3.0, 10.0, 30.0, 100.0, 300.0)
@@ -114,3 +115,18 @@ def cv_closed_form(
             count += err.size
         scores[name] = total / count * 1e3
     return scores
+
+
+def compose_post(p_src: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Compose post-corrections: the (7, 3) post of ``f_src + [f_src, x, 1] @ w``, where
+    ``f_src = f + [f, x, 1] @ p_src`` is the source's corrected output (standardised units).
+
+    Args:
+      p_src: (7, 3) the source member's post.  w: (7, 3) the new correction of its output.
+    """
+    m = np.zeros((N_POST, N_POST))
+    m[:, :3] = p_src
+    m[:3, :3] += np.eye(3)
+    m[3:6, 3:6] = np.eye(3)
+    m[6, 6] = 1.0
+    return p_src + m @ w

@@ -128,7 +128,7 @@ def test_same_seed_same_weights_and_ensemble(tmp_path):
 
 
 def test_default_folds_and_ensemble_by_size():
-    from cablecal.fitcore import cv_folds, default_ensemble
+    from cablecal.schedule import cv_folds, default_ensemble
 
     assert [cv_folds(n) for n in (5, 20, 21, 50, 51, 200, 201, 5000)] == [5, 20, 20, 20, 5, 5, 3, 3]
     assert [default_ensemble(n, None) for n in (20, 711, 4000, 5000, 10000, 20000, 90000)] == [
@@ -159,9 +159,9 @@ def test_default_ensemble_scratch_then_warm(tmp_path):
 
 
 def test_bootstrap_only_for_repeated_source_members():
-    from cablecal.fitcore import _bootstrap
+    from cablecal.schedule import member_row_weights
 
-    w = _bootstrap(30, 4, seed=0, distinct=2)
+    w = member_row_weights(30, 4, seed=0, distinct=2)
     assert np.all(w[:2] == 1) and w.sum(axis=1).tolist() == [30, 30, 30, 30]
     assert not np.all(w[2] == 1) and not np.all(w[3] == 1)
 

@@ -1,0 +1,94 @@
+"""How much fitting for how much data: iteration budgets, CV folds, ensemble size, L2 grids.
+
+Every default of ``fit`` that depends on the number of training rows lives here, so that
+``cablecal fit data.csv --out m`` is sane on 20 rows and on 20,000 (measurements behind each
+choice: ``benchmarks/RESULTS.md``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "CV_MAX_ROWS",
+    "SCRATCH_L2_GRID",
+    "TRANSFER_L2_GRID",
+    "cv_folds",
+    "default_ensemble",
+    "iteration_budget",
+    "member_row_weights",
+]
+
+SCRATCH_L2_GRID = (1e-3, 1e-2, 1e-1, 1.0)
+"""L2 prior strengths tried from scratch (the penalty is divided by the row count)."""
+TRANSFER_L2_GRID = (0.1, 1.0, 10.0, 100.0)
+"""Strengths of the pull towards the source weights tried by ``full`` / ``head``."""
+CV_MAX_ROWS = 1000
+"""CV runs on a seeded subset of at most this many rows (the final fit uses all)."""
+SMALL_N = 50
+SMALL_N_FOLDS = 20
+ENSEMBLE_MAX = 5
+ENSEMBLE_ROWS = 20_000
+
+
+def iteration_budget(n: int, optimizer: str, epochs: int | None, warm: bool) -> int:
+    """Iteration budget by data size (L-BFGS iterations or Adam epochs).
+
+    Args:
+      n: training rows.  optimizer: "lbfgs" or "adam".
+      epochs: the user's fixed budget (returned as is) or None.
+      warm: a fine-tune of a source model (needs far fewer iterations).
+
+    Returns:
+      The budget; early stopping by CV picks the iteration count within it.
+    """
+    if epochs is not None:
+        return int(epochs)
+    if optimizer == "adam":
+        return 3000
+    if warm:
+        return 300
+    if n <= 100:
+        return 500
+    if n <= 300:
+        return 1000
+    return 2000 if n <= 5000 else 1000
+
+
+def cv_folds(n: int) -> int:
+    """Default number of CV folds for ``n`` training rows.
+
+    Leave-one-out up to 20 rows and 20 folds up to ``SMALL_N`` rows: every fold then trains on
+    >= 95 % of the rows, so flexible candidates (``full``) are not judged on a much smaller
+    set than they are finally fitted on (5-fold CV at n = 20 trains on 16 rows and favoured the
+    stiffer ``affine``). 5 folds up to 200 rows, 3 above (on at most ``CV_MAX_ROWS`` rows).
+    """
+    if n <= SMALL_N:
+        return min(n, SMALL_N_FOLDS)
+    return 5 if n <= 200 else 3
+
+
+def default_ensemble(n: int, src_members: int | None) -> int:
+    """Default ensemble size: the source's member count for a warm start, else by data size.
+
+    From scratch, members differ by their initial weights and all see every row; 5 members
+    up to 4,000 rows, then fewer so the final fit stays within ~``ENSEMBLE_ROWS`` row-members
+    (1 member from 20,000 rows). A warm start fine-tunes each source member once (no bootstrap).
+    """
+    if src_members is not None:
+        return int(src_members)
+    return int(np.clip(ENSEMBLE_ROWS // max(n, 1), 1, ENSEMBLE_MAX))
+
+
+def member_row_weights(n: int, k: int, seed: int, distinct: int = 1) -> np.ndarray:
+    """(k, n) training-row counts of the ``k`` ensemble members.
+
+    Members below ``distinct`` (those that start from distinct source members, or from
+    distinct initial weights) keep every row once; the others get seeded bootstrap counts,
+    their only source of diversity.
+    """
+    w = np.ones((k, n))
+    rng = np.random.default_rng([seed, 2])
+    for i in range(max(distinct, 1), k):
+        w[i] = np.bincount(rng.integers(0, n, n), minlength=n)
+    return w
