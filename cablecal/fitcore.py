@@ -180,8 +180,7 @@ def run_fit(
     rng = np.random.default_rng([seed, 3])
     cv_rows = np.sort(rng.choice(n, CV_MAX_ROWS, replace=False)) if n > CV_MAX_ROWS else None
     idx = np.arange(n) if cv_rows is None else cv_rows
-    repeats = 1
-    fmask = make_folds(len(idx), k, seed, repeats) if do_cv else None
+    fmask = make_folds(len(idx), k, seed) if do_cv else None
     budget = iteration_budget(n, optimizer, epochs, warm=False)
     budget_w = iteration_budget(n, optimizer, epochs, warm=True)
     cv_budget = budget if n <= 200 or epochs is not None else min(budget, 1000)
@@ -384,8 +383,8 @@ def run_fit(
         lin_cv = tot / cnt * 1e3
     history["final"] = final_hist
     cv = {
-        "method": (f"{k}-fold" + (f" x{repeats}" if repeats > 1 else "")) if do_cv else None,
-        "repeats": repeats if do_cv else None,
+        "method": f"{k}-fold" if do_cv else None,
+        "repeats": 1 if do_cv else None,
         "folds": k if do_cv else None,
         "rows": int(len(idx)) if do_cv else 0,
         "scores_mm": scores,

@@ -53,14 +53,12 @@ def limit_cpu_threads(n: int | None) -> int:
       InputError: ``n`` < 0, or JAX's backend has already started with another size (the
         thread pool cannot be resized then), or the OS cannot set CPU affinity.
     """
-    have = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
-    count = len(have) if have is not None else (os.cpu_count() or 1)
-    if n is None or n == 0 or n >= count:
-        if n is not None and n < 0:
-            raise InputError(f"--threads: must be >= 0 (0 = all cores), got {n}")
-        return count
-    if n < 0:
+    if n is not None and n < 0:
         raise InputError(f"--threads: must be >= 0 (0 = all cores), got {n}")
+    count = available_cpus()
+    if n is None or n == 0 or n >= count:
+        return count
+    have = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
     if have is None or not hasattr(os, "sched_setaffinity"):
         raise InputError("--threads: this OS does not let a process choose its CPUs")
     if _backend_started():

@@ -128,7 +128,7 @@ def fit_model(
       hidden: hidden widths (default 64, 64; with ``init`` it must match the source).
       ensemble: number of members trained at once (vmap); prediction is their mean. None:
         the source's member count with ``init``, else 5 up to 4,000 rows, fewer above
-        (``fitcore.default_ensemble``).
+        (``schedule.default_ensemble``).
       loss: "l2" (default) or "l1" (the paper's).
       activation: "tanh" (default) or another key of ``model.ACTIVATIONS``.
       optimizer: "lbfgs" (default, full batch) or "adam" (cosine decay).

@@ -28,18 +28,12 @@ AFFINE_RIDGE_GRID = (1.0, 3.0, 10.0, 30.0, 100.0, 300.0)
 """Ridge strengths tried by cross-validation for ``affine`` (standardised units)."""
 
 
-def make_folds(n: int, k: int, seed: int, repeats: int = 1) -> np.ndarray:
-    """(repeats * k, n) boolean validation masks: ``repeats`` seeded k-fold partitions.
-
-    Every partition puts each row in exactly one validation fold, so a score summed over all
-    masks counts each row ``repeats`` times (repeated k-fold: less noisy on few rows).
-    """
-    rng = np.random.default_rng([seed, 1])
-    masks = np.zeros((repeats * k, n), dtype=bool)
-    for r in range(repeats):
-        perm = rng.permutation(n)
-        for f in range(k):
-            masks[r * k + f, perm[f::k]] = True
+def make_folds(n: int, k: int, seed: int) -> np.ndarray:
+    """(k, n) boolean validation masks of one seeded k-fold partition (each row in one fold)."""
+    perm = np.random.default_rng([seed, 1]).permutation(n)
+    masks = np.zeros((k, n), dtype=bool)
+    for f in range(k):
+        masks[f, perm[f::k]] = True
     return masks
 
 
