@@ -63,9 +63,9 @@ def paper_recipe(x_tr, e_tr, x_te, e_te, epochs: int) -> dict:
     import jax.numpy as jnp
     from flax import nnx
 
-    from cablecal.model import ModelConfig, Scaler, create_model
-    from cablecal.modeldir import template_state
-    from cablecal.trainloop import LoopSpec, run_loop
+    from cablecal.learn.model import ModelConfig, Scaler, create_model
+    from cablecal.learn.modeldir import template_state
+    from cablecal.learn.trainloop import LoopSpec, run_loop
 
     cfg = ModelConfig((8,), "tanh")
     sc = Scaler.fit(x_tr)
@@ -98,9 +98,9 @@ def paper_recipe(x_tr, e_tr, x_te, e_te, epochs: int) -> dict:
 
 
 def default_recipe(x_tr, t_tr, x_te, t_te, **kw) -> dict:
-    from cablecal.dataset import Dataset
-    from cablecal.modeldir import load_compensator
-    from cablecal.train import fit_model
+    from cablecal.data.dataset import Dataset
+    from cablecal.learn.fit import fit_model
+    from cablecal.learn.modeldir import load_compensator
 
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
@@ -155,8 +155,8 @@ def speed(quick: bool, threads: list[int]) -> dict:
 
 
 def accuracy(seeds: int) -> dict:
-    from cablecal.registration import apply_transform, register
-    from cablecal.train import select_rows
+    from cablecal.data.registration import apply_transform, register
+    from cablecal.learn.fit import select_rows
 
     out: dict = {}
     tr, te = split(1185, 0.6, 0)
@@ -170,8 +170,8 @@ def accuracy(seeds: int) -> dict:
             r = default_recipe(m[tr], targ[tr], m[te], targ[te])
             out[f"real_{kg}kg_full"] = r
             print(f"real {kg} kg full: {r['test_mae_mm']:.3f} mm", file=sys.stderr, flush=True)
-        from cablecal.dataset import Dataset
-        from cablecal.train import fit_model
+        from cablecal.data.dataset import Dataset
+        from cablecal.learn.fit import fit_model
 
         meas17, targ17 = reg[17]
         T = register(targ17[tr], meas17[tr], mode="similarity")

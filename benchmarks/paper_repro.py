@@ -64,10 +64,10 @@ def split(n: int, train_fraction: float, seed: int) -> tuple[np.ndarray, np.ndar
 
 def full_fit(ds, test, out: Path, seed: int) -> float:
     """Default fit on ``ds``, per-axis MAE (mm) of the model on ``test``."""
-    from cablecal.evaluate import residuals
+    from cablecal.deploy.evaluate import residuals
+    from cablecal.learn.fit import fit_model
+    from cablecal.learn.modeldir import load_compensator
     from cablecal.metrics import error_metrics
-    from cablecal.modeldir import load_compensator
-    from cablecal.train import fit_model
 
     fit_model(ds, out_dir=out, seed=seed)
     return error_metrics(residuals(load_compensator(out), test)["model"])["mae_mm"]
@@ -84,8 +84,8 @@ def main() -> int:
     if not SEED_DATA.is_dir():
         print(f"skipped: {SEED_DATA} not found (the paper's data is not shipped with cablecal)")
         return 0
-    from cablecal.curve import learning_curve, plot_curve
-    from cablecal.importer import read_external
+    from cablecal.data.importing import read_external
+    from cablecal.deploy.curve import learning_curve, plot_curve
 
     splits = 1 if args.quick else args.splits
     seeds = 3 if args.quick else args.seeds
@@ -138,7 +138,7 @@ def main() -> int:
             record(f"C real {kg} kg full", vals)
 
         print("D. real 17 -> 33 kg transfer curve (fixed 474-row test set)", flush=True)
-        from cablecal.train import fit_model
+        from cablecal.learn.fit import fit_model
 
         fit_model(real[17], out_dir=tmp / "real17_all", seed=0)
         pool, te = split(len(real[33]), 0.6, 0)

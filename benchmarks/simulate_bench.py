@@ -1,12 +1,12 @@
 """Benchmark of ``cablecal simulate``'s engine: settled samples per second.
 
-For each batch size: MJX (``cablecal.sim.batch_fn``: randomise, predictor, early-stopping settle,
-tracker noise; the default robot with every effect on), its compile time separately, the static
-oracle (``cablecal.sim.oracle_positions``) and, in the same run, plain MuJoCo C
+For each batch size: MJX (``cablecal.sim.settle.batch_fn``: randomise, predictor, early-stopping
+settle, tracker noise; the default robot with every effect on), its compile time separately, the
+static oracle (``cablecal.sim.settle.oracle_positions``) and, in the same run, plain MuJoCo C
 (``mujoco.rollout`` on all CPU threads, the same MJCF world): "C" runs the number of steps a
 plain settle from the commanded pose needs (measured with MJX without the predictor), "C warm"
-only the steps MJX needed from its predictor (a lower bound for C: the predictor is not counted).
-Prints a table and writes JSON.
+only the steps MJX needed from its predictor (a lower bound for C: the predictor is not
+counted). Prints a table and writes JSON.
 
   python benchmarks/simulate_bench.py --quick            # CPU, small batches (make bench)
   python benchmarks/simulate_bench.py --out benchmarks/out/simulate_bench.json
@@ -26,9 +26,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cablecal import sim
-from cablecal.config import load_robot
-from cablecal.sampling import sample_targets
+from cablecal.sim import settle as sim
+from cablecal.sim.config import load_robot
+from cablecal.sim.robot import command_lengths
+from cablecal.sim.sampling import sample_targets
+from cablecal.sim.worlds import import_mjx, make_mjx_model, model_xml, randomize
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -89,17 +91,17 @@ def bench_oracle(robot, batch: int, payload: float, repeats: int) -> dict:
 
 def bench_mujoco_c(robot, worlds: int, nstep: int, payload: float) -> dict:
     """Plain MuJoCo C: ``mujoco.rollout`` of one representative world, all CPU threads."""
-    mujoco, _ = sim.import_mjx()
+    mujoco, _ = import_mjx()
     from mujoco import rollout
 
-    model = mujoco.MjModel.from_xml_string(sim.model_xml(robot))
+    model = mujoco.MjModel.from_xml_string(model_xml(robot))
     cmd = sample_targets(robot.workspace_lo_m, robot.workspace_hi_m, 1, "uniform", seed=0)
-    model_b, _ = sim.randomize(
-        sim.make_mjx_model(robot)[1],
+    model_b, _ = randomize(
+        make_mjx_model(robot)[1],
         jax.random.split(jax.random.PRNGKey(0), 1),
         robot=robot,
         payload_kg=payload,
-        lengths_m=jnp.asarray(np.asarray(sim.command_lengths(robot, cmd))),
+        lengths_m=jnp.asarray(np.asarray(command_lengths(robot, cmd))),
         command_m=jnp.asarray(cmd, jnp.float32),
     )
     for name in (

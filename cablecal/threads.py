@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import os
 
-from .errors import InputError
+from cablecal.errors import InputError
 
 __all__ = ["THREADS_ENV", "available_cpus", "limit_cpu_threads", "threads_from_env"]
 

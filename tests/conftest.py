@@ -22,7 +22,7 @@ def default_config() -> Path:
 
 @pytest.fixture(scope="session")
 def robot(default_config):
-    from cablecal.config import load_robot
+    from cablecal.sim.config import load_robot
 
     return load_robot(default_config)
 
@@ -43,7 +43,7 @@ def seed_data() -> Path:
 
 def payload_field(n: int, mass: float, seed: int):
     """A smooth synthetic dataset whose error grows with ``mass`` (for fit / curve tests, m)."""
-    from cablecal.dataset import Dataset
+    from cablecal.data.dataset import Dataset
 
     rng = np.random.default_rng(seed)
     meas = rng.uniform([-1.2, -3.5, 0.0], [1.2, 3.5, 2.0], (n, 3))

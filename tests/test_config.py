@@ -7,8 +7,8 @@ import tomllib
 import numpy as np
 import pytest
 
-from cablecal.config import load_robot, robot_from_dict
 from cablecal.errors import ConfigError
+from cablecal.sim.config import load_robot, robot_from_dict
 
 
 def _cfg(default_config):
@@ -64,7 +64,7 @@ def test_load_robot_file_errors(tmp_path):
 
 
 def test_builtin_default_robot_matches_configs_folder(default_config):
-    from cablecal.config import BUILTIN_DIR, builtin_robots
+    from cablecal.sim.config import BUILTIN_DIR, builtin_robots
 
     assert "default" in builtin_robots()
     for shipped in BUILTIN_DIR.glob("*.toml"):

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from cablecal.cli import app
-from cablecal.curve import learning_curve
-from cablecal.dataset import write_dataset
-from cablecal.train import fit_model
+from cablecal.data.dataset import write_dataset
+from cablecal.deploy.curve import learning_curve
+from cablecal.learn.fit import fit_model
 
 from .conftest import payload_field
 

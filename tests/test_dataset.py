@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cablecal.dataset import (
+from cablecal.data.dataset import (
     Dataset,
     make_meta,
     read_dataset,

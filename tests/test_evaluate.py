@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cablecal.dataset import Dataset
+from cablecal.data.dataset import Dataset
+from cablecal.deploy.evaluate import check_compatible, plot_error_field, residuals
 from cablecal.errors import InputError
-from cablecal.evaluate import check_compatible, plot_error_field, residuals
 
 
 def _ds(meta):

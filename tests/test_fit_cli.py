@@ -7,7 +7,7 @@ import json
 import pytest
 
 from cablecal.cli import app
-from cablecal.dataset import make_meta, write_dataset
+from cablecal.data.dataset import make_meta, write_dataset
 
 from .conftest import payload_field
 

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from cablecal.cli import app
-from cablecal.dataset import read_dataset
+from cablecal.data.dataset import read_dataset
+from cablecal.data.importing import import_file, read_external
+from cablecal.data.registration import Transform, load_transform
 from cablecal.errors import InputError
-from cablecal.importer import import_file, read_external
-from cablecal.registration import Transform, load_transform
 
 ROT = np.array(  # 2 degrees about z
     [[math.cos(0.035), -math.sin(0.035), 0], [math.sin(0.035), math.cos(0.035), 0], [0, 0, 1]]

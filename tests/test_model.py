@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 
 from cablecal.errors import InputError
-from cablecal.model import (
+from cablecal.learn.model import (
     ModelConfig,
     Scaler,
     create_model,
     fit_linear,
     post_features,
 )
-from cablecal.modeldir import (
+from cablecal.learn.modeldir import (
     load_compensator,
     params_to_flat,
     save_model_dir,

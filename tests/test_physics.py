@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cablecal import physics
+from cablecal.sim import oracle as physics
 
 ANCHORS = np.array([[-4.0, -1.5, 3.0], [4.0, -1.5, 3.0], [4.0, 1.5, 3.0], [-4.0, 1.5, 3.0]])
 

@@ -8,8 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from cablecal.errors import InputError
-from cablecal.registration import (
+from cablecal.data.registration import (
     Transform,
     apply_transform,
     euler_zyx_deg,
@@ -18,6 +17,7 @@ from cablecal.registration import (
     register,
     save_transform,
 )
+from cablecal.errors import InputError
 
 
 def _rot(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:

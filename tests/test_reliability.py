@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from cablecal.cli import app
-from cablecal.dataset import Dataset, make_meta, write_dataset
+from cablecal.data.dataset import Dataset, make_meta, write_dataset
 
 from .conftest import ROOT
 

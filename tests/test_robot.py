@@ -10,7 +10,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cablecal.robot import (
+from cablecal.sim.robot import (
     command_lengths,
     forward_kinematics,
     ik,

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cablecal.config import load_robot
-from cablecal.sampling import sample_targets
+from cablecal.sim.config import load_robot
+from cablecal.sim.sampling import sample_targets
 
 ROOT = Path(__file__).resolve().parents[1]
 N = 96
@@ -29,14 +29,14 @@ def targets(robot):
 @pytest.fixture(scope="module")
 def settled(robot, targets):
     """reach() without noise for three payloads: one compiled function shared by the tests."""
-    from cablecal import sim
+    from cablecal.sim import settle as sim
 
     return {m: sim.reach(robot, targets, m, seed=1, noise=False) for m in PAYLOADS}
 
 
 @pytest.mark.parametrize("payload", PAYLOADS)
 def test_mjx_agrees_with_static_oracle(robot, targets, settled, payload):
-    from cablecal import sim
+    from cablecal.sim import settle as sim
 
     res = settled[payload]
     assert res.measured_m.shape == (N, 3) and res.settled.shape == (N,)
@@ -56,7 +56,7 @@ def test_payload_changes_the_error(settled):
 
 
 def test_settle_detection_flags_too_few_steps(robot, targets):
-    from cablecal import sim
+    from cablecal.sim import settle as sim
 
     cold = robot.replace(sim=dataclasses.replace(robot.sim, predictor_iterations=0))
     res = sim.reach(cold, targets, 17.0, noise=False, max_steps=cold.sim.check_every)
@@ -65,7 +65,7 @@ def test_settle_detection_flags_too_few_steps(robot, targets):
 
 
 def test_reach_is_deterministic_and_seeded(robot, targets):
-    from cablecal import sim
+    from cablecal.sim import settle as sim
 
     a = sim.reach(robot, targets[:50], 17.0, seed=4, noise=False)
     b = sim.reach(robot, targets[:50], 17.0, seed=4, noise=False)
@@ -73,8 +73,8 @@ def test_reach_is_deterministic_and_seeded(robot, targets):
 
 
 def test_reach_rejects_bad_input(robot):
-    from cablecal import sim
     from cablecal.errors import InputError
+    from cablecal.sim import settle as sim
 
     with pytest.raises(InputError):
         sim.reach(robot, np.zeros((0, 3)), 5.0)
@@ -86,14 +86,15 @@ def test_randomize_draws_per_world_fields():
     import jax
     import jax.numpy as jnp
 
-    from cablecal import sim
-    from cablecal.robot import command_lengths
+    from cablecal.sim import settle as sim
+    from cablecal.sim import worlds
+    from cablecal.sim.robot import command_lengths
 
     fam = load_robot(ROOT / "configs" / "family.toml")
-    _, mjx_model = sim.make_mjx_model(fam)
+    _, mjx_model = worlds.make_mjx_model(fam)
     cmd = jnp.asarray(sample_targets(fam.workspace_lo_m, fam.workspace_hi_m, 8, "uniform"))
     keys = jax.random.split(jax.random.PRNGKey(0), 8)
-    model_b, in_axes = sim.randomize(
+    model_b, in_axes = worlds.randomize(
         mjx_model,
         keys,
         robot=fam,
@@ -114,9 +115,9 @@ def test_world_axis_is_sharded_over_devices(tmp_path):
     code = textwrap.dedent(
         """
         import json, sys, jax, numpy as np
-        from cablecal.config import load_robot
-        from cablecal.sampling import sample_targets
-        from cablecal import sim
+        from cablecal.sim.config import load_robot
+        from cablecal.sim.sampling import sample_targets
+        from cablecal.sim import settle as sim
         r = load_robot(sys.argv[1])
         t = sample_targets(r.workspace_lo_m, r.workspace_hi_m, 40, "halton", seed=2)
         res = sim.reach(r, t, 17.0, seed=5, noise=False)
@@ -132,7 +133,7 @@ def test_world_axis_is_sharded_over_devices(tmp_path):
     )
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["ndev"] == 4 and got["ok"]
-    from cablecal import sim
+    from cablecal.sim import settle as sim
 
     r = load_robot(cfg)
     t = sample_targets(r.workspace_lo_m, r.workspace_hi_m, 40, "halton", seed=2)

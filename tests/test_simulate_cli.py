@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from cablecal.cli import app
-from cablecal.dataset import read_dataset
-from cablecal.simulate import format_kg
+from cablecal.data.dataset import read_dataset
+from cablecal.sim.simulate import format_kg
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = str(ROOT / "configs" / "default.toml")

@@ -9,9 +9,16 @@ import subprocess
 import numpy as np
 import pytest
 
+from cablecal.deploy.export import build_table, interpolation_error, suggest_grid
+from cablecal.deploy.table import (
+    C_INTERP,
+    grid_targets,
+    read_table,
+    table_to_text,
+    trilinear,
+    write_table,
+)
 from cablecal.errors import InputError
-from cablecal.export import build_table, interpolation_error, suggest_grid
-from cablecal.table import C_INTERP, grid_targets, read_table, table_to_text, trilinear, write_table
 
 from .conftest import ROOT
 
@@ -58,7 +65,7 @@ def test_trilinear_exact_on_nodes_and_affine_fields():
 
 def _table(shape=(9, 7, 5)):
     comp = SmoothComp(lo=[-3.0, -1.5, 0.0], hi=[3.0, 1.5, 1.2])
-    from cablecal.config import load_robot
+    from cablecal.sim.config import load_robot
 
     robot = load_robot(ROOT / "configs" / "default.toml")
     t = build_table(comp, robot, [-3.5, -1.5, 0], [3.5, 1.5, 1.2], shape, {"units": "m"})

@@ -11,7 +11,7 @@ import sys
 import pytest
 
 from cablecal.cli import app
-from cablecal.dataset import make_meta, write_dataset
+from cablecal.data.dataset import make_meta, write_dataset
 from cablecal.errors import InputError
 from cablecal.threads import THREADS_ENV, available_cpus, limit_cpu_threads, threads_from_env
 

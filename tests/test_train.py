@@ -11,10 +11,10 @@ import json
 import numpy as np
 import pytest
 
-from cablecal.dataset import Dataset
+from cablecal.data.dataset import Dataset
 from cablecal.errors import InputError, NumericalError
-from cablecal.modeldir import load_compensator, params_to_flat
-from cablecal.train import fit_model
+from cablecal.learn.fit import fit_model
+from cablecal.learn.modeldir import load_compensator, params_to_flat
 
 SMALL = {"hidden": (16, 16)}
 
@@ -128,7 +128,7 @@ def test_same_seed_same_weights_and_ensemble(tmp_path):
 
 
 def test_default_folds_and_ensemble_by_size():
-    from cablecal.schedule import cv_folds, default_ensemble
+    from cablecal.learn.schedule import cv_folds, default_ensemble
 
     assert [cv_folds(n) for n in (5, 20, 21, 50, 51, 200, 201, 5000)] == [5, 20, 20, 20, 5, 5, 3, 3]
     assert [default_ensemble(n, None) for n in (20, 711, 4000, 5000, 10000, 20000, 90000)] == [
@@ -159,7 +159,7 @@ def test_default_ensemble_scratch_then_warm(tmp_path):
 
 
 def test_bootstrap_only_for_repeated_source_members():
-    from cablecal.schedule import member_row_weights
+    from cablecal.learn.schedule import member_row_weights
 
     w = member_row_weights(30, 4, seed=0, distinct=2)
     assert np.all(w[:2] == 1) and w.sum(axis=1).tolist() == [30, 30, 30, 30]

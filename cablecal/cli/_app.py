@@ -23,10 +23,10 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from .. import __version__
-from ..atomic import json_default
-from ..errors import CablecalError
-from ..threads import limit_cpu_threads, threads_from_env
+from cablecal import __version__
+from cablecal.atomic import json_default
+from cablecal.errors import CablecalError
+from cablecal.threads import limit_cpu_threads, threads_from_env
 
 err_console = Console(stderr=True, highlight=False)
 out_console = Console(highlight=False)

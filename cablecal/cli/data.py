@@ -60,8 +60,8 @@ def simulate_cmd(
     Example: cablecal simulate --config configs/default.toml --payload 5 --payload 33
     --samples 2000 --sampling uniform --seed 0 --out datasets/sim/
     """
-    from ..config import load_robot
-    from ..simulate import simulate_datasets
+    from cablecal.sim.config import load_robot
+    from cablecal.sim.simulate import simulate_datasets
 
     shape = None
     if grid is not None:
@@ -209,7 +209,7 @@ def import_cmd(
     Example: cablecal import real_33kg.csv --layout paper-real --register rigid
     --save-transform T33.json --payload-kg 33 --out datasets/real/real_33kg.csv
     """
-    from ..importer import import_file
+    from cablecal.data.importing import import_file
 
     result = import_file(
         src,

@@ -36,7 +36,7 @@ def evaluate_cmd(
 
     Example: cablecal evaluate models/m33 datasets/sim/test_33kg.csv --json
     """
-    from ..evaluate import evaluate_model
+    from cablecal.deploy.evaluate import evaluate_model
 
     result = evaluate_model(model, data, plot=plot)
     for w in result["warnings"]:
@@ -91,7 +91,7 @@ def export_cmd(
 
     Example: cablecal export models/m33 --out table.csv --grid 13,13,7 --format csv
     """
-    from ..export import export_table
+    from cablecal.deploy.export import export_table
 
     shape = tuple(parse_ints(grid, "--grid")) if grid else None
     if shape is not None and len(shape) != 3:
@@ -153,7 +153,7 @@ def verify_cmd(
     Example: cablecal verify table.csv --config configs/default.toml --payload 33
     --model models/m33
     """
-    from ..verify import verify_table
+    from cablecal.deploy.verify import verify_table
 
     with progress_bar("verify", enabled=not as_json) as progress:
         result = verify_table(
@@ -191,7 +191,7 @@ def summary_cmd(
 
     Example: cablecal summary out/eval_m33.json out/verify_m33.json
     """
-    from ..summary import summarize
+    from cablecal.deploy.summary import summarize
 
     def render(r: dict[str, Any]) -> None:
         keys = ["mae_mm", "euclid_mm", "p95_mm", "max_mm"]

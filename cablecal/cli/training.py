@@ -104,8 +104,8 @@ def fit_cmd(
     Example: cablecal fit datasets/sim/sim_33kg.csv --out models/m33 --init models/m17
     --samples 20
     """
-    from ..dataset import read_dataset
-    from ..train import fit_model
+    from cablecal.data.dataset import read_dataset
+    from cablecal.learn.fit import fit_model
 
     widths = parse_ints(hidden, "--hidden") if hidden is not None else None
     ds = read_dataset(data)
@@ -195,8 +195,8 @@ def curve_cmd(
     Example: cablecal curve datasets/sim/sim_33kg.csv --init models/m17 --test-fraction 0.4
     --sizes 10,20,50,100 --seeds 5 --out curve.json --plot curve.png
     """
-    from ..curve import learning_curve, plot_curve, write_curve
-    from ..dataset import read_dataset
+    from cablecal.data.dataset import read_dataset
+    from cablecal.deploy.curve import learning_curve, plot_curve, write_curve
 
     size_list = parse_ints(sizes, "--sizes")
     widths = tuple(parse_ints(hidden, "--hidden")) if hidden is not None else None

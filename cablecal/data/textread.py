@@ -2,7 +2,7 @@
 
 Reads delimited text (comma, semicolon, tab or whitespace; auto-detected), maps its columns onto
 the dataset columns, converts units (mm -> m) and frames (Unity Y-up -> robot z-up; tracker ->
-robot by a fitted or saved transform, see :mod:`cablecal.registration`), and reports what it
+robot by a fitted or saved transform, see :mod:`cablecal.data.registration`), and reports what it
 found: repeated targets and outliers by line number. Nothing is silently changed: NaN or
 non-numeric cells and values in the wrong units are refused with ``file:line``.
 
@@ -14,7 +14,7 @@ Presets (``layout``):
 - ``paper-sim``: header ``c1,c2,c3,c4,x,y,z,tx,ty,tz``, metres, Unity Y-up frame, achieved then
   target; converted with ``(x, y, z)_robot = (z, -x, y)``; ``c1..c4`` kept as ``cable_1..4``.
 
-The import workflow (registration, reports, writing) is in :mod:`cablecal.importer`.
+The import workflow (registration, reports, writing) is in :mod:`cablecal.data.importing`.
 """
 
 from __future__ import annotations
@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import sha256_bytes
-from .dataset import MAX_ABS_M, MEASURED_COLUMNS, TARGET_COLUMNS
-from .errors import InputError
+from cablecal.atomic import sha256_bytes
+from cablecal.data.dataset import MAX_ABS_M, MEASURED_COLUMNS, TARGET_COLUMNS
+from cablecal.errors import InputError
 
 __all__ = [
     "LAYOUTS",

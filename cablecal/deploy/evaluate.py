@@ -15,11 +15,11 @@ from typing import Any
 
 import numpy as np
 
-from .atomic import atomic_write_bytes
-from .dataset import Dataset, read_dataset
-from .errors import InputError
-from .export import extrapolated
-from .metrics import error_metrics
+from cablecal.atomic import atomic_write_bytes
+from cablecal.data.dataset import Dataset, read_dataset
+from cablecal.deploy.export import extrapolated
+from cablecal.errors import InputError
+from cablecal.metrics import error_metrics
 
 __all__ = ["check_compatible", "evaluate_model", "residuals", "plot_error_field"]
 
@@ -85,7 +85,7 @@ def evaluate_model(
       spread) when the model is an ensemble; ``extrapolated`` counts rows outside the
       training inputs' bounding box (grown by 5 % of its extent per axis).
     """
-    from .modeldir import load_compensator
+    from cablecal.learn.modeldir import load_compensator
 
     comp = load_compensator(model_dir)
     data = read_dataset(data_path)

@@ -18,13 +18,13 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from .atomic import atomic_write_bytes, atomic_write_json
-from .dataset import Dataset
-from .errors import InputError
-from .fitcore import run_fit
-from .model import fit_linear
-from .modeldir import _predict, load_compensator
-from .train import select_rows
+from cablecal.atomic import atomic_write_bytes, atomic_write_json
+from cablecal.data.dataset import Dataset
+from cablecal.errors import InputError
+from cablecal.learn.fit import select_rows
+from cablecal.learn.model import fit_linear
+from cablecal.learn.modeldir import _predict, load_compensator
+from cablecal.learn.plan import run_fit
 
 __all__ = ["DEFAULT_SIZES", "WARM_METHODS", "learning_curve", "plot_curve", "write_curve"]
 
@@ -109,7 +109,7 @@ def learning_curve(
     per: dict[str, dict[int, list[float]]] = {m: {n: [] for n in ok} for m in methods}
     choice: dict[int, list[str]] = {n: [] for n in ok}
     e_test, x_test = test.error_m, test.measured_m
-    from .model import ModelConfig
+    from cablecal.learn.model import ModelConfig
 
     cfg = ModelConfig(tuple(hidden)) if hidden is not None else None
     total, done = len(ok) * seeds, 0

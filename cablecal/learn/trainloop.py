@@ -24,7 +24,7 @@ import numpy as np
 import optax
 from jax.flatten_util import ravel_pytree
 
-from .model import apply_network
+from cablecal.learn.model import apply_network
 
 __all__ = ["LoopSpec", "run_loop"]
 

@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from .atomic import atomic_write_json, atomic_write_text, sha256_bytes
-from .errors import InputError
+from cablecal.atomic import atomic_write_json, atomic_write_text, sha256_bytes
+from cablecal.errors import InputError
 
 __all__ = [
     "Dataset",
@@ -106,7 +106,7 @@ def created_at() -> str:
 
 def make_meta(**provenance: Any) -> dict[str, Any]:
     """Standard sidecar fields plus ``provenance`` (robot config, payload_kg, seed, sampler...)."""
-    from . import __version__
+    from cablecal import __version__
 
     meta = {"units": "m", "frame": "robot", "cablecal_version": __version__}
     meta["created_at"] = created_at()

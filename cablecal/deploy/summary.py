@@ -11,8 +11,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from .errors import InputError
-from .metrics import METRIC_KEYS
+from cablecal.errors import InputError
+from cablecal.metrics import METRIC_KEYS
 
 __all__ = ["summarize"]
 

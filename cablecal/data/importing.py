@@ -1,7 +1,7 @@
 """``cablecal import``: external files into cablecal datasets, with frame registration.
 
-The workflow on top of :mod:`cablecal.tracker` (reading delimited text, presets, units) and
-:mod:`cablecal.registration` (tracker -> robot transforms): map columns, convert units and
+The workflow on top of :mod:`cablecal.data.textread` (reading delimited text, presets, units) and
+:mod:`cablecal.data.registration` (tracker -> robot transforms): map columns, convert units and
 frames, register, report repeated targets and outliers by line, write the dataset + sidecar.
 Line numbers in reports are 1-based lines of the source file (for paired files, of ``src``).
 """
@@ -15,11 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from .dataset import MEASURED_COLUMNS, TARGET_COLUMNS, Dataset, repeated_targets
-from .dataset import make_meta as _make_meta
-from .dataset import write_dataset as _write_dataset
-from .errors import InputError
-from .registration import (
+from cablecal.data.dataset import MEASURED_COLUMNS, TARGET_COLUMNS, Dataset, repeated_targets
+from cablecal.data.dataset import make_meta as _make_meta
+from cablecal.data.dataset import write_dataset as _write_dataset
+from cablecal.data.registration import (
     Transform,
     apply_transform,
     load_transform,
@@ -27,8 +26,9 @@ from .registration import (
     save_transform,
     transform_to_dict,
 )
-from .registration import register as fit_transform
-from .tracker import LAYOUTS, OUTLIER_K, REQUIRED, mad_outliers, read_table
+from cablecal.data.registration import register as fit_transform
+from cablecal.data.textread import LAYOUTS, OUTLIER_K, REQUIRED, mad_outliers, read_table
+from cablecal.errors import InputError
 
 __all__ = ["read_external", "import_file"]
 

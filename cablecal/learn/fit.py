@@ -19,13 +19,13 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__
-from .dataset import Dataset
-from .errors import InputError
-from .metrics import error_metrics
-from .model import ModelConfig, fit_linear
-from .modeldir import Compensator, load_compensator, save_model_dir
-from .threads import available_cpus
+from cablecal import __version__
+from cablecal.data.dataset import Dataset
+from cablecal.errors import InputError
+from cablecal.learn.model import ModelConfig, fit_linear
+from cablecal.learn.modeldir import Compensator, load_compensator, save_model_dir
+from cablecal.metrics import error_metrics
+from cablecal.threads import available_cpus
 
 __all__ = ["STRATEGIES", "LOSSES", "OPTIMIZERS", "fit_model", "select_rows"]
 
@@ -164,7 +164,7 @@ def fit_model(
         src = load_compensator(init)
         _check_source(src, Path(init), hidden, activation)
         _check_robot(src, Path(init), data, allow_other_robot)
-    from .fitcore import run_fit
+    from cablecal.learn.plan import run_fit
 
     result = run_fit(
         x_m=x_m,

@@ -18,12 +18,12 @@ from typing import Any
 
 import numpy as np
 
-from .atomic import sha256_file
-from .config import load_robot
-from .dataset import created_at
-from .errors import InputError
-from .robot import Robot, command_lengths
-from .table import Table, grid_targets, trilinear, write_table
+from cablecal.atomic import sha256_file
+from cablecal.data.dataset import created_at
+from cablecal.deploy.table import Table, grid_targets, trilinear, write_table
+from cablecal.errors import InputError
+from cablecal.sim.config import load_robot
+from cablecal.sim.robot import Robot, command_lengths
 
 __all__ = [
     "extrapolated",
@@ -168,7 +168,7 @@ def export_table(
       InputError: bad grid/box, or (``strict``) a table that misses the tolerance (with a
         suggested grid); nothing is written then.
     """
-    from .modeldir import load_compensator
+    from cablecal.learn.modeldir import load_compensator
 
     if fmt not in ("csv", "json", "c"):
         raise InputError(f"--format: unknown table format {fmt!r} (csv, json or c)")
@@ -188,7 +188,7 @@ def export_table(
     rhash = comp.meta.get("robot_config_hash")
     if rhash and rhash != robot.config_hash:
         warnings.append(f"{config}: differs from the robot config the model was trained on")
-    from . import __version__
+    from cablecal import __version__
 
     meta = {
         "cablecal_version": __version__,

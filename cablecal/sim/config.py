@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ConfigError
-from .robot import Randomization, Robot, RobotErrors, SimSettings
+from cablecal.errors import ConfigError
+from cablecal.sim.robot import Randomization, Robot, RobotErrors, SimSettings
 
 __all__ = ["load_robot", "robot_from_dict", "builtin_robots", "resolve_config", "BUILTIN_DIR"]
 

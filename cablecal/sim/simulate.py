@@ -1,7 +1,7 @@
 """The ``simulate`` workflow: one simulated (target, measured) dataset per payload.
 
 For every payload the same targets (from the chosen sampler) are commanded to the simulated true
-robot (:func:`cablecal.sim.reach`, tracker noise on); the rest positions become ``measured``.
+robot (:func:`cablecal.sim.settle.reach`, tracker noise on); the rest positions become ``measured``.
 Worlds that did not settle within ``sim.max_steps`` are counted, reported and never written.
 Everything is simulated before anything is written, so a failure leaves no partial output.
 """
@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from .dataset import Dataset, make_meta, write_dataset
-from .errors import InputError
-from .robot import Robot, command_lengths
-from .sampling import SAMPLERS, default_grid_shape, sample_targets
+from cablecal.data.dataset import Dataset, make_meta, write_dataset
+from cablecal.errors import InputError
+from cablecal.sim.robot import Robot, command_lengths
+from cablecal.sim.sampling import SAMPLERS, default_grid_shape, sample_targets
 
 __all__ = ["format_kg", "dataset_name", "simulate_datasets"]
 
@@ -80,7 +80,7 @@ def simulate_datasets(
       out_dir: output folder (created if missing).
       payloads_kg: payloads (kg); default the config's ``payload.masses_kg``.
       samples: targets per payload (the grid sampler uses ``grid`` or a shape derived from it:
-        :func:`cablecal.sampling.default_grid_shape`).
+        :func:`cablecal.sim.sampling.default_grid_shape`).
       sampling: ``grid``, ``uniform``, ``sobol`` or ``halton``.
       seed: seed of the targets, world draws and tracker noise (same seed, same CSV bytes).
       prefix: file-name prefix: ``<prefix>_<kg>.csv`` plus the ``.json`` sidecar.
@@ -96,7 +96,7 @@ def simulate_datasets(
     Raises:
       InputError: bad samples, payload, sampler, prefix, grid or output folder.
     """
-    from .sim import reach
+    from cablecal.sim.settle import reach
 
     out = Path(out_dir)
     payloads = [float(p) for p in (robot.payloads_kg if payloads_kg is None else payloads_kg)]
@@ -156,7 +156,7 @@ def simulate_datasets(
                 config=config_source,
                 robot_config_hash=robot.config_hash,
                 robot=robot.config,
-                simulator="mujoco-mjx (cablecal.sim)",
+                simulator="mujoco-mjx (cablecal.sim.settle)",
             )
             written = write_dataset(path, ds, meta)
         rows.append(

@@ -6,7 +6,7 @@ The rest position of the attachment point x (robot frame, m, z up) minimises the
 
 where ``len_i`` is the cable length from anchor (pulley entry point) i to x, ``L_i`` the
 unstretched (rest) length paid out by winch i and ``k_i = EA / L_i``. With ``pulley=True`` the
-length follows the swivelling-pulley law of :func:`cablecal.robot.pulley_geometry` (arc on the
+length follows the swivelling-pulley law of :func:`cablecal.sim.robot.pulley_geometry` (arc on the
 pulley plus free span); otherwise the cables are straight. E is convex for straight cables and
 (for the radii and poses of a cable robot) for the pulley law too, so a damped Newton solve with a
 line search on the directional derivative (never on E itself, which loses float32 precision)
@@ -22,7 +22,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 
-from .robot import pulley_geometry
+from cablecal.sim.robot import pulley_geometry
 
 __all__ = [
     "GRAVITY_M_PER_S2",

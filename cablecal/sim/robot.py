@@ -1,4 +1,4 @@
-"""The robot: a frozen pytree description (loaded by :mod:`cablecal.config`) and its kinematics.
+"""The robot: a frozen pytree description (loaded by :mod:`cablecal.sim.config`) and its kinematics.
 
 Frame and units (everywhere in cablecal): the robot frame, metres, z up; x is the long
 horizontal axis, y the short one. A *target* is the point the controller is asked to reach
@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from .atomic import sha256_bytes
+from cablecal.atomic import sha256_bytes
 
 __all__ = [
     "Robot",

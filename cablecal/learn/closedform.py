@@ -1,7 +1,7 @@
 """Closed-form pieces of the fit: fold masks, the output-offset and affine warm starts.
 
 Both warm starts keep the source network untouched and fit only the post-correction ``post``
-(7, 3) of :mod:`cablecal.model`, in the source's standardised output units:
+(7, 3) of :mod:`cablecal.learn.model`, in the source's standardised output units:
 
 - ``offset``: ``post[6] = median(y - f(x))`` per axis (robust to a few bad rows);
 - ``affine``: ridge regression of the residual ``y - f(x)`` on ``[f(x), x, 1]``; the six slope
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import N_POST
+from cablecal.learn.model import N_POST
 
 __all__ = [
     "AFFINE_RIDGE_GRID",

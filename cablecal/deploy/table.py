@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from .atomic import atomic_write_text
-from .errors import InputError
+from cablecal.atomic import atomic_write_text
+from cablecal.errors import InputError
 
 __all__ = [
     "POSITION_COLUMNS",

@@ -15,10 +15,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .errors import NumericalError
-from .model import N_POST, ModelConfig, Scaler, create_model, fit_linear
-from .modeldir import Compensator, _predict
-from .schedule import (
+from cablecal.errors import NumericalError
+from cablecal.learn.closedform import (
+    compose_post,
+    cv_closed_form,
+    fit_affine,
+    fit_offset,
+    make_folds,
+)
+from cablecal.learn.model import N_POST, ModelConfig, Scaler, create_model, fit_linear
+from cablecal.learn.modeldir import Compensator, _predict
+from cablecal.learn.schedule import (
     CV_MAX_ROWS,
     SCRATCH_L2_GRID,
     TRANSFER_L2_GRID,
@@ -27,8 +34,7 @@ from .schedule import (
     iteration_budget,
     member_row_weights,
 )
-from .trainloop import LoopSpec, run_loop
-from .transfer import compose_post, cv_closed_form, fit_affine, fit_offset, make_folds
+from cablecal.learn.trainloop import LoopSpec, run_loop
 
 __all__ = ["DEFAULT_HIDDEN", "graphdef_of", "run_fit"]
 

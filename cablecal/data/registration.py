@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from .atomic import atomic_write_json
-from .errors import InputError
+from cablecal.atomic import atomic_write_json
+from cablecal.errors import InputError
 
 __all__ = [
     "MODES",

@@ -11,10 +11,10 @@ Pulleys (``frame.pulley_radius_m > 0``): the real cable leaves each swivelling p
 tangent exit point. The sim freezes that exit point (and the arc wrapped on the pulley) at the
 world's commanded pose: the tendon runs from the frozen exit point, and its rest length is the
 paid-out rest length minus the frozen arc. Over the few-mm settle this approximation stays in
-the micrometre range of the exact pulley law (checked against :mod:`cablecal.physics`).
+the micrometre range of the exact pulley law (checked against :mod:`cablecal.sim.oracle`).
 
 Settling starts at rest from a static predictor (``sim.predictor_iterations`` Newton steps of
-the oracle's energy, :mod:`cablecal.physics`) and runs ``check_every`` steps at a time inside a
+the oracle's energy, :mod:`cablecal.sim.oracle`) and runs ``check_every`` steps at a time inside a
 ``lax.while_loop`` until every world's speed is below ``sim.settle_speed_m_per_s`` or
 ``sim.max_steps`` is spent; worlds still moving are reported unsettled. After the first check
 the few stragglers are gathered into a batch of 1/8 the size, so the vmapped loop does not run
@@ -33,34 +33,20 @@ import numpy as np
 from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
-from .errors import InputError
-from .physics import equilibrium
-from .robot import Randomization, Robot, command_lengths
-from .worlds import (
+from cablecal.errors import InputError
+from cablecal.sim.oracle import equilibrium
+from cablecal.sim.robot import Randomization, Robot, command_lengths
+from cablecal.sim.worlds import (
     BATCHED_FIELDS,
-    Spans,
-    World,
     draw_worlds,
     import_mjx,
     make_mjx_model,
-    model_xml,
-    predictor,
     randomize,
     rest_lengths,
-    spans,
 )
 
 __all__ = [
-    "World",
-    "Spans",
-    "import_mjx",
-    "model_xml",
-    "make_mjx_model",
-    "draw_worlds",
-    "spans",
-    "randomize",
     "settle",
-    "predictor",
     "ReachResult",
     "chunk_size",
     "batch_fn",
@@ -271,7 +257,7 @@ def oracle_positions(
 ) -> jax.Array:
     """(N, 3) exact static rest positions (no noise) of the worlds :func:`reach` simulates.
 
-    Pure and jit-able (``robot`` closed over): :func:`cablecal.physics.equilibrium` with the
+    Pure and jit-able (``robot`` closed over): :func:`cablecal.sim.oracle.equilibrium` with the
     exact pulley law (no frozen exits) for world i drawn from ``fold_in(key, i)``.
 
     Args:

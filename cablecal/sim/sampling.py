@@ -11,7 +11,7 @@ import math
 import numpy as np
 from scipy.stats import qmc
 
-from .errors import InputError
+from cablecal.errors import InputError
 
 __all__ = ["SAMPLERS", "default_grid_shape", "grid_points", "sample_targets"]
 

@@ -25,9 +25,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx, serialization
 
-from .atomic import atomic_directory, json_default, sha256_bytes
-from .errors import InputError
-from .model import (
+from cablecal.atomic import atomic_directory, json_default, sha256_bytes
+from cablecal.errors import InputError
+from cablecal.learn.model import (
     N_POST,
     LinearBaseline,
     ModelConfig,

@@ -5,7 +5,7 @@ draws) with the winches holding the lengths the controller commanded for one tar
 MJX spatial tendons from an anchor site (the pulley exit point, frozen at the predicted rest
 pose) to the payload site with a dead-band spring (``stiffness=k``, ``springlength="0 L"``).
 :func:`randomize` sets those per-world fields on a batched MJX model, as in mujoco_playground.
-The settle itself is in :mod:`cablecal.sim`.
+The settle itself is in :mod:`cablecal.sim.settle`.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from .physics import newton_step
-from .robot import Robot, pulley_geometry
+from cablecal.sim.oracle import newton_step
+from cablecal.sim.robot import Robot, pulley_geometry
 
 __all__ = [
     "World",

@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from .config import load_robot
-from .errors import InputError
-from .metrics import error_metrics
-from .table import read_table, trilinear
+from cablecal.deploy.table import read_table, trilinear
+from cablecal.errors import InputError
+from cablecal.metrics import error_metrics
+from cablecal.sim.config import load_robot
 
 __all__ = ["verify_table"]
 
@@ -49,7 +49,7 @@ def verify_table(
       ``{"n", "payload_kg", "uncompensated", "table", ["linear", "model"], "unsettled",
       "table_vs_uncompensated"}``; each method holds :func:`cablecal.metrics.error_metrics`.
     """
-    from .sim import reach
+    from cablecal.sim.settle import reach
 
     if samples < 1:
         raise InputError(f"--samples must be >= 1, got {samples}")
@@ -68,7 +68,7 @@ def verify_table(
         "table": trilinear(table.lo_m, table.hi_m, table.shape, table.command_m, targets),
     }
     if model_dir is not None:
-        from .modeldir import load_compensator
+        from cablecal.learn.modeldir import load_compensator
 
         comp = load_compensator(model_dir)
         commands["linear"] = np.asarray(comp.linear_command_m(targets))
