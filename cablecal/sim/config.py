@@ -208,7 +208,7 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
     )
 
 
-BUILTIN_DIR = Path(__file__).with_name("robots")
+BUILTIN_DIR = Path(__file__).parents[1] / "robots"
 
 
 def builtin_robots() -> list[str]:
