@@ -1,8 +1,11 @@
 """Domain errors: everything the CLI turns into one clear line on stderr.
 
 Library code raises :class:`CablecalError` (or a subclass) with a message that names the input
-(file, line, column, key) and what is wrong. ``cli.py`` catches it in one place, prints the message
-in red on stderr and exits with :attr:`CablecalError.exit_code`.
+(file, line, column, key) and what is wrong. When the culprit is a function argument, the error
+carries its name in ``param`` (``InputError("must be >= 1, got 0", param="samples")``) and no CLI
+spelling: ``cablecal.cli._app.command`` catches every error in one place, prefixes the flag of
+that parameter (``--samples: must be >= 1, got 0``), prints it in red on stderr and exits with
+:attr:`CablecalError.exit_code`.
 """
 
 from __future__ import annotations
@@ -11,9 +14,22 @@ __all__ = ["CablecalError", "InputError", "ConfigError", "NumericalError"]
 
 
 class CablecalError(Exception):
-    """Base class of all errors a user can act on. Exit code 1."""
+    """Base class of all errors a user can act on. Exit code 1.
+
+    Args:
+      message: what is wrong, naming the input.
+      param: the library parameter at fault (e.g. ``"samples"``), or None.
+    """
 
     exit_code: int = 1
+
+    def __init__(self, message: str, *, param: str | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.param = param
+
+    def __str__(self) -> str:
+        return self.message if self.param is None else f"{self.param}: {self.message}"
 
 
 class InputError(CablecalError):

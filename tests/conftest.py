@@ -10,6 +10,9 @@ import pytest
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("SOURCE_DATE_EPOCH", "1765000000")
+# The CLI's persistent JAX compile cache goes to a per-run folder, never to the user's home.
+_CACHE = Path(os.environ.get("TMPDIR", "/tmp")) / f"cablecal-test-jax-cache-{os.getpid()}"
+os.environ["CABLECAL_JAX_CACHE"] = str(_CACHE)
 
 ROOT = Path(__file__).resolve().parents[1]
 SEED_DATA = ROOT.parent / "shared" / "seed-data"

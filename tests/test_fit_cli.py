@@ -85,3 +85,37 @@ def test_fit_help(runner):
     assert res.exit_code == 0
     for flag in ("--init", "--transfer", "--samples", "--ensemble", "--loss", "--hidden"):
         assert flag in res.output
+
+
+def test_fit_writes_its_compile_cache_where_told_not_into_home(
+    files, runner, tmp_path, monkeypatch
+):
+    """The persistent JAX cache goes to CABLECAL_JAX_CACHE; a test run never touches ~."""
+    d, a, _ = files
+    home = tmp_path / "home"
+    home.mkdir()
+    monkeypatch.setenv("HOME", str(home))
+    res = runner.invoke(app, ["fit", str(a), "--out", str(tmp_path / "m"), "--json", *FAST])
+    assert res.exit_code == 0, res.output
+    assert list(home.iterdir()) == []
+
+
+def test_fit_epochs_not_a_multiple_of_the_chunk(files, runner, tmp_path):
+    """--epochs 75 trains exactly 75 iterations (it was rounded up to the chunk of 50)."""
+    d, a, _ = files
+    args = ["fit", str(a), "--out", str(tmp_path / "m"), "--json", "--hidden", "8,8"]
+    res = runner.invoke(app, [*args, "--epochs", "75", "--l2", "0.01", "--ensemble", "1"])
+    assert res.exit_code == 0, res.output
+    hist = json.loads((tmp_path / "m" / "history.json").read_text())
+    assert hist["final"]["step"][-1] == 75
+    assert json.loads((tmp_path / "m" / "model.json").read_text())["hyper"]["steps"] == 75
+
+
+def test_fit_batch_flag_trains_minibatch_adam(files, runner, tmp_path):
+    d, a, _ = files
+    args = ["fit", str(a), "--out", str(tmp_path / "m"), "--json", "--hidden", "8,8"]
+    res = runner.invoke(
+        app, [*args, "--optimizer", "adam", "--batch", "16", "--epochs", "20", "--l2", "0.01"]
+    )
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "m" / "model.json").read_text())["options"]["batch"] == 16

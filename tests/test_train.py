@@ -169,12 +169,15 @@ def test_bootstrap_only_for_repeated_source_members():
 def test_refusals(source, tmp_path):
     d, _ = source
     ds = make(30, 2.0, 5)
-    with pytest.raises(InputError, match="--samples"):
+    with pytest.raises(InputError, match="^samples: 31 is out of range") as exc:
         fit_model(ds, out_dir=tmp_path / "m", samples=31)
-    with pytest.raises(InputError, match="--samples"):
+    assert exc.value.param == "samples" and "--" not in exc.value.message
+    with pytest.raises(InputError, match="^samples:"):
         fit_model(ds, out_dir=tmp_path / "m", samples=0)
-    with pytest.raises(InputError, match="--transfer"):
+    with pytest.raises(InputError, match="^transfer: unknown transfer 'magic'"):
         fit_model(ds, out_dir=tmp_path / "m", init=d, transfer="magic")
+    with pytest.raises(InputError, match="unknown fit option"):
+        fit_model(ds, out_dir=tmp_path / "m", sampels=3)
     with pytest.raises(InputError, match="architecture"):
         fit_model(ds, out_dir=tmp_path / "m", init=d, hidden=(64, 64))
     with pytest.raises(InputError, match="not found"):

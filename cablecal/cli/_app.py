@@ -25,7 +25,11 @@ from rich.table import Table
 
 from cablecal import __version__
 from cablecal.atomic import json_default
+from cablecal.deploy.table import TABLE_FORMATS
 from cablecal.errors import CablecalError
+from cablecal.learn.options import TRANSFERS
+from cablecal.progress import ProgressFn
+from cablecal.sim.sampling import SAMPLERS
 from cablecal.threads import limit_cpu_threads, threads_from_env
 
 err_console = Console(stderr=True, highlight=False)
@@ -42,8 +46,6 @@ app = typer.Typer(
     rich_markup_mode=None,
 )
 
-ProgressFn = Callable[[int, int, dict[str, Any]], None]
-
 
 # ----------------------------------------------------------------------------- plumbing
 
@@ -57,6 +59,13 @@ def _fail(message: str, code: int = 1) -> typer.Exit:
     return typer.Exit(code)
 
 
+def error_line(exc: CablecalError) -> str:
+    """The message of a library error, prefixed by the CLI flag of its parameter if it has one."""
+    if exc.param is None:
+        return exc.message
+    return f"--{exc.param.replace('_', '-')}: {exc.message}"
+
+
 def command(fn: Callable[..., Any]) -> Callable[..., Any]:
     """Map library errors to one stderr line and an exit code; no tracebacks."""
 
@@ -67,7 +76,7 @@ def command(fn: Callable[..., Any]) -> Callable[..., Any]:
         except (typer.Exit, typer.Abort, typer.TyperException):
             raise
         except CablecalError as exc:
-            raise _fail(str(exc), exc.exit_code) from None
+            raise _fail(error_line(exc), exc.exit_code) from None
         except Terminated:
             raise _fail("terminated; nothing was written", 143) from None
         except KeyboardInterrupt:
@@ -183,32 +192,21 @@ def _main(
     try:
         limit_cpu_threads(threads_from_env(threads))
     except CablecalError as exc:
-        raise _fail(str(exc), exc.exit_code) from None
+        raise _fail(error_line(exc), exc.exit_code) from None
 
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")]
 SeedOpt = Annotated[int, typer.Option("--seed", help="Random seed (same seed, same result).")]
 
 
-class Sampling(str, Enum):
-    grid = "grid"
-    uniform = "uniform"
-    sobol = "sobol"
-    halton = "halton"
+def choices(name: str, values: tuple[str, ...] | list[str]) -> type[Enum]:
+    """A Typer choice type built from the library's tuple of allowed values (one source)."""
+    return Enum(name, {v.replace("-", "_"): v for v in values}, type=str)  # type: ignore[return-value]
 
 
-class Transfer(str, Enum):
-    auto = "auto"
-    full = "full"
-    head = "head"
-    offset = "offset"
-    affine = "affine"
-
-
-class TableFormat(str, Enum):
-    csv = "csv"
-    json = "json"
-    c = "c"
+Sampling = choices("Sampling", SAMPLERS)
+Transfer = choices("Transfer", TRANSFERS)
+TableFormat = choices("TableFormat", TABLE_FORMATS)
 
 
 def main() -> None:

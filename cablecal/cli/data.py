@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
-from enum import Enum
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+
+from cablecal.data.registration import MODES
+from cablecal.data.textread import LAYOUTS, UNITS
 
 from ._app import (
     JsonOpt,
     Sampling,
     SeedOpt,
     app,
+    choices,
     command,
     emit,
     err_console,
@@ -103,20 +106,9 @@ def simulate_cmd(
     emit(result, as_json=as_json, render=render)
 
 
-class ImportLayout(str, Enum):
-    paper_real = "paper-real"
-    paper_sim = "paper-sim"
-
-
-class ImportUnits(str, Enum):
-    m = "m"
-    mm = "mm"
-
-
-class RegisterMode(str, Enum):
-    none = "none"
-    rigid = "rigid"
-    similarity = "similarity"
+ImportLayout = choices("ImportLayout", list(LAYOUTS))
+ImportUnits = choices("ImportUnits", UNITS)
+RegisterMode = choices("RegisterMode", MODES)
 
 
 def _render_import(r: dict[str, Any]) -> None:

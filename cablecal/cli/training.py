@@ -4,17 +4,19 @@ from __future__ import annotations
 
 import contextlib
 import os
-from enum import Enum
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+
+from cablecal.learn.options import LOSSES, OPTIMIZERS
 
 from ._app import (
     JsonOpt,
     SeedOpt,
     Transfer,
     app,
+    choices,
     command,
     emit,
     err_console,
@@ -24,15 +26,8 @@ from ._app import (
     table,
 )
 
-
-class LossKind(str, Enum):
-    l2 = "l2"
-    l1 = "l1"
-
-
-class OptimizerKind(str, Enum):
-    lbfgs = "lbfgs"
-    adam = "adam"
+LossKind = choices("LossKind", LOSSES)
+OptimizerKind = choices("OptimizerKind", OPTIMIZERS)
 
 
 def _enable_compile_cache() -> None:
@@ -89,6 +84,13 @@ def fit_cmd(
         float | None, typer.Option("--l2", help="Fixed L2 prior strength (default: by CV).")
     ] = None,
     lr: Annotated[float, typer.Option("--lr", help="Adam learning rate.")] = 1e-3,
+    batch: Annotated[
+        int | None,
+        typer.Option("--batch", min=1, help="Adam minibatch rows (default: full batch)."),
+    ] = None,
+    folds: Annotated[
+        int | None, typer.Option("--folds", min=2, help="CV folds (default: by data size).")
+    ] = None,
     allow_other_robot: Annotated[
         bool,
         typer.Option("--allow-other-robot", help="Accept an --init trained on another robot."),
@@ -106,29 +108,28 @@ def fit_cmd(
     """
     from cablecal.data.dataset import read_dataset
     from cablecal.learn.fit import fit_model
+    from cablecal.learn.options import FitOptions
 
-    widths = parse_ints(hidden, "--hidden") if hidden is not None else None
+    options = FitOptions(
+        transfer=transfer.value,
+        samples=samples,
+        seed=seed,
+        epochs=epochs,
+        hidden=parse_ints(hidden, "--hidden") if hidden is not None else None,
+        activation=activation,
+        ensemble=ensemble,
+        loss=loss.value,
+        optimizer=optimizer.value,
+        l2=l2,
+        folds=folds,
+        lr=lr,
+        batch=batch,
+        allow_other_robot=allow_other_robot,
+    )
     ds = read_dataset(data)
     _enable_compile_cache()
     with progress_bar("fit", enabled=not as_json) as prog:
-        result = fit_model(
-            ds,
-            out_dir=out,
-            init=init,
-            transfer=transfer.value,
-            samples=samples,
-            seed=seed,
-            epochs=epochs,
-            hidden=widths,
-            ensemble=ensemble,
-            loss=loss.value,
-            activation=activation,
-            optimizer=optimizer.value,
-            l2=l2,
-            lr=lr,
-            allow_other_robot=allow_other_robot,
-            progress=prog,
-        )
+        result = fit_model(ds, out_dir=out, init=init, options=options, progress=prog)
 
     def render(r: dict[str, Any]) -> None:
         tr, va = r["metrics"]["train"], r["metrics"]["val"]

@@ -27,7 +27,7 @@ from cablecal.data.registration import (
     transform_to_dict,
 )
 from cablecal.data.registration import register as fit_transform
-from cablecal.data.textread import LAYOUTS, OUTLIER_K, REQUIRED, mad_outliers, read_table
+from cablecal.data.textread import LAYOUTS, OUTLIER_K, REQUIRED, mad_outliers, read_text_table
 from cablecal.errors import InputError
 
 __all__ = ["read_external", "import_file"]
@@ -63,7 +63,7 @@ def _load(
         header = lay.header if header is None else header
     elif paired is not None and columns is None:
         columns = list(TARGET_COLUMNS)
-    tab = read_table(
+    tab = read_text_table(
         src,
         columns=columns,
         units=units,
@@ -77,7 +77,9 @@ def _load(
         missing = [c for c in REQUIRED if c not in cols]
         if not missing:
             raise InputError(f"{tab.src}: already has all six coordinates; --paired is not needed")
-        ptab = read_table(paired, columns=missing, units=units, header=header, delimiter=delimiter)
+        ptab = read_text_table(
+            paired, columns=missing, units=units, header=header, delimiter=delimiter
+        )
         if len(ptab.lines) != len(tab.lines):
             raise InputError(
                 f"paired files do not match row by row: {tab.src} has {len(tab.lines)} data "

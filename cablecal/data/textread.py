@@ -35,8 +35,8 @@ from cablecal.errors import InputError
 __all__ = [
     "LAYOUTS",
     "Layout",
-    "Table",
-    "read_table",
+    "TextTable",
+    "read_text_table",
     "mad_outliers",
     "DELIMITERS",
 ]
@@ -61,6 +61,9 @@ class Layout:
     expect_header: tuple[str, ...] = ()
 
 
+UNITS = ("m", "mm")
+"""Length units of external files."""
+
 LAYOUTS = {
     "paper-real": Layout((*MEASURED_COLUMNS, *TARGET_COLUMNS), "mm", False, "rigid", "tracker"),
     "paper-sim": Layout(
@@ -75,7 +78,7 @@ LAYOUTS = {
 
 
 @dataclasses.dataclass(frozen=True)
-class Table:
+class TextTable:
     """Numeric columns of one external file, converted to metres.
 
     Attributes:
@@ -147,7 +150,7 @@ def _check_columns(names: list[str], flag: str) -> None:
         raise InputError(f"{flag}: cable columns must be cable_1..cable_n without gaps")
 
 
-def read_table(
+def read_text_table(
     src: str | os.PathLike[str],
     *,
     columns: list[str] | None = None,
@@ -155,7 +158,7 @@ def read_table(
     header: bool | None = None,
     delimiter: str | None = None,
     expect_header: tuple[str, ...] = (),
-) -> Table:
+) -> TextTable:
     """Read one delimited text file into metres (blank lines and ``#`` comments skipped).
 
     Args:
@@ -177,7 +180,7 @@ def read_table(
     """
     p = Path(src)
     s = str(src)
-    if units not in ("m", "mm"):
+    if units not in UNITS:
         raise InputError(f"--units: expected m or mm, got {units!r}")
     if not p.exists():
         raise InputError(f"{s}: file not found")
@@ -243,7 +246,7 @@ def read_table(
     for k, (_, n) in enumerate(used):
         cols[n] = values[:, k] if n == "payload_kg" else values[:, k] * factor
     _check_units(s, cols, lines, units)
-    return Table(
+    return TextTable(
         s, sha256_bytes(raw), cols, lines, delim, has_header, tuple(n or "skip" for n in names)
     )
 

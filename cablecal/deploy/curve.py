@@ -10,12 +10,11 @@ fixed held-out test set (per-axis MAE, mm).
 
 from __future__ import annotations
 
+import dataclasses
 import os
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import jax.numpy as jnp
 import numpy as np
 
 from cablecal.atomic import atomic_write_bytes, atomic_write_json
@@ -23,22 +22,16 @@ from cablecal.data.dataset import Dataset
 from cablecal.errors import InputError
 from cablecal.learn.fit import select_rows
 from cablecal.learn.model import fit_linear
-from cablecal.learn.modeldir import _predict, load_compensator
+from cablecal.learn.modeldir import load_compensator
+from cablecal.learn.options import FitOptions
 from cablecal.learn.plan import run_fit
+from cablecal.learn.strategies import AUTO_ORDER
+from cablecal.progress import ProgressFn
 
 __all__ = ["DEFAULT_SIZES", "WARM_METHODS", "learning_curve", "plot_curve", "write_curve"]
 
 DEFAULT_SIZES = (10, 20, 50, 100, 200, 500)
 WARM_METHODS = ("offset", "affine", "head", "full", "auto")
-ProgressFn = Callable[[int, int, dict[str, Any]], None]
-
-
-def _predict_m(fit: dict[str, Any], x_m: np.ndarray) -> np.ndarray:
-    xn = jnp.asarray(fit["in_scaler"].transform(x_m), jnp.float32)
-    yn = np.asarray(
-        _predict(fit["graphdef"], fit["params"], jnp.asarray(fit["post"], jnp.float32), xn)
-    )
-    return fit["out_scaler"].inverse(yn.astype(np.float64)).mean(axis=0)
 
 
 def _mae_mm(e_m: np.ndarray, pred_m: np.ndarray) -> float:
@@ -109,42 +102,27 @@ def learning_curve(
     per: dict[str, dict[int, list[float]]] = {m: {n: [] for n in ok} for m in methods}
     choice: dict[int, list[str]] = {n: [] for n in ok}
     e_test, x_test = test.error_m, test.measured_m
-    from cablecal.learn.model import ModelConfig
-
-    cfg = ModelConfig(tuple(hidden)) if hidden is not None else None
     total, done = len(ok) * seeds, 0
     for n in ok:
         for s in range(seed, seed + seeds):
             rows = select_rows(len(pool), n, s)
             x_m, e_m = pool.measured_m[rows], pool.error_m[rows]
             per["linear"][n].append(_mae_mm(e_test, fit_linear(x_m, e_m).error_m(x_test)))
-            common = dict(
-                x_m=x_m,
-                e_m=e_m,
-                req_cfg=cfg,
-                seed=s,
-                epochs=epochs,
-                ensemble=ensemble,  # None: as fit (by data size / the source's members)
-                loss=loss,
-                optimizer="lbfgs",
-                l2=None,
-                folds=None,
-            )
+            opts = FitOptions(seed=s, epochs=epochs, hidden=hidden, ensemble=ensemble, loss=loss)
             if src is None:
-                r = run_fit(src=None, transfer="scratch", **common)
-                per["scratch"][n].append(_mae_mm(e_test, _predict_m(r, x_test)))
+                fitted = {"scratch": run_fit(x_m, e_m, src=None, options=opts).model}
             else:
-                also = ("offset", "affine", "head", "full", "scratch")
-                r = run_fit(src=src, transfer="auto", also=also, **common)
-                if "scratch" not in r["others"]:  # too few rows for CV: fit it anyway
-                    r["others"]["scratch"] = run_fit(src=None, transfer="scratch", **common)
-                for m in ("offset", "affine", "head", "full", "scratch"):
-                    if m not in r["others"]:
-                        one = run_fit(src=src, transfer=m, **common)
-                        r["others"][m] = one
-                    per[m][n].append(_mae_mm(e_test, _predict_m(r["others"][m], x_test)))
-                per["auto"][n].append(_mae_mm(e_test, _predict_m(r, x_test)))
-                choice[n].append(r["strategy"])
+                r = run_fit(x_m, e_m, src=src, options=opts, also=AUTO_ORDER)
+                fitted = dict(r.others)
+                per["auto"][n].append(_mae_mm(e_test, r.model.error_m(x_test)))
+                choice[n].append(r.model.strategy)
+            for m in [m for m in methods if m not in ("linear", "auto")]:
+                if m not in fitted:  # too few rows for CV: fit it with its defaults
+                    one = dataclasses.replace(opts, transfer=m) if m != "scratch" else opts
+                    fitted[m] = run_fit(
+                        x_m, e_m, src=None if m == "scratch" else src, options=one
+                    ).model
+                per[m][n].append(_mae_mm(e_test, fitted[m].error_m(x_test)))
             done += 1
             if progress is not None:
                 info = {"n": n, "seed": s}

@@ -20,7 +20,7 @@ import numpy as np
 
 from cablecal.atomic import sha256_file
 from cablecal.data.dataset import created_at
-from cablecal.deploy.table import Table, grid_targets, trilinear, write_table
+from cablecal.deploy.table import TABLE_FORMATS, Table, grid_targets, trilinear, write_table
 from cablecal.errors import InputError
 from cablecal.sim.config import load_robot
 from cablecal.sim.robot import Robot, command_lengths
@@ -170,8 +170,10 @@ def export_table(
     """
     from cablecal.learn.modeldir import load_compensator
 
-    if fmt not in ("csv", "json", "c"):
-        raise InputError(f"--format: unknown table format {fmt!r} (csv, json or c)")
+    if fmt not in TABLE_FORMATS:
+        raise InputError(
+            f"unknown table format {fmt!r} ({', '.join(TABLE_FORMATS)})", param="format"
+        )
     if tolerance_mm <= 0:
         raise InputError(f"--tolerance must be > 0 mm, got {tolerance_mm}")
     if grid is not None and (len(grid) != 3 or any(int(n) < 2 for n in grid)):

@@ -22,6 +22,7 @@ from cablecal.errors import InputError
 
 __all__ = [
     "POSITION_COLUMNS",
+    "TABLE_FORMATS",
     "Table",
     "grid_targets",
     "trilinear",
@@ -30,6 +31,9 @@ __all__ = [
     "read_table",
     "C_INTERP",
 ]
+
+TABLE_FORMATS = ("csv", "json", "c")
+"""Correction-table file formats."""
 
 
 POSITION_COLUMNS = ("target_x", "target_y", "target_z", "command_x", "command_y", "command_z")
@@ -192,7 +196,7 @@ def table_to_text(t: Table, fmt: str) -> str:
         return json.dumps(doc, indent=1) + "\n"
     if fmt == "c":
         return _c_header(t)
-    raise InputError(f"unknown table format {fmt!r} (csv, json or c)")
+    raise InputError(f"unknown table format {fmt!r} ({', '.join(TABLE_FORMATS)})")
 
 
 def write_table(t: Table, path: str | Path, fmt: str) -> Path:

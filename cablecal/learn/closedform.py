@@ -1,11 +1,18 @@
-"""Closed-form pieces of the fit: fold masks, the output-offset and affine warm starts.
+"""Closed-form warm starts: exact least-squares solves on features of the source network.
 
-Both warm starts keep the source network untouched and fit only the post-correction ``post``
-(7, 3) of :mod:`cablecal.learn.model`, in the source's standardised output units:
+All in the source's standardised units. ``fn`` (N, 3) is a source member's corrected output,
+``xn`` (N, 3) the standardised input, ``w`` (N,) row weights (bootstrap counts or fold masks).
 
-- ``offset``: ``post[6] = median(y - f(x))`` per axis (robust to a few bad rows);
-- ``affine``: ridge regression of the residual ``y - f(x)`` on ``[f(x), x, 1]``; the six slope
-  rows are pulled towards 0 with prior strength ``ridge``, the intercept is free.
+- ``offset``: ``post[6] = median(y - fn)`` per axis (robust to a few bad rows);
+- ``affine``: ridge regression of the residual ``y - fn`` on ``[fn, xn, 1]``; the six slope rows
+  are pulled towards 0 with strength ``ridge``, the intercept is free;
+- ``head``: the output layer refitted on the last hidden layer's activations ``h``: weighted
+  ridge regression of ``y`` on ``[h, 1]`` pulled towards the source's output layer ``W0``. It is
+  the exact minimiser of the training objective of :mod:`cablecal.learn.trainloop` with only the
+  last layer trainable (``(Phi' W Phi + 3 lam I) B = Phi' W y + 3 lam B0``).
+
+``offset`` and ``affine`` leave the network untouched and return a post-correction (7, 3) of
+:mod:`cablecal.learn.model`; :func:`compose_post` puts it on top of the source member's own.
 """
 
 from __future__ import annotations
@@ -16,25 +23,16 @@ from cablecal.learn.model import N_POST
 
 __all__ = [
     "AFFINE_RIDGE_GRID",
-    "make_folds",
     "fit_offset",
     "fit_affine",
+    "fit_head",
     "post_predict",
-    "cv_closed_form",
+    "head_predict",
     "compose_post",
 ]
 
 AFFINE_RIDGE_GRID = (1.0, 3.0, 10.0, 30.0, 100.0, 300.0)
 """Ridge strengths tried by cross-validation for ``affine`` (standardised units)."""
-
-
-def make_folds(n: int, k: int, seed: int) -> np.ndarray:
-    """(k, n) boolean validation masks of one seeded k-fold partition (each row in one fold)."""
-    perm = np.random.default_rng([seed, 1]).permutation(n)
-    masks = np.zeros((k, n), dtype=bool)
-    for f in range(k):
-        masks[f, perm[f::k]] = True
-    return masks
 
 
 def fit_offset(fn: np.ndarray, yn: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
@@ -43,7 +41,7 @@ def fit_offset(fn: np.ndarray, yn: np.ndarray, w: np.ndarray | None = None) -> n
     Args:
       fn: (N, 3) source network outputs, standardised.
       yn: (N, 3) new errors in the source's standardised output units.
-      w: (N,) integer row weights (bootstrap counts) or None.
+      w: (N,) integer row weights (bootstrap counts, 0 drops a row) or None.
     """
     r = yn - fn
     if w is not None:
@@ -80,35 +78,31 @@ def post_predict(xn: np.ndarray, fn: np.ndarray, post: np.ndarray) -> np.ndarray
     return fn + _phi(xn, fn) @ post
 
 
-def cv_closed_form(
-    xn: np.ndarray, fn: np.ndarray, yn: np.ndarray, folds: np.ndarray, out_std: np.ndarray
-) -> dict[str, float]:
-    """Out-of-fold per-axis MAE (mm) of ``offset`` and each ``affine[ridge=...]``.
+def fit_head(
+    h: np.ndarray, yn: np.ndarray, b0: np.ndarray, lam: float, w: np.ndarray | None = None
+) -> np.ndarray:
+    """``head``: output layer ``B`` (H + 1, 3) (kernel rows, then the bias row).
 
     Args:
-      xn, fn, yn: (N, 3) standardised inputs, source outputs and targets.
-      folds: (k, N) validation masks.
-      out_std: (3,) output scale (m).
+      h: (N, H) last hidden activations of the source member.
+      yn: (N, 3) standardised targets.
+      b0: (H + 1, 3) the source's output kernel and bias (the prior mean).
+      lam: L2 prior strength (the same meaning as in the training loop).
+      w: (N,) row weights or None.
 
     Returns:
-      {"offset": mm, "affine[ridge=10]": mm, ...}.
+      B minimising ``sum w |[h, 1] B - y|^2 / (3 sum w) + lam / sum w |B - B0|^2``.
     """
-    scores: dict[str, float] = {}
-    cands: list[tuple[str, float | None]] = [("offset", None)]
-    cands += [(f"affine[ridge={r:g}]", r) for r in AFFINE_RIDGE_GRID]
-    for name, ridge in cands:
-        total, count = 0.0, 0
-        for v in folds:
-            t = ~v
-            if ridge is None:
-                post = fit_offset(fn[t], yn[t])
-            else:
-                post = fit_affine(xn[t], fn[t], yn[t], ridge)
-            err = post_predict(xn[v], fn[v], post) - yn[v]
-            total += float((np.abs(err) * out_std).sum())
-            count += err.size
-        scores[name] = total / count * 1e3
-    return scores
+    phi = np.concatenate([h, np.ones((len(h), 1))], axis=1)
+    ww = np.ones(len(h)) if w is None else np.asarray(w, dtype=np.float64)
+    eye = np.eye(phi.shape[1])
+    a = phi.T @ (ww[:, None] * phi) + (3.0 * lam + 1e-9) * eye
+    return np.linalg.solve(a, phi.T @ (ww[:, None] * yn) + 3.0 * lam * b0)
+
+
+def head_predict(h: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, 3) output of the refitted layer ``[h, 1] @ B``."""
+    return h @ b[:-1] + b[-1]
 
 
 def compose_post(p_src: np.ndarray, w: np.ndarray) -> np.ndarray:

@@ -4,16 +4,15 @@ Default recipe (measured, see benchmarks/RESULTS.md): a 64x64 tanh MLP, L2 loss,
 L-BFGS; the L2 prior strength and the number of iterations (early stopping) are chosen by k-fold
 cross-validation on the training rows; then one final fit on all training rows.
 
-Warm start (``init``): strategies ``full`` (fine-tune all layers, L2 pull towards the source
-weights), ``head`` (last layer only), ``offset`` (median residual), ``affine`` (ridge affine
-correction of the output), and ``auto``: every candidate (and a fit from scratch) is scored by
-the same k-fold CV on the new rows and the best one is fitted. The source's scalers are kept.
+Warm start (``init``): the strategies of :mod:`cablecal.learn.strategies` (``full``, ``head``,
+``offset``, ``affine``) and ``auto``: every candidate (and a fit from scratch) is scored by the
+same k-fold CV on the new rows (:mod:`cablecal.learn.plan`) and the best one is fitted. The
+source's scalers are kept.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -22,17 +21,14 @@ import numpy as np
 from cablecal import __version__
 from cablecal.data.dataset import Dataset
 from cablecal.errors import InputError
-from cablecal.learn.model import ModelConfig, fit_linear
+from cablecal.learn.model import fit_linear
 from cablecal.learn.modeldir import Compensator, load_compensator, save_model_dir
+from cablecal.learn.options import FitOptions
 from cablecal.metrics import error_metrics
+from cablecal.progress import ProgressFn
 from cablecal.threads import available_cpus
 
-__all__ = ["STRATEGIES", "LOSSES", "OPTIMIZERS", "fit_model", "select_rows"]
-
-ProgressFn = Callable[[int, int, dict[str, Any]], None]
-STRATEGIES = ("auto", "full", "head", "offset", "affine")
-LOSSES = ("l2", "l1")
-OPTIMIZERS = ("lbfgs", "adam")
+__all__ = ["fit_model", "select_rows"]
 
 
 def select_rows(n: int, samples: int | None, seed: int) -> np.ndarray:
@@ -40,32 +36,6 @@ def select_rows(n: int, samples: int | None, seed: int) -> np.ndarray:
     if samples is None or samples >= n:
         return np.arange(n)
     return np.sort(np.random.default_rng([seed, 0]).choice(n, samples, replace=False))
-
-
-def _check_args(
-    data: Dataset,
-    transfer: str,
-    samples: int | None,
-    loss: str,
-    optimizer: str,
-    ensemble: int | None,
-    epochs: int | None,
-) -> None:
-    if transfer not in STRATEGIES:
-        raise InputError(f"--transfer: unknown strategy {transfer!r}; use one of {STRATEGIES}")
-    if loss not in LOSSES:
-        raise InputError(f"--loss: unknown loss {loss!r}; use l1 or l2")
-    if optimizer not in OPTIMIZERS:
-        raise InputError(f"--optimizer: unknown optimizer {optimizer!r}; use lbfgs or adam")
-    if samples is not None and not 1 <= samples <= len(data):
-        raise InputError(
-            f"--samples: {samples} is out of range; {data.source or 'the dataset'} has "
-            f"{len(data)} rows (use 1..{len(data)})"
-        )
-    if ensemble is not None and ensemble < 1:
-        raise InputError(f"--ensemble: must be >= 1, got {ensemble}")
-    if epochs is not None and epochs < 1:
-        raise InputError(f"--epochs: must be >= 1, got {epochs}")
 
 
 def _check_source(src: Compensator, init: Path, hidden: Any, activation: str | None) -> None:
@@ -99,21 +69,9 @@ def fit_model(
     *,
     out_dir: str | Path,
     init: str | Path | None = None,
-    transfer: str = "auto",
-    samples: int | None = None,
-    seed: int = 0,
-    epochs: int | None = None,
-    hidden: tuple[int, ...] | list[int] | None = None,
-    ensemble: int | None = None,
-    loss: str | None = None,
-    activation: str | None = None,
-    optimizer: str = "lbfgs",
-    l2: float | None = None,
-    folds: int | None = None,
-    lr: float = 1e-3,
-    batch: int | None = None,
-    allow_other_robot: bool = False,
+    options: FitOptions | None = None,
     progress: ProgressFn | None = None,
+    **option_values: Any,
 ) -> dict[str, Any]:
     """Fit the compensator and the linear baseline on ``data``; write ``out_dir``.
 
@@ -121,91 +79,62 @@ def fit_model(
       data: training dataset (robot frame, m).
       out_dir: model directory to write (atomically; nothing is written on failure).
       init: source model directory for a warm start, or None (from scratch).
-      transfer: warm-start strategy (see module docstring); ignored without ``init``.
-      samples: train on a seeded random subset of this many rows (1..len(data)).
-      seed: seed of the subset, the folds, the initial weights and the bootstrap.
-      epochs: iteration budget (L-BFGS iterations / Adam epochs); disables early stopping.
-      hidden: hidden widths (default 64, 64; with ``init`` it must match the source).
-      ensemble: number of members trained at once (vmap); prediction is their mean. None:
-        the source's member count with ``init``, else 5 up to 4,000 rows, fewer above
-        (``schedule.default_ensemble``).
-      loss: "l2" (default) or "l1" (the paper's).
-      activation: "tanh" (default) or another key of ``model.ACTIVATIONS``.
-      optimizer: "lbfgs" (default, full batch) or "adam" (cosine decay).
-      l2: fixed L2 prior strength (skips its CV choice).
-      folds: number of CV folds (default 5 up to 200 rows, else 3).
-      lr: Adam learning rate.  batch: Adam minibatch size (None: full batch).
-      allow_other_robot: accept an ``init`` trained on another robot config (e.g. a
-        randomised family) than the one ``data`` declares.
+      options: the :class:`FitOptions` (default: ``cablecal fit`` with no flags).
       progress: ``progress(done, total, info)``.
+      **option_values: instead of ``options``, its fields by name (``samples=20, seed=1``).
 
     Returns:
       The report: rows, strategy, cv scores, metrics (train / val: raw, linear, model), paths.
 
     Raises:
-      InputError: bad arguments or source model.  NumericalError: the fit diverged.
+      InputError: bad options or source model.  NumericalError: the fit diverged.
     """
     t0 = time.time()
-    loss = loss or "l2"
-    _check_args(data, transfer, samples, loss, optimizer, ensemble, epochs)
-    n_all = len(data)
-    rows = select_rows(n_all, samples, seed)
+    if options is None:
+        try:
+            options = FitOptions(**option_values)
+        except TypeError as exc:
+            raise InputError(f"unknown fit option: {exc}") from None
+    elif option_values:
+        raise InputError(f"pass either options or option values, not both: {list(option_values)}")
+    o = options
+    o.check(len(data))
+    rows = select_rows(len(data), o.samples, o.seed)
     x_m = data.measured_m[rows]
     e_m = data.target_m[rows] - x_m
-    n = len(rows)
-    req_cfg = None
-    if hidden is not None or activation is not None:
-        try:
-            req_cfg = ModelConfig(tuple(hidden or (64, 64)), activation or "tanh")
-        except ValueError as exc:
-            raise InputError(f"--hidden/--activation: {exc}") from None
     src = None
     if init is not None:
         src = load_compensator(init)
-        _check_source(src, Path(init), hidden, activation)
-        _check_robot(src, Path(init), data, allow_other_robot)
+        _check_source(src, Path(init), o.hidden, o.activation)
+        _check_robot(src, Path(init), data, o.allow_other_robot)
     from cablecal.learn.plan import run_fit
 
-    result = run_fit(
-        x_m=x_m,
-        e_m=e_m,
-        src=src,
-        req_cfg=req_cfg,
-        transfer=transfer if src else "scratch",
-        seed=seed,
-        epochs=epochs,
-        ensemble=ensemble,
-        loss=loss,
-        optimizer=optimizer,
-        l2=l2,
-        folds=folds,
-        lr=lr,
-        batch=batch,
-        progress=progress,
-    )
+    result = run_fit(x_m, e_m, src=src, options=o, progress=progress)
     lin = fit_linear(x_m, e_m)
-    meta = _meta(data, rows, result, lin, seed, init, src, loss, optimizer)
-    save_model_dir(out_dir, meta, result["params"], result["post"], result["history"])
-    report = {
+    meta = _meta(data, rows, result, lin, init, src, o)
+    fm = result.model
+    save_model_dir(out_dir, meta, fm.params, fm.post, result.history)
+    return {
         "out": str(out_dir),
-        "rows": n_all,
-        "rows_train": n,
-        "strategy": result["strategy"],
-        "transfer": transfer if src else None,
-        "cv": result["cv"],
+        "rows": len(data),
+        "rows_train": len(rows),
+        "strategy": fm.strategy,
+        "transfer": o.transfer if src else None,
+        "cv": result.cv.to_dict(),
         "metrics": meta["metrics"],
         "seconds": round(time.time() - t0, 3),
         "cpu_threads": meta["cpu_threads"],
         "ensemble": meta["ensemble"],
     }
-    return report
 
 
-def _meta(data, rows, result, lin, seed, init, src, loss, optimizer) -> dict[str, Any]:
+def _meta(data, rows, result, lin, init, src, o: FitOptions) -> dict[str, Any]:
     x_m = data.measured_m[rows]
     e_m = data.target_m[rows] - x_m
-    lin_cv = result["linear_cv_mm"]
-    train_pred = result["train_pred_m"]
+    lin_cv = result.linear_cv_mm
+    train_pred = result.train_pred_m
+    cv = result.cv.to_dict()
+    fm = result.model
     metrics = {
         "train": {
             "raw": error_metrics(e_m),
@@ -213,10 +142,10 @@ def _meta(data, rows, result, lin, seed, init, src, loss, optimizer) -> dict[str
             "model": error_metrics(e_m - train_pred),
         },
         "val": {
-            "method": result["cv"].get("method"),
+            "method": cv["method"],
             "raw_mae_mm": error_metrics(e_m)["mae_mm"],
             "linear_mae_mm": lin_cv,
-            "model_mae_mm": result["cv"].get("best_mm"),
+            "model_mae_mm": cv["best_mm"],
         },
     }
     payload = data.meta.get("payload_kg")
@@ -230,12 +159,11 @@ def _meta(data, rows, result, lin, seed, init, src, loss, optimizer) -> dict[str
             "hash": src.meta.get("weights_sha256"),
             "data_sha256": src.meta.get("data_sha256"),
         }
-    cfg: ModelConfig = result["config"]
     return {
-        "architecture": cfg.to_dict(),
-        "ensemble": int(result["post"].shape[0]),
-        "input_scaler": result["in_scaler"].to_dict(),
-        "output_scaler": result["out_scaler"].to_dict(),
+        "architecture": fm.config.to_dict(),
+        "ensemble": int(fm.post.shape[0]),
+        "input_scaler": fm.in_scaler.to_dict(),
+        "output_scaler": fm.out_scaler.to_dict(),
         "linear": lin.to_dict(),
         "units": "m",
         "frame": "robot",
@@ -247,13 +175,14 @@ def _meta(data, rows, result, lin, seed, init, src, loss, optimizer) -> dict[str
         "rows_total": len(data),
         "rows_train": int(len(rows)),
         "train_rows_index": None if len(rows) == len(data) else rows.tolist(),
-        "seed": int(seed),
-        "strategy": result["strategy"],
-        "hyper": result["hyper"],
-        "loss": loss,
-        "optimizer": optimizer,
+        "seed": int(o.seed),
+        "strategy": fm.strategy,
+        "hyper": fm.hyper,
+        "loss": o.loss,
+        "optimizer": o.optimizer,
+        "options": o.to_dict(),
         "source_model": source,
-        "cv": result["cv"],
+        "cv": cv,
         "metrics": metrics,
         "cablecal_version": __version__,
         "cpu_threads": available_cpus(),

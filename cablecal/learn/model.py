@@ -17,6 +17,7 @@ fit only ``post`` and leave the network weights untouched.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -35,8 +36,17 @@ __all__ = [
     "fit_linear",
     "N_POST",
     "post_features",
+    "graphdef_of",
+    "state_of",
+    "stack_states",
+    "member",
     "apply_network",
+    "hidden_features",
+    "layer_index",
+    "output_layer",
+    "with_output_layer",
     "predict_standardised",
+    "predict_members",
 ]
 
 ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
@@ -121,9 +131,74 @@ def create_model(cfg: ModelConfig, seed: int) -> MLP:
     return MLP(cfg, rngs=nnx.Rngs(int(seed)))
 
 
+_GRAPHDEFS: dict[ModelConfig, Any] = {}
+
+
+def graphdef_of(cfg: ModelConfig) -> Any:
+    """The (cached, so jitted code is reused across fits) NNX graphdef of an architecture."""
+    if cfg not in _GRAPHDEFS:
+        _GRAPHDEFS[cfg] = nnx.split(create_model(cfg, 0))[0]
+    return _GRAPHDEFS[cfg]
+
+
+def state_of(cfg: ModelConfig, seed: int) -> Any:
+    """The seeded initial weights (nnx.State) of one network."""
+    return nnx.split(create_model(cfg, seed))[1]
+
+
+def stack_states(states: list[Any]) -> Any:
+    """Stack nnx.States of one architecture along a new leading (network) axis."""
+    return jax.tree.map(lambda *a: jnp.stack(a), *states)
+
+
+def member(params: Any, i: int) -> Any:
+    """Network ``i`` of stacked ``params``."""
+    return jax.tree.map(lambda a: a[i], params)
+
+
 def apply_network(graphdef: Any, params: Any, xn: jax.Array) -> jax.Array:
     """Run the network given by ``nnx.split`` parts: (N, 3) -> (N, 3), standardised units."""
     return nnx.merge(graphdef, params)(xn)
+
+
+def hidden_features(graphdef: Any, params: Any, xn: jax.Array) -> jax.Array:
+    """(N, H) activations of the last hidden layer (the inputs of the output layer)."""
+    net = nnx.merge(graphdef, params)
+    act = ACTIVATIONS[net.activation]
+    for layer in net.layers[:-1]:
+        xn = act(layer(xn))
+    return xn
+
+
+def _layer_leaves(params: Any) -> tuple[list[tuple[int, str]], Any, list[Any]]:
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(params)
+    keys = [(int(getattr(p[1], "key", 0)), str(getattr(p[2], "key", ""))) for p, _ in leaves]
+    return keys, treedef, [v for _, v in leaves]
+
+
+def layer_index(params: Any) -> list[int]:
+    """Layer number of every leaf of ``params`` (in ``jax.tree.leaves`` order)."""
+    return [i for i, _ in _layer_leaves(params)[0]]
+
+
+def output_layer(params: Any) -> np.ndarray:
+    """(H + 1, 3) kernel rows then bias of the output layer of one network's ``params``."""
+    keys, _, vals = _layer_leaves(params)
+    last = max(i for i, _ in keys)
+    got = {n: np.asarray(v, np.float64) for (i, n), v in zip(keys, vals, strict=True) if i == last}
+    return np.concatenate([got["kernel"], got["bias"][None, :]], axis=0)
+
+
+def with_output_layer(params: Any, b: np.ndarray) -> Any:
+    """``params`` of one network with the output layer replaced by ``b`` (H + 1, 3)."""
+    keys, treedef, vals = _layer_leaves(params)
+    last = max(i for i, _ in keys)
+    new = {"kernel": b[:-1], "bias": b[-1]}
+    out = [
+        jnp.asarray(new[name], v.dtype) if i == last else v
+        for (i, name), v in zip(keys, vals, strict=True)
+    ]
+    return jax.tree_util.tree_unflatten(treedef, out)
 
 
 def post_features(xn: jax.Array, fn: jax.Array) -> jax.Array:
@@ -136,6 +211,12 @@ def predict_standardised(graphdef: Any, params: Any, post: jax.Array, xn: jax.Ar
     """Network output plus post-correction, standardised: (N, 3)."""
     fn = apply_network(graphdef, params, xn)
     return fn + post_features(xn, fn) @ post
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def predict_members(graphdef: Any, params: Any, post: jax.Array, xn: jax.Array) -> jax.Array:
+    """(K, ...) params, (K, 7, 3) post, (N, 3) xn -> (K, N, 3) standardised outputs."""
+    return jax.vmap(predict_standardised, in_axes=(None, 0, 0, None))(graphdef, params, post, xn)
 
 
 @dataclasses.dataclass(frozen=True)

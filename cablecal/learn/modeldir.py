@@ -14,7 +14,6 @@ truncated or edited weights file is refused.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import os
 from pathlib import Path
@@ -33,7 +32,7 @@ from cablecal.learn.model import (
     ModelConfig,
     Scaler,
     create_model,
-    predict_standardised,
+    predict_members,
 )
 
 __all__ = [
@@ -90,12 +89,6 @@ def flat_to_params(cfg: ModelConfig, flat: dict[str, Any], ensemble: int) -> Any
     return template
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _predict(graphdef: Any, params: Any, post: jax.Array, xn: jax.Array) -> jax.Array:
-    """(K, ...) params, (K, 7, 3) post, (N, 3) xn -> (K, N, 3) standardised outputs."""
-    return jax.vmap(predict_standardised, in_axes=(None, 0, 0, None))(graphdef, params, post, xn)
-
-
 @dataclasses.dataclass(frozen=True)
 class Compensator:
     """A loaded model directory: the error field e(p) = command - reached, in metres.
@@ -128,7 +121,7 @@ class Compensator:
         """(N, 3) positions (m) -> (K, N, 3) error of each ensemble member (m)."""
         p = np.asarray(position_m, dtype=np.float64).reshape(-1, 3)
         xn = jnp.asarray(self.in_scaler.transform(p), dtype=jnp.float32)
-        yn = np.asarray(_predict(self.graphdef, self.params, jnp.asarray(self.post), xn))
+        yn = np.asarray(predict_members(self.graphdef, self.params, jnp.asarray(self.post), xn))
         return self.out_scaler.inverse(yn.astype(np.float64))
 
     def error_m(self, position_m: np.ndarray) -> np.ndarray:

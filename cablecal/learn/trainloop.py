@@ -1,5 +1,6 @@
-"""Jitted, vmapped training loops: many small networks fitted at once (folds x L2 weights,
-ensemble members), full-batch L-BFGS or minibatch Adam, in chunks of ``lax.scan`` steps.
+"""Jitted, vmapped training loops: many small networks fitted at once (candidates x folds x L2
+strengths, ensemble members), full-batch L-BFGS or minibatch Adam, in chunks of ``lax.scan``
+steps with the validation error recorded between chunks (early stopping picks the best chunk).
 
 Objective of one network (standardised units, rows weighted by ``w`` >= 0)::
 
@@ -7,8 +8,16 @@ Objective of one network (standardised units, rows weighted by ``w`` >= 0)::
 
 ``rho`` is r^2 (``l2``) or |r| (``l1``; smoothed as sqrt(r^2 + d^2) - d, d = 1e-3, for L-BFGS);
 ``a`` is the anchor (0 from scratch, the source weights for a warm start) and ``m`` the
-trainable mask (1 for trainable leaves, 0 for frozen ones). Dividing the penalty by the data
+trainable mask (1 for trainable weights, 0 for frozen ones). Dividing the penalty by the data
 weight makes ``lam`` a prior strength that keeps its meaning from 20 rows to 20,000.
+
+Every network has its own inputs, targets, weights, anchor, mask and ``lam``, so one call can
+train several transfer strategies side by side. Networks run in groups of ``GROUP`` (a ``vmap``
+of ``GROUP`` networks per jitted call, groups one after the other): a group's L-BFGS memory
+stays in the CPU cache, which measured faster than one wide ``vmap``, and the compiled program
+depends only on the architecture, the loop spec and the (bucketed, :func:`row_bucket`) row
+count, so CV and final fits of any size share it (also across runs, through JAX's persistent
+compilation cache). Parameters travel as flat vectors.
 """
 
 from __future__ import annotations
@@ -24,11 +33,15 @@ import numpy as np
 import optax
 from jax.flatten_util import ravel_pytree
 
+from cablecal.learn import lbfgs
 from cablecal.learn.model import apply_network
+from cablecal.progress import ProgressFn
 
-__all__ = ["LoopSpec", "run_loop"]
+__all__ = ["GROUP", "LoopSpec", "row_bucket", "run_loop"]
 
 L1_SMOOTH = 1e-3
+GROUP = 8
+"""Networks per ``vmap`` group inside one jitted chunk."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,14 +49,13 @@ class LoopSpec:
     """Static description of a training loop.
 
     Attributes:
-      optimizer: "lbfgs" (full batch) or "adam".
+      optimizer: "lbfgs" (full batch, :mod:`cablecal.learn.lbfgs`) or "adam".
       loss: "l2" or "l1".
       steps: L-BFGS iterations or Adam epochs.
       chunk: steps per jitted call (progress and validation are reported between chunks).
       lr: Adam learning rate (cosine-decayed to 1% over ``steps`` when ``decay``).
       batch: Adam minibatch size (None: full batch).
       decay: use a cosine learning-rate decay with Adam.
-      linesearch: L-BFGS line search, "zoom" (strong Wolfe) or "backtracking" (cheaper).
     """
 
     optimizer: str = "lbfgs"
@@ -53,7 +65,6 @@ class LoopSpec:
     lr: float = 1e-3
     batch: int | None = None
     decay: bool = True
-    linesearch: str = "zoom"
 
 
 def _rho(r: jax.Array, loss: str, smooth: bool) -> jax.Array:
@@ -64,102 +75,131 @@ def _rho(r: jax.Array, loss: str, smooth: bool) -> jax.Array:
     return jnp.abs(r)
 
 
-def _objective(graphdef, spec: LoopSpec, p, anchor, tmask, x, y, w, lam, smooth=True):
-    p_eff = jax.tree.map(lambda a, m: m * a + (1.0 - m) * jax.lax.stop_gradient(a), p, tmask)
-    r = apply_network(graphdef, p_eff, x) - y
+def _objective(graphdef, unravel, spec: LoopSpec, smooth: bool, z, a, m, x, y, w, lam, w_all):
+    """J of one network at flat parameters ``z`` on the rows weighted by ``w``."""
+    z_eff = m * z + (1.0 - m) * jax.lax.stop_gradient(z)
+    r = apply_network(graphdef, unravel(z_eff), x) - y
     sw = jnp.maximum(jnp.sum(w), 1e-12)
     data = jnp.sum(w[:, None] * _rho(r, spec.loss, smooth)) / (3.0 * sw)
-    sq = jax.tree.map(lambda a, b, m: m * jnp.sum((a - b) ** 2), p, anchor, tmask)
-    reg = sum(jax.tree.leaves(sq))
-    return data + lam * reg / sw
+    return data + lam * jnp.sum(m * (z - a) ** 2) / jnp.maximum(jnp.sum(w_all), 1e-12)
+
+
+def _adam(spec: LoopSpec, n_rows: int) -> Any:
+    bsz = n_rows if spec.batch is None else min(spec.batch, n_rows)
+    total = max(1, spec.steps * -(-n_rows // bsz))
+    sched = optax.cosine_decay_schedule(spec.lr, total, alpha=0.01) if spec.decay else spec.lr
+    return optax.adam(sched, eps=1e-7)
 
 
 @functools.lru_cache(maxsize=64)
-def _make_chunk(graphdef, spec: LoopSpec, n_rows: int) -> tuple[Callable[..., Any], Any]:
-    """jit(vmap(one chunk of ``spec.chunk`` steps)) over the model axis."""
-    if spec.optimizer == "lbfgs":
-        ls = None
-        if spec.linesearch == "backtracking":
-            ls = optax.scale_by_backtracking_linesearch(max_backtracking_steps=20, store_grad=True)
-        tx = optax.lbfgs(linesearch=ls) if ls is not None else optax.lbfgs()
-    else:
-        sched = (
-            optax.cosine_decay_schedule(spec.lr, _total_updates(spec, n_rows), alpha=0.01)
-            if spec.decay
-            else spec.lr
-        )
-        tx = optax.adam(sched, eps=1e-7)
+def _make_fns(graphdef, unravel, spec: LoopSpec, n_rows: int) -> tuple[Callable, Callable]:
+    """(init, chunk): jitted, grouped-vmapped state init and one chunk of ``spec.chunk`` steps."""
+    obj = functools.partial(_objective, graphdef, unravel, spec)
+    tx = _adam(spec, n_rows) if spec.optimizer == "adam" else None
 
-    def one(p, s, key, anchor, tmask, x, y, w, lam):
-        if spec.optimizer == "lbfgs":
+    def init_one(z, a, m, x, y, w, lam):
+        if tx is not None:
+            return tx.init(z)
+        return lbfgs.init(lambda q: obj(True, q, a, m, x, y, w, lam, w), z)
+
+    def chunk_one(z, st, key, k0, k_end, a, m, x, y, w, lam):
+        if tx is None:
 
             def fun(q):
-                return _objective(graphdef, spec, q, anchor, tmask, x, y, w, lam)
+                return obj(True, q, a, m, x, y, w, lam, w)
 
-            vg = optax.value_and_grad_from_state(fun)
+            def body(c, k):
+                q, s = c
+                q2, s2 = lbfgs.step(fun, q, s, k)
+                live = k < k_end  # steps past the budget (a partial last chunk) change nothing
+                q, s = jax.tree.map(lambda u, v: jnp.where(live, u, v), (q2, s2), (q, s))
+                return (q, s), s.value
 
-            def step(carry, _):
-                q, st = carry
-                val, g = vg(q, state=st)
-                upd, st = tx.update(g, st, q, value=val, grad=g, value_fn=fun)
-                return (optax.apply_updates(q, upd), st), val
-
-            (p, s), vals = jax.lax.scan(step, (p, s), None, length=spec.chunk)
-            return p, s, key, vals[-1]
-
+            ks = k0 + jnp.arange(spec.chunk, dtype=jnp.int32)
+            (z, st), vals = jax.lax.scan(body, (z, st), ks)
+            return z, st, key, vals[-1]
         bsz = n_rows if spec.batch is None else min(spec.batch, n_rows)
         nb = -(-n_rows // bsz)
-        # Adam runs on one flat parameter vector: far fewer tiny ops per step on CPU.
-        flat, unravel = ravel_pytree(p)
-        af = ravel_pytree(anchor)[0]
-        mf = ravel_pytree(jax.tree.map(lambda m, a: m * jnp.ones_like(a), tmask, p))[0]
 
-        def fobj(z, xb, yb, wb):
-            z_eff = mf * z + (1.0 - mf) * jax.lax.stop_gradient(z)
-            r = apply_network(graphdef, unravel(z_eff), xb) - yb
-            sw = jnp.maximum(jnp.sum(wb), 1e-12)
-            data = jnp.sum(wb[:, None] * _rho(r, spec.loss, False)) / (3.0 * sw)
-            return data + lam * jnp.sum(mf * (z - af) ** 2) / jnp.maximum(jnp.sum(w), 1e-12)
-
-        def epoch(carry, _):
-            q, st, k = carry
-            k, sub = jax.random.split(k)
+        def epoch(c, e):
+            q0, s0, kk0 = c
+            q, s, kk = c
+            kk, sub = jax.random.split(kk)
             perm = jax.random.permutation(sub, n_rows)
             perm = jnp.concatenate([perm, jnp.full((nb * bsz - n_rows,), -1, perm.dtype)])
             perm = perm.reshape(nb, bsz)
             ii = jnp.maximum(perm, 0)
             wb = w[ii] * (perm >= 0).astype(x.dtype)
 
-            def batch(c, b):
-                q2, st2 = c
-                val, g = jax.value_and_grad(fobj)(q2, *b)
-                upd, st2 = tx.update(g, st2, q2)
-                return (optax.apply_updates(q2, upd), st2), val
+            def batch(c2, b):
+                q2, s2 = c2
+                val, g = jax.value_and_grad(lambda v: obj(False, v, a, m, *b, lam, w))(q2)
+                upd, s2 = tx.update(g, s2, q2)
+                return (optax.apply_updates(q2, upd), s2), val
 
-            (q, st), vals = jax.lax.scan(batch, (q, st), (x[ii], y[ii], wb))
-            return (q, st, k), jnp.mean(vals)
+            (q, s), vals = jax.lax.scan(batch, (q, s), (x[ii], y[ii], wb))
+            live = e < k_end
+            new = jax.tree.map(lambda u, v: jnp.where(live, u, v), (q, s, kk), (q0, s0, kk0))
+            return new, jnp.mean(vals)
 
-        (flat, s, key), vals = jax.lax.scan(epoch, (flat, s, key), None, length=spec.chunk)
-        return unravel(flat), s, key, vals[-1]
+        es = k0 + jnp.arange(spec.chunk, dtype=jnp.int32)
+        (z, st, key), vals = jax.lax.scan(epoch, (z, st, key), es)
+        return z, st, key, vals[-1]
 
-    vm = jax.vmap(one, in_axes=(0, 0, 0, 0, None, None, None, 0, 0))
-    return jax.jit(vm), tx
+    def chunk_all(k0, k_end, z, st, key, a, m, x, y, w, lam):
+        return jax.vmap(chunk_one, in_axes=(0, 0, 0, None, None, 0, 0, 0, 0, 0, 0))(
+            z, st, key, k0, k_end, a, m, x, y, w, lam
+        )
+
+    return jax.jit(jax.vmap(init_one)), jax.jit(chunk_all)
 
 
-def _total_updates(spec: LoopSpec, n_rows: int) -> int:
-    bsz = n_rows if spec.batch is None else min(spec.batch, n_rows)
-    return max(1, spec.steps * -(-n_rows // bsz))
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _val_mae(graphdef, unravel, z, x, y, wv):
+    """(M, 3) weighted mean |error| per network on rows weighted by ``wv`` (M, N)."""
 
-
-@functools.partial(jax.jit, static_argnums=0)
-def _val_mae(graphdef, params, x, y, wv):
-    """(M,) weighted mean |error| per model on rows weighted by wv (M, N), standardised."""
-
-    def one(p, w):
-        r = jnp.abs(apply_network(graphdef, p, x) - y)
+    def one(q, xx, yy, w):
+        r = jnp.abs(apply_network(graphdef, unravel(q), xx) - yy)
         return jnp.sum(w[:, None] * r, axis=0) / jnp.maximum(jnp.sum(w), 1e-12)
 
-    return jax.vmap(one)(params, wv)
+    return jax.vmap(one)(z, x, y, wv)
+
+
+_UNRAVEL: dict[Any, Callable[[jax.Array], Any]] = {}
+
+
+def _unravel_of(graphdef: Any, one: Any) -> Callable[[jax.Array], Any]:
+    """The (cached, so jitted code is reused) flat-vector -> nnx.State map of an architecture."""
+    if graphdef not in _UNRAVEL:
+        _UNRAVEL[graphdef] = ravel_pytree(one)[1]
+    return _UNRAVEL[graphdef]
+
+
+def row_bucket(n: int) -> int:
+    """Rows a full-batch problem of ``n`` rows is padded to (zero-weight rows), so that fits of
+    nearby sizes share compiled programs: powers of two up to 1,024, then multiples of 512."""
+    if n <= 16:
+        return 16
+    if n <= 1024:
+        return 1 << (n - 1).bit_length()
+    return -(-n // 512) * 512
+
+
+def _pad_rows(a: np.ndarray, n: int) -> np.ndarray:
+    """Zero-pad axis -2 (rows) of ``a`` to ``n``; axis -1 for 2-D weight arrays."""
+    if a.shape[-2 if a.ndim == 3 else -1] == n:
+        return a
+    if a.ndim == 3:
+        return np.concatenate([a, np.zeros((a.shape[0], n - a.shape[1], a.shape[2]), a.dtype)], 1)
+    return np.concatenate([a, np.zeros((a.shape[0], n - a.shape[1]), a.dtype)], 1)
+
+
+def _pad(a: np.ndarray | jax.Array, m: int) -> jax.Array:
+    """Pad the leading axis to ``m`` rows by repeating row 0 (padding networks are dropped)."""
+    a = jnp.asarray(a)
+    if a.shape[0] == m:
+        return a
+    return jnp.concatenate([a, jnp.repeat(a[:1], m - a.shape[0], axis=0)])
 
 
 def run_loop(
@@ -176,24 +216,25 @@ def run_loop(
     seed: int = 0,
     w_val: np.ndarray | None = None,
     out_std: np.ndarray | None = None,
-    progress: Callable[[int, int, dict[str, Any]], None] | None = None,
+    progress: ProgressFn | None = None,
     phase: str = "fit",
 ) -> tuple[Any, dict[str, np.ndarray]]:
     """Train M networks at once.
 
     Args:
       graphdef: NNX graph definition.
-      params0: (M, ...) initial weights (nnx.State with a leading model axis).
+      params0: (M, ...) initial weights (nnx.State with a leading network axis).
       anchor: (M, ...) weights the L2 penalty pulls towards.
-      tmask: per-leaf 0/1 trainable mask (same structure, no model axis).
-      x: (N, 3) standardised inputs.  y: (N, 3) standardised targets.
+      tmask: 0/1 trainable mask, (M, ...) or one (...) for all networks.
+      x: standardised inputs, (N, 3) shared or (M, N, 3) per network.
+      y: standardised targets, (N, 3) or (M, N, 3).
       w: (M, N) training row weights (fold masks, bootstrap counts).
       lam: (M,) L2 prior strengths.
       spec: loop description.
       seed: minibatch shuffling seed.
       w_val: (M, N) validation row weights; when given, the per-axis MAE (mm, using
         ``out_std``) on those rows is recorded after every chunk.
-      out_std: (3,) output scale (m) to report MAE in mm.
+      out_std: (3,) output scale (m), or (M, 3) per network, to report MAE in mm.
       progress: ``progress(done, total, info)``.
       phase: label passed to ``progress``.
 
@@ -202,42 +243,70 @@ def run_loop(
       ["val_mae_mm"] (C + 1, M) (first entry: before training).
     """
     m = int(np.asarray(lam).shape[0])
-    xj, yj = jnp.asarray(x, jnp.float32), jnp.asarray(y, jnp.float32)
-    wj, lj = jnp.asarray(w, jnp.float32), jnp.asarray(lam, jnp.float32)
+    mp = -(-m // GROUP) * GROUP
+    n = int(np.shape(x)[-2])
+    one = jax.tree.map(lambda a: a[0], params0)
+    unravel = _unravel_of(graphdef, one)
+    flat = jax.vmap(lambda q: ravel_pytree(q)[0])
+    z = _pad(flat(params0), mp)
+    a = _pad(flat(anchor), mp)
+    if jax.tree.leaves(tmask)[0].ndim == jax.tree.leaves(one)[0].ndim:  # one mask for all
+        tmask = jax.tree.map(lambda t, q: jnp.broadcast_to(t, (m, *q.shape)), tmask, one)
+    mk = _pad(flat(jax.tree.map(lambda t, q: t * jnp.ones_like(q), tmask, params0)), mp)
+    n_pad = row_bucket(n) if spec.optimizer == "lbfgs" else n
+    xs = np.asarray(x, np.float32)
+    ys = np.asarray(y, np.float32)
+    xs = _pad_rows(np.broadcast_to(xs, (m, n, 3)) if xs.ndim == 2 else xs, n_pad)
+    ys = _pad_rows(np.broadcast_to(ys, (m, n, 3)) if ys.ndim == 2 else ys, n_pad)
+    xj, yj = _pad(xs, mp), _pad(ys, mp)
+    wj = _pad(_pad_rows(np.asarray(w, np.float32), n_pad), mp)
+    lj = _pad(np.asarray(lam, np.float32), mp)
     key_spec = dataclasses.replace(spec, steps=0) if spec.optimizer == "lbfgs" else spec
-    chunk_fn, tx = _make_chunk(graphdef, key_spec, int(x.shape[0]))
-    if spec.optimizer == "lbfgs":
-        st = jax.vmap(tx.init)(params0)
-    else:
-        st = jax.vmap(lambda q: tx.init(ravel_pytree(q)[0]))(params0)
-    keys = jax.random.split(jax.random.key(seed), m)
-    scale = 1e3 * (np.ones(3) if out_std is None else np.asarray(out_std))
-    p = params0
+    init_fn, chunk_fn = _make_fns(graphdef, unravel, key_spec, n_pad)
+    keys = jax.random.split(jax.random.key(seed), mp)
+    std = np.ones(3) if out_std is None else np.asarray(out_std, np.float64)
+    scale = 1e3 * np.broadcast_to(std, (m, 3))
+    scale = np.concatenate([scale, np.repeat(scale[:1], mp - m, 0)])
     n_chunks = max(1, -(-spec.steps // spec.chunk))
-    hist: dict[str, list[Any]] = {"step": [], "loss": [], "val_mae_mm": []}
-    wvj = None if w_val is None else jnp.asarray(w_val, jnp.float32)
+    wvj = None if w_val is None else _pad(_pad_rows(np.asarray(w_val, np.float32), n_pad), mp)
+    k_end = jnp.int32(spec.steps)
+    outs, losses, vals = [], [], []
+    n_groups = mp // GROUP
+    for g in range(n_groups):  # one group at a time: same compiled program for any M
+        sl = slice(g * GROUP, (g + 1) * GROUP)
+        zg, ag, mg, xg, yg, wg, lg, kg = (v[sl] for v in (z, a, mk, xj, yj, wj, lj, keys))
+        st = init_fn(zg, ag, mg, xg, yg, wg, lg)
 
-    def val() -> np.ndarray:
-        v = np.asarray(_val_mae(graphdef, p, xj, yj, wvj))
-        return (v * scale).mean(axis=1)
+        def val(zz, sl=sl, xg=xg, yg=yg):
+            v = np.asarray(_val_mae(graphdef, unravel, zz, xg, yg, wvj[sl]))
+            return (v * scale[sl]).mean(axis=1)
 
+        gl, gv = [], [val(zg)] if wvj is not None else []
+        for c in range(n_chunks):
+            zg, st, kg, loss = chunk_fn(
+                jnp.int32(c * spec.chunk), k_end, zg, st, kg, ag, mg, xg, yg, wg, lg
+            )
+            gl.append(np.asarray(loss))
+            info: dict[str, Any] = {"phase": phase, "loss": _finite_mean(gl[-1])}
+            if wvj is not None:
+                gv.append(val(zg))
+                info["val_mm"] = _finite_mean(gv[-1])
+            if progress is not None:
+                done = g * spec.steps + min((c + 1) * spec.chunk, spec.steps)
+                progress(done, n_groups * spec.steps, info)
+        outs.append(zg)
+        losses.append(np.stack(gl))
+        vals.append(np.stack(gv) if gv else None)
+    z = jnp.concatenate(outs)
+    hist = {
+        "step": np.asarray([min((c + 1) * spec.chunk, spec.steps) for c in range(n_chunks)]),
+        "loss": np.concatenate(losses, axis=1)[:, :m],
+    }
     if wvj is not None:
-        hist["val_mae_mm"].append(val())
-    for c in range(n_chunks):
-        p, st, keys, loss = chunk_fn(p, st, keys, anchor, tmask, xj, yj, wj, lj)
-        loss = np.asarray(loss)
-        hist["step"].append((c + 1) * spec.chunk)
-        hist["loss"].append(loss)
-        finite = loss[np.isfinite(loss)]
-        info: dict[str, Any] = {
-            "phase": phase,
-            "loss": float(finite.mean()) if finite.size else float("nan"),
-        }
-        if wvj is not None:
-            hist["val_mae_mm"].append(val())
-            vv = hist["val_mae_mm"][-1]
-            info["val_mm"] = float(vv[np.isfinite(vv)].min()) if np.isfinite(vv).any() else None
-        if progress is not None:
-            progress((c + 1) * spec.chunk, n_chunks * spec.chunk, info)
-    out = {k: np.asarray(v) for k, v in hist.items() if len(v)}
-    return p, out
+        hist["val_mae_mm"] = np.concatenate(vals, axis=1)[:, :m]
+    return jax.vmap(unravel)(z[:m]), hist
+
+
+def _finite_mean(v: np.ndarray) -> float | None:
+    f = v[np.isfinite(v)]
+    return float(f.mean()) if f.size else None

@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import qmc
 
 from cablecal.errors import InputError
 
@@ -90,9 +89,13 @@ def sample_targets(
     if sampling == "uniform":
         unit = np.random.default_rng(seed).random((samples, 3))
     elif sampling == "sobol":
+        from scipy.stats import qmc  # imported here: scipy.stats is slow to import
+
         eng = qmc.Sobol(d=3, scramble=True, seed=seed)
         m = math.ceil(math.log2(samples)) if samples > 1 else 0
         unit = eng.random_base2(m)[:samples]
     else:
+        from scipy.stats import qmc
+
         unit = qmc.Halton(d=3, scramble=True, seed=seed).random(samples)
     return lo + unit * (hi - lo)

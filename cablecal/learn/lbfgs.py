@@ -1,0 +1,143 @@
+"""L-BFGS with a fixed-cost line search, for many small networks trained at once under ``vmap``.
+
+optax's L-BFGS line searches are ``while_loop``s: under ``vmap`` a batched ``while_loop`` runs
+until its slowest member is done, and its two-loop recursion gathers one memory slot per network
+per pair. With 80 networks (20 CV folds x 4 L2 strengths) that made an iteration about 4x
+costlier per network than with 8. Here every iteration costs the same for every network:
+
+1. direction ``d = -H g`` by the compact L-BFGS form (Byrd, Nocedal and Schnabel 1994): two
+   (MEMORY, P) x (P,) products, a (MEMORY, MEMORY) triangular solve and two products back; the
+   small matrices ``S^T Y`` and ``Y^T Y`` are kept up to date one row and column per iteration.
+   Without curvature pairs (start, or after a failed step) ``d`` is ``-g`` scaled to an
+   inf-norm of ``FIRST_STEP``;
+2. the objective at ``len(TRIAL_STEPS)`` step sizes at once (forward passes only); the largest
+   step meeting the Armijo condition is taken, else the best trial if it lowers the objective,
+   else none (and the memory is cleared);
+3. one value-and-gradient at the new point; the pair ``(s, y)`` is kept when ``s . y > 0``.
+
+The pair of iteration ``k`` goes to slot ``k % MEMORY`` whether it is kept or not (``rho = 0``
+marks a rejected or empty slot, which the compact form then ignores exactly), so the slot index
+is the same for every network under ``vmap`` and the memory is updated in place.
+
+Pure functions of flat parameter vectors ``(P,)``; :func:`init` and :func:`step` are ``vmap``-
+and ``lax.scan``-able.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.linalg import solve_triangular
+
+__all__ = ["MEMORY", "TRIAL_STEPS", "LbfgsState", "init", "step"]
+
+MEMORY = 5
+"""Curvature pairs kept."""
+TRIAL_STEPS = (1.0, 0.4, 0.1, 0.01)
+"""Step sizes along the direction tried at every iteration (the largest Armijo step wins)."""
+ARMIJO_C1 = 1e-4
+FIRST_STEP = 1e-2
+"""Inf-norm of a steepest-descent step (standardised parameter units)."""
+
+
+class LbfgsState(NamedTuple):
+    """State of one network's L-BFGS.
+
+    Attributes:
+      value: objective at the current point.  grad: (P,) its gradient.
+      s: (MEMORY, P) parameter steps.  y: (MEMORY, P) gradient changes (zero where invalid).
+      sy: (MEMORY, MEMORY) ``s_i . y_j``.  yy: (MEMORY, MEMORY) ``y_i . y_j`` (slot order).
+      valid: (MEMORY,) 1 for a kept pair, 0 for an empty or rejected slot.
+      gamma: initial inverse-Hessian scale ``s.y / y.y`` of the newest kept pair (0: none).
+    """
+
+    value: jax.Array
+    grad: jax.Array
+    s: jax.Array
+    y: jax.Array
+    sy: jax.Array
+    yy: jax.Array
+    valid: jax.Array
+    gamma: jax.Array
+
+
+def init(fun: Callable[[jax.Array], jax.Array], p: jax.Array) -> LbfgsState:
+    """State at the starting point ``p`` (P,): value, gradient and an empty memory."""
+    v, g = jax.value_and_grad(fun)(p)
+    z = jnp.zeros((MEMORY, p.shape[0]), p.dtype)
+    zz = jnp.zeros((MEMORY, MEMORY), p.dtype)
+    return LbfgsState(v, g, z, z, zz, zz, jnp.zeros((MEMORY,), p.dtype), jnp.zeros((), p.dtype))
+
+
+def _steepest(g: jax.Array) -> jax.Array:
+    return -g * (FIRST_STEP / jnp.maximum(jnp.max(jnp.abs(g)), 1e-30))
+
+
+def _direction(st: LbfgsState, k: jax.Array) -> jax.Array:
+    """``-H g``: ``H = gamma I + [S, gamma Y] W [S, gamma Y]^T``, pairs oldest to newest."""
+    order = (k + jnp.arange(MEMORY)) % MEMORY  # slot k is the oldest (next to be overwritten)
+    v = st.valid[order]
+    sg, yg = (st.s @ st.grad)[order], (st.y @ st.grad)[order]
+    sy = st.sy[order][:, order]
+    yy = st.yy[order][:, order]
+    r = jnp.triu(sy) * (v[:, None] * v[None, :]) + jnp.diag(1.0 - v)
+    d = jnp.diag(sy) * v
+    gamma = st.gamma
+    r_sg = solve_triangular(r, sg * v, lower=False)
+    p = solve_triangular(r, d * r_sg + gamma * (yy @ r_sg) - gamma * yg, trans="T", lower=False)
+    q = -r_sg
+    inv = jnp.argsort(order)
+    hg = gamma * st.grad + (p * v)[inv] @ st.s + gamma * ((q * v)[inv] @ st.y)
+    return jnp.where(gamma > 0, -hg, _steepest(st.grad))
+
+
+def step(
+    fun: Callable[[jax.Array], jax.Array], p: jax.Array, st: LbfgsState, k: jax.Array
+) -> tuple[jax.Array, LbfgsState]:
+    """One iteration (see module docstring).
+
+    Args:
+      fun: objective of flat parameters (P,) -> scalar.
+      p: (P,) current parameters.  st: the state at ``p``.
+      k: iteration index (int32), the same for every network under ``vmap`` (do not batch it).
+
+    Returns:
+      ``(p_new, state_new)``.
+    """
+    d = _direction(st, k)
+    slope = jnp.dot(st.grad, d)
+    descent = slope < 0
+    d = jnp.where(descent, d, _steepest(st.grad))
+    slope = jnp.where(descent, slope, jnp.dot(st.grad, d))
+    ts = jnp.asarray(TRIAL_STEPS, p.dtype)
+    vals = jax.vmap(lambda t: fun(p + t * d))(ts)
+    vals = jnp.where(jnp.isfinite(vals), vals, jnp.inf)
+    armijo = vals <= st.value + ARMIJO_C1 * ts * slope
+    i_best = jnp.argmin(vals)
+    ok_arm = jnp.any(armijo)
+    i = jnp.where(ok_arm, jnp.argmax(armijo), i_best)
+    moved = ok_arm | (vals[i_best] < st.value)
+    t = jnp.where(moved, ts[i], 0.0)
+    p_new = p + t * d
+    v_new, g_new = jax.value_and_grad(fun)(p_new)
+    s_k, y_k = t * d, g_new - st.grad
+    sy_k, yy_k = jnp.dot(s_k, y_k), jnp.dot(y_k, y_k)
+    keep = moved & (sy_k > 1e-10 * jnp.maximum(yy_k, 1e-30))
+    keepf = keep.astype(p.dtype)
+    s_k, y_k = s_k * keepf, y_k * keepf
+    slot = k % MEMORY
+    s = jax.lax.dynamic_update_index_in_dim(st.s, s_k, slot, 0)
+    y = jax.lax.dynamic_update_index_in_dim(st.y, y_k, slot, 0)
+    row_sy = s @ y_k  # s_i . y_new  (column ``slot``)
+    col_sy = y @ s_k  # s_new . y_j  (row ``slot``)
+    row_yy = y @ y_k
+    sy = st.sy.at[:, slot].set(row_sy).at[slot, :].set(col_sy)
+    yy = st.yy.at[:, slot].set(row_yy).at[slot, :].set(row_yy)
+    valid = st.valid.at[slot].set(keepf)
+    movedf = moved.astype(p.dtype)  # a failed step clears the memory
+    valid = valid * movedf
+    gamma = jnp.where(keep, sy_k / jnp.maximum(yy_k, 1e-30), st.gamma * movedf)
+    return p_new, LbfgsState(v_new, g_new, s, y, sy, yy, valid, gamma)

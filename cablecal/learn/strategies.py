@@ -1,0 +1,136 @@
+"""The fit strategies, one table: how each starts, what it trains, and whether it is closed-form.
+
+A strategy is a small frozen record in the spirit of optax's transformations: the fit plan
+(:mod:`cablecal.learn.plan`) never branches on a strategy's name, it asks the record. Adding a
+strategy is one new entry in :data:`STRATEGY_TABLE`.
+
+Iterative strategies (``closed_form=False``) are trained by :func:`cablecal.learn.trainloop.
+run_loop`: ``from_source`` says whether they start from (and are pulled towards) the source
+weights or start from seeded random weights (pulled towards 0); the CV grid is the L2 prior
+strength and the iteration count is chosen by early stopping.
+
+Closed-form strategies are exact solves on features of one source member (:class:`SourceView`):
+``solve(view, yn, value, w) -> coef``, ``predict(view, coef) -> (N, 3)`` standardised, and
+``install(params, post, coef) -> (params, post)`` builds the member of the final model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from cablecal.learn import closedform as cf
+from cablecal.learn.model import N_POST, with_output_layer
+from cablecal.learn.schedule import SCRATCH_L2_GRID, TRANSFER_L2_GRID
+
+__all__ = ["SourceView", "Strategy", "STRATEGY_TABLE", "AUTO_ORDER", "candidates"]
+
+
+class SourceView(NamedTuple):
+    """What a closed-form strategy sees of one source member on N rows (standardised units).
+
+    Attributes:
+      xn: (N, 3) inputs.  fn: (N, 3) the member's corrected output (network + its post).
+      h: (N, H) last hidden activations.  b0: (H + 1, 3) its output layer (kernel, bias).
+    """
+
+    xn: np.ndarray
+    fn: np.ndarray
+    h: np.ndarray
+    b0: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class Strategy:
+    """One way to fit the compensator.
+
+    Attributes:
+      name: the name in ``model.json`` / ``--transfer``.
+      warm: needs a source model.
+      closed_form: solved exactly (no training loop).
+      hyper: name of the hyperparameter chosen by CV ("l2", "ridge" or "" for none).
+      grid: its candidate values.
+      default: its value when there are too few rows to cross-validate.
+      from_source: (iterative) start from and pull towards the source weights.
+      solve, predict, install: (closed-form) see the module docstring.
+    """
+
+    name: str
+    warm: bool
+    closed_form: bool
+    hyper: str
+    grid: tuple[float, ...]
+    default: float | None
+    from_source: bool = False
+    solve: Callable[[SourceView, np.ndarray, float, np.ndarray | None], np.ndarray] | None = None
+    predict: Callable[[SourceView, np.ndarray], np.ndarray] | None = None
+    install: Callable[[Any, np.ndarray, np.ndarray], tuple[Any, np.ndarray]] | None = None
+
+
+def _post_install(params: Any, post: np.ndarray, coef: np.ndarray) -> tuple[Any, np.ndarray]:
+    return params, cf.compose_post(np.asarray(post, np.float64), coef)
+
+
+def _head_install(params: Any, post: np.ndarray, coef: np.ndarray) -> tuple[Any, np.ndarray]:
+    return with_output_layer(params, coef), np.zeros((N_POST, 3))
+
+
+STRATEGY_TABLE: dict[str, Strategy] = {
+    s.name: s
+    for s in (
+        Strategy("scratch", False, False, "l2", SCRATCH_L2_GRID, 0.1),
+        Strategy("full", True, False, "l2", TRANSFER_L2_GRID, 10.0, from_source=True),
+        Strategy(
+            "head",
+            True,
+            True,
+            "l2",
+            TRANSFER_L2_GRID,
+            10.0,
+            solve=lambda v, yn, lam, w: cf.fit_head(v.h, yn, v.b0, lam, w),
+            predict=lambda v, b: cf.head_predict(v.h, b),
+            install=_head_install,
+        ),
+        Strategy(
+            "offset",
+            True,
+            True,
+            "",
+            (0.0,),
+            0.0,
+            solve=lambda v, yn, _, w: cf.fit_offset(v.fn, yn, w),
+            predict=lambda v, post: cf.post_predict(v.xn, v.fn, post),
+            install=_post_install,
+        ),
+        Strategy(
+            "affine",
+            True,
+            True,
+            "ridge",
+            cf.AFFINE_RIDGE_GRID,
+            30.0,
+            solve=lambda v, yn, r, w: cf.fit_affine(v.xn, v.fn, yn, r, w),
+            predict=lambda v, post: cf.post_predict(v.xn, v.fn, post),
+            install=_post_install,
+        ),
+    )
+}
+"""Every strategy by name."""
+
+AUTO_ORDER = ("offset", "affine", "head", "full", "scratch")
+"""The candidates of ``auto`` (ties go to the earlier, simpler one)."""
+
+
+def candidates(transfer: str, warm: bool) -> tuple[Strategy, ...]:
+    """The strategies a fit scores: ``scratch`` without a source, else ``transfer`` (all of
+    :data:`AUTO_ORDER` for ``auto``).
+
+    Example: ``[s.name for s in candidates("auto", True)]`` is ``list(AUTO_ORDER)``.
+    """
+    if not warm:
+        return (STRATEGY_TABLE["scratch"],)
+    names = AUTO_ORDER if transfer == "auto" else (transfer,)
+    return tuple(STRATEGY_TABLE[n] for n in names)
