@@ -23,6 +23,7 @@ __all__ = [
     "atomic_write_json",
     "json_default",
     "atomic_directory",
+    "recover_directory",
     "sha256_file",
     "sha256_bytes",
 ]
@@ -84,16 +85,73 @@ def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> Path:
     return atomic_write_text(path, text + "\n")
 
 
+_RENAME_EXCHANGE = 2
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one atomic step (Linux ``renameat2(RENAME_EXCHANGE)``); False where
+    the system or file system does not offer it."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    at_fdcwd = -100
+    rc = fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), _RENAME_EXCHANGE)
+    return rc == 0
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def recover_directory(path: str | os.PathLike[str]) -> None:
+    """Repair what a crash inside :func:`atomic_directory` can leave next to ``path``.
+
+    Where the atomic exchange is unavailable the old directory is first moved to
+    ``.NAME.old-PID`` and the new one renamed into place; a crash between the two leaves no
+    directory at ``path``. This puts the old one back, and removes temporaries and old copies of
+    processes that no longer run. Called before every write and on every model load.
+    """
+    dest = Path(path)
+    if not dest.parent.is_dir():
+        return
+    for leftover in dest.parent.glob(f".{dest.name}.*"):
+        tail = leftover.name[len(dest.name) + 2 :]
+        if tail.startswith("old-") and tail[4:].isdigit():
+            if _pid_alive(int(tail[4:])):
+                continue
+            if not dest.exists():
+                os.replace(leftover, dest)
+            else:
+                shutil.rmtree(leftover, ignore_errors=True)
+        elif tail.endswith(".tmp") and "-" in tail:
+            pid = tail[: tail.index("-")]
+            if pid.isdigit() and not _pid_alive(int(pid)):
+                shutil.rmtree(leftover, ignore_errors=True)
+
+
 @contextlib.contextmanager
 def atomic_directory(path: str | os.PathLike[str]) -> Iterator[Path]:
-    """Build a directory under a temporary name and rename it into place on success.
+    """Build a directory under a temporary name and swap it into place on success.
 
     Usage::
 
         with atomic_directory("models/m17") as tmp:
             (tmp / "model.json").write_text(...)
 
-    An existing directory at ``path`` is replaced only once the new one is complete. On any
+    An existing directory at ``path`` is replaced in one atomic exchange once the new one is
+    complete, so at every instant ``path`` holds the old or the new directory (where the exchange
+    is unavailable, a crash between two renames is repaired by :func:`recover_directory`). On any
     exception (KeyboardInterrupt and SystemExit included) the temporary directory is removed and
     the old directory, if any, is left untouched.
 
@@ -105,19 +163,24 @@ def atomic_directory(path: str | os.PathLike[str]) -> Iterator[Path]:
     """
     dest = Path(path)
     dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent))
+    recover_directory(dest)
+    tmp = Path(
+        tempfile.mkdtemp(prefix=f".{dest.name}.{os.getpid()}-", suffix=".tmp", dir=dest.parent)
+    )
     try:
         yield tmp
         for child in tmp.rglob("*"):
             if child.is_file():
                 with open(child, "rb") as fh:
                     os.fsync(fh.fileno())
-        old = None
-        if dest.exists():
+        if not dest.exists():
+            os.replace(tmp, dest)
+        elif _exchange(tmp, dest):
+            shutil.rmtree(tmp, ignore_errors=True)  # tmp now holds the old directory
+        else:
             old = dest.parent / f".{dest.name}.old-{os.getpid()}"
             os.replace(dest, old)
-        os.replace(tmp, dest)
-        if old is not None:
+            os.replace(tmp, dest)
             shutil.rmtree(old, ignore_errors=True)
         _fsync_dir(dest.parent)
     except BaseException:

@@ -75,3 +75,24 @@ def test_builtin_default_robot_matches_configs_folder(default_config):
 def test_unknown_builtin_name_lists_the_builtins():
     with pytest.raises(ConfigError, match="built-in robots: default"):
         load_robot("no-such-robot")
+
+
+def test_anchor_inside_the_hull_of_the_others_still_encloses(default_config):
+    """Four corner anchors plus one inside their hull: the corners decide (a real hull test;
+    sorting anchors by angle assumed every anchor is a hull vertex and refused this)."""
+    c = _cfg(default_config)
+    anchors = [[-4.0, -2.0, 3.0], [4.0, -2.0, 3.0], [4.0, 2.0, 3.0], [-4.0, 2.0, 3.0]]
+    c["frame"]["anchors_m"] = anchors + [[0.5, 0.2, 3.0]]
+    c["workspace"].update(lo_m=[-3.5, -1.5, 0.0], hi_m=[3.5, 1.5, 1.2])
+    for key in ("anchor_offset_m",):
+        c["errors"][key] = [[0.0, 0.0, 0.0]] * 5
+    for key in ("winch_scale", "winch_homing_m"):
+        c["errors"][key] = [0.0] * 5
+    robot = robot_from_dict(c)
+    assert robot.n_cables == 5
+    c["frame"]["anchors_m"] = [[-4.0, 0.0, 3.0], [0.0, 0.0, 3.0], [4.0, 0.0, 3.0]] + anchors[:0]
+    for key in ("winch_scale", "winch_homing_m"):
+        c["errors"][key] = [0.0] * 3
+    c["errors"]["anchor_offset_m"] = [[0.0, 0.0, 0.0]] * 3
+    with pytest.raises(ConfigError, match="does not enclose"):
+        robot_from_dict(c)  # collinear anchors enclose no area

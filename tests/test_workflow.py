@@ -118,6 +118,8 @@ def test_export_table(pipeline):
 def test_closed_loop_reach_is_a_small_fraction_of_uncompensated(pipeline):
     vr = pipeline["verify"]
     assert vr["unsettled"] == 0
+    assert vr["table_path"] == pipeline["export"]["path"]  # the path is not the table's metrics
+    assert set(vr["table"]) == set(vr["uncompensated"])
     assert vr["table"]["mae_mm"] < 0.15 * vr["uncompensated"]["mae_mm"]
     assert vr["table"]["mae_mm"] < vr["linear"]["mae_mm"]
     assert abs(vr["table"]["mae_mm"] - vr["model"]["mae_mm"]) < 0.5

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from cablecal.deploy.table import read_table, trilinear
-from cablecal.errors import InputError
+from cablecal.errors import InputError, NumericalError
 from cablecal.metrics import error_metrics
 from cablecal.sim.config import load_robot
 
@@ -46,15 +46,16 @@ def verify_table(
       progress: ``progress(done, total, info)``.
 
     Returns:
-      ``{"n", "payload_kg", "uncompensated", "table", ["linear", "model"], "unsettled",
-      "table_vs_uncompensated"}``; each method holds :func:`cablecal.metrics.error_metrics`.
+      ``{"n", "payload_kg", "table_path", "uncompensated", "table", ["linear", "model"],
+      "unsettled", "table_vs_uncompensated"}``; each method (``uncompensated``, ``table``,
+      ``linear``, ``model``) holds :func:`cablecal.metrics.error_metrics`.
     """
     from cablecal.sim.settle import reach
 
     if samples < 1:
-        raise InputError(f"--samples must be >= 1, got {samples}")
+        raise InputError(f"must be >= 1, got {samples}", param="samples")
     if payload_kg <= 0:
-        raise InputError(f"--payload must be > 0 kg, got {payload_kg}")
+        raise InputError(f"must be > 0 kg, got {payload_kg}", param="payload")
     table = read_table(table_path)
     robot = load_robot(config)
     lo = np.maximum(table.lo_m, np.asarray(robot.workspace_lo_m))
@@ -88,11 +89,11 @@ def verify_table(
     settled = np.asarray(result.settled).reshape(len(names), samples)
     ok = settled.all(axis=0)
     if not ok.any():
-        raise InputError("no simulated world settled; check the config's [sim] settings")
+        raise NumericalError("no simulated world settled; check the config's [sim] settings")
     out: dict[str, Any] = {
         "n": int(ok.sum()),
         "payload_kg": float(payload_kg),
-        "table": str(table_path),
+        "table_path": str(table_path),
         "unsettled": int((~ok).sum()),
     }
     for i, name in enumerate(names):

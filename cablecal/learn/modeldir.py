@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx, serialization
 
-from cablecal.atomic import atomic_directory, json_default, sha256_bytes
+from cablecal.atomic import atomic_directory, json_default, recover_directory, sha256_bytes
 from cablecal.errors import InputError
 from cablecal.learn.model import (
     N_POST,
@@ -152,6 +152,7 @@ class Compensator:
 def read_model_json(model_dir: str | os.PathLike[str]) -> dict[str, Any]:
     """model.json of ``model_dir`` (InputError when missing or not a cablecal model)."""
     d = Path(model_dir)
+    recover_directory(d)  # a crash while replacing it may have left it under a hidden name
     if not d.exists():
         raise InputError(f"{d}: model directory not found")
     if not d.is_dir():

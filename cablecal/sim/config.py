@@ -105,14 +105,18 @@ def _check(src: str, key: str, kind: str, v: Any) -> Any:
 
 
 def _inside_hull_2d(points: np.ndarray, hull: np.ndarray, tol: float = 1e-9) -> np.ndarray:
-    """True where each 2-D point lies inside the convex hull of ``hull`` points (inclusive)."""
-    c = hull.mean(0)
-    order = np.argsort(np.arctan2(hull[:, 1] - c[1], hull[:, 0] - c[0]))
-    h = hull[order]
-    e = np.roll(h, -1, axis=0) - h
-    rel = points[:, None, :] - h[None, :, :]
-    cross = e[None, :, 0] * rel[..., 1] - e[None, :, 1] * rel[..., 0]
-    return np.all(cross >= -tol, axis=1)
+    """True where each 2-D point lies inside the convex hull of the ``hull`` points (inclusive).
+
+    A real hull (Qhull), so anchors inside the hull of the others are allowed; points that span
+    no area (all on one line) enclose nothing.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        eq = ConvexHull(hull).equations  # (F, 3): normal . p + offset <= 0 inside
+    except QhullError:
+        return np.zeros(len(points), dtype=bool)
+    return np.all(points @ eq[:, :2].T + eq[:, 2] <= tol, axis=1)
 
 
 def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
