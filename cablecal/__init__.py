@@ -6,8 +6,46 @@ exports correction tables for the winch controller.
 
 Units: metres in every array and file, robot frame, z up; errors are reported in mm.
 Sign convention: ``error = target - measured``.
+
+The workflow functions below are the library behind each CLI command (one call each); they are
+imported on first use, so ``import cablecal`` stays light (JAX starts only when needed)::
+
+    import cablecal
+    robot = cablecal.load_robot("default")
+    report = cablecal.fit_model(cablecal.read_dataset("sim_17kg.csv"), out_dir="models/m17")
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__"]
+_WORKFLOW = {
+    "load_robot": "cablecal.sim.config",
+    "simulate_datasets": "cablecal.sim.simulate",
+    "read_dataset": "cablecal.data.dataset",
+    "write_dataset": "cablecal.data.dataset",
+    "import_file": "cablecal.data.importing",
+    "FitOptions": "cablecal.learn.options",
+    "fit_model": "cablecal.learn.fit",
+    "load_compensator": "cablecal.learn.modeldir",
+    "evaluate_model": "cablecal.deploy.evaluate",
+    "learning_curve": "cablecal.deploy.curve",
+    "export_table": "cablecal.deploy.export",
+    "verify_table": "cablecal.deploy.verify",
+    "summarize": "cablecal.deploy.summary",
+}
+
+__all__ = ["__version__", *_WORKFLOW]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WORKFLOW:
+        return getattr(importlib.import_module(_WORKFLOW[name]), name)
+    raise AttributeError(f"module 'cablecal' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

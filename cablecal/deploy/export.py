@@ -12,7 +12,6 @@ the workspace edge, which no regular grid resolves cheaply).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +21,7 @@ from cablecal.atomic import sha256_file
 from cablecal.data.dataset import created_at
 from cablecal.deploy.table import TABLE_FORMATS, Table, grid_targets, trilinear, write_table
 from cablecal.errors import InputError
+from cablecal.progress import ProgressFn
 from cablecal.sim.config import load_robot
 from cablecal.sim.robot import Robot, command_lengths
 
@@ -126,6 +126,53 @@ def refine(shape) -> tuple[int, int, int]:
     return tuple(2 * n - 1 for n in shape)
 
 
+def _check_args(fmt: str, tolerance_mm: float, grid: tuple[int, int, int] | None) -> None:
+    if fmt not in TABLE_FORMATS:
+        raise InputError(
+            f"unknown table format {fmt!r} ({', '.join(TABLE_FORMATS)})", param="format"
+        )
+    if tolerance_mm <= 0:
+        raise InputError(f"must be > 0 mm, got {tolerance_mm}", param="tolerance")
+    if grid is not None and (len(grid) != 3 or any(int(n) < 2 for n in grid)):
+        raise InputError(f"needs at least 2 points on every axis, got {list(grid)}", param="grid")
+
+
+def _box(robot: Robot, lo_m: list[float] | None, hi_m: list[float] | None):
+    """(3,) lo and hi corners of the table (m): the workspace unless overridden."""
+    lo = np.asarray(robot.workspace_lo_m if lo_m is None else lo_m, float)
+    hi = np.asarray(robot.workspace_hi_m if hi_m is None else hi_m, float)
+    if lo.shape != (3,) or hi.shape != (3,):
+        raise InputError("needs three numbers x,y,z (m) for lo and hi", param="lo")
+    if np.any(lo >= hi):
+        raise InputError(f"{lo.tolist()} must be below hi {hi.tolist()} on every axis", param="lo")
+    return lo, hi
+
+
+def _refine(comp, robot, lo, hi, meta, grid, tolerance_mm, check_points, seed, max_rows, progress):
+    """Build the table on ``grid``, or (None) halve the spacing from ``DEFAULT_GRID`` until the
+    interpolation check passes or the next grid would exceed ``max_rows``.
+
+    Returns:
+      (shape, table, check) of the last grid built.
+    """
+    shape = tuple(int(n) for n in (grid or DEFAULT_GRID))
+    tries = 0
+    while True:
+        tries += 1
+        if progress:
+            progress(tries, tries, {"grid": "x".join(map(str, shape))})
+        table = build_table(comp, robot, lo, hi, shape, {**meta, "shape": list(shape)})
+        check = interpolation_error(
+            comp, table, points=check_points, seed=seed, tolerance_mm=tolerance_mm
+        )
+        if check["max_mm"] <= tolerance_mm or grid is not None:
+            return shape, table, check
+        finer = refine(shape)
+        if math.prod(finer) > max_rows:
+            return shape, table, check
+        shape = finer
+
+
 def export_table(
     model_dir: str | Path,
     *,
@@ -140,13 +187,14 @@ def export_table(
     seed: int = 0,
     strict: bool = False,
     max_rows: int = MAX_AUTO_ROWS,
-    progress: Callable[[int, int, dict], None] | None = None,
+    progress: ProgressFn | None = None,
 ) -> dict[str, Any]:
     """Write a correction table for a model directory.
 
     Args:
       model_dir: directory written by ``cablecal fit``.
-      out: table file (written atomically, only once the interpolation check passes).
+      out: table file (written atomically; with ``strict``, only if the interpolation check
+        passes).
       config: robot config (workspace box, controller IK for the cable lengths).
       grid: (nx, ny, nz) points per axis (>= 2 each); None = start at 13x13x7 and halve
         the spacing until the interpolation error is within tolerance or the next grid would
@@ -170,22 +218,10 @@ def export_table(
     """
     from cablecal.learn.modeldir import load_compensator
 
-    if fmt not in TABLE_FORMATS:
-        raise InputError(
-            f"unknown table format {fmt!r} ({', '.join(TABLE_FORMATS)})", param="format"
-        )
-    if tolerance_mm <= 0:
-        raise InputError(f"--tolerance must be > 0 mm, got {tolerance_mm}")
-    if grid is not None and (len(grid) != 3 or any(int(n) < 2 for n in grid)):
-        raise InputError(f"--grid needs at least 2 points on every axis, got {list(grid)}")
+    _check_args(fmt, tolerance_mm, grid)
     comp = load_compensator(model_dir)
     robot = load_robot(config)
-    lo = np.asarray(robot.workspace_lo_m if lo_m is None else lo_m, float)
-    hi = np.asarray(robot.workspace_hi_m if hi_m is None else hi_m, float)
-    if lo.shape != (3,) or hi.shape != (3,):
-        raise InputError("--lo/--hi need three numbers x,y,z (m)")
-    if np.any(lo >= hi):
-        raise InputError(f"--lo {lo.tolist()} must be below --hi {hi.tolist()} on every axis")
+    lo, hi = _box(robot, lo_m, hi_m)
     warnings: list[str] = []
     rhash = comp.meta.get("robot_config_hash")
     if rhash and rhash != robot.config_hash:
@@ -201,22 +237,9 @@ def export_table(
         "robot_config_hash": robot.config_hash,
         "created_at": created_at(),
     }
-    shape = tuple(int(n) for n in (grid or DEFAULT_GRID))
-    tries = 0
-    while True:
-        tries += 1
-        if progress:
-            progress(tries, tries, {"grid": "x".join(map(str, shape))})
-        table = build_table(comp, robot, lo, hi, shape, {**meta, "shape": list(shape)})
-        check = interpolation_error(
-            comp, table, points=check_points, seed=seed, tolerance_mm=tolerance_mm
-        )
-        if check["max_mm"] <= tolerance_mm or grid is not None:
-            break
-        finer = refine(shape)
-        if math.prod(finer) > max_rows:
-            break
-        shape = finer
+    shape, table, check = _refine(
+        comp, robot, lo, hi, meta, grid, tolerance_mm, check_points, seed, max_rows, progress
+    )
     within = check["max_mm"] <= tolerance_mm
     if not within:
         better = suggest_grid(shape, check["max_mm"], tolerance_mm)

@@ -27,6 +27,7 @@ from cablecal.learn.modeldir import Compensator
 from cablecal.learn.options import DEFAULT_HIDDEN, FitOptions
 from cablecal.learn.schedule import (
     CV_MAX_ROWS,
+    CV_PATIENCE,
     cv_folds,
     default_ensemble,
     iteration_budget,
@@ -200,6 +201,7 @@ def cv_loops(
         out_std=np.concatenate(stds),
         progress=progress,
         phase="cv",
+        patience=CV_PATIENCE,
     )
     v = hist["val_mae_mm"]
     assert v.shape[1] == nm

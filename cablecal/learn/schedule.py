@@ -11,6 +11,7 @@ import numpy as np
 
 __all__ = [
     "CV_MAX_ROWS",
+    "CV_PATIENCE",
     "SCRATCH_L2_GRID",
     "TRANSFER_L2_GRID",
     "cv_folds",
@@ -26,6 +27,9 @@ TRANSFER_L2_GRID = (0.1, 1.0, 10.0, 100.0)
 """Strengths of the pull towards the source weights tried by ``full`` / ``head``."""
 CV_MAX_ROWS = 1000
 """CV runs on a seeded subset of at most this many rows (the final fit uses all)."""
+CV_PATIENCE = 3
+"""A group of CV networks stops once none has improved its fold error for this many chunks
+(of 50 iterations); early stopping picks the best chunk anyway."""
 SMALL_N = 50
 SMALL_N_FOLDS = 20
 ENSEMBLE_MAX = 5

@@ -218,6 +218,7 @@ def run_loop(
     out_std: np.ndarray | None = None,
     progress: ProgressFn | None = None,
     phase: str = "fit",
+    patience: int = 0,
 ) -> tuple[Any, dict[str, np.ndarray]]:
     """Train M networks at once.
 
@@ -237,6 +238,9 @@ def run_loop(
       out_std: (3,) output scale (m), or (M, 3) per network, to report MAE in mm.
       progress: ``progress(done, total, info)``.
       phase: label passed to ``progress``.
+      patience: with ``w_val``, stop a group of networks once every one of them has not
+        improved its validation error for this many chunks (0: never); the rest of its history
+        repeats the last chunk, as if it had stopped training.
 
     Returns:
       (params, history) with history["step"] (C,), ["loss"] (C, M) and, with ``w_val``,
@@ -294,6 +298,10 @@ def run_loop(
             if progress is not None:
                 done = g * spec.steps + min((c + 1) * spec.chunk, spec.steps)
                 progress(done, n_groups * spec.steps, info)
+            if patience and wvj is not None and _stalled(gv, patience):
+                gl += [gl[-1]] * (n_chunks - 1 - c)  # the group stops: its models stay as they
+                gv += [gv[-1]] * (n_chunks - 1 - c)  # are for the rest of the budget
+                break
         outs.append(zg)
         losses.append(np.stack(gl))
         vals.append(np.stack(gv) if gv else None)
@@ -305,6 +313,13 @@ def run_loop(
     if wvj is not None:
         hist["val_mae_mm"] = np.concatenate(vals, axis=1)[:, :m]
     return jax.vmap(unravel)(z[:m]), hist
+
+
+def _stalled(vals: list[np.ndarray], patience: int) -> bool:
+    """Every network's validation error was lowest ``patience`` or more chunks ago."""
+    v = np.stack(vals)
+    v = np.where(np.isfinite(v), v, np.inf)
+    return bool(np.all(len(v) - 1 - np.argmin(v, axis=0) >= patience))
 
 
 def _finite_mean(v: np.ndarray) -> float | None:
