@@ -19,7 +19,6 @@ import dataclasses
 import difflib
 import io
 import json
-import math
 import os
 import time
 from pathlib import Path
@@ -28,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from cablecal.atomic import atomic_write_json, atomic_write_text, sha256_bytes
+from cablecal.data.textcells import check_positive, largest_abs, numeric_rows, read_text
 from cablecal.errors import InputError
 
 __all__ = [
@@ -156,14 +156,34 @@ def write_dataset(path: str | os.PathLike[str], ds: Dataset, meta: dict[str, Any
     return out
 
 
-def _parse_float(src: str, line: int, col: str, cell: str) -> float:
+def _wanted_columns(src: str, header: list[str]) -> list[str]:
+    """The columns read, in order: the six coordinates, payload_kg if any, cable_1..cable_n."""
+    required = [*TARGET_COLUMNS, *MEASURED_COLUMNS]
+    for col in required:
+        if col not in header:
+            hint = difflib.get_close_matches(col, header, n=1)
+            extra = f" (did you mean '{hint[0]}'?)" if hint else ""
+            raise InputError(
+                f"{src}:1: missing required column '{col}'{extra}; header is {','.join(header)}"
+            )
+    cable_cols = []
+    while f"cable_{len(cable_cols) + 1}" in header:
+        cable_cols.append(f"cable_{len(cable_cols) + 1}")
+    return required + (["payload_kg"] if "payload_kg" in header else []) + cable_cols
+
+
+def _read_sidecar(side: Path) -> dict[str, Any]:
+    if not side.exists():
+        return {}
     try:
-        v = float(cell)
-    except ValueError:
-        raise InputError(f"{src}:{line}: column '{col}': not a number: {cell.strip()!r}") from None
-    if not math.isfinite(v):
-        raise InputError(f"{src}:{line}: column '{col}': value is {cell.strip()} (NaN/inf)")
-    return v
+        meta = json.loads(side.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{side}: sidecar is not valid JSON: {exc}") from None
+    if not isinstance(meta, dict):
+        raise InputError(f"{side}: sidecar must be a JSON object")
+    if meta.get("units", "m") != "m":
+        raise InputError(f"{side}: units are {meta['units']!r}; datasets must be in metres")
+    return meta
 
 
 def read_dataset(path: str | os.PathLike[str], *, check_units: bool = True) -> Dataset:
@@ -182,78 +202,38 @@ def read_dataset(path: str | os.PathLike[str], *, check_units: bool = True) -> D
     """
     p = Path(path)
     src = str(p)
-    if not p.exists():
-        raise InputError(f"{src}: file not found")
-    if p.is_dir():
-        raise InputError(f"{src}: is a directory, expected a CSV file")
-    raw = p.read_bytes()
-    if not raw.strip():
+    raw, text = read_text(p, what="a CSV file")
+    if not text.strip():
         raise InputError(f"{src}: empty file")
-    if b"\x00" in raw:
-        raise InputError(f"{src}: binary data (NUL bytes), expected a CSV text file")
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{src}: not UTF-8 text (byte {exc.start})") from None
     try:
         rows = list(csv.reader(io.StringIO(text)))
     except csv.Error as exc:
         raise InputError(f"{src}: not a readable CSV: {exc}") from None
     header = [h.strip() for h in rows[0]]
-    required = [*TARGET_COLUMNS, *MEASURED_COLUMNS]
-    for col in required:
-        if col not in header:
-            hint = difflib.get_close_matches(col, header, n=1)
-            extra = f" (did you mean '{hint[0]}'?)" if hint else ""
-            raise InputError(
-                f"{src}:1: missing required column '{col}'{extra}; header is {','.join(header)}"
-            )
-    cable_cols = []
-    i = 1
-    while f"cable_{i}" in header:
-        cable_cols.append(f"cable_{i}")
-        i += 1
-    wanted = required + (["payload_kg"] if "payload_kg" in header else []) + cable_cols
-    index = {c: header.index(c) for c in wanted}
-    values: list[list[float]] = []
-    for line_no, row in enumerate(rows[1:], start=2):
-        if not row or all(not c.strip() for c in row):
-            continue
-        if len(row) < len(header):
-            raise InputError(f"{src}:{line_no}: expected {len(header)} columns, found {len(row)}")
-        vals = [_parse_float(src, line_no, c, row[index[c]]) for c in wanted]
-        if check_units:
-            for c, v in zip(wanted, vals, strict=True):
-                if c != "payload_kg" and abs(v) > MAX_ABS_M:
-                    raise InputError(
-                        f"{src}:{line_no}: column '{c}': {v:g} is too large for metres "
-                        f"(> {MAX_ABS_M:g}); millimetres? convert with 'cablecal import --units mm'"
-                    )
-        if "payload_kg" in index and vals[6] <= 0:
-            raise InputError(f"{src}:{line_no}: column 'payload_kg': must be > 0, got {vals[6]:g}")
-        values.append(vals)
-    if not values:
+    wanted = _wanted_columns(src, header)
+    data = [(i, row) for i, row in enumerate(rows[1:], start=2) if any(c.strip() for c in row)]
+    if not data:
         raise InputError(f"{src}: header only, no data rows")
-    arr = np.asarray(values, dtype=np.float64)
-    meta: dict[str, Any] = {}
-    side = sidecar_path(p)
-    if side.exists():
-        try:
-            meta = json.loads(side.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise InputError(f"{side}: sidecar is not valid JSON: {exc}") from None
-        if not isinstance(meta, dict):
-            raise InputError(f"{side}: sidecar must be a JSON object")
-        if meta.get("units", "m") != "m":
-            raise InputError(f"{side}: units are {meta['units']!r}; datasets must be in metres")
-    has_payload = "payload_kg" in index
-    ncab = len(cable_cols)
+    picks = [(header.index(c), f"'{c}'") for c in wanted]
+    arr = numeric_rows(src, data, picks, width=len(header), exact=False)
+    lines = np.array([i for i, _ in data], dtype=np.int64)
+    cols = dict(zip(wanted, arr.T, strict=True))
+    if check_units:
+        row, col, v = largest_abs({c: a for c, a in cols.items() if c != "payload_kg"})
+        if v > MAX_ABS_M:
+            raise InputError(
+                f"{src}:{lines[row]}: column '{col}': {v:g} is too large for metres "
+                f"(> {MAX_ABS_M:g}); millimetres? convert with 'cablecal import --units mm'"
+            )
+    if "payload_kg" in cols:
+        check_positive(src, "payload_kg", cols["payload_kg"], lines)
+    cables = [c for c in wanted if c.startswith("cable_")]
     return Dataset(
         target_m=arr[:, 0:3],
         measured_m=arr[:, 3:6],
-        payload_kg=arr[:, 6] if has_payload else None,
-        cables_m=arr[:, 6 + has_payload : 6 + has_payload + ncab] if ncab else None,
-        meta=meta,
+        payload_kg=cols.get("payload_kg"),
+        cables_m=np.stack([cols[c] for c in cables], axis=1) if cables else None,
+        meta=_read_sidecar(sidecar_path(p)),
         source=src,
         sha256=sha256_bytes(raw),
     )

@@ -21,15 +21,14 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import math
 import os
 import re
-from pathlib import Path
 
 import numpy as np
 
 from cablecal.atomic import sha256_bytes
 from cablecal.data.dataset import MAX_ABS_M, MEASURED_COLUMNS, TARGET_COLUMNS
+from cablecal.data.textcells import check_positive, largest_abs, numeric_rows, read_text
 from cablecal.errors import InputError
 
 __all__ = [
@@ -130,7 +129,12 @@ def _split(line: str, delim: str) -> list[str]:
     return [c.strip() for c in line.split(DELIMITERS[delim])]
 
 
-def _check_columns(names: list[str], flag: str) -> None:
+def _check_columns(names: list[str], where: str | None) -> None:
+    """Refuse unknown, repeated or gappy names: of the header at ``where``, or of ``columns``."""
+
+    def refuse(message: str) -> InputError:
+        return InputError(f"{where or '--columns'}: {message}")
+
     known = [*REQUIRED, "payload_kg"]
     seen: set[str] = set()
     for n in names:
@@ -139,15 +143,33 @@ def _check_columns(names: list[str], flag: str) -> None:
         if n not in known and not re.fullmatch(r"cable_[1-9][0-9]*", n):
             hint = difflib.get_close_matches(n, known, n=1)
             extra = f" (did you mean '{hint[0]}'?)" if hint else ""
-            raise InputError(
-                f"{flag}: unknown column '{n}'{extra}; use {', '.join(known)}, cable_N or skip"
-            )
+            raise refuse(f"unknown column '{n}'{extra}; use {', '.join(known)}, cable_N or skip")
         if n in seen:
-            raise InputError(f"{flag}: column '{n}' given twice")
+            raise refuse(f"column '{n}' given twice")
         seen.add(n)
     cables = sorted(int(n[6:]) for n in seen if n.startswith("cable_"))
     if cables != list(range(1, len(cables) + 1)):
-        raise InputError(f"{flag}: cable columns must be cable_1..cable_n without gaps")
+        raise refuse("cable columns must be cable_1..cable_n without gaps")
+
+
+def _column_names(
+    src: str, line: int, first: list[str], has_header: bool, columns: list[str] | None
+) -> list[str]:
+    """The dataset name of each source column: ``columns``, else the header's known names."""
+    if columns is not None:
+        names = [c.strip().lower() for c in columns]
+        _check_columns(names, None)
+        return names
+    if not has_header:
+        raise InputError(
+            f"{src}: no header row; give --columns (e.g. measured_x,measured_y,measured_z,"
+            "target_x,target_y,target_z) or a --layout"
+        )
+    known = {*REQUIRED, "payload_kg"}
+    names = [c.lower() for c in first]
+    names = [n if n in known or re.fullmatch(r"cable_\d+", n) else "skip" for n in names]
+    _check_columns(names, f"{src}:{line}: header")
+    return names
 
 
 def read_text_table(
@@ -178,21 +200,10 @@ def read_text_table(
       InputError: naming file (and line, column): missing file, directory, empty, binary,
         unknown column, ragged row, non-numeric cell, NaN/inf, wrong units.
     """
-    p = Path(src)
     s = str(src)
     if units not in UNITS:
         raise InputError(f"--units: expected m or mm, got {units!r}")
-    if not p.exists():
-        raise InputError(f"{s}: file not found")
-    if p.is_dir():
-        raise InputError(f"{s}: is a directory, expected a text file")
-    raw = p.read_bytes()
-    if b"\x00" in raw:
-        raise InputError(f"{s}: binary data (NUL bytes), expected a text file")
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{s}: not UTF-8 text (byte {exc.start})") from None
+    raw, text = read_text(src, what="a text file")
     rows = [(i, ln) for i, ln in enumerate(text.splitlines(), start=1) if ln.strip()]
     rows = [(i, ln) for i, ln in rows if not ln.lstrip().startswith("#")]
     if not rows:
@@ -205,41 +216,18 @@ def read_text_table(
             f"{s}:{rows[0][0]}: header is {','.join(first)}; this layout expects "
             f"{','.join(expect_header)}"
         )
-    if columns is None:
-        if not has_header:
-            raise InputError(
-                f"{s}: no header row; give --columns (e.g. measured_x,measured_y,measured_z,"
-                "target_x,target_y,target_z) or a --layout"
-            )
-        names = [c.lower() for c in first]
-        known = {*REQUIRED, "payload_kg"}
-        names = [n if n in known or re.fullmatch(r"cable_\d+", n) else "skip" for n in names]
-        _check_columns(names, f"{s}:{rows[0][0]}: header")
-    else:
-        names = [c.strip().lower() for c in columns]
-        _check_columns(names, "--columns")
+    names = _column_names(s, rows[0][0], first, has_header, columns)
     data = rows[1:] if has_header else rows
     if not data:
         raise InputError(f"{s}: header only, no data rows")
-    ncol = len(names)
     used = [(j, n) for j, n in enumerate(names) if n not in SKIP]
-    values = np.empty((len(data), len(used)))
-    for r, (line_no, ln) in enumerate(data):
-        cells = _split(ln, delim)
-        if len(cells) != ncol:
-            raise InputError(
-                f"{s}:{line_no}: expected {ncol} columns ({delim} separated), found {len(cells)}"
-            )
-        for k, (j, n) in enumerate(used):
-            try:
-                v = float(cells[j])
-            except ValueError:
-                raise InputError(
-                    f"{s}:{line_no}: column {j + 1} ({n}): not a number: {cells[j]!r}"
-                ) from None
-            if not math.isfinite(v):
-                raise InputError(f"{s}:{line_no}: column {j + 1} ({n}): value is {cells[j]}")
-            values[r, k] = v
+    values = numeric_rows(
+        s,
+        [(line, _split(ln, delim)) for line, ln in data],
+        [(j, f"{j + 1} ({n})") for j, n in used],
+        width=len(names),
+        note=f" ({delim} separated)",
+    )
     lines = np.array([i for i, _ in data], dtype=np.int64)
     factor = 1e-3 if units == "mm" else 1.0
     cols: dict[str, np.ndarray] = {}
@@ -253,25 +241,21 @@ def read_text_table(
 
 def _check_units(src: str, cols: dict[str, np.ndarray], lines: np.ndarray, units: str) -> None:
     lengths = {n: v for n, v in cols.items() if n != "payload_kg"}
-    if not lengths:
-        return
-    stack = np.abs(np.stack(list(lengths.values()), axis=1))
-    row, col = np.unravel_index(int(np.argmax(stack)), stack.shape)
-    vmax, name = float(stack[row, col]), list(lengths)[col]
-    if units == "m" and vmax > MAX_ABS_M:
-        raise InputError(
-            f"{src}:{lines[row]}: column '{name}': {vmax:g} is too large for metres; "
-            "the file looks like millimetres: pass --units mm"
-        )
-    if units == "mm" and vmax < MIN_MM_MAX_M:
-        raise InputError(
-            f"{src}:{lines[row]}: largest value is {vmax * 1e3:g} with --units mm "
-            f"(< {MIN_MM_MAX_M * 1e3:g} mm in the whole file): the file looks like metres "
-            "already: drop --units mm (or pass --units m)"
-        )
-    if "payload_kg" in cols and np.any(cols["payload_kg"] <= 0):
-        row = int(np.argmax(cols["payload_kg"] <= 0))
-        raise InputError(f"{src}:{lines[row]}: column 'payload_kg': must be > 0")
+    if lengths:
+        row, name, vmax = largest_abs(lengths)
+        if units == "m" and vmax > MAX_ABS_M:
+            raise InputError(
+                f"{src}:{lines[row]}: column '{name}': {vmax:g} is too large for metres; "
+                "the file looks like millimetres: pass --units mm"
+            )
+        if units == "mm" and vmax < MIN_MM_MAX_M:
+            raise InputError(
+                f"{src}:{lines[row]}: largest value is {vmax * 1e3:g} with --units mm "
+                f"(< {MIN_MM_MAX_M * 1e3:g} mm in the whole file): the file looks like metres "
+                "already: drop --units mm (or pass --units m)"
+            )
+    if "payload_kg" in cols:
+        check_positive(src, "payload_kg", cols["payload_kg"], lines)
 
 
 def mad_outliers(err_m: np.ndarray, *, k: float = OUTLIER_K) -> np.ndarray:
