@@ -10,7 +10,7 @@ import pytest
 
 from cablecal.cli import app
 from cablecal.data.dataset import read_dataset
-from cablecal.data.importing import import_file, read_external
+from cablecal.data.importing import ImportOptions, import_file, read_external
 from cablecal.data.registration import Transform, load_transform
 from cablecal.errors import InputError
 
@@ -53,7 +53,7 @@ def _paper_real(tmp_path, name="real.csv", **kw):
 
 def test_paper_real_rigid_recovers_frame_and_reports(tmp_path):
     src, t = _paper_real(tmp_path)
-    r = import_file(src, out=tmp_path / "o.csv", layout="paper-real", payload_kg=17)
+    r = import_file(src, tmp_path / "o.csv", ImportOptions(layout="paper-real", payload_kg=17))
     assert r["register"] == "rigid" and r["units"] == "mm" and r["layout"] == "paper-real"
     tr = r["transform"]
     np.testing.assert_allclose(tr["translation_mm"], [30, 20, -490], atol=1.0)  # 10 mm sag absorbed
@@ -74,13 +74,17 @@ def test_paper_real_rigid_recovers_frame_and_reports(tmp_path):
 def test_saved_transform_keeps_payload_offset(tmp_path):
     src17, _ = _paper_real(tmp_path, "r17.csv", sag_m=0.01)
     src33, _ = _paper_real(tmp_path, "r33.csv", sag_m=0.03)
-    import_file(src17, out=tmp_path / "a.csv", layout="paper-real", save_transform_to="T.json")
+    import_file(
+        src17, tmp_path / "a.csv", ImportOptions(layout="paper-real", save_transform="T.json")
+    )
     T = load_transform("T.json")
-    r = import_file(src33, out=tmp_path / "b.csv", layout="paper-real", transform="T.json")
+    r = import_file(
+        src33, tmp_path / "b.csv", ImportOptions(layout="paper-real", transform="T.json")
+    )
     assert r["register"] == "applied"
     ds = read_dataset(tmp_path / "b.csv")
     assert ds.error_m[:, 2].mean() == pytest.approx(0.02, abs=1e-3)  # 30 - 10 mm kept
-    own = read_external(src33, layout="paper-real")
+    own = read_external(src33, ImportOptions(layout="paper-real"))
     assert abs(own.error_m[:, 2].mean()) < 1e-6  # registered away when fitted per file
     assert isinstance(T, Transform)
 
@@ -97,12 +101,14 @@ def test_generic_columns_any_order_and_delimiters(tmp_path, sep):
     rows = np.c_[t[:, [2, 0]], np.arange(10), m, t[:, 1]]
     src = _write(tmp_path / "g.txt", rows, sep=sep)
     cols = "target_z,target_x,skip,measured_x,measured_y,measured_z,target_y"
-    ds = read_external(src, columns=cols.split(","))
+    ds = read_external(src, ImportOptions(columns=cols.split(",")))
     np.testing.assert_allclose(ds.target_m, t, atol=1e-4)
     np.testing.assert_allclose(ds.error_m, 0.01, atol=1e-4)
     assert ds.meta["transform"] is None and ds.meta["register"] == "none"
     cols2 = "target_z,target_x,,measured_x,measured_y,measured_z,target_y"  # empty = skip
-    np.testing.assert_allclose(read_external(src, columns=cols2.split(",")).target_m, ds.target_m)
+    np.testing.assert_allclose(
+        read_external(src, ImportOptions(columns=cols2.split(","))).target_m, ds.target_m
+    )
 
 
 def test_header_names_mm_and_explicit_delimiter(tmp_path):
@@ -113,11 +119,13 @@ def test_header_names_mm_and_explicit_delimiter(tmp_path):
         sep=";",
         header="id;target_x;target_y;target_z;measured_x;measured_y;measured_z",
     )
-    ds = read_external(src, units="mm", delimiter=";")
+    ds = read_external(src, ImportOptions(units="mm", delimiter=";"))
     np.testing.assert_allclose(ds.target_m, t, atol=1e-6)
     assert ds.meta["column_map"][0] == "skip" and ds.meta["header"] is True
     with pytest.raises(InputError, match=r"h.csv:1: column 2 \(target_x\): not a number"):
-        read_external(src, units="mm", header=False, columns=["skip", *TARGETS_FIRST])
+        read_external(
+            src, ImportOptions(units="mm", header=False, columns=["skip", *TARGETS_FIRST])
+        )
 
 
 def test_paper_sim_frame_conversion_and_cables(tmp_path):
@@ -125,20 +133,22 @@ def test_paper_sim_frame_conversion_and_cables(tmp_path):
     au = tu - [0.0, 0.06, 0.0]  # sags along Unity -y
     cab = np.array([[1.0, 2, 3, 4], [5, 6, 7, 8], [2, 3, 4, 5]])
     src = _write(tmp_path / "s.csv", np.c_[cab, au, tu], header="c1,c2,c3,c4,x,y,z,tx,ty,tz")
-    ds = read_external(src, layout="paper-sim")
+    ds = read_external(src, ImportOptions(layout="paper-sim"))
     np.testing.assert_allclose(ds.target_m, np.c_[tu[:, 2], -tu[:, 0], tu[:, 1]])
     np.testing.assert_allclose(ds.error_m, [[0, 0, 0.06]] * 3, atol=1e-12)
     np.testing.assert_allclose(ds.cables_m, cab)
     bad = _write(tmp_path / "b.csv", np.c_[cab, au, tu], header="a,b,c,d,x,y,z,tx,ty,tz")
     with pytest.raises(InputError, match="b.csv:1: header is a,b,c,d"):
-        read_external(bad, layout="paper-sim")
+        read_external(bad, ImportOptions(layout="paper-sim"))
 
 
 def test_paired_files(tmp_path):
     t = _targets(12)
     a = _write(tmp_path / "test3 (1).txt", t * 1e3, fmt="{:.0f}", sep=" ")
     b = _write(tmp_path / "test3_real.txt", _tracker(t) * 1e3, fmt="{:.3f}", sep=" ")
-    r = import_file(a, out=tmp_path / "p.csv", paired=b, units="mm", register="similarity")
+    r = import_file(
+        a, tmp_path / "p.csv", ImportOptions(paired=b, units="mm", register="similarity")
+    )
     assert r["paired"] == str(b) and r["rows_out"] == 12
     assert r["transform"]["mode"] == "similarity" and r["residual_mm"]["mean"] < 2
     meta = json.loads((tmp_path / "p.json").read_text())
@@ -151,10 +161,10 @@ def test_paired_files(tmp_path):
 
 def test_outliers_reported_and_dropped_exactly(tmp_path):
     src, _ = _paper_real(tmp_path, outliers=(4, 20, 33))
-    kept = import_file(src, out=tmp_path / "k.csv", layout="paper-real")
+    kept = import_file(src, tmp_path / "k.csv", ImportOptions(layout="paper-real"))
     assert kept["outliers"] == [5, 21, 34] and kept["dropped"] == [] and kept["rows_out"] == 60
     assert any("outlier" in w for w in kept["warnings"])
-    r = import_file(src, out=tmp_path / "d.csv", layout="paper-real", drop_outliers=True)
+    r = import_file(src, tmp_path / "d.csv", ImportOptions(layout="paper-real", drop_outliers=True))
     assert r["dropped"] == [5, 21, 34] and r["rows_out"] == 57
     assert r["residual_mm"]["max"] < 5 < kept["residual_mm"]["max"]  # refit on inliers
     assert json.loads((tmp_path / "d.json").read_text())["dropped"] == [5, 21, 34]
@@ -163,7 +173,7 @@ def test_outliers_reported_and_dropped_exactly(tmp_path):
 
 def test_repeated_targets_kept_with_warning(tmp_path):
     src, _ = _paper_real(tmp_path)
-    r = import_file(src, out=tmp_path / "o.csv", layout="paper-real")
+    r = import_file(src, tmp_path / "o.csv", ImportOptions(layout="paper-real"))
     assert r["repeated_targets"] == [[1, 60]]
     assert any("repeated" in w and "1,60" in w for w in r["warnings"])
 
@@ -190,28 +200,64 @@ SIX = "measured_x,measured_y,measured_z,target_x,target_y,target_z".split(",")
 )
 def test_bad_cells_name_file_and_line(tmp_path, text, match):
     with pytest.raises(InputError, match=match):
-        read_external(_bad(tmp_path, text), columns=SIX)
+        read_external(_bad(tmp_path, text), ImportOptions(columns=SIX))
 
 
 def test_missing_file_directory_and_options(tmp_path):
     with pytest.raises(InputError, match="nope.csv: file not found"):
-        read_external(tmp_path / "nope.csv", layout="paper-real")
+        read_external(tmp_path / "nope.csv", ImportOptions(layout="paper-real"))
     with pytest.raises(InputError, match="is a directory"):
-        read_external(tmp_path, layout="paper-real")
+        read_external(tmp_path, ImportOptions(layout="paper-real"))
     src = _bad(tmp_path, "1,2,3,4,5,6\n")
-    with pytest.raises(InputError, match="--columns: unknown column 'target_q'"):
-        read_external(src, columns=[*SIX[:5], "target_q"])
-    with pytest.raises(InputError, match="no header row; give --columns"):
+    with pytest.raises(InputError, match="^columns: unknown column 'target_q'") as exc:
+        read_external(src, ImportOptions(columns=[*SIX[:5], "target_q"]))
+    assert exc.value.param == "columns"
+    with pytest.raises(InputError, match="no header row; give columns") as exc:
         read_external(src)
-    with pytest.raises(InputError, match="--layout: unknown"):
-        read_external(src, layout="paper-old")
+    assert exc.value.param == "columns"
+    with pytest.raises(InputError, match="^layout: unknown 'paper-old'") as exc:
+        read_external(src, ImportOptions(layout="paper-old"))
+    assert exc.value.param == "layout"
+
+
+@pytest.mark.parametrize(
+    "options,param,message",
+    [
+        (ImportOptions(register="affine"), "register", "unknown 'affine'"),
+        (ImportOptions(layout="paper-real", paired="p.txt"), "paired", "layout paper-real"),
+        (ImportOptions(transform="T.json", register="rigid"), "register", "combined"),
+        (ImportOptions(payload_kg=0.0), "payload_kg", "must be > 0, got 0"),
+        (ImportOptions(payload_kg=math.nan), "payload_kg", "must be > 0, got nan"),
+        (ImportOptions(delimiter="|"), "delimiter", "unknown '|'"),
+        (ImportOptions(units="km"), "units", "expected m or mm, got 'km'"),
+    ],
+)
+def test_options_refused_naming_the_parameter(tmp_path, options, param, message):
+    src = _write(tmp_path / "g.csv", np.c_[_targets(6), _targets(6)], header=",".join(SIX))
+    with pytest.raises(InputError) as exc:
+        read_external(src, options)
+    assert exc.value.param == param and message in exc.value.message
+    assert "--" not in str(exc.value)
+
+
+def test_options_and_progress(tmp_path):
+    src, _ = _paper_real(tmp_path)
+    opts = ImportOptions(layout="paper-real", columns=list(SIX))
+    assert opts.columns == tuple(SIX) and hash(opts)
+    seen = []
+    r = import_file(src, tmp_path / "o.csv", opts, lambda d, t, i: seen.append((d, t, i["phase"])))
+    assert [p for _, _, p in seen] == ["read", "frame", "register", "outliers", "write"]
+    assert seen[-1][:2] == (5, 5) and r["rows_out"] == 60
+    ds = read_external(src, opts)  # the same steps, nothing written
+    np.testing.assert_allclose(ds.measured_m, read_dataset(r["out"]).measured_m, atol=1e-9)
+    assert ds.meta["outliers"] == r["outliers"] and ds.meta["transform"] == r["transform"]
 
 
 def test_mismatched_paired_files_name_both(tmp_path):
     a = _write(tmp_path / "test4 (1).txt", _targets(5) * 1e3, sep=" ")
     b = _write(tmp_path / "test4_real.txt", _targets(6) * 1e3, sep=" ")
     with pytest.raises(InputError) as exc:
-        import_file(a, out=tmp_path / "o.csv", paired=b, units="mm")
+        import_file(a, tmp_path / "o.csv", ImportOptions(paired=b, units="mm"))
     msg = str(exc.value)
     assert "test4 (1).txt has 5" in msg and "test4_real.txt has 6" in msg
     assert not (tmp_path / "o.csv").exists()
@@ -220,11 +266,13 @@ def test_mismatched_paired_files_name_both(tmp_path):
 def test_wrong_units_refused_with_hint(tmp_path):
     t = _targets(6)
     mm = _write(tmp_path / "mm.csv", np.c_[t, t] * 1e3)
-    with pytest.raises(InputError, match=r"mm.csv:\d+: .*too large for metres.*--units mm"):
-        read_external(mm, columns=SIX)
+    with pytest.raises(InputError, match=r"mm.csv:\d+: .*too large for metres.*pass mm") as exc:
+        read_external(mm, ImportOptions(columns=SIX))
+    assert exc.value.param == "units"
     small = _write(tmp_path / "m.csv", np.c_[t, t] / 1000.0, fmt="{:.6f}")
-    with pytest.raises(InputError, match="m.csv:.*looks like metres.*drop --units mm"):
-        read_external(small, columns=SIX, units="mm")
+    with pytest.raises(InputError, match="m.csv:.*looks like metres already: pass m$") as exc:
+        read_external(small, ImportOptions(columns=SIX, units="mm"))
+    assert exc.value.param == "units"
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -268,22 +316,39 @@ def test_cli_success_writes_files(tmp_path, runner):
 
 
 @pytest.mark.parametrize(
-    "extra",
+    "extra,needle",
     [
-        ["--units", "m"],  # mm values read as metres
-        ["--register", "rigid", "--transform", "missing.json"],
-        ["--register", "none", "--save-transform", "T.json"],
+        (["--units", "m"], "--units: "),  # mm values read as metres
+        (["--register", "rigid", "--transform", "missing.json"], "--register: cannot be combined"),
+        (["--register", "none", "--save-transform", "T.json"], "--save-transform: no transform"),
+        (["--paired", "p.txt"], "--paired: cannot be combined with layout paper-real"),
+        (["--payload-kg", "-1"], "--payload-kg: must be > 0, got -1"),
+        (["--delimiter", "|"], "--delimiter: unknown '|'"),
+        (["--columns", "measured_x,target_q"], "--columns: unknown column 'target_q'"),
+        (["--save-transform", "o.json"], "--save-transform: o.json clashes with the output"),
     ],
 )
-def test_cli_failure_one_line_and_no_output(tmp_path, runner, extra):
+def test_cli_failure_one_line_and_no_output(tmp_path, runner, extra, needle):
     src, _ = _paper_real(tmp_path)
     res = runner.invoke(
         app, ["import", str(src), "--layout", "paper-real", "--out", "o.csv", *extra]
     )
     assert res.exit_code == 1
     assert len(res.stderr.strip().splitlines()) == 1 and res.stderr.startswith("error:")
+    assert res.stderr.startswith(f"error: {needle}"), res.stderr
     assert not (tmp_path / "o.csv").exists() and not (tmp_path / "o.json").exists()
     assert not (tmp_path / "T.json").exists()
+
+
+def test_cli_out_and_missing_column_name_the_flag(tmp_path, runner):
+    src, _ = _paper_real(tmp_path)
+    res = runner.invoke(app, ["import", str(src), "--layout", "paper-real", "--out", "o.txt"])
+    assert res.exit_code == 1 and res.stderr.startswith("error: --out: o.txt must end in .csv")
+    res = runner.invoke(app, ["import", str(src), "--layout", "paper-real", "--out", str(src)])
+    assert res.exit_code == 1 and "error: --out: " in res.stderr and "overwrite" in res.stderr
+    res = runner.invoke(app, ["import", str(src), "--no-header", "--out", "o.csv"])
+    assert res.exit_code == 1 and res.stderr.startswith("error: --columns: ")
+    assert "no header row" in res.stderr
 
 
 def test_cli_bad_row_names_line(tmp_path, runner):
@@ -298,27 +363,31 @@ def test_cli_bad_row_names_line(tmp_path, runner):
 
 def test_paper_real_33kg(seed_data, tmp_path):
     src = seed_data / "datasets/final/real_33kg.csv"
-    r = import_file(src, out=tmp_path / "r.csv", layout="paper-real", register="similarity")
+    r = import_file(
+        src, tmp_path / "r.csv", ImportOptions(layout="paper-real", register="similarity")
+    )
     assert r["raw_error_mm"]["mae_axis"] == pytest.approx(186.2, abs=0.1)
     assert r["rows_in"] == 1185 and r["repeated_targets"] == [[1, 86, 1185]]
     assert r["transform"]["translation_mm"][2] == pytest.approx(-505, abs=3)
     assert 10 < r["residual_mm"]["mae_axis"] < 30
-    rigid = read_external(src, layout="paper-real")
+    rigid = read_external(src, ImportOptions(layout="paper-real"))
     assert rigid.meta["residual_mm"]["mae_axis"] == pytest.approx(27.7, abs=0.2)
     assert rigid.meta["transform"]["rotation_deg"]["angle"] < 0.5
 
 
 def test_paper_sim_and_old_pairs(seed_data):
     ds = read_external(
-        seed_data / "datasets/final/simulated_kinematicsMass1.csv", layout="paper-sim"
+        seed_data / "datasets/final/simulated_kinematicsMass1.csv",
+        ImportOptions(layout="paper-sim"),
     )
     assert len(ds) == 10247 and ds.cables_m.shape == (10247, 4)
     assert ds.meta["residual_mm"]["mae_axis"] == pytest.approx(25.09, abs=0.01)
     assert ds.error_m[:, 2].mean() == pytest.approx(0.062, abs=0.002)
     old = seed_data / "datasets/old"
-    ok = read_external(
-        old / "test3 (1).txt", paired=old / "test3_real.txt", units="mm", register="rigid"
-    )
+    pair = ImportOptions(paired=old / "test3_real.txt", units="mm", register="rigid")
+    ok = read_external(old / "test3 (1).txt", pair)
     assert len(ok) == 149
     with pytest.raises(InputError, match="has 149 data rows.*has 126"):
-        read_external(old / "test6 (1).txt", paired=old / "test6_real.txt", units="mm")
+        read_external(
+            old / "test6 (1).txt", ImportOptions(paired=old / "test6_real.txt", units="mm")
+        )

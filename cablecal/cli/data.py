@@ -201,23 +201,22 @@ def import_cmd(
     Example: cablecal import real_33kg.csv --layout paper-real --register rigid
     --save-transform T33.json --payload-kg 33 --out datasets/real/real_33kg.csv
     """
-    from cablecal.data.importing import import_file
+    from cablecal.data.importing import ImportOptions, import_file
 
-    result = import_file(
-        src,
-        out=out,
-        save_transform_to=save_transform,
-        columns=None if columns is None else columns.split(","),
+    options = ImportOptions(
+        layout=None if layout is None else layout.value,
+        columns=None if columns is None else tuple(columns.split(",")),
         units=None if units is None else units.value,
         header=header,
         delimiter=delimiter,
-        layout=None if layout is None else layout.value,
+        paired=paired,
+        payload_kg=payload_kg,
         register=None if register is None else register.value,
         transform=transform,
-        payload_kg=payload_kg,
-        paired=paired,
         drop_outliers=drop_outliers,
+        save_transform=save_transform,
     )
+    result = import_file(src, out, options)
     for w in result["warnings"]:
         err_console.print(f"[yellow]warning:[/yellow] {w}", markup=True, soft_wrap=True)
     emit(result, as_json=as_json, render=_render_import)

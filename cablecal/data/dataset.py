@@ -223,7 +223,7 @@ def read_dataset(path: str | os.PathLike[str], *, check_units: bool = True) -> D
         if v > MAX_ABS_M:
             raise InputError(
                 f"{src}:{lines[row]}: column '{col}': {v:g} is too large for metres "
-                f"(> {MAX_ABS_M:g}); millimetres? convert with 'cablecal import --units mm'"
+                f"(> {MAX_ABS_M:g}); millimetres? import the file with units mm"
             )
     if "payload_kg" in cols:
         check_positive(src, "payload_kg", cols["payload_kg"], lines)

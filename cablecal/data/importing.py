@@ -1,14 +1,17 @@
 """``cablecal import``: external files into cablecal datasets, with frame registration.
 
 The workflow on top of :mod:`cablecal.data.textread` (reading delimited text, presets, units) and
-:mod:`cablecal.data.registration` (tracker -> robot transforms): map columns, convert units and
-frames, register, report repeated targets and outliers by line, write the dataset + sidecar.
-Line numbers in reports are 1-based lines of the source file (for paired files, of ``src``).
+:mod:`cablecal.data.registration` (tracker -> robot transforms), in steps that
+:func:`read_external` and :func:`import_file` share: read (map columns, convert units, join a
+paired file) -> frame (robot axes, payload) -> register (fit or apply a transform) -> outliers
+(flag, and drop on request) -> report (repeated targets and outliers by line, sidecar). The
+options are one :class:`ImportOptions`. Line numbers in reports are 1-based lines of the source
+file (for paired files, of ``src``).
 """
 
 from __future__ import annotations
 
-import math
+import dataclasses
 import os
 from pathlib import Path
 from typing import Any
@@ -18,6 +21,7 @@ import numpy as np
 from cablecal.data.dataset import MEASURED_COLUMNS, TARGET_COLUMNS, Dataset, repeated_targets
 from cablecal.data.dataset import make_meta as _make_meta
 from cablecal.data.dataset import write_dataset as _write_dataset
+from cablecal.data.importopts import ImportOptions
 from cablecal.data.registration import (
     Transform,
     apply_transform,
@@ -27,58 +31,82 @@ from cablecal.data.registration import (
     transform_to_dict,
 )
 from cablecal.data.registration import register as fit_transform
-from cablecal.data.textread import LAYOUTS, OUTLIER_K, REQUIRED, mad_outliers, read_text_table
+from cablecal.data.textread import REQUIRED, TextTable, mad_outliers, read_text_table
 from cablecal.errors import InputError
+from cablecal.progress import ProgressFn
 
-__all__ = ["read_external", "import_file"]
+__all__ = ["ImportOptions", "read_external", "import_file"]
+
+PHASES = ("read", "frame", "register", "outliers", "write")
+"""The steps of :func:`import_file`, as reported to its ``progress`` callback."""
 
 
-def _lines(idx: np.ndarray | list[int], lines: np.ndarray) -> list[int]:
-    return [int(lines[i]) for i in idx]
+@dataclasses.dataclass(frozen=True)
+class _Source:
+    """What was read: the source table, the paired one, their columns joined (m)."""
+
+    table: TextTable
+    paired: TextTable | None
+    columns: dict[str, np.ndarray]
+    units: str
 
 
-def _load(
-    src: str | os.PathLike[str],
-    *,
-    layout: str | None = None,
-    columns: list[str] | None = None,
-    units: str | None = None,
-    header: bool | None = None,
-    delimiter: str | None = None,
-    paired: str | os.PathLike[str] | None = None,
-    register: str | None = None,
-    transform: Transform | str | os.PathLike[str] | None = None,
-    payload_kg: float | None = None,
-    drop_outliers: bool = False,
-    outlier_k: float = OUTLIER_K,
-) -> tuple[Dataset, dict[str, Any], Transform | None]:
-    if layout is not None and layout not in LAYOUTS:
-        raise InputError(f"--layout: unknown {layout!r}; choose one of {', '.join(LAYOUTS)}")
-    lay = LAYOUTS[layout] if layout else None
-    if lay and paired is not None:
-        raise InputError(f"--paired cannot be combined with --layout {layout}")
-    units = units or (lay.units if lay else "m")
+@dataclasses.dataclass(frozen=True)
+class _Rows:
+    """The rows in robot axes (measured still in the source frame) and their source lines."""
+
+    data: Dataset
+    lines: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class _Fit:
+    """The transform used: ``mode`` "none", "rigid", "similarity" or "applied"."""
+
+    T: Transform | None
+    mode: str
+    file: str | None = None  # the saved transform's path, when one was applied from a file
+
+    def mapped(self, data: Dataset) -> np.ndarray:
+        """``data``'s measured positions in the robot frame."""
+        return data.measured_m if self.T is None else apply_transform(self.T, data.measured_m)
+
+
+def _tick(progress: ProgressFn | None, phase: str) -> None:
+    if progress is not None:
+        progress(PHASES.index(phase) + 1, len(PHASES), {"phase": phase})
+
+
+def _read(src: str | os.PathLike[str], o: ImportOptions) -> _Source:
+    """Read ``src`` (and the paired file) with the layout's defaults; all six coordinates."""
+    lay = o.preset
+    units = o.units or (lay.units if lay else "m")
+    columns = None if o.columns is None else list(o.columns)
+    header = o.header
     if lay:
-        columns = list(columns or lay.columns)
+        columns = columns or list(lay.columns)
         header = lay.header if header is None else header
-    elif paired is not None and columns is None:
+    elif o.paired is not None and columns is None:
         columns = list(TARGET_COLUMNS)
     tab = read_text_table(
         src,
         columns=columns,
         units=units,
         header=header,
-        delimiter=delimiter,
+        delimiter=o.delimiter,
         expect_header=lay.expect_header if lay and columns == list(lay.columns) else (),
     )
     cols = dict(tab.columns)
     ptab = None
-    if paired is not None:
+    if o.paired is not None:
         missing = [c for c in REQUIRED if c not in cols]
         if not missing:
-            raise InputError(f"{tab.src}: already has all six coordinates; --paired is not needed")
+            raise InputError(
+                f"{tab.src}: already has all six coordinates; no paired file is needed",
+                param="paired",
+            )
         ptab = read_text_table(
-            paired, columns=missing, units=units, header=header, delimiter=delimiter
+            o.paired, columns=missing, units=units, header=header, delimiter=o.delimiter
         )
         if len(ptab.lines) != len(tab.lines):
             raise InputError(
@@ -90,186 +118,223 @@ def _load(
         if c not in cols:
             raise InputError(
                 f"{tab.src}: no column '{c}' (columns are {','.join(tab.column_map)}); "
-                "map it with --columns or use --paired"
+                "map it in columns or give a paired file",
+                param="columns",
             )
+    return _Source(tab, ptab, cols, units)
+
+
+def _frame(source: _Source, o: ImportOptions) -> _Rows:
+    """Targets, measured, cables and payload per row, in robot axes (Unity converted)."""
+    cols = source.columns
     target = np.stack([cols[c] for c in TARGET_COLUMNS], axis=1)
     measured = np.stack([cols[c] for c in MEASURED_COLUMNS], axis=1)
+    lay = o.preset
     if lay and lay.frame == "unity":  # Unity Y-up -> robot z-up: (x, y, z)_r = (z, -x, y)_u
         target = np.stack([target[:, 2], -target[:, 0], target[:, 1]], axis=1)
         measured = np.stack([measured[:, 2], -measured[:, 0], measured[:, 1]], axis=1)
     ncab = sum(1 for c in cols if c.startswith("cable_"))
     cables = np.stack([cols[f"cable_{i + 1}"] for i in range(ncab)], axis=1) if ncab else None
     payload = cols.get("payload_kg")
-    if payload_kg is not None:
+    if o.payload_kg is not None:
         if payload is not None:
-            raise InputError(f"--payload-kg: {tab.src} already has a payload_kg column")
-        if not (math.isfinite(payload_kg) and payload_kg > 0):
-            raise InputError(f"--payload-kg: must be > 0, got {payload_kg:g}")
-        payload = np.full(len(target), float(payload_kg))
-    lines = tab.lines
-    rows_in = len(lines)
-    raw = residuals_mm(target, measured)
+            raise InputError(
+                f"{source.table.src} already has a payload_kg column", param="payload_kg"
+            )
+        payload = np.full(len(target), float(o.payload_kg))
+    return _Rows(Dataset(target, measured, payload, cables), source.table.lines)
 
-    applied = transform is not None
-    if applied:
-        if register not in (None, "none"):
-            raise InputError("--transform applies a saved transform; drop --register")
-        T = transform if isinstance(transform, Transform) else load_transform(transform)
-        mode = "applied"
-    else:
-        mode = register or (lay.register if lay else "none")
-        T = fit_transform(target, measured, mode=mode) if mode != "none" else None
-    frame = "tracker" if T is None and lay and lay.frame == "tracker" else "robot"
-    mapped = apply_transform(T, measured) if T is not None else measured
-    outliers = mad_outliers(target - mapped, k=outlier_k)
-    outlier_lines = _lines(outliers, lines)
-    dropped: list[int] = []
-    if drop_outliers and len(outliers):
-        keep = np.ones(len(target), dtype=bool)
-        keep[outliers] = False
-        dropped = outlier_lines
-        target, measured, lines = target[keep], measured[keep], lines[keep]
-        cables = None if cables is None else cables[keep]
-        payload = None if payload is None else payload[keep]
-        if T is not None and not applied:  # refit on the inliers
-            T = fit_transform(target, measured, mode=mode)
-        mapped = apply_transform(T, measured) if T is not None else measured
-    residual = residuals_mm(target, mapped)
-    repeated = [_lines(g, lines) for g in repeated_targets(target, tol_m=1e-6)]
 
+def _register(data: Dataset, o: ImportOptions) -> _Fit:
+    """Apply the saved transform, or fit one in the requested (or the layout's) mode."""
+    if isinstance(o.transform, Transform):
+        return _Fit(o.transform, "applied")
+    if o.transform is not None:
+        return _Fit(load_transform(o.transform), "applied", str(o.transform))
+    lay = o.preset
+    mode = o.register or (lay.register if lay else "none")
+    if mode == "none":
+        return _Fit(None, mode)
+    return _Fit(fit_transform(data.target_m, data.measured_m, mode=mode), mode)
+
+
+def _outliers(rows: _Rows, fit: _Fit, o: ImportOptions) -> tuple[_Rows, _Fit, list[int]]:
+    """Flag outliers (source lines) after registration; drop them and refit if asked to."""
+    idx = mad_outliers(rows.data.target_m - fit.mapped(rows.data), k=o.outlier_k)
+    flagged = [int(rows.lines[i]) for i in idx]
+    if not (o.drop_outliers and flagged):
+        return rows, fit, flagged
+    keep = np.ones(len(rows.lines), dtype=bool)
+    keep[idx] = False
+    rows = _Rows(rows.data.subset(keep), rows.lines[keep])
+    if fit.T is not None and fit.mode != "applied":  # refit on the inliers
+        T = fit_transform(rows.data.target_m, rows.data.measured_m, mode=fit.mode)
+        fit = dataclasses.replace(fit, T=T)
+    return rows, fit, flagged
+
+
+def _report(
+    source: _Source, before: _Rows, rows: _Rows, fit: _Fit, flagged: list[int], o: ImportOptions
+) -> dict[str, Any]:
+    """The report of :func:`import_file` (without the paths written), ``before`` outliers."""
+    groups = repeated_targets(rows.data.target_m, tol_m=1e-6)
+    report: dict[str, Any] = {
+        "source": source.table.src,
+        "paired": source.paired.src if source.paired else None,
+        "rows_in": len(before.lines),
+        "rows_out": len(rows.lines),
+        "units": source.units,
+        "layout": o.layout or "generic",
+        "register": fit.mode,
+        "transform": transform_to_dict(fit.T) if fit.T is not None else None,
+        "residual_mm": residuals_mm(rows.data.target_m, fit.mapped(rows.data)),
+        "raw_error_mm": residuals_mm(before.data.target_m, before.data.measured_m),
+        "repeated_targets": [[int(rows.lines[i]) for i in g] for g in groups],
+        "outliers": flagged,
+        "dropped": flagged if o.drop_outliers else [],
+    }
+    report["warnings"] = _warnings(report, _frame_name(fit, o), o.outlier_k)
+    return report
+
+
+def _frame_name(fit: _Fit, o: ImportOptions) -> str:
+    """The frame of the measured column written: "tracker" only when kept unregistered."""
+    lay = o.preset
+    return "tracker" if fit.T is None and lay and lay.frame == "tracker" else "robot"
+
+
+def _warnings(report: dict[str, Any], frame: str, outlier_k: float) -> list[str]:
+    src, repeated, flagged = report["source"], report["repeated_targets"], report["outliers"]
     warnings = []
     if frame == "tracker":
-        warnings.append(f"{tab.src}: --register none: measured kept in the tracker frame")
+        warnings.append(f"{src}: register none: measured kept in the tracker frame")
     if repeated:
         shown = "; ".join(",".join(map(str, g)) for g in repeated[:5])
         more = f" and {len(repeated) - 5} more" if len(repeated) > 5 else ""
         warnings.append(
-            f"{tab.src}: {len(repeated)} repeated target(s), kept as repeat measurements "
+            f"{src}: {len(repeated)} repeated target(s), kept as repeat measurements "
             f"(lines {shown}{more})"
         )
-    if outlier_lines:
-        verb = "dropped" if dropped else "kept; --drop-outliers drops them"
+    if flagged:
+        verb = "dropped" if report["dropped"] else "kept; drop_outliers drops them"
         warnings.append(
-            f"{tab.src}: {len(outlier_lines)} outlier(s) by the MAD rule (k={outlier_k:g}) at "
-            f"lines {','.join(map(str, outlier_lines[:20]))}"
-            f"{'...' if len(outlier_lines) > 20 else ''} ({verb})"
+            f"{src}: {len(flagged)} outlier(s) by the MAD rule (k={outlier_k:g}) at "
+            f"lines {','.join(map(str, flagged[:20]))}"
+            f"{'...' if len(flagged) > 20 else ''} ({verb})"
         )
-    tdict = transform_to_dict(T) if T is not None else None
-    report: dict[str, Any] = {
-        "source": tab.src,
-        "paired": ptab.src if ptab else None,
-        "rows_in": rows_in,
-        "rows_out": len(target),
-        "units": units,
-        "layout": layout or "generic",
-        "register": mode,
-        "transform": tdict,
-        "residual_mm": residual,
-        "raw_error_mm": raw,
-        "repeated_targets": repeated,
-        "outliers": outlier_lines,
-        "dropped": dropped,
-        "warnings": warnings,
-    }
-    meta = _make_meta(
-        frame=frame,
+    return warnings
+
+
+def _sidecar(source: _Source, fit: _Fit, report: dict[str, Any], o: ImportOptions) -> dict:
+    """The dataset's sidecar: provenance of the source (and paired) file, and the report."""
+    tab, ptab, lay = source.table, source.paired, o.preset
+    return _make_meta(
+        frame=_frame_name(fit, o),
         source=tab.src,
         source_sha256=tab.sha256,
-        paired=ptab.src if ptab else None,
+        paired=report["paired"],
         paired_sha256=ptab.sha256 if ptab else None,
-        layout=layout or "generic",
-        source_units=units,
-        source_frame=lay.frame if lay else ("tracker" if T is not None else "robot"),
+        layout=report["layout"],
+        source_units=source.units,
+        source_frame=lay.frame if lay else ("tracker" if fit.T is not None else "robot"),
         delimiter=tab.delimiter,
         header=tab.header,
         column_map=list(tab.column_map),
         paired_column_map=list(ptab.column_map) if ptab else None,
-        register=mode,
-        transform=tdict,
-        transform_file=None if not applied or isinstance(transform, Transform) else str(transform),
-        residual_mm=residual,
-        raw_error_mm=raw,
-        outlier_rule=f"|e| > median + {outlier_k:g} * 1.4826 * MAD (after registration)",
-        repeated_targets=repeated,
-        outliers=outlier_lines,
-        dropped=dropped,
-        **({"payload_kg": float(payload_kg)} if payload_kg is not None else {}),
+        register=fit.mode,
+        transform=report["transform"],
+        transform_file=fit.file,
+        residual_mm=report["residual_mm"],
+        raw_error_mm=report["raw_error_mm"],
+        outlier_rule=f"|e| > median + {o.outlier_k:g} * 1.4826 * MAD (after registration)",
+        repeated_targets=report["repeated_targets"],
+        outliers=report["outliers"],
+        dropped=report["dropped"],
+        **({"payload_kg": float(o.payload_kg)} if o.payload_kg is not None else {}),
     )
-    ds = Dataset(target, mapped, payload, cables, meta, tab.src, tab.sha256)
-    return ds, report, T
 
 
-def read_external(
-    src: str | os.PathLike[str],
-    *,
-    layout: str | None = None,
-    columns: list[str] | None = None,
-    units: str | None = None,
-    header: bool | None = None,
-    delimiter: str | None = None,
-    paired: str | os.PathLike[str] | None = None,
-    register: str | None = None,
-    transform: Transform | str | os.PathLike[str] | None = None,
-    payload_kg: float | None = None,
-    drop_outliers: bool = False,
-    outlier_k: float = OUTLIER_K,
-) -> Dataset:
+def _convert(
+    src: str | os.PathLike[str], o: ImportOptions, progress: ProgressFn | None
+) -> tuple[Dataset, dict[str, Any], Transform | None]:
+    """read -> frame -> register -> outliers -> report: the dataset, its report, the transform."""
+    o.check()
+    source = _read(src, o)
+    _tick(progress, "read")
+    before = _frame(source, o)
+    _tick(progress, "frame")
+    fit = _register(before.data, o)
+    _tick(progress, "register")
+    rows, fit, flagged = _outliers(before, fit, o)
+    _tick(progress, "outliers")
+    report = _report(source, before, rows, fit, flagged, o)
+    meta = _sidecar(source, fit, report, o)
+    tab = source.table
+    data = dataclasses.replace(
+        rows.data, measured_m=fit.mapped(rows.data), meta=meta, source=tab.src, sha256=tab.sha256
+    )
+    return data, report, fit.T
+
+
+def read_external(src: str | os.PathLike[str], options: ImportOptions | None = None) -> Dataset:
     """Read an external file into an in-memory dataset (robot frame, metres).
 
     Args:
       src: the file (for paired files: the one holding the targets, by default).
-      layout: "paper-real", "paper-sim" or None (generic: ``columns``/header decide).
-      columns: dataset name per source column ("skip"/"" to ignore); default: layout or header.
-      units: "m" or "mm"; default: the layout's, else "m".
-      header: first row is a header (None: auto-detect; layouts fix it).
-      delimiter: ",", ";", "tab", "space"; None: auto-detect.
-      paired: a second file, row by row, holding the coordinates ``src`` lacks (measured,
-        when ``src`` holds targets).
-      register: "none", "rigid" or "similarity" (tracker -> robot fit on this file's pairs);
-        default: "rigid" for paper-real, else "none".
-      transform: a saved transform (path or :class:`Transform`) to apply instead of fitting.
-      payload_kg: payload of every row (kg), stored as a column.
-      drop_outliers: drop rows flagged by :func:`mad_outliers` (the fit is redone without them).
-      outlier_k: MAD threshold.
+      options: how to read it (None: the defaults, a generic file with a header);
+        ``save_transform`` is not used here.
 
     Returns:
       The dataset; ``meta`` holds the provenance and the report (transform, residual_mm,
       repeated_targets, outliers, dropped as line numbers).
 
+    Raises:
+      InputError: any bad input, naming the file and line, or the option in ``param``.
+
     Example:
-      >>> ds = read_external("real_33kg.csv", layout="paper-real")  # doctest: +SKIP
+      >>> ds = read_external("real_33kg.csv", ImportOptions(layout="paper-real"))  # doctest: +SKIP
     """
-    ds, _, _ = _load(
-        src,
-        layout=layout,
-        columns=columns,
-        units=units,
-        header=header,
-        delimiter=delimiter,
-        paired=paired,
-        register=register,
-        transform=transform,
-        payload_kg=payload_kg,
-        drop_outliers=drop_outliers,
-        outlier_k=outlier_k,
-    )
+    ds, _, _ = _convert(src, options or ImportOptions(), None)
     return ds
+
+
+def _check_outputs(
+    src: str | os.PathLike[str], out: str | os.PathLike[str], o: ImportOptions
+) -> Path:
+    """The destination, refused if it is no .csv or would overwrite an input."""
+    dest = Path(out)
+    if dest.suffix.lower() != ".csv":
+        raise InputError(
+            f"{dest} must end in .csv (the sidecar is the .json beside it)", param="out"
+        )
+    written = (dest.resolve(), dest.with_suffix(".json").resolve())
+    for other in (src, o.paired, o.transform):
+        if isinstance(other, str | os.PathLike) and Path(other).resolve() in written:
+            raise InputError(
+                f"{dest} (or its sidecar) would overwrite the input {other}", param="out"
+            )
+    if o.save_transform is not None and Path(o.save_transform).resolve() in written:
+        raise InputError(
+            f"{o.save_transform} clashes with the output {dest} (or its sidecar)",
+            param="save_transform",
+        )
+    return dest
 
 
 def import_file(
     src: str | os.PathLike[str],
-    *,
     out: str | os.PathLike[str],
-    save_transform_to: str | os.PathLike[str] | None = None,
-    **options: Any,
+    options: ImportOptions | None = None,
+    progress: ProgressFn | None = None,
 ) -> dict[str, Any]:
     """Convert an external file into a cablecal dataset (CSV + sidecar, written atomically).
 
     Args:
       src: the external file.
       out: destination ``.csv`` (its sidecar ``.json`` is written beside it).
-      save_transform_to: also write the transform used (fitted or applied) as JSON.
-      **options: the keyword arguments of :func:`read_external`.
+      options: how to read it (None: the defaults); ``save_transform`` also writes the
+        transform used (fitted or applied) as JSON.
+      progress: called after each of :data:`PHASES` as ``progress(done, total, {"phase": ..})``.
 
     Returns:
       The report: source, paired, rows_in, rows_out, units, layout, register, transform (dict
@@ -278,28 +343,26 @@ def import_file(
       transform_out.
 
     Raises:
-      InputError: any bad input (named); nothing is written then.
+      InputError: any bad input, naming the file and line, or the option in ``param``;
+        nothing is written then.
     """
-    dest = Path(out)
-    if dest.suffix.lower() != ".csv":
-        raise InputError(f"--out: {dest} must end in .csv (the sidecar is the .json beside it)")
-    written = (dest.resolve(), dest.with_suffix(".json").resolve())
-    for other in (src, options.get("paired"), options.get("transform")):
-        if isinstance(other, str | os.PathLike) and Path(other).resolve() in written:
-            raise InputError(f"--out: {dest} (or its sidecar) would overwrite the input {other}")
-    if save_transform_to is not None and Path(save_transform_to).resolve() in written:
-        raise InputError(f"--save-transform: {save_transform_to} clashes with --out {dest}")
-    ds, report, T = _load(src, **options)
-    if save_transform_to is not None and T is None:
-        raise InputError("--save-transform: no transform to save; pass --register rigid|similarity")
+    o = options or ImportOptions()
+    dest = _check_outputs(src, out, o)
+    ds, report, T = _convert(src, o, progress)
+    if o.save_transform is not None and T is None:
+        raise InputError(
+            "no transform to save; register rigid or similarity, or apply a transform",
+            param="save_transform",
+        )
     path = _write_dataset(dest, ds, ds.meta)
     report["out"] = str(path)
     report["sidecar"] = str(path.with_suffix(".json"))
     report["transform_out"] = None
-    if save_transform_to is not None and T is not None:
+    if o.save_transform is not None and T is not None:
         if report["register"] == "applied":
             prov = {"copied_from": ds.meta["transform_file"]}
         else:
             prov = {"fitted_on": report["source"], "fitted_on_sha256": ds.meta["source_sha256"]}
-        report["transform_out"] = str(save_transform(save_transform_to, T, **prov))
+        report["transform_out"] = str(save_transform(o.save_transform, T, **prov))
+    _tick(progress, "write")
     return report

@@ -128,7 +128,7 @@ def register(target_m: np.ndarray, measured_m: np.ndarray, *, mode: str = "rigid
       [0.5, 0.5, 0.5]
     """
     if mode not in MODES:
-        raise InputError(f"--register: unknown mode {mode!r}; choose one of {', '.join(MODES)}")
+        raise InputError(f"unknown mode {mode!r}; choose one of {', '.join(MODES)}", param="mode")
     Y = np.asarray(target_m, dtype=np.float64)
     X = np.asarray(measured_m, dtype=np.float64)
     if X.shape != Y.shape or X.ndim != 2 or X.shape[1] != 3:

@@ -44,7 +44,7 @@ REQUIRED = (*MEASURED_COLUMNS, *TARGET_COLUMNS)
 SKIP = ("skip", "")
 DELIMITERS = {"comma": ",", "semicolon": ";", "tab": "\t", "space": " "}
 MIN_MM_MAX_M = 0.02
-"""With --units mm, a file whose largest |coordinate| is below this (m) is taken for metres."""
+"""With units "mm", a file whose largest |coordinate| is below this (m) is taken for metres."""
 OUTLIER_K = 5.0
 
 
@@ -114,7 +114,8 @@ def _delimiter(first: str, given: str | None) -> str:
         )
         if name not in DELIMITERS:
             raise InputError(
-                f"--delimiter: unknown {given!r}; use one of , ; tab space (or comma, semicolon)"
+                f"unknown {given!r}; use one of , ; tab space (or comma, semicolon)",
+                param="delimiter",
             )
         return name
     for name in ("tab", "semicolon", "comma"):
@@ -133,7 +134,9 @@ def _check_columns(names: list[str], where: str | None) -> None:
     """Refuse unknown, repeated or gappy names: of the header at ``where``, or of ``columns``."""
 
     def refuse(message: str) -> InputError:
-        return InputError(f"{where or '--columns'}: {message}")
+        if where is None:
+            return InputError(message, param="columns")
+        return InputError(f"{where}: {message}")
 
     known = [*REQUIRED, "payload_kg"]
     seen: set[str] = set()
@@ -162,8 +165,9 @@ def _column_names(
         return names
     if not has_header:
         raise InputError(
-            f"{src}: no header row; give --columns (e.g. measured_x,measured_y,measured_z,"
-            "target_x,target_y,target_z) or a --layout"
+            f"{src}: no header row; give columns (e.g. measured_x,measured_y,measured_z,"
+            "target_x,target_y,target_z) or a layout",
+            param="columns",
         )
     known = {*REQUIRED, "payload_kg"}
     names = [c.lower() for c in first]
@@ -198,11 +202,12 @@ def read_text_table(
 
     Raises:
       InputError: naming file (and line, column): missing file, directory, empty, binary,
-        unknown column, ragged row, non-numeric cell, NaN/inf, wrong units.
+        unknown column, ragged row, non-numeric cell, NaN/inf, wrong units. Bad arguments
+        are named in ``param`` (``units``, ``delimiter``, ``columns``).
     """
     s = str(src)
     if units not in UNITS:
-        raise InputError(f"--units: expected m or mm, got {units!r}")
+        raise InputError(f"expected m or mm, got {units!r}", param="units")
     raw, text = read_text(src, what="a text file")
     rows = [(i, ln) for i, ln in enumerate(text.splitlines(), start=1) if ln.strip()]
     rows = [(i, ln) for i, ln in rows if not ln.lstrip().startswith("#")]
@@ -246,13 +251,15 @@ def _check_units(src: str, cols: dict[str, np.ndarray], lines: np.ndarray, units
         if units == "m" and vmax > MAX_ABS_M:
             raise InputError(
                 f"{src}:{lines[row]}: column '{name}': {vmax:g} is too large for metres; "
-                "the file looks like millimetres: pass --units mm"
+                "the file looks like millimetres: pass mm",
+                param="units",
             )
         if units == "mm" and vmax < MIN_MM_MAX_M:
             raise InputError(
-                f"{src}:{lines[row]}: largest value is {vmax * 1e3:g} with --units mm "
+                f"{src}:{lines[row]}: largest value is {vmax * 1e3:g} with units mm "
                 f"(< {MIN_MM_MAX_M * 1e3:g} mm in the whole file): the file looks like metres "
-                "already: drop --units mm (or pass --units m)"
+                "already: pass m",
+                param="units",
             )
     if "payload_kg" in cols:
         check_positive(src, "payload_kg", cols["payload_kg"], lines)

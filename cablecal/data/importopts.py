@@ -1,0 +1,91 @@
+"""The options of an import, as one frozen dataclass that the ``import`` command fills.
+
+Every field has the default of ``cablecal import`` with no flags. :meth:`ImportOptions.check`
+refuses bad or conflicting values naming the option (``InputError.param``), not a CLI flag;
+the file-dependent checks (units, columns) are made while reading.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+
+from cablecal.data.registration import MODES, Transform
+from cablecal.data.textread import LAYOUTS, OUTLIER_K, Layout
+from cablecal.errors import InputError
+
+__all__ = ["ImportOptions"]
+
+PathLike = str | os.PathLike[str]
+
+
+@dataclasses.dataclass(frozen=True)
+class ImportOptions:
+    """How to read an external file (see ``cablecal import --help`` for each option).
+
+    Attributes:
+      layout: "paper-real", "paper-sim" or None (generic: ``columns``/header decide).
+      columns: dataset name per source column ("skip"/"" to ignore); default: layout or header.
+      units: "m" or "mm"; default: the layout's, else "m".
+      header: first row is a header (None: auto-detect; layouts fix it).
+      delimiter: ",", ";", "tab", "space"; None: auto-detect.
+      paired: a second file, row by row, holding the coordinates the source lacks (measured,
+        when the source holds targets).
+      payload_kg: payload of every row (kg), stored as a column.
+      register: "none", "rigid" or "similarity" (tracker -> robot fit on this file's pairs);
+        default: "rigid" for paper-real, else "none".
+      transform: a saved transform (path or :class:`Transform`) to apply instead of fitting.
+      drop_outliers: drop rows flagged by the MAD rule (the fit is redone without them).
+      outlier_k: MAD threshold (see :func:`cablecal.data.textread.mad_outliers`).
+      save_transform: where :func:`cablecal.data.importing.import_file` also writes the
+        transform used (fitted or applied), as JSON; None: not written.
+    """
+
+    layout: str | None = None
+    columns: tuple[str, ...] | None = None
+    units: str | None = None
+    header: bool | None = None
+    delimiter: str | None = None
+    paired: PathLike | None = None
+    payload_kg: float | None = None
+    register: str | None = None
+    transform: Transform | PathLike | None = None
+    drop_outliers: bool = False
+    outlier_k: float = OUTLIER_K
+    save_transform: PathLike | None = None
+
+    def __post_init__(self) -> None:
+        if self.columns is not None:
+            object.__setattr__(self, "columns", tuple(self.columns))
+
+    @property
+    def preset(self) -> Layout | None:
+        """The layout preset, or None for a generic file."""
+        return LAYOUTS[self.layout] if self.layout else None
+
+    def check(self) -> None:
+        """Refuse unknown choices and options that cannot go together.
+
+        Raises:
+          InputError: naming the option in ``param``.
+        """
+        if self.layout is not None and self.layout not in LAYOUTS:
+            raise InputError(
+                f"unknown {self.layout!r}; choose one of {', '.join(LAYOUTS)}", param="layout"
+            )
+        if self.register is not None and self.register not in MODES:
+            raise InputError(
+                f"unknown {self.register!r}; choose one of {', '.join(MODES)}", param="register"
+            )
+        if self.layout and self.paired is not None:
+            raise InputError(f"cannot be combined with layout {self.layout}", param="paired")
+        if self.transform is not None and self.register not in (None, "none"):
+            raise InputError(
+                "cannot be combined with transform (a saved transform is applied, not fitted)",
+                param="register",
+            )
+        if self.payload_kg is not None and not (
+            math.isfinite(self.payload_kg) and self.payload_kg > 0
+        ):
+            raise InputError(f"must be > 0, got {self.payload_kg:g}", param="payload_kg")
