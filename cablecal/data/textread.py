@@ -1,20 +1,22 @@
-"""Import of external measurement files (laser tracker exports, other CSVs, the paper's data).
+"""Reading external measurement files (laser tracker exports, other CSVs, the paper's data).
 
-Reads delimited text (comma, semicolon, tab or whitespace; auto-detected), maps its columns onto
-the dataset columns, converts units (mm -> m) and frames (Unity Y-up -> robot z-up; tracker ->
-robot by a fitted or saved transform, see :mod:`cablecal.data.registration`), and reports what it
-found: repeated targets and outliers by line number. Nothing is silently changed: NaN or
-non-numeric cells and values in the wrong units are refused with ``file:line``.
+:func:`read_text_table` reads delimited text (comma, semicolon, tab or whitespace; auto-detected)
+into a :class:`TextTable`: it maps the source columns onto the dataset columns and converts units
+(mm -> m). Nothing is silently changed: NaN or non-numeric cells and values in the wrong units are
+refused with ``file:line`` (cells are parsed by :mod:`cablecal.data.textcells`, as for datasets).
+:func:`mad_outliers` is the outlier rule of the import reports.
 
-Presets (``layout``):
+Presets (:data:`LAYOUTS`, the ``layout`` of an import):
 
 - ``paper-real``: no header, mm, ``measured_x,y,z, target_x,y,z``, measured in the tracker frame;
   registered ``rigid`` by default (a laser tracker is metric, so a fitted scale would be robot
-  error taken away; pass ``register="similarity"`` to fit one anyway).
+  error taken away; ``register="similarity"`` fits one anyway).
 - ``paper-sim``: header ``c1,c2,c3,c4,x,y,z,tx,ty,tz``, metres, Unity Y-up frame, achieved then
-  target; converted with ``(x, y, z)_robot = (z, -x, y)``; ``c1..c4`` kept as ``cable_1..4``.
+  target; the import converts it with ``(x, y, z)_robot = (z, -x, y)``; ``c1..c4`` are kept as
+  ``cable_1..4``.
 
-The import workflow (registration, reports, writing) is in :mod:`cablecal.data.importing`.
+The import workflow (frame conversion, registration with :mod:`cablecal.data.registration`,
+reports of repeated targets and outliers by line, writing) is in :mod:`cablecal.data.importing`.
 """
 
 from __future__ import annotations
