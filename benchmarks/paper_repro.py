@@ -84,7 +84,7 @@ def main() -> int:
     if not SEED_DATA.is_dir():
         print(f"skipped: {SEED_DATA} not found (the paper's data is not shipped with cablecal)")
         return 0
-    from cablecal.data.importing import read_external
+    from cablecal.data.importing import ImportOptions, read_external
     from cablecal.deploy.curve import learning_curve, plot_curve
 
     splits = 1 if args.quick else args.splits
@@ -103,10 +103,16 @@ def main() -> int:
             flush=True,
         )
 
-    sim1 = read_external(SEED_DATA / "simulated_kinematicsMass1.csv", layout="paper-sim")
-    sim2 = read_external(SEED_DATA / "simulated_kinematicsMass2.csv", layout="paper-sim")
+    sim1 = read_external(
+        SEED_DATA / "simulated_kinematicsMass1.csv", ImportOptions(layout="paper-sim")
+    )
+    sim2 = read_external(
+        SEED_DATA / "simulated_kinematicsMass2.csv", ImportOptions(layout="paper-sim")
+    )
     real = {
-        kg: read_external(SEED_DATA / f"real_{kg}kg.csv", layout="paper-real", register="none")
+        kg: read_external(
+            SEED_DATA / f"real_{kg}kg.csv", ImportOptions(layout="paper-real", register="none")
+        )
         for kg in (17, 33)
     }
     with tempfile.TemporaryDirectory() as tmp:
