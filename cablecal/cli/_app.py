@@ -25,6 +25,7 @@ from rich.table import Table
 
 from .. import __version__
 from ..atomic import json_default
+from ..compat import check_versions
 from ..errors import CablecalError
 from ..threads import limit_cpu_threads, threads_from_env
 
@@ -181,6 +182,7 @@ def _main(
     Workflow: simulate (or import) -> fit -> evaluate / curve -> export -> verify.
     """
     try:
+        check_versions()  # an untested jax / flax pair: one line here, not a crash at first fit
         limit_cpu_threads(threads_from_env(threads))
     except CablecalError as exc:
         raise _fail(str(exc), exc.exit_code) from None
