@@ -1,0 +1,65 @@
+"""The installed jax / flax / optax / MJX run every command: each command's modules import, and
+a tiny fit -> evaluate -> export runs through the CLI (on the CPU here)."""
+
+from __future__ import annotations
+
+import importlib
+import json
+
+import pytest
+
+from cablecal.cli import app
+from cablecal.dataset import make_meta, write_dataset
+
+from .conftest import payload_field
+
+# Each CLI module and the library modules its commands import lazily (model code included).
+COMMAND_MODULES = {
+    "simulate": ["cablecal.cli.data", "cablecal.config", "cablecal.simulate", "cablecal.sim"],
+    "import": ["cablecal.cli.data", "cablecal.importer", "cablecal.registration"],
+    "fit": [
+        "cablecal.cli.training",
+        "cablecal.dataset",
+        "cablecal.train",
+        "cablecal.fitcore",
+        "cablecal.trainloop",
+        "cablecal.transfer",
+        "cablecal.model",
+    ],
+    "curve": ["cablecal.cli.training", "cablecal.curve"],
+    "evaluate": ["cablecal.cli.deploy", "cablecal.evaluate", "cablecal.modeldir"],
+    "export": ["cablecal.cli.deploy", "cablecal.export", "cablecal.table"],
+    "verify": ["cablecal.cli.deploy", "cablecal.verify", "cablecal.sim", "cablecal.modeldir"],
+    "summary": ["cablecal.cli.deploy", "cablecal.summary"],
+}
+
+
+@pytest.mark.parametrize("command", sorted(COMMAND_MODULES))
+def test_command_modules_import(command):
+    for name in COMMAND_MODULES[command]:
+        importlib.import_module(name)
+
+
+def test_nnx_imports():
+    from flax import nnx, serialization, struct  # noqa: F401  (what the model code uses)
+
+
+def test_tiny_fit_evaluate_export(tmp_path, runner, monkeypatch):
+    monkeypatch.setenv("CABLECAL_JAX_CACHE", "0")
+    train, test = tmp_path / "train.csv", tmp_path / "test.csv"
+    write_dataset(train, payload_field(60, 1.0, 0), make_meta(payload_kg=1.0))
+    write_dataset(test, payload_field(30, 1.0, 1), make_meta(payload_kg=1.0))
+    fast = ["--hidden", "8", "--epochs", "30", "--l2", "0.01", "--ensemble", "1"]
+    res = runner.invoke(app, ["fit", str(train), "--out", str(tmp_path / "m"), "--json", *fast])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "m" / "weights.msgpack").is_file()
+    res = runner.invoke(app, ["evaluate", str(tmp_path / "m"), str(test), "--json"])
+    assert res.exit_code == 0, res.output
+    rep = json.loads(res.stdout)
+    assert rep["n"] == 30 and rep["model"]["mae_mm"] < rep["raw"]["mae_mm"]
+    table = tmp_path / "table.csv"
+    res = runner.invoke(
+        app, ["export", str(tmp_path / "m"), "--out", str(table), "--config", "default"]
+    )
+    assert res.exit_code == 0, res.output
+    assert len(table.read_text().splitlines()) > 8
