@@ -25,6 +25,7 @@ from rich.table import Table
 
 from cablecal import __version__
 from cablecal.atomic import json_default
+from cablecal.compat import check_versions
 from cablecal.deploy.table import TABLE_FORMATS
 from cablecal.errors import CablecalError
 from cablecal.learn.options import TRANSFERS
@@ -190,6 +191,7 @@ def _main(
     Workflow: simulate (or import) -> fit -> evaluate / curve -> export -> verify.
     """
     try:
+        check_versions()  # an untested jax / flax pair: one line here, not a crash at first fit
         limit_cpu_threads(threads_from_env(threads))
     except CablecalError as exc:
         raise _fail(error_line(exc), exc.exit_code) from None
