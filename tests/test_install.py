@@ -5,39 +5,30 @@ from __future__ import annotations
 
 import importlib
 import json
+import pkgutil
 
 import pytest
 
 from cablecal.cli import app
-from cablecal.dataset import make_meta, write_dataset
+from cablecal.data.dataset import make_meta, write_dataset
 
 from .conftest import payload_field
 
-# Each CLI module and the library modules its commands import lazily (model code included).
-COMMAND_MODULES = {
-    "simulate": ["cablecal.cli.data", "cablecal.config", "cablecal.simulate", "cablecal.sim"],
-    "import": ["cablecal.cli.data", "cablecal.importer", "cablecal.registration"],
-    "fit": [
-        "cablecal.cli.training",
-        "cablecal.dataset",
-        "cablecal.train",
-        "cablecal.fitcore",
-        "cablecal.trainloop",
-        "cablecal.transfer",
-        "cablecal.model",
-    ],
-    "curve": ["cablecal.cli.training", "cablecal.curve"],
-    "evaluate": ["cablecal.cli.deploy", "cablecal.evaluate", "cablecal.modeldir"],
-    "export": ["cablecal.cli.deploy", "cablecal.export", "cablecal.table"],
-    "verify": ["cablecal.cli.deploy", "cablecal.verify", "cablecal.sim", "cablecal.modeldir"],
-    "summary": ["cablecal.cli.deploy", "cablecal.summary"],
-}
+
+def _all_modules() -> list[str]:
+    import cablecal
+
+    return sorted(
+        m.name
+        for m in pkgutil.walk_packages(cablecal.__path__, "cablecal.")
+        if "__main__" not in m.name
+    )
 
 
-@pytest.mark.parametrize("command", sorted(COMMAND_MODULES))
-def test_command_modules_import(command):
-    for name in COMMAND_MODULES[command]:
-        importlib.import_module(name)
+@pytest.mark.parametrize("name", _all_modules())
+def test_every_module_imports(name):
+    """Every command's code (all of the package, model code included) imports on these versions."""
+    importlib.import_module(name)
 
 
 def test_nnx_imports():
