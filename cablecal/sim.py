@@ -19,6 +19,16 @@ the oracle's energy, :mod:`cablecal.physics`) and runs ``check_every`` steps at 
 ``sim.max_steps`` is spent; worlds still moving are reported unsettled. After the first check
 the few stragglers are gathered into a batch of 1/8 the size, so the vmapped loop does not run
 every world as long as the slowest one. Worlds are sharded over all ``jax.devices()``.
+
+On the CPU the settle factorises the 3x3 mass matrix with MJX's sparse (pure-JAX) LDL path
+instead of LAPACK (:func:`settle_model`). jaxlib 0.10's LAPACK kernels split a batch of more
+than ``ceil(200000 / cost)`` matrices (3x3 ``potrf`` / ``trsm``: cost 9, so > 22,223 worlds per
+device) into tasks on XLA:CPU's intra-op thread pool and block the calling pool thread until
+those tasks finish. Every ``mjx.step`` runs two independent batched Cholesky factor-and-solve
+chains (the forward acceleration and Euler's implicit damping); XLA runs them at the same time,
+one on each pool thread of a 2-core machine, and both then wait for tasks that no free thread
+is left to run: a deadlock from 32,768 worlds per chunk. The mass matrix is diagonal (a point
+mass on three orthogonal slides), so both paths give the same positions.
 """
 
 from __future__ import annotations
@@ -63,6 +73,7 @@ __all__ = [
     "predictor",
     "ReachResult",
     "chunk_size",
+    "settle_model",
     "batch_fn",
     "reach",
     "payload_key",
@@ -195,15 +206,37 @@ def chunk_size(n: int, *, max_chunk: int = MAX_CHUNK) -> int:
     return -(-c // ndev) * ndev
 
 
+def _on_cpu() -> bool:
+    return jax.devices()[0].platform == "cpu"
+
+
+def settle_model(robot: Robot, *, sparse: bool | None = None) -> Any:
+    """The unbatched MJX model the settle runs on.
+
+    Args:
+      robot: the robot.
+      sparse: factorise the mass matrix with MJX's sparse LDL code (plain JAX operations)
+        rather than the dense LAPACK Cholesky. Default: on the CPU only, where the batched
+        LAPACK calls of one step can deadlock XLA:CPU's thread pool (module docstring); GPUs
+        keep the dense path (batched cuSOLVER).
+    """
+    mujoco, mjx = import_mjx()
+    mj_model = mujoco.MjModel.from_xml_string(model_xml(robot))
+    if sparse if sparse is not None else _on_cpu():
+        mj_model.opt.jacobian = mujoco.mjtJacobian.mjJAC_SPARSE
+    return mjx.put_model(mj_model)
+
+
 def batch_fn(
     robot: Robot, chunk: int, *, noise: bool, randomize_worlds: bool, max_steps: int | None
 ) -> Callable[..., tuple[jax.Array, jax.Array, jax.Array]]:
     """The jitted, device-sharded ``f(key (2,), index (C,), command (C, 3), payload ())``.
 
     Worlds are sharded over all ``jax.devices()`` with ``jax.shard_map`` (each device runs its
-    own early-stopping settle loop). Each world's key is ``fold_in(key, index)``, so a world's
-    draws and noise do not depend on the chunking. Returns ``(measured (C, 3), settled (C,),
-    steps (C,))``. Compiled functions are cached per configuration and chunk size.
+    own early-stopping settle loop on :func:`settle_model`). Each world's key is
+    ``fold_in(key, index)``, so a world's draws and noise do not depend on the chunking.
+    Returns ``(measured (C, 3), settled (C,), steps (C,))``. Compiled functions are cached per
+    configuration and chunk size.
     """
     ndev = len(jax.devices())
     cache_key = (
@@ -218,7 +251,7 @@ def batch_fn(
     )
     if cache_key in _CACHE:
         return _CACHE[cache_key]
-    _, mjx_model = make_mjx_model(robot)
+    mjx_model = settle_model(robot)
     nominal = robot if randomize_worlds else robot.replace(randomization=Randomization())
     off = jnp.asarray(robot.attach_offset_m, jnp.float32)
 

@@ -138,3 +138,72 @@ def test_world_axis_is_sharded_over_devices(tmp_path):
     t = sample_targets(r.workspace_lo_m, r.workspace_hi_m, 40, "halton", seed=2)
     oracle = sim.oracle_reach(r, t, 17.0, seed=5)
     assert np.abs(np.asarray(got["m"]) - oracle).max() < 1e-4
+
+
+def test_cpu_settle_step_makes_no_lapack_cholesky_calls(robot):
+    """On the CPU the mass matrix is factorised in plain JAX (sparse LDL), not by LAPACK.
+
+    Batched LAPACK calls of more than 22,223 3x3 matrices block an XLA:CPU pool thread while
+    they wait for their sub-tasks, and mjx.step has two such chains that run concurrently: a
+    deadlock on two cores. Only the predictor's single LU solve may remain.
+    """
+    import jax
+
+    from cablecal import sim
+
+    assert jax.devices()[0].platform == "cpu"
+    n = 256
+    fn = sim.batch_fn(robot, n, noise=True, randomize_worlds=True, max_steps=None)
+    args = (
+        sim.payload_key(0, 33.0),
+        np.arange(n, dtype=np.int32),
+        np.zeros((n, 3), np.float32),
+        np.float32(33.0),
+    )
+    text = str(jax.make_jaxpr(fn)(*args))
+    assert "cholesky" not in text  # the dense MJX path: cho_factor / cho_solve every step
+    assert text.count("custom_linear_solve") <= 1  # jnp.linalg.solve in the predictor
+
+
+@pytest.mark.slow
+def test_one_chunk_of_32k_worlds_does_not_deadlock(tmp_path):
+    """One compiled call of 32,768 worlds with the default XLA:CPU thread count finishes."""
+    code = textwrap.dedent(
+        """
+        import json, os, sys
+        try:  # undo an affinity limit inherited from the test process: all cores, the default
+            os.sched_setaffinity(0, range(os.cpu_count()))
+        except (AttributeError, OSError):
+            pass
+        import numpy as np
+        from cablecal.config import load_robot
+        from cablecal.sampling import sample_targets
+        from cablecal import sim
+        n = 32768
+        r = load_robot(sys.argv[1])
+        t = sample_targets(r.workspace_lo_m, r.workspace_hi_m, n, "uniform", seed=5)
+        assert sim.chunk_size(n, max_chunk=n) == n
+        res = sim.reach(r, t, 33.0, seed=5, noise=False, max_chunk=n)
+        cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+        print(json.dumps({"n": int(res.settled.size), "settled": float(res.settled.mean()),
+                          "cpus": cpus, "finite": bool(np.isfinite(res.measured_m).all())}))
+        """
+    )
+    env = {k: v for k, v in os.environ.items() if k != "CABLECAL_THREADS"}
+    env["JAX_PLATFORMS"] = "cpu"
+    cfg = str(ROOT / "configs" / "default.toml")
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", code, cfg],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=420,
+        )
+    except subprocess.TimeoutExpired:
+        pytest.fail("reach() on one chunk of 32,768 worlds did not finish in 7 min (deadlock)")
+    assert out.returncode == 0, out.stderr[-3000:]
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["n"] == 32768 and got["finite"] and got["settled"] > 0.99
+    here = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+    assert got["cpus"] >= min(2, here)  # the default pool: every core (2 threads or more)
