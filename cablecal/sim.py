@@ -177,7 +177,12 @@ def settle(
 
 ProgressFn = Callable[[int, int, dict[str, Any]], None]
 MAX_CHUNK = 65536
-"""Worlds per compiled call; bigger requests are split (bounded memory for 1e7 samples)."""
+"""Worlds per compiled call on an accelerator; bigger requests are split (bounded memory)."""
+CPU_MAX_CHUNK = 16384
+"""Worlds per compiled call on the CPU. The throughput per world is flat from about 8k worlds
+(``benchmarks/RESULTS.md``), so smaller chunks cost no time there; they move the progress bar
+every few seconds on two cores, pad less and lower the peak memory (100k samples: 1.2 GB
+resident against 1.5 GB with 64k chunks)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -199,15 +204,20 @@ class ReachResult:
 _CACHE: dict[tuple[Any, ...], Callable[..., Any]] = {}
 
 
-def chunk_size(n: int, *, max_chunk: int = MAX_CHUNK) -> int:
-    """Worlds per call for n requested: a power of two >= 256, a multiple of the devices."""
+def _on_cpu() -> bool:
+    return jax.devices()[0].platform == "cpu"
+
+
+def chunk_size(n: int, *, max_chunk: int | None = None) -> int:
+    """Worlds per call for n requested: a power of two >= 256, a multiple of the devices.
+
+    ``max_chunk`` defaults to :data:`CPU_MAX_CHUNK` on the CPU and :data:`MAX_CHUNK` elsewhere.
+    """
+    if max_chunk is None:
+        max_chunk = CPU_MAX_CHUNK if _on_cpu() else MAX_CHUNK
     ndev = len(jax.devices())
     c = min(max(256, 1 << max(0, (n - 1).bit_length())), max_chunk)
     return -(-c // ndev) * ndev
-
-
-def _on_cpu() -> bool:
-    return jax.devices()[0].platform == "cpu"
 
 
 def settle_model(robot: Robot, *, sparse: bool | None = None) -> Any:
@@ -354,7 +364,7 @@ def reach(
     progress: ProgressFn | None = None,
     randomize_worlds: bool = True,
     max_steps: int | None = None,
-    max_chunk: int = MAX_CHUNK,
+    max_chunk: int | None = None,
 ) -> ReachResult:
     """Send ``command_lengths(robot, command_m)`` to the simulated true robot; where does it stop?
 
@@ -364,11 +374,12 @@ def reach(
       payload_kg: payload (kg).
       seed: random seed (world draws and tracker noise); same seed, same result.
       noise: add tracker noise (sigma = noise_base_m + noise_per_m * distance to tracker_m).
-      progress: ``progress(done, total, info)`` after each chunk of worlds.
+      progress: ``progress(done, total, info)`` before the first chunk of worlds and after
+        each one (``info``: ``chunk`` "i/k" and ``unsettled`` so far).
       randomize_worlds: apply the ``[randomize]`` spreads (False: every world is the
         nominal-plus-errors robot).
       max_steps: override of ``sim.max_steps`` (testing).
-      max_chunk: most worlds per compiled call.
+      max_chunk: most worlds per compiled call (default: :func:`chunk_size`'s).
 
     Returns:
       The measured positions, settled flags and step counts.
@@ -387,7 +398,10 @@ def reach(
     key = payload_key(seed, payload_kg)
     outs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     unsettled = 0
-    for start in range(0, n, chunk):
+    chunks = -(-n // chunk)
+    if progress is not None:
+        progress(0, n, {"chunk": f"1/{chunks}", "unsettled": 0})
+    for i, start in enumerate(range(0, n, chunk)):
         part = cmd[start : start + chunk]
         pad = chunk - part.shape[0]
         if pad:
@@ -398,7 +412,8 @@ def reach(
         outs.append((m, ok, st))
         unsettled += int(np.sum(~ok))
         if progress is not None:
-            progress(min(start + chunk, n), n, {"unsettled": unsettled})
+            step = f"{min(i + 2, chunks)}/{chunks}"
+            progress(min(start + chunk, n), n, {"chunk": step, "unsettled": unsettled})
     return ReachResult(
         measured_m=np.concatenate([o[0] for o in outs]).astype(np.float64),
         settled=np.concatenate([o[1] for o in outs]).astype(bool),

@@ -72,6 +72,25 @@ def test_reach_is_deterministic_and_seeded(robot, targets):
     np.testing.assert_array_equal(a.measured_m, b.measured_m)
 
 
+def test_reach_reports_progress_before_and_after_every_chunk(robot, targets):
+    from cablecal import sim
+
+    assert sim.chunk_size(100_000) == sim.CPU_MAX_CHUNK  # the CPU default
+    assert sim.chunk_size(100_000, max_chunk=sim.MAX_CHUNK) == sim.MAX_CHUNK
+    calls = []
+    t = np.concatenate([targets] * 6)[:520]  # 3 chunks of 256 worlds
+    sim.reach(
+        robot, t, 17.0, seed=1, noise=False, max_chunk=256, progress=lambda *a: calls.append(a)
+    )
+    assert [(d, n, i["chunk"]) for d, n, i in calls] == [
+        (0, 520, "1/3"),
+        (256, 520, "2/3"),
+        (512, 520, "3/3"),
+        (520, 520, "3/3"),
+    ]
+    assert all(i["unsettled"] == 0 for _, _, i in calls)
+
+
 def test_reach_rejects_bad_input(robot):
     from cablecal import sim
     from cablecal.errors import InputError
