@@ -3,6 +3,11 @@
 Every artefact (dataset, sidecar, model directory, table) is written to a temporary name in the
 same folder, flushed and fsync'ed, then renamed over the final name. A crash or a signal before
 the rename leaves the old file (or nothing); the temporary is removed on any exception.
+
+Temporaries in flight are listed in a registry, and the renames that commit them run under one
+lock, so an exit forced from another thread (the CLI's signal watchdog, when the main thread is
+stuck in a device call) can remove them with :func:`discard_temporaries` and never lands
+between two renames.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ import json
 import os
 import shutil
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -25,7 +31,37 @@ __all__ = [
     "atomic_directory",
     "sha256_file",
     "sha256_bytes",
+    "discard_temporaries",
 ]
+
+_LOCK = threading.Lock()
+_LIVE: set[Path] = set()
+"""Temporary files and folders of the atomic writes in progress (guarded by ``_LOCK``)."""
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(path)
+
+
+def discard_temporaries(timeout_s: float = 2.0) -> list[Path]:
+    """Remove every temporary of the atomic writes in progress; for an exit forced right after.
+
+    Waits up to ``timeout_s`` for a commit (a rename) in progress, then keeps the lock, so no
+    write can start or commit afterwards in this process.
+
+    Returns:
+      The paths removed.
+    """
+    _LOCK.acquire(timeout=timeout_s)
+    gone = sorted(_LIVE)
+    for path in gone:
+        _remove(path)
+    _LIVE.clear()
+    return gone
 
 
 def _fsync_dir(path: Path) -> None:
@@ -49,16 +85,21 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
     """
     dest = Path(path)
     dest.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    with _LOCK:
+        fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+        _LIVE.add(Path(tmp))
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, dest)
+        with _LOCK:
+            os.replace(tmp, dest)
+            _LIVE.discard(Path(tmp))
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        _LIVE.discard(Path(tmp))
         raise
     _fsync_dir(dest.parent)
     return dest
@@ -105,7 +146,9 @@ def atomic_directory(path: str | os.PathLike[str]) -> Iterator[Path]:
     """
     dest = Path(path)
     dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent))
+    with _LOCK:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent))
+        _LIVE.add(tmp)
     try:
         yield tmp
         for child in tmp.rglob("*"):
@@ -113,15 +156,20 @@ def atomic_directory(path: str | os.PathLike[str]) -> Iterator[Path]:
                 with open(child, "rb") as fh:
                     os.fsync(fh.fileno())
         old = None
-        if dest.exists():
-            old = dest.parent / f".{dest.name}.old-{os.getpid()}"
-            os.replace(dest, old)
-        os.replace(tmp, dest)
+        with _LOCK:
+            if dest.exists():
+                old = dest.parent / f".{dest.name}.old-{os.getpid()}"
+                os.replace(dest, old)
+                _LIVE.add(old)
+            os.replace(tmp, dest)
+            _LIVE.discard(tmp)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
+            _LIVE.discard(old)
         _fsync_dir(dest.parent)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        _LIVE.discard(tmp)
         raise
 
 

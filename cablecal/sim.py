@@ -34,6 +34,7 @@ mass on three orthogonal slides), so both paths give the same positions.
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -75,6 +76,7 @@ __all__ = [
     "chunk_size",
     "settle_model",
     "batch_fn",
+    "wait_ready",
     "reach",
     "payload_key",
     "oracle_reach",
@@ -183,6 +185,8 @@ CPU_MAX_CHUNK = 16384
 (``benchmarks/RESULTS.md``), so smaller chunks cost no time there; they move the progress bar
 every few seconds on two cores, pad less and lower the peak memory (100k samples: 1.2 GB
 resident against 1.5 GB with 64k chunks)."""
+POLL_S = 0.02
+"""Sleep between readiness checks while a chunk runs (signal handlers run in between)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -235,6 +239,17 @@ def settle_model(robot: Robot, *, sparse: bool | None = None) -> Any:
     if sparse if sparse is not None else _on_cpu():
         mj_model.opt.jacobian = mujoco.mjtJacobian.mjJAC_SPARSE
     return mjx.put_model(mj_model)
+
+
+def wait_ready(arrays: tuple[jax.Array, ...], *, poll_s: float = POLL_S) -> None:
+    """Wait until every array is computed, sleeping between checks.
+
+    ``np.asarray`` on a running result blocks inside XLA, where Python cannot run its signal
+    handlers; this wait returns to the interpreter every ``poll_s`` seconds, so Ctrl-C and
+    SIGTERM stop the process at once.
+    """
+    while not all(a.is_ready() for a in arrays):
+        time.sleep(poll_s)
 
 
 def batch_fn(
@@ -407,8 +422,9 @@ def reach(
         if pad:
             part = np.concatenate([part, np.repeat(part[-1:], pad, axis=0)])
         index = np.arange(start, start + chunk, dtype=np.int32)
-        m, ok, st = fn(key, index, part.astype(np.float32), np.float32(payload_kg))
-        m, ok, st = (np.asarray(v)[: chunk - pad] for v in (m, ok, st))
+        res = fn(key, index, part.astype(np.float32), np.float32(payload_kg))
+        wait_ready(res)
+        m, ok, st = (np.asarray(v)[: chunk - pad] for v in res)
         outs.append((m, ok, st))
         unsettled += int(np.sum(~ok))
         if progress is not None:

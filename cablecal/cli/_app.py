@@ -4,6 +4,16 @@ Library errors (:class:`CablecalError`) become one red line on stderr and exit c
 errors exit 2 (Typer/Click); Ctrl-C / SIGTERM exit 130 / 143 with nothing half-written (the
 library writes atomically). Progress bars and tables go to stderr/stdout through Rich, so
 ``--json`` output on stdout stays machine-readable.
+
+Signals: Python runs a signal handler only between bytecodes of the main thread, never while
+that thread waits inside XLA (a compile, or a device call not polled like
+:func:`cablecal.sim.wait_ready`). :func:`main` therefore also has the signal's number written to
+a pipe (``signal.set_wakeup_fd``) that a watchdog thread reads: if the main thread has not run
+the handler within :data:`HANDLER_GRACE_S`, or has not exited :data:`UNWIND_S` after it did,
+the watchdog removes the temporaries of atomic writes in progress
+(:func:`cablecal.atomic.discard_temporaries`) and ends the process with ``os._exit``. After a
+handled signal the process also ends with ``os._exit``, so interpreter shutdown does not wait
+for device work still running.
 """
 
 from __future__ import annotations
@@ -14,6 +24,8 @@ import json
 import os
 import signal
 import sys
+import threading
+import time
 from collections.abc import Callable, Iterator
 from enum import Enum
 from typing import Annotated, Any
@@ -24,7 +36,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from .. import __version__
-from ..atomic import json_default
+from ..atomic import discard_temporaries, json_default
 from ..errors import CablecalError
 from ..threads import limit_cpu_threads, threads_from_env
 
@@ -211,11 +223,78 @@ class TableFormat(str, Enum):
     c = "c"
 
 
+HANDLER_GRACE_S = 0.3
+"""How long the watchdog waits for the main thread to run the Python signal handler."""
+UNWIND_S = 2.0
+"""How long the watchdog lets the main thread clean up after it ran the handler."""
+
+
+class _SignalGuard:
+    """SIGINT / SIGTERM: exception in the main thread, forced exit if it cannot take it."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self.handled = threading.Event()
+
+    def install(self) -> None:
+        read_fd, write_fd = os.pipe()
+        os.set_blocking(write_fd, False)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
+        signal.set_wakeup_fd(write_fd, warn_on_full_buffer=False)
+        threading.Thread(
+            target=self._watch, args=(read_fd,), name="cablecal-signals", daemon=True
+        ).start()
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + (self.signum or signal.SIGINT)
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        if self.handled.is_set():
+            return  # a second Ctrl-C must not break the clean-up of the first
+        self.signum = signum
+        self.handled.set()
+        raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+
+    def _watch(self, read_fd: int) -> None:
+        while True:
+            try:
+                data = os.read(read_fd, 64)
+            except OSError:
+                return
+            sigs = [b for b in data if b in (signal.SIGINT, signal.SIGTERM)]
+            if not sigs:
+                continue
+            if self.signum is None:
+                self.signum = sigs[0]
+            if self.handled.wait(HANDLER_GRACE_S):  # the main thread is cleaning up
+                time.sleep(UNWIND_S)  # main() exits before this unless the clean-up hangs
+                self._force_exit(quiet=True)
+            else:  # the main thread is stuck in native code (XLA) and cannot run the handler
+                self._force_exit(quiet=False)
+
+    def _force_exit(self, *, quiet: bool) -> None:
+        discard_temporaries()
+        if not quiet:
+            word = "terminated" if self.signum == signal.SIGTERM else "interrupted"
+            show_cursor = "\x1b[?25h\n" if os.isatty(2) else ""
+            with contextlib.suppress(OSError):
+                os.write(2, f"{show_cursor}error: {word}; nothing was written\n".encode())
+        os._exit(self.exit_code)
+
+
 def main() -> None:
-    """Console-script entry point (SIGTERM is turned into a clean interrupted exit)."""
-
-    def on_term(signum: int, frame: Any) -> None:
-        raise Terminated
-
-    signal.signal(signal.SIGTERM, on_term)
-    app()
+    """Console-script entry point: SIGINT / SIGTERM end it within a second, exit 130 / 143."""
+    guard = _SignalGuard()
+    guard.install()
+    try:
+        app()
+    except SystemExit:
+        if not guard.handled.is_set():
+            raise
+    if guard.handled.is_set():
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os._exit(guard.exit_code)
