@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 
+from cablecal.threads import available_cpus
+
 from .conftest import ROOT
 
 pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
@@ -94,6 +96,7 @@ def _xla_pool_cpu_s(pid: int) -> float:
 
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
+@pytest.mark.skipif(available_cpus() < 2, reason="spots the device call by XLA's pool threads")
 def test_sigterm_during_simulate_device_call(tmp_path):
     """SIGTERM while ``simulate`` runs a settle chunk: exit 143 within 2 s, no output."""
     out = tmp_path / "d"
