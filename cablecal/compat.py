@@ -25,7 +25,7 @@ import re
 from dataclasses import dataclass
 from importlib import metadata
 
-from .errors import CablecalError
+from cablecal.errors import CablecalError
 
 __all__ = [
     "ALLOW_ENV",

@@ -19,11 +19,22 @@ the oracle's energy, :mod:`cablecal.sim.oracle`) and runs ``check_every`` steps 
 ``sim.max_steps`` is spent; worlds still moving are reported unsettled. After the first check
 the few stragglers are gathered into a batch of 1/8 the size, so the vmapped loop does not run
 every world as long as the slowest one. Worlds are sharded over all ``jax.devices()``.
+
+On the CPU the settle factorises the 3x3 mass matrix with MJX's sparse (pure-JAX) LDL path
+instead of LAPACK (:func:`settle_model`). jaxlib 0.10's LAPACK kernels split a batch of more
+than ``ceil(200000 / cost)`` matrices (3x3 ``potrf`` / ``trsm``: cost 9, so > 22,223 worlds per
+device) into tasks on XLA:CPU's intra-op thread pool and block the calling pool thread until
+those tasks finish. Every ``mjx.step`` runs two independent batched Cholesky factor-and-solve
+chains (the forward acceleration and Euler's implicit damping); XLA runs them at the same time,
+one on each pool thread of a 2-core machine, and both then wait for tasks that no free thread
+is left to run: a deadlock from 32,768 worlds per chunk. The mass matrix is diagonal (a point
+mass on three orthogonal slides), so both paths give the same positions.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -40,7 +51,6 @@ from cablecal.sim.worlds import (
     BATCHED_FIELDS,
     draw_worlds,
     import_mjx,
-    make_mjx_model,
     randomize,
     rest_lengths,
 )
@@ -49,7 +59,9 @@ __all__ = [
     "settle",
     "ReachResult",
     "chunk_size",
+    "settle_model",
     "batch_fn",
+    "wait_ready",
     "reach",
     "payload_key",
     "oracle_reach",
@@ -152,7 +164,14 @@ def settle(
 
 ProgressFn = Callable[[int, int, dict[str, Any]], None]
 MAX_CHUNK = 65536
-"""Worlds per compiled call; bigger requests are split (bounded memory for 1e7 samples)."""
+"""Worlds per compiled call on an accelerator; bigger requests are split (bounded memory)."""
+CPU_MAX_CHUNK = 16384
+"""Worlds per compiled call on the CPU. The throughput per world is flat from about 8k worlds
+(``benchmarks/RESULTS.md``), so smaller chunks cost no time there; they move the progress bar
+every few seconds on two cores, pad less and lower the peak memory (100k samples: 1.2 GB
+resident against 1.5 GB with 64k chunks)."""
+POLL_S = 0.02
+"""Sleep between readiness checks while a chunk runs (signal handlers run in between)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -174,11 +193,48 @@ class ReachResult:
 _CACHE: dict[tuple[Any, ...], Callable[..., Any]] = {}
 
 
-def chunk_size(n: int, *, max_chunk: int = MAX_CHUNK) -> int:
-    """Worlds per call for n requested: a power of two >= 256, a multiple of the devices."""
+def _on_cpu() -> bool:
+    return jax.devices()[0].platform == "cpu"
+
+
+def chunk_size(n: int, *, max_chunk: int | None = None) -> int:
+    """Worlds per call for n requested: a power of two >= 256, a multiple of the devices.
+
+    ``max_chunk`` defaults to :data:`CPU_MAX_CHUNK` on the CPU and :data:`MAX_CHUNK` elsewhere.
+    """
+    if max_chunk is None:
+        max_chunk = CPU_MAX_CHUNK if _on_cpu() else MAX_CHUNK
     ndev = len(jax.devices())
     c = min(max(256, 1 << max(0, (n - 1).bit_length())), max_chunk)
     return -(-c // ndev) * ndev
+
+
+def settle_model(robot: Robot, *, sparse: bool | None = None) -> Any:
+    """The unbatched MJX model the settle runs on.
+
+    Args:
+      robot: the robot.
+      sparse: factorise the mass matrix with MJX's sparse LDL code (plain JAX operations)
+        rather than the dense LAPACK Cholesky. Default: on the CPU only, where the batched
+        LAPACK calls of one step can deadlock XLA:CPU's thread pool (module docstring); GPUs
+        keep the dense path (batched cuSOLVER).
+    """
+    mujoco, mjx = import_mjx()
+    mj_model = mujoco.MjModel.from_xml_string(model_xml(robot))
+    if sparse if sparse is not None else _on_cpu():
+        mj_model.opt.jacobian = mujoco.mjtJacobian.mjJAC_SPARSE
+    return mjx.put_model(mj_model)
+
+
+def wait_ready(arrays: tuple[jax.Array, ...], *, poll_s: float = POLL_S) -> None:
+    """Wait until every array is computed, sleeping between checks.
+
+    ``np.asarray`` on a running result blocks inside XLA, where Python cannot run its signal
+    handlers; this wait returns to the interpreter every ``poll_s`` seconds, so Ctrl-C and
+    SIGTERM stop the process at once.
+    """
+    while not all(a.is_ready() for a in arrays):
+        time.sleep(poll_s)
 
 
 def batch_fn(
@@ -187,9 +243,10 @@ def batch_fn(
     """The jitted, device-sharded ``f(key (2,), index (C,), command (C, 3), payload ())``.
 
     Worlds are sharded over all ``jax.devices()`` with ``jax.shard_map`` (each device runs its
-    own early-stopping settle loop). Each world's key is ``fold_in(key, index)``, so a world's
-    draws and noise do not depend on the chunking. Returns ``(measured (C, 3), settled (C,),
-    steps (C,))``. Compiled functions are cached per configuration and chunk size.
+    own early-stopping settle loop on :func:`settle_model`). Each world's key is
+    ``fold_in(key, index)``, so a world's draws and noise do not depend on the chunking.
+    Returns ``(measured (C, 3), settled (C,), steps (C,))``. Compiled functions are cached per
+    configuration and chunk size.
     """
     ndev = len(jax.devices())
     cache_key = (
@@ -204,7 +261,7 @@ def batch_fn(
     )
     if cache_key in _CACHE:
         return _CACHE[cache_key]
-    _, mjx_model = make_mjx_model(robot)
+    mjx_model = settle_model(robot)
     nominal = robot if randomize_worlds else robot.replace(randomization=Randomization())
     off = jnp.asarray(robot.attach_offset_m, jnp.float32)
 
@@ -307,7 +364,7 @@ def reach(
     progress: ProgressFn | None = None,
     randomize_worlds: bool = True,
     max_steps: int | None = None,
-    max_chunk: int = MAX_CHUNK,
+    max_chunk: int | None = None,
 ) -> ReachResult:
     """Send ``command_lengths(robot, command_m)`` to the simulated true robot; where does it stop?
 
@@ -317,11 +374,12 @@ def reach(
       payload_kg: payload (kg).
       seed: random seed (world draws and tracker noise); same seed, same result.
       noise: add tracker noise (sigma = noise_base_m + noise_per_m * distance to tracker_m).
-      progress: ``progress(done, total, info)`` after each chunk of worlds.
+      progress: ``progress(done, total, info)`` before the first chunk of worlds and after
+        each one (``info``: ``chunk`` "i/k" and ``unsettled`` so far).
       randomize_worlds: apply the ``[randomize]`` spreads (False: every world is the
         nominal-plus-errors robot).
       max_steps: override of ``sim.max_steps`` (testing).
-      max_chunk: most worlds per compiled call.
+      max_chunk: most worlds per compiled call (default: :func:`chunk_size`'s).
 
     Returns:
       The measured positions, settled flags and step counts.
@@ -340,18 +398,23 @@ def reach(
     key = payload_key(seed, payload_kg)
     outs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     unsettled = 0
-    for start in range(0, n, chunk):
+    chunks = -(-n // chunk)
+    if progress is not None:
+        progress(0, n, {"chunk": f"1/{chunks}", "unsettled": 0})
+    for i, start in enumerate(range(0, n, chunk)):
         part = cmd[start : start + chunk]
         pad = chunk - part.shape[0]
         if pad:
             part = np.concatenate([part, np.repeat(part[-1:], pad, axis=0)])
         index = np.arange(start, start + chunk, dtype=np.int32)
-        m, ok, st = fn(key, index, part.astype(np.float32), np.float32(payload_kg))
-        m, ok, st = (np.asarray(v)[: chunk - pad] for v in (m, ok, st))
+        res = fn(key, index, part.astype(np.float32), np.float32(payload_kg))
+        wait_ready(res)
+        m, ok, st = (np.asarray(v)[: chunk - pad] for v in res)
         outs.append((m, ok, st))
         unsettled += int(np.sum(~ok))
         if progress is not None:
-            progress(min(start + chunk, n), n, {"unsettled": unsettled})
+            step = f"{min(i + 2, chunks)}/{chunks}"
+            progress(min(start + chunk, n), n, {"chunk": step, "unsettled": unsettled})
     return ReachResult(
         measured_m=np.concatenate([o[0] for o in outs]).astype(np.float64),
         settled=np.concatenate([o[1] for o in outs]).astype(bool),
