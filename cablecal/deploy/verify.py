@@ -10,7 +10,6 @@ settled positions (no tracker noise): this is the accuracy the shop floor sees.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +18,7 @@ import numpy as np
 from cablecal.deploy.table import read_table, trilinear
 from cablecal.errors import InputError, NumericalError
 from cablecal.metrics import error_metrics
+from cablecal.progress import ProgressFn
 from cablecal.sim.config import load_robot
 
 __all__ = ["verify_table"]
@@ -32,7 +32,7 @@ def verify_table(
     model_dir: str | Path | None = None,
     samples: int = 500,
     seed: int = 0,
-    progress: Callable[[int, int, dict], None] | None = None,
+    progress: ProgressFn | None = None,
 ) -> dict[str, Any]:
     """Drive the simulated robot with a table's commands and measure where it lands.
 

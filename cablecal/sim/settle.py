@@ -45,12 +45,14 @@ from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
 from cablecal.errors import InputError
+from cablecal.progress import ProgressFn
 from cablecal.sim.oracle import equilibrium
 from cablecal.sim.robot import Randomization, Robot, command_lengths
 from cablecal.sim.worlds import (
     BATCHED_FIELDS,
     draw_worlds,
     import_mjx,
+    model_xml,
     randomize,
     rest_lengths,
 )
@@ -162,7 +164,6 @@ def settle(
 
 # ----------------------------------------------------------------------------- batch driver
 
-ProgressFn = Callable[[int, int, dict[str, Any]], None]
 MAX_CHUNK = 65536
 """Worlds per compiled call on an accelerator; bigger requests are split (bounded memory)."""
 CPU_MAX_CHUNK = 16384

@@ -8,7 +8,6 @@ Everything is simulated before anything is written, so a failure leaves no parti
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -16,12 +15,11 @@ import numpy as np
 
 from cablecal.data.dataset import Dataset, make_meta, write_dataset
 from cablecal.errors import InputError
+from cablecal.progress import ProgressFn
 from cablecal.sim.robot import Robot, command_lengths
 from cablecal.sim.sampling import SAMPLERS, default_grid_shape, sample_targets
 
 __all__ = ["format_kg", "dataset_name", "simulate_datasets"]
-
-ProgressFn = Callable[[int, int, dict[str, Any]], None]
 
 
 def format_kg(payload_kg: float) -> str:
