@@ -41,21 +41,54 @@ def _check_inputs(
     payloads: list[float], samples: int, sampling: str, prefix: str, out_dir: Path
 ) -> None:
     if samples < 1:
-        raise InputError(f"--samples: must be >= 1, got {samples}")
+        raise InputError(f"must be >= 1, got {samples}", param="samples")
     if not payloads:
-        raise InputError("--payload: no payload given and the config lists none")
+        raise InputError("no payload given and the config lists none", param="payload")
     for p in payloads:
         if not (np.isfinite(p) and p > 0):
-            raise InputError(f"--payload: must be > 0 kg, got {p:g}")
+            raise InputError(f"must be > 0 kg, got {p:g}", param="payload")
     names = [format_kg(p) for p in payloads]
     if len(set(names)) != len(names):
-        raise InputError(f"--payload: repeated payload in {[float(p) for p in payloads]}")
+        raise InputError(f"repeated payload in {[float(p) for p in payloads]}", param="payload")
     if sampling not in SAMPLERS:
-        raise InputError(f"--sampling: unknown sampler {sampling!r}; use one of {SAMPLERS}")
+        raise InputError(f"unknown sampler {sampling!r}; use one of {SAMPLERS}", param="sampling")
     if not prefix or any(c in prefix for c in "/\\:") or prefix.startswith("."):
-        raise InputError(f"--prefix: must be a plain file-name prefix, got {prefix!r}")
+        raise InputError(f"must be a plain file-name prefix, got {prefix!r}", param="prefix")
     if out_dir.exists() and not out_dir.is_dir():
-        raise InputError(f"--out: {out_dir} exists and is not a folder")
+        raise InputError(f"{out_dir} exists and is not a folder", param="out")
+
+
+def _write_payload(path: Path, p: float, targets, cables, res, meta, max_steps: int):
+    """Write the settled worlds of one payload; its report row (with its ``warnings``)."""
+    ok = res.settled
+    n, failures = len(ok), int(np.sum(~ok))
+    err_mm = np.linalg.norm(targets[ok] - res.measured_m[ok], axis=1) * 1e3
+    warnings = []
+    if failures:
+        warnings.append(
+            f"{format_kg(p)}: {failures} of {n} worlds did not settle within "
+            f"{max_steps} steps; they are left out of {path.name}"
+        )
+    written = None
+    if not np.any(ok):
+        warnings.append(f"{format_kg(p)}: no world settled; {path.name} was not written")
+    else:
+        ds = Dataset(
+            target_m=targets[ok],
+            measured_m=res.measured_m[ok],
+            payload_kg=np.full(int(ok.sum()), p),
+            cables_m=cables[ok],
+        )
+        written = write_dataset(path, ds, meta)
+    return {
+        "payload_kg": p,
+        "path": str(written) if written is not None else None,
+        "samples": int(ok.sum()),
+        "mean_error_mm": float(err_mm.mean()) if err_mm.size else None,
+        "max_error_mm": float(err_mm.max()) if err_mm.size else None,
+        "settle_failures": failures,
+        "warnings": warnings,
+    }
 
 
 def simulate_datasets(
@@ -104,7 +137,7 @@ def simulate_datasets(
     if sampling == "grid":
         shape = tuple(grid) if grid is not None else default_grid_shape(lo, hi, samples)
     elif grid is not None:
-        raise InputError("--grid: only used with --sampling grid")
+        raise InputError("only used with the grid sampler", param="grid")
     targets = sample_targets(lo, hi, samples, sampling, seed=seed, grid=shape)
     n = targets.shape[0]
     cables = np.asarray(command_lengths(robot, targets.astype(np.float32)), dtype=np.float64)
@@ -124,49 +157,22 @@ def simulate_datasets(
     out.mkdir(parents=True, exist_ok=True)
     rows, warnings = [], []
     for p, res in zip(payloads, results, strict=True):
-        ok = res.settled
-        failures = int(np.sum(~ok))
-        path = out / dataset_name(prefix, p)
-        err_mm = np.linalg.norm(targets[ok] - res.measured_m[ok], axis=1) * 1e3
-        if failures:
-            warnings.append(
-                f"{format_kg(p)}: {failures} of {n} worlds did not settle within "
-                f"{robot.sim.max_steps} steps; they are left out of {path.name}"
-            )
-        if not np.any(ok):
-            warnings.append(f"{format_kg(p)}: no world settled; {path.name} was not written")
-            written = None
-        else:
-            ds = Dataset(
-                target_m=targets[ok],
-                measured_m=res.measured_m[ok],
-                payload_kg=np.full(int(ok.sum()), p),
-                cables_m=cables[ok],
-            )
-            meta = make_meta(
-                kind="simulated",
-                payload_kg=p,
-                seed=seed,
-                sampler=sampling,
-                grid=list(shape) if shape else None,
-                requested_samples=n,
-                settle_failures=failures,
-                config=config_source,
-                robot_config_hash=robot.config_hash,
-                robot=robot.config,
-                simulator="mujoco-mjx (cablecal.sim.settle)",
-            )
-            written = write_dataset(path, ds, meta)
-        rows.append(
-            {
-                "payload_kg": p,
-                "path": str(written) if written is not None else None,
-                "samples": int(ok.sum()),
-                "mean_error_mm": float(err_mm.mean()) if err_mm.size else None,
-                "max_error_mm": float(err_mm.max()) if err_mm.size else None,
-                "settle_failures": failures,
-            }
+        meta = make_meta(
+            kind="simulated",
+            payload_kg=p,
+            seed=seed,
+            sampler=sampling,
+            grid=list(shape) if shape else None,
+            requested_samples=n,
+            settle_failures=int(np.sum(~res.settled)),
+            config=config_source,
+            robot_config_hash=robot.config_hash,
+            robot=robot.config,
+            simulator="mujoco-mjx (cablecal.sim.settle)",
         )
+        path = out / dataset_name(prefix, p)
+        rows.append(_write_payload(path, p, targets, cables, res, meta, robot.sim.max_steps))
+        warnings += rows[-1].pop("warnings")
     return {
         "datasets": rows,
         "warnings": warnings,
