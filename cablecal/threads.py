@@ -54,16 +54,17 @@ def limit_cpu_threads(n: int | None) -> int:
         thread pool cannot be resized then), or the OS cannot set CPU affinity.
     """
     if n is not None and n < 0:
-        raise InputError(f"--threads: must be >= 0 (0 = all cores), got {n}")
+        raise InputError(f"must be >= 0 (0 = all cores), got {n}", param="threads")
     count = available_cpus()
     if n is None or n == 0 or n >= count:
         return count
     have = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
     if have is None or not hasattr(os, "sched_setaffinity"):
-        raise InputError("--threads: this OS does not let a process choose its CPUs")
+        raise InputError("this OS does not let a process choose its CPUs", param="threads")
     if _backend_started():
         raise InputError(
-            "--threads: JAX has already started its CPU backend; set it before any computation"
+            "JAX has already started its CPU backend; set it before any computation",
+            param="threads",
         )
     os.sched_setaffinity(0, set(have[:n]))
     return n

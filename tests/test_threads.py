@@ -44,7 +44,7 @@ def test_all_cores_is_a_no_op():
 
 
 def test_negative_refused():
-    with pytest.raises(InputError, match="--threads"):
+    with pytest.raises(InputError, match="^threads: "):
         limit_cpu_threads(-2)
 
 

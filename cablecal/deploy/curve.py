@@ -78,14 +78,14 @@ def learning_curve(
       InputError: bad sizes, seeds, test fraction, or source model.
     """
     if seeds < 1:
-        raise InputError(f"--seeds: must be >= 1, got {seeds}")
+        raise InputError(f"must be >= 1, got {seeds}", param="seeds")
     if ensemble is not None and ensemble < 1:
-        raise InputError(f"--ensemble: must be >= 1, got {ensemble}")
+        raise InputError(f"must be >= 1, got {ensemble}", param="ensemble")
     if not sizes or any(int(s) < 1 for s in sizes):
-        raise InputError(f"--sizes: need whole numbers >= 1, got {list(sizes)}")
+        raise InputError(f"need whole numbers >= 1, got {list(sizes)}", param="sizes")
     if test is None:
         if not 0.0 < test_fraction < 1.0:
-            raise InputError(f"--test-fraction: must be in (0, 1), got {test_fraction}")
+            raise InputError(f"must be in (0, 1), got {test_fraction}", param="test_fraction")
         perm = np.random.default_rng([seed, 7]).permutation(len(data))
         n_test = max(1, int(round(test_fraction * len(data))))
         test, pool = data.subset(np.sort(perm[:n_test])), data.subset(np.sort(perm[n_test:]))
@@ -93,11 +93,11 @@ def learning_curve(
         pool = data
     src = load_compensator(init) if init is not None else None
     if src is not None and hidden is not None and tuple(hidden) != src.config.hidden:
-        raise InputError(f"--hidden {list(hidden)} does not match --init {init}")
+        raise InputError(f"{list(hidden)} does not match the source model {init}", param="hidden")
     ok = sorted({int(s) for s in sizes if int(s) <= len(pool)})
     skipped = sorted({int(s) for s in sizes if int(s) > len(pool)})
     if not ok:
-        raise InputError(f"--sizes: all sizes exceed the {len(pool)} training rows")
+        raise InputError(f"all sizes exceed the {len(pool)} training rows", param="sizes")
     methods = ["linear", "scratch"] + (list(WARM_METHODS) if src is not None else [])
     per: dict[str, dict[int, list[float]]] = {m: {n: [] for n in ok} for m in methods}
     choice: dict[int, list[str]] = {n: [] for n in ok}

@@ -48,8 +48,9 @@ def _check_source(src: Compensator, init: Path, hidden: Any, activation: str | N
         want = f"{list(hidden) if hidden is not None else list(arch.hidden)} "
         want += activation or arch.activation
         raise InputError(
-            f"--init {init}: architecture {list(arch.hidden)} {arch.activation} does not match "
-            f"the requested {want} (drop --hidden/--activation)"
+            f"{init}: architecture {list(arch.hidden)} {arch.activation} does not match "
+            f"the requested {want} (leave hidden/activation unset to use the source's)",
+            param="init",
         )
 
 
@@ -58,9 +59,10 @@ def _check_robot(src: Compensator, init: Path, data: Dataset, allow: bool) -> No
     a, b = src.meta.get("robot_config_hash"), data.meta.get("robot_config_hash")
     if a and b and a != b and not allow:
         raise InputError(
-            f"--init {init}: the source was trained on another robot config than "
+            f"{init}: the source was trained on another robot config than "
             f"{data.source or 'the data'} (robot_config_hash {a[:12]} vs {b[:12]}); "
-            "pass --allow-other-robot to transfer across robots on purpose"
+            "set the allow-other-robot option to transfer across robots on purpose",
+            param="init",
         )
 
 

@@ -78,14 +78,14 @@ def sample_targets(
     lo = np.asarray(lo_m, dtype=np.float64)
     hi = np.asarray(hi_m, dtype=np.float64)
     if sampling not in SAMPLERS:
-        raise InputError(f"--sampling: unknown sampler {sampling!r}; use one of {SAMPLERS}")
+        raise InputError(f"unknown sampler {sampling!r}; use one of {SAMPLERS}", param="sampling")
     if sampling == "grid":
         shape = default_grid_shape(lo, hi, samples) if grid is None else tuple(grid)
         if len(shape) != 3 or any(int(n) != n or n < 1 for n in shape):
-            raise InputError(f"--grid: expected 3 whole numbers >= 1, got {shape}")
+            raise InputError(f"expected 3 whole numbers >= 1, got {shape}", param="grid")
         return grid_points(lo, hi, tuple(int(n) for n in shape))
     if samples < 1:
-        raise InputError(f"--samples: must be >= 1, got {samples}")
+        raise InputError(f"must be >= 1, got {samples}", param="samples")
     if sampling == "uniform":
         unit = np.random.default_rng(seed).random((samples, 3))
     elif sampling == "sobol":
