@@ -96,3 +96,13 @@ def test_anchor_inside_the_hull_of_the_others_still_encloses(default_config):
     c["errors"]["anchor_offset_m"] = [[0.0, 0.0, 0.0]] * 3
     with pytest.raises(ConfigError, match="does not enclose"):
         robot_from_dict(c)  # collinear anchors enclose no area
+
+
+def test_omitted_sections_take_the_dataclass_defaults(default_config):
+    from cablecal.sim.robot import Randomization, SimSettings
+
+    c = _cfg(default_config)
+    for section in ("sim", "randomize"):
+        c.pop(section)
+    robot = robot_from_dict(c)
+    assert robot.sim == SimSettings() and robot.randomization == Randomization()

@@ -9,6 +9,7 @@ with the file and key in the message. ``default`` (and the other names in
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import tomllib
@@ -22,15 +23,30 @@ from cablecal.sim.robot import Randomization, Robot, RobotErrors, SimSettings
 
 __all__ = ["load_robot", "robot_from_dict", "builtin_robots", "resolve_config", "BUILTIN_DIR"]
 
+def _defaults(cls: type) -> dict[str, Any]:
+    """Field defaults of a (flax struct) dataclass: the one place config defaults are set."""
+    return {f.name: f.default for f in dataclasses.fields(cls)}
+
+
+_ROBOT, _RAND, _SIM = _defaults(Robot), _defaults(Randomization), _defaults(SimSettings)
+_SIM_KINDS = {
+    "dt_s": "pos",
+    "max_steps": "posint",
+    "check_every": "posint",
+    "settle_speed_m_per_s": "pos",
+    "damping_per_sqrt_kg": "pos",
+    "predictor_iterations": "posint",
+}
+
 _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
-    # section -> key -> (kind, default); default _REQ means required
-    "": {"name": ("str", "robot")},
+    # section -> key -> (kind, default); the default "REQ" means required
+    "": {"name": ("str", _ROBOT["name"])},
     "frame": {
         "anchors_m": ("points", "REQ"),
         "attach_offset_m": ("vec3", [0.0, 0.0, 0.0]),
         "pulley_radius_m": ("nonneg", 0.0),
     },
-    "controller": {"pulley_model": ("bool", False)},
+    "controller": {"pulley_model": ("bool", _ROBOT["controller_pulley"])},
     "workspace": {"lo_m": ("vec3", "REQ"), "hi_m": ("vec3", "REQ")},
     "cable": {"ea_n": ("pos", "REQ")},
     "payload": {"masses_kg": ("posvec", "REQ")},
@@ -44,21 +60,8 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "winch_scale": ("vecn", None),
         "winch_homing_m": ("vecn", None),
     },
-    "randomize": {
-        "payload_rel": ("nonneg", 0.0),
-        "ea_rel": ("nonneg", 0.0),
-        "anchor_m": ("nonneg", 0.0),
-        "winch_scale": ("nonneg", 0.0),
-        "winch_homing_m": ("nonneg", 0.0),
-    },
-    "sim": {
-        "dt_s": ("pos", 0.01),
-        "max_steps": ("posint", 600),
-        "check_every": ("posint", 25),
-        "settle_speed_m_per_s": ("pos", 1e-5),
-        "damping_per_sqrt_kg": ("pos", 120.0),
-        "predictor_iterations": ("posint", 12),
-    },
+    "randomize": {k: ("nonneg", v) for k, v in _RAND.items()},
+    "sim": {k: (_SIM_KINDS[k], v) for k, v in _SIM.items()},
 }
 
 
