@@ -2,8 +2,8 @@
 
 Reference (scikit-learn, the ``bench`` extra): a 64x64 tanh ``MLPRegressor`` on standardised
 inputs and outputs, L-BFGS, ``alpha`` chosen from (1e-4, 1e-3, 1e-2, 1e-1) by cross-validation
-with cablecal's fold rule (leave-one-out up to 20 rows, 20 folds up to 50, 5 up to 200, 3 above),
-then a 5-member ensemble (5 random states) refitted on all rows.
+(leave-one-out up to 50 rows, 5 folds above), then a 5-member ensemble (5 random states)
+refitted on all rows.
 
 Data: the paper's simulated files (robot frame; not shipped, read from ../shared/seed-data):
 the train pool is 20 % of Mass2 and the test set the other 80 %; the warm start's source is a
@@ -37,7 +37,7 @@ ALPHAS = (1e-4, 1e-3, 1e-2, 1e-1)
 
 
 def _folds(n: int) -> int:
-    return min(n, 20) if n <= 50 else (5 if n <= 200 else 3)
+    return n if n <= 50 else 5  # leave-one-out on small data, else GridSearchCV's default 5
 
 
 def sklearn_child(data: Path, test: Path, n: int, seed: int, out: Path) -> None:

@@ -130,7 +130,7 @@ def test_same_seed_same_weights_and_ensemble(tmp_path):
 def test_default_folds_and_ensemble_by_size():
     from cablecal.learn.schedule import cv_folds, default_ensemble
 
-    assert [cv_folds(n) for n in (5, 20, 21, 50, 51, 200, 201, 5000)] == [5, 20, 20, 20, 5, 5, 3, 3]
+    assert [cv_folds(n) for n in (5, 10, 20, 50, 51, 200, 201, 5000)] == [5, 10, 10, 10, 5, 5, 3, 3]
     assert [default_ensemble(n, None) for n in (20, 711, 4000, 5000, 10000, 20000, 90000)] == [
         5,
         5,
@@ -153,7 +153,7 @@ def test_default_ensemble_scratch_then_warm(tmp_path):
     k0 = next(iter(flat))
     assert not np.array_equal(flat[k0][0], flat[k0][1])  # different initial weights
     r = fit_model(make(20, 2.0, 7), out_dir=tmp_path / "w", init=tmp_path / "s", transfer="full")
-    assert r["ensemble"] == 5 and r["cv"]["method"] == "20-fold"
+    assert r["ensemble"] == 5 and r["cv"]["method"] == "10-fold"
     w = load_compensator(tmp_path / "w")
     assert w.ensemble == 5 and np.all(w.error_spread_m(TEST.measured_m[:5]) > 0)
 

@@ -31,7 +31,7 @@ class CvReport:
     """How the strategy was chosen (``model.json["cv"]``).
 
     Attributes:
-      method: e.g. "20-fold", or None when there were too few rows to cross-validate.
+      method: e.g. "10-fold", or None when there were too few rows to cross-validate.
       folds: number of folds (None without CV).  rows: rows used by the CV.
       scores_mm: out-of-fold MAE (mm) of every candidate x hyperparameter value.
       candidates_mm: the best score of every candidate.  chosen: the chosen strategy.

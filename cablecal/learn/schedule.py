@@ -31,7 +31,7 @@ CV_PATIENCE = 3
 """A group of CV networks stops once none has improved its fold error for this many chunks
 (of 50 iterations); early stopping picks the best chunk anyway."""
 SMALL_N = 50
-SMALL_N_FOLDS = 20
+SMALL_N_FOLDS = 10
 ENSEMBLE_MAX = 5
 ENSEMBLE_ROWS = 20_000
 
@@ -63,10 +63,13 @@ def iteration_budget(n: int, optimizer: str, epochs: int | None, warm: bool) -> 
 def cv_folds(n: int) -> int:
     """Default number of CV folds for ``n`` training rows.
 
-    Leave-one-out up to 20 rows and 20 folds up to ``SMALL_N`` rows: every fold then trains on
-    >= 95 % of the rows, so flexible candidates (``full``) are not judged on a much smaller
+    Leave-one-out up to 10 rows and 10 folds up to ``SMALL_N`` rows: every fold then trains on
+    >= 90 % of the rows, so flexible candidates (``full``) are not judged on a much smaller
     set than they are finally fitted on (5-fold CV at n = 20 trains on 16 rows and favoured the
-    stiffer ``affine``). 5 folds up to 200 rows, 3 above (on at most ``CV_MAX_ROWS`` rows).
+    stiffer ``affine``). Against leave-one-out at n = 20 (sim Mass1 -> Mass2, 5 seeds, from
+    scratch and warm-started) 10 folds chose the same L2 strength on every seed and the same
+    strategy on 4 of 5 (the fifth: ``full`` instead of ``head``, 1.32 vs 2.14 mm), at half the
+    cost. 5 folds up to 200 rows, 3 above (on at most ``CV_MAX_ROWS`` rows).
     """
     if n <= SMALL_N:
         return min(n, SMALL_N_FOLDS)

@@ -23,6 +23,7 @@ from cablecal.sim.robot import Randomization, Robot, RobotErrors, SimSettings
 
 __all__ = ["load_robot", "robot_from_dict", "builtin_robots", "resolve_config", "BUILTIN_DIR"]
 
+
 def _defaults(cls: type) -> dict[str, Any]:
     """Field defaults of a (flax struct) dataclass: the one place config defaults are set."""
     return {f.name: f.default for f in dataclasses.fields(cls)}
