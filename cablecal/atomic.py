@@ -30,6 +30,7 @@ __all__ = [
     "json_default",
     "atomic_directory",
     "recover_directory",
+    "read_json",
     "sha256_file",
     "sha256_bytes",
     "discard_temporaries",
@@ -237,6 +238,28 @@ def atomic_directory(path: str | os.PathLike[str]) -> Iterator[Path]:
         shutil.rmtree(tmp, ignore_errors=True)
         _LIVE.discard(tmp)
         raise
+
+
+def read_json(path: str | os.PathLike[str], *, what: str = "JSON file") -> Any:
+    """Parse a JSON file, refusing a missing file, a directory or invalid JSON in one line.
+
+    Args:
+      path: the file.  what: what the file should be, for the messages ("transform JSON file").
+
+    Raises:
+      InputError: naming the file and what is wrong.
+    """
+    from cablecal.errors import InputError
+
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{p}: {what} not found")
+    if p.is_dir():
+        raise InputError(f"{p}: is a directory, expected a {what}")
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{p}: not valid JSON: {exc}") from None
 
 
 def sha256_bytes(data: bytes) -> str:

@@ -135,7 +135,7 @@ def test_summary_of_results(pipeline, tmp_path):
     methods = [(r["kind"], r["method"]) for r in out["rows"]]
     assert ("evaluate", "model") in methods and ("verify", "table") in methods
     res = CliRunner().invoke(app, ["summary", str(pipeline["dir"] / "err.png")])
-    assert res.exit_code == 1 and "not JSON" in res.stderr
+    assert res.exit_code == 1 and "not valid JSON" in res.stderr
 
 
 @pytest.mark.parametrize("fmt", ["json", "c"])

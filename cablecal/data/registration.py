@@ -18,7 +18,6 @@ All arrays are in metres; residuals are reported in mm.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 from pathlib import Path
@@ -26,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from cablecal.atomic import atomic_write_json
+from cablecal.atomic import atomic_write_json, read_json
 from cablecal.errors import InputError
 
 __all__ = [
@@ -242,13 +241,5 @@ def load_transform(path: str | os.PathLike[str]) -> Transform:
     Raises:
       InputError: missing file, directory, invalid JSON, or an invalid key (named).
     """
-    p = Path(path)
-    if not p.exists():
-        raise InputError(f"{p}: transform file not found")
-    if p.is_dir():
-        raise InputError(f"{p}: is a directory, expected a transform JSON file")
-    try:
-        d = json.loads(p.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{p}: not valid JSON: {exc}") from None
-    return transform_from_dict(d, src=str(p))
+    d = read_json(path, what="transform JSON file")
+    return transform_from_dict(d, src=str(Path(path)))

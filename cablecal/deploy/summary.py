@@ -7,10 +7,10 @@ metrics in mm), so a pipeline (``make demo``, CI smoke runs) can end with one ta
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
+from cablecal.atomic import read_json
 from cablecal.errors import InputError
 from cablecal.metrics import METRIC_KEYS
 
@@ -46,12 +46,7 @@ def summarize(paths: list[str | Path]) -> dict[str, Any]:
         raise InputError("summary: give at least one JSON result file")
     rows: list[dict[str, Any]] = []
     for p in map(Path, paths):
-        if not p.is_file():
-            raise InputError(f"{p}: file not found")
-        try:
-            doc = json.loads(p.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise InputError(f"{p}: not JSON: {exc}") from None
+        doc = read_json(p, what="JSON result file")
         kind = _kind(doc) if isinstance(doc, dict) else None
         if kind is None:
             raise InputError(f"{p}: not a result of 'cablecal evaluate' or 'cablecal verify'")

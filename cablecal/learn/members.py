@@ -21,6 +21,7 @@ from cablecal.learn.model import (
     Scaler,
     hidden_features,
     member,
+    members_error_m,
     output_layer,
     predict_members,
     stack_states,
@@ -62,10 +63,8 @@ class FittedModel:
 
     def error_m(self, x_m: np.ndarray) -> np.ndarray:
         """(N, 3) positions (m) -> (N, 3) ensemble-mean error command - reached (m)."""
-        xn = jnp.asarray(self.in_scaler.transform(x_m), jnp.float32)
-        post = jnp.asarray(self.post, jnp.float32)
-        yn = np.asarray(predict_members(self.graphdef, self.params, post, xn), np.float64)
-        return self.out_scaler.inverse(yn).mean(axis=0)
+        scalers = (self.in_scaler, self.out_scaler)
+        return members_error_m(self.graphdef, self.params, self.post, scalers, x_m).mean(axis=0)
 
 
 def source_member(src: Compensator, i: int) -> Any:

@@ -47,6 +47,7 @@ __all__ = [
     "with_output_layer",
     "predict_standardised",
     "predict_members",
+    "members_error_m",
 ]
 
 ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
@@ -254,6 +255,17 @@ class Scaler:
         if mean.shape != (3,) or std.shape != (3,) or not np.all(std > 0):
             raise ValueError("scaler needs 3 means and 3 positive stds")
         return cls(mean=mean, std=std)
+
+
+def members_error_m(
+    graphdef: Any, params: Any, post: np.ndarray, scalers: tuple[Scaler, Scaler], x_m: np.ndarray
+) -> np.ndarray:
+    """(N, 3) positions (m) -> (K, N, 3) error of each ensemble member (m), given the
+    (input, output) scalers: the one prediction path of fitted and loaded models."""
+    p = np.asarray(x_m, dtype=np.float64).reshape(-1, 3)
+    xn = jnp.asarray(scalers[0].transform(p), dtype=jnp.float32)
+    yn = np.asarray(predict_members(graphdef, params, jnp.asarray(post, jnp.float32), xn))
+    return scalers[1].inverse(yn.astype(np.float64))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -24,7 +24,13 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx, serialization
 
-from cablecal.atomic import atomic_directory, json_default, recover_directory, sha256_bytes
+from cablecal.atomic import (
+    atomic_directory,
+    json_default,
+    read_json,
+    recover_directory,
+    sha256_bytes,
+)
 from cablecal.errors import InputError
 from cablecal.learn.model import (
     N_POST,
@@ -32,7 +38,7 @@ from cablecal.learn.model import (
     ModelConfig,
     Scaler,
     create_model,
-    predict_members,
+    members_error_m,
 )
 
 __all__ = [
@@ -119,10 +125,8 @@ class Compensator:
 
     def members_error_m(self, position_m: np.ndarray) -> np.ndarray:
         """(N, 3) positions (m) -> (K, N, 3) error of each ensemble member (m)."""
-        p = np.asarray(position_m, dtype=np.float64).reshape(-1, 3)
-        xn = jnp.asarray(self.in_scaler.transform(p), dtype=jnp.float32)
-        yn = np.asarray(predict_members(self.graphdef, self.params, jnp.asarray(self.post), xn))
-        return self.out_scaler.inverse(yn.astype(np.float64))
+        scalers = (self.in_scaler, self.out_scaler)
+        return members_error_m(self.graphdef, self.params, self.post, scalers, position_m)
 
     def error_m(self, position_m: np.ndarray) -> np.ndarray:
         """(N, 3) positions (m) -> (N, 3) predicted command - reached (m), ensemble mean."""
@@ -160,10 +164,7 @@ def read_model_json(model_dir: str | os.PathLike[str]) -> dict[str, Any]:
     mj = d / "model.json"
     if not mj.is_file():
         raise InputError(f"{mj}: missing; {d} is not a cablecal model directory")
-    try:
-        meta = json.loads(mj.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{mj}: not valid JSON: {exc}") from None
+    meta = read_json(mj, what="model.json")
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise InputError(f"{mj}: not a {FORMAT} model.json (key 'format')")
     return meta
