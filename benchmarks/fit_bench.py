@@ -9,7 +9,7 @@ Speed (default): on the paper's simulated Mass1 file (robot frame, 20% train / 8
   Each thread setting of ``--threads`` (default "0,1": all cores, then one) runs both recipes in
   a fresh child process with the compile cache off, so the wall times include compilation and
   the rows of the table are measured side by side in one run.
-Accuracy (``--accuracy``): the issue-#4 targets with the paper's real data (tracker frame
+Accuracy (``--accuracy``): the accuracy targets with the paper's real data (tracker frame
 registered by a similarity transform fitted on the training rows only):
   real 33 kg full (711/474 split), real 17 -> 33 kg at n = 20, sim Mass1 -> Mass2 at n = 20.
 
@@ -216,7 +216,7 @@ def accuracy(seeds: int) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="999 paper epochs, short default fit")
-    ap.add_argument("--accuracy", action="store_true", help="issue-#4 accuracy targets")
+    ap.add_argument("--accuracy", action="store_true", help="accuracy targets")
     ap.add_argument("--seeds", type=int, default=5, help="seeds for the n = 20 transfers")
     ap.add_argument(
         "--threads",

@@ -1,4 +1,4 @@
-"""Bad input, faults and reproducibility, end to end through the CLI (issue: a tool that never
+"""Bad input, faults and reproducibility, end to end through the CLI (a tool that never
 lies or leaves a mess).
 
 Every bad-input case must exit non-zero with exactly one line on stderr that names the input,
