@@ -42,6 +42,9 @@ def _folds(n: int) -> int:
 
 def sklearn_child(data: Path, test: Path, n: int, seed: int, out: Path) -> None:
     """The reference fit, timed inside a fresh process (imports included by the parent)."""
+    import warnings
+
+    warnings.filterwarnings("ignore")  # L-BFGS convergence warnings at max_iter
     from sklearn.model_selection import GridSearchCV, KFold
     from sklearn.neural_network import MLPRegressor
     from sklearn.preprocessing import StandardScaler
@@ -53,7 +56,8 @@ def sklearn_child(data: Path, test: Path, n: int, seed: int, out: Path) -> None:
     rows = select_rows(len(ds), n, seed)
     x, e = ds.measured_m[rows], ds.error_m[rows]
     sx, se = StandardScaler().fit(x), StandardScaler().fit(e)
-    net = MLPRegressor((64, 64), activation="tanh", solver="lbfgs", max_iter=500)
+    kw = {"hidden_layer_sizes": (64, 64), "activation": "tanh", "solver": "lbfgs", "max_iter": 500}
+    net = MLPRegressor(**kw)
     cv = KFold(_folds(n), shuffle=True, random_state=seed)
     grid = GridSearchCV(net, {"alpha": list(ALPHAS)}, cv=cv, scoring="neg_mean_absolute_error")
     grid.fit(sx.transform(x), se.transform(e))
@@ -61,14 +65,7 @@ def sklearn_child(data: Path, test: Path, n: int, seed: int, out: Path) -> None:
     te = read_dataset(test)
     preds = []
     for k in range(5):
-        m = MLPRegressor(
-            (64, 64),
-            activation="tanh",
-            solver="lbfgs",
-            max_iter=500,
-            alpha=alpha,
-            random_state=seed * 10 + k,
-        )
+        m = MLPRegressor(**kw, alpha=alpha, random_state=seed * 10 + k)
         m.fit(sx.transform(x), se.transform(e))
         preds.append(se.inverse_transform(m.predict(sx.transform(te.measured_m))))
     mae = float(np.abs(te.error_m - np.mean(preds, axis=0)).mean() * 1e3)
