@@ -2,7 +2,7 @@
 
 For each batch size: MJX (``cablecal.sim.settle.batch_fn``: randomise, predictor, early-stopping
 settle, tracker noise; the default robot with every effect on), its compile time separately, the
-static oracle (``cablecal.sim.settle.oracle_positions``) and, in the same run, plain MuJoCo C
+static oracle (``cablecal.sim.statics.oracle_positions``) and, in the same run, plain MuJoCo C
 (``mujoco.rollout`` on all CPU threads, the same MJCF world): "C" runs the number of steps a
 plain settle from the commanded pose needs (measured with MJX without the predictor), "C warm"
 only the steps MJX needed from its predictor (a lower bound for C: the predictor is not
@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cablecal.sim import settle as sim
+from cablecal.sim import statics
 from cablecal.sim.config import load_robot
 from cablecal.sim.robot import command_lengths
 from cablecal.sim.sampling import sample_targets
@@ -50,7 +51,7 @@ def bench_mjx(robot, batch: int, payload: float, repeats: int) -> dict:
     cmd = sample_targets(robot.workspace_lo_m, robot.workspace_hi_m, batch, "uniform", seed=0)
     fn = sim.batch_fn(robot, batch, noise=True, randomize_worlds=True, max_steps=None)
     args = (
-        sim.payload_key(0, payload),
+        statics.payload_key(0, payload),
         np.arange(batch, dtype=np.int32),
         cmd.astype(np.float32),
         np.float32(payload),
@@ -82,8 +83,8 @@ def cold_steps(robot, payload: float, batch: int = 1024) -> dict:
 def bench_oracle(robot, batch: int, payload: float, repeats: int) -> dict:
     """Static-oracle solves per second."""
     cmd = sample_targets(robot.workspace_lo_m, robot.workspace_hi_m, batch, "uniform", seed=0)
-    fn = jax.jit(lambda c, m, k: sim.oracle_positions(robot, c, m, k))
-    args = (jnp.asarray(cmd, jnp.float32), jnp.float32(payload), sim.payload_key(0, payload))
+    fn = jax.jit(lambda c, m, k: statics.oracle_positions(robot, c, m, k))
+    args = (jnp.asarray(cmd, jnp.float32), jnp.float32(payload), statics.payload_key(0, payload))
     jax.block_until_ready(fn(*args))
     best = _time(fn, *args, repeats=repeats)
     return {"batch": batch, "run_s": best, "solves_per_s": batch / best}

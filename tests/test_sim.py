@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cablecal.sim import statics
 from cablecal.sim.config import load_robot
 from cablecal.sim.sampling import sample_targets
 
@@ -36,12 +37,11 @@ def settled(robot, targets):
 
 @pytest.mark.parametrize("payload", PAYLOADS)
 def test_mjx_agrees_with_static_oracle(robot, targets, settled, payload):
-    from cablecal.sim import settle as sim
 
     res = settled[payload]
     assert res.measured_m.shape == (N, 3) and res.settled.shape == (N,)
     assert res.settled.all()
-    oracle = sim.oracle_reach(robot, targets, payload, seed=1)
+    oracle = statics.oracle_reach(robot, targets, payload, seed=1)
     gap_mm = np.linalg.norm(res.measured_m - oracle, axis=1) * 1e3
     assert gap_mm.max() <= 0.1, f"max MJX-oracle gap {gap_mm.max():.4f} mm"
     # and the errors themselves are realistic (mm to cm), mostly a sag
@@ -152,11 +152,10 @@ def test_world_axis_is_sharded_over_devices(tmp_path):
     )
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["ndev"] == 4 and got["ok"]
-    from cablecal.sim import settle as sim
 
     r = load_robot(cfg)
     t = sample_targets(r.workspace_lo_m, r.workspace_hi_m, 40, "halton", seed=2)
-    oracle = sim.oracle_reach(r, t, 17.0, seed=5)
+    oracle = statics.oracle_reach(r, t, 17.0, seed=5)
     assert np.abs(np.asarray(got["m"]) - oracle).max() < 1e-4
 
 
@@ -175,7 +174,7 @@ def test_cpu_settle_step_makes_no_lapack_cholesky_calls(robot):
     n = 256
     fn = sim.batch_fn(robot, n, noise=True, randomize_worlds=True, max_steps=None)
     args = (
-        sim.payload_key(0, 33.0),
+        statics.payload_key(0, 33.0),
         np.arange(n, dtype=np.int32),
         np.zeros((n, 3), np.float32),
         np.float32(33.0),
