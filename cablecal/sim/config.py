@@ -32,7 +32,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
     },
     "controller": {"pulley_model": ("bool", False)},
     "workspace": {"lo_m": ("vec3", "REQ"), "hi_m": ("vec3", "REQ")},
-    "cable": {"ea_n": ("pos", "REQ")},
+    "cable": {"ea_n": ("pos", "REQ"), "weight_n_per_m": ("nonneg", 0.0)},
     "payload": {"masses_kg": ("posvec", "REQ")},
     "measurement": {
         "noise_base_m": ("nonneg", 0.0),
@@ -187,6 +187,8 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
         errs[k] = v
     meas = parsed["measurement"]
     canonical = {s: v for s, v in parsed.items() if s}
+    if parsed["cable"]["weight_n_per_m"] == 0.0:  # straight cables: same canonical form as before
+        canonical["cable"] = {k: v for k, v in parsed["cable"].items() if k != "weight_n_per_m"}
     canonical["name"] = parsed[""]["name"]
     return Robot(
         anchors_m=anchors,
@@ -199,6 +201,7 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
         noise_per_m=np.float64(meas["noise_per_m"]),
         tracker_m=np.asarray(meas["tracker_m"]),
         errors=RobotErrors(**errs),
+        cable_weight_n_per_m=np.float64(parsed["cable"]["weight_n_per_m"]),
         randomization=Randomization(**parsed["randomize"]),
         sim=SimSettings(**parsed["sim"]),
         controller_pulley=parsed["controller"]["pulley_model"],

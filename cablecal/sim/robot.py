@@ -110,6 +110,8 @@ class Robot:
       noise_per_m: () tracker noise growing with distance from the tracker (m per m), e.g. 5e-6.
       tracker_m: (3,) tracker position (m) for the distance-dependent noise.
       errors: the true robot's deviations from nominal.
+      cable_weight_n_per_m: () cable weight per unstretched metre (N/m); 0 = straight cables,
+        > 0 = elastic catenaries (:mod:`cablecal.sim.catenary`).
       randomization: per-world spreads for ``simulate``'s domain randomisation.
       sim: numerical settings of the settle simulation.
       controller_pulley: whether the controller's IK models the pulleys (False: it commands
@@ -129,6 +131,7 @@ class Robot:
     noise_per_m: jax.Array
     tracker_m: jax.Array
     errors: RobotErrors
+    cable_weight_n_per_m: jax.Array = 0.0
     randomization: Randomization = struct.field(pytree_node=False, default=Randomization())
     sim: SimSettings = struct.field(pytree_node=False, default=SimSettings())
     controller_pulley: bool = struct.field(pytree_node=False, default=False)
@@ -140,6 +143,11 @@ class Robot:
     def n_cables(self) -> int:
         """Number of cables."""
         return int(np.shape(self.anchors_m)[0])
+
+    @property
+    def has_sag(self) -> bool:
+        """Whether the cables have weight (sag): the catenary law replaces straight cables."""
+        return float(np.asarray(self.cable_weight_n_per_m)) > 0.0
 
     @property
     def config_hash(self) -> str:
