@@ -34,6 +34,7 @@ from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
 from cablecal.errors import InputError
+from cablecal.sim import sag
 from cablecal.sim.oracle import equilibrium
 from cablecal.sim.robot import Randomization, Robot, command_lengths
 from cablecal.sim.worlds import (
@@ -95,6 +96,7 @@ def settle(
     first = min(budget, s.check_every if first_steps is None else first_steps)
     tol = s.settle_speed_m_per_s
     span_s = s.check_every * s.dt_s
+    step = sag.stepper(mjx, robot)  # mjx.step, or the catenary force first (cable weight)
 
     def init(model: Any) -> Any:
         data = mjx.make_data(model)
@@ -107,7 +109,7 @@ def settle(
 
         def body(c: tuple[Any, jax.Array, jax.Array]) -> tuple[Any, jax.Array, jax.Array]:
             d0, _, steps = c
-            d = jax.lax.fori_loop(0, s.check_every, lambda _, dd: mjx.step(model, dd), d0)
+            d = jax.lax.fori_loop(0, s.check_every, lambda _, dd: step(model, dd), d0)
             mean_speed = jnp.linalg.norm(d.qpos - d0.qpos) / span_s
             done = (mean_speed < tol) & (jnp.linalg.norm(d.qvel) < 10.0 * tol)
             return d, done, steps + s.check_every
@@ -258,7 +260,8 @@ def oracle_positions(
     """(N, 3) exact static rest positions (no noise) of the worlds :func:`reach` simulates.
 
     Pure and jit-able (``robot`` closed over): :func:`cablecal.sim.oracle.equilibrium` with the
-    exact pulley law (no frozen exits) for world i drawn from ``fold_in(key, i)``.
+    exact pulley law (no frozen exits) for world i drawn from ``fold_in(key, i)``; with cable
+    weight, the catenary equilibrium (:func:`cablecal.sim.sag.oracle_positions`).
 
     Args:
       robot: the robot.
@@ -267,6 +270,10 @@ def oracle_positions(
       key: (2,) base key, :func:`payload_key`.
       randomize_worlds: as in :func:`reach`.
     """
+    if robot.has_sag:
+        return sag.oracle_positions(
+            robot, command_m, payload_kg, key, randomize_worlds=randomize_worlds
+        )
     cmd = jnp.asarray(command_m, jnp.float32)
     index = jnp.arange(cmd.shape[0], dtype=jnp.int32)
     keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(key, i))[0])(index)

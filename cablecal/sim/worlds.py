@@ -85,11 +85,13 @@ BATCHED_FIELDS = (
     "site_pos",
     "tendon_stiffness",
     "tendon_lengthspring",
+    "tendon_range",
     "body_mass",
     "dof_damping",
     "body_pos",
 )
-"""The MJX model fields that :func:`randomize` sets per world."""
+"""The MJX model fields that :func:`randomize` sets per world (``tendon_range`` only carries
+the catenary's parameters for :mod:`cablecal.sim.sag`; tendons are never limited)."""
 
 
 def model_xml(robot: Robot) -> str:
@@ -249,10 +251,24 @@ def randomize(
       lengths_m: (B, n) commanded cable lengths (m).
       command_m: (B, 3) commanded targets (m).
 
+    With cable weight (``robot.has_sag``) the worlds come from :func:`cablecal.sim.sag.randomize`
+    instead (catenary force per step, catenary predictor).
+
     Returns:
       ``(batched_model, in_axes)``: the model with a leading world axis on the fields above,
       and the matching ``in_axes`` pytree for ``jax.vmap``.
     """
+    if robot.has_sag:
+        from cablecal.sim import sag
+
+        return sag.randomize(
+            mjx_model,
+            keys,
+            robot=robot,
+            payload_kg=payload_kg,
+            lengths_m=lengths_m,
+            command_m=command_m,
+        )
     world = draw_worlds(robot, keys, payload_kg)
     x0 = predictor(robot, world, lengths_m, command_m)
     return _apply_spans(mjx_model, spans(robot, world, lengths_m, x0), robot, x0)
@@ -270,6 +286,7 @@ def _apply_spans(mjx_model: Any, sp: Spans, robot: Robot, x0: jax.Array) -> tupl
         "site_pos": site_pos,
         "tendon_stiffness": sp.k_n_per_m,
         "tendon_lengthspring": band,
+        "tendon_range": jnp.broadcast_to(jnp.asarray(mjx_model.tendon_range), (b, n, 2)),
         "body_mass": body_mass,
         "dof_damping": jnp.broadcast_to(damping[:, None], (b, 3)),
         "body_pos": jnp.broadcast_to(jnp.asarray(mjx_model.body_pos), (b, 2, 3)).at[:, 1].set(x0),
