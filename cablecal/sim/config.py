@@ -104,15 +104,21 @@ def _check(src: str, key: str, kind: str, v: Any) -> Any:
     raise AssertionError(kind)
 
 
+HULL_TOLERANCE_M = 0.01
+"""Workspace corners may lie this far outside the anchors' horizontal hull (an identified robot's
+anchors sit a few mm off a nominal hull that passes through the workspace's edges)."""
+
+
 def _inside_hull_2d(points: np.ndarray, hull: np.ndarray, tol: float = 1e-9) -> np.ndarray:
-    """True where each 2-D point lies inside the convex hull of ``hull`` points (inclusive)."""
+    """True where each 2-D point lies inside the convex hull of ``hull`` points, or within
+    ``tol`` (m) of it."""
     c = hull.mean(0)
     order = np.argsort(np.arctan2(hull[:, 1] - c[1], hull[:, 0] - c[0]))
     h = hull[order]
     e = np.roll(h, -1, axis=0) - h
     rel = points[:, None, :] - h[None, :, :]
     cross = e[None, :, 0] * rel[..., 1] - e[None, :, 1] * rel[..., 0]
-    return np.all(cross >= -tol, axis=1)
+    return np.all(cross / np.linalg.norm(e, axis=1)[None, :] >= -tol, axis=1)
 
 
 def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
@@ -167,10 +173,10 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
         )
     corners = np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
     off = np.asarray(parsed["frame"]["attach_offset_m"])
-    if not np.all(_inside_hull_2d(corners + off[:2], anchors[:, :2])):
+    if not np.all(_inside_hull_2d(corners + off[:2], anchors[:, :2], HULL_TOLERANCE_M)):
         raise ConfigError(
             f"{source}: key 'frame.anchors_m': the anchors' horizontal hull does not enclose "
-            f"the workspace {lo.tolist()}..{hi.tolist()}"
+            f"the workspace {lo.tolist()}..{hi.tolist()} (to within {HULL_TOLERANCE_M:g} m)"
         )
     if np.any(anchors[:, 2] <= hi[2] + off[2]):
         raise ConfigError(
