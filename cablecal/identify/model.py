@@ -1,0 +1,254 @@
+"""The physics model being identified: where the true robot lands for a command, and back.
+
+The controller commands cable lengths from the *nominal* robot's IK of the target
+(:func:`cablecal.sim.robot.command_lengths`, or the lengths a dataset recorded). The true robot
+(nominal + deviations, :mod:`cablecal.identify.params`) pays out ``(1 + scale) * length +
+homing`` per winch and comes to rest where its elastic catenary cables (pulleys, sag; straight
+when the weight is 0) balance the payload (:func:`cablecal.sim.catenary_oracle.equilibrium`).
+The tracker reads the reflector (attachment point - offset) in its own frame; ``frame`` maps it
+to the robot frame: ``p_robot = R(w) (R0 p_tracker + t0) + tau``.
+
+:func:`reached` is the forward map (command -> reached, robot frame); :func:`commands_for` its
+inverse by Newton's method (the command that reaches a point), which is how a physics model
+compensates and how it is compared with learned compensators (``target - commands_for(...)``).
+Pure JAX; the identification runs it in float64.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from cablecal.identify.params import rotation_matrix
+from cablecal.sim.catenary_oracle import equilibrium
+from cablecal.sim.robot import Robot, command_lengths
+
+__all__ = [
+    "Nominal",
+    "Physics",
+    "true_values",
+    "reached",
+    "to_robot_frame",
+    "commands_for",
+    "load_physics",
+]
+
+
+@struct.dataclass
+class Nominal:
+    """The nominal robot's physical values (the deviations are added to them); a pytree.
+
+    Attributes:
+      anchors_m: (n, 3) pulley entry points (m).
+      attach_offset_m: (3,) attachment point relative to the tracked point (m).
+      pulley_radius_m: () pulley radius (m).
+      ea_n: () cable axial stiffness (N).
+      weight_n_per_m: () cable weight per metre (N/m).
+    """
+
+    anchors_m: jax.Array
+    attach_offset_m: jax.Array
+    pulley_radius_m: jax.Array
+    ea_n: jax.Array
+    weight_n_per_m: jax.Array
+
+    @classmethod
+    def of(cls, robot: Robot) -> Nominal:
+        """The nominal values of a robot config (its ``[errors]`` are not included)."""
+        return cls(
+            anchors_m=jnp.asarray(robot.anchors_m),
+            attach_offset_m=jnp.asarray(robot.attach_offset_m),
+            pulley_radius_m=jnp.asarray(robot.pulley_radius_m),
+            ea_n=jnp.asarray(robot.cable_ea_n),
+            weight_n_per_m=jnp.asarray(robot.cable_weight_n_per_m),
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class Physics:
+    """A complete physics model: the controller's nominal robot, deviations, tracker frame.
+
+    Attributes:
+      robot: the nominal robot (its IK makes the commanded lengths).
+      deviations: group -> deviation array (:mod:`cablecal.identify.params`), NumPy.
+      frame_rotation: (3, 3) tracker -> robot rotation (identity for robot-frame data).
+      frame_translation_m: (3,) tracker -> robot translation (m).
+    """
+
+    robot: Robot
+    deviations: dict[str, np.ndarray]
+    frame_rotation: np.ndarray
+    frame_translation_m: np.ndarray
+
+    @classmethod
+    def of_config(cls, robot: Robot) -> Physics:
+        """The physics a robot config describes: nominal + its ``[errors]``, robot frame."""
+        e = robot.errors
+        n = robot.n_cables
+        dev = {
+            "anchor_m": np.asarray(e.anchor_offset_m, np.float64).reshape(n, 3),
+            "winch_scale": np.asarray(e.winch_scale, np.float64),
+            "winch_homing_m": np.asarray(e.winch_homing_m, np.float64),
+            "ea_rel": np.float64(0.0),
+            "attach_offset_m": np.zeros(3),
+            "pulley_radius_m": np.float64(0.0),
+            "weight_n_per_m": np.float64(0.0),
+            "frame": np.zeros(6),
+        }
+        return cls(robot, dev, np.eye(3), np.zeros(3))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able form (nominal config, deviations, frame) for the sidecar."""
+        cfg = {
+            s: {k: v for k, v in t.items() if v is not None} if isinstance(t, dict) else t
+            for s, t in self.robot.config.items()
+        }
+        return {
+            "nominal": cfg,
+            "deviations": {k: np.asarray(v).tolist() for k, v in self.deviations.items()},
+            "frame": {
+                "rotation": np.asarray(self.frame_rotation).tolist(),
+                "translation_m": np.asarray(self.frame_translation_m).tolist(),
+            },
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], *, source: str = "sidecar") -> Physics:
+        """Inverse of :meth:`to_dict`."""
+        from cablecal.sim.config import robot_from_dict
+
+        robot = robot_from_dict(d["nominal"], source=source)
+        dev = {k: np.asarray(v, np.float64) for k, v in d["deviations"].items()}
+        fr = d["frame"]
+        return cls(robot, dev, np.asarray(fr["rotation"]), np.asarray(fr["translation_m"]))
+
+
+def true_values(nom: Nominal, dev: dict[str, jax.Array]) -> dict[str, jax.Array]:
+    """The true robot's values: anchors (n, 3), offset (3,), radius, ea, weight, scale, homing."""
+    return {
+        "anchors_m": jnp.asarray(nom.anchors_m) + dev["anchor_m"],
+        "attach_offset_m": jnp.asarray(nom.attach_offset_m) + dev["attach_offset_m"],
+        "pulley_radius_m": jnp.maximum(nom.pulley_radius_m + dev["pulley_radius_m"], 0.0),
+        "ea_n": nom.ea_n * jnp.exp(dev["ea_rel"]),
+        "weight_n_per_m": jnp.maximum(nom.weight_n_per_m + dev["weight_n_per_m"], 0.0),
+        "winch_scale": dev["winch_scale"],
+        "winch_homing_m": dev["winch_homing_m"],
+    }
+
+
+def reached(
+    nom: Nominal,
+    dev: dict[str, jax.Array],
+    target_m: jax.Array,
+    lengths_m: jax.Array,
+    payload_kg: jax.Array,
+    *,
+    iterations: int = 8,
+) -> jax.Array:
+    """(N, 3) where the true robot's tracked point comes to rest (robot frame, m).
+
+    Args:
+      nom: nominal values.
+      dev: deviations by group (physical units).
+      target_m: (N, 3) commanded targets (m): the payload starts there.
+      lengths_m: (N, n) commanded cable lengths (m).
+      payload_kg: (N,) payloads (kg).
+      iterations: catenary Newton iterations per row.
+    """
+    tv = true_values(nom, dev)
+    rest = (1.0 + tv["winch_scale"]) * lengths_m + tv["winch_homing_m"]
+    start = target_m + jnp.asarray(nom.attach_offset_m)
+
+    def one(x0: jax.Array, L: jax.Array, m: jax.Array) -> jax.Array:
+        return equilibrium(
+            x0,
+            tv["anchors_m"],
+            L,
+            tv["ea_n"],
+            tv["weight_n_per_m"],
+            m,
+            tv["pulley_radius_m"],
+            iterations=iterations,
+        )
+
+    return jax.vmap(one)(start, rest, payload_kg) - tv["attach_offset_m"]
+
+
+def to_robot_frame(
+    frame_dev: jax.Array, rotation0: jax.Array, translation0_m: jax.Array, measured_m: jax.Array
+) -> jax.Array:
+    """(N, 3) measured points mapped to the robot frame: ``R(w) (R0 m + t0) + tau`` (m)."""
+    base = measured_m @ jnp.asarray(rotation0).T + jnp.asarray(translation0_m)
+    return base @ rotation_matrix(frame_dev[:3]).T + frame_dev[3:]
+
+
+@partial(jax.jit, static_argnames=("iterations",))
+def _invert(robot, dev, p, m, iterations):
+    nom = Nominal.of(robot)
+
+    def forward(c: jax.Array, mm: jax.Array) -> jax.Array:
+        return reached(nom, dev, c[None], command_lengths(robot, c[None]), mm[None])[0]
+
+    def one(pp: jax.Array, mm: jax.Array) -> jax.Array:
+        def step(_: int, c: jax.Array) -> jax.Array:
+            j, x = jax.jacfwd(lambda cc: (forward(cc, mm),) * 2, has_aux=True)(c)
+            d = jnp.linalg.solve(j, pp - x)
+            return c + d * jnp.minimum(1.0, 0.05 / (jnp.linalg.norm(d) + 1e-30))
+
+        return jax.lax.fori_loop(0, iterations, step, pp)
+
+    return jax.vmap(one)(p, m)
+
+
+def commands_for(
+    physics: Physics, reached_m: np.ndarray, payload_kg: np.ndarray, *, iterations: int = 8
+) -> np.ndarray:
+    """(N, 3) commands that make the physics model reach ``reached_m`` (robot frame, m).
+
+    Newton on ``reached(c) = p`` from ``c = p`` with the forward map's exact Jacobian (steps of
+    at most 5 cm; the map is close to the identity, but not in the soft corners where a cable
+    goes slack). Runs in float64.
+    """
+    with jax.enable_x64(True):
+        robot = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), physics.robot)
+        dev = {k: jnp.asarray(v, jnp.float64) for k, v in physics.deviations.items()}
+        p = jnp.asarray(reached_m, jnp.float64)
+        m = jnp.asarray(payload_kg, jnp.float64)
+        return np.asarray(_invert(robot, dev, p, m, iterations), np.float64)
+
+
+def load_physics(path: str | Path) -> tuple[Physics, str | None]:
+    """The physics of a robot config file: from its ``identify`` sidecar when there is one.
+
+    Args:
+      path: a robot config TOML (or built-in name). ``<path>.json`` written by ``cablecal
+        identify`` beside it gives the complete identified model.
+
+    Returns:
+      ``(physics, data_frame)``: the model, and the frame ("robot"/"tracker") of the data it was
+      identified on (None without a sidecar: nominal + ``[errors]``, robot frame).
+
+    Raises:
+      ConfigError: the config or its sidecar is unreadable.
+    """
+    import json
+
+    from cablecal.errors import ConfigError
+    from cablecal.sim.config import load_robot
+
+    robot = load_robot(path)
+    side = Path(str(path) + ".json")
+    if not side.is_file():
+        return Physics.of_config(robot), None
+    try:
+        meta = json.loads(side.read_text(encoding="utf-8"))
+        return Physics.from_dict(meta["physics"], source=str(side)), meta.get("data_frame")
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as exc:
+        raise ConfigError(f"{side}: not an identify sidecar: {exc}") from None

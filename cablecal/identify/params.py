@@ -1,0 +1,223 @@
+"""The identified parameters: groups, priors, ``fix``, and the flat vector the solver moves.
+
+Every parameter is a *deviation* from the nominal robot config (so the nominal is all zeros):
+
+============================  =====  ================================================  =========
+group                         size   meaning                                           prior 1 s
+============================  =====  ================================================  =========
+``anchor_m``                  n x 3  pulley entry point offsets (m)                    0.01
+``winch_scale``               n      paid-out rest = (1 + scale) * commanded + homing  0.002
+``winch_homing_m``            n      winch zero offsets (m)                            0.005
+``ea_rel``                    1      log(EA / EA_nominal)                              0.3
+``attach_offset_m``           3      cable attachment point offset (m)                 0.01
+``pulley_radius_m``           1      pulley radius offset (m); radius kept >= 0        0.01
+``weight_n_per_m``            1      cable weight offset (N/m); weight kept >= 0       0.5
+``frame``                     6      tracker -> robot correction: rotation vector      flat
+                                     (rad), translation (m)
+============================  =====  ================================================  =========
+
+Priors are independent Gaussians centred on the nominal (deviation 0) with the 1-sigma spreads
+above (``inf``: flat). The solver works in scaled units ``z = deviation / scale`` with ``scale``
+the prior sigma (or :data:`FLAT_SCALES` for flat priors), so a prior residual is ``z`` itself.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from cablecal.errors import InputError
+
+__all__ = [
+    "GROUPS",
+    "DEFAULT_PRIORS",
+    "FLAT_SCALES",
+    "UNITS",
+    "Layout",
+    "parse_fix",
+    "parse_priors",
+    "make_layout",
+    "rotation_matrix",
+]
+
+GROUPS = (
+    "anchor_m",
+    "winch_scale",
+    "winch_homing_m",
+    "ea_rel",
+    "attach_offset_m",
+    "pulley_radius_m",
+    "weight_n_per_m",
+    "frame",
+)
+DEFAULT_PRIORS = {
+    "anchor_m": 0.01,
+    "winch_scale": 0.002,
+    "winch_homing_m": 0.005,
+    "ea_rel": 0.3,
+    "attach_offset_m": 0.01,
+    "pulley_radius_m": 0.01,
+    "weight_n_per_m": 0.5,
+    "frame": math.inf,
+}
+"""Expected spreads (1 sigma) of the deviations from nominal, in each group's unit."""
+FLAT_SCALES = {"frame": (1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3)}
+"""Solver scales of flat-prior entries: 1 mrad and 1 mm for the frame."""
+UNITS = {
+    "anchor_m": "m",
+    "winch_scale": "1",
+    "winch_homing_m": "m",
+    "ea_rel": "log",
+    "attach_offset_m": "m",
+    "pulley_radius_m": "m",
+    "weight_n_per_m": "N/m",
+    "frame": "rad|m",
+}
+LOWER_BOUNDED = ("pulley_radius_m", "weight_n_per_m")
+"""Groups whose *value* (nominal + deviation) must stay >= 0 (projected after each step)."""
+
+
+def _alias(name: str) -> str:
+    """Canonical group name: ``anchor`` -> ``anchor_m``, ``ea`` -> ``ea_rel``, ``weight`` ..."""
+    name = name.strip()
+    if name in GROUPS:
+        return name
+    for g in GROUPS:
+        if g.rsplit("_", 1)[0] == name or g.split("_")[0] == name:
+            return g
+    raise InputError(f"fix/prior: unknown parameter group {name!r}; groups are {', '.join(GROUPS)}")
+
+
+def parse_fix(names: list[str] | tuple[str, ...] | None) -> tuple[str, ...]:
+    """Groups to hold at nominal, from names (``anchor_m`` or the short ``anchor``; commas ok).
+
+    Raises:
+      InputError: an unknown group (the message lists the groups).
+    """
+    out: list[str] = []
+    for item in names or ():
+        for part in str(item).split(","):
+            if part.strip():
+                g = _alias(part)
+                if g not in out:
+                    out.append(g)
+    return tuple(out)
+
+
+def parse_priors(specs: list[str] | tuple[str, ...] | dict[str, float] | None) -> dict[str, float]:
+    """Prior spreads: the defaults updated by ``NAME=SIGMA`` items (``inf`` = flat).
+
+    Raises:
+      InputError: unknown group, malformed item, or a sigma that is not > 0.
+    """
+    priors = dict(DEFAULT_PRIORS)
+    if isinstance(specs, dict):
+        items = [f"{k}={v}" for k, v in specs.items()]
+    else:
+        items = [p for s in specs or () for p in str(s).split(",") if p.strip()]
+    for item in items:
+        if "=" not in item:
+            raise InputError(f"prior: expected NAME=SIGMA, got {item!r}")
+        name, value = item.split("=", 1)
+        try:
+            sigma = float(value)
+        except ValueError:
+            raise InputError(f"prior: {name.strip()}: not a number: {value!r}") from None
+        if not sigma > 0:
+            raise InputError(f"prior: {name.strip()}: sigma must be > 0 (use fix to hold it)")
+        priors[_alias(name)] = sigma
+    return priors
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """Where each group lives in the flat vector, which entries are free, and their scales.
+
+    Attributes:
+      shapes: group -> shape of its deviation array.
+      names: (P,) one label per scalar (``anchor_m[2].z``, ``ea_rel``, ``frame.tx``).
+      groups: (P,) the group of each scalar.
+      free: (P,) bool, the scalars the solver moves.
+      scale: (P,) solver scale of each scalar (its prior sigma, or the flat scale).
+      prior: (P,) prior sigma (inf: flat).
+    """
+
+    shapes: dict[str, tuple[int, ...]]
+    names: tuple[str, ...]
+    groups: tuple[str, ...]
+    free: np.ndarray
+    scale: np.ndarray
+    prior: np.ndarray
+
+    @property
+    def n_free(self) -> int:
+        """Number of free scalars."""
+        return int(self.free.sum())
+
+    def unflatten(self, full: jnp.ndarray) -> dict[str, jnp.ndarray]:
+        """Group -> deviation array from the (P,) full vector (physical units)."""
+        out, i = {}, 0
+        for g, shape in self.shapes.items():
+            size = int(np.prod(shape, dtype=int))
+            out[g] = full[i : i + size].reshape(shape)
+            i += size
+        return out
+
+    def full(self, z_free: jnp.ndarray, base: np.ndarray | None = None) -> jnp.ndarray:
+        """(P,) physical deviations from the free scaled unknowns (fixed ones from ``base``)."""
+        base = np.zeros(len(self.names)) if base is None else base
+        idx = np.flatnonzero(self.free)
+        return jnp.asarray(base).at[idx].set(z_free * self.scale[idx])
+
+
+def make_layout(n_cables: int, fix: tuple[str, ...], priors: dict[str, float]) -> Layout:
+    """The layout for ``n_cables`` cables with ``fix`` groups held and ``priors`` spreads."""
+    shapes = {
+        "anchor_m": (n_cables, 3),
+        "winch_scale": (n_cables,),
+        "winch_homing_m": (n_cables,),
+        "ea_rel": (),
+        "attach_offset_m": (3,),
+        "pulley_radius_m": (),
+        "weight_n_per_m": (),
+        "frame": (6,),
+    }
+    names, groups, scale, prior = [], [], [], []
+    for g, shape in shapes.items():
+        if g == "anchor_m":
+            labels = [f"anchor_m[{i}].{ax}" for i in range(n_cables) for ax in "xyz"]
+        elif g in ("winch_scale", "winch_homing_m"):
+            labels = [f"{g}[{i}]" for i in range(n_cables)]
+        elif g == "attach_offset_m":
+            labels = [f"attach_offset_m.{ax}" for ax in "xyz"]
+        elif g == "frame":
+            labels = [f"frame.{k}" for k in ("rx", "ry", "rz", "tx", "ty", "tz")]
+        else:
+            labels = [g]
+        sigma = priors[g]
+        flat = FLAT_SCALES.get(g, (1e-3,) * len(labels))
+        for j, lab in enumerate(labels):
+            names.append(lab)
+            groups.append(g)
+            prior.append(sigma)
+            scale.append(sigma if math.isfinite(sigma) else flat[j % len(flat)])
+        assert len(labels) == int(np.prod(shape, dtype=int))
+    free = np.array([g not in fix for g in groups])
+    return Layout(shapes, tuple(names), tuple(groups), free, np.array(scale), np.array(prior))
+
+
+def rotation_matrix(rotvec: jnp.ndarray) -> jnp.ndarray:
+    """(3, 3) rotation of a rotation vector (rad; Rodrigues, smooth at zero)."""
+    theta2 = jnp.sum(rotvec**2)
+    small = theta2 < 1e-12
+    t2 = jnp.where(small, 1.0, theta2)
+    t = jnp.sqrt(t2)
+    a = jnp.where(small, 1.0 - theta2 / 6.0, jnp.sin(t) / t)
+    b = jnp.where(small, 0.5 - theta2 / 24.0, (1.0 - jnp.cos(t)) / t2)
+    x, y, z = rotvec[0], rotvec[1], rotvec[2]
+    zero = jnp.zeros_like(x)
+    k = jnp.array([[zero, -z, y], [z, zero, -x], [-y, x, zero]])
+    return jnp.eye(3, dtype=rotvec.dtype) + a * k + b * (k @ k)

@@ -1,0 +1,137 @@
+"""The measurements an identification fits: datasets read, checked and stacked.
+
+Each row gives the commanded target (robot frame), the measured point (robot or tracker frame, as
+the sidecar says), its payload (the ``payload_kg`` column or the sidecar's ``payload_kg``) and the
+commanded cable lengths (the dataset's ``cable_1..n`` columns when present, else the nominal
+robot's IK of the target, :func:`cablecal.sim.robot.command_lengths`, as the controller
+computed them). Several files (e.g. one per payload) identify one robot jointly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cablecal.data.dataset import read_dataset
+from cablecal.errors import InputError
+from cablecal.sim.robot import Robot, command_lengths
+
+__all__ = ["Rows", "WORKSPACE_TOLERANCE_M", "load_rows"]
+
+WORKSPACE_TOLERANCE_M = 1e-3
+"""Targets may lie this far outside the nominal workspace box (grid points on its faces)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Rows:
+    """Stacked measurement rows (float64).
+
+    Attributes:
+      target_m: (N, 3) commanded targets, robot frame (m).
+      measured_m: (N, 3) measured points in the data's frame (m).
+      payload_kg: (N,) payload per row (kg).
+      lengths_m: (N, n) commanded cable lengths (m).
+      file_index: (N,) which input file each row came from.
+      frame: "robot" or "tracker" (the frame of ``measured_m``).
+      files: per file: path, sha256, rows, payload_kg (distinct values), commands (recorded or
+        nominal_ik), frame.
+    """
+
+    target_m: np.ndarray
+    measured_m: np.ndarray
+    payload_kg: np.ndarray
+    lengths_m: np.ndarray
+    file_index: np.ndarray
+    frame: str
+    files: list[dict[str, Any]]
+
+    def __len__(self) -> int:
+        return int(self.target_m.shape[0])
+
+
+def load_rows(paths: list[str | Path], robot: Robot) -> Rows:
+    """Read, check and stack datasets for identifying ``robot``'s parameters.
+
+    Args:
+      paths: dataset CSVs (sidecars beside them are read too).
+      robot: the nominal robot (workspace, IK, cable count).
+
+    Returns:
+      The rows.
+
+    Raises:
+      InputError: no files, a bad file (as :func:`cablecal.data.dataset.read_dataset`), no
+        payload, mixed frames, a cable-column count that does not match the robot, or a target
+        outside the nominal workspace (file and row named).
+    """
+    if not paths:
+        raise InputError("data: no dataset given")
+    lo = np.asarray(robot.workspace_lo_m) - WORKSPACE_TOLERANCE_M
+    hi = np.asarray(robot.workspace_hi_m) + WORKSPACE_TOLERANCE_M
+    parts: list[tuple[np.ndarray, ...]] = []
+    files: list[dict[str, Any]] = []
+    frames = set()
+    for k, path in enumerate(paths):
+        ds = read_dataset(path)
+        n = len(ds)
+        if ds.payload_kg is not None:
+            payload = np.asarray(ds.payload_kg, np.float64)
+        elif ds.meta.get("payload_kg") is not None:
+            payload = np.full(n, float(ds.meta["payload_kg"]))
+        else:
+            raise InputError(
+                f"{ds.source}: no payload: add a payload_kg column or sidecar key "
+                "(import with a payload, e.g. cablecal import --payload-kg)"
+            )
+        outside = ~np.all((ds.target_m >= lo) & (ds.target_m <= hi), axis=1)
+        if outside.any():
+            i = int(np.argmax(outside))
+            raise InputError(
+                f"{ds.source}: row {i + 1}: target {np.round(ds.target_m[i], 4).tolist()} m "
+                f"leaves the nominal workspace {robot.workspace_lo_m.tolist()}.."
+                f"{robot.workspace_hi_m.tolist()} ({int(outside.sum())} rows outside)"
+            )
+        if ds.cables_m is not None:
+            if ds.cables_m.shape[1] != robot.n_cables:
+                raise InputError(
+                    f"{ds.source}: {ds.cables_m.shape[1]} cable columns, the robot has "
+                    f"{robot.n_cables} cables"
+                )
+            lengths, how = np.asarray(ds.cables_m, np.float64), "recorded"
+        else:
+            with jax.enable_x64(True):
+                lengths = np.asarray(command_lengths(robot, jnp.asarray(ds.target_m)), np.float64)
+            how = "nominal_ik"
+        frame = str(ds.meta.get("frame", "robot"))
+        frames.add(frame)
+        parts.append((ds.target_m, ds.measured_m, payload, lengths, np.full(n, k)))
+        files.append(
+            {
+                "path": str(path),
+                "sha256": ds.sha256,
+                "rows": n,
+                "payload_kg": sorted({float(p) for p in payload}),
+                "commands": how,
+                "frame": frame,
+            }
+        )
+    if len(frames) > 1:
+        raise InputError(
+            f"data: the files mix measurement frames ({', '.join(sorted(frames))}); import "
+            "them into one frame"
+        )
+    cat = [np.concatenate([p[j] for p in parts]) for j in range(5)]
+    return Rows(
+        target_m=np.asarray(cat[0], np.float64),
+        measured_m=np.asarray(cat[1], np.float64),
+        payload_kg=cat[2],
+        lengths_m=cat[3],
+        file_index=cat[4].astype(np.int64),
+        frame=frames.pop(),
+        files=files,
+    )

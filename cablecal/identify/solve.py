@@ -1,0 +1,214 @@
+"""Levenberg-Marquardt with Gaussian priors, a robust loss and the data's noise level.
+
+The objective in scaled unknowns ``z`` (:mod:`cablecal.identify.params`) is
+
+    sum_i w_i (r_i(z) / sigma)^2 + sum_j z_j^2        (j: free entries with a finite prior)
+
+with ``r`` the data residuals (m, 3 per row), ``w`` the robust weights (1 for least squares;
+Huber: ``min(1, k sigma / |r_i|)`` with k = 1.345, refreshed every iteration, IRLS) and
+``sigma`` the data's noise level, re-estimated from the residuals until it settles (so the priors
+weigh against the data as they should). Steps solve ``(A + lambda diag A) dz = -g`` with
+``A = J^T W J + P`` (Marquardt); bounds (radius, weight >= 0) are kept by projection. The data
+residuals and their Jacobian are computed by the caller's jitted JAX functions (float64); the
+small dense algebra is NumPy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import numpy as np
+
+from cablecal.errors import NumericalError
+
+__all__ = ["HUBER_K", "FitResult", "solve"]
+
+HUBER_K = 1.345
+"""Huber threshold in units of sigma (95 % efficiency for Gaussian noise)."""
+
+ProgressFn = Callable[[int, int, dict], None]
+
+
+@dataclasses.dataclass(frozen=True)
+class FitResult:
+    """The solver's answer.
+
+    Attributes:
+      z: (P,) scaled free unknowns at the optimum.
+      residual_m: (N, 3) data residuals (m) at the optimum (masked rows zero).
+      sigma_m: the data noise level the fit settled on (m, per coordinate).
+      weights: (N, 3) robust weights at the optimum (all 1 for least squares).
+      normal: (P, P) ``A = J^T W J / sigma^2 + P`` at the optimum (inverse: covariance of z).
+      data_jacobian: (M, P) ``sqrt(W) J / sigma`` at the optimum (rows of fitted data).
+      cost: final objective.
+      iterations: LM iterations over all rounds.
+      converged: whether the last round met the tolerances.
+    """
+
+    z: np.ndarray
+    residual_m: np.ndarray
+    sigma_m: float
+    weights: np.ndarray
+    normal: np.ndarray
+    data_jacobian: np.ndarray
+    cost: float
+    iterations: int
+    converged: bool
+
+
+def _weights(r: np.ndarray, sigma: float, loss: str) -> np.ndarray:
+    if loss == "huber":
+        a = np.abs(r) / sigma
+        return np.where(a <= HUBER_K, 1.0, HUBER_K / np.maximum(a, 1e-300))
+    return np.ones_like(r)
+
+
+def _round(
+    data_fn: Callable[[np.ndarray], np.ndarray],
+    jac_fn: Callable[[np.ndarray], np.ndarray],
+    z: np.ndarray,
+    *,
+    mask: np.ndarray,
+    prior: np.ndarray,
+    lower: np.ndarray,
+    sigma: float,
+    loss: str,
+    max_iterations: int,
+    progress: ProgressFn | None,
+    done: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, int, bool]:
+    lam = 1e-3
+    r = data_fn(z)
+    converged = False
+    it = 0
+    for it in range(1, max_iterations + 1):
+        w = _weights(r, sigma, loss) * mask[:, None]
+        sw = np.sqrt(w).reshape(-1) / sigma
+        cost = float(np.sum((sw * r.reshape(-1)) ** 2) + np.sum(prior * z * z))
+        jw = sw[:, None] * jac_fn(z)
+        a = jw.T @ jw + np.diag(prior)
+        g = jw.T @ (sw * r.reshape(-1)) + prior * z
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(g))):
+            raise NumericalError(f"identify: non-finite Jacobian at iteration {it}")
+        diag = np.maximum(np.diag(a), 1e-12 * max(float(np.max(np.diag(a))), 1.0))
+        accepted = False
+        for _ in range(12):
+            dz = np.linalg.solve(a + lam * np.diag(diag), -g)
+            zn = np.maximum(z + dz, lower)
+            rn = data_fn(zn)
+            cn = float(np.sum((sw * rn.reshape(-1)) ** 2) + np.sum(prior * zn * zn))
+            if np.isfinite(cn) and cn <= cost:
+                accepted = True
+                break
+            lam *= 4.0
+        if progress is not None:
+            progress(done + it, done + max_iterations, {"cost": cost, "lambda": lam})
+        if not accepted:  # no step lowers the cost: at the minimum (to rounding)
+            converged = bool(np.max(np.abs(g)) < 1e-6 * (1.0 + cost))
+            break
+        step = float(np.max(np.abs(zn - z)))
+        z, r = zn, rn
+        lam = max(lam / 3.0, 1e-12)
+        if cost - cn <= 1e-10 * cost and step < 1e-6:
+            converged = True
+            break
+    w = _weights(r, sigma, loss) * mask[:, None]
+    sw = np.sqrt(w).reshape(-1) / sigma
+    jw = sw[:, None] * jac_fn(z)
+    a = jw.T @ jw + np.diag(prior)
+    cost = float(np.sum((sw * r.reshape(-1)) ** 2) + np.sum(prior * z * z))
+    return z, r, w, jw, cost, it, converged and bool(np.all(np.isfinite(a)))
+
+
+def solve(
+    data_fn: Callable[[np.ndarray], np.ndarray],
+    jac_fn: Callable[[np.ndarray], np.ndarray],
+    z0: np.ndarray,
+    *,
+    mask: np.ndarray,
+    prior: np.ndarray,
+    lower: np.ndarray,
+    loss: str = "l2",
+    sigma0_m: float = 1e-3,
+    max_iterations: int = 100,
+    rounds: int = 4,
+    progress: ProgressFn | None = None,
+) -> FitResult:
+    """Minimise the prior-regularised, optionally robust least squares of the data residuals.
+
+    Args:
+      data_fn: ``z (P,) -> residuals (N, 3)`` (m), measured minus predicted.
+      jac_fn: ``z -> (N * 3, P)`` Jacobian of ``data_fn`` (flattened row-major).
+      z0: (P,) start.
+      mask: (N,) 1 for rows in the fit, 0 for rows left out (cross-validation).
+      prior: (P,) 1 where the entry has a finite prior (its residual is z), else 0.
+      lower: (P,) lower bounds on z (``-inf`` for none).
+      loss: ``"l2"`` or ``"huber"``.
+      sigma0_m: first guess of the data noise (m).
+      max_iterations: LM iterations per round.
+      rounds: most re-estimations of sigma.
+      progress: ``progress(done, total, info)`` after each iteration.
+
+    Returns:
+      The fit.
+
+    Raises:
+      NumericalError: non-finite residuals at the start, a non-finite Jacobian, or no
+        convergence within ``max_iterations`` (a diverging or ill-posed solve).
+    """
+    z = np.maximum(np.asarray(z0, np.float64), lower)
+    r0 = data_fn(z)
+    bad = ~np.all(np.isfinite(r0), axis=1) & (mask > 0)
+    if bad.any():
+        raise NumericalError(
+            f"identify: the static oracle gives non-finite positions for {int(bad.sum())} rows "
+            f"at the start (first: row {int(np.argmax(bad)) + 1})"
+        )
+    m_eff = 3.0 * float(mask.sum())
+    sigma = float(sigma0_m)
+    total_it = 0
+    for _ in range(rounds):
+        z, r, w, jw, cost, it, converged = _round(
+            data_fn,
+            jac_fn,
+            z,
+            mask=mask,
+            prior=prior,
+            lower=lower,
+            sigma=sigma,
+            loss=loss,
+            max_iterations=max_iterations,
+            progress=progress,
+            done=total_it,
+        )
+        total_it += it
+        if not converged:
+            raise NumericalError(
+                f"identify: the solve did not converge in {max_iterations} iterations (cost "
+                f"{cost:.4g}); fix poorly determined parameter groups or check the data"
+            )
+        a = jw.T @ jw + np.diag(prior)
+        dof = max(m_eff - float(np.trace(np.linalg.solve(a, jw.T @ jw))), 1.0)
+        new = float(np.sqrt(np.sum(w * r * r) / dof))
+        new = max(new, 1e-9)
+        if abs(new / sigma - 1.0) < 0.05:
+            sigma = new
+            break
+        sigma = new
+    w = _weights(r, sigma, loss) * mask[:, None]
+    sw = np.sqrt(w).reshape(-1) / sigma
+    jw = sw[:, None] * jac_fn(z)
+    normal = jw.T @ jw + np.diag(prior)
+    keep = np.repeat(mask > 0, 3)
+    return FitResult(
+        z=z,
+        residual_m=r * mask[:, None],
+        sigma_m=sigma,
+        weights=w,
+        normal=normal,
+        data_jacobian=jw[keep],
+        cost=float(np.sum((sw * r.reshape(-1)) ** 2) + np.sum(prior * z * z)),
+        iterations=total_it,
+        converged=True,
+    )

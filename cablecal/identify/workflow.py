@@ -1,0 +1,258 @@
+"""``cablecal identify``: fit a robot config's physical parameters to measured rows.
+
+Least squares through the static oracle (:mod:`cablecal.identify.model`), priors centred on the
+nominal config (:mod:`cablecal.identify.params`), Levenberg-Marquardt in float64 on the CPU
+with JAX Jacobians (:mod:`cablecal.identify.solve`). Residuals are ``measured - predicted`` in
+the robot frame (the tracker frame mapped by the fitted rigid transform). Reported metrics are
+in the compensators' terms (as ``cablecal evaluate``): ``physics`` is ``target - c(measured)``
+with ``c`` the command the identified model needs to reach the measured point, beside ``raw``
+(``target - measured``) and ``linear`` (:func:`cablecal.learn.model.fit_linear`), on the fitted
+rows and on k-fold held-out rows (each fold refitted from the nominal). Everything is computed
+before anything is written; the robot TOML and its ``.json`` sidecar are written atomically.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cablecal.errors import ConfigError, InputError
+from cablecal.identify.model import Nominal, Physics, commands_for, reached, to_robot_frame
+from cablecal.identify.params import (
+    LOWER_BOUNDED,
+    Layout,
+    make_layout,
+    parse_fix,
+    parse_priors,
+    rotation_matrix,
+)
+from cablecal.identify.rows import Rows, load_rows
+from cablecal.identify.solve import FitResult, solve
+from cablecal.metrics import error_metrics
+from cablecal.sim.config import load_robot, resolve_config
+from cablecal.sim.robot import Robot
+
+__all__ = ["LOSSES", "FRAMES", "fit_rows", "metrics_on", "load_nominal", "rotvec"]
+
+LOSSES = ("l2", "huber")
+FRAMES = ("fit", "none")
+ProgressFn = Callable[[int, int, dict[str, Any]], None]
+
+
+def load_nominal(config: str | Path) -> Robot:
+    """The nominal robot config; a model directory gets its own message.
+
+    Raises:
+      ConfigError: not a robot config TOML (a model directory, a missing or bad file).
+    """
+    p = resolve_config(config)
+    if p.is_dir():
+        what = (
+            "a model directory (from 'cablecal fit')"
+            if (p / "model.json").exists()
+            else ("a directory")
+        )
+        raise ConfigError(f"config: {p} is {what}; identify needs a robot config TOML")
+    return load_robot(p)
+
+
+@partial(jax.jit, static_argnames=("n_cables",))
+def _residual(z, base, idx, scale, n_cables, nom, rows, frame0):
+    """(N, 3) robot-frame measured minus predicted (m) for scaled free unknowns ``z``."""
+    full = base.at[idx].set(z * scale)
+    n = n_cables
+    sizes = (3 * n, n, n, 1, 3, 1, 1, 6)
+    cut = np.cumsum((0, *sizes))
+    dev = {
+        "anchor_m": full[cut[0] : cut[1]].reshape(n, 3),
+        "winch_scale": full[cut[1] : cut[2]],
+        "winch_homing_m": full[cut[2] : cut[3]],
+        "ea_rel": full[cut[3]],
+        "attach_offset_m": full[cut[4] : cut[5]],
+        "pulley_radius_m": full[cut[5]],
+        "weight_n_per_m": full[cut[6]],
+        "frame": full[cut[7] : cut[8]],
+    }
+    target, measured, lengths, payload = rows
+    meas = to_robot_frame(dev["frame"], frame0[0], frame0[1], measured)
+    return meas - reached(nom, dev, target, lengths, payload)
+
+
+@partial(jax.jit, static_argnames=("n_cables",))
+def _jacobian(z, base, idx, scale, n_cables, nom, rows, frame0):
+    j = jax.jacfwd(_residual)(z, base, idx, scale, n_cables, nom, rows, frame0)
+    return j.reshape(-1, z.shape[0])
+
+
+def rotvec(rotation: np.ndarray) -> np.ndarray:
+    """(3,) rotation vector (rad) of a rotation matrix."""
+    r = np.asarray(rotation, np.float64)
+    angle = math.acos(max(-1.0, min(1.0, (np.trace(r) - 1.0) / 2.0)))
+    axis = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    s = math.sin(angle)
+    return 0.5 * axis if s < 1e-12 else axis * angle / (2.0 * s)
+
+
+def _deviations(layout: Layout, full: np.ndarray) -> dict[str, np.ndarray]:
+    return {k: np.asarray(v, np.float64) for k, v in layout.unflatten(jnp.asarray(full)).items()}
+
+
+def fit_rows(
+    robot: Robot,
+    rows: Rows,
+    layout: Layout,
+    frame0: tuple[np.ndarray, np.ndarray],
+    mask: np.ndarray,
+    *,
+    loss: str,
+    max_iterations: int,
+    progress: ProgressFn | None = None,
+) -> tuple[FitResult, Physics, np.ndarray]:
+    """Fit the free parameters to the rows where ``mask`` is 1.
+
+    Args:
+      robot: the nominal robot.
+      rows: all rows.
+      layout: parameters, fixed groups, priors.
+      frame0: ``(R0, t0)``, the tracker -> robot start frame.
+      mask: (N,) 1 for fitted rows.
+      loss: ``"l2"`` or ``"huber"``.
+      max_iterations: LM iterations per round.
+      progress: ``progress(done, total, info)``.
+
+    Returns:
+      ``(fit, physics, full)``: the solver's result, the identified physics (frame folded into
+      its transform) and the (P,) deviations.
+    """
+    idx = np.flatnonzero(layout.free)
+    nominal = Nominal.of(robot)
+    args = (
+        jnp.zeros(len(layout.names)),
+        jnp.asarray(idx),
+        jnp.asarray(layout.scale[idx]),
+        robot.n_cables,
+        nominal,
+        tuple(jnp.asarray(a) for a in (rows.target_m, rows.measured_m, rows.lengths_m)),
+        (jnp.asarray(frame0[0]), jnp.asarray(frame0[1])),
+    )
+    target, measured, lengths = args[5]
+    args = (*args[:5], (target, measured, lengths, jnp.asarray(rows.payload_kg)), args[6])
+    keep = np.repeat(mask > 0, 3)
+
+    def data_fn(z: np.ndarray) -> np.ndarray:
+        r = np.asarray(_residual(jnp.asarray(z), *args))
+        return np.where(mask[:, None] > 0, r, 0.0)
+
+    def jac_fn(z: np.ndarray) -> np.ndarray:
+        return np.where(keep[:, None], np.asarray(_jacobian(jnp.asarray(z), *args)), 0.0)
+
+    groups = np.asarray(layout.groups)[idx]
+    nom_value = {
+        "pulley_radius_m": float(np.asarray(robot.pulley_radius_m)),
+        "weight_n_per_m": float(np.asarray(robot.cable_weight_n_per_m)),
+    }
+    lower = np.array(
+        [
+            -nom_value[g] / s if g in LOWER_BOUNDED else -np.inf
+            for g, s in zip(groups, layout.scale[idx], strict=True)
+        ]
+    )
+    prior = np.isfinite(layout.prior[idx]).astype(np.float64)
+    fit = solve(
+        data_fn,
+        jac_fn,
+        np.zeros(len(idx)),
+        mask=mask.astype(np.float64),
+        prior=prior,
+        lower=lower,
+        loss=loss,
+        max_iterations=max_iterations,
+        progress=progress,
+    )
+    full = np.zeros(len(layout.names))
+    full[idx] = fit.z * layout.scale[idx]
+    dev = _deviations(layout, full)
+    rot = np.asarray(rotation_matrix(jnp.asarray(dev["frame"][:3])))
+    r_total = rot @ frame0[0]
+    t_total = rot @ frame0[1] + dev["frame"][3:]
+    dev["frame"] = np.zeros(6)
+    return fit, Physics(robot, dev, r_total, t_total), full
+
+
+def metrics_on(
+    physics: Physics, rows: Rows, sel: np.ndarray, linear: Any
+) -> dict[str, dict[str, float]]:
+    """``raw``, ``linear`` and ``physics`` metrics (command space) on the rows ``sel``.
+
+    Args:
+      physics: the identified physics (its frame maps the measured points).
+      rows: all rows.
+      sel: (N,) bool, the rows to score.
+      linear: a fitted :class:`cablecal.learn.model.LinearBaseline` (robot-frame inputs).
+    """
+    meas = rows.measured_m[sel] @ physics.frame_rotation.T + physics.frame_translation_m
+    target = rows.target_m[sel]
+    cmd = commands_for(physics, meas, rows.payload_kg[sel])
+    return {
+        "raw": error_metrics(target - meas),
+        "linear": error_metrics(target - meas - np.asarray(linear.error_m(meas))),
+        "physics": error_metrics(target - cmd),
+    }
+
+
+def check_options(loss: str, frame: str, folds: int, max_iterations: int) -> None:
+    """Refuse unknown loss/frame values and bad fold or iteration counts (named)."""
+    if loss not in LOSSES:
+        raise InputError(f"loss: unknown {loss!r}; choose one of {', '.join(LOSSES)}")
+    if frame not in FRAMES:
+        raise InputError(f"frame: unknown {frame!r}; choose one of {', '.join(FRAMES)}")
+    if folds < 0 or folds == 1:
+        raise InputError(f"folds: must be 0 (no cross-validation) or >= 2, got {folds}")
+    if max_iterations < 1:
+        raise InputError(f"max_iterations: must be >= 1, got {max_iterations}")
+
+
+def setup(
+    config: str | Path,
+    data: list[str | Path],
+    *,
+    fix: tuple[str, ...] | list[str],
+    priors: Any,
+    frame: str,
+) -> tuple[Robot, Rows, Layout, list[str]]:
+    """Load the nominal robot and the rows; build the layout; refuse too few rows.
+
+    Returns:
+      ``(robot, rows, layout, warnings)``.
+    """
+    robot = load_nominal(config)
+    rows = load_rows(list(data), robot)
+    fixed = parse_fix(fix)
+    if frame == "none":
+        if rows.frame == "tracker":
+            src = next(f["path"] for f in rows.files if f["frame"] == "tracker")
+            raise InputError(
+                f"frame: {src} is measured in the tracker frame; fit the frame (frame='fit')"
+            )
+        fixed = (*fixed, "frame")
+    layout = make_layout(robot.n_cables, fixed, parse_priors(priors))
+    need = math.ceil((layout.n_free + 1) / 3) + 1
+    if len(rows) < need:
+        raise InputError(
+            f"data: {len(rows)} rows give {3 * len(rows)} residuals for {layout.n_free} free "
+            f"parameters; need at least {need} rows, or fix parameter groups (fix=...)"
+        )
+    warnings = []
+    e = robot.errors
+    if any(
+        np.any(np.asarray(v) != 0) for v in (e.anchor_offset_m, e.winch_scale, e.winch_homing_m)
+    ):
+        warnings.append("config: its [errors] are ignored: identify starts from the nominal values")
+    return robot, rows, layout, warnings
