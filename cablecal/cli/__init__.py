@@ -2,14 +2,16 @@
 
 The only package that imports Typer and Rich. Commands are registered in workflow order:
 ``simulate``, ``import`` (:mod:`.data`), ``fit``, ``curve`` (:mod:`.training`), ``evaluate``,
-``export``, ``verify``, ``summary`` (:mod:`.deploy`). Each command parses its flags, calls one
-library function and renders the result dict as a table or as ``--json``.
+``export``, ``verify``, ``summary`` (:mod:`.deploy`), ``identify`` (:mod:`.identify`). Each
+command parses its flags, calls one library function and renders the result dict as a table or
+as ``--json``.
 """
 
 # isort: off
 from . import data  # noqa: F401  (registers simulate, import)
 from . import training  # noqa: F401  (registers fit, curve)
 from . import deploy  # noqa: F401  (registers evaluate, export, verify, summary)
+from . import identify  # noqa: F401  (registers identify)
 
 # isort: on
 from ._app import app, main

@@ -1,0 +1,164 @@
+"""The ``identify`` command: fit a robot config's physical parameters to measured datasets."""
+
+from __future__ import annotations
+
+import math
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from ._app import (
+    JsonOpt,
+    SeedOpt,
+    app,
+    command,
+    emit,
+    err_console,
+    out_console,
+    progress_bar,
+    table,
+)
+
+# Library errors name the parameter; here they name the flag.
+_FLAGS = {
+    "config:": "--config:",
+    "out:": "--out:",
+    "fix/prior:": "--fix/--prior:",
+    "prior:": "--prior:",
+    "loss:": "--loss:",
+    "frame:": "--frame:",
+    "folds:": "--folds:",
+    "max_iterations:": "--max-iterations:",
+    "data:": "DATA:",
+}
+
+
+class Loss(str, Enum):
+    l2 = "l2"
+    huber = "huber"
+
+
+class FrameMode(str, Enum):
+    fit = "fit"
+    none = "none"
+
+
+def _display(row: dict[str, Any]) -> tuple[str, float, float, float, float]:
+    """Unit, nominal, estimate, deviation and se in reading units (mm, ppm, mrad)."""
+    unit, nom, est, se = row["unit"], row["nominal"], row["estimate"], row["se"]
+    dev = est - nom
+    if row["group"] == "winch_scale":
+        return "ppm", nom * 1e6, est * 1e6, dev * 1e6, se * 1e6
+    if unit == "m":
+        return "mm", nom * 1e3, est * 1e3, dev * 1e3, se * 1e3
+    if unit == "rad":
+        return "mrad", nom * 1e3, est * 1e3, dev * 1e3, se * 1e3
+    return unit, nom, est, dev, se
+
+
+def _render(r: dict[str, Any]) -> None:
+    rows = []
+    for p in r["parameters"]:
+        if not p["free"]:
+            continue
+        unit, nom, est, dev, se = _display(p)
+        sigma = p["prior_sigma"]
+        prior = "flat" if sigma is None or not math.isfinite(sigma) else f"{sigma:g}"
+        rows.append([p["name"], unit, nom, est, dev, se, prior])
+    table(
+        f"identified parameters ({r['rows']} rows, sigma {r['sigma_mm']:.4f} mm, "
+        f"{r['iterations']} iterations)",
+        ["parameter", "unit", "nominal", "estimate", "deviation", "se", "prior 1 sigma"],
+        rows,
+    )
+    keys = ["mae_mm", "euclid_mm", "p95_mm", "max_mm", "mae_x_mm", "mae_y_mm", "mae_z_mm"]
+    mrows = []
+    for split in ("fit", "cv"):
+        block = r["metrics"].get(split)
+        if block:
+            for method in ("raw", "linear", "physics"):
+                mrows.append([f"{split} {method}", *(block[method][k] for k in keys)])
+    table("residuals (mm; command space, as in 'cablecal evaluate')", ["method", *keys], mrows)
+    fixed = ", ".join(r["options"]["fix"]) or "none"
+    out_console.print(f"fixed groups: {fixed}")
+    out_console.print(f"wrote {r['out']} and {r['sidecar']}")
+
+
+@app.command("identify")
+@command
+def identify_cmd(
+    data: Annotated[
+        list[Path], typer.Argument(help="Datasets (CSV); several payloads fit one robot.")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Identified robot config to write (.toml).")],
+    config: Annotated[
+        Path, typer.Option("--config", help="Nominal robot config (TOML or built-in name).")
+    ] = Path("default"),
+    fix: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--fix",
+            help="Hold parameter groups at nominal (comma separated or repeated): anchor_m, "
+            "winch_scale, winch_homing_m, ea_rel, attach_offset_m, pulley_radius_m, "
+            "weight_n_per_m, frame (short names: anchor, ea, weight, ...).",
+        ),
+    ] = None,
+    prior: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--prior",
+            help="Prior 1-sigma spread NAME=SIGMA in the group's unit (e.g. anchor_m=0.01; "
+            "inf = flat). Defaults: anchor_m 0.01, winch_scale 0.002, winch_homing_m 0.005, "
+            "ea_rel 0.3, attach_offset_m 0.01, pulley_radius_m 0.01, weight_n_per_m 0.5.",
+        ),
+    ] = None,
+    loss: Annotated[Loss, typer.Option("--loss", help="l2, or huber (robust).")] = Loss.l2,
+    frame: Annotated[
+        FrameMode,
+        typer.Option("--frame", help="fit a rigid tracker->robot transform, or none."),
+    ] = FrameMode.fit,
+    folds: Annotated[int, typer.Option("--folds", help="k-fold cross-validation (0: none).")] = 5,
+    seed: SeedOpt = 0,
+    max_iterations: Annotated[
+        int, typer.Option("--max-iterations", help="Levenberg-Marquardt iterations per round.")
+    ] = 100,
+    as_json: JsonOpt = False,
+) -> None:
+    """Identify anchors, winch scale/homing, EA, offsets, pulley radius, sag and the tracker frame.
+
+    Least squares through the static (catenary) oracle with priors centred on --config.
+    Writes OUT (a robot config for simulate/verify/export) and OUT.json (provenance,
+    parameter table, metrics).
+
+    Example: cablecal identify datasets/real/real_33kg.csv --config default --out robot.toml
+    """
+    from cablecal.errors import CablecalError
+    from cablecal.identify import identify_robot
+
+    try:
+        with progress_bar("identify", enabled=not as_json) as progress:
+            result = identify_robot(
+                list(data),
+                config=config,
+                out=out,
+                fix=fix or (),
+                priors=prior or None,
+                loss=loss.value,
+                frame=frame.value,
+                folds=folds,
+                seed=seed,
+                max_iterations=max_iterations,
+                progress=progress,
+            )
+    except CablecalError as exc:
+        msg = str(exc)
+        for name, flag in _FLAGS.items():
+            if msg.startswith(name) or msg.startswith("identify: " + name):
+                msg = msg.replace(name, flag, 1)
+                break
+        raise type(exc)(msg) from None
+    for w in result["warnings"]:
+        err_console.print(f"[yellow]warning:[/yellow] {w}", markup=True, soft_wrap=True)
+    emit(result, as_json=as_json, render=_render)
