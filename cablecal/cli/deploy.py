@@ -27,12 +27,17 @@ from ._app import (
 @app.command("evaluate")
 @command
 def evaluate_cmd(
-    model: Annotated[Path, typer.Argument(help="Model directory.")],
+    model: Annotated[
+        Path, typer.Argument(help="Model directory, or a robot config TOML (physics only).")
+    ],
     data: Annotated[Path, typer.Argument(help="Dataset to evaluate on (CSV).")],
     plot: Annotated[Path | None, typer.Option("--plot", help="Write an error plot (PNG).")] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Report raw, linear-baseline and model errors on a dataset.
+
+    With a robot config (e.g. from 'cablecal identify') instead of a model directory: the
+    physics-only prediction ("physics") beside raw.
 
     Example: cablecal evaluate models/m33 datasets/sim/test_33kg.csv --json
     """
@@ -41,7 +46,8 @@ def evaluate_cmd(
     result = evaluate_model(model, data, plot=plot)
     for w in result["warnings"]:
         err_console.print(f"[yellow]warning:[/yellow] {w}")
-    emit(result, as_json=as_json, render=_render_metrics("evaluate", ("raw", "linear", "model")))
+    methods = ("raw", "linear", "model", "physics")
+    emit(result, as_json=as_json, render=_render_metrics("evaluate", methods))
 
 
 def _render_metrics(title: str, methods: tuple[str, ...]) -> Callable[[dict[str, Any]], None]:

@@ -9,6 +9,7 @@ reported in mm (see :mod:`cablecal.metrics`).
 
 from __future__ import annotations
 
+import dataclasses
 import io
 from pathlib import Path
 from typing import Any
@@ -21,7 +22,13 @@ from cablecal.deploy.export import extrapolated
 from cablecal.errors import InputError
 from cablecal.metrics import error_metrics
 
-__all__ = ["check_compatible", "evaluate_model", "residuals", "plot_error_field"]
+__all__ = [
+    "check_compatible",
+    "evaluate_model",
+    "evaluate_robot",
+    "residuals",
+    "plot_error_field",
+]
 
 
 def check_compatible(model_meta: dict[str, Any], data: Dataset) -> list[str]:
@@ -72,10 +79,11 @@ def evaluate_model(
     *,
     plot: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Evaluate a model directory on a dataset.
+    """Evaluate a model directory (or, physics only, a robot config) on a dataset.
 
     Args:
-      model_dir: directory written by ``cablecal fit``.
+      model_dir: directory written by ``cablecal fit``; a robot config file goes to
+        :func:`evaluate_robot`.
       data_path: dataset CSV.
       plot: optional PNG path for the before/after error field.
 
@@ -87,6 +95,8 @@ def evaluate_model(
     """
     from cablecal.learn.modeldir import load_compensator
 
+    if Path(model_dir).is_file():
+        return evaluate_robot(model_dir, data_path, plot=plot)
     comp = load_compensator(model_dir)
     data = read_dataset(data_path)
     warnings = check_compatible(comp.meta, data)
@@ -104,6 +114,53 @@ def evaluate_model(
     out["warnings"] = warnings
     if plot is not None:
         plot_error_field(data, res, plot)
+        out["plot"] = str(plot)
+    return out
+
+
+def evaluate_robot(
+    robot_path: str | Path, data_path: str | Path, *, plot: str | Path | None = None
+) -> dict[str, Any]:
+    """Physics-only prediction of a robot config (e.g. from ``cablecal identify``) on a dataset.
+
+    ``physics`` is ``target - c(measured)`` with ``c`` the command the config's physics needs to
+    reach the measured point (:func:`cablecal.identify.model.commands_for`; the identify sidecar's
+    complete model when present), beside ``raw`` (``target - measured``). Data measured in the
+    frame the robot was identified on is mapped by the identified tracker -> robot transform.
+
+    Returns:
+      ``{"n", "robot", "data", "raw", "physics", "frame", "warnings"}``, metrics as in
+      :func:`evaluate_model`.
+    """
+    from cablecal.identify.model import commands_for, load_physics
+
+    physics, fitted_frame = load_physics(robot_path)
+    data = read_dataset(data_path)
+    frame = data.meta.get("frame", "robot")
+    if frame == "tracker" and fitted_frame != "tracker":
+        raise InputError(
+            f"{data.source}: measured in the tracker frame, but {robot_path} has no identified "
+            "tracker frame; import the data into the robot frame"
+        )
+    measured = data.measured_m
+    if fitted_frame is not None and frame == fitted_frame:
+        measured = measured @ physics.frame_rotation.T + physics.frame_translation_m
+    if data.payload_kg is not None:
+        payload = np.asarray(data.payload_kg, np.float64)
+    elif data.meta.get("payload_kg") is not None:
+        payload = np.full(len(data), float(data.meta["payload_kg"]))
+    else:
+        raise InputError(f"{data.source}: no payload (payload_kg column or sidecar key)")
+    res = {
+        "raw": data.target_m - measured,
+        "physics": data.target_m - commands_for(physics, measured, payload),
+    }
+    out: dict[str, Any] = {"n": len(data), "robot": str(robot_path), "data": str(data_path)}
+    out.update({k: error_metrics(v) for k, v in res.items()})
+    out["frame"] = "identified" if measured is not data.measured_m else "as measured"
+    out["warnings"] = []
+    if plot is not None:
+        plot_error_field(dataclasses.replace(data, measured_m=measured), res, plot)
         out["plot"] = str(plot)
     return out
 
