@@ -49,7 +49,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
     },
     "controller": {"pulley_model": ("bool", _ROBOT["controller_pulley"])},
     "workspace": {"lo_m": ("vec3", "REQ"), "hi_m": ("vec3", "REQ")},
-    "cable": {"ea_n": ("pos", "REQ")},
+    "cable": {"ea_n": ("pos", "REQ"), "weight_n_per_m": ("nonneg", 0.0)},
     "payload": {"masses_kg": ("posvec", "REQ")},
     "measurement": {
         "noise_base_m": ("nonneg", 0.0),
@@ -106,6 +106,11 @@ def _check(src: str, key: str, kind: str, v: Any) -> Any:
             raise ConfigError(f"{where} must be a list of [x, y, z] points, got {v!r}")
         return [[float(x) for x in p] for p in v]
     raise AssertionError(kind)
+
+
+HULL_TOLERANCE_M = 0.01
+"""Workspace corners may lie this far outside the anchors' horizontal hull (an identified robot's
+anchors sit a few mm off a nominal hull that passes through the workspace's edges)."""
 
 
 def _inside_hull_2d(points: np.ndarray, hull: np.ndarray, tol: float = 1e-9) -> np.ndarray:
@@ -175,10 +180,10 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
         )
     corners = np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
     off = np.asarray(parsed["frame"]["attach_offset_m"])
-    if not np.all(_inside_hull_2d(corners + off[:2], anchors[:, :2])):
+    if not np.all(_inside_hull_2d(corners + off[:2], anchors[:, :2], HULL_TOLERANCE_M)):
         raise ConfigError(
             f"{source}: key 'frame.anchors_m': the anchors' horizontal hull does not enclose "
-            f"the workspace {lo.tolist()}..{hi.tolist()}"
+            f"the workspace {lo.tolist()}..{hi.tolist()} (to within {HULL_TOLERANCE_M:g} m)"
         )
     if np.any(anchors[:, 2] <= hi[2] + off[2]):
         raise ConfigError(
@@ -195,6 +200,8 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
         errs[k] = v
     meas = parsed["measurement"]
     canonical = {s: v for s, v in parsed.items() if s}
+    if parsed["cable"]["weight_n_per_m"] == 0.0:  # straight cables: same canonical form as before
+        canonical["cable"] = {k: v for k, v in parsed["cable"].items() if k != "weight_n_per_m"}
     canonical["name"] = parsed[""]["name"]
     return Robot(
         anchors_m=anchors,
@@ -207,6 +214,7 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
         noise_per_m=np.float64(meas["noise_per_m"]),
         tracker_m=np.asarray(meas["tracker_m"]),
         errors=RobotErrors(**errs),
+        cable_weight_n_per_m=np.float64(parsed["cable"]["weight_n_per_m"]),
         randomization=Randomization(**parsed["randomize"]),
         sim=SimSettings(**parsed["sim"]),
         controller_pulley=parsed["controller"]["pulley_model"],

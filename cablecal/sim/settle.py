@@ -46,6 +46,7 @@ from jax.sharding import PartitionSpec as P
 
 from cablecal.errors import InputError
 from cablecal.progress import ProgressFn
+from cablecal.sim import sag
 from cablecal.sim.robot import Randomization, Robot, command_lengths
 from cablecal.sim.statics import payload_key
 from cablecal.sim.worlds import (
@@ -104,6 +105,7 @@ def settle(
     first = min(budget, s.check_every if first_steps is None else first_steps)
     tol = s.settle_speed_m_per_s
     span_s = s.check_every * s.dt_s
+    step = sag.stepper(mjx, robot)  # mjx.step, or the catenary force first (cable weight)
 
     def init(model: Any) -> Any:
         data = mjx.make_data(model)
@@ -116,7 +118,7 @@ def settle(
 
         def body(c: tuple[Any, jax.Array, jax.Array]) -> tuple[Any, jax.Array, jax.Array]:
             d0, _, steps = c
-            d = jax.lax.fori_loop(0, s.check_every, lambda _, dd: mjx.step(model, dd), d0)
+            d = jax.lax.fori_loop(0, s.check_every, lambda _, dd: step(model, dd), d0)
             mean_speed = jnp.linalg.norm(d.qpos - d0.qpos) / span_s
             done = (mean_speed < tol) & (jnp.linalg.norm(d.qvel) < 10.0 * tol)
             return d, done, steps + s.check_every

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cablecal.sim import sag
 from cablecal.sim.oracle import equilibrium
 from cablecal.sim.robot import Randomization, Robot, command_lengths
 from cablecal.sim.worlds import draw_worlds, rest_lengths
@@ -35,7 +36,8 @@ def oracle_positions(
     """(N, 3) exact static rest positions (no noise) of the worlds :func:`reach` simulates.
 
     Pure and jit-able (``robot`` closed over): :func:`cablecal.sim.oracle.equilibrium` with the
-    exact pulley law (no frozen exits) for world i drawn from ``fold_in(key, i)``.
+    exact pulley law (no frozen exits) for world i drawn from ``fold_in(key, i)``; with cable
+    weight, the catenary equilibrium (:func:`cablecal.sim.sag.oracle_positions`).
 
     Args:
       robot: the robot.
@@ -44,6 +46,10 @@ def oracle_positions(
       key: (2,) base key, :func:`payload_key`.
       randomize_worlds: as in :func:`reach`.
     """
+    if robot.has_sag:
+        return sag.oracle_positions(
+            robot, command_m, payload_kg, key, randomize_worlds=randomize_worlds
+        )
     cmd = jnp.asarray(command_m, jnp.float32)
     index = jnp.arange(cmd.shape[0], dtype=jnp.int32)
     keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(key, i))[0])(index)
