@@ -218,5 +218,7 @@ def test_mjx_settle_agrees_with_catenary_oracle(sag_robot, predictor_iterations)
     assert gap_mm[ok].max() < 0.01, f"max MJX-catenary gap {gap_mm[ok].max():.4f} mm"
     if predictor_iterations == 1:  # the settle itself moved the payload onto the catenary rest
         assert res.steps.mean() > 2 * rb.sim.check_every
-    straight = sim.oracle_reach(load_robot("default"), targets, 33.0, seed=1)
+    from cablecal.sim.statics import oracle_reach
+
+    straight = oracle_reach(load_robot("default"), targets, 33.0, seed=1)
     assert np.linalg.norm(straight - ref, axis=1).mean() > 1e-3  # sag changes the answer
