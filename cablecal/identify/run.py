@@ -27,7 +27,7 @@ from cablecal.errors import InputError
 from cablecal.identify.model import commands_for
 from cablecal.identify.report import diagnostics, parameter_table, robot_toml
 from cablecal.identify.workflow import check_options, fit_rows, metrics_on, rotvec, setup
-from cablecal.learn.closedform import make_folds
+from cablecal.learn.schedule import make_folds
 from cablecal.learn.model import fit_linear
 from cablecal.metrics import error_metrics
 from cablecal.sim.config import robot_from_dict
