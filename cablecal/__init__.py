@@ -28,6 +28,7 @@ _WORKFLOW = {
     "read_dataset": "cablecal.data.dataset",
     "write_dataset": "cablecal.data.dataset",
     "import_file": "cablecal.data.importing",
+    "identify_robot": "cablecal.identify.run",
     "FitOptions": "cablecal.learn.options",
     "fit_model": "cablecal.learn.fit",
     "load_compensator": "cablecal.learn.modeldir",

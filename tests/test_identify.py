@@ -76,7 +76,7 @@ def data(tmp_path_factory, nominal):
 
 
 def test_recovers_known_parameters(nominal, data, tmp_path):
-    from cablecal.identify import identify_robot
+    from cablecal.identify.run import identify_robot
 
     rep = identify_robot(
         data, config=nominal, out=tmp_path / "r.toml", fix=FIX, frame="none", folds=0

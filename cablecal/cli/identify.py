@@ -135,7 +135,7 @@ def identify_cmd(
     Example: cablecal identify datasets/real/real_33kg.csv --config default --out robot.toml
     """
     from cablecal.errors import CablecalError
-    from cablecal.identify import identify_robot
+    from cablecal.identify.run import identify_robot
 
     try:
         with progress_bar("identify", enabled=not as_json) as progress:

@@ -27,8 +27,8 @@ from cablecal.errors import InputError
 from cablecal.identify.model import commands_for
 from cablecal.identify.report import diagnostics, parameter_table, robot_toml
 from cablecal.identify.workflow import check_options, fit_rows, metrics_on, rotvec, setup
-from cablecal.learn.schedule import make_folds
 from cablecal.learn.model import fit_linear
+from cablecal.learn.schedule import make_folds
 from cablecal.metrics import error_metrics
 from cablecal.sim.config import robot_from_dict
 
@@ -187,14 +187,7 @@ def identify_robot(
             cv = _cv(robot, rows, layout, frame0, folds, seed, loss, max_iterations, progress)
         if progress is not None:
             progress(stages, stages, {"stage": "done"})
-    idx = np.flatnonzero(layout.free)
-    cov = np.linalg.inv(fit.normal)
-    se = np.zeros(len(layout.names))
-    se[idx] = np.sqrt(np.maximum(np.diag(cov), 0.0)) * layout.scale[idx]
-    report_full = full.copy()
-    fr = [i for i, g in enumerate(layout.groups) if g == "frame"]
-    report_full[fr] = np.concatenate([rotvec(phys.frame_rotation), phys.frame_translation_m])
-    table = parameter_table(layout, _nominal_vector(robot, layout), report_full, se)
+    table = _parameters(robot, layout, fit, phys, full)
     warnings += diagnostics(layout, fit.normal, fit.data_jacobian)
     cfg = _identified_config(robot, phys)
     header = _header(rows, phys)
@@ -207,6 +200,63 @@ def identify_robot(
         "rigid" if frame == "fit" else "identity",
         n_points=len(rows),
     )
+    result = _report(
+        robot,
+        identified,
+        rows,
+        layout,
+        table,
+        tr,
+        fit,
+        phys,
+        warnings,
+        text,
+        metrics={"fit": fit_metrics, "cv": cv},
+        options={
+            "loss": loss,
+            "frame": frame,
+            "folds": folds,
+            "seed": seed,
+            "max_iterations": max_iterations,
+        },
+        config=config,
+        out=out,
+    )
+    atomic_write_text(out, text)
+    atomic_write_json(sidecar_of(out), result)
+    return result
+
+
+def _parameters(robot: Any, layout: Any, fit: Any, phys: Any, full: np.ndarray) -> list[dict]:
+    """The parameter table: estimates (the frame as rotation vector + translation) and SEs."""
+    idx = np.flatnonzero(layout.free)
+    cov = np.linalg.inv(fit.normal)
+    se = np.zeros(len(layout.names))
+    se[idx] = np.sqrt(np.maximum(np.diag(cov), 0.0)) * layout.scale[idx]
+    report_full = full.copy()
+    fr = [i for i, g in enumerate(layout.groups) if g == "frame"]
+    report_full[fr] = np.concatenate([rotvec(phys.frame_rotation), phys.frame_translation_m])
+    return parameter_table(layout, _nominal_vector(robot, layout), report_full, se)
+
+
+def _report(
+    robot: Any,
+    identified: Any,
+    rows: Any,
+    layout: Any,
+    table: list[dict[str, Any]],
+    tr: Transform,
+    fit: Any,
+    phys: Any,
+    warnings: list[str],
+    text: str,
+    *,
+    metrics: dict[str, Any],
+    options: dict[str, Any],
+    config: str | Path,
+    out: Path,
+) -> dict[str, Any]:
+    """The identification's report (the sidecar's content), JSON-ready."""
     result: dict[str, Any] = {
         "kind": "cablecal.identified_robot",
         "created_at": created_at(),
@@ -223,11 +273,7 @@ def identify_robot(
                 g: (None if not math.isfinite(p) else p)
                 for g, p in zip(layout.groups, layout.prior, strict=True)
             },
-            "loss": loss,
-            "frame": frame,
-            "folds": folds,
-            "seed": seed,
-            "max_iterations": max_iterations,
+            **options,
         },
         "parameters": [
             {
@@ -237,7 +283,7 @@ def identify_robot(
             for r in table
         ],
         "frame": transform_to_dict(tr),
-        "metrics": {"fit": fit_metrics, "cv": cv},
+        "metrics": metrics,
         "sigma_mm": fit.sigma_m * 1e3,
         "iterations": fit.iterations,
         "free_parameters": layout.n_free,
@@ -246,8 +292,6 @@ def identify_robot(
         "out": str(out),
         "sidecar": str(sidecar_of(out)),
     }
-    atomic_write_text(out, text)
-    atomic_write_json(sidecar_of(out), result)
     return result
 
 

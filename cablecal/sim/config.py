@@ -128,21 +128,8 @@ def _inside_hull_2d(points: np.ndarray, hull: np.ndarray, tol: float = 1e-9) -> 
     return np.all(points @ eq[:, :2].T + eq[:, 2] <= tol, axis=1)
 
 
-def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
-    """Validate a parsed TOML dict and build a :class:`Robot`.
-
-    Args:
-      cfg: the parsed configuration.
-      source: name used in error messages (usually the file path).
-
-    Returns:
-      The robot.
-
-    Raises:
-      ConfigError: naming the bad key and what is wrong with it.
-    """
-    if not isinstance(cfg, dict):
-        raise ConfigError(f"{source}: configuration must be a table")
+def _parse_sections(cfg: dict[str, Any], source: str) -> dict[str, dict[str, Any]]:
+    """Every schema key checked, defaults filled: ``{section: {key: value}}`` ("" = top level)."""
     parsed: dict[str, dict[str, Any]] = {}
     for section in cfg:
         if section not in _SCHEMA and section not in _SCHEMA[""]:
@@ -165,6 +152,26 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
             else:
                 out[k] = default
         parsed[section] = out
+
+    return parsed
+
+
+def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
+    """Validate a parsed TOML dict and build a :class:`Robot`.
+
+    Args:
+      cfg: the parsed configuration.
+      source: name used in error messages (usually the file path).
+
+    Returns:
+      The robot.
+
+    Raises:
+      ConfigError: naming the bad key and what is wrong with it.
+    """
+    if not isinstance(cfg, dict):
+        raise ConfigError(f"{source}: configuration must be a table")
+    parsed = _parse_sections(cfg, source)
 
     anchors = np.asarray(parsed["frame"]["anchors_m"], dtype=np.float64)
     n = anchors.shape[0]
