@@ -2,7 +2,8 @@
 candidates, exact per-fold solves for the closed-form ones, and the linear baseline's score.
 
 :class:`Setup` holds what every step of a fit reads: the rows, the scalers, the folds and the
-budgets chosen by :mod:`cablecal.learn.schedule`.
+budgets chosen by :mod:`cablecal.learn.schedule`. With the payloads of the rows (a
+payload-aware fit) the folds also hold out interior payloads (:mod:`cablecal.learn.payload`).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from cablecal.learn.model import (
 )
 from cablecal.learn.modeldir import Compensator
 from cablecal.learn.options import DEFAULT_HIDDEN, FitOptions
+from cablecal.learn.payload import budget_rows, fold_weights, input_scaler, payload_folds
 from cablecal.learn.schedule import (
     CV_MAX_ROWS,
     CV_PATIENCE,
@@ -33,7 +35,7 @@ from cablecal.learn.schedule import (
     iteration_budget,
     make_folds,
 )
-from cablecal.learn.strategies import SourceView, Strategy
+from cablecal.learn.strategies import SourceView, Strategy, cold_strategy
 from cablecal.learn.trainloop import LoopSpec, run_loop
 from cablecal.progress import ProgressFn
 
@@ -48,12 +50,16 @@ class Setup:
     """The data and choices shared by every step of one fit.
 
     Attributes:
-      x_m, e_m: (N, 3) training inputs (reached positions) and errors (m).
+      x_m: (N, C) training inputs: reached positions (m), then the payload (kg) when C = 4.
+      e_m: (N, 3) errors (m).
       src: source model or None.  options: the fit options.
       config, graphdef: the architecture.
       cold: (input, output) scalers fitted on these rows.  warm: the source's (else ``cold``).
       idx: rows used by the CV (a seeded subset above ``CV_MAX_ROWS``).
-      folds: (k, len(idx)) validation masks, or None with too few rows.
+      folds: (k, len(idx)) validation masks (row folds, then payload folds), or None with
+        too few rows.
+      fold_weight: (k,) weights of the fold scores in a CV score (sum 1).
+      payload_folds_kg: the payloads held out as folds (after the row folds).
       budget, budget_warm, cv_budget: iteration budgets (final cold / final warm / CV cold).
       ensemble: members of the final model.  distinct: members that need no bootstrap.
     """
@@ -68,6 +74,8 @@ class Setup:
     warm: tuple[Scaler, Scaler]
     idx: np.ndarray
     folds: np.ndarray | None
+    fold_weight: np.ndarray | None
+    payload_folds_kg: list[float]
     budget: int
     budget_warm: int
     cv_budget: int
@@ -76,20 +84,26 @@ class Setup:
 
     @classmethod
     def make(cls, x_m: np.ndarray, e_m: np.ndarray, src: Compensator | None, o: FitOptions):
-        """Scalers, folds and budgets of a fit on ``(x_m, e_m)`` (see :mod:`schedule`)."""
-        n = len(x_m)
+        """Scalers, folds and budgets of a fit on ``(x_m, e_m)`` (see :mod:`schedule`); a
+        4-column ``x_m`` (payload-aware) adds the payload folds of :mod:`learn.payload`."""
+        n, n_in = x_m.shape
         warm = src is not None
         if warm:
             cfg = src.config
         else:
-            cfg = ModelConfig(tuple(o.hidden or DEFAULT_HIDDEN), o.activation or "tanh")
-        cold = (Scaler.fit(x_m), Scaler.fit(e_m, floor=1e-5))
+            basis = cold_strategy(n_in == 4).payload_basis or ""
+            cfg = ModelConfig(tuple(o.hidden or DEFAULT_HIDDEN), o.activation or "tanh", n_in)
+            cfg = dataclasses.replace(cfg, payload_basis=basis)
+        cold = (input_scaler(x_m), Scaler.fit(e_m, floor=1e-5))
         k = min(o.folds or cv_folds(n), n)
         rng = np.random.default_rng([o.seed, 3])
         idx = np.sort(rng.choice(n, CV_MAX_ROWS, replace=False)) if n > CV_MAX_ROWS else None
         idx = np.arange(n) if idx is None else idx
         folds = make_folds(len(idx), k, o.seed) if n >= 4 and k >= 2 else None
-        budget = iteration_budget(n, o.optimizer, o.epochs, warm=False)
+        held, held_kg = payload_folds(x_m[idx, 3]) if n_in == 4 else (None, [])
+        if folds is not None and held_kg:
+            folds = np.concatenate([folds, held])
+        budget = iteration_budget(budget_rows(x_m), o.optimizer, o.epochs, warm=False)
         cv_budget = budget if n <= 200 or o.epochs is not None else min(budget, 1000)
         kk = o.ensemble if o.ensemble is not None else default_ensemble(n, src and src.ensemble)
         return cls(
@@ -103,6 +117,8 @@ class Setup:
             warm=(src.in_scaler, src.out_scaler) if warm else cold,
             idx=idx,
             folds=folds,
+            fold_weight=None if folds is None else fold_weights(folds, len(held_kg)),
+            payload_folds_kg=held_kg if folds is not None else [],
             budget=budget,
             budget_warm=iteration_budget(n, o.optimizer, o.epochs, warm=True),
             cv_budget=cv_budget,
@@ -110,11 +126,22 @@ class Setup:
             distinct=min(src.ensemble, int(kk)) if warm else int(kk),
         )
 
+    @property
+    def cv_method(self) -> str | None:
+        """E.g. "3-fold", "3-fold + leave-one-payload-out (17 kg)", None without CV."""
+        if self.folds is None:
+            return None
+        k = len(self.folds) - len(self.payload_folds_kg)
+        if not self.payload_folds_kg:
+            return f"{k}-fold"
+        kg = ", ".join(f"{v:g}" for v in self.payload_folds_kg)
+        return f"{k}-fold + leave-one-payload-out ({kg} kg)"
+
     def scalers(self, s: Strategy) -> tuple[Scaler, Scaler]:
         return self.warm if s.warm else self.cold
 
     def standardised(self, s: Strategy) -> tuple[np.ndarray, np.ndarray]:
-        """(N, 3) inputs and targets in the scalers of strategy ``s``."""
+        """(N, C) inputs and (N, 3) targets in the scalers of strategy ``s``."""
         sx, se = self.scalers(s)
         return sx.transform(self.x_m), se.transform(self.e_m)
 
@@ -149,11 +176,11 @@ def score_name(s: Strategy, value: float) -> str:
     return s.name if not s.hyper else f"{s.name}[{s.hyper}={value:g}]"
 
 
-def _oof(v: np.ndarray, folds: np.ndarray) -> np.ndarray:
-    """(C + 1, L * k) per-fold validation MAE -> (L, C + 1) out-of-fold MAE (row-weighted)."""
-    k = folds.shape[0]
-    cnt = folds.sum(axis=1).astype(np.float64)
-    oof = np.einsum("clk,k->lc", v.reshape(v.shape[0], -1, k), cnt) / cnt.sum()
+def _oof(v: np.ndarray, fold_weight: np.ndarray) -> np.ndarray:
+    """(C + 1, L * k) per-fold validation MAE -> (L, C + 1) CV score (folds weighted by
+    ``fold_weight``: by their rows, the plain out-of-fold MAE, without payload folds)."""
+    k = len(fold_weight)
+    oof = np.einsum("clk,k->lc", v.reshape(v.shape[0], -1, k), fold_weight)
     return np.where(np.isfinite(oof), oof, np.inf)
 
 
@@ -208,7 +235,7 @@ def cv_loops(
     best, scores, curves, col = {}, {}, {}, 0
     for st, size in zip(loops, sizes, strict=True):
         grid = (o.l2,) if o.l2 is not None else st.grid
-        oof = _oof(v[:, col : col + size * k], fm)
+        oof = _oof(v[:, col : col + size * k], s.fold_weight)
         col += size * k
         own = (s.budget_warm if st.warm else s.cv_budget) // spec.chunk
         oof[:, own + 1 :] = np.inf  # a candidate is judged within its own budget
@@ -246,13 +273,12 @@ def cv_closed(st: Strategy, s: Setup) -> tuple[tuple[float, dict[str, Any]], dic
     std = s.warm[1].std
     scores: dict[str, float] = {}
     for value in st.grid:
-        total, count = 0.0, 0
-        for va in s.folds:
+        total = 0.0
+        for va, fw in zip(s.folds, s.fold_weight, strict=True):
             coef = st.solve(_rows(view, ~va), yn[~va], value, None)
             err = st.predict(_rows(view, va), coef) - yn[va]
-            total += float((np.abs(err) * std).sum())
-            count += err.size
-        scores[score_name(st, value)] = total / count * 1e3
+            total += fw * float((np.abs(err) * std).mean())
+        scores[score_name(st, value)] = total * 1e3
     value = min(st.grid, key=lambda q: scores[score_name(st, q)])
     return (scores[score_name(st, value)], {st.hyper: float(value)} if st.hyper else {}), scores
 
@@ -275,11 +301,10 @@ def defaults_without_cv(
 
 
 def linear_cv(s: Setup) -> float:
-    """Out-of-fold per-axis MAE (mm) of the linear baseline on the CV folds."""
+    """CV per-axis MAE (mm) of the linear baseline on the CV folds (weighted as the others)."""
     x, e = s.x_m[s.idx], s.e_m[s.idx]
-    tot, cnt = 0.0, 0
-    for va in s.folds:
+    tot = 0.0
+    for va, fw in zip(s.folds, s.fold_weight, strict=True):
         lin = fit_linear(x[~va], e[~va])
-        err = e[va] - lin.error_m(x[va])
-        tot, cnt = tot + float(np.abs(err).sum()), cnt + err.size
-    return tot / cnt * 1e3
+        tot += fw * float(np.abs(e[va] - lin.error_m(x[va])).mean())
+    return tot * 1e3

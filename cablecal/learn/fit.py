@@ -8,10 +8,16 @@ Warm start (``init``): the strategies of :mod:`cablecal.learn.strategies` (``ful
 ``offset``, ``affine``) and ``auto``: every candidate (and a fit from scratch) is scored by the
 same k-fold CV on the new rows (:mod:`cablecal.learn.plan`) and the best one is fitted. The
 source's scalers are kept.
+
+Payload-aware (:mod:`cablecal.learn.payload`): ``fit_files`` on several files of different
+payloads (or ``payload_aware=True``) fits one model of ``(x, y, z, payload_kg)``; a warm start
+from a payload-aware source stays payload-aware and needs the payload of the new rows.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -19,16 +25,18 @@ from typing import Any
 import numpy as np
 
 from cablecal import __version__
-from cablecal.data.dataset import Dataset
+from cablecal.data.dataset import Dataset, read_dataset
+from cablecal.data.payloads import combine_datasets, row_payloads
 from cablecal.errors import InputError
 from cablecal.learn.model import fit_linear
 from cablecal.learn.modeldir import Compensator, load_compensator, save_model_dir
 from cablecal.learn.options import FitOptions
+from cablecal.learn.payload import distinct_payloads, extrapolation_kg, model_inputs
 from cablecal.metrics import error_metrics
 from cablecal.progress import ProgressFn
 from cablecal.threads import available_cpus
 
-__all__ = ["fit_model", "select_rows"]
+__all__ = ["fit_files", "fit_model", "select_rows"]
 
 
 def select_rows(n: int, samples: int | None, seed: int) -> np.ndarray:
@@ -64,6 +72,62 @@ def _check_robot(src: Compensator, init: Path, data: Dataset, allow: bool) -> No
         )
 
 
+def _payload_aware(o: FitOptions, src: Compensator | None, init: Any) -> bool:
+    """Whether the fit is payload-aware: the source's kind with ``init``, else the option."""
+    if src is None:
+        return bool(o.payload_aware)
+    if o.payload_aware is not None and o.payload_aware != src.payload_aware:
+        kind = "payload-aware" if src.payload_aware else "payload-free"
+        raise InputError(
+            f"the --init model {init} is {kind}, and so is a model warm-started from it",
+            param="payload_aware",
+        )
+    return src.payload_aware
+
+
+def _payloads(data: Dataset, rows: np.ndarray, src: Compensator | None, init: Any) -> np.ndarray:
+    """(n,) payloads (kg) of the training rows of a payload-aware fit."""
+    kg = row_payloads(data)
+    if kg is None:
+        why = f"the --init model {init} is payload-aware" if src else "the fit is payload-aware"
+        raise InputError(
+            f"{data.source or 'the data'}: no payload (no 'payload_kg' column or sidecar key), "
+            f"but {why}; add the payload of the rows"
+        )
+    return kg[rows]
+
+
+def fit_files(
+    paths: list[str | os.PathLike[str]],
+    *,
+    out_dir: str | Path,
+    init: str | Path | None = None,
+    options: FitOptions | None = None,
+    progress: ProgressFn | None = None,
+) -> dict[str, Any]:
+    """The ``fit`` command: fit one model on one or more dataset files.
+
+    Several files are stacked (:func:`cablecal.data.payloads.combine_datasets`); when they
+    hold at least two payloads and neither ``options.payload_aware`` nor ``init`` says
+    otherwise, the model is payload-aware. One file keeps the payload-free model unless
+    ``options.payload_aware`` is True.
+
+    Returns:
+      The report of :func:`fit_model`.
+
+    Raises:
+      InputError: unreadable or incompatible files, bad options or source model.
+    """
+    datasets = [read_dataset(p) for p in paths]
+    if not datasets:
+        raise InputError("no dataset given")
+    data = datasets[0] if len(datasets) == 1 else combine_datasets(datasets)
+    o = options or FitOptions()
+    if o.payload_aware is None and init is None and len(datasets) > 1:
+        o = dataclasses.replace(o, payload_aware=len(distinct_payloads(data.payload_kg)) > 1)
+    return fit_model(data, out_dir=out_dir, init=init, options=o, progress=progress)
+
+
 def fit_model(
     data: Dataset,
     *,
@@ -76,7 +140,8 @@ def fit_model(
     """Fit the compensator and the linear baseline on ``data``; write ``out_dir``.
 
     Args:
-      data: training dataset (robot frame, m).
+      data: training dataset (robot frame, m; with the payload of every row for a
+        payload-aware fit).
       out_dir: model directory to write (atomically; nothing is written on failure).
       init: source model directory for a warm start, or None (from scratch).
       options: the :class:`FitOptions` (default: ``cablecal fit`` with no flags).
@@ -84,7 +149,8 @@ def fit_model(
       **option_values: instead of ``options``, its fields by name (``samples=20, seed=1``).
 
     Returns:
-      The report: rows, strategy, cv scores, metrics (train / val: raw, linear, model), paths.
+      The report: rows, strategy, cv scores, metrics (train / val: raw, linear, model), paths,
+      payload_aware, payloads_kg, warnings.
 
     Raises:
       InputError: bad options or source model.  NumericalError: the fit diverged.
@@ -107,11 +173,19 @@ def fit_model(
         src = load_compensator(init)
         _check_source(src, Path(init), o.hidden, o.activation)
         _check_robot(src, Path(init), data, o.allow_other_robot)
+    aware = _payload_aware(o, src, init)
+    o = dataclasses.replace(o, payload_aware=aware)
+    kg = _payloads(data, rows, src, init) if aware else None
+    x_in = model_inputs(x_m, kg) if aware else x_m
     from cablecal.learn.plan import run_fit
 
-    result = run_fit(x_m, e_m, src=src, options=o, progress=progress)
-    lin = fit_linear(x_m, e_m)
-    meta = _meta(data, rows, result, lin, init, src, o)
+    result = run_fit(x_in, e_m, src=src, options=o, progress=progress)
+    lin = fit_linear(x_in, e_m)
+    meta = _meta(data, rows, result, lin, init, src, o, x_in)
+    warnings = list(data.meta.get("warnings") or [])
+    far = extrapolation_kg(meta["source_payloads_kg"] or [], kg) if kg is not None else 0.0
+    if far > 0:
+        warnings.append(f"the new rows lie up to {far:g} kg outside the source's payloads")
     fm = result.model
     save_model_dir(out_dir, meta, fm.params, fm.post, result.history)
     return {
@@ -125,10 +199,13 @@ def fit_model(
         "seconds": round(time.time() - t0, 3),
         "cpu_threads": meta["cpu_threads"],
         "ensemble": meta["ensemble"],
+        "payload_aware": aware,
+        "payloads_kg": meta["payloads_kg"],
+        "warnings": warnings,
     }
 
 
-def _meta(data, rows, result, lin, init, src, o: FitOptions) -> dict[str, Any]:
+def _meta(data, rows, result, lin, init, src, o: FitOptions, x_in) -> dict[str, Any]:
     x_m = data.measured_m[rows]
     e_m = data.target_m[rows] - x_m
     lin_cv = result.linear_cv_mm
@@ -138,7 +215,7 @@ def _meta(data, rows, result, lin, init, src, o: FitOptions) -> dict[str, Any]:
     metrics = {
         "train": {
             "raw": error_metrics(e_m),
-            "linear": error_metrics(e_m - lin.error_m(x_m)),
+            "linear": error_metrics(e_m - lin.error_m(x_in)),
             "model": error_metrics(e_m - train_pred),
         },
         "val": {
@@ -172,6 +249,10 @@ def _meta(data, rows, result, lin, init, src, o: FitOptions) -> dict[str, Any]:
         "data_source": data.source,
         "data_sha256": data.sha256 or None,
         "payload_kg": payload,
+        "payload_aware": bool(o.payload_aware),
+        "payloads_kg": distinct_payloads(x_in[:, 3]) if o.payload_aware else None,
+        "source_payloads_kg": (src.meta.get("payloads_kg") if src is not None else None),
+        "training_files": data.meta.get("files"),
         "rows_total": len(data),
         "rows_train": int(len(rows)),
         "train_rows_index": None if len(rows) == len(data) else rows.tolist(),

@@ -16,11 +16,11 @@ import numpy as np
 
 from cablecal.errors import NumericalError
 from cablecal.learn.model import (
-    N_POST,
     ModelConfig,
     Scaler,
-    hidden_features,
+    head_features,
     member,
+    n_post,
     output_layer,
     predict_members,
     stack_states,
@@ -45,7 +45,7 @@ class FittedModel:
     Attributes:
       strategy: its name.  hyper: the hyperparameters used ({"l2", "steps"}, {"ridge"}, ...).
       config, graphdef: the architecture.
-      params: (K, ...) stacked network weights.  post: (K, 7, 3) post-corrections.
+      params: (K, ...) stacked network weights.  post: (K, P, 3) post-corrections.
       in_scaler, out_scaler: the standardisation (m).
       history: the final training loop's {"step", "loss"} ({} for closed-form strategies).
     """
@@ -61,7 +61,7 @@ class FittedModel:
     history: dict[str, Any]
 
     def error_m(self, x_m: np.ndarray) -> np.ndarray:
-        """(N, 3) positions (m) -> (N, 3) ensemble-mean error command - reached (m)."""
+        """(N, C) inputs (positions m, [payload kg]) -> (N, 3) ensemble-mean error (m)."""
         xn = jnp.asarray(self.in_scaler.transform(x_m), jnp.float32)
         post = jnp.asarray(self.post, jnp.float32)
         yn = np.asarray(predict_members(self.graphdef, self.params, post, xn), np.float64)
@@ -82,7 +82,7 @@ def source_view(s: Setup, i: int, rows: np.ndarray) -> SourceView:
     post = jnp.asarray(s.src.post[k : k + 1], jnp.float32)
     xj = jnp.asarray(xn, jnp.float32)
     fn = np.asarray(predict_members(s.graphdef, one, post, xj)[0], np.float64)
-    h = np.asarray(hidden_features(s.graphdef, p, xj), np.float64)
+    h = np.asarray(head_features(s.graphdef, p, xj), np.float64)
     return SourceView(xn, fn, h, output_layer(p))
 
 
@@ -107,7 +107,7 @@ def _loop_members(st: Strategy, hyper: dict[str, Any], s: Setup, w, progress):
     else:
         params0 = stack_states([state_of(s.config, o.seed + i) for i in range(kk)])
         anchor = jax.tree.map(jnp.zeros_like, params0)
-    post = np.zeros((kk, N_POST, 3))
+    post = np.zeros((kk, n_post(s.config.n_in), 3))
     steps = int(hyper["steps"])
     if steps <= 0:
         return params0, post, {}

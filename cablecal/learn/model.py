@@ -12,6 +12,16 @@ The full prediction of one network is::
 
 ``post`` (7, 3) is zero for a fresh network; the warm-start strategies ``offset`` and ``affine``
 fit only ``post`` and leave the network weights untouched.
+
+Payload-aware networks (``n_in = 4``; the 4th input is ``q = m / m_ref``, the payload over the
+mean training payload, :func:`cablecal.learn.payload.input_scaler`) with a ``payload_basis``
+feed only x, y, z through the hidden layers and read the payload through three basis terms
+``b_k(q)``: ``net(xn) = sum_k b_k(q) f_k(x, y, z)``, the output layer giving the three fields
+``f_k`` (9 outputs). ``"inverse"``: ``1, q - 1, 1/q - 1`` (errors of elastic cables go with the
+payload and its inverse); ``"quadratic"``: ``1, q - 1, (q - 1)**2``. At every position the
+error is then one such curve of the payload, which three trained payloads pin down and which
+cannot wiggle between them. The payload terms vanish at ``q = 1`` and their output columns
+start at 0, so rows of one payload leave them at 0.
 """
 
 from __future__ import annotations
@@ -35,6 +45,7 @@ __all__ = [
     "LinearBaseline",
     "fit_linear",
     "N_POST",
+    "n_post",
     "post_features",
     "graphdef_of",
     "state_of",
@@ -42,6 +53,9 @@ __all__ = [
     "member",
     "apply_network",
     "hidden_features",
+    "head_features",
+    "payload_basis",
+    "PAYLOAD_BASES",
     "layer_index",
     "output_layer",
     "with_output_layer",
@@ -60,6 +74,11 @@ N_POST = 7
 """Post-correction features per row: 3 network outputs, 3 inputs, 1 constant."""
 
 
+def n_post(n_in: int) -> int:
+    """Post-correction features of a network with ``n_in`` inputs: 3 outputs, the inputs, 1."""
+    return 3 + int(n_in) + 1
+
+
 @dataclasses.dataclass(frozen=True)
 class ModelConfig:
     """Architecture of the MLP (enough to rebuild it).
@@ -67,20 +86,27 @@ class ModelConfig:
     Attributes:
       hidden: widths of the hidden layers, e.g. (64, 64); () is an affine map.
       activation: a key of :data:`ACTIVATIONS`.
-      n_in: input size (3: x, y, z in m).
+      n_in: input size (3: x, y, z in m; 4: x, y, z in m and payload in kg).
       n_out: output size (3: error x, y, z in m).
+      payload_basis: with n_in = 4, how the payload enters (module docstring): "inverse",
+        "quadratic", or "" (a plain input of the hidden layers).
     """
 
     hidden: tuple[int, ...] = (64, 64)
     activation: str = "tanh"
     n_in: int = 3
     n_out: int = 3
+    payload_basis: str = ""
 
     def __post_init__(self) -> None:
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"unknown activation {self.activation!r}; use {sorted(ACTIVATIONS)}")
         if any(int(h) < 1 for h in self.hidden):
             raise ValueError(f"hidden widths must be >= 1, got {self.hidden}")
+        if self.payload_basis not in PAYLOAD_BASES or (self.payload_basis and self.n_in != 4):
+            raise ValueError(
+                f"payload_basis {self.payload_basis!r} needs n_in 4 and one of {PAYLOAD_BASES}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (as stored in model.json under ``architecture``)."""
@@ -90,6 +116,7 @@ class ModelConfig:
             "activation": self.activation,
             "n_in": self.n_in,
             "n_out": self.n_out,
+            "payload_basis": self.payload_basis,
         }
 
     @classmethod
@@ -100,11 +127,27 @@ class ModelConfig:
             activation=str(d["activation"]),
             n_in=int(d.get("n_in", 3)),
             n_out=int(d.get("n_out", 3)),
+            payload_basis=str(d.get("payload_basis", "")),
         )
 
 
+PAYLOAD_BASES = ("", "inverse", "quadratic")
+"""How a payload-aware network reads the payload (see the module docstring)."""
+PAYLOAD_TERMS = 3
+
+
+def payload_basis(q: jax.Array, kind: str) -> jax.Array:
+    """(N,) scaled payloads q = m / m_ref -> (N, 3) basis terms (module docstring); q <= 0
+    (the zero rows that pad a batch) reads as q = 1."""
+    q = jnp.where(q > 0, q, 1.0)
+    d = q - 1.0
+    last = 1.0 / q - 1.0 if kind == "inverse" else d * d
+    return jnp.stack([jnp.ones_like(q), d, last], axis=-1)
+
+
 class MLP(nnx.Module):
-    """Dense -> activation -> ... -> Dense (linear output).
+    """Dense -> activation -> ... -> Dense (linear output); with a ``payload_basis`` the output
+    layer gives one field per basis term (module docstring).
 
     Args:
       cfg: the architecture.
@@ -112,18 +155,34 @@ class MLP(nnx.Module):
     """
 
     def __init__(self, cfg: ModelConfig, *, rngs: nnx.Rngs) -> None:
-        sizes = [cfg.n_in, *cfg.hidden, cfg.n_out]
+        k = PAYLOAD_TERMS if cfg.payload_basis else 1
+        sizes = [cfg.n_in - (k > 1), *cfg.hidden, cfg.n_out * k]
         self.layers = nnx.List(
             [nnx.Linear(a, b, rngs=rngs) for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
         )
         self.activation = cfg.activation
+        self.payload_basis = cfg.payload_basis
+        self.n_out = int(cfg.n_out)
+        if k > 1:  # the payload's fields start at 0
+            last = self.layers[-1]
+            last.kernel[...] = last.kernel[...].at[:, cfg.n_out :].set(0.0)
+            last.bias[...] = last.bias[...].at[cfg.n_out :].set(0.0)
+
+    def trunk(self, x: jax.Array) -> jax.Array:
+        """(N, H) activations of the last hidden layer (x, y, z only with payload terms)."""
+        act = ACTIVATIONS[self.activation]
+        h = x[..., :-1] if self.payload_basis else x
+        for layer in self.layers[:-1]:
+            h = act(layer(h))
+        return h
 
     def __call__(self, x: jax.Array) -> jax.Array:
         """(N, n_in) standardised input -> (N, n_out) standardised output."""
-        act = ACTIVATIONS[self.activation]
-        for layer in self.layers[:-1]:
-            x = act(layer(x))
-        return self.layers[-1](x)
+        out = self.layers[-1](self.trunk(x))
+        if not self.payload_basis:
+            return out
+        fields = out.reshape(*out.shape[:-1], PAYLOAD_TERMS, self.n_out)
+        return jnp.einsum("...k,...kc->...c", payload_basis(x[..., -1], self.payload_basis), fields)
 
 
 def create_model(cfg: ModelConfig, seed: int) -> MLP:
@@ -163,11 +222,21 @@ def apply_network(graphdef: Any, params: Any, xn: jax.Array) -> jax.Array:
 
 def hidden_features(graphdef: Any, params: Any, xn: jax.Array) -> jax.Array:
     """(N, H) activations of the last hidden layer (the inputs of the output layer)."""
+    return nnx.merge(graphdef, params).trunk(xn)
+
+
+def head_features(graphdef: Any, params: Any, xn: jax.Array) -> jax.Array:
+    """(N, P) features the network's output is linear in, for the layout of
+    :func:`output_layer`: ``[h, 1]`` (P = H + 1), with a payload basis ``[b_k h, b_k]`` for
+    every term k (P = 3 (H + 1)). Example: ``head_features(...) @ output_layer(p)`` is the
+    network's output."""
     net = nnx.merge(graphdef, params)
-    act = ACTIVATIONS[net.activation]
-    for layer in net.layers[:-1]:
-        xn = act(layer(xn))
-    return xn
+    h = net.trunk(xn)
+    phi = jnp.concatenate([h, jnp.ones_like(h[..., :1])], axis=-1)
+    if not net.payload_basis:
+        return phi
+    basis = payload_basis(xn[..., -1], net.payload_basis)
+    return (basis[..., :, None] * phi[..., None, :]).reshape(*phi.shape[:-1], -1)
 
 
 def _layer_leaves(params: Any) -> tuple[list[tuple[int, str]], Any, list[Any]]:
@@ -182,18 +251,25 @@ def layer_index(params: Any) -> list[int]:
 
 
 def output_layer(params: Any) -> np.ndarray:
-    """(H + 1, 3) kernel rows then bias of the output layer of one network's ``params``."""
+    """(P, 3) the output layer of one network's ``params``: kernel rows then bias (P = H + 1),
+    stacked per payload term (P = K (H + 1)) in the order of :func:`head_features`."""
     keys, _, vals = _layer_leaves(params)
     last = max(i for i, _ in keys)
     got = {n: np.asarray(v, np.float64) for (i, n), v in zip(keys, vals, strict=True) if i == last}
-    return np.concatenate([got["kernel"], got["bias"][None, :]], axis=0)
+    full = np.concatenate([got["kernel"], got["bias"][None, :]], axis=0)  # (H + 1, 3 K)
+    k = full.shape[1] // 3
+    return full.reshape(len(full), k, 3).transpose(1, 0, 2).reshape(-1, 3)
 
 
 def with_output_layer(params: Any, b: np.ndarray) -> Any:
-    """``params`` of one network with the output layer replaced by ``b`` (H + 1, 3)."""
+    """``params`` of one network with the output layer replaced by ``b`` (P, 3), the layout
+    of :func:`output_layer`."""
     keys, treedef, vals = _layer_leaves(params)
     last = max(i for i, _ in keys)
-    new = {"kernel": b[:-1], "bias": b[-1]}
+    width = next(v for (i, n), v in zip(keys, vals, strict=True) if i == last and n == "bias")
+    k = int(np.shape(width)[-1]) // 3
+    full = np.asarray(b).reshape(k, -1, 3).transpose(1, 0, 2).reshape(-1, 3 * k)
+    new = {"kernel": full[:-1], "bias": full[-1]}
     out = [
         jnp.asarray(new[name], v.dtype) if i == last else v
         for (i, name), v in zip(keys, vals, strict=True)
@@ -224,16 +300,17 @@ class Scaler:
     """Per-column standardisation ``(v - mean) / std``.
 
     Attributes:
-      mean: (3,) column means (m).
-      std: (3,) column standard deviations (m), floored so they are never 0.
+      mean: (C,) column means (m; kg for a payload column).
+      std: (C,) column standard deviations, floored so they are never 0.
     """
 
     mean: np.ndarray
     std: np.ndarray
 
     @classmethod
-    def fit(cls, v: np.ndarray, *, floor: float = 1e-6) -> Scaler:
-        """Fit on rows ``v`` (N, 3), N >= 1 (std floored at ``floor`` m; 1.0 when N = 1)."""
+    def fit(cls, v: np.ndarray, *, floor: float | np.ndarray = 1e-6) -> Scaler:
+        """Fit on rows ``v`` (N, C), N >= 1 (std floored at ``floor``, one value or (C,);
+        1.0 when N = 1)."""
         v = np.asarray(v, dtype=np.float64)
         std = v.std(axis=0) if len(v) > 1 else np.ones(v.shape[1])
         return cls(mean=v.mean(axis=0), std=np.maximum(std, floor))
@@ -251,8 +328,8 @@ class Scaler:
     def from_dict(cls, d: dict[str, Any]) -> Scaler:
         mean = np.asarray(d["mean"], dtype=np.float64)
         std = np.asarray(d["std"], dtype=np.float64)
-        if mean.shape != (3,) or std.shape != (3,) or not np.all(std > 0):
-            raise ValueError("scaler needs 3 means and 3 positive stds")
+        if mean.ndim != 1 or mean.shape != std.shape or not len(mean) or not np.all(std > 0):
+            raise ValueError("scaler needs as many means as positive stds (one per column)")
         return cls(mean=mean, std=std)
 
 
@@ -261,7 +338,7 @@ class LinearBaseline:
     """The affine least-squares inverse map ``e(p) = p @ A + b``.
 
     Attributes:
-      A: (3, 3) matrix (m/m).
+      A: (C, 3) matrix (m/m; m/kg for a payload input), C = 3 or 4 inputs.
       b: (3,) offset (m).
     """
 
@@ -269,7 +346,7 @@ class LinearBaseline:
     b: np.ndarray
 
     def error_m(self, position_m: np.ndarray) -> np.ndarray:
-        """(N, 3) position (m) -> (N, 3) predicted command - reached (m)."""
+        """(N, C) inputs (position m, [payload kg]) -> (N, 3) predicted command - reached (m)."""
         return np.asarray(position_m, dtype=np.float64) @ self.A + self.b
 
     def to_dict(self) -> dict[str, Any]:
@@ -279,8 +356,8 @@ class LinearBaseline:
     def from_dict(cls, d: dict[str, Any]) -> LinearBaseline:
         A = np.asarray(d["A"], dtype=np.float64)
         b = np.asarray(d["b"], dtype=np.float64)
-        if A.shape != (3, 3) or b.shape != (3,):
-            raise ValueError("linear baseline needs A (3, 3) and b (3,)")
+        if A.ndim != 2 or A.shape[0] not in (3, 4) or A.shape[1] != 3 or b.shape != (3,):
+            raise ValueError("linear baseline needs A (3 or 4, 3) and b (3,)")
         return cls(A=A, b=b)
 
 
@@ -288,7 +365,7 @@ def fit_linear(x: np.ndarray, y: np.ndarray, *, ridge: float = 1e-8) -> LinearBa
     """Affine least squares ``y ~ x @ A + b`` (tiny ridge on A so 1..3 rows still work).
 
     Args:
-      x: (N, 3) reached positions (m).
+      x: (N, C) reached positions (m), then the payload (kg) for a payload-aware baseline.
       y: (N, 3) errors target - measured (m).
       ridge: penalty on A in standardised-input units (the offset is not penalised).
 
@@ -300,8 +377,9 @@ def fit_linear(x: np.ndarray, y: np.ndarray, *, ridge: float = 1e-8) -> LinearBa
     sc = Scaler.fit(x)
     xn = sc.transform(x)
     phi = np.concatenate([xn, np.ones((len(x), 1))], axis=1)
-    reg = np.diag([ridge * max(len(x), 1)] * 3 + [0.0])
-    coef = np.linalg.solve(phi.T @ phi + reg + 1e-12 * np.eye(4), phi.T @ y)
-    A = coef[:3] / sc.std[:, None]
-    b = coef[3] - sc.mean @ A
+    c = x.shape[1]
+    reg = np.diag([ridge * max(len(x), 1)] * c + [0.0])
+    coef = np.linalg.solve(phi.T @ phi + reg + 1e-12 * np.eye(c + 1), phi.T @ y)
+    A = coef[:c] / sc.std[:, None]
+    b = coef[c] - sc.mean @ A
     return LinearBaseline(A=A, b=b)

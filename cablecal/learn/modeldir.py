@@ -8,7 +8,8 @@ Layout of ``models/m33/``::
     history.json     training history (loss per chunk of iterations, CV scores)
 
 Everything is in metres, robot frame. ``model.json["weights_sha256"]`` is checked on load, so a
-truncated or edited weights file is refused.
+truncated or edited weights file is refused. A payload-aware model (``model.json
+["payload_aware"]``, 4 inputs) needs a payload (kg) beside every position it is asked about.
 """
 
 from __future__ import annotations
@@ -27,16 +28,18 @@ from flax import nnx, serialization
 from cablecal.atomic import atomic_directory, json_default, recover_directory, sha256_bytes
 from cablecal.errors import InputError
 from cablecal.learn.model import (
-    N_POST,
     LinearBaseline,
     ModelConfig,
     Scaler,
     create_model,
+    n_post,
     predict_members,
 )
+from cablecal.learn.payload import model_inputs
 
 __all__ = [
     "FORMAT",
+    "AtPayload",
     "Compensator",
     "load_compensator",
     "save_model_dir",
@@ -98,7 +101,8 @@ class Compensator:
       config: the architecture.
       graphdef: static NNX graph of the network.
       params: network weights with a leading ensemble axis (K, ...).
-      post: (K, 7, 3) post-correction (zero unless ``offset``/``affine`` warm start).
+      post: (K, P, 3) post-correction (zero unless ``offset``/``affine`` warm start),
+        P = n_in + 4.
       in_scaler: input standardisation (m).
       out_scaler: output standardisation (m).
       linear: the affine baseline fitted on the same rows.
@@ -117,36 +121,84 @@ class Compensator:
     def ensemble(self) -> int:
         return int(self.post.shape[0])
 
-    def members_error_m(self, position_m: np.ndarray) -> np.ndarray:
-        """(N, 3) positions (m) -> (K, N, 3) error of each ensemble member (m)."""
+    @property
+    def payload_aware(self) -> bool:
+        """The model takes the payload (kg) as a fourth input."""
+        return self.config.n_in == 4
+
+    def inputs(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
+        """(N, n_in) network inputs: positions (m), with the payload (kg) when payload-aware.
+
+        Raises:
+          InputError: a payload-aware model asked without a payload (``param="payload"``).
+        """
         p = np.asarray(position_m, dtype=np.float64).reshape(-1, 3)
-        xn = jnp.asarray(self.in_scaler.transform(p), dtype=jnp.float32)
+        if not self.payload_aware:
+            return p
+        if payload_kg is None:
+            raise InputError("the model is payload-aware: give the payload (kg)", param="payload")
+        return model_inputs(p, payload_kg)
+
+    def members_error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
+        """(N, 3) positions (m) [, payload kg] -> (K, N, 3) error of each ensemble member (m)."""
+        x = self.inputs(position_m, payload_kg)
+        xn = jnp.asarray(self.in_scaler.transform(x), dtype=jnp.float32)
         yn = np.asarray(predict_members(self.graphdef, self.params, jnp.asarray(self.post), xn))
         return self.out_scaler.inverse(yn.astype(np.float64))
 
-    def error_m(self, position_m: np.ndarray) -> np.ndarray:
-        """(N, 3) positions (m) -> (N, 3) predicted command - reached (m), ensemble mean."""
-        return self.members_error_m(position_m).mean(axis=0)
+    def error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
+        """(N, 3) positions (m) [, payload kg: one, or (N,)] -> (N, 3) predicted
+        command - reached (m), ensemble mean."""
+        return self.members_error_m(position_m, payload_kg).mean(axis=0)
 
-    def error_spread_m(self, position_m: np.ndarray) -> np.ndarray | None:
+    def error_spread_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray | None:
         """(N, 3) ensemble standard deviation of the error (m), or None for a single model."""
         if self.ensemble < 2:
             return None
-        return self.members_error_m(position_m).std(axis=0)
+        return self.members_error_m(position_m, payload_kg).std(axis=0)
 
-    def command_m(self, target_m: np.ndarray) -> np.ndarray:
-        """(N, 3) desired targets (m) -> (N, 3) commands t + e(t) (m)."""
+    def command_m(self, target_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
+        """(N, 3) desired targets (m) [, payload kg] -> (N, 3) commands t + e(t) (m)."""
         t = np.asarray(target_m, dtype=np.float64).reshape(-1, 3)
-        return t + self.error_m(t)
+        return t + self.error_m(t, payload_kg)
 
-    def linear_error_m(self, position_m: np.ndarray) -> np.ndarray:
+    def linear_error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
         """(N, 3) error predicted by the linear baseline (m)."""
-        return self.linear.error_m(np.asarray(position_m, dtype=np.float64).reshape(-1, 3))
+        return self.linear.error_m(self.inputs(position_m, payload_kg))
 
-    def linear_command_m(self, target_m: np.ndarray) -> np.ndarray:
+    def linear_command_m(self, target_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
         """(N, 3) commands of the linear baseline, t + e_lin(t) (m)."""
         t = np.asarray(target_m, dtype=np.float64).reshape(-1, 3)
-        return t + self.linear_error_m(t)
+        return t + self.linear_error_m(t, payload_kg)
+
+    def at_payload(self, payload_kg: float | None) -> AtPayload:
+        """The model at one payload, with the position-only methods of a payload-free model."""
+        return AtPayload(self, None if payload_kg is None else float(payload_kg))
+
+
+@dataclasses.dataclass(frozen=True)
+class AtPayload:
+    """A :class:`Compensator` at a fixed payload: ``error_m(p)``, ``command_m(t)``, ... (m).
+
+    Attributes:
+      comp: the model.  payload_kg: the payload (ignored by a payload-free model).
+    """
+
+    comp: Compensator
+    payload_kg: float | None
+
+    @property
+    def meta(self) -> dict[str, Any]:
+        return self.comp.meta
+
+    def error_m(self, position_m: np.ndarray) -> np.ndarray:
+        return self.comp.error_m(position_m, self.payload_kg)
+
+    def command_m(self, target_m: np.ndarray) -> np.ndarray:
+        return self.comp.command_m(target_m, self.payload_kg)
+
+    def linear_command_m(self, target_m: np.ndarray) -> np.ndarray:
+        return self.comp.linear_command_m(target_m, self.payload_kg)
 
 
 def read_model_json(model_dir: str | os.PathLike[str]) -> dict[str, Any]:
@@ -192,6 +244,8 @@ def load_compensator(model_dir: str | os.PathLike[str]) -> Compensator:
         lin = LinearBaseline.from_dict(meta["linear"])
         if meta.get("units") != "m" or meta.get("frame") != "robot":
             raise ValueError("units must be 'm' and frame 'robot'")
+        if cfg.n_in not in (3, 4) or len(in_sc.mean) != cfg.n_in or lin.A.shape[0] != cfg.n_in:
+            raise ValueError(f"the input scaler and linear baseline need {cfg.n_in} inputs")
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{mj}: bad or missing entry: {exc}") from None
     wf = d / WEIGHTS
@@ -204,8 +258,8 @@ def load_compensator(model_dir: str | os.PathLike[str]) -> Compensator:
         blob = serialization.msgpack_restore(raw)
         params = flat_to_params(cfg, blob["params"], k)
         post = np.asarray(blob["post"], dtype=np.float32)
-        if post.shape != (k, N_POST, 3):
-            raise ValueError(f"post has shape {post.shape}, expected {(k, N_POST, 3)}")
+        if post.shape != (k, n_post(cfg.n_in), 3):
+            raise ValueError(f"post has shape {post.shape}, expected {(k, n_post(cfg.n_in), 3)}")
     except Exception as exc:  # msgpack raises many types on garbage
         raise InputError(f"{wf}: unreadable or inconsistent weights: {exc}") from None
     graphdef, _ = nnx.split(create_model(cfg, 0))
@@ -225,7 +279,7 @@ def save_model_dir(
       out_dir: destination directory.
       meta: model.json content without ``format``/``weights_sha256`` (added here).
       params: stacked network weights (K, ...) as an nnx.State.
-      post: (K, 7, 3) post-correction.
+      post: (K, P, 3) post-correction.
       history: training history (JSON-ready).
 
     Returns:

@@ -40,6 +40,8 @@ class FitOptions:
       lr: Adam learning rate.
       batch: Adam minibatch rows (None: full batch).
       allow_other_robot: accept a source model trained on another robot config.
+      payload_aware: take the payload (kg) as a fourth input (None: payload-aware when fitting
+        several files of different payloads or warm-starting a payload-aware source).
     """
 
     transfer: str = "auto"
@@ -56,6 +58,7 @@ class FitOptions:
     lr: float = 1e-3
     batch: int | None = None
     allow_other_robot: bool = False
+    payload_aware: bool | None = None
 
     def __post_init__(self) -> None:
         if self.hidden is not None:

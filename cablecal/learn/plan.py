@@ -31,11 +31,13 @@ class CvReport:
     """How the strategy was chosen (``model.json["cv"]``).
 
     Attributes:
-      method: e.g. "20-fold", or None when there were too few rows to cross-validate.
+      method: e.g. "20-fold" or "3-fold + leave-one-payload-out (17 kg)", or None when there
+        were too few rows to cross-validate.
       folds: number of folds (None without CV).  rows: rows used by the CV.
       scores_mm: out-of-fold MAE (mm) of every candidate x hyperparameter value.
       candidates_mm: the best score of every candidate.  chosen: the chosen strategy.
       best_mm: its score (None without CV).
+      payload_folds_kg: payloads held out as whole folds (payload-aware fits of >= 3 payloads).
     """
 
     method: str | None
@@ -45,6 +47,7 @@ class CvReport:
     candidates_mm: dict[str, float]
     chosen: str
     best_mm: float | None
+    payload_folds_kg: list[float] = dataclasses.field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -101,7 +104,8 @@ def run_fit(
     """Score the candidates by CV, fit the chosen one on all rows (see module docstring).
 
     Args:
-      x_m: (N, 3) reached positions (m).  e_m: (N, 3) errors target - measured (m).
+      x_m: (N, C) inputs: reached positions (m), and for a payload-aware fit (C = 4) the
+        payload (kg) of each row.  e_m: (N, 3) errors target - measured (m).
       src: the source model (warm start) or None (from scratch).
       options: the fit options (``transfer`` is used only with ``src``).
       progress: ``progress(done, total, info)``.
@@ -114,7 +118,7 @@ def run_fit(
       NumericalError: the fit diverged.
     """
     s = Setup.make(x_m, e_m, src, options)
-    cands = candidates(options.transfer, src is not None)
+    cands = candidates(options.transfer, src is not None, payload_aware=x_m.shape[1] == 4)
     loops = [c for c in cands if not c.closed_form]
     prog = _Progress(progress, s.loop_steps(loops) + s.final_steps(cands[0]))
     history: dict[str, Any] = {"cv": {}}
@@ -140,13 +144,14 @@ def run_fit(
         raise NumericalError("fit diverged (NaN/inf weights); nothing was written")
     history["final"] = model.history
     cv = CvReport(
-        method=f"{len(s.folds)}-fold" if s.folds is not None else None,
+        method=s.cv_method,
         folds=len(s.folds) if s.folds is not None else None,
         rows=len(s.idx) if s.folds is not None else 0,
         scores_mm=scores,
         candidates_mm={c: best[c][0] for c in best},
         chosen=chosen,
         best_mm=best[chosen][0] if s.folds is not None else None,
+        payload_folds_kg=list(s.payload_folds_kg),
     )
     lin = linear_cv(s) if s.folds is not None else None
     return FitResult(model, cv, train_pred, lin, history, others)

@@ -4,6 +4,12 @@ A strategy is a small frozen record in the spirit of optax's transformations: th
 (:mod:`cablecal.learn.plan`) never branches on a strategy's name, it asks the record. Adding a
 strategy is one new entry in :data:`STRATEGY_TABLE`.
 
+Payload-aware models (:mod:`cablecal.learn.payload`) take the payload as a fourth input. The
+cold strategy that builds one is an entry of its own (``payload``: from scratch on
+``(x, y, z, payload_kg)``, ``payload_basis="inverse"``) beside ``scratch``; a
+fit picks the cold entry that matches the data (:func:`candidates`). Warm strategies take the
+inputs of their source, so from a payload-aware source their features hold the payload too.
+
 Iterative strategies (``closed_form=False``) are trained by :func:`cablecal.learn.trainloop.
 run_loop`: ``from_source`` says whether they start from (and are pulled towards) the source
 weights or start from seeded random weights (pulled towards 0); the CV grid is the L2 prior
@@ -23,18 +29,27 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from cablecal.learn import closedform as cf
-from cablecal.learn.model import N_POST, with_output_layer
+from cablecal.learn.model import with_output_layer
 from cablecal.learn.schedule import SCRATCH_L2_GRID, TRANSFER_L2_GRID
 
-__all__ = ["SourceView", "Strategy", "STRATEGY_TABLE", "AUTO_ORDER", "candidates"]
+__all__ = [
+    "SourceView",
+    "Strategy",
+    "STRATEGY_TABLE",
+    "AUTO_ORDER",
+    "candidates",
+    "cold_strategy",
+]
 
 
 class SourceView(NamedTuple):
     """What a closed-form strategy sees of one source member on N rows (standardised units).
 
     Attributes:
-      xn: (N, 3) inputs.  fn: (N, 3) the member's corrected output (network + its post).
-      h: (N, H) last hidden activations.  b0: (H + 1, 3) its output layer (kernel, bias).
+      xn: (N, C) inputs (C = 3, or 4 with the payload).  fn: (N, 3) the member's corrected
+        output (network + its post).
+      h: (N, P) the features its output layer is linear in (``model.head_features``).
+      b0: (P, 3) its output layer (``model.output_layer``).
     """
 
     xn: np.ndarray
@@ -55,6 +70,8 @@ class Strategy:
       grid: its candidate values.
       default: its value when there are too few rows to cross-validate.
       from_source: (iterative) start from and pull towards the source weights.
+      payload_basis: (cold) None: positions only; else the payload is a fourth input, read
+        through this basis (``ModelConfig.payload_basis``).
       solve, predict, install: (closed-form) see the module docstring.
     """
 
@@ -65,6 +82,7 @@ class Strategy:
     grid: tuple[float, ...]
     default: float | None
     from_source: bool = False
+    payload_basis: str | None = None
     solve: Callable[[SourceView, np.ndarray, float, np.ndarray | None], np.ndarray] | None = None
     predict: Callable[[SourceView, np.ndarray], np.ndarray] | None = None
     install: Callable[[Any, np.ndarray, np.ndarray], tuple[Any, np.ndarray]] | None = None
@@ -75,13 +93,14 @@ def _post_install(params: Any, post: np.ndarray, coef: np.ndarray) -> tuple[Any,
 
 
 def _head_install(params: Any, post: np.ndarray, coef: np.ndarray) -> tuple[Any, np.ndarray]:
-    return with_output_layer(params, coef), np.zeros((N_POST, 3))
+    return with_output_layer(params, coef), np.zeros(np.shape(post))
 
 
 STRATEGY_TABLE: dict[str, Strategy] = {
     s.name: s
     for s in (
         Strategy("scratch", False, False, "l2", SCRATCH_L2_GRID, 0.1),
+        Strategy("payload", False, False, "l2", SCRATCH_L2_GRID, 0.1, payload_basis="inverse"),
         Strategy("full", True, False, "l2", TRANSFER_L2_GRID, 10.0, from_source=True),
         Strategy(
             "head",
@@ -101,7 +120,7 @@ STRATEGY_TABLE: dict[str, Strategy] = {
             "",
             (0.0,),
             0.0,
-            solve=lambda v, yn, _, w: cf.fit_offset(v.fn, yn, w),
+            solve=lambda v, yn, _, w: cf.fit_offset(v.fn, yn, w, v.xn.shape[1]),
             predict=lambda v, post: cf.post_predict(v.xn, v.fn, post),
             install=_post_install,
         ),
@@ -121,16 +140,28 @@ STRATEGY_TABLE: dict[str, Strategy] = {
 """Every strategy by name."""
 
 AUTO_ORDER = ("offset", "affine", "head", "full", "scratch")
-"""The candidates of ``auto`` (ties go to the earlier, simpler one)."""
+"""The candidates of ``auto`` (ties go to the earlier, simpler one); ``scratch`` stands for the
+cold entry that matches the inputs (``payload`` for a payload-aware source)."""
 
 
-def candidates(transfer: str, warm: bool) -> tuple[Strategy, ...]:
-    """The strategies a fit scores: ``scratch`` without a source, else ``transfer`` (all of
-    :data:`AUTO_ORDER` for ``auto``).
+def cold_strategy(payload_aware: bool) -> Strategy:
+    """The from-scratch entry that reads the payload (``payload_basis`` set) or does not."""
+    return next(
+        s
+        for s in STRATEGY_TABLE.values()
+        if not s.warm and (s.payload_basis is not None) == payload_aware
+    )
 
-    Example: ``[s.name for s in candidates("auto", True)]`` is ``list(AUTO_ORDER)``.
+
+def candidates(transfer: str, warm: bool, payload_aware: bool = False) -> tuple[Strategy, ...]:
+    """The strategies a fit scores: the cold entry without a source, else ``transfer`` (all of
+    :data:`AUTO_ORDER` for ``auto``, with the cold entry that matches ``payload_aware``).
+
+    Example: ``[s.name for s in candidates("auto", True)]`` is ``list(AUTO_ORDER)``;
+    ``candidates("auto", False, payload_aware=True)[0].name`` is ``"payload"``.
     """
+    cold = cold_strategy(payload_aware)
     if not warm:
-        return (STRATEGY_TABLE["scratch"],)
+        return (cold,)
     names = AUTO_ORDER if transfer == "auto" else (transfer,)
-    return tuple(STRATEGY_TABLE[n] for n in names)
+    return tuple(STRATEGY_TABLE[n] if STRATEGY_TABLE[n].warm else cold for n in names)

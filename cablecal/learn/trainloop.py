@@ -227,7 +227,7 @@ def run_loop(
       params0: (M, ...) initial weights (nnx.State with a leading network axis).
       anchor: (M, ...) weights the L2 penalty pulls towards.
       tmask: 0/1 trainable mask, (M, ...) or one (...) for all networks.
-      x: standardised inputs, (N, 3) shared or (M, N, 3) per network.
+      x: standardised inputs, (N, C) shared or (M, N, C) per network.
       y: standardised targets, (N, 3) or (M, N, 3).
       w: (M, N) training row weights (fold masks, bootstrap counts).
       lam: (M,) L2 prior strengths.
@@ -260,7 +260,7 @@ def run_loop(
     n_pad = row_bucket(n) if spec.optimizer == "lbfgs" else n
     xs = np.asarray(x, np.float32)
     ys = np.asarray(y, np.float32)
-    xs = _pad_rows(np.broadcast_to(xs, (m, n, 3)) if xs.ndim == 2 else xs, n_pad)
+    xs = _pad_rows(np.broadcast_to(xs, (m, *xs.shape)) if xs.ndim == 2 else xs, n_pad)
     ys = _pad_rows(np.broadcast_to(ys, (m, n, 3)) if ys.ndim == 2 else ys, n_pad)
     xj, yj = _pad(xs, mp), _pad(ys, mp)
     wj = _pad(_pad_rows(np.asarray(w, np.float32), n_pad), mp)
