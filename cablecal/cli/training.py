@@ -44,10 +44,25 @@ def _enable_compile_cache() -> None:
 @app.command("fit")
 @command
 def fit_cmd(
-    data: Annotated[Path, typer.Argument(help="Training dataset (CSV).")],
+    data: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Training dataset(s) (CSV); several files of different payloads give one "
+            "payload-aware model.",
+            metavar="DATA.csv...",
+        ),
+    ],
     out: Annotated[Path, typer.Option("--out", help="Model directory to write.")],
     init: Annotated[
         Path | None, typer.Option("--init", help="Warm-start from this model directory.")
+    ] = None,
+    payload_aware: Annotated[
+        bool | None,
+        typer.Option(
+            "--payload-aware/--no-payload-aware",
+            help="Take the payload (kg) as a 4th input (default: yes for several files of "
+            "different payloads or a payload-aware --init, no for one file).",
+        ),
     ] = None,
     transfer: Annotated[
         Transfer,
@@ -103,11 +118,13 @@ def fit_cmd(
     Regularisation and iterations are chosen by k-fold cross-validation on the training rows;
     'val' in the table is that cross-validated MAE.
 
+    Several files (each with its payload: a payload_kg column or sidecar key) give one
+    payload-aware model of (x, y, z, payload); its CV also holds out interior payloads.
+
     Example: cablecal fit datasets/sim/sim_33kg.csv --out models/m33 --init models/m17
     --samples 20
     """
-    from cablecal.data.dataset import read_dataset
-    from cablecal.learn.fit import fit_model
+    from cablecal.learn.fit import fit_files
     from cablecal.learn.options import FitOptions
 
     options = FitOptions(
@@ -125,11 +142,13 @@ def fit_cmd(
         lr=lr,
         batch=batch,
         allow_other_robot=allow_other_robot,
+        payload_aware=payload_aware,
     )
-    ds = read_dataset(data)
     _enable_compile_cache()
     with progress_bar("fit", enabled=not as_json) as prog:
-        result = fit_model(ds, out_dir=out, init=init, options=options, progress=prog)
+        result = fit_files(data, out_dir=out, init=init, options=options, progress=prog)
+    for w in result["warnings"]:
+        err_console.print(f"[yellow]warning:[/yellow] {w}")
 
     def render(r: dict[str, Any]) -> None:
         tr, va = r["metrics"]["train"], r["metrics"]["val"]
@@ -145,10 +164,13 @@ def fit_cmd(
                     va["model_mae_mm"],
                 ]
             )
+        kinds = ""
+        if r["payload_aware"]:
+            kinds = f", payload-aware ({', '.join(f'{v:g}' for v in r['payloads_kg'])} kg)"
         table(
             f"fit {r['out']}: {r['rows_train']} of {r['rows']} rows, strategy "
-            f"{r['strategy']}, ensemble of {r['ensemble']} (per-axis MAE, mm; val: CV of one "
-            "member)",
+            f"{r['strategy']}{kinds}, ensemble of {r['ensemble']} (per-axis MAE, mm; val: CV of "
+            "one member)",
             ["set", "raw", "linear", "model"],
             rows,
         )
@@ -192,6 +214,9 @@ def curve_cmd(
     as_json: JsonOpt = False,
 ) -> None:
     """Learning curves: test MAE vs training rows for linear, scratch and transfer methods.
+
+    With a payload-aware --init (the rows need their payload), a zero-shot column gives the
+    source itself on the test set, with no rows of the target payload.
 
     Example: cablecal curve datasets/sim/sim_33kg.csv --init models/m17 --test-fraction 0.4
     --sizes 10,20,50,100 --seeds 5 --out curve.json --plot curve.png
@@ -241,6 +266,13 @@ def curve_cmd(
             ["rows", *methods],
             rows,
         )
+        if r.get("zero_shot"):
+            z = r["zero_shot"]
+            out_console.print(
+                f"zero-shot (the payload-aware source, no rows of the target payload): "
+                f"{z['mae_mm']:.3f} mm at {z['payload_kg']} kg "
+                f"({z['payload_extrapolation_kg']:g} kg outside its payloads)"
+            )
         if r["skipped"]:
             err_console.print(f"skipped sizes larger than the pool: {r['skipped']}")
 

@@ -6,6 +6,11 @@ every method: ``linear``, ``scratch`` and, with a source model, ``offset``, ``af
 (networks vmapped over folds x L2 strengths) and every candidate is then fitted on the n rows,
 so ``auto`` is exactly "the candidate with the best CV score". All methods are scored on one
 fixed held-out test set (per-axis MAE, mm).
+
+With a payload-aware source the rows need their payload (column or sidecar); the warm methods
+see it as the source's fourth input, ``linear`` and ``scratch`` stay payload-free (today's
+single-payload fits), and ``zero-shot`` is the source model itself on the test set (no row of
+the target payload; the same value at every size).
 """
 
 from __future__ import annotations
@@ -19,11 +24,13 @@ import numpy as np
 
 from cablecal.atomic import atomic_write_bytes, atomic_write_json
 from cablecal.data.dataset import Dataset
+from cablecal.data.payloads import row_payloads
 from cablecal.errors import InputError
 from cablecal.learn.fit import select_rows
 from cablecal.learn.model import fit_linear
 from cablecal.learn.modeldir import load_compensator
 from cablecal.learn.options import FitOptions
+from cablecal.learn.payload import model_inputs, payload_check
 from cablecal.learn.plan import run_fit
 from cablecal.learn.strategies import AUTO_ORDER
 from cablecal.progress import ProgressFn
@@ -72,7 +79,9 @@ def learning_curve(
     Returns:
       {"sizes", "seeds", "methods": {method: {size: {"mean", "std", "per_seed"}}},
       "auto_choice": {size: [strategy per seed]}, "test_rows", "pool_rows", "raw_test_mae_mm",
-      "skipped", "metric", "init", "ensemble"}; sizes are string keys (JSON).
+      "skipped", "metric", "init", "ensemble", "zero_shot"}; sizes are string keys (JSON).
+      With a payload-aware source, ``methods["zero-shot"]`` and ``zero_shot`` ({"mae_mm",
+      "payload_kg", "payloads_kg", "payload_extrapolation_kg"}) hold the source on the test set.
 
     Raises:
       InputError: bad sizes, seeds, test fraction, or source model.
@@ -101,33 +110,28 @@ def learning_curve(
     methods = ["linear", "scratch"] + (list(WARM_METHODS) if src is not None else [])
     per: dict[str, dict[int, list[float]]] = {m: {n: [] for n in ok} for m in methods}
     choice: dict[int, list[str]] = {n: [] for n in ok}
-    e_test, x_test = test.error_m, test.measured_m
+    xi_pool, xi_test = _inputs(pool, src, init), _inputs(test, src, init)
     total, done = len(ok) * seeds, 0
     for n in ok:
         for s in range(seed, seed + seeds):
             rows = select_rows(len(pool), n, s)
-            x_m, e_m = pool.measured_m[rows], pool.error_m[rows]
-            per["linear"][n].append(_mae_mm(e_test, fit_linear(x_m, e_m).error_m(x_test)))
             opts = FitOptions(seed=s, epochs=epochs, hidden=hidden, ensemble=ensemble, loss=loss)
-            if src is None:
-                fitted = {"scratch": run_fit(x_m, e_m, src=None, options=opts).model}
-            else:
-                r = run_fit(x_m, e_m, src=src, options=opts, also=AUTO_ORDER)
-                fitted = dict(r.others)
-                per["auto"][n].append(_mae_mm(e_test, r.model.error_m(x_test)))
-                choice[n].append(r.model.strategy)
-            for m in [m for m in methods if m not in ("linear", "auto")]:
-                if m not in fitted:  # too few rows for CV: fit it with its defaults
-                    one = dataclasses.replace(opts, transfer=m) if m != "scratch" else opts
-                    fitted[m] = run_fit(
-                        x_m, e_m, src=None if m == "scratch" else src, options=one
-                    ).model
-                per[m][n].append(_mae_mm(e_test, fitted[m].error_m(x_test)))
+            got, chosen = _methods_at(pool, rows, xi_pool[rows], test, xi_test, src, opts)
+            for m, v in got.items():
+                per[m][n].append(v)
+            if chosen is not None:
+                choice[n].append(chosen)
             done += 1
             if progress is not None:
                 info = {"n": n, "seed": s}
                 info.update({m: per[m][n][-1] for m in methods})
                 progress(done, total, info)
+    zero = None
+    if src is not None and src.payload_aware:  # the source itself: no row of the new payload
+        mae = _mae_mm(test.error_m, src.error_m(test.measured_m, xi_test[:, 3]))
+        per["zero-shot"] = {n: [mae] * seeds for n in ok}
+        methods.append("zero-shot")
+        zero = {"mae_mm": mae, **payload_check(src.meta, xi_test[:, 3])[0]}
     out_methods = {
         m: {
             str(n): {
@@ -149,10 +153,50 @@ def learning_curve(
         "init": None if init is None else str(init),
         "test_rows": len(test),
         "pool_rows": len(pool),
-        "raw_test_mae_mm": float(np.abs(e_test).mean() * 1e3),
+        "raw_test_mae_mm": float(np.abs(test.error_m).mean() * 1e3),
         "methods": out_methods,
         "auto_choice": {str(n): v for n, v in choice.items()} if src is not None else {},
+        "zero_shot": zero,
     }
+
+
+def _inputs(ds: Dataset, src: Any, init: Any) -> np.ndarray:
+    """(N, C) inputs of ``src`` for ``ds``'s rows: positions, and the payload when it is
+    payload-aware (refused when ``ds`` gives none)."""
+    if src is None or not src.payload_aware:
+        return ds.measured_m
+    kg = row_payloads(ds)
+    if kg is None:
+        raise InputError(
+            f"{ds.source or 'the data'}: no payload (no 'payload_kg' column or sidecar key), "
+            f"but the --init model {init} is payload-aware",
+            param="init",
+        )
+    return model_inputs(ds.measured_m, kg)
+
+
+def _methods_at(pool, rows, xi, test, xi_test, src, opts) -> tuple[dict[str, float], str | None]:
+    """Test MAE (mm) of every method fitted on ``pool``'s ``rows`` (inputs ``xi`` for the warm
+    methods), and the strategy ``auto`` chose (None without a source)."""
+    x_m, e_m, e_test = pool.measured_m[rows], pool.error_m[rows], test.error_m
+    out = {"linear": _mae_mm(e_test, fit_linear(x_m, e_m).error_m(test.measured_m))}
+    fitted: dict[str, Any] = {}
+    chosen = None
+    if src is not None:
+        r = run_fit(xi, e_m, src=src, options=opts, also=AUTO_ORDER)
+        fitted = dict(r.others)
+        out["auto"] = _mae_mm(e_test, r.model.error_m(xi_test))
+        chosen = r.model.strategy
+    if "scratch" not in fitted:  # no source, a payload-aware one, or too few rows for CV
+        fitted["scratch"] = run_fit(x_m, e_m, src=None, options=opts).model
+    for m in WARM_METHODS[:-1] if src is not None else ():
+        if m not in fitted:  # too few rows for CV: fit it with its defaults
+            one = dataclasses.replace(opts, transfer=m)
+            fitted[m] = run_fit(xi, e_m, src=src, options=one).model
+    for m, fm in fitted.items():
+        if m in WARM_METHODS or m == "scratch":
+            out[m] = _mae_mm(e_test, fm.error_m(test.measured_m if m == "scratch" else xi_test))
+    return out, chosen
 
 
 def plot_curve(result: dict[str, Any], path: str | os.PathLike[str], *, title: str = "") -> Path:
