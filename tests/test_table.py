@@ -12,7 +12,10 @@ import pytest
 from cablecal.deploy.export import build_table, interpolation_error, suggest_grid
 from cablecal.deploy.table import (
     C_INTERP,
+    C_INTERP4,
     grid_targets,
+    interpolate,
+    quadrilinear,
     read_table,
     table_to_text,
     trilinear,
@@ -119,22 +122,82 @@ def test_read_table_rejects_non_grid(tmp_path):
         read_table(tmp_path / "missing.csv")
 
 
-def test_readme_holds_the_c_reference_function():
-    assert C_INTERP.strip() in (ROOT / "README.md").read_text()
+class SmoothComp4(SmoothComp):
+    """A payload-aware stand-in: the smooth field grows (non-linearly) with the payload (kg)."""
+
+    payload_aware = True
+
+    def command_m(self, t, kg=None):
+        t = np.asarray(t, float)
+        s = 1.0 + 0.05 * np.asarray(kg, float) + 0.002 * np.asarray(kg, float) ** 2
+        return t + (super().command_m(t) - t) * np.reshape(s, (-1, 1))
+
+
+def _table4(shape=(5, 4, 3), payloads=(4.0, 8.0, 12.0, 20.0)):
+    from cablecal.sim.config import load_robot
+
+    robot = load_robot(ROOT / "configs" / "default.toml")
+    comp = SmoothComp4(lo=[-3.0, -1.5, 0.0], hi=[3.0, 1.5, 1.2])
+    box = ([-3.5, -1.5, 0], [3.5, 1.5, 1.2])
+    return comp, build_table(comp, robot, *box, shape, {"units": "m"}, np.array(payloads))
+
+
+def test_4d_table_order_interpolation_and_round_trip(tmp_path):
+    comp, t = _table4()
+    n = 5 * 4 * 3
+    assert t.values.shape == (4 * n, 11) and t.columns[3] == "payload_kg"
+    np.testing.assert_allclose(t.values[:, 3], np.repeat([4.0, 8.0, 12.0, 20.0], n))
+    np.testing.assert_allclose(t.target_m[n : 2 * n], t.target_m[:n])
+    p = np.random.default_rng(3).uniform([-3.5, -1.5, 0], [3.5, 1.5, 1.2], (40, 3))
+    v = t.command_m.reshape(4, n, 3)
+    at8 = quadrilinear(t.lo_m, t.hi_m, t.shape, t.payloads_kg, t.command_m, p, 8.0)
+    np.testing.assert_allclose(at8, trilinear(t.lo_m, t.hi_m, t.shape, v[1], p), atol=1e-12)
+    at18 = interpolate(t, p, 18.0)  # 3/4 of the way from 12 to 20 kg
+    lin = 0.25 * trilinear(t.lo_m, t.hi_m, t.shape, v[2], p)
+    lin += 0.75 * trilinear(t.lo_m, t.hi_m, t.shape, v[3], p)
+    np.testing.assert_allclose(at18, lin, atol=1e-12)
+    np.testing.assert_allclose(interpolate(t, p, 99.0), interpolate(t, p, 20.0))  # clamped
+    with pytest.raises(InputError, match="payload"):
+        interpolate(t, p)
+    check = interpolation_error(comp, t, points=500)
+    assert "worst_payload_kg" in check and 4.0 <= check["worst_payload_kg"] <= 20.0
+    for fmt in ("csv", "json"):
+        back = read_table(write_table(t, tmp_path / f"t4.{fmt}", fmt))
+        assert back.shape == t.shape and back.payloads_kg.tolist() == [4.0, 8.0, 12.0, 20.0]
+        np.testing.assert_allclose(back.command_m, t.command_m, atol=1e-9)
+
+
+def test_read_table_rejects_unordered_payloads(tmp_path):
+    _, t = _table4(shape=(2, 2, 2), payloads=(4.0, 8.0))
+    text = table_to_text(t, "csv").splitlines()
+    (tmp_path / "t.csv").write_text("\n".join([text[0], *text[9:], *text[1:9]]) + "\n")
+    with pytest.raises(InputError, match="increasing payload"):
+        read_table(tmp_path / "t.csv")
+
+
+def test_readme_holds_the_c_reference_functions():
+    readme = (ROOT / "README.md").read_text()
+    assert C_INTERP.strip() in readme and C_INTERP4.strip() in readme
 
 
 @pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
-def test_c_header_compiles_and_matches_python(tmp_path):
-    _, t = _table()
+@pytest.mark.parametrize("four", [False, True], ids=["3d", "4d"])
+def test_c_header_compiles_and_matches_python(tmp_path, four):
+    _, t = _table4() if four else _table()
     (tmp_path / "table.h").write_text(table_to_text(t, "c"))
-    pts = np.random.default_rng(1).uniform([-3.5, -1.5, 0], [3.5, 1.5, 1.2], (50, 3))
+    rng = np.random.default_rng(1)
+    pts = rng.uniform([-3.5, -1.5, 0], [3.5, 1.5, 1.2], (50, 3))
+    kg = rng.uniform(2.0, 24.0, 50)  # between, on and beyond the grid payloads
+    kg[:4] = [4.0, 12.0, 20.0, 10.0]
     rows = ",\n".join("{" + ", ".join(f"{v:.9f}f" for v in p) + "}" for p in pts)
+    call = "cablecal_command4(pts[i], kg[i], c);" if four else "cablecal_command(pts[i], c);"
     (tmp_path / "main.c").write_text(
         '#include <stdio.h>\n#include "table.h"\n'
         f"static const float pts[50][3] = {{{rows}}};\n"
+        f"static const float kg[50] = {{{', '.join(f'{v:.9f}f' for v in kg)}}};\n"
         "int main(void) { float c[3]; for (int i = 0; i < 50; ++i) {"
-        ' cablecal_command(pts[i], c); printf("%.7f %.7f %.7f\\n", c[0], c[1], c[2]); }'
-        " return 0; }\n"
+        f' {call} printf("%.7f %.7f %.7f\\n", c[0], c[1], c[2]); }}'
+        " (void)kg; return 0; }\n"
     )
     exe = tmp_path / "main"
     subprocess.run(
@@ -144,5 +207,5 @@ def test_c_header_compiles_and_matches_python(tmp_path):
     )
     out = subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout
     c_vals = np.array([[float(v) for v in line.split()] for line in out.splitlines()])
-    py_vals = trilinear(t.lo_m, t.hi_m, t.shape, t.command_m, pts)
+    py_vals = interpolate(t, pts, kg.astype(np.float32).astype(float) if four else None)
     np.testing.assert_allclose(c_vals, py_vals, atol=2e-6)

@@ -30,15 +30,24 @@ def evaluate_cmd(
     model: Annotated[Path, typer.Argument(help="Model directory.")],
     data: Annotated[Path, typer.Argument(help="Dataset to evaluate on (CSV).")],
     plot: Annotated[Path | None, typer.Option("--plot", help="Write an error plot (PNG).")] = None,
+    payload: Annotated[
+        float | None,
+        typer.Option(
+            "--payload", help="Payload of the rows (kg) when the file gives none (payload-aware)."
+        ),
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Report raw, linear-baseline and model errors on a dataset.
+
+    A payload-aware model needs the payload: the file's payload_kg (column or sidecar) or
+    --payload; outside the trained payloads it warns and reports the distance (kg).
 
     Example: cablecal evaluate models/m33 datasets/sim/test_33kg.csv --json
     """
     from cablecal.deploy.evaluate import evaluate_model
 
-    result = evaluate_model(model, data, plot=plot)
+    result = evaluate_model(model, data, plot=plot, payload_kg=payload)
     for w in result["warnings"]:
         err_console.print(f"[yellow]warning:[/yellow] {w}")
     emit(result, as_json=as_json, render=_render_metrics("evaluate", ("raw", "linear", "model")))
@@ -85,9 +94,24 @@ def export_cmd(
     max_rows: Annotated[
         int, typer.Option("--max-rows", min=8, help="Row cap of the automatic grid refinement.")
     ] = 100_000,
+    payload: Annotated[
+        float | None,
+        typer.Option("--payload", help="Payload-aware model: a 3-D table at this payload (kg)."),
+    ] = None,
+    payloads: Annotated[
+        str | None,
+        typer.Option(
+            "--payloads",
+            help="Payload-aware model: a 4-D table over these increasing payloads (kg), "
+            "e.g. 4,8,12,16,20,25.",
+        ),
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Export a correction table (grid of targets -> commands and cable lengths).
+
+    A payload-aware model needs --payload (3-D table) or --payloads (4-D table: rows x fastest,
+    then y, z, payload; a payload_kg column; C header with cablecal_command4).
 
     Example: cablecal export models/m33 --out table.csv --grid 13,13,7 --format csv
     """
@@ -109,13 +133,20 @@ def export_cmd(
             strict=strict,
             max_rows=max_rows,
             progress=progress,
+            payload_kg=payload,
+            payloads_kg=parse_floats(payloads, None, "--payloads") if payloads else None,
         )
     for w in result["warnings"]:
         err_console.print(f"[yellow]warning:[/yellow] {w}")
 
     def render(r: dict[str, Any]) -> None:
+        at = ""
+        if r.get("payloads_kg") and r.get("payload_kg") is None:
+            at = f" (payloads {','.join(f'{v:g}' for v in r['payloads_kg'])} kg)"
+        elif r.get("payload_kg") is not None:
+            at = f" ({r['payload_kg']:g} kg)"
         table(
-            f"export: {r['path']}",
+            f"export: {r['path']}{at}",
             ["format", "grid", "rows", "interp mean mm", "p99 mm", "max mm", "extrapolated"],
             [
                 [
@@ -150,6 +181,8 @@ def verify_cmd(
 ) -> None:
     """Closed loop in simulation: drive the robot with the table's commands, report reach.
 
+    A 4-D table (export --payloads) is interpolated at --payload, grid payload or not.
+
     Example: cablecal verify table.csv --config configs/default.toml --payload 33
     --model models/m33
     """
@@ -167,6 +200,8 @@ def verify_cmd(
         )
     if result["unsettled"]:
         err_console.print(f"[yellow]warning:[/yellow] {result['unsettled']} worlds unsettled")
+    for w in result["warnings"]:
+        err_console.print(f"[yellow]warning:[/yellow] {w}")
 
     def render(r: dict[str, Any]) -> None:
         _render_metrics(

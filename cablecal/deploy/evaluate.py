@@ -4,7 +4,9 @@ For every row (target t = the command that was sent, measured m = where the robo
 compensator predicts the command that would reach m: ``m + e(m)``. Its residual is
 ``t - (m + e(m))`` — how far the predicted command is from the one that really reached m. Raw
 is ``t - m`` (no compensation), linear uses the model directory's affine baseline. All in m,
-reported in mm (see :mod:`cablecal.metrics`).
+reported in mm (see :mod:`cablecal.metrics`). A payload-aware model is evaluated at the payload
+the file gives (``payload_kg`` column or sidecar) or the one passed, and says how far outside its
+trained payloads that lies.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 
 from cablecal.atomic import atomic_write_bytes
 from cablecal.data.dataset import Dataset, read_dataset
+from cablecal.data.payloads import payload_of
 from cablecal.deploy.export import extrapolated
 from cablecal.errors import InputError
 from cablecal.metrics import error_metrics
@@ -56,13 +59,15 @@ def check_compatible(model_meta: dict[str, Any], data: Dataset) -> list[str]:
     return warnings
 
 
-def residuals(comp: Any, data: Dataset) -> dict[str, np.ndarray]:
-    """(N, 3) residuals (m) of raw, linear and model compensation on ``data``."""
+def residuals(comp: Any, data: Dataset, payload_kg: Any = None) -> dict[str, np.ndarray]:
+    """(N, 3) residuals (m) of raw, linear and model compensation on ``data`` (at
+    ``payload_kg``: one or (N,) per row, for a payload-aware model)."""
     m, err = data.measured_m, data.error_m
+    kw = {} if payload_kg is None else {"payload_kg": payload_kg}
     return {
         "raw": err,
-        "linear": err - np.asarray(comp.linear_error_m(m)),
-        "model": err - np.asarray(comp.error_m(m)),
+        "linear": err - np.asarray(comp.linear_error_m(m, **kw)),
+        "model": err - np.asarray(comp.error_m(m, **kw)),
     }
 
 
@@ -71,6 +76,7 @@ def evaluate_model(
     data_path: str | Path,
     *,
     plot: str | Path | None = None,
+    payload_kg: float | None = None,
 ) -> dict[str, Any]:
     """Evaluate a model directory on a dataset.
 
@@ -78,30 +84,52 @@ def evaluate_model(
       model_dir: directory written by ``cablecal fit``.
       data_path: dataset CSV.
       plot: optional PNG path for the before/after error field.
+      payload_kg: the payload of the rows when the file gives none (a payload-aware model
+        needs one; a file's own payload that differs is refused).
 
     Returns:
       ``{"n", "raw", "linear", "model", ...}``; each of raw/linear/model holds the metrics of
       :func:`cablecal.metrics.error_metrics`. ``model`` also has ``spread_mm`` (mean ensemble
       spread) when the model is an ensemble; ``extrapolated`` counts rows outside the
-      training inputs' bounding box (grown by 5 % of its extent per axis).
+      training inputs' bounding box (grown by 5 % of its extent per axis); ``payload_kg``,
+      ``payloads_kg`` (trained) and ``payload_extrapolation_kg`` (kg outside them).
+
+    Raises:
+      InputError: a payload-aware model and no payload (``param="payload"``), units or
+        frame that differ from the model's.
     """
     from cablecal.learn.modeldir import load_compensator
+    from cablecal.learn.payload import payload_check
 
     comp = load_compensator(model_dir)
     data = read_dataset(data_path)
     warnings = check_compatible(comp.meta, data)
-    res = residuals(comp, data)
+    kg = payload_of(data, payload_kg) if comp.payload_aware or payload_kg is not None else None
+    if comp.payload_aware and kg is None:
+        raise InputError(
+            f"{model_dir} is payload-aware and {data_path} gives no payload (no 'payload_kg' "
+            "column or sidecar key); give the payload of its rows",
+            param="payload",
+        )
+    trained = comp.meta.get("payload_kg")
+    if not comp.payload_aware and payload_kg is not None and trained is not None:
+        if not np.isclose(float(trained), payload_kg):
+            warnings.append(f"payload {payload_kg:g} kg differs from the model's {trained:g} kg")
+    kg = kg if comp.payload_aware else None
+    res = residuals(comp, data, kg)
     out: dict[str, Any] = {"n": len(data), "model_dir": str(model_dir), "data": str(data_path)}
     for name, r in res.items():
         out[name] = error_metrics(r)
-    spread = comp.error_spread_m(data.measured_m)
+    spread = comp.error_spread_m(data.measured_m, kg)
     if spread is not None:
         out["model"]["spread_mm"] = float(np.linalg.norm(np.asarray(spread), axis=1).mean() * 1e3)
     outside = extrapolated(comp.meta, data.measured_m)
     out["extrapolated"] = int(outside.sum())
     if outside.any():
         warnings.append(f"{int(outside.sum())} rows lie outside the model's training box")
-    out["warnings"] = warnings
+    report, more = payload_check(comp.meta, kg)
+    out.update(report)
+    out["warnings"] = warnings + more
     if plot is not None:
         plot_error_field(data, res, plot)
         out["plot"] = str(plot)

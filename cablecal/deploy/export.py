@@ -7,6 +7,10 @@ spacing is halved until the largest error is within ``tolerance_mm`` (or a row c
 A table that misses the tolerance is written with a loud warning and a suggested grid, or
 refused with ``strict`` (the cable-robot error field has kinks where a cable goes slack near
 the workspace edge, which no regular grid resolves cheaply).
+
+A payload-aware model gives a 3-D table at one payload, or a 4-D table over increasing payloads
+(the same grid per payload, :mod:`cablecal.deploy.table`); the 4-D check draws random payloads
+between the grid payloads too, so it measures the payload interpolation as well.
 """
 
 from __future__ import annotations
@@ -19,8 +23,9 @@ import numpy as np
 
 from cablecal.atomic import sha256_file
 from cablecal.data.dataset import created_at
-from cablecal.deploy.table import TABLE_FORMATS, Table, grid_targets, trilinear, write_table
+from cablecal.deploy.table import TABLE_FORMATS, Table, grid_targets, interpolate, write_table
 from cablecal.errors import InputError
+from cablecal.learn.payload import extrapolation_kg, payload_check, trained_payloads
 from cablecal.progress import ProgressFn
 from cablecal.sim.config import load_robot
 from cablecal.sim.robot import Robot, command_lengths
@@ -65,31 +70,45 @@ def extrapolated(model_meta: dict[str, Any], points_m: np.ndarray) -> np.ndarray
     return np.any((points_m < lo - margin) | (points_m > hi + margin), axis=1)
 
 
-def build_table(comp: Any, robot: Robot, lo_m, hi_m, shape, meta: dict | None = None) -> Table:
+def build_table(
+    comp: Any, robot: Robot, lo_m, hi_m, shape, meta: dict | None = None, payloads_kg=None
+) -> Table:
     """Evaluate the compensator on a grid.
 
     Args:
-      comp: a loaded compensator (``command_m``, ``meta``).
+      comp: a loaded compensator (``command_m``, ``meta``; payload-aware with ``payloads_kg``).
       robot: robot config (for the cable lengths of each command).
       lo_m, hi_m: (3,) grid corners (m).
       shape: (nx, ny, nz).
       meta: grid metadata to store.
+      payloads_kg: (P,) increasing payloads of a 4-D table (kg), or None (3-D).
 
     Returns:
       The table.
     """
     lo, hi = np.asarray(lo_m, float), np.asarray(hi_m, float)
     targets = grid_targets(lo, hi, shape)
-    command = np.asarray(comp.command_m(targets), dtype=np.float64)
+    if payloads_kg is None:
+        command = np.asarray(comp.command_m(targets), dtype=np.float64)
+        extra = extrapolated(comp.meta, targets)
+    else:
+        payloads_kg = np.asarray(payloads_kg, float)
+        kg = np.repeat(payloads_kg, len(targets))
+        targets = np.tile(targets, (len(payloads_kg), 1))
+        command = np.asarray(comp.command_m(targets, kg), dtype=np.float64)
+        far = [extrapolation_kg(trained_payloads(comp.meta) or [], v) > 0 for v in kg]
+        extra = extrapolated(comp.meta, targets) | np.asarray(far)
     cables = np.asarray(command_lengths(robot, command), dtype=np.float64)
-    extra = extrapolated(comp.meta, targets)
-    return Table(lo, hi, tuple(shape), targets, command, cables, extra, dict(meta or {}))
+    return Table(
+        lo, hi, tuple(shape), targets, command, cables, extra, dict(meta or {}), payloads_kg
+    )
 
 
 def interpolation_error(
     comp: Any, table: Table, *, points: int = 2000, seed: int = 0, tolerance_mm: float = 0.1
 ) -> dict[str, Any]:
-    """|trilinear(table) - model command| at random off-grid points of the table's box.
+    """|interpolated table - model command| at random off-grid points of the table's box
+    (and, 4-D, at random payloads between the first and last grid payloads).
 
     Args:
       comp: the compensator.
@@ -100,19 +119,26 @@ def interpolation_error(
 
     Returns:
       ``mean_mm``, ``p99_mm``, ``max_mm``, ``above_tolerance`` (fraction) and ``worst_m``
-      (the check point with the largest error).
+      (the check point with the largest error; ``worst_payload_kg`` for a 4-D table).
     """
     rng = np.random.default_rng(seed)
     p = rng.uniform(table.lo_m, table.hi_m, size=(points, 3))
-    interp = trilinear(table.lo_m, table.hi_m, table.shape, table.command_m, p)
-    err = np.linalg.norm(interp - np.asarray(comp.command_m(p)), axis=1) * 1e3
-    return {
+    if table.payloads_kg is None:
+        interp, model = interpolate(table, p), comp.command_m(p)
+    else:
+        kg = rng.uniform(table.payloads_kg[0], table.payloads_kg[-1], size=points)
+        interp, model = interpolate(table, p, kg), comp.command_m(p, kg)
+    err = np.linalg.norm(interp - np.asarray(model), axis=1) * 1e3
+    out = {
         "mean_mm": float(err.mean()),
         "p99_mm": float(np.percentile(err, 99)),
         "max_mm": float(err.max()),
         "above_tolerance": float(np.mean(err > tolerance_mm)),
         "worst_m": p[int(np.argmax(err))].tolist(),
     }
+    if table.payloads_kg is not None:
+        out["worst_payload_kg"] = float(kg[int(np.argmax(err))])
+    return out
 
 
 def suggest_grid(shape, max_mm: float, tolerance_mm: float) -> tuple[int, int, int]:
@@ -148,9 +174,63 @@ def _box(robot: Robot, lo_m: list[float] | None, hi_m: list[float] | None):
     return lo, hi
 
 
-def _refine(comp, robot, lo, hi, meta, grid, tolerance_mm, check_points, seed, max_rows, progress):
+def _payload_plan(comp: Any, payload_kg: float | None, payloads_kg: list[float] | None):
+    """What to tabulate: (model at one payload or the model, 4-D payloads or None, the payload
+    report of :func:`payload_check`, its warnings).
+
+    Raises:
+      InputError: both or (payload-aware) neither of ``payload_kg`` and ``payloads_kg``;
+        ``payloads_kg`` not increasing, <= 0, fewer than 2, or for a payload-free model.
+    """
+    if payload_kg is not None and payloads_kg is not None:
+        raise InputError("give one payload or a list of payloads, not both", param="payloads")
+    if payloads_kg is not None:
+        kg = np.asarray(payloads_kg, float)
+        if len(kg) < 2 or not np.all(np.isfinite(kg)) or np.any(kg <= 0):
+            raise InputError(
+                f"needs >= 2 payloads > 0 kg, got {list(payloads_kg)}", param="payloads"
+            )
+        if np.any(np.diff(kg) <= 0):
+            raise InputError(
+                f"must be strictly increasing, got {','.join(f'{v:g}' for v in kg)}",
+                param="payloads",
+            )
+        if not comp.payload_aware:
+            raise InputError(
+                "the model is payload-free, so its table does not depend on the payload "
+                "(fit several payloads for a 4-D table)",
+                param="payloads",
+            )
+        return comp, kg, *_payload_report(comp.meta, kg, kg)
+    if comp.payload_aware and payload_kg is None:
+        raise InputError(
+            "the model is payload-aware: give one payload (a 3-D table) or, with the list of "
+            "payloads, a 4-D table",
+            param="payload",
+        )
+    if payload_kg is not None and not payload_kg > 0:
+        raise InputError(f"must be > 0 kg, got {payload_kg:g}", param="payload")
+    return comp.at_payload(payload_kg), None, *_payload_report(comp.meta, payload_kg, None)
+
+
+def _payload_report(meta: dict[str, Any], used: Any, table_kg: np.ndarray | None):
+    """({payload_kg, payloads_kg (the 4-D table's), trained_payloads_kg,
+    payload_extrapolation_kg}, warnings)."""
+    report, warns = payload_check(meta, used if meta.get("payload_aware") else None)
+    return {
+        "payload_kg": None if table_kg is not None else used,
+        "payloads_kg": None if table_kg is None else [float(v) for v in table_kg],
+        "trained_payloads_kg": report["payloads_kg"],
+        "payload_extrapolation_kg": report["payload_extrapolation_kg"],
+    }, warns
+
+
+def _refine(
+    comp, robot, lo, hi, meta, grid, tolerance_mm, check_points, seed, max_rows, progress, kg
+):
     """Build the table on ``grid``, or (None) halve the spacing from ``DEFAULT_GRID`` until the
-    interpolation check passes or the next grid would exceed ``max_rows``.
+    interpolation check passes or the next grid would exceed ``max_rows`` (all payloads'
+    rows together for a 4-D table of payloads ``kg``).
 
     Returns:
       (shape, table, check) of the last grid built.
@@ -161,16 +241,29 @@ def _refine(comp, robot, lo, hi, meta, grid, tolerance_mm, check_points, seed, m
         tries += 1
         if progress:
             progress(tries, tries, {"grid": "x".join(map(str, shape))})
-        table = build_table(comp, robot, lo, hi, shape, {**meta, "shape": list(shape)})
+        table = build_table(comp, robot, lo, hi, shape, {**meta, "shape": list(shape)}, kg)
         check = interpolation_error(
             comp, table, points=check_points, seed=seed, tolerance_mm=tolerance_mm
         )
         if check["max_mm"] <= tolerance_mm or grid is not None:
             return shape, table, check
         finer = refine(shape)
-        if math.prod(finer) > max_rows:
+        if math.prod(finer) * (1 if kg is None else len(kg)) > max_rows:
             return shape, table, check
         shape = finer
+
+
+def _tolerance_message(shape, check: dict[str, Any], tolerance_mm: float) -> str:
+    better = suggest_grid(shape, check["max_mm"], tolerance_mm)
+    where = f"{np.round(check['worst_m'], 2).tolist()} m"
+    if "worst_payload_kg" in check:
+        where += f" at {check['worst_payload_kg']:.1f} kg (closer --payloads may help too)"
+    return (
+        f"interpolation error of grid {','.join(map(str, shape))}: max {check['max_mm']:.3f} "
+        f"mm (mean {check['mean_mm']:.3f}, p99 {check['p99_mm']:.3f}; "
+        f"{100 * check['above_tolerance']:.1f} % of check points) exceeds --tolerance "
+        f"{tolerance_mm} mm, worst near {where}; suggested --grid {','.join(map(str, better))}"
+    )
 
 
 def export_table(
@@ -188,6 +281,8 @@ def export_table(
     strict: bool = False,
     max_rows: int = MAX_AUTO_ROWS,
     progress: ProgressFn | None = None,
+    payload_kg: float | None = None,
+    payloads_kg: list[float] | None = None,
 ) -> dict[str, Any]:
     """Write a correction table for a model directory.
 
@@ -206,24 +301,27 @@ def export_table(
       seed: seed of those points.
       strict: refuse (write nothing) when the tolerance is not met; otherwise warn loudly
         with a suggested grid.
-      max_rows: row cap of the automatic refinement.
+      max_rows: row cap of the automatic refinement (all rows of a 4-D table).
       progress: ``progress(done, total, info)``.
+      payload_kg: the payload of a 3-D table of a payload-aware model (kg).
+      payloads_kg: the increasing payloads of a 4-D table (payload-aware model, kg).
 
     Returns:
-      Summary dict (path, grid, lo/hi, interpolation mean/max mm, extrapolated count, warnings).
+      Summary dict (path, grid, lo/hi, interpolation mean/max mm, extrapolated count,
+      payload_kg / payloads_kg, payload_extrapolation_kg, warnings).
 
     Raises:
-      InputError: bad grid/box, or (``strict``) a table that misses the tolerance (with a
-        suggested grid); nothing is written then.
+      InputError: bad grid/box/payloads, or (``strict``) a table that misses the tolerance
+        (with a suggested grid); nothing is written then.
     """
     from cablecal.learn.modeldir import load_compensator
 
     _check_args(fmt, tolerance_mm, grid)
-    comp = load_compensator(model_dir)
+    model = load_compensator(model_dir)
+    comp, kg, preport, warnings = _payload_plan(model, payload_kg, payloads_kg)
     robot = load_robot(config)
     lo, hi = _box(robot, lo_m, hi_m)
-    warnings: list[str] = []
-    rhash = comp.meta.get("robot_config_hash")
+    rhash = model.meta.get("robot_config_hash")
     if rhash and rhash != robot.config_hash:
         warnings.append(f"{config}: differs from the robot config the model was trained on")
     from cablecal import __version__
@@ -237,19 +335,15 @@ def export_table(
         "robot_config_hash": robot.config_hash,
         "created_at": created_at(),
     }
+    if model.payload_aware:
+        key = "payload_kg" if kg is None else "payloads_kg"
+        meta[key] = preport[key]
     shape, table, check = _refine(
-        comp, robot, lo, hi, meta, grid, tolerance_mm, check_points, seed, max_rows, progress
+        comp, robot, lo, hi, meta, grid, tolerance_mm, check_points, seed, max_rows, progress, kg
     )
     within = check["max_mm"] <= tolerance_mm
     if not within:
-        better = suggest_grid(shape, check["max_mm"], tolerance_mm)
-        msg = (
-            f"interpolation error of grid {','.join(map(str, shape))}: max {check['max_mm']:.3f} "
-            f"mm (mean {check['mean_mm']:.3f}, p99 {check['p99_mm']:.3f}; "
-            f"{100 * check['above_tolerance']:.1f} % of check points) exceeds --tolerance "
-            f"{tolerance_mm} mm, worst near {np.round(check['worst_m'], 2).tolist()} m; "
-            f"suggested --grid {','.join(map(str, better))}"
-        )
+        msg = _tolerance_message(shape, check, tolerance_mm)
         if strict:
             raise InputError(f"{model_dir}: {msg}")
         warnings.append("TOLERANCE NOT MET: " + msg)
@@ -260,10 +354,11 @@ def export_table(
     if n_extra:
         warnings.append(
             f"{n_extra} of {len(table.target_m)} grid points lie outside the model's "
-            "training box (extrapolated)"
+            f"training box{'' if kg is None else ' or payloads'} (extrapolated)"
         )
     path = write_table(table, out, fmt)
     return {
+        **preport,
         "path": str(path),
         "format": fmt,
         "grid": list(shape),

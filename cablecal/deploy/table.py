@@ -4,6 +4,11 @@ Row order is x fastest, then y, then z: row ``i = ix + nx * (iy + ny * iz)``. Co
 ``target_x,target_y,target_z,command_x,command_y,command_z,cable_1..cable_n`` (m).
 Between grid points the controller interpolates trilinearly (:func:`trilinear`; the C version
 is in the README and in every exported C header).
+
+A 4-D table (payload-aware model) repeats that grid for each of its increasing payloads: rows
+x fastest, then y, z, payload (row ``i + nx * ny * nz * ip``), columns
+``target_x,target_y,target_z,payload_kg,command_x,...``; between grid payloads the command is
+interpolated linearly (:func:`quadrilinear`, ``cablecal_command4`` in C).
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from cablecal.atomic import atomic_write_text
+from cablecal.deploy.cheader import C_INTERP, C_INTERP4, c_header
 from cablecal.errors import InputError
 
 __all__ = [
@@ -26,10 +32,13 @@ __all__ = [
     "Table",
     "grid_targets",
     "trilinear",
+    "quadrilinear",
+    "interpolate",
     "table_to_text",
     "write_table",
     "read_table",
     "C_INTERP",
+    "C_INTERP4",
 ]
 
 TABLE_FORMATS = ("csv", "json", "c")
@@ -37,7 +46,8 @@ TABLE_FORMATS = ("csv", "json", "c")
 
 
 POSITION_COLUMNS = ("target_x", "target_y", "target_z", "command_x", "command_y", "command_z")
-"""The first six columns of every table (m); the cable lengths follow."""
+"""The first six columns of every table (m); the cable lengths follow. A 4-D table has
+``payload_kg`` after ``target_z``."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,8 +61,10 @@ class Table:
       target_m: (N, 3) grid targets, x fastest (m).
       command_m: (N, 3) command position to send for each target (m).
       cables_m: (N, n) cable lengths of each command (m).
-      extrapolated: (N,) True where the model extrapolates beyond its training box.
+      extrapolated: (N,) True where the model extrapolates beyond its training box (or,
+        4-D, beyond its trained payloads).
       meta: grid metadata (units, model hash, created_at, ...).
+      payloads_kg: (P,) increasing payloads of a 4-D table (kg), or None (3-D).
     """
 
     lo_m: np.ndarray
@@ -63,16 +75,29 @@ class Table:
     cables_m: np.ndarray
     extrapolated: np.ndarray
     meta: dict[str, Any] = dataclasses.field(default_factory=dict)
+    payloads_kg: np.ndarray | None = None
 
     @property
     def columns(self) -> list[str]:
         n = self.cables_m.shape[1]
-        return [*POSITION_COLUMNS, *[f"cable_{i + 1}" for i in range(n)]]
+        pos = list(POSITION_COLUMNS)
+        if self.payloads_kg is not None:
+            pos.insert(3, "payload_kg")
+        return [*pos, *[f"cable_{i + 1}" for i in range(n)]]
+
+    @property
+    def payload_column(self) -> np.ndarray | None:
+        """(N,) payload of every row of a 4-D table (kg), or None."""
+        if self.payloads_kg is None:
+            return None
+        return np.repeat(np.asarray(self.payloads_kg, np.float64), math.prod(self.shape))
 
     @property
     def values(self) -> np.ndarray:
-        """(N, 6 + n) the table's columns."""
-        return np.concatenate([self.target_m, self.command_m, self.cables_m], axis=1)
+        """(N, 6 + n) the table's columns (7 + n with a payload axis)."""
+        kg = self.payload_column
+        parts = [self.target_m] + ([] if kg is None else [kg[:, None]])
+        return np.concatenate([*parts, self.command_m, self.cables_m], axis=1)
 
 
 def grid_targets(lo_m: np.ndarray, hi_m: np.ndarray, shape: tuple[int, int, int]) -> np.ndarray:
@@ -121,58 +146,49 @@ def trilinear(
     return out
 
 
-C_INTERP = r"""/* Trilinear interpolation of the command for target p[3] (m), clamped to the grid.
-   Table rows: x fastest; columns target xyz, command xyz, cables. */
-static void cablecal_command(const float p[3], float command[3]) {
-    const int n[3] = {CABLECAL_NX, CABLECAL_NY, CABLECAL_NZ};
-    int i0[3]; float f[3];
-    for (int a = 0; a < 3; ++a) {
-        float u = (p[a] - cablecal_lo_m[a]) / (cablecal_hi_m[a] - cablecal_lo_m[a]) * (n[a] - 1);
-        if (u < 0.0f) u = 0.0f;
-        if (u > (float)(n[a] - 1)) u = (float)(n[a] - 1);
-        i0[a] = (int)u;
-        if (i0[a] > n[a] - 2) i0[a] = n[a] - 2;
-        f[a] = u - (float)i0[a];
-    }
-    for (int c = 0; c < 3; ++c) command[c] = 0.0f;
-    for (int corner = 0; corner < 8; ++corner) {
-        int dx = corner & 1, dy = (corner >> 1) & 1, dz = (corner >> 2) & 1;
-        float w = (dx ? f[0] : 1 - f[0]) * (dy ? f[1] : 1 - f[1]) * (dz ? f[2] : 1 - f[2]);
-        int row = (i0[0] + dx) + n[0] * ((i0[1] + dy) + n[1] * (i0[2] + dz));
-        for (int c = 0; c < 3; ++c) command[c] += w * cablecal_table[row][3 + c];
-    }
-}
-"""
+def quadrilinear(
+    lo_m: np.ndarray,
+    hi_m: np.ndarray,
+    shape: tuple[int, int, int],
+    payloads_kg: np.ndarray,
+    values: np.ndarray,
+    points_m: np.ndarray,
+    payload_kg: Any,
+) -> np.ndarray:
+    """Interpolation of a 4-D table: trilinear in x, y, z, linear in the payload (clamped).
+
+    Args:
+      lo_m, hi_m: (3,) grid corners (m).  shape: (nx, ny, nz).
+      payloads_kg: (P,) increasing grid payloads (kg), P >= 2.
+      values: (P*nx*ny*nz, C) table values, x fastest, payload slowest.
+      points_m: (M, 3) query points (m).  payload_kg: one payload or (M,) (kg).
+
+    Returns:
+      (M, C) interpolated values. Example: at a grid payload it equals :func:`trilinear` of
+      that payload's slice.
+    """
+    pk = np.asarray(payloads_kg, dtype=np.float64)
+    p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+    v = np.asarray(values).reshape(len(pk), math.prod(shape), -1)
+    q = np.broadcast_to(np.asarray(payload_kg, dtype=np.float64), (len(p),))
+    j = np.clip(np.searchsorted(pk, q, side="right") - 1, 0, len(pk) - 2)
+    t = np.clip((q - pk[j]) / (pk[j + 1] - pk[j]), 0.0, 1.0)[:, None]
+    slices = np.stack([trilinear(lo_m, hi_m, shape, v[k], p) for k in range(len(pk))])
+    m = np.arange(len(p))
+    return (1.0 - t) * slices[j, m] + t * slices[j + 1, m]
 
 
-def _c_float(v: float) -> str:
-    text = f"{float(v):.9g}"
-    if not any(ch in text for ch in ".eEn"):
-        text += ".0"
-    return text + "f"
+def interpolate(t: Table, points_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
+    """(M, 3) commands of table ``t`` at points (m) [and payload(s) kg for a 4-D table].
 
-
-def _c_header(t: Table) -> str:
-    nx, ny, nz = t.shape
-    vals = t.values
-    buf = io.StringIO()
-    buf.write("/* cablecal correction table. Units: metres, robot frame, z up.\n")
-    for k in sorted(t.meta):
-        buf.write(f" * {k}: {json.dumps(t.meta[k])}\n")
-    buf.write(f" * columns: {','.join(t.columns)}\n * rows: x fastest, then y, then z */\n")
-    buf.write("#ifndef CABLECAL_TABLE_H\n#define CABLECAL_TABLE_H\n")
-    buf.write(f"#define CABLECAL_NX {nx}\n#define CABLECAL_NY {ny}\n#define CABLECAL_NZ {nz}\n")
-    buf.write(f"#define CABLECAL_ROWS {len(vals)}\n#define CABLECAL_COLS {vals.shape[1]}\n")
-    fl = lambda a: ", ".join(_c_float(v) for v in a)  # noqa: E731
-    buf.write(f"static const float cablecal_lo_m[3] = {{{fl(t.lo_m)}}};\n")
-    buf.write(f"static const float cablecal_hi_m[3] = {{{fl(t.hi_m)}}};\n")
-    buf.write("static const float cablecal_table[CABLECAL_ROWS][CABLECAL_COLS] = {\n")
-    for row in vals:
-        buf.write(f"    {{{fl(row)}}},\n")
-    buf.write("};\n")
-    buf.write(C_INTERP)
-    buf.write("#endif /* CABLECAL_TABLE_H */\n")
-    return buf.getvalue()
+    Raises:
+      InputError: a 4-D table without a payload (``param="payload"``).
+    """
+    if t.payloads_kg is None:
+        return trilinear(t.lo_m, t.hi_m, t.shape, t.command_m, points_m)
+    if payload_kg is None:
+        raise InputError("the table has a payload axis: give the payload (kg)", param="payload")
+    return quadrilinear(t.lo_m, t.hi_m, t.shape, t.payloads_kg, t.command_m, points_m, payload_kg)
 
 
 def table_to_text(t: Table, fmt: str) -> str:
@@ -181,6 +197,7 @@ def table_to_text(t: Table, fmt: str) -> str:
         lines = [",".join(t.columns)]
         lines += [",".join(f"{v:.10g}" for v in row) for row in t.values]
         return "\n".join(lines) + "\n"
+    four = t.payloads_kg is not None
     if fmt == "json":
         doc = {
             **t.meta,
@@ -188,14 +205,16 @@ def table_to_text(t: Table, fmt: str) -> str:
             "hi_m": t.hi_m.tolist(),
             "shape": list(t.shape),
             "units": "m",
-            "order": "x fastest, then y, then z",
+            "order": "x fastest, then y, then z" + (", then payload" if four else ""),
             "columns": t.columns,
             "rows": t.values.tolist(),
             "extrapolated": t.extrapolated.astype(int).tolist(),
         }
+        if four:
+            doc["payloads_kg"] = [float(v) for v in t.payloads_kg]
         return json.dumps(doc, indent=1) + "\n"
     if fmt == "c":
-        return _c_header(t)
+        return c_header(t)
     raise InputError(f"unknown table format {fmt!r} ({', '.join(TABLE_FORMATS)})")
 
 
@@ -208,7 +227,8 @@ def read_table(path: str | Path) -> Table:
     """Read a CSV or JSON table written by ``cablecal export`` (the grid is inferred for CSV).
 
     Raises:
-      InputError: missing/unreadable file, wrong columns, not a regular x-fastest grid.
+      InputError: missing/unreadable file, wrong columns, not a regular x-fastest grid (or,
+        4-D, payload slices that are not in increasing order over the same grid).
     """
     p = Path(path)
     if not p.is_file():
@@ -219,23 +239,42 @@ def read_table(path: str | Path) -> Table:
             doc = json.loads(text)
             vals = np.asarray(doc["rows"], dtype=np.float64)
             meta = {k: doc[k] for k in doc if k not in ("rows", "extrapolated")}
+            four = "payload_kg" in doc.get("columns", [])
         else:
             header = text.splitlines()[0].split(",")
-            if tuple(header[:6]) != POSITION_COLUMNS:
-                raise InputError(f"{p}:1: not a cablecal table (header {','.join(header[:6])})")
+            four = header[3:4] == ["payload_kg"]
+            cols = header[:3] + header[4:7] if four else header[:6]
+            if tuple(cols) != POSITION_COLUMNS:
+                raise InputError(f"{p}:1: not a cablecal table (header {','.join(header[:7])})")
             vals = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)
             meta = {}
     except (ValueError, KeyError, json.JSONDecodeError) as exc:
         raise InputError(f"{p}: not a readable cablecal table: {exc}") from None
-    if vals.ndim != 2 or vals.shape[1] < 6 or not np.all(np.isfinite(vals)):
-        raise InputError(f"{p}: table must have >= 6 finite columns")
-    target = vals[:, :3]
+    if vals.ndim != 2 or vals.shape[1] < 6 + four or not np.all(np.isfinite(vals)):
+        raise InputError(f"{p}: table must have >= {6 + four} finite columns")
+    kg = vals[:, 3] if four else None
+    vals = np.delete(vals, 3, axis=1) if four else vals
+    payloads, per = _payload_axis(p, kg) if kg is not None else (None, len(vals))
+    target = vals[:per, :3]
     axes = [np.unique(np.round(target[:, i], 9)) for i in range(3)]
     shape = tuple(len(a) for a in axes)
-    if math.prod(shape) != len(vals) or min(shape) < 2:
-        raise InputError(f"{p}: targets do not form a regular grid ({shape}, {len(vals)} rows)")
+    if math.prod(shape) != per or min(shape) < 2:
+        raise InputError(f"{p}: targets do not form a regular grid ({shape}, {per} rows)")
     lo = np.array([a[0] for a in axes])
     hi = np.array([a[-1] for a in axes])
-    if not np.allclose(grid_targets(lo, hi, shape), target, atol=1e-6):
+    grid = np.tile(grid_targets(lo, hi, shape), (len(vals) // per, 1))
+    if not np.allclose(grid, vals[:, :3], atol=1e-6):
         raise InputError(f"{p}: rows are not in x-fastest grid order")
-    return Table(lo, hi, shape, target, vals[:, 3:6], vals[:, 6:], np.zeros(len(vals), bool), meta)
+    extra = np.zeros(len(vals), bool)
+    return Table(lo, hi, shape, vals[:, :3], vals[:, 3:6], vals[:, 6:], extra, meta, payloads)
+
+
+def _payload_axis(p: Path, kg: np.ndarray) -> tuple[np.ndarray, int]:
+    """(payloads, rows per payload) of a 4-D table's payload column."""
+    payloads = np.unique(kg)
+    per = len(kg) // len(payloads)
+    if len(payloads) < 2 or per * len(payloads) != len(kg):
+        raise InputError(f"{p}: the payload_kg column needs >= 2 payloads with equal rows each")
+    if not np.array_equal(np.repeat(payloads, per), kg):
+        raise InputError(f"{p}: rows are not grouped by increasing payload_kg")
+    return payloads, per

@@ -5,7 +5,8 @@ interpolation of the table, the simulated robot (the same MJX simulator as ``sim
 config and payload) is driven with them, and the *reached* error ``target - reached`` is reported
 beside the uncompensated reach (command = target) and, with a model directory, the linear
 baseline's and the model's own (non-interpolated) commands. Reached positions are the true
-settled positions (no tracker noise): this is the accuracy the shop floor sees.
+settled positions (no tracker noise): this is the accuracy the shop floor sees. A 4-D table
+(payload axis) is interpolated at the simulated payload, which need not be a grid payload.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from cablecal.deploy.table import read_table, trilinear
+from cablecal.deploy.table import interpolate, read_table
 from cablecal.errors import InputError, NumericalError
 from cablecal.metrics import error_metrics
 from cablecal.sim.config import load_robot
@@ -47,8 +48,9 @@ def verify_table(
 
     Returns:
       ``{"n", "payload_kg", "table_path", "uncompensated", "table", ["linear", "model"],
-      "unsettled", "table_vs_uncompensated"}``; each method (``uncompensated``, ``table``,
-      ``linear``, ``model``) holds :func:`cablecal.metrics.error_metrics`.
+      "unsettled", "table_vs_uncompensated", "table_payloads_kg", "warnings"}``; each method
+      (``uncompensated``, ``table``, ``linear``, ``model``) holds
+      :func:`cablecal.metrics.error_metrics`.
     """
     from cablecal.sim.settle import reach
 
@@ -64,14 +66,21 @@ def verify_table(
         raise InputError(f"{table_path}: the table's box does not overlap {config}'s workspace")
     rng = np.random.default_rng(seed)
     targets = rng.uniform(lo, hi, size=(samples, 3))
+    four = table.payloads_kg is not None
     commands = {
         "uncompensated": targets,
-        "table": trilinear(table.lo_m, table.hi_m, table.shape, table.command_m, targets),
+        "table": interpolate(table, targets, payload_kg if four else None),
     }
+    warnings = []
+    if four and not table.payloads_kg[0] <= payload_kg <= table.payloads_kg[-1]:
+        warnings.append(
+            f"payload {payload_kg:g} kg lies outside the table's payloads "
+            f"{table.payloads_kg[0]:g}-{table.payloads_kg[-1]:g} kg (clamped)"
+        )
     if model_dir is not None:
         from cablecal.learn.modeldir import load_compensator
 
-        comp = load_compensator(model_dir)
+        comp = load_compensator(model_dir).at_payload(payload_kg)
         commands["linear"] = np.asarray(comp.linear_command_m(targets))
         commands["model"] = np.asarray(comp.command_m(targets))
     names = list(commands)
@@ -95,6 +104,8 @@ def verify_table(
         "payload_kg": float(payload_kg),
         "table_path": str(table_path),
         "unsettled": int((~ok).sum()),
+        "table_payloads_kg": None if not four else [float(v) for v in table.payloads_kg],
+        "warnings": warnings,
     }
     for i, name in enumerate(names):
         out[name] = error_metrics((targets - reached[i])[ok])

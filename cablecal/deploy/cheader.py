@@ -1,0 +1,110 @@
+"""The C header format of a correction table, with its interpolation functions.
+
+A 3-D table (one payload) gets ``cablecal_command(p, command)`` (trilinear, :data:`C_INTERP`);
+a 4-D table (a payload axis, ``CABLECAL_NP`` payloads in ``cablecal_payloads_kg``) gets
+``cablecal_command4(p, payload_kg, command)`` (quadrilinear, :data:`C_INTERP4`). Both clamp to
+the grid and match :func:`cablecal.deploy.table.interpolate` (the README holds both, and a test
+compiles them with ``cc``).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from typing import Any
+
+__all__ = ["C_INTERP", "C_INTERP4", "c_header"]
+
+C_INTERP = r"""/* Trilinear interpolation of the command for target p[3] (m), clamped to the grid.
+   Table rows: x fastest; columns target xyz, command xyz, cables. */
+static void cablecal_command(const float p[3], float command[3]) {
+    const int n[3] = {CABLECAL_NX, CABLECAL_NY, CABLECAL_NZ};
+    int i0[3]; float f[3];
+    for (int a = 0; a < 3; ++a) {
+        float u = (p[a] - cablecal_lo_m[a]) / (cablecal_hi_m[a] - cablecal_lo_m[a]) * (n[a] - 1);
+        if (u < 0.0f) u = 0.0f;
+        if (u > (float)(n[a] - 1)) u = (float)(n[a] - 1);
+        i0[a] = (int)u;
+        if (i0[a] > n[a] - 2) i0[a] = n[a] - 2;
+        f[a] = u - (float)i0[a];
+    }
+    for (int c = 0; c < 3; ++c) command[c] = 0.0f;
+    for (int corner = 0; corner < 8; ++corner) {
+        int dx = corner & 1, dy = (corner >> 1) & 1, dz = (corner >> 2) & 1;
+        float w = (dx ? f[0] : 1 - f[0]) * (dy ? f[1] : 1 - f[1]) * (dz ? f[2] : 1 - f[2]);
+        int row = (i0[0] + dx) + n[0] * ((i0[1] + dy) + n[1] * (i0[2] + dz));
+        for (int c = 0; c < 3; ++c) command[c] += w * cablecal_table[row][3 + c];
+    }
+}
+"""
+
+C_INTERP4 = r"""/* Quadrilinear interpolation of the command for target p[3] (m) at payload_kg (kg):
+   trilinear in x, y, z and linear between the two grid payloads around payload_kg, clamped to
+   the grid. Table rows: x fastest, then y, z, payload; columns target xyz, payload_kg,
+   command xyz, cables. */
+static void cablecal_command4(const float p[3], float payload_kg, float command[3]) {
+    const int n[3] = {CABLECAL_NX, CABLECAL_NY, CABLECAL_NZ};
+    const int slice = CABLECAL_NX * CABLECAL_NY * CABLECAL_NZ;
+    int i0[3], j = 0; float f[3], t;
+    for (int a = 0; a < 3; ++a) {
+        float u = (p[a] - cablecal_lo_m[a]) / (cablecal_hi_m[a] - cablecal_lo_m[a]) * (n[a] - 1);
+        if (u < 0.0f) u = 0.0f;
+        if (u > (float)(n[a] - 1)) u = (float)(n[a] - 1);
+        i0[a] = (int)u;
+        if (i0[a] > n[a] - 2) i0[a] = n[a] - 2;
+        f[a] = u - (float)i0[a];
+    }
+    while (j < CABLECAL_NP - 2 && payload_kg >= cablecal_payloads_kg[j + 1]) ++j;
+    t = (payload_kg - cablecal_payloads_kg[j])
+        / (cablecal_payloads_kg[j + 1] - cablecal_payloads_kg[j]);
+    if (t < 0.0f) t = 0.0f;
+    if (t > 1.0f) t = 1.0f;
+    for (int c = 0; c < 3; ++c) command[c] = 0.0f;
+    for (int corner = 0; corner < 16; ++corner) {
+        int dx = corner & 1, dy = (corner >> 1) & 1, dz = (corner >> 2) & 1, dp = corner >> 3;
+        float w = (dx ? f[0] : 1 - f[0]) * (dy ? f[1] : 1 - f[1]) * (dz ? f[2] : 1 - f[2])
+                  * (dp ? t : 1 - t);
+        int row = (j + dp) * slice + (i0[0] + dx) + n[0] * ((i0[1] + dy) + n[1] * (i0[2] + dz));
+        for (int c = 0; c < 3; ++c) command[c] += w * cablecal_table[row][4 + c];
+    }
+}
+"""
+
+
+def _c_float(v: float) -> str:
+    text = f"{float(v):.9g}"
+    if not any(ch in text for ch in ".eEn"):
+        text += ".0"
+    return text + "f"
+
+
+def c_header(t: Any) -> str:
+    """The C header text of a :class:`cablecal.deploy.table.Table` (3-D or 4-D)."""
+    nx, ny, nz = t.shape
+    vals = t.values
+    four = t.payloads_kg is not None
+    order = "x fastest, then y, then z" + (", then payload" if four else "")
+    buf = io.StringIO()
+    buf.write("/* cablecal correction table. Units: metres (payload: kg), robot frame, z up.\n")
+    for k in sorted(t.meta):
+        buf.write(f" * {k}: {json.dumps(t.meta[k])}\n")
+    buf.write(f" * columns: {','.join(t.columns)}\n * rows: {order} */\n")
+    buf.write("#ifndef CABLECAL_TABLE_H\n#define CABLECAL_TABLE_H\n")
+    buf.write(f"#define CABLECAL_NX {nx}\n#define CABLECAL_NY {ny}\n#define CABLECAL_NZ {nz}\n")
+    if four:
+        buf.write(f"#define CABLECAL_NP {len(t.payloads_kg)}\n")
+    buf.write(f"#define CABLECAL_ROWS {len(vals)}\n#define CABLECAL_COLS {vals.shape[1]}\n")
+    fl = lambda a: ", ".join(_c_float(v) for v in a)  # noqa: E731
+    buf.write(f"static const float cablecal_lo_m[3] = {{{fl(t.lo_m)}}};\n")
+    buf.write(f"static const float cablecal_hi_m[3] = {{{fl(t.hi_m)}}};\n")
+    if four:
+        buf.write(
+            f"static const float cablecal_payloads_kg[CABLECAL_NP] = {{{fl(t.payloads_kg)}}};\n"
+        )
+    buf.write("static const float cablecal_table[CABLECAL_ROWS][CABLECAL_COLS] = {\n")
+    for row in vals:
+        buf.write(f"    {{{fl(row)}}},\n")
+    buf.write("};\n")
+    buf.write(C_INTERP4 if four else C_INTERP)
+    buf.write("#endif /* CABLECAL_TABLE_H */\n")
+    return buf.getvalue()
