@@ -26,7 +26,13 @@ from cablecal.learn.model import (
 )
 from cablecal.learn.modeldir import Compensator
 from cablecal.learn.options import DEFAULT_HIDDEN, FitOptions
-from cablecal.learn.payload import budget_rows, fold_weights, input_scaler, payload_folds
+from cablecal.learn.payload import (
+    budget_rows,
+    fold_weights,
+    input_scaler,
+    payload_folds,
+    payload_nodes,
+)
 from cablecal.learn.schedule import (
     CV_MAX_ROWS,
     CV_PATIENCE,
@@ -88,13 +94,15 @@ class Setup:
         4-column ``x_m`` (payload-aware) adds the payload folds of :mod:`learn.payload`."""
         n, n_in = x_m.shape
         warm = src is not None
+        cold = (input_scaler(x_m), Scaler.fit(e_m, floor=1e-5))
         if warm:
             cfg = src.config
         else:
-            basis = cold_strategy(n_in == 4).payload_basis or ""
             cfg = ModelConfig(tuple(o.hidden or DEFAULT_HIDDEN), o.activation or "tanh", n_in)
-            cfg = dataclasses.replace(cfg, payload_basis=basis)
-        cold = (input_scaler(x_m), Scaler.fit(e_m, floor=1e-5))
+            basis = cold_strategy(n_in == 4).payload_basis
+            if basis:
+                nodes = np.asarray(payload_nodes(x_m[:, 3])) / cold[0].std[3]
+                cfg = dataclasses.replace(cfg, payload_basis=basis, payload_nodes=tuple(nodes))
         k = min(o.folds or cv_folds(n), n)
         rng = np.random.default_rng([o.seed, 3])
         idx = np.sort(rng.choice(n, CV_MAX_ROWS, replace=False)) if n > CV_MAX_ROWS else None
@@ -103,9 +111,10 @@ class Setup:
         held, held_kg = payload_folds(x_m[idx, 3]) if n_in == 4 else (None, [])
         if folds is not None and held_kg:
             folds = np.concatenate([folds, held])
-        budget = iteration_budget(budget_rows(x_m), o.optimizer, o.epochs, warm=False)
+        n_b = budget_rows(x_m)  # rows per payload for a payload-aware fit
+        budget = iteration_budget(n_b, o.optimizer, o.epochs, warm=False)
         cv_budget = budget if n <= 200 or o.epochs is not None else min(budget, 1000)
-        kk = o.ensemble if o.ensemble is not None else default_ensemble(n, src and src.ensemble)
+        kk = o.ensemble if o.ensemble is not None else default_ensemble(n_b, src and src.ensemble)
         return cls(
             x_m=x_m,
             e_m=e_m,

@@ -15,13 +15,14 @@ fit only ``post`` and leave the network weights untouched.
 
 Payload-aware networks (``n_in = 4``; the 4th input is ``q = m / m_ref``, the payload over the
 mean training payload, :func:`cablecal.learn.payload.input_scaler`) with a ``payload_basis``
-feed only x, y, z through the hidden layers and read the payload through three basis terms
-``b_k(q)``: ``net(xn) = sum_k b_k(q) f_k(x, y, z)``, the output layer giving the three fields
-``f_k`` (9 outputs). ``"inverse"``: ``1, q - 1, 1/q - 1`` (errors of elastic cables go with the
-payload and its inverse); ``"quadratic"``: ``1, q - 1, (q - 1)**2``. At every position the
-error is then one such curve of the payload, which three trained payloads pin down and which
-cannot wiggle between them. The payload terms vanish at ``q = 1`` and their output columns
-start at 0, so rows of one payload leave them at 0.
+feed only x, y, z through the hidden layers and read the payload through K node payloads
+``q_1..q_K`` (``payload_nodes``, K <= 3, trained payloads): the output layer gives K fields and
+``net(xn) = sum_j L_j(q) f_j(x, y, z)``, where ``L_j`` are the interpolation weights through
+the nodes (``L_j(q_i) = 1 if i == j else 0``) within the family ``1, q, 1/q`` (``"inverse"``:
+errors of elastic cables go with the payload and its inverse) or ``1, q, q**2``
+(``"quadratic"``), cut to K terms. So ``f_j`` is the field at node payload j (a well-conditioned
+fit of K fields on one trunk), and at every position the error is one such curve of the
+payload, which cannot wiggle between the nodes.
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import nnx
+
+from cablecal.learn.payload import PAYLOAD_BASES, payload_basis
 
 __all__ = [
     "ACTIVATIONS",
@@ -53,8 +56,6 @@ __all__ = [
     "apply_network",
     "hidden_features",
     "head_features",
-    "payload_basis",
-    "PAYLOAD_BASES",
     "layer_index",
     "output_layer",
     "with_output_layer",
@@ -70,6 +71,8 @@ ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
     "silu": jax.nn.silu,
     "softplus": jax.nn.softplus,
 }
+
+
 def n_post(n_in: int) -> int:
     """Post-correction features of a network with ``n_in`` inputs: 3 outputs, the inputs, 1."""
     return 3 + int(n_in) + 1
@@ -93,15 +96,19 @@ class ModelConfig:
     n_in: int = 3
     n_out: int = 3
     payload_basis: str = ""
+    payload_nodes: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"unknown activation {self.activation!r}; use {sorted(ACTIVATIONS)}")
         if any(int(h) < 1 for h in self.hidden):
             raise ValueError(f"hidden widths must be >= 1, got {self.hidden}")
-        if self.payload_basis not in PAYLOAD_BASES or (self.payload_basis and self.n_in != 4):
+        object.__setattr__(self, "payload_nodes", tuple(float(v) for v in self.payload_nodes))
+        ok = not self.payload_basis or (self.n_in == 4 and 1 <= len(self.payload_nodes) <= 3)
+        if self.payload_basis not in PAYLOAD_BASES or not ok:
             raise ValueError(
-                f"payload_basis {self.payload_basis!r} needs n_in 4 and one of {PAYLOAD_BASES}"
+                f"payload_basis {self.payload_basis!r} needs n_in 4, 1 to 3 payload_nodes and "
+                f"one of {PAYLOAD_BASES}"
             )
 
     def to_dict(self) -> dict[str, Any]:
@@ -113,6 +120,7 @@ class ModelConfig:
             "n_in": self.n_in,
             "n_out": self.n_out,
             "payload_basis": self.payload_basis,
+            "payload_nodes": list(self.payload_nodes),
         }
 
     @classmethod
@@ -124,21 +132,8 @@ class ModelConfig:
             n_in=int(d.get("n_in", 3)),
             n_out=int(d.get("n_out", 3)),
             payload_basis=str(d.get("payload_basis", "")),
+            payload_nodes=tuple(float(v) for v in d.get("payload_nodes", ())),
         )
-
-
-PAYLOAD_BASES = ("", "inverse", "quadratic")
-"""How a payload-aware network reads the payload (see the module docstring)."""
-PAYLOAD_TERMS = 3
-
-
-def payload_basis(q: jax.Array, kind: str) -> jax.Array:
-    """(N,) scaled payloads q = m / m_ref -> (N, 3) basis terms (module docstring); q <= 0
-    (the zero rows that pad a batch) reads as q = 1."""
-    q = jnp.where(q > 0, q, 1.0)
-    d = q - 1.0
-    last = 1.0 / q - 1.0 if kind == "inverse" else d * d
-    return jnp.stack([jnp.ones_like(q), d, last], axis=-1)
 
 
 class MLP(nnx.Module):
@@ -151,18 +146,15 @@ class MLP(nnx.Module):
     """
 
     def __init__(self, cfg: ModelConfig, *, rngs: nnx.Rngs) -> None:
-        k = PAYLOAD_TERMS if cfg.payload_basis else 1
-        sizes = [cfg.n_in - (k > 1), *cfg.hidden, cfg.n_out * k]
+        k = len(cfg.payload_nodes) if cfg.payload_basis else 1
+        sizes = [cfg.n_in - bool(cfg.payload_basis), *cfg.hidden, cfg.n_out * k]
         self.layers = nnx.List(
             [nnx.Linear(a, b, rngs=rngs) for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
         )
         self.activation = cfg.activation
         self.payload_basis = cfg.payload_basis
+        self.payload_nodes = cfg.payload_nodes
         self.n_out = int(cfg.n_out)
-        if k > 1:  # the payload's fields start at 0
-            last = self.layers[-1]
-            last.kernel[...] = last.kernel[...].at[:, cfg.n_out :].set(0.0)
-            last.bias[...] = last.bias[...].at[cfg.n_out :].set(0.0)
 
     def trunk(self, x: jax.Array) -> jax.Array:
         """(N, H) activations of the last hidden layer (x, y, z only with payload terms)."""
@@ -177,8 +169,9 @@ class MLP(nnx.Module):
         out = self.layers[-1](self.trunk(x))
         if not self.payload_basis:
             return out
-        fields = out.reshape(*out.shape[:-1], PAYLOAD_TERMS, self.n_out)
-        return jnp.einsum("...k,...kc->...c", payload_basis(x[..., -1], self.payload_basis), fields)
+        fields = out.reshape(*out.shape[:-1], len(self.payload_nodes), self.n_out)
+        basis = payload_basis(x[..., -1], self.payload_basis, self.payload_nodes)
+        return jnp.einsum("...k,...kc->...c", basis, fields)
 
 
 def create_model(cfg: ModelConfig, seed: int) -> MLP:
@@ -224,14 +217,14 @@ def hidden_features(graphdef: Any, params: Any, xn: jax.Array) -> jax.Array:
 def head_features(graphdef: Any, params: Any, xn: jax.Array) -> jax.Array:
     """(N, P) features the network's output is linear in, for the layout of
     :func:`output_layer`: ``[h, 1]`` (P = H + 1), with a payload basis ``[b_k h, b_k]`` for
-    every term k (P = 3 (H + 1)). Example: ``head_features(...) @ output_layer(p)`` is the
+    every term k (P = K (H + 1)). Example: ``head_features(...) @ output_layer(p)`` is the
     network's output."""
     net = nnx.merge(graphdef, params)
     h = net.trunk(xn)
     phi = jnp.concatenate([h, jnp.ones_like(h[..., :1])], axis=-1)
     if not net.payload_basis:
         return phi
-    basis = payload_basis(xn[..., -1], net.payload_basis)
+    basis = payload_basis(xn[..., -1], net.payload_basis, net.payload_nodes)
     return (basis[..., :, None] * phi[..., None, :]).reshape(*phi.shape[:-1], -1)
 
 

@@ -14,19 +14,31 @@ at least, because the network reads the payload through a 3-term curve
 (:mod:`cablecal.learn.model`): with 3 payloads a held-out one leaves 2 to pin down 3 terms, and
 that fold then judges the prior, not the interpolation (measured: benchmarks/RESULTS.md).
 
-The iteration budget of a payload-aware fit follows the rows *per payload*
-(:func:`budget_rows`): the network learns one field per payload.
+The payload basis of a fit is the strategy's (:mod:`cablecal.learn.strategies`); its node
+payloads are the trained ones, at most 3 (:func:`payload_nodes`: lightest, middle, heaviest),
+so two payloads give a straight line between them (measured on the paper's robot, 17 kg from 5
+and 33 kg: a 3-term curve left to the L2 prior leaned towards 33 kg and missed by 3.6 mm,
+where the linear blend of the two models got 1.7 mm).
+
+The iteration budget and the ensemble size of a payload-aware fit follow the rows *per
+payload* (:func:`budget_rows`): it is several single-payload fits in one network, and gets
+their budget and members (measured: 1,000 iterations, the budget of 6,000 rows, left the
+trained payloads at 0.25 mm against 0.15 mm after 3,000).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from cablecal.errors import InputError
 
 __all__ = [
+    "PAYLOAD_BASES",
+    "payload_basis",
     "MIN_PAYLOADS_FOR_CV",
     "ROW_SHARE",
     "distinct_payloads",
@@ -34,6 +46,7 @@ __all__ = [
     "input_scaler",
     "payload_folds",
     "budget_rows",
+    "payload_nodes",
     "fold_weights",
     "trained_payloads",
     "extrapolation_kg",
@@ -107,8 +120,16 @@ def payload_folds(payload_kg: np.ndarray) -> tuple[np.ndarray, list[float]]:
     return np.stack([kg == v for v in inner]), inner
 
 
+def payload_nodes(payload_kg: np.ndarray) -> list[float]:
+    """The node payloads (kg) of a fit: the distinct payloads, or the lightest, the middle and
+    the heaviest of more than three. Example: ``[5, 11, 17, 33]`` gives ``[5, 17, 33]``."""
+    vals = distinct_payloads(payload_kg)
+    return vals if len(vals) <= 3 else [vals[0], vals[len(vals) // 2], vals[-1]]
+
+
 def budget_rows(x: np.ndarray) -> int:
-    """Rows that size the iteration budget: all rows, or the rows per payload (4 columns)."""
+    """Rows that size the iteration budget and the ensemble: all rows, or the rows per payload
+    (4 columns)."""
     if x.shape[1] == 3:
         return len(x)
     return max(1, len(x) // len(distinct_payloads(x[:, 3])))
@@ -177,3 +198,25 @@ def payload_check(meta: dict[str, Any], payload_kg: Any) -> tuple[dict[str, Any]
             f"{min(trained):g}-{max(trained):g} kg (extrapolation)"
         )
     return report, warnings
+
+
+PAYLOAD_BASES = ("", "inverse", "quadratic")
+"""How a payload-aware network reads the payload (:mod:`cablecal.learn.model`)."""
+
+
+def _terms(q: Any, kind: str, k: int, xp: Any = jnp) -> Any:
+    """(..., k) the first k terms of the family ``kind`` at scaled payloads q."""
+    terms = [xp.ones_like(q), q, 1.0 / q if kind == "inverse" else q * q]
+    return xp.stack(terms[:k], axis=-1)
+
+
+def payload_basis(q: jax.Array, kind: str, nodes: tuple[float, ...]) -> jax.Array:
+    """(N,) scaled payloads q = m / m_ref -> (N, K) interpolation weights through the K
+    ``nodes`` (:mod:`cablecal.learn.model`); q <= 0 (the zero rows that pad a batch) reads as q = 1.
+
+    Example: at ``q = nodes[j]`` the weights are the unit vector j.
+    """
+    k = len(nodes)
+    inv = np.linalg.inv(_terms(np.asarray(nodes, np.float64), kind, k, np))
+    q = jnp.where(q > 0, q, 1.0)
+    return _terms(q, kind, k) @ jnp.asarray(inv, q.dtype)

@@ -37,7 +37,7 @@ class CvReport:
       scores_mm: out-of-fold MAE (mm) of every candidate x hyperparameter value.
       candidates_mm: the best score of every candidate.  chosen: the chosen strategy.
       best_mm: its score (None without CV).
-      payload_folds_kg: payloads held out as whole folds (payload-aware fits of >= 3 payloads).
+      payload_folds_kg: payloads held out as whole folds (payload-aware fits of >= 4 payloads).
     """
 
     method: str | None

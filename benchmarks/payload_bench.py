@@ -1,0 +1,263 @@
+"""Payload-aware models: zero-shot accuracy at payloads never measured, and warm starts.
+
+Simulated default robot (``simulate --config default``): training payloads 5, 17, 33 kg
+(``--rows`` each, seed 0), fresh test sets (seed 1). Per-axis MAE on the test rows, mm:
+
+  zero-shot      the payload-aware model of 5/17/33 kg at 11 and 25 kg (no rows of those)
+  own fit        a payload-free model fitted on ``--rows`` rows of that payload itself
+  blend          the mass-weighted blend of the two neighbouring single-payload models,
+                 e(p) = w e_lo(p) + (1 - w) e_hi(p), w = (m_hi - m) / (m_hi - m_lo)
+  warm 40 kg     20 rows of 40 kg (outside the range): the payload-aware model warm-started
+                 (auto) vs single-payload transfer from the nearest payload (33 kg, auto)
+
+Paper's real robot (``../shared/seed-data``, skipped when absent): 5 kg (the 343 rows copied
+from the 33 kg file dropped), 17 and 33 kg, each file registered to the robot frame by its own
+similarity transform (``--frames per-file``) or all by the one fitted on 33 kg (``shared``).
+17 kg zero-shot from a payload-aware model of 5 + 33 kg, beside the blend of the 5 and 33 kg
+models and n = 20 transfers to 17 kg; test = the 474 rows of paper_repro's split 0.
+
+  python benchmarks/payload_bench.py                      # 2,000 rows per payload, 3 seeds
+  python benchmarks/payload_bench.py --rows 500 --seeds 1 # quicker
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SEED_DATA = ROOT.parent / "shared" / "seed-data" / "datasets" / "final"
+sys.path.insert(0, str(ROOT))
+
+TRAIN_KG = (5.0, 17.0, 33.0)
+ZERO_SHOT_KG = (11.0, 25.0)
+OUTSIDE_KG = 40.0
+
+
+def mae_mm(ds, pred_m: np.ndarray) -> float:
+    return float(np.abs(ds.error_m - pred_m).mean() * 1e3)
+
+
+def blend_weight(kg: float, lo: float, hi: float) -> float:
+    """Weight of the lighter neighbour in the mass-weighted blend at ``kg``."""
+    return (hi - kg) / (hi - lo)
+
+
+def simulate(work: Path, rows: int, test_rows: int) -> dict:
+    from cablecal.data.dataset import read_dataset
+    from cablecal.sim.config import load_robot
+    from cablecal.sim.simulate import simulate_datasets
+
+    robot = load_robot("default")
+    simulate_datasets(robot, out_dir=work / "train", payloads_kg=list(TRAIN_KG), samples=rows)
+    other = [*ZERO_SHOT_KG, OUTSIDE_KG]
+    simulate_datasets(robot, out_dir=work / "train", payloads_kg=other, samples=rows, seed=0)
+    test_kg = [*ZERO_SHOT_KG, 17.0, OUTSIDE_KG]
+    simulate_datasets(
+        robot, out_dir=work / "test", payloads_kg=test_kg, samples=test_rows, seed=1, prefix="test"
+    )
+    name = lambda kg: f"{kg:g}kg.csv"  # noqa: E731
+    return {
+        "train": {kg: work / "train" / f"sim_{name(kg)}" for kg in [*TRAIN_KG, *other]},
+        "test": {kg: read_dataset(work / "test" / f"test_{name(kg)}") for kg in test_kg},
+    }
+
+
+def warm_starts(pool, test, init_aware, init_single, seeds: int, work: Path) -> dict:
+    """Test MAE (mm) of 20-row warm starts (auto) from each source, per seed."""
+    from cablecal.learn.fit import fit_model
+    from cablecal.learn.modeldir import load_compensator
+
+    out = {"payload-aware": [], "single": [], "choice": []}
+    for s in range(seeds):
+        for key, init in (("payload-aware", init_aware), ("single", init_single)):
+            d = work / f"warm_{key}_{s}"
+            fit_model(pool, out_dir=d, init=init, samples=20, seed=s)
+            comp = load_compensator(d)
+            kg = test.payload_kg if comp.payload_aware else None
+            out[key].append(mae_mm(test, comp.error_m(test.measured_m, kg)))
+            out["choice"].append(f"{key}:{comp.meta['strategy']}")
+    return out
+
+
+def sim_part(work: Path, rows: int, test_rows: int, seeds: int, log) -> dict:
+    from cablecal.data.dataset import read_dataset
+    from cablecal.learn.fit import fit_files, fit_model
+    from cablecal.learn.modeldir import load_compensator
+
+    t0 = time.time()
+    data = simulate(work, rows, test_rows)
+    log(f"simulated ({time.time() - t0:.0f} s)")
+    t1 = time.time()
+    rep = fit_files([data["train"][kg] for kg in TRAIN_KG], out_dir=work / "m_aware")
+    aware = load_compensator(work / "m_aware")
+    res: dict = {"fit_s": {"payload-aware": time.time() - t1}, "cv": rep["cv"]["method"]}
+    log(f"payload-aware fit: {res['fit_s']['payload-aware']:.0f} s, {res['cv']}")
+    single = {}
+    for kg in [*TRAIN_KG, *ZERO_SHOT_KG]:
+        t1 = time.time()
+        fit_model(read_dataset(data["train"][kg]), out_dir=work / f"m_{kg:g}")
+        single[kg] = load_compensator(work / f"m_{kg:g}")
+        res["fit_s"][f"single {kg:g} kg"] = time.time() - t1
+        log(f"single {kg:g} kg fit: {time.time() - t1:.0f} s")
+    res["zero_shot"] = {}
+    for kg in [*ZERO_SHOT_KG, 17.0, OUTSIDE_KG]:
+        te = data["test"][kg]
+        row = {"payload-aware": mae_mm(te, aware.error_m(te.measured_m, kg))}
+        if kg in single:
+            row["own fit"] = mae_mm(te, single[kg].error_m(te.measured_m))
+        if kg in ZERO_SHOT_KG:
+            i = int(np.searchsorted(TRAIN_KG, kg))
+            lo, hi = TRAIN_KG[i - 1], TRAIN_KG[i]
+            w = blend_weight(kg, lo, hi)
+            pred = w * single[lo].error_m(te.measured_m) + (1 - w) * single[hi].error_m(
+                te.measured_m
+            )
+            row["blend"] = mae_mm(te, pred)
+            row["blend_of"] = [lo, hi, w]
+        row["raw"] = float(np.abs(te.error_m).mean() * 1e3)
+        res["zero_shot"][f"{kg:g}"] = row
+        log(f"{kg:g} kg: {row}")
+    pool = read_dataset(data["train"][OUTSIDE_KG])
+    res["warm_40kg_n20"] = warm_starts(
+        pool, data["test"][OUTSIDE_KG], work / "m_aware", work / "m_33", seeds, work
+    )
+    log(f"warm 40 kg: {res['warm_40kg_n20']}")
+    return res
+
+
+def read_real(work: Path, frames: str) -> dict:
+    """The three real files in the robot frame (m), 5 kg without the copied rows."""
+    from cablecal.data.importing import ImportOptions, import_file, read_external
+
+    lines33 = set((SEED_DATA / "real_33kg.csv").read_text().splitlines())
+    lines5 = (SEED_DATA / "real_5kg.csv").read_text().splitlines()
+    kept = [ln for ln in lines5 if ln not in lines33]
+    clean5 = work / "real_5kg_clean.csv"
+    clean5.write_text("\n".join(kept) + "\n")
+    src = {5.0: clean5, 17.0: SEED_DATA / "real_17kg.csv", 33.0: SEED_DATA / "real_33kg.csv"}
+    shared = None
+    if frames == "shared":
+        shared = work / "T33.json"
+        opts = ImportOptions(layout="paper-real", register="similarity", save_transform=shared)
+        import_file(src[33.0], out=work / "real33_robot.csv", options=opts)
+    out = {}
+    for kg, path in src.items():
+        opts = ImportOptions(
+            layout="paper-real",
+            payload_kg=kg,
+            register="similarity" if shared is None else None,
+            transform=shared,
+        )
+        out[kg] = read_external(path, opts)
+    return {"data": out, "dropped_5kg_rows": len(lines5) - len(kept)}
+
+
+def real_part(work: Path, seeds: int, frames: str, log) -> dict:
+    from cablecal.data.dataset import write_dataset
+    from cablecal.learn.fit import fit_files, fit_model
+    from cablecal.learn.modeldir import load_compensator
+
+    real = read_real(work, frames)
+    data = real["data"]
+    perm = np.random.default_rng(0).permutation(len(data[17.0]))  # paper_repro's split 0
+    pool, test = data[17.0].subset(np.sort(perm[:711])), data[17.0].subset(np.sort(perm[711:]))
+    paths = []
+    for kg in (5.0, 33.0):
+        paths.append(write_dataset(work / f"real_{kg:g}.csv", data[kg]))
+        fit_model(data[kg], out_dir=work / f"r_{kg:g}")
+    fit_files(paths, out_dir=work / "r_aware")
+    aware = load_compensator(work / "r_aware")
+    m5, m33 = load_compensator(work / "r_5"), load_compensator(work / "r_33")
+    w = blend_weight(17.0, 5.0, 33.0)
+    x = test.measured_m
+    res = {
+        "frames": frames,
+        "dropped_5kg_rows": real["dropped_5kg_rows"],
+        "rows": {f"{kg:g}": len(d) for kg, d in data.items()},
+        "test_rows": len(test),
+        "raw": float(np.abs(test.error_m).mean() * 1e3),
+        "zero_shot": mae_mm(test, aware.error_m(x, 17.0)),
+        "zero_shot_all_rows": mae_mm(data[17.0], aware.error_m(data[17.0].measured_m, 17.0)),
+        "blend": mae_mm(test, w * m5.error_m(x) + (1 - w) * m33.error_m(x)),
+        "single_5kg_at_17": mae_mm(test, m5.error_m(x)),
+        "single_33kg_at_17": mae_mm(test, m33.error_m(x)),
+    }
+    log(f"real ({frames}): {res}")
+    res["n20"] = warm_starts(pool, test, work / "r_aware", work / "r_33", seeds, work)
+    log(f"real n = 20: {res['n20']}")
+    return res
+
+
+def _stat(v: list[float]) -> str:
+    return f"{np.mean(v):.3f} ± {np.std(v):.3f}"
+
+
+def report(doc: dict) -> None:
+    sim = doc.get("sim")
+    if sim:
+        print(f"\nsimulated default robot, {doc['rows']} rows per payload, CV: {sim['cv']}")
+        print(f"{'payload':>8s} {'raw':>7s} {'zero-shot':>10s} {'own fit':>8s} {'blend':>7s}")
+        for kg, r in sim["zero_shot"].items():
+            own, blend = r.get("own fit"), r.get("blend")
+            f = lambda v: f"{v:8.3f}" if v is not None else "       -"  # noqa: E731
+            print(f"{kg:>6s}kg {r['raw']:7.2f} {r['payload-aware']:10.3f} {f(own)} {f(blend)}")
+        w = sim["warm_40kg_n20"]
+        print(
+            f"40 kg, n = 20: payload-aware warm start {_stat(w['payload-aware'])} mm, "
+            f"single-payload transfer from 33 kg {_stat(w['single'])} mm ({w['choice']})"
+        )
+    for r in doc.get("real", []):
+        print(
+            f"\nreal 17 kg ({r['frames']} frames, {r['test_rows']} test rows, raw {r['raw']:.2f} "
+            f"mm): zero-shot {r['zero_shot']:.3f}, blend 5/33 {r['blend']:.3f}, 5 kg model "
+            f"{r['single_5kg_at_17']:.3f}, 33 kg model {r['single_33kg_at_17']:.3f}; n = 20: "
+            f"payload-aware {_stat(r['n20']['payload-aware'])}, from 33 kg "
+            f"{_stat(r['n20']['single'])} ({r['n20']['choice']})"
+        )
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--rows", type=int, default=2000, help="simulated rows per payload")
+    ap.add_argument("--test-rows", type=int, default=1000)
+    ap.add_argument("--seeds", type=int, default=3, help="seeds of the n = 20 warm starts")
+    ap.add_argument("--frames", default="per-file,shared", help="real data: per-file, shared")
+    ap.add_argument("--skip-sim", action="store_true")
+    ap.add_argument("--skip-real", action="store_true")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "payload_bench.json"))
+    args = ap.parse_args()
+    t0 = time.time()
+
+    def log(msg: str) -> None:
+        print(f"[{time.time() - t0:6.0f} s] {msg}", flush=True)
+
+    doc: dict = {"rows": args.rows, "test_rows": args.test_rows, "seeds": args.seeds}
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        if not args.skip_sim:
+            doc["sim"] = sim_part(work / "sim", args.rows, args.test_rows, args.seeds, log)
+        if not args.skip_real and SEED_DATA.is_dir():
+            doc["real"] = []
+            for frames in args.frames.split(","):
+                (work / frames).mkdir()
+                doc["real"].append(real_part(work / frames, args.seeds, frames, log))
+        elif not args.skip_real:
+            log(f"real data skipped: {SEED_DATA} not found")
+    doc["wall_s"] = time.time() - t0
+    report(doc)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=1, default=float) + "\n")
+    print(f"\nwrote {out} ({doc['wall_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
