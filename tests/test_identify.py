@@ -173,3 +173,48 @@ def test_diverging_solve_is_refused(nominal, data, tmp_path, runner):
     args += ["--fix", FIX[0], "--fix", FIX[1], "--frame", "none", "--folds", "0"]
     res = runner.invoke(app, [*args, "--max-iterations", "1"])
     _one_line_error(res, "did not converge", tmp_path, [])
+
+
+def test_fit_with_physics_prior(nominal, data, tmp_path, runner):
+    """`fit --physics`: the identified physics under the network; the nominal one needs the
+    residual network; export works on such a model; a model directory is refused."""
+    ident = tmp_path / "robot.toml"
+    args = ["identify", *map(str, data), "--config", str(nominal), "--out", str(ident)]
+    args += ["--fix", FIX[0], "--fix", FIX[1], "--frame", "none", "--folds", "2"]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    scores = {}
+    for name, physics in (("ident", ident), ("nominal", nominal)):
+        out = tmp_path / f"m_{name}"
+        fit = ["fit", str(data[1]), "--out", str(out), "--physics", str(physics)]
+        res = runner.invoke(app, [*fit, "--samples", "24", "--seed", "1", "--json"])
+        assert res.exit_code == 0, res.output
+        rep = json.loads(res.stdout)
+        assert {"physics", "scratch", "physics+scratch"} <= set(rep["cv"]["candidates_mm"])
+        ev = runner.invoke(app, ["evaluate", str(out), str(data[1]), "--json"])
+        assert ev.exit_code == 0, ev.output
+        ev = json.loads(ev.stdout)
+        scores[name] = (rep["strategy"], ev["physics"]["mae_mm"], ev["model"]["mae_mm"], ev)
+    strategy, phys_mm, model_mm, ev = scores["ident"]
+    assert strategy.startswith("physics") and model_mm < 0.06 and phys_mm < 0.06
+    assert model_mm < ev["linear"]["mae_mm"] / 10
+    strategy, phys_mm, model_mm, _ = scores["nominal"]  # [errors] unknown to the physics
+    assert strategy != "physics" and model_mm < 0.7 * phys_mm
+    table = tmp_path / "table.csv"
+    res = runner.invoke(
+        app,
+        ["export", str(tmp_path / "m_ident"), "--out", str(table), "--config", str(nominal)]
+        + ["--grid", "6,5,4"],
+    )
+    assert res.exit_code == 0, res.output
+    assert len(table.read_text().splitlines()) > 6 * 5 * 4
+    bad = [
+        "fit",
+        str(data[1]),
+        "--out",
+        str(tmp_path / "x"),
+        "--physics",
+        str(tmp_path / "m_ident"),
+    ]
+    res = runner.invoke(app, bad)
+    assert res.exit_code == 1 and "--physics" in res.stderr and not (tmp_path / "x").exists()

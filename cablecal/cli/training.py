@@ -64,6 +64,14 @@ def fit_cmd(
             "different payloads or a payload-aware --init, no for one file).",
         ),
     ] = None,
+    physics: Annotated[
+        Path | None,
+        typer.Option(
+            "--physics",
+            help="Robot config (TOML, e.g. from 'cablecal identify') whose physics' correction "
+            "the network's stands on; auto also scores 'physics only' and the plain network.",
+        ),
+    ] = None,
     transfer: Annotated[
         Transfer,
         typer.Option("--transfer", help="Warm-start strategy (with --init); auto = best by CV."),
@@ -121,6 +129,9 @@ def fit_cmd(
     Several files (each with its payload: a payload_kg column or sidecar key) give one
     payload-aware model of (x, y, z, payload); its CV also holds out interior payloads.
 
+    With --physics ROBOT.toml the correction is the robot's physics plus a network on what
+    it leaves (candidates 'physics+NAME'), scored beside 'physics' only and the plain network.
+
     Example: cablecal fit datasets/sim/sim_33kg.csv --out models/m33 --init models/m17
     --samples 20
     """
@@ -143,6 +154,7 @@ def fit_cmd(
         batch=batch,
         allow_other_robot=allow_other_robot,
         payload_aware=payload_aware,
+        physics=None if physics is None else str(physics),
     )
     _enable_compile_cache()
     with progress_bar("fit", enabled=not as_json) as prog:

@@ -68,14 +68,18 @@ def check_compatible(model_meta: dict[str, Any], data: Dataset) -> list[str]:
 
 def residuals(comp: Any, data: Dataset, payload_kg: Any = None) -> dict[str, np.ndarray]:
     """(N, 3) residuals (m) of raw, linear and model compensation on ``data`` (at
-    ``payload_kg``: one or (N,) per row, for a payload-aware model)."""
+    ``payload_kg``: one or (N,) per row, for a payload-aware model), and ``physics`` (the
+    physics prior alone) for a model that stands on one."""
     m, err = data.measured_m, data.error_m
     kw = {} if payload_kg is None else {"payload_kg": payload_kg}
-    return {
+    res = {
         "raw": err,
         "linear": err - np.asarray(comp.linear_error_m(m, **kw)),
         "model": err - np.asarray(comp.error_m(m, **kw)),
     }
+    if getattr(comp, "prior", None) is not None:  # the physics prior alone
+        res["physics"] = err - np.asarray(comp.prior_error_m(m, **kw))
+    return res
 
 
 def evaluate_model(

@@ -17,7 +17,7 @@ from cablecal.metrics import METRIC_KEYS
 __all__ = ["summarize"]
 
 _METHODS = {
-    "evaluate": ("raw", "linear", "model"),
+    "evaluate": ("raw", "linear", "physics", "model"),
     "verify": ("uncompensated", "linear", "model", "table"),
 }
 
@@ -25,7 +25,7 @@ _METHODS = {
 def _kind(doc: dict[str, Any]) -> str | None:
     if "table_vs_uncompensated" in doc:
         return "verify"
-    if {"raw", "model"} <= set(doc):
+    if "raw" in doc and ("model" in doc or "physics" in doc):  # a model, or physics only
         return "evaluate"
     return None
 

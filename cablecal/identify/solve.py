@@ -110,8 +110,8 @@ def _round(
         step = float(np.max(np.abs(zn - z)))
         z, r = zn, rn
         lam = max(lam / 3.0, 1e-12)
-        if cost - cn <= 1e-10 * cost and step < 1e-6:
-            converged = True
+        if step < 1e-6 or (cost - cn <= 1e-9 * cost and step < 1e-3):
+            converged = True  # the unknowns (prior sigmas) or the cost stopped moving
             break
     w = _weights(r, sigma, loss) * mask[:, None]
     sw = np.sqrt(w).reshape(-1) / sigma

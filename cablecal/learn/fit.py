@@ -181,9 +181,17 @@ def fit_model(
     x_in = model_inputs(x_m, kg) if aware else x_m
     from cablecal.learn.plan import run_fit
 
-    result = run_fit(x_in, e_m, src=src, options=o, progress=progress)
+    prior, prior_m, prior_cv = _prior(o, data, rows, kg)
+    result = run_fit(
+        x_in, e_m, src=src, options=o, progress=progress, prior_m=prior_m, prior_cv_mm=prior_cv
+    )
     lin = fit_linear(x_in, e_m)
     meta = _meta(data, rows, result, lin, init, src, o, x_in)
+    if prior is not None:
+        meta["metrics"]["train"]["physics"] = error_metrics(e_m - prior_m)
+        meta["metrics"]["val"]["physics_mae_mm"] = result.cv.candidates_mm.get("physics")
+        if result.on_prior:
+            meta["physics"] = prior.to_dict()
     warnings = list(data.meta.get("warnings") or [])
     far = extrapolation_kg(meta["source_payloads_kg"] or [], kg) if kg is not None else 0.0
     if far > 0:
@@ -203,8 +211,30 @@ def fit_model(
         "ensemble": meta["ensemble"],
         "payload_aware": aware,
         "payloads_kg": meta["payloads_kg"],
+        "physics": (meta.get("physics") or {}).get("path"),
         "warnings": warnings,
     }
+
+
+def _prior(o: FitOptions, data: Dataset, rows: np.ndarray, kg: np.ndarray | None) -> tuple:
+    """(prior, (n, 3) its error on the training rows (m), its CV score or None) with
+    ``--physics``, else (None, None, None)."""
+    if o.physics is None:
+        return None, None, None
+    from cablecal.learn.prior import load_prior, prior_cv_mae_mm
+
+    prior = load_prior(o.physics, data.meta.get("frame", "robot"))
+    if kg is None:
+        kg = row_payloads(data)
+        if kg is None:
+            raise InputError(
+                f"{data.source or 'the data'}: no payload (no 'payload_kg' column or sidecar "
+                "key), which the physics prior needs",
+                param="physics",
+            )
+        kg = kg[rows]
+    prior_m = prior.error_m(data.measured_m[rows], kg)
+    return prior, prior_m, prior_cv_mae_mm(prior, data.sha256 or None)
 
 
 def _meta(data, rows, result, lin, init, src, o: FitOptions, x_in) -> dict[str, Any]:

@@ -42,6 +42,7 @@ from cablecal.learn.model import (
     n_post,
 )
 from cablecal.learn.payload import model_inputs
+from cablecal.learn.prior import PhysicsPrior
 
 __all__ = [
     "FORMAT",
@@ -112,6 +113,7 @@ class Compensator:
       in_scaler: input standardisation (m).
       out_scaler: output standardisation (m).
       linear: the affine baseline fitted on the same rows.
+      prior: the physics prior the network stands on (:mod:`cablecal.learn.prior`), or None.
     """
 
     meta: dict[str, Any]
@@ -122,6 +124,7 @@ class Compensator:
     in_scaler: Scaler
     out_scaler: Scaler
     linear: LinearBaseline
+    prior: PhysicsPrior | None = None
 
     @property
     def ensemble(self) -> int:
@@ -146,10 +149,28 @@ class Compensator:
         return model_inputs(p, payload_kg)
 
     def members_error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
-        """(N, 3) positions (m) [, payload kg] -> (K, N, 3) error of each ensemble member (m)."""
+        """(N, 3) positions (m) [, payload kg] -> (K, N, 3) error of each ensemble member (m),
+        the physics prior's error included."""
         scalers = (self.in_scaler, self.out_scaler)
         x = self.inputs(position_m, payload_kg)
-        return members_error_m(self.graphdef, self.params, self.post, scalers, x)
+        net = members_error_m(self.graphdef, self.params, self.post, scalers, x)
+        if self.prior is None:
+            return net
+        return net + self.prior_error_m(position_m, payload_kg)[None]
+
+    def prior_error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
+        """(N, 3) the physics prior's error alone (m): at ``payload_kg``, else the model's
+        payload.
+
+        Raises:
+          InputError: no prior, or no payload for it (``param="payload"``).
+        """
+        if self.prior is None:
+            raise InputError("the model has no physics prior")
+        kg = payload_kg if payload_kg is not None else self.meta.get("payload_kg")
+        if kg is None:
+            raise InputError("the physics prior needs the payload (kg)", param="payload")
+        return self.prior.error_m(np.asarray(position_m).reshape(-1, 3), kg)
 
     def error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
         """(N, 3) positions (m) [, payload kg: one, or (N,)] -> (N, 3) predicted
@@ -265,7 +286,13 @@ def load_compensator(model_dir: str | os.PathLike[str]) -> Compensator:
     except Exception as exc:  # msgpack raises many types on garbage
         raise InputError(f"{wf}: unreadable or inconsistent weights: {exc}") from None
     graphdef, _ = nnx.split(create_model(cfg, 0))
-    return Compensator(meta, cfg, graphdef, params, post, in_sc, out_sc, lin)
+    prior = None
+    if meta.get("physics"):
+        try:
+            prior = PhysicsPrior.from_dict(meta["physics"])
+        except Exception as exc:  # noqa: BLE001  (any malformed entry: one message)
+            raise InputError(f"{mj}: bad 'physics' entry: {exc}") from None
+    return Compensator(meta, cfg, graphdef, params, post, in_sc, out_sc, lin, prior)
 
 
 def save_model_dir(

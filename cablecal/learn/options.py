@@ -42,6 +42,8 @@ class FitOptions:
       allow_other_robot: accept a source model trained on another robot config.
       payload_aware: take the payload (kg) as a fourth input (None: payload-aware when fitting
         several files of different payloads or warm-starting a payload-aware source).
+      physics: a robot config (TOML, e.g. from ``cablecal identify``) whose physics' correction
+        the network's stands on (:mod:`cablecal.learn.prior`); None: no physics prior.
     """
 
     transfer: str = "auto"
@@ -59,6 +61,7 @@ class FitOptions:
     batch: int | None = None
     allow_other_robot: bool = False
     payload_aware: bool | None = None
+    physics: str | None = None
 
     def __post_init__(self) -> None:
         if self.hidden is not None:

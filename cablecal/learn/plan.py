@@ -5,6 +5,9 @@ out-of-fold per-axis MAE (mm) on the same folds of the training rows; ``auto`` t
 All iterative candidates x L2 strengths x folds are trained in one :func:`run_loop` call (one
 compiled program), with early stopping by the recorded out-of-fold error; closed-form candidates
 are solved exactly per fold. Then the chosen strategy is fitted on all rows as an ensemble.
+
+With a physics prior (:mod:`cablecal.learn.prior`) every candidate is also scored on what the
+physics leaves (``physics+NAME``), beside "physics only" (``physics``), on the same folds.
 """
 
 from __future__ import annotations
@@ -18,12 +21,24 @@ import numpy as np
 from cablecal.errors import NumericalError
 from cablecal.learn.cvplan import Setup, cv_closed, cv_loops, defaults_without_cv, linear_cv
 from cablecal.learn.members import FittedModel, fit_members
+from cablecal.learn.model import (
+    Scaler,
+    n_post,
+    output_layer,
+    stack_states,
+    state_of,
+    with_output_layer,
+)
 from cablecal.learn.modeldir import Compensator
 from cablecal.learn.options import FitOptions
 from cablecal.learn.strategies import STRATEGY_TABLE, candidates
 from cablecal.progress import ProgressFn
 
-__all__ = ["CvReport", "FitResult", "run_fit"]
+__all__ = ["CvReport", "FitResult", "run_fit", "PHYSICS_ONLY"]
+
+PHYSICS_ONLY = "physics"
+"""The candidate "physics only" of a fit with a physics prior; ``physics+NAME`` is strategy
+NAME fitted on what the physics leaves."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,6 +79,7 @@ class FitResult:
       linear_cv_mm: out-of-fold MAE (mm) of the linear baseline on the same folds, or None.
       history: {"cv": per-candidate OOF curves, "final": the final loop's losses}.
       others: every candidate fitted on all rows that was asked for (``also``), and the chosen.
+      on_prior: the model stands on the physics prior (its network fits the residual).
     """
 
     model: FittedModel
@@ -72,6 +88,7 @@ class FitResult:
     linear_cv_mm: float | None
     history: dict[str, Any]
     others: Mapping[str, FittedModel]
+    on_prior: bool = False
 
 
 class _Progress:
@@ -92,6 +109,42 @@ class _Progress:
         return cb
 
 
+def _score(cands, s: Setup, prog: _Progress, loops) -> tuple[dict, dict, dict]:
+    """(best, scores, cv curves) of the candidates on the CV folds of ``s`` (defaults
+    without CV)."""
+    if s.folds is None:
+        return defaults_without_cv(cands, s), {}, {}
+    best, scores, curves = cv_loops(loops, s, prog.phase(s.loop_steps(loops)))
+    for c in cands:
+        if c.closed_form:
+            best[c.name], sc = cv_closed(c, s)
+            scores.update(sc)
+    return best, scores, curves
+
+
+def _physics_only_mm(s: Setup, cv_mm: float | None) -> float:
+    """The score of "physics only" on the CV rows of the residual setup ``s`` (mm): the fold-
+    weighted MAE of what the physics leaves, or the identification's own CV score."""
+    if s.folds is None:
+        return float("nan")
+    if cv_mm is not None:
+        return float(cv_mm)
+    r = s.e_m[s.idx]
+    pairs = zip(s.folds, s.fold_weight, strict=True)
+    return float(sum(fw * np.abs(r[va]).mean() for va, fw in pairs)) * 1e3
+
+
+def _physics_only_model(s: Setup) -> FittedModel:
+    """A network that outputs 0 (zero output layer and post, output scaler mean 0)."""
+    params = state_of(s.config, s.options.seed)
+    params = with_output_layer(params, np.zeros_like(output_layer(params)))
+    sx, se = s.cold
+    zero = Scaler(mean=np.zeros_like(se.mean), std=se.std)
+    post = np.zeros((1, n_post(s.config.n_in), 3), np.float32)
+    stacked = stack_states([params])
+    return FittedModel(PHYSICS_ONLY, {}, s.config, s.graphdef, stacked, post, sx, zero, {})
+
+
 def run_fit(
     x_m: np.ndarray,
     e_m: np.ndarray,
@@ -100,6 +153,8 @@ def run_fit(
     options: FitOptions,
     progress: ProgressFn | None = None,
     also: tuple[str, ...] = (),
+    prior_m: np.ndarray | None = None,
+    prior_cv_mm: float | None = None,
 ) -> FitResult:
     """Score the candidates by CV, fit the chosen one on all rows (see module docstring).
 
@@ -110,6 +165,12 @@ def run_fit(
       options: the fit options (``transfer`` is used only with ``src``).
       progress: ``progress(done, total, info)``.
       also: further candidates to fit on all rows (learning curves), see ``FitResult.others``.
+      prior_m: (N, 3) a physics prior's error on the rows (m), or None. With it the candidates
+        are scored twice, on ``e_m`` and on the residual ``e_m - prior_m`` (named
+        ``physics+NAME``), and "physics only" (``physics``) joins them; the chosen model's
+        ``prior`` says whether it stands on the prior (:mod:`cablecal.learn.prior`).
+      prior_cv_mm: the score of "physics only" when the physics was identified on these rows
+        (its own CV); None: scored on the CV rows.
 
     Returns:
       The :class:`FitResult`.
@@ -120,26 +181,40 @@ def run_fit(
     s = Setup.make(x_m, e_m, src, options)
     cands = candidates(options.transfer, src is not None, payload_aware=x_m.shape[1] == 4)
     loops = [c for c in cands if not c.closed_form]
-    prog = _Progress(progress, s.loop_steps(loops) + s.final_steps(cands[0]))
-    history: dict[str, Any] = {"cv": {}}
-    scores: dict[str, float] = {}
-    if s.folds is not None:
-        best, sc, history["cv"] = cv_loops(loops, s, prog.phase(s.loop_steps(loops)))
-        scores.update(sc)
-        for c in cands:
-            if c.closed_form:
-                best[c.name], sc = cv_closed(c, s)
-                scores.update(sc)
-    else:
-        best = defaults_without_cv(cands, s)
-    order = [c.name for c in cands if c.name in best]
+    runs = 1 if prior_m is None else 2
+    prog = _Progress(progress, runs * s.loop_steps(loops) + s.final_steps(cands[0]))
+    best, scores, curves = _score(cands, s, prog, loops)
+    history: dict[str, Any] = {"cv": curves}
+    setups = {c: s for c in best}
+    if prior_m is not None:
+        sr = Setup.make(x_m, e_m - prior_m, src, options)
+        b2, sc2, cu2 = _score(cands, sr, prog, loops)
+        best.update({f"{PHYSICS_ONLY}+{k}": v for k, v in b2.items()})
+        scores.update({f"{PHYSICS_ONLY}+{k}": v for k, v in sc2.items()})
+        history["cv"].update({f"{PHYSICS_ONLY}+{k}": v for k, v in cu2.items()})
+        setups.update({f"{PHYSICS_ONLY}+{k}": sr for k in b2})
+        if s.folds is not None:
+            best[PHYSICS_ONLY] = (_physics_only_mm(sr, prior_cv_mm), {})
+            scores[PHYSICS_ONLY] = best[PHYSICS_ONLY][0]
+            setups[PHYSICS_ONLY] = sr
+        else:  # too few rows to choose: the physics with the safest residual
+            best = {k: v for k, v in best.items() if k.startswith(PHYSICS_ONLY)}
+    order = list(best)
     chosen = min(order, key=lambda c: best[c][0] if np.isfinite(best[c][0]) else np.inf)
-    model = fit_members(
-        STRATEGY_TABLE[chosen], best[chosen][1], s, prog.phase(s.final_steps(chosen))
-    )
-    others = {c: fit_members(STRATEGY_TABLE[c], best[c][1], s, None) for c in also if c in best}
+
+    def fit(name: str, prog_fn: ProgressFn | None) -> FittedModel:
+        if name == PHYSICS_ONLY:
+            return _physics_only_model(setups[name])
+        base = name.split("+")[-1]
+        fm = fit_members(STRATEGY_TABLE[base], best[name][1], setups[name], prog_fn)
+        return dataclasses.replace(fm, strategy=name)
+
+    base = chosen.split("+")[-1]
+    model = fit(chosen, prog.phase(s.final_steps(base) if base in STRATEGY_TABLE else 0))
+    others = {c: fit(c, None) for c in also if c in best}
     others[chosen] = model
-    train_pred = model.error_m(x_m)
+    on_prior = chosen.startswith(PHYSICS_ONLY)
+    train_pred = model.error_m(x_m) + (prior_m if on_prior else 0.0)
     if not np.all(np.isfinite(train_pred)):
         raise NumericalError("fit diverged (NaN/inf weights); nothing was written")
     history["final"] = model.history
@@ -154,4 +229,4 @@ def run_fit(
         payload_folds_kg=list(s.payload_folds_kg),
     )
     lin = linear_cv(s) if s.folds is not None else None
-    return FitResult(model, cv, train_pred, lin, history, others)
+    return FitResult(model, cv, train_pred, lin, history, others, on_prior)
