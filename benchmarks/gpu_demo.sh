@@ -26,6 +26,12 @@ for m in m33t m33s m33; do step "eval_$m" $cc evaluate "$d/$m" "$d/test/test_33k
 step export $cc export "$d/m33" --out "$d/table.csv" --config default
 step verify $cc verify "$d/table.csv" --config default --payload 33 --model "$d/m33" --samples 1000 --seed 2 --json
 cp "$d/verify.out" "$d/verify.json"
+step identify $cc identify "$d/sim/sim_33kg.csv" --config default --out "$d/robot.toml" --folds 0 --json
+step eval_physics $cc evaluate "$d/robot.toml" "$d/test/test_33kg.csv" --json; cp "$d/eval_physics.out" "$d/eval_physics.json"
+step fit_physics_n20 $cc fit "$d/sim/sim_33kg.csv" --out "$d/m33p" --physics "$d/robot.toml" --samples 20 --seed 0 --json
+step eval_m33p $cc evaluate "$d/m33p" "$d/test/test_33kg.csv" --json; cp "$d/eval_m33p.out" "$d/eval_m33p.json"
+step fit_payload_aware $cc fit "$d/sim/sim_5kg.csv" "$d/sim/sim_17kg.csv" "$d/sim/sim_33kg.csv" --out "$d/mp" --json
+step export4 $cc export "$d/mp" --payloads 5,17,33 --out "$d/table4.csv" --config default --grid 9,5,4
 step summary $cc summary "$d"/eval_*.json "$d/verify.json"
 cat "$d/summary.out"
 step curve_gpu $cc curve "$d/sim/sim_33kg.csv" --init "$d/m17" --sizes 10,20,50 --seeds 2 --out "$d/curve.json"
