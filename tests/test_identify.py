@@ -156,6 +156,8 @@ def test_refusals(nominal, data, tmp_path, runner):
         (["identify", str(data[0]), *cfg, "--out", out, "--fix", "bogus"], "unknown parameter"),
         (["identify", str(data[0]), *cfg, "--out", out, "--prior", "anchor_m=-1"], "--prior"),
         (["identify", str(data[0]), *cfg, "--out", str(tmp_path / "r.txt")], "--out"),
+        (["identify", str(data[0]), *cfg, "--out", out, "--samples", "0"], "--samples"),
+        (["identify", str(data[0]), *cfg, "--out", out, "--samples", "5"], "need at least"),
     ]
     for args, needle in cases:
         _one_line_error(runner.invoke(app, args), needle, tmp_path, before)

@@ -31,6 +31,7 @@ _FLAGS = {
     "frame:": "--frame:",
     "folds:": "--folds:",
     "max_iterations:": "--max-iterations:",
+    "samples:": "--samples:",
     "data:": "DATA:",
 }
 
@@ -121,6 +122,14 @@ def identify_cmd(
     ] = FrameMode.fit,
     folds: Annotated[int, typer.Option("--folds", help="k-fold cross-validation (0: none).")] = 5,
     seed: SeedOpt = 0,
+    samples: Annotated[
+        int | None,
+        typer.Option(
+            "--samples",
+            help="Identify on a seeded random subset of N rows (for one file: the rows "
+            "'fit --samples N --seed S' trains on).",
+        ),
+    ] = None,
     max_iterations: Annotated[
         int, typer.Option("--max-iterations", help="Levenberg-Marquardt iterations per round.")
     ] = 100,
@@ -150,6 +159,7 @@ def identify_cmd(
                 folds=folds,
                 seed=seed,
                 max_iterations=max_iterations,
+                samples=samples,
                 progress=progress,
             )
     except CablecalError as exc:

@@ -53,6 +53,27 @@ class Rows:
     def __len__(self) -> int:
         return int(self.target_m.shape[0])
 
+    def subset(self, samples: int | None, seed: int) -> Rows:
+        """A seeded random subset of ``samples`` rows (all rows when None or more): the same
+        rows ``cablecal fit --samples N --seed S`` trains on for one file."""
+        n = len(self)
+        if samples is None or samples >= n:
+            return self
+        idx = np.sort(np.random.default_rng([seed, 0]).choice(n, samples, replace=False))
+        files = [
+            dict(f, rows_used=int(np.sum(self.file_index[idx] == k)))
+            for k, f in enumerate(self.files)
+        ]
+        return dataclasses.replace(
+            self,
+            target_m=self.target_m[idx],
+            measured_m=self.measured_m[idx],
+            payload_kg=self.payload_kg[idx],
+            lengths_m=self.lengths_m[idx],
+            file_index=self.file_index[idx],
+            files=files,
+        )
+
 
 def load_rows(paths: list[str | Path], robot: Robot) -> Rows:
     """Read, check and stack datasets for identifying ``robot``'s parameters.

@@ -118,6 +118,7 @@ def identify_robot(
     folds: int = 5,
     seed: int = 0,
     max_iterations: int = 100,
+    samples: int | None = None,
     progress: ProgressFn | None = None,
 ) -> dict[str, Any]:
     """Identify a robot's physical parameters from (target, measured) datasets.
@@ -134,8 +135,10 @@ def identify_robot(
       frame: ``"fit"`` (a rigid tracker -> robot transform is fitted) or ``"none"`` (the data
         is in the robot frame).
       folds: k of the k-fold cross-validation (0: none).
-      seed: seed of the folds.
+      seed: seed of the folds and of the ``samples`` subset.
       max_iterations: Levenberg-Marquardt iterations per round.
+      samples: identify on a seeded random subset of this many rows (None: all rows; for one
+        file the rows ``cablecal fit --samples N --seed S`` uses).
       progress: ``progress(done, total, info)`` over the fit and the folds.
 
     Returns:
@@ -155,7 +158,9 @@ def identify_robot(
     if out.suffix.lower() != ".toml":
         raise InputError(f"out: {out} must end in .toml (the sidecar is {out.name}.json)")
     check_options(loss, frame, folds, max_iterations)
-    robot, rows, layout, warnings = setup(config, data, fix=fix, priors=priors, frame=frame)
+    robot, rows, layout, warnings = setup(
+        config, data, fix=fix, priors=priors, frame=frame, samples=samples, seed=seed
+    )
     with jax.enable_x64(True):
         if frame == "fit":
             t0 = register(rows.target_m, rows.measured_m, mode="rigid")
@@ -218,6 +223,7 @@ def identify_robot(
             "folds": folds,
             "seed": seed,
             "max_iterations": max_iterations,
+            "samples": samples,
         },
         config=config,
         out=out,

@@ -226,14 +226,19 @@ def setup(
     fix: tuple[str, ...] | list[str],
     priors: Any,
     frame: str,
+    samples: int | None = None,
+    seed: int = 0,
 ) -> tuple[Robot, Rows, Layout, list[str]]:
-    """Load the nominal robot and the rows; build the layout; refuse too few rows.
+    """Load the nominal robot and the rows (a seeded subset of ``samples`` rows when given);
+    build the layout; refuse too few rows.
 
     Returns:
       ``(robot, rows, layout, warnings)``.
     """
     robot = load_nominal(config)
-    rows = load_rows(list(data), robot)
+    if samples is not None and samples < 1:
+        raise InputError(f"samples: must be >= 1, got {samples}")
+    rows = load_rows(list(data), robot).subset(samples, seed)
     fixed = parse_fix(fix)
     if frame == "none":
         if rows.frame == "tracker":
