@@ -19,8 +19,9 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 ## demo: simulate three payloads, fit 17 kg, transfer to 33 kg with 20 samples (beside
-## scratch and linear), fit 33 kg on all rows, evaluate on a held-out set, export a table,
-## verify it in closed loop, and print one summary table.
+## scratch and linear), fit 33 kg on all rows, identify the robot's physics from 300 rows of
+## 33 kg and fit 20 rows on top of it, evaluate on a held-out set, export a table, verify it in
+## closed loop, and print one summary table (with the physics-only row).
 demo: $(STAMP)
 	@mkdir -p $(DEMO)/results
 	$(BIN)/cablecal simulate --config $(CONFIG) --payload 5 --payload 17 --payload 33 \
@@ -33,7 +34,13 @@ demo: $(STAMP)
 	$(BIN)/cablecal fit $(DEMO)/sim/sim_33kg.csv --out $(DEMO)/models/m33_scratch_n20 \
 	    --samples 20 --seed 0
 	$(BIN)/cablecal fit $(DEMO)/sim/sim_33kg.csv --out $(DEMO)/models/m33_full
-	for m in m33_transfer_n20 m33_scratch_n20 m33_full; do \
+	$(BIN)/cablecal identify $(DEMO)/sim/sim_33kg.csv --config $(CONFIG) --samples 300 \
+	    --folds 3 --out $(DEMO)/robot_33kg.toml
+	$(BIN)/cablecal evaluate $(DEMO)/robot_33kg.toml $(DEMO)/test/test_33kg.csv --json \
+	    > $(DEMO)/results/physics_33kg.json
+	$(BIN)/cablecal fit $(DEMO)/sim/sim_33kg.csv --out $(DEMO)/models/m33_physics_n20 \
+	    --physics $(DEMO)/robot_33kg.toml --samples 20 --seed 0
+	for m in m33_transfer_n20 m33_scratch_n20 m33_physics_n20 m33_full; do \
 	    $(BIN)/cablecal evaluate $(DEMO)/models/$$m $(DEMO)/test/test_33kg.csv --json \
 	        > $(DEMO)/results/$$m.json || exit 1; done
 	$(BIN)/cablecal evaluate $(DEMO)/models/m33_transfer_n20 $(DEMO)/test/test_33kg.csv \

@@ -28,11 +28,11 @@ import numpy as np
 from cablecal.atomic import sha256_bytes
 from cablecal.errors import InputError
 
-__all__ = ["PhysicsPrior", "load_prior", "prior_cv_mae_mm"]
+__all__ = ["CHUNK", "PhysicsPrior", "load_prior", "prior_cv_mae_mm"]
 
-_BUCKET = 64
-"""Rows are padded to a power of two of at least this many, so the physics' Newton solve
-compiles for a few shapes only (training rows, CV rows, export grids, verify samples)."""
+CHUNK = 256
+"""Rows go through the physics' Newton solve in chunks of this many (the last one padded), so it
+compiles once for every call: training rows, CV rows, export grids, verify samples."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,10 +65,14 @@ class PhysicsPrior:
         q = p
         if self.use_frame:
             q = p @ np.asarray(self.physics.frame_rotation).T + self.physics.frame_translation_m
-        size = max(_BUCKET, 1 << (n - 1).bit_length())
+        size = -(-n // CHUNK) * CHUNK
         qp = np.concatenate([q, np.repeat(q[-1:], size - n, axis=0)])
         kp = np.concatenate([kg, np.repeat(kg[-1:], size - n)])
-        cmd = commands_for(self.physics, qp, kp)[:n]
+        parts = [
+            commands_for(self.physics, qp[i : i + CHUNK], kp[i : i + CHUNK])
+            for i in range(0, size, CHUNK)
+        ]
+        cmd = np.concatenate(parts)[:n]
         if not np.all(np.isfinite(cmd)):
             raise InputError(f"{self.path}: the physics gives no finite command for some rows")
         return cmd - p
