@@ -58,7 +58,7 @@ def test_closed_form_head_is_the_minimiser_of_the_head_objective():
     rng = np.random.default_rng(0)
     h, y = rng.normal(size=(30, 6)), rng.normal(size=(30, 3))
     b0, w, lam = rng.normal(size=(7, 3)), rng.integers(0, 3, 30).astype(float), 0.3
-    b = fit_head(h, y, b0, lam, w)
-    phi = np.concatenate([h, np.ones((30, 1))], 1)
+    phi = np.concatenate([h, np.ones((30, 1))], 1)  # the head features [h, 1]
+    b = fit_head(phi, y, b0, lam, w)
     grad = 2 * phi.T @ (w[:, None] * (phi @ b - y)) / (3 * w.sum()) + 2 * lam * (b - b0) / w.sum()
     assert np.abs(grad).max() < 1e-10
