@@ -1,0 +1,162 @@
+"""The identified physics under the network, on the paper's real data (20 measurements).
+
+Reads ``../shared/seed-data`` (skips, exit 0, when absent; never copies it). The real files are
+imported with cablecal's ``paper-real`` preset in the tracker frame as recorded (as
+``paper_repro.py`` does) with their payload; 33 kg is split 60/40 as ``paper_repro.py``'s split 0
+(711-row pool, 474 test rows). Per-axis MAE on the 474 test rows, mm, for seeds 0..S-1:
+
+  A. new robot, no other payload: ``identify`` on 20 rows of 33 kg (``--samples 20 --seed s``,
+     tracker frame fitted, 5-fold CV) and ``fit --physics`` on the same 20 rows; beside
+     ``fit`` from scratch on them, and the physics alone.
+  B. 17 -> 33 kg: ``identify`` on all 1,185 rows of 17 kg, ``fit --physics`` on them (the
+     source), then ``fit --init SOURCE --physics ROBOT17`` on 20 rows of 33 kg; beside today's
+     ``fit --init`` from a plain 17 kg model.
+
+  python benchmarks/physics_prior_bench.py [--seeds 3] [--out benchmarks/out/physics_prior.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SEED_DATA = ROOT.parent / "shared" / "seed-data" / "datasets" / "final"
+sys.path.insert(0, str(ROOT))
+
+
+def split(n: int, train_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """paper_repro.py's split."""
+    perm = np.random.default_rng(seed).permutation(n)
+    k = int(round(train_fraction * n))
+    return np.sort(perm[:k]), np.sort(perm[k:])
+
+
+def test_mae(model: Path, test: Path) -> dict[str, float]:
+    from cablecal.deploy.evaluate import evaluate_model
+
+    ev = evaluate_model(model, test)
+    return {k: ev[k]["mae_mm"] for k in ("raw", "linear", "model", "physics") if k in ev}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--n", type=int, default=20)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "physics_prior.json"))
+    args = ap.parse_args()
+    if not SEED_DATA.is_dir():
+        print(f"skipped: {SEED_DATA} not found (the paper's data is not shipped with cablecal)")
+        return 0
+    from cablecal.data.dataset import read_dataset, write_dataset
+    from cablecal.data.importing import ImportOptions, read_external
+    from cablecal.identify.run import identify_robot
+    from cablecal.learn.fit import fit_model
+
+    t0 = time.time()
+
+    def log(msg: str) -> None:
+        print(f"[{time.time() - t0:6.0f} s] {msg}", flush=True)
+
+    res: dict = {"A": [], "B": [], "n": args.n}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        files = {}
+        for kg in (17, 33):
+            ds = read_external(
+                SEED_DATA / f"real_{kg}kg.csv",
+                ImportOptions(layout="paper-real", register="none", payload_kg=float(kg)),
+            )
+            if kg == 33:
+                tr, te = split(len(ds), 0.6, 0)
+                for name, idx in (("pool", tr), ("test", te)):
+                    files[name] = tmp / f"real33_{name}.csv"
+                    write_dataset(files[name], ds.subset(idx), ds.meta)
+            else:
+                files[17] = tmp / "real17.csv"
+                write_dataset(files[17], ds, ds.meta)
+        pool, test = files["pool"], files["test"]
+        log("imported")
+        for s in range(args.seeds):  # A: new robot, 20 rows
+            robot = tmp / f"robot33_s{s}.toml"
+            rep = identify_robot(
+                [pool], config="default", out=robot, samples=args.n, seed=s, folds=5
+            )
+            fit_model_path = tmp / f"m33p_s{s}"
+
+            data = read_dataset(pool)
+            r = fit_model(data, out_dir=fit_model_path, samples=args.n, seed=s, physics=str(robot))
+            phys = test_mae(fit_model_path, test)
+            fit_model(data, out_dir=tmp / f"m33s_s{s}", samples=args.n, seed=s)
+            scratch = test_mae(tmp / f"m33s_s{s}", test)
+            row = {
+                "seed": s,
+                "identify_cv_physics_mm": (rep["metrics"]["cv"] or {})
+                .get("physics", {})
+                .get("mae_mm"),
+                "physics_only": phys.get("physics"),
+                "physics_fit": phys["model"],
+                "strategy": r["strategy"],
+                "scratch": scratch["model"],
+                "linear": scratch["linear"],
+                "raw": scratch["raw"],
+            }
+            res["A"].append(row)
+            log(f"A seed {s}: {row}")
+        robot17 = tmp / "robot17.toml"
+        rep17 = identify_robot([files[17]], config="default", out=robot17, folds=0)
+        log(f"identified 17 kg: fit physics {rep17['metrics']['fit']['physics']['mae_mm']:.3f} mm")
+        data17 = read_dataset(files[17])
+        fit_model(data17, out_dir=tmp / "m17p", physics=str(robot17))
+        fit_model(data17, out_dir=tmp / "m17")
+        log("17 kg sources fitted")
+        data33 = read_dataset(pool)
+        for s in range(args.seeds):  # B: 17 -> 33 kg
+            r = fit_model(
+                data33,
+                out_dir=tmp / f"t_p{s}",
+                init=tmp / "m17p",
+                samples=args.n,
+                seed=s,
+                physics=str(robot17),
+            )
+            with_phys = test_mae(tmp / f"t_p{s}", test)
+            fit_model(data33, out_dir=tmp / f"t_{s}", init=tmp / "m17", samples=args.n, seed=s)
+            plain = test_mae(tmp / f"t_{s}", test)
+            row = {
+                "seed": s,
+                "physics_transfer": with_phys["model"],
+                "physics17_only": with_phys.get("physics"),
+                "strategy": r["strategy"],
+                "transfer": plain["model"],
+            }
+            res["B"].append(row)
+            log(f"B seed {s}: {row}")
+    print()
+    print(f"per-axis MAE on 474 held-out real 33 kg rows, mm, n = {args.n}, {args.seeds} seeds")
+    print("| experiment | method | mean | per seed |")
+    print("|---|---|---:|---|")
+    for key, names in (
+        ("A", ("physics_fit", "physics_only", "scratch", "linear")),
+        ("B", ("physics_transfer", "physics17_only", "transfer")),
+    ):
+        for name in names:
+            vals = [r[name] for r in res[key] if r.get(name) is not None]
+            if vals:
+                each = ", ".join(f"{v:.2f}" for v in vals)
+                print(f"| {key} | {name} | {np.mean(vals):.3f} | {each} |")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=2) + "\n")
+    print(f"wrote {out} ({time.time() - t0:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
