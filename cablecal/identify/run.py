@@ -67,6 +67,7 @@ def _identified_config(robot: Any, physics: Any) -> dict[str, Any]:
 def _cv(robot, rows, layout, frame0, folds, seed, loss, max_iterations, progress):
     masks = make_folds(len(rows), folds, seed)
     res: dict[str, list[np.ndarray]] = {"raw": [], "linear": [], "physics": []}
+    unconverged = 0
     for f, val in enumerate(masks):
         train = (~val).astype(np.float64)
 
@@ -74,7 +75,7 @@ def _cv(robot, rows, layout, frame0, folds, seed, loss, max_iterations, progress
             if progress is not None:
                 progress(f + 1, folds + 1, {"stage": f"fold {f + 1}/{folds}", **info})
 
-        _, phys, _ = fit_rows(
+        fit, phys, _ = fit_rows(
             robot,
             rows,
             layout,
@@ -83,13 +84,17 @@ def _cv(robot, rows, layout, frame0, folds, seed, loss, max_iterations, progress
             loss=loss,
             max_iterations=max_iterations,
             progress=part,
+            strict=False,  # a fold only estimates the error: its last iterate is scored
         )
+        unconverged += not fit.converged
         tr = train > 0
         meas = rows.measured_m @ phys.frame_rotation.T + phys.frame_translation_m
         lin = fit_linear(meas[tr], rows.target_m[tr] - meas[tr])
         for k in res:  # pooled over the folds' held-out rows
             res[k].append(_residuals(k, phys, rows, val, lin))
-    return {k: _pool(v) for k, v in res.items()}
+    out: dict[str, Any] = {k: _pool(v) for k, v in res.items()}
+    out["unconverged_folds"] = int(unconverged)
+    return out
 
 
 def _residuals(kind, phys, rows, sel, lin) -> np.ndarray:
@@ -190,6 +195,11 @@ def identify_robot(
         cv = None
         if folds:
             cv = _cv(robot, rows, layout, frame0, folds, seed, loss, max_iterations, progress)
+            if cv["unconverged_folds"]:
+                warnings.append(
+                    f"{cv['unconverged_folds']} of {folds} CV folds did not converge in "
+                    f"{max_iterations} iterations; their last iterates are scored"
+                )
         if progress is not None:
             progress(stages, stages, {"stage": "done"})
     table = _parameters(robot, layout, fit, phys, full)

@@ -134,6 +134,7 @@ def solve(
     max_iterations: int = 100,
     rounds: int = 4,
     progress: ProgressFn | None = None,
+    strict: bool = True,
 ) -> FitResult:
     """Minimise the prior-regularised, optionally robust least squares of the data residuals.
 
@@ -149,6 +150,8 @@ def solve(
       max_iterations: LM iterations per round.
       rounds: most re-estimations of sigma.
       progress: ``progress(done, total, info)`` after each iteration.
+      strict: refuse a solve that does not converge; False: return the last iterate with
+        ``converged=False`` (cross-validation folds, which only estimate the error).
 
     Returns:
       The fit.
@@ -183,6 +186,8 @@ def solve(
             done=total_it,
         )
         total_it += it
+        if not converged and not strict:
+            break
         if not converged:
             raise NumericalError(
                 f"identify: the solve did not converge in {max_iterations} iterations (cost "
@@ -210,5 +215,5 @@ def solve(
         data_jacobian=jw[keep],
         cost=float(np.sum((sw * r.reshape(-1)) ** 2) + np.sum(prior * z * z)),
         iterations=total_it,
-        converged=True,
+        converged=bool(converged),
     )

@@ -114,8 +114,10 @@ def fit_rows(
     loss: str,
     max_iterations: int,
     progress: ProgressFn | None = None,
+    strict: bool = True,
 ) -> tuple[FitResult, Physics, np.ndarray]:
-    """Fit the free parameters to the rows where ``mask`` is 1.
+    """Fit the free parameters to the rows where ``mask`` is 1 (``strict``: as
+    :func:`cablecal.identify.solve.solve`).
 
     Args:
       robot: the nominal robot.
@@ -175,6 +177,7 @@ def fit_rows(
         loss=loss,
         max_iterations=max_iterations,
         progress=progress,
+        strict=strict,
     )
     full = np.zeros(len(layout.names))
     full[idx] = fit.z * layout.scale[idx]
