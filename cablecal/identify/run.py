@@ -97,6 +97,15 @@ def _cv(robot, rows, layout, frame0, folds, seed, loss, max_iterations, progress
     return out
 
 
+def _cv_warnings(cv: dict[str, Any], folds: int, max_iterations: int) -> list[str]:
+    if not cv["unconverged_folds"]:
+        return []
+    return [
+        f"{cv['unconverged_folds']} of {folds} CV folds did not converge in {max_iterations} "
+        "iterations; their last iterates are scored"
+    ]
+
+
 def _residuals(kind, phys, rows, sel, lin) -> np.ndarray:
     meas = rows.measured_m[sel] @ phys.frame_rotation.T + phys.frame_translation_m
     t = rows.target_m[sel]
@@ -195,11 +204,7 @@ def identify_robot(
         cv = None
         if folds:
             cv = _cv(robot, rows, layout, frame0, folds, seed, loss, max_iterations, progress)
-            if cv["unconverged_folds"]:
-                warnings.append(
-                    f"{cv['unconverged_folds']} of {folds} CV folds did not converge in "
-                    f"{max_iterations} iterations; their last iterates are scored"
-                )
+            warnings += _cv_warnings(cv, folds, max_iterations)
         if progress is not None:
             progress(stages, stages, {"stage": "done"})
     table = _parameters(robot, layout, fit, phys, full)
