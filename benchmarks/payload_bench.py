@@ -70,11 +70,12 @@ def simulate(work: Path, rows: int, test_rows: int) -> dict:
 
 
 def warm_starts(pool, test, init_aware, init_single, seeds: int, work: Path) -> dict:
-    """Test MAE (mm) of 20-row warm starts (auto) from each source, per seed."""
+    """Test MAE (mm) of 20-row warm starts (auto) from each source, per seed, with the chosen
+    strategy and its hyperparameters."""
     from cablecal.learn.fit import fit_model
     from cablecal.learn.modeldir import load_compensator
 
-    out = {"payload-aware": [], "single": [], "choice": []}
+    out = {"payload-aware": [], "single": [], "choice": [], "hyper": []}
     for s in range(seeds):
         for key, init in (("payload-aware", init_aware), ("single", init_single)):
             d = work / f"warm_{key}_{s}"
@@ -83,6 +84,7 @@ def warm_starts(pool, test, init_aware, init_single, seeds: int, work: Path) -> 
             kg = test.payload_kg if comp.payload_aware else None
             out[key].append(mae_mm(test, comp.error_m(test.measured_m, kg)))
             out["choice"].append(f"{key}:{comp.meta['strategy']}")
+            out["hyper"].append(comp.meta["hyper"])  # steps 0: the source unchanged
     return out
 
 
