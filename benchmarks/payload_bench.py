@@ -7,6 +7,10 @@ Simulated default robot (``simulate --config default``): training payloads 5, 17
   own fit        a payload-free model fitted on ``--rows`` rows of that payload itself
   blend          the mass-weighted blend of the two neighbouring single-payload models,
                  e(p) = w e_lo(p) + (1 - w) e_hi(p), w = (m_hi - m) / (m_hi - m_lo)
+  node blend     the single-payload models of 5, 17 and 33 kg combined with the weights the
+                 payload-aware network uses (``payload_basis``, family 1, m, 1/m through
+                 those nodes): what the network's payload curve gives with its node fields
+                 fitted separately, so zero-shot minus node blend is the cost of the shared fit
   warm 40 kg     20 rows of 40 kg (outside the range): the payload-aware model warm-started
                  (auto) vs single-payload transfer from the nearest payload (33 kg, auto)
 
@@ -47,6 +51,16 @@ def mae_mm(ds, pred_m: np.ndarray) -> float:
 def blend_weight(kg: float, lo: float, hi: float) -> float:
     """Weight of the lighter neighbour in the mass-weighted blend at ``kg``."""
     return (hi - kg) / (hi - lo)
+
+
+def node_weights(kg: float) -> np.ndarray:
+    """(3,) weights of the payload-aware network's curve through ``TRAIN_KG`` at ``kg``."""
+    import jax.numpy as jnp
+
+    from cablecal.learn.payload import payload_basis
+
+    # the family 1, q, 1/q is closed under q -> c q: nodes in kg give the weights of q = m/m_ref
+    return np.asarray(payload_basis(jnp.asarray([kg]), "inverse", TRAIN_KG), np.float64)[0]
 
 
 def simulate(work: Path, rows: int, test_rows: int) -> dict:
@@ -123,6 +137,13 @@ def sim_part(work: Path, rows: int, test_rows: int, seeds: int, log) -> dict:
             )
             row["blend"] = mae_mm(te, pred)
             row["blend_of"] = [lo, hi, w]
+        if kg not in TRAIN_KG:
+            wn = node_weights(kg)
+            pred = sum(
+                wj * single[n].error_m(te.measured_m) for wj, n in zip(wn, TRAIN_KG, strict=True)
+            )
+            row["node blend"] = mae_mm(te, pred)
+            row["node_weights"] = [float(v) for v in wn]
         row["raw"] = float(np.abs(te.error_m).mean() * 1e3)
         res["zero_shot"][f"{kg:g}"] = row
         log(f"{kg:g} kg: {row}")
@@ -205,11 +226,17 @@ def report(doc: dict) -> None:
     sim = doc.get("sim")
     if sim:
         print(f"\nsimulated default robot, {doc['rows']} rows per payload, CV: {sim['cv']}")
-        print(f"{'payload':>8s} {'raw':>7s} {'zero-shot':>10s} {'own fit':>8s} {'blend':>7s}")
+        print(
+            f"{'payload':>8s} {'raw':>7s} {'zero-shot':>10s} {'own fit':>8s} {'blend':>8s} "
+            f"{'node blend':>10s}"
+        )
         for kg, r in sim["zero_shot"].items():
-            own, blend = r.get("own fit"), r.get("blend")
-            f = lambda v: f"{v:8.3f}" if v is not None else "       -"  # noqa: E731
-            print(f"{kg:>6s}kg {r['raw']:7.2f} {r['payload-aware']:10.3f} {f(own)} {f(blend)}")
+            own, blend, nodes = r.get("own fit"), r.get("blend"), r.get("node blend")
+            f = lambda v, k=8: f"{v:{k}.3f}" if v is not None else f"{'-':>{k}s}"  # noqa: E731
+            print(
+                f"{kg:>6s}kg {r['raw']:7.2f} {r['payload-aware']:10.3f} {f(own)} {f(blend)} "
+                f"{f(nodes, 10)}"
+            )
         w = sim["warm_40kg_n20"]
         print(
             f"40 kg, n = 20: payload-aware warm start {_stat(w['payload-aware'])} mm, "
