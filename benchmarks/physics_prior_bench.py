@@ -39,10 +39,15 @@ def split(n: int, train_fraction: float, seed: int) -> tuple[np.ndarray, np.ndar
 
 
 def test_mae(model: Path, test: Path) -> dict[str, float]:
-    from cablecal.deploy.evaluate import evaluate_model
+    """Per-axis MAE (mm) of raw / linear / model / physics on ``test`` (tracker-frame rows, as
+    the model was trained: ``residuals`` directly, as paper_repro.py does)."""
+    from cablecal.data.dataset import read_dataset
+    from cablecal.deploy.evaluate import residuals
+    from cablecal.learn.modeldir import load_compensator
+    from cablecal.metrics import error_metrics
 
-    ev = evaluate_model(model, test)
-    return {k: ev[k]["mae_mm"] for k in ("raw", "linear", "model", "physics") if k in ev}
+    res = residuals(load_compensator(model), read_dataset(test))
+    return {k: error_metrics(v)["mae_mm"] for k, v in res.items()}
 
 
 def main() -> int:
