@@ -62,3 +62,15 @@ def test_closed_form_head_is_the_minimiser_of_the_head_objective():
     b = fit_head(phi, y, b0, lam, w)
     grad = 2 * phi.T @ (w[:, None] * (phi @ b - y)) / (3 * w.sum()) + 2 * lam * (b - b0) / w.sum()
     assert np.abs(grad).max() < 1e-10
+
+
+def test_large_fits_keep_row_iterations_bounded():
+    """From 20,000 rows the from-scratch budget shrinks as 1 / rows (at least 200)."""
+    from cablecal.learn.schedule import MIN_BUDGET, ROW_ITERATIONS, iteration_budget
+
+    assert iteration_budget(10_000, "lbfgs", None, False) == 1000
+    assert iteration_budget(20_000, "lbfgs", None, False) == 1000
+    budgets = [iteration_budget(n, "lbfgs", None, False) for n in (50_000, 100_000, 10**6)]
+    assert budgets == sorted(budgets, reverse=True) and budgets[-1] == MIN_BUDGET
+    assert all(b * n <= ROW_ITERATIONS for b, n in zip(budgets[:2], (50_000, 100_000)))
+    assert iteration_budget(100_000, "lbfgs", 75, False) == 75  # --epochs wins
