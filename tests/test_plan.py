@@ -72,5 +72,5 @@ def test_large_fits_keep_row_iterations_bounded():
     assert iteration_budget(20_000, "lbfgs", None, False) == 1000
     budgets = [iteration_budget(n, "lbfgs", None, False) for n in (50_000, 100_000, 10**6)]
     assert budgets == sorted(budgets, reverse=True) and budgets[-1] == MIN_BUDGET
-    assert all(b * n <= ROW_ITERATIONS for b, n in zip(budgets[:2], (50_000, 100_000)))
+    assert all(b * n <= ROW_ITERATIONS for b, n in zip(budgets[:2], (50_000, 100_000), strict=True))
     assert iteration_budget(100_000, "lbfgs", 75, False) == 75  # --epochs wins
