@@ -54,6 +54,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--n", type=int, default=20)
+    ap.add_argument("--only", choices=("A", "B"), default=None, help="run one experiment")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "physics_prior.json"))
     args = ap.parse_args()
     if not SEED_DATA.is_dir():
@@ -61,6 +62,7 @@ def main() -> int:
         return 0
     from cablecal.data.dataset import read_dataset, write_dataset
     from cablecal.data.importing import ImportOptions, read_external
+    from cablecal.errors import NumericalError
     from cablecal.identify.run import identify_robot
     from cablecal.learn.fit import fit_model
 
@@ -88,11 +90,16 @@ def main() -> int:
                 write_dataset(files[17], ds, ds.meta)
         pool, test = files["pool"], files["test"]
         log("imported")
-        for s in range(args.seeds):  # A: new robot, 20 rows
+        for s in range(args.seeds if args.only != "B" else 0):  # A: new robot, 20 rows
             robot = tmp / f"robot33_s{s}.toml"
-            rep = identify_robot(
-                [pool], config="default", out=robot, samples=args.n, seed=s, folds=5
-            )
+            try:
+                rep = identify_robot(
+                    [pool], config="default", out=robot, samples=args.n, seed=s, folds=5
+                )
+            except NumericalError as exc:
+                res["A"].append({"seed": s, "identify_failed": str(exc)})
+                log(f"A seed {s}: {exc}")
+                continue
             fit_model_path = tmp / f"m33p_s{s}"
 
             data = read_dataset(pool)
@@ -114,35 +121,39 @@ def main() -> int:
             }
             res["A"].append(row)
             log(f"A seed {s}: {row}")
-        robot17 = tmp / "robot17.toml"
-        rep17 = identify_robot([files[17]], config="default", out=robot17, folds=0)
-        log(f"identified 17 kg: fit physics {rep17['metrics']['fit']['physics']['mae_mm']:.3f} mm")
-        data17 = read_dataset(files[17])
-        fit_model(data17, out_dir=tmp / "m17p", physics=str(robot17))
-        fit_model(data17, out_dir=tmp / "m17")
-        log("17 kg sources fitted")
-        data33 = read_dataset(pool)
-        for s in range(args.seeds):  # B: 17 -> 33 kg
-            r = fit_model(
-                data33,
-                out_dir=tmp / f"t_p{s}",
-                init=tmp / "m17p",
-                samples=args.n,
-                seed=s,
-                physics=str(robot17),
+        if args.only != "A":  # B: 17 -> 33 kg
+            robot17 = tmp / "robot17.toml"
+            rep17 = identify_robot([files[17]], config="default", out=robot17, folds=0)
+            log(
+                "identified 17 kg: fit physics "
+                f"{rep17['metrics']['fit']['physics']['mae_mm']:.3f} mm"
             )
-            with_phys = test_mae(tmp / f"t_p{s}", test)
-            fit_model(data33, out_dir=tmp / f"t_{s}", init=tmp / "m17", samples=args.n, seed=s)
-            plain = test_mae(tmp / f"t_{s}", test)
-            row = {
-                "seed": s,
-                "physics_transfer": with_phys["model"],
-                "physics17_only": with_phys.get("physics"),
-                "strategy": r["strategy"],
-                "transfer": plain["model"],
-            }
-            res["B"].append(row)
-            log(f"B seed {s}: {row}")
+            data17 = read_dataset(files[17])
+            fit_model(data17, out_dir=tmp / "m17p", physics=str(robot17))
+            fit_model(data17, out_dir=tmp / "m17")
+            log("17 kg sources fitted")
+            data33 = read_dataset(pool)
+            for s in range(args.seeds):  # B: 17 -> 33 kg
+                r = fit_model(
+                    data33,
+                    out_dir=tmp / f"t_p{s}",
+                    init=tmp / "m17p",
+                    samples=args.n,
+                    seed=s,
+                    physics=str(robot17),
+                )
+                with_phys = test_mae(tmp / f"t_p{s}", test)
+                fit_model(data33, out_dir=tmp / f"t_{s}", init=tmp / "m17", samples=args.n, seed=s)
+                plain = test_mae(tmp / f"t_{s}", test)
+                row = {
+                    "seed": s,
+                    "physics_transfer": with_phys["model"],
+                    "physics17_only": with_phys.get("physics"),
+                    "strategy": r["strategy"],
+                    "transfer": plain["model"],
+                }
+                res["B"].append(row)
+                log(f"B seed {s}: {row}")
     print()
     print(f"per-axis MAE on 474 held-out real 33 kg rows, mm, n = {args.n}, {args.seeds} seeds")
     print("| experiment | method | mean | per seed |")
