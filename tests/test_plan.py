@@ -64,13 +64,19 @@ def test_closed_form_head_is_the_minimiser_of_the_head_objective():
     assert np.abs(grad).max() < 1e-10
 
 
-def test_large_fits_keep_row_iterations_bounded():
-    """From 20,000 rows the from-scratch budget shrinks as 1 / rows (at least 200)."""
-    from cablecal.learn.schedule import MIN_BUDGET, ROW_ITERATIONS, iteration_budget
+def test_large_files_train_on_a_bounded_subset(tmp_path):
+    """Without --samples a fit of more than FIT_MAX_ROWS rows trains on a seeded subset."""
+    from cablecal.data.dataset import Dataset
+    from cablecal.learn import fit as fit_mod
 
-    assert iteration_budget(10_000, "lbfgs", None, False) == 1000
-    assert iteration_budget(20_000, "lbfgs", None, False) == 1000
-    budgets = [iteration_budget(n, "lbfgs", None, False) for n in (50_000, 100_000, 10**6)]
-    assert budgets == sorted(budgets, reverse=True) and budgets[-1] == MIN_BUDGET
-    assert all(b * n <= ROW_ITERATIONS for b, n in zip(budgets[:2], (50_000, 100_000), strict=True))
-    assert iteration_budget(100_000, "lbfgs", 75, False) == 75  # --epochs wins
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (40, 3))
+    data = Dataset(x + 0.001 * x**2, x)
+    old = fit_mod.FIT_MAX_ROWS
+    fit_mod.FIT_MAX_ROWS = 30
+    try:
+        rep = fit_mod.fit_model(data, out_dir=tmp_path / "m", epochs=5, ensemble=1)
+    finally:
+        fit_mod.FIT_MAX_ROWS = old
+    assert rep["rows_train"] == 30 and rep["rows"] == 40
+    assert any("subset of 30" in w for w in rep["warnings"])

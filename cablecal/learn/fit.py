@@ -32,6 +32,7 @@ from cablecal.learn.model import fit_linear
 from cablecal.learn.modeldir import Compensator, load_compensator, save_model_dir
 from cablecal.learn.options import FitOptions
 from cablecal.learn.payload import distinct_payloads, extrapolation_kg, model_inputs
+from cablecal.learn.schedule import FIT_MAX_ROWS
 from cablecal.metrics import error_metrics
 from cablecal.progress import ProgressFn
 from cablecal.threads import available_cpus
@@ -168,6 +169,13 @@ def fit_model(
     o = options
     o.check(len(data))
     rows = select_rows(len(data), o.samples, o.seed)
+    notes = []
+    if o.samples is None and len(data) > FIT_MAX_ROWS:
+        rows = select_rows(len(data), FIT_MAX_ROWS, o.seed)
+        notes.append(
+            f"trained on a seeded subset of {FIT_MAX_ROWS:,} of the {len(data):,} rows "
+            "(--samples N to use more)"
+        )
     x_m = data.measured_m[rows]
     e_m = data.target_m[rows] - x_m
     src = None
@@ -192,7 +200,7 @@ def fit_model(
         meta["metrics"]["val"]["physics_mae_mm"] = result.cv.candidates_mm.get("physics")
         if result.on_prior:
             meta["physics"] = prior.to_dict()
-    warnings = list(data.meta.get("warnings") or [])
+    warnings = list(data.meta.get("warnings") or []) + notes
     far = extrapolation_kg(meta["source_payloads_kg"] or [], kg) if kg is not None else 0.0
     if far > 0:
         warnings.append(f"the new rows lie up to {far:g} kg outside the source's payloads")

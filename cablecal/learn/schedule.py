@@ -11,7 +11,7 @@ import numpy as np
 
 __all__ = [
     "CV_MAX_ROWS",
-    "ROW_ITERATIONS",
+    "FIT_MAX_ROWS",
     "CV_PATIENCE",
     "SCRATCH_L2_GRID",
     "TRANSFER_L2_GRID",
@@ -35,11 +35,11 @@ SMALL_N = 50
 SMALL_N_FOLDS = 10
 ENSEMBLE_MAX = 5
 ENSEMBLE_ROWS = 20_000
-ROW_ITERATIONS = 20_000_000
-"""A from-scratch final fit stays within this many row-iterations (1,000 full-batch L-BFGS
-iterations on 20,000 rows): from 20,000 rows the budget shrinks as 1 / rows, down to
-``MIN_BUDGET``; a smooth 3-D error field is learnt from the first tens of thousands of rows."""
-MIN_BUDGET = 200
+FIT_MAX_ROWS = 20_000
+"""Without ``--samples`` a fit trains on a seeded subset of at most this many rows (measured on
+100,000 rows of the default robot: 1,000 full-batch iterations on all rows do not finish in an
+hour on 2 cores, and 200 iterations on all of them, the same row-iterations as 1,000 on 20,000,
+left 0.94 mm CV against 0.30 mm from 10,000 rows). ``--samples N`` uses N rows."""
 
 
 def iteration_budget(n: int, optimizer: str, epochs: int | None, warm: bool) -> int:
@@ -63,9 +63,7 @@ def iteration_budget(n: int, optimizer: str, epochs: int | None, warm: bool) -> 
         return 500
     if n <= 300:
         return 1000
-    if n <= 5000:
-        return 2000
-    return int(max(MIN_BUDGET, min(1000, ROW_ITERATIONS // n)))
+    return 2000 if n <= 5000 else 1000
 
 
 def cv_folds(n: int) -> int:
