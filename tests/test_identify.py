@@ -220,3 +220,60 @@ def test_fit_with_physics_prior(nominal, data, tmp_path, runner):
     ]
     res = runner.invoke(app, bad)
     assert res.exit_code == 1 and "--physics" in res.stderr and not (tmp_path / "x").exists()
+
+
+def test_solver_holds_a_bound_out_of_the_step():
+    """An unknown at its bound that the data push further down is held, and the others reach
+    the constrained minimum (not the unconstrained one with the bounded unknown clipped)."""
+    from cablecal.identify.solve import solve
+
+    rng = np.random.default_rng(0)
+    n = 40
+    jac = np.stack([np.ones(n), rng.uniform(-1, 1, n) + 0.8], axis=1)  # correlated columns
+    b = jac @ np.array([-0.5, 1.0]) + rng.normal(0, 0.01, n)  # unconstrained z0 = -0.5
+
+    def data_fn(z):
+        r = 1e-3 * (b - jac @ z)
+        return np.stack([r, np.zeros(n), np.zeros(n)], axis=1)
+
+    def jac_fn(z):
+        j = np.zeros((3 * n, 2))
+        j[::3] = -1e-3 * jac
+        return j
+
+    fit = solve(
+        data_fn,
+        jac_fn,
+        np.array([0.3, 0.0]),
+        mask=np.ones(n),
+        prior=np.zeros(2),
+        lower=np.array([0.0, -np.inf]),
+    )
+    z1 = jac[:, 1] @ b / (jac[:, 1] @ jac[:, 1])  # the best z1 with z0 = 0
+    assert fit.z[0] == 0.0
+    assert fit.z[1] == pytest.approx(z1, rel=1e-6)
+
+
+def test_weight_derivative_at_zero_weight_sees_slack_cables(default_config):
+    """At cable weight 0 (the bound) the model's weight derivative is the one-sided slope into
+    w > 0: a weightless slack cable carries nothing, but any weight makes it pull, and the
+    clamp at the bound passes the full derivative (not half of it)."""
+    from cablecal.identify.model import Nominal, reached
+    from cablecal.sim.robot import command_lengths
+
+    robot = load_robot(default_config)
+    t = jnp.array([[2.5, -1.0, 0.6], [-1.0, 0.5, 0.3]])
+    with jax.enable_x64(True):
+        lengths = command_lengths(robot, t) + jnp.array([0.0, 0.0, 0.0, 0.01])  # cable 4 slack
+        nom = Nominal.of(robot)
+        dev = {k: jnp.zeros_like(jnp.asarray(v, jnp.float64)) for k, v in TRUE.items()}
+
+        def at(w):
+            d = {**dev, "weight_n_per_m": w}
+            return reached(nom, d, t, lengths, jnp.full(2, 33.0))
+
+        jac = np.asarray(jax.jacfwd(at)(jnp.float64(0.0)))
+        h = 1e-3  # a slack cable pulls in proportion to a small weight: the slope from 0 on
+        fd = (np.asarray(at(jnp.float64(2 * h))) - np.asarray(at(jnp.float64(h)))) / h
+    assert np.abs(fd).max() > 1e-4  # the slack cable's pull moves the payload (m per N/m)
+    np.testing.assert_allclose(jac, fd, rtol=0.05, atol=1e-6)

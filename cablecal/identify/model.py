@@ -33,6 +33,7 @@ from cablecal.sim.robot import Robot, command_lengths
 __all__ = [
     "Nominal",
     "Physics",
+    "WEIGHT_FLOOR_N_PER_M",
     "true_values",
     "reached",
     "to_robot_frame",
@@ -130,14 +131,29 @@ class Physics:
         return cls(robot, dev, np.asarray(fr["rotation"]), np.asarray(fr["translation_m"]))
 
 
+WEIGHT_FLOOR_N_PER_M = 1e-4
+"""Cable weight the model never goes below (N/m). A weightless slack cable carries nothing, so
+at weight 0 a slack cable's force has no derivative with respect to the weight, while any
+weight makes it pull in proportion (the derivative the solver needs to leave the bound). A
+slack cable of 1e-4 N/m pulls with about a millinewton: well under a micrometre of position."""
+
+
+def _at_least(x: jax.Array, lo: float) -> jax.Array:
+    """``max(x, lo)`` with the derivative of ``x``: the solver keeps a bounded value >= 0 (up to
+    rounding), and at the bound the derivative is the one-sided one into the feasible side."""
+    return x + jax.lax.stop_gradient(jnp.maximum(x, lo) - x)
+
+
 def true_values(nom: Nominal, dev: dict[str, jax.Array]) -> dict[str, jax.Array]:
     """The true robot's values: anchors (n, 3), offset (3,), radius, ea, weight, scale, homing."""
     return {
         "anchors_m": jnp.asarray(nom.anchors_m) + dev["anchor_m"],
         "attach_offset_m": jnp.asarray(nom.attach_offset_m) + dev["attach_offset_m"],
-        "pulley_radius_m": jnp.maximum(nom.pulley_radius_m + dev["pulley_radius_m"], 0.0),
+        "pulley_radius_m": _at_least(nom.pulley_radius_m + dev["pulley_radius_m"], 0.0),
         "ea_n": nom.ea_n * jnp.exp(dev["ea_rel"]),
-        "weight_n_per_m": jnp.maximum(nom.weight_n_per_m + dev["weight_n_per_m"], 0.0),
+        "weight_n_per_m": _at_least(
+            nom.weight_n_per_m + dev["weight_n_per_m"], WEIGHT_FLOOR_N_PER_M
+        ),
         "winch_scale": dev["winch_scale"],
         "winch_homing_m": dev["winch_homing_m"],
     }

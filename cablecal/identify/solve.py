@@ -7,8 +7,12 @@ The objective in scaled unknowns ``z`` (:mod:`cablecal.identify.params`) is
 with ``r`` the data residuals (m, 3 per row), ``w`` the robust weights (1 for least squares;
 Huber: ``min(1, k sigma / |r_i|)`` with k = 1.345, refreshed every iteration, IRLS) and
 ``sigma`` the data's noise level, re-estimated from the residuals until it settles (so the priors
-weigh against the data as they should). Steps solve ``(A + lambda diag A) dz = -g`` with
-``A = J^T W J + P`` (Marquardt); bounds (radius, weight >= 0) are kept by projection. The data
+weigh against the data as they should), from the RMS of the start's residuals down. Steps
+solve ``(A + lambda diag A) dz = -g`` with
+``A = J^T W J + P`` (Marquardt); bounds (radius, weight >= 0) are kept by projection, and an
+unknown at its bound that the gradient pushes further down is held out of the step (the others'
+step is solved without it). A round ends when a step lowers the cost, and the model predicted it
+to lower it, by at most :data:`FTOL` of the cost (MINPACK's ``ftol`` test). The data
 residuals and their Jacobian are computed by the caller's jitted JAX functions (float64); the
 small dense algebra is NumPy.
 """
@@ -28,6 +32,13 @@ HUBER_K = 1.345
 """Huber threshold in units of sigma (95 % efficiency for Gaussian noise)."""
 
 ProgressFn = Callable[[int, int, dict], None]
+
+FTOL = 1e-6
+"""A round has converged when a step lowers the cost, and the Gauss-Newton model predicted
+it to lower the cost, by at most this fraction (MINPACK's ``ftol`` test). Once sigma has
+settled the cost is about the number of residuals M, so the step changed chi^2 by at most
+1e-6 M (1 is a one-standard-error move). Straight cables that go slack make the cost kinked,
+and a stricter test would keep the solve creeping for many iterations without meaningful gain."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,10 +103,20 @@ def _round(
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(g))):
             raise NumericalError(f"identify: non-finite Jacobian at iteration {it}")
         diag = np.maximum(np.diag(a), 1e-12 * max(float(np.max(np.diag(a))), 1.0))
+        # A bound that the step would push further down is held for this step (projected
+        # Levenberg-Marquardt): the other unknowns' step is solved without it.
+        held = (z <= lower) & (g > 0.0)
+        g_free = np.where(held, 0.0, g)
         accepted = False
         for _ in range(12):
-            dz = np.linalg.solve(a + lam * np.diag(diag), -g)
+            m = a + lam * np.diag(diag)
+            m[held, :] = 0.0
+            m[:, held] = 0.0
+            m[held, held] = 1.0
+            dz = np.linalg.solve(m, -g_free)
             zn = np.maximum(z + dz, lower)
+            dz = zn - z
+            pred = -float(2.0 * g @ dz + dz @ a @ dz)  # the Gauss-Newton model's decrease
             rn = data_fn(zn)
             cn = float(np.sum((sw * rn.reshape(-1)) ** 2) + np.sum(prior * zn * zn))
             if np.isfinite(cn) and cn <= cost:
@@ -105,13 +126,12 @@ def _round(
         if progress is not None:
             progress(done + it, done + max_iterations, {"cost": cost, "lambda": lam})
         if not accepted:  # no step lowers the cost: at the minimum (to rounding)
-            converged = bool(np.max(np.abs(g)) < 1e-6 * (1.0 + cost))
+            converged = bool(np.max(np.abs(g_free)) < 1e-6 * (1.0 + cost))
             break
-        step = float(np.max(np.abs(zn - z)))
         z, r = zn, rn
         lam = max(lam / 3.0, 1e-12)
-        if step < 1e-6 or (cost - cn <= 1e-9 * cost and step < 1e-3):
-            converged = True  # the unknowns (prior sigmas) or the cost stopped moving
+        if cost - cn <= FTOL * cost and pred <= FTOL * cost:
+            converged = True
             break
     w = _weights(r, sigma, loss) * mask[:, None]
     sw = np.sqrt(w).reshape(-1) / sigma
@@ -130,7 +150,7 @@ def solve(
     prior: np.ndarray,
     lower: np.ndarray,
     loss: str = "l2",
-    sigma0_m: float = 1e-3,
+    sigma0_m: float | None = None,
     max_iterations: int = 100,
     rounds: int = 4,
     progress: ProgressFn | None = None,
@@ -146,7 +166,8 @@ def solve(
       prior: (P,) 1 where the entry has a finite prior (its residual is z), else 0.
       lower: (P,) lower bounds on z (``-inf`` for none).
       loss: ``"l2"`` or ``"huber"``.
-      sigma0_m: first guess of the data noise (m).
+      sigma0_m: first guess of the data noise (m); None: the RMS of the start's residuals
+        (rows in the fit, per coordinate).
       max_iterations: LM iterations per round.
       rounds: most re-estimations of sigma.
       progress: ``progress(done, total, info)`` after each iteration.
@@ -169,7 +190,11 @@ def solve(
             f"at the start (first: row {int(np.argmax(bad)) + 1})"
         )
     m_eff = 3.0 * float(mask.sum())
-    sigma = float(sigma0_m)
+    # The first round weighs the priors against the start's residuals: a noise level below the
+    # misfit left after the fit would make it a nearly unregularised solve that wanders along
+    # the directions only the priors determine; the rounds then lower sigma to the noise.
+    sigma = float(sigma0_m) if sigma0_m is not None else float(np.sqrt(np.sum(r0**2) / m_eff))
+    sigma = max(sigma, 1e-9)
     total_it = 0
     for _ in range(rounds):
         z, r, w, jw, cost, it, converged = _round(
