@@ -54,6 +54,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--n", type=int, default=20)
+    ap.add_argument("--max-iterations", type=int, default=100, help="identify's LM iterations")
     ap.add_argument("--only", choices=("A", "B"), default=None, help="run one experiment")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "physics_prior.json"))
     args = ap.parse_args()
@@ -123,7 +124,13 @@ def main() -> int:
             log(f"A seed {s}: {row}")
         if args.only != "A":  # B: 17 -> 33 kg
             robot17 = tmp / "robot17.toml"
-            rep17 = identify_robot([files[17]], config="default", out=robot17, folds=0)
+            rep17 = identify_robot(
+                [files[17]],
+                config="default",
+                out=robot17,
+                folds=0,
+                max_iterations=args.max_iterations,
+            )
             log(
                 "identified 17 kg: fit physics "
                 f"{rep17['metrics']['fit']['physics']['mae_mm']:.3f} mm"
