@@ -26,8 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from cablecal.sim import catenary_oracle
-from cablecal.sim.robot import Randomization, Robot, command_lengths
-from cablecal.sim.worlds import BATCHED_FIELDS, World, draw_worlds, rest_lengths
+from cablecal.sim.robot import Robot
+from cablecal.sim.worlds import BATCHED_FIELDS, World, draw_worlds, oracle_worlds, rest_lengths
 
 __all__ = [
     "FORCE_ITERATIONS",
@@ -152,11 +152,6 @@ def oracle_positions(
 
     Same worlds and keys as :func:`cablecal.sim.statics.oracle_positions`; float32.
     """
-    cmd = jnp.asarray(command_m, jnp.float32)
-    index = jnp.arange(cmd.shape[0], dtype=jnp.int32)
-    keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(key, i))[0])(index)
-    nominal = robot if randomize_worlds else robot.replace(randomization=Randomization())
-    world = draw_worlds(nominal, keys, payload_kg)
-    rest, _ = rest_lengths(world, command_lengths(robot, cmd))
+    cmd, world, rest, _ = oracle_worlds(robot, command_m, payload_kg, key, randomize_worlds)
     off = jnp.asarray(robot.attach_offset_m, jnp.float32)
     return _solve(robot, world, rest, cmd + off, ORACLE_ITERATIONS) - off

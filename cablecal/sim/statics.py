@@ -14,8 +14,8 @@ import numpy as np
 
 from cablecal.sim import sag
 from cablecal.sim.oracle import equilibrium
-from cablecal.sim.robot import Randomization, Robot, command_lengths
-from cablecal.sim.worlds import draw_worlds, rest_lengths
+from cablecal.sim.robot import Robot
+from cablecal.sim.worlds import oracle_worlds
 
 __all__ = ["payload_key", "oracle_positions", "oracle_reach"]
 
@@ -50,12 +50,7 @@ def oracle_positions(
         return sag.oracle_positions(
             robot, command_m, payload_kg, key, randomize_worlds=randomize_worlds
         )
-    cmd = jnp.asarray(command_m, jnp.float32)
-    index = jnp.arange(cmd.shape[0], dtype=jnp.int32)
-    keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(key, i))[0])(index)
-    nominal = robot if randomize_worlds else robot.replace(randomization=Randomization())
-    world = draw_worlds(nominal, keys, payload_kg)
-    rest, k = rest_lengths(world, command_lengths(robot, cmd))
+    cmd, world, rest, k = oracle_worlds(robot, command_m, payload_kg, key, randomize_worlds)
     off = jnp.asarray(robot.attach_offset_m, jnp.float32)
     r = float(np.asarray(robot.pulley_radius_m))
     solve = jax.vmap(lambda x, a, L, kk, m: equilibrium(x, a, L, kk, m, radius_m=r, pulley=r > 0.0))

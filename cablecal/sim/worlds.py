@@ -20,7 +20,7 @@ import numpy as np
 from flax import struct
 
 from cablecal.sim.oracle import newton_step
-from cablecal.sim.robot import Robot, pulley_geometry
+from cablecal.sim.robot import Randomization, Robot, command_lengths, pulley_geometry
 
 __all__ = [
     "World",
@@ -31,6 +31,7 @@ __all__ = [
     "make_mjx_model",
     "draw_worlds",
     "rest_lengths",
+    "oracle_worlds",
     "predictor",
     "spans",
     "randomize",
@@ -295,3 +296,23 @@ def _apply_spans(mjx_model: Any, sp: Spans, robot: Robot, x0: jax.Array) -> tupl
     assert set(fields) == set(BATCHED_FIELDS)
     in_axes = in_axes.tree_replace(dict.fromkeys(fields, 0))
     return mjx_model.tree_replace(fields), in_axes
+
+
+def oracle_worlds(
+    robot: Robot, command_m: jax.Array, payload_kg: float, key: jax.Array, randomize_worlds: bool
+) -> tuple[jax.Array, World, jax.Array, jax.Array]:
+    """The worlds the settle simulates for ``command_m``, for a static oracle to solve.
+
+    World i is drawn from ``split(fold_in(key, i))[0]`` as in the settle (without the
+    randomisation when ``randomize_worlds`` is False).
+
+    Returns:
+      ``(command_m (N, 3) float32, world, rest lengths (N, n) m, stiffness (N, n) N/m)``.
+    """
+    cmd = jnp.asarray(command_m, jnp.float32)
+    index = jnp.arange(cmd.shape[0], dtype=jnp.int32)
+    keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(key, i))[0])(index)
+    nominal = robot if randomize_worlds else robot.replace(randomization=Randomization())
+    world = draw_worlds(nominal, keys, payload_kg)
+    rest, k = rest_lengths(world, command_lengths(robot, cmd))
+    return cmd, world, rest, k
