@@ -39,7 +39,7 @@ for dev in gpu cpu; do
   step "${dev}_scratch_n1200" $cc fit "$d/sim/sim_33kg.csv" --out "$d/x" --samples 1200 --seed 0
 done
 step curve_cpu $cc curve "$d/sim/sim_33kg.csv" --init "$d/m17" --sizes 10,20,50 --seeds 2 --out "$d/curve_cpu.json"
-step identify $cc identify "$d/sim/sim_33kg.csv" --config default --out "$d/robot.toml" --folds 0 --json
+step identify $cc identify "$d/sim/sim_33kg.csv" --config default --frame none --samples 300 --out "$d/robot.toml" --folds 0 --json
 step eval_physics $cc evaluate "$d/robot.toml" "$d/test/test_33kg.csv" --json; cp "$d/eval_physics.out" "$d/eval_physics.json"
 step fit_physics_n20 $cc fit "$d/sim/sim_33kg.csv" --out "$d/m33p" --physics "$d/robot.toml" --samples 20 --seed 0 --json
 step eval_m33p $cc evaluate "$d/m33p" "$d/test/test_33kg.csv" --json; cp "$d/eval_m33p.out" "$d/eval_m33p.json"
