@@ -7,14 +7,13 @@ The objective in scaled unknowns ``z`` (:mod:`cablecal.identify.params`) is
 with ``r`` the data residuals (m, 3 per row), ``w`` the robust weights (1 for least squares;
 Huber: ``min(1, k sigma / |r_i|)`` with k = 1.345, refreshed every iteration, IRLS) and
 ``sigma`` the data's noise level, re-estimated from the residuals until it settles (so the priors
-weigh against the data as they should), from the RMS of the start's residuals down. Steps
-solve ``(A + lambda diag A) dz = -g`` with
-``A = J^T W J + P`` (Marquardt); bounds (radius, weight >= 0) are kept by projection, and an
-unknown at its bound that the gradient pushes further down is held out of the step (the others'
-step is solved without it). A round ends when a step lowers the cost, and the model predicted it
-to lower it, by at most :data:`FTOL` of the cost (MINPACK's ``ftol`` test). The data
-residuals and their Jacobian are computed by the caller's jitted JAX functions (float64); the
-small dense algebra is NumPy.
+weigh against the data as they should), starting from the RMS of the start's residuals. Steps
+solve ``(A + lambda diag A) dz = -g`` with ``A = J^T W J + P`` (Marquardt); bounds (radius,
+weight >= 0) are kept by projection, and an unknown at its bound that the gradient pushes further
+down is held out of the step (the others' step is solved without it). A round ends when a step
+lowers the cost, and the model predicted it to lower it, by at most :data:`FTOL` of the cost
+(MINPACK's ``ftol`` test). The data residuals and their Jacobian are computed by the caller's
+jitted JAX functions (float64); the small dense algebra is NumPy.
 """
 
 from __future__ import annotations
@@ -193,7 +192,11 @@ def solve(
     # The first round weighs the priors against the start's residuals: a noise level below the
     # misfit left after the fit would make it a nearly unregularised solve that wanders along
     # the directions only the priors determine; the rounds then lower sigma to the noise.
-    sigma = float(sigma0_m) if sigma0_m is not None else float(np.sqrt(np.sum(r0**2) / m_eff))
+    sigma = (
+        float(sigma0_m)
+        if sigma0_m is not None
+        else float(np.sqrt(np.sum(r0[mask > 0] ** 2) / m_eff))
+    )
     sigma = max(sigma, 1e-9)
     total_it = 0
     for _ in range(rounds):
