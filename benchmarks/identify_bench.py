@@ -26,9 +26,15 @@ B. The paper's real 33 kg robot (``../shared/seed-data``; skipped when it is abs
    and the priors. For each: the test MAE of physics beside raw (after a rigid registration
    fitted on the training rows: the frame alone) and linear (an affine fit on the training
    rows), the fit's noise level and its wall time. The main fit's parameter table (estimate,
-   nominal, se) is printed.
+   nominal, se) is printed, then where its test residual is (MAE per grid column x) beside the
+   raw data's steps between grid neighbours. Default variants: main, straight, sag, nopulley,
+   huber, fixgeo, fixea. ``loose`` (the winch, EA and pulley priors ten times wider, up to 300
+   iterations a round) is run only when named: on 2026-12-15 it took 161 iterations (5 min)
+   to 5.17 mm on the test rows, but its anchors moved 5-7 cm inwards in x and up to 19 mm in y,
+   so the identified config fails the check that the anchors' hull encloses the workspace
+   (1 cm tolerance) and ``identify`` refuses to write it.
 
-  python benchmarks/identify_bench.py                       # A and every B variant
+  python benchmarks/identify_bench.py                       # A and the default B variants
   python benchmarks/identify_bench.py --quick               # A, B main + straight cables only
   python benchmarks/identify_bench.py --part real --variants main,loose
   python benchmarks/identify_bench.py --out /tmp/identify_bench.json
@@ -79,9 +85,15 @@ VARIANTS: dict[str, tuple[str, dict[str, Any], dict[str, Any]]] = {
         {"fix": ["pulley"]},
     ),
     "huber": ("huber loss", {}, {"loss": "huber"}),
-    "loose": ("winch, EA, pulley priors x10 (--prior)", {}, {"priors": LOOSE}),
+    "loose": (
+        "winch, EA, pulley priors x10 (--prior)",
+        {},
+        {"priors": LOOSE, "max_iterations": 300},
+    ),
     "fixgeo": ("anchors and offset fixed (--fix anchor,attach)", {}, {"fix": ["anchor", "attach"]}),
+    "fixea": ("EA fixed at the nominal 6e4 N (--fix ea)", {}, {"fix": ["ea"]}),
 }
+DEFAULT_VARIANTS = ("main", "straight", "sag", "nopulley", "huber", "fixgeo", "fixea")
 QUICK_VARIANTS = ("main", "straight")
 
 
@@ -338,6 +350,57 @@ def print_parameters(res: dict[str, Any]) -> None:
     print("(z: deviation from nominal in prior sigmas)")
 
 
+def structure(work: Path, name: str, train: Path, test: Path) -> dict[str, Any]:
+    """Where the physics-only residual of variant ``name`` is, and the raw data's jumps.
+
+    ``by_x``: test MAE (mm) per target x column of the grid. ``jumps``: pairs of neighbouring
+    grid points (one y step apart, same x and z) whose raw z error (after a rigid registration
+    on all rows) differs by more than 20 mm, out of all such pairs: the data's steps where the
+    slack cable of the four changes.
+    """
+    from cablecal.data.dataset import read_dataset
+    from cablecal.data.registration import register
+    from cablecal.identify.model import commands_for, load_physics
+
+    phys, _ = load_physics(work / f"real_{name}.toml")
+    te = read_dataset(test)
+    m = te.measured_m @ phys.frame_rotation.T + phys.frame_translation_m
+    res = np.abs(te.target_m - commands_for(phys, m, np.asarray(te.payload_kg))) * 1e3
+    by_x = {}
+    for x in np.unique(np.round(te.target_m[:, 0], 4)):
+        sel = np.abs(te.target_m[:, 0] - x) < 1e-3
+        by_x[f"{x:+.3f}"] = {"rows": int(sel.sum()), "mae_mm": float(res[sel].mean())}
+    tr = read_dataset(train)
+    t = np.concatenate([tr.target_m, te.target_m])
+    meas = np.concatenate([tr.measured_m, te.measured_m])
+    rigid = register(t, meas, mode="rigid")
+    ez = (t - meas @ rigid.rotation.T - rigid.translation_m)[:, 2] * 1e3
+    key = {tuple(np.round(p, 4)): e for p, e in zip(t, ez, strict=True)}
+    steps = [
+        abs(key[(x, round(y + 0.25, 4), z)] - e)
+        for (x, y, z), e in key.items()
+        if (x, round(y + 0.25, 4), z) in key
+    ]
+    return {
+        "variant": name,
+        "by_x": by_x,
+        "jumps_over_20mm": int(np.sum(np.asarray(steps) > 20.0)),
+        "neighbour_pairs": len(steps),
+        "largest_jump_mm": float(np.max(steps)),
+    }
+
+
+def print_structure(st: dict[str, Any]) -> None:
+    print(f"\nwhere the physics residual is ({st['variant']}; test MAE by target x, mm)")
+    print("  " + " ".join(f"{x:>6s}" for x in st["by_x"]))
+    print("  " + " ".join(f"{v['mae_mm']:6.2f}" for v in st["by_x"].values()))
+    print(
+        f"raw z error steps > 20 mm between grid neighbours (y step 0.25 m): "
+        f"{st['jumps_over_20mm']} of {st['neighbour_pairs']} pairs, largest "
+        f"{st['largest_jump_mm']:.0f} mm"
+    )
+
+
 def print_real(results: dict[str, dict[str, Any]]) -> None:
     print(
         "\nB. real 33 kg (711 training / 474 test rows, tracker frame fitted); test MAE, mm "
@@ -373,7 +436,7 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "identify_bench.json"))
     ap.add_argument("--keep", default=None, help="keep the data and identified configs here")
     args = ap.parse_args()
-    names = QUICK_VARIANTS if args.quick else tuple(VARIANTS)
+    names = QUICK_VARIANTS if args.quick else DEFAULT_VARIANTS
     if args.variants:
         names = tuple(args.variants.split(","))
         unknown = [n for n in names if n not in VARIANTS]
@@ -401,9 +464,11 @@ def main() -> int:
                     msg = r.get("error") or f"physics {r['physics_mae_mm']:.3f} mm"
                     print(f"  {name}: {msg} ({time.time() - t0:.0f} s)", flush=True)
                 print_real(doc["real"])
-                first = next((r for r in doc["real"].values() if "error" not in r), None)
+                first = next((k for k, r in doc["real"].items() if "error" not in r), None)
                 if first is not None:
-                    print_parameters(first)
+                    print_parameters(doc["real"][first])
+                    doc["structure"] = structure(work, first, train, test)
+                    print_structure(doc["structure"])
     doc["wall_s"] = time.time() - t0
     out.write_text(json.dumps(doc, indent=1, default=float) + "\n")
     print(f"\nwrote {out} ({doc['wall_s']:.0f} s)")
