@@ -38,7 +38,7 @@ def _enable_compile_cache() -> None:
     if cache and cache != "0":
         with contextlib.suppress(Exception):
             jax.config.update("jax_compilation_cache_dir", cache)
-            jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 @app.command("fit")

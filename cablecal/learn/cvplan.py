@@ -12,7 +12,6 @@ import dataclasses
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from cablecal.learn.members import source_member, source_view
@@ -208,25 +207,26 @@ def cv_loops(
     k = fm.shape[0]
     steps = s.loop_steps(loops)
     spec = s.spec(steps)
-    p0, anc, xs, ys, stds, lams, sizes = [], [], [], [], [], [], []
+    p0, anc, xs, ys, stds, lams, sizes, budgets = [], [], [], [], [], [], [], []
     for st in loops:
         grid = (o.l2,) if o.l2 is not None else st.grid
         start = source_member(s.src, 0) if st.from_source else state_of(s.config, o.seed)
         xn, yn = s.standardised(st)
         m = len(grid) * k
         p0 += [start] * m
-        anc += [start if st.from_source else jax.tree.map(jnp.zeros_like, start)] * m
+        anc += [start if st.from_source else jax.tree.map(np.zeros_like, start)] * m
         xs.append(np.repeat(xn[s.idx][None], m, 0))
         ys.append(np.repeat(yn[s.idx][None], m, 0))
         stds.append(np.repeat(s.scalers(st)[1].std[None], m, 0))
         lams.append(np.repeat(np.asarray(grid, np.float64), k))
         sizes.append(len(grid))
+        budgets.append(np.full(m, s.budget_warm if st.warm else s.cv_budget))
     nm = sum(sizes) * k
     _, hist = run_loop(
         s.graphdef,
         stack_states(p0),
         stack_states(anc),
-        jax.tree.map(lambda a: jnp.float32(1.0), p0[0]),
+        jax.tree.map(lambda a: np.float32(1.0), p0[0]),
         np.concatenate(xs),
         np.concatenate(ys),
         np.tile(~fm, (sum(sizes), 1)).astype(np.float64),
@@ -238,6 +238,8 @@ def cv_loops(
         progress=progress,
         phase="cv",
         patience=CV_PATIENCE,
+        group=k,  # one group per candidate x L2 value: each stops on its own
+        budget=np.concatenate(budgets),
     )
     v = hist["val_mae_mm"]
     assert v.shape[1] == nm

@@ -30,7 +30,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.linalg import solve_triangular
 
 __all__ = ["MEMORY", "TRIAL_STEPS", "LbfgsState", "init", "step"]
 
@@ -76,6 +75,25 @@ def _steepest(g: jax.Array) -> jax.Array:
     return -g * (FIRST_STEP / jnp.maximum(jnp.max(jnp.abs(g)), 1e-30))
 
 
+def _solve_upper(r: jax.Array, b: jax.Array, *, transpose: bool = False) -> jax.Array:
+    """``r^{-1} b`` (or ``r^{-T} b``) for the small upper-triangular ``r`` by substitution.
+
+    Unrolled element operations: under ``vmap`` a LAPACK ``trsm`` is a batched custom call,
+    slower for MEMORY x MEMORY systems and a source of XLA:CPU thread-pool stalls when several
+    programs run at once.
+    """
+    k = r.shape[0]
+    x: list[jax.Array | None] = [None] * k
+    order = range(k) if transpose else reversed(range(k))
+    for i in order:
+        done = [j for j in range(k) if x[j] is not None]
+        acc = b[i]
+        for j in done:
+            acc = acc - (r[j, i] if transpose else r[i, j]) * x[j]
+        x[i] = acc / r[i, i]
+    return jnp.stack(x)
+
+
 def _direction(st: LbfgsState, k: jax.Array) -> jax.Array:
     """``-H g``: ``H = gamma I + [S, gamma Y] W [S, gamma Y]^T``, pairs oldest to newest."""
     order = (k + jnp.arange(MEMORY)) % MEMORY  # slot k is the oldest (next to be overwritten)
@@ -86,8 +104,8 @@ def _direction(st: LbfgsState, k: jax.Array) -> jax.Array:
     r = jnp.triu(sy) * (v[:, None] * v[None, :]) + jnp.diag(1.0 - v)
     d = jnp.diag(sy) * v
     gamma = st.gamma
-    r_sg = solve_triangular(r, sg * v, lower=False)
-    p = solve_triangular(r, d * r_sg + gamma * (yy @ r_sg) - gamma * yg, trans="T", lower=False)
+    r_sg = _solve_upper(r, sg * v)
+    p = _solve_upper(r, d * r_sg + gamma * (yy @ r_sg) - gamma * yg, transpose=True)
     q = -r_sg
     inv = jnp.argsort(order)
     hg = gamma * st.grad + (p * v)[inv] @ st.s + gamma * ((q * v)[inv] @ st.y)

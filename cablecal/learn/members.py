@@ -67,6 +67,9 @@ class FittedModel:
         return members_error_m(self.graphdef, self.params, self.post, scalers, x_m).mean(axis=0)
 
 
+_head_features = jax.jit(head_features, static_argnums=0)
+
+
 def source_member(src: Compensator, i: int) -> Any:
     """Weights of member ``i % K`` of the source model."""
     return member(src.params, i % src.ensemble)
@@ -81,7 +84,7 @@ def source_view(s: Setup, i: int, rows: np.ndarray) -> SourceView:
     post = jnp.asarray(s.src.post[k : k + 1], jnp.float32)
     xj = jnp.asarray(xn, jnp.float32)
     fn = np.asarray(predict_members(s.graphdef, one, post, xj)[0], np.float64)
-    h = np.asarray(head_features(s.graphdef, p, xj), np.float64)
+    h = np.asarray(_head_features(s.graphdef, p, xj), np.float64)
     return SourceView(xn, fn, h, output_layer(p))
 
 
@@ -105,7 +108,7 @@ def _loop_members(st: Strategy, hyper: dict[str, Any], s: Setup, w, progress):
         anchor = params0
     else:
         params0 = stack_states([state_of(s.config, o.seed + i) for i in range(kk)])
-        anchor = jax.tree.map(jnp.zeros_like, params0)
+        anchor = jax.tree.map(np.zeros_like, params0)
     post = np.zeros((kk, n_post(s.config.n_in), 3))
     steps = int(hyper["steps"])
     if steps <= 0:
@@ -115,7 +118,7 @@ def _loop_members(st: Strategy, hyper: dict[str, Any], s: Setup, w, progress):
         s.graphdef,
         params0,
         anchor,
-        jax.tree.map(lambda a: jnp.float32(1.0), member(params0, 0)),
+        jax.tree.map(lambda a: np.float32(1.0), member(params0, 0)),
         xn,
         yn,
         w,
@@ -150,7 +153,7 @@ def fit_members(
         params, post, hist = _closed_members(st, hyper, s, w)
     else:
         params, post, hist = _loop_members(st, hyper, s, w, progress)
-    if not all(bool(jnp.all(jnp.isfinite(a))) for a in jax.tree.leaves(params)):
+    if not all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree.leaves(params)):
         raise NumericalError("fit diverged (NaN/inf weights); nothing was written")
     sx, se = s.scalers(st)
     return FittedModel(st.name, dict(hyper), s.config, s.graphdef, params, post, sx, se, hist)

@@ -185,23 +185,31 @@ _GRAPHDEFS: dict[ModelConfig, Any] = {}
 def graphdef_of(cfg: ModelConfig) -> Any:
     """The (cached, so jitted code is reused across fits) NNX graphdef of an architecture."""
     if cfg not in _GRAPHDEFS:
-        _GRAPHDEFS[cfg] = nnx.split(create_model(cfg, 0))[0]
+        _GRAPHDEFS[cfg] = nnx.split(nnx.eval_shape(lambda: create_model(cfg, 0)))[0]
     return _GRAPHDEFS[cfg]
 
 
+_INITS: dict[ModelConfig, Any] = {}
+
+
 def state_of(cfg: ModelConfig, seed: int) -> Any:
-    """The seeded initial weights (nnx.State) of one network."""
-    return nnx.split(create_model(cfg, seed))[1]
+    """The seeded initial weights (nnx.State) of one network: those of
+    ``create_model(cfg, seed)``, drawn by one jitted program per architecture (the seed is
+    an argument, so every seed reuses it)."""
+    if cfg not in _INITS:
+        _INITS[cfg] = jax.jit(lambda key: nnx.split(MLP(cfg, rngs=nnx.Rngs(key)))[1])
+    return _INITS[cfg](jax.random.key(int(seed)))
 
 
 def stack_states(states: list[Any]) -> Any:
-    """Stack nnx.States of one architecture along a new leading (network) axis."""
-    return jax.tree.map(lambda *a: jnp.stack(a), *states)
+    """Stack nnx.States of one architecture along a new leading (network) axis (host arrays:
+    stacking and slicing on the host compiles nothing)."""
+    return jax.tree.map(lambda *a: np.stack([np.asarray(v) for v in a]), *states)
 
 
 def member(params: Any, i: int) -> Any:
     """Network ``i`` of stacked ``params``."""
-    return jax.tree.map(lambda a: a[i], params)
+    return jax.tree.map(lambda a: np.asarray(a)[i], params)
 
 
 def apply_network(graphdef: Any, params: Any, xn: jax.Array) -> jax.Array:

@@ -21,7 +21,6 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from flax import nnx, serialization
 
@@ -69,8 +68,8 @@ def _key(path: tuple[Any, ...]) -> str:
 
 def template_state(cfg: ModelConfig, ensemble: int = 1) -> tuple[Any, Any]:
     """(graphdef, params) of ``cfg`` with a leading ensemble axis of size ``ensemble``."""
-    graphdef, state = nnx.split(create_model(cfg, 0))
-    stacked = jax.tree.map(lambda a: jnp.stack([a] * ensemble), state)
+    graphdef, state = nnx.split(nnx.eval_shape(lambda: create_model(cfg, 0)))
+    stacked = jax.tree.map(lambda a: np.zeros((ensemble, *a.shape), a.dtype), state)
     return graphdef, stacked
 
 
@@ -94,7 +93,7 @@ def flat_to_params(cfg: ModelConfig, flat: dict[str, Any], ensemble: int) -> Any
         v = np.asarray(flat[k], dtype=np.float32)
         if v.shape != ref.shape:
             raise ValueError(f"weights {k!r} have shape {v.shape}, architecture needs {ref.shape}")
-        new.append(jnp.asarray(v))
+        new.append(v)
     nnx.replace_by_pure_dict(template, jax.tree_util.tree_unflatten(treedef, new))
     return template
 

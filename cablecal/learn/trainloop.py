@@ -12,36 +12,50 @@ trainable mask (1 for trainable weights, 0 for frozen ones). Dividing the penalt
 weight makes ``lam`` a prior strength that keeps its meaning from 20 rows to 20,000.
 
 Every network has its own inputs, targets, weights, anchor, mask and ``lam``, so one call can
-train several transfer strategies side by side. Networks run in groups of ``GROUP`` (a ``vmap``
-of ``GROUP`` networks per jitted call, groups one after the other): a group's L-BFGS memory
-stays in the CPU cache, which measured faster than one wide ``vmap``, and the compiled program
-depends only on the architecture, the loop spec and the (bucketed, :func:`row_bucket`) row
-count, so CV and final fits of any size share it (also across runs, through JAX's persistent
-compilation cache). Parameters travel as flat vectors.
+train several transfer strategies side by side. Networks run in groups (a ``vmap`` of one
+group's networks per jitted call, :func:`group_size`), and the groups run concurrently, one
+per CPU the process may use, from worker threads: each group's program then runs on one core
+with its L-BFGS memory in that core's cache. Measured on 2 cores, 40 networks on 20 rows: one
+group after the other in groups of 8, 217 us per network-iteration; one group of 40, 150 us;
+two concurrent groups of 10, 92 us (``benchmarks/RESULTS.md``). The compiled program depends
+only on the architecture, the loop spec, the group size and the (bucketed, :func:`row_bucket`)
+row count, so it is shared across fits (also across runs, through JAX's persistent compilation
+cache). Parameters travel as flat vectors.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import threading
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from jax.flatten_util import ravel_pytree
 
 from cablecal.learn import lbfgs
 from cablecal.learn.model import apply_network
 from cablecal.progress import ProgressFn
+from cablecal.threads import available_cpus
 
-__all__ = ["GROUP", "LoopSpec", "row_bucket", "run_loop"]
+__all__ = ["GROUP_MAX", "LoopSpec", "group_size", "row_bucket", "run_loop"]
 
 L1_SMOOTH = 1e-3
-GROUP = 8
-"""Networks per ``vmap`` group inside one jitted chunk."""
+GROUP_MAX = 16
+"""Most networks per ``vmap`` group inside one jitted chunk."""
+
+
+def group_size(m: int, workers: int) -> int:
+    """Networks per group for ``m`` networks on ``workers`` concurrent groups: the smallest
+    size that gives every worker the same number of groups of at most :data:`GROUP_MAX`
+    (e.g. 40 networks on 2 workers: 10; 5 networks: 3)."""
+    workers = max(int(workers), 1)
+    rounds = -(-m // (workers * GROUP_MAX))
+    return max(1, -(-m // (workers * rounds)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,10 +123,9 @@ def _make_fns(graphdef, unravel, spec: LoopSpec, n_rows: int) -> tuple[Callable,
                 return obj(True, q, a, m, x, y, w, lam, w)
 
             def body(c, k):
-                q, s = c
-                q2, s2 = lbfgs.step(fun, q, s, k)
-                live = k < k_end  # steps past the budget (a partial last chunk) change nothing
-                q, s = jax.tree.map(lambda u, v: jnp.where(live, u, v), (q2, s2), (q, s))
+                # steps past the budget (a partial last chunk) change nothing; ``k`` is not
+                # batched, so this stays a branch under vmap (no select over the state)
+                q, s = jax.lax.cond(k < k_end, lambda c: lbfgs.step(fun, *c, k), lambda c: c, c)
                 return (q, s), s.value
 
             ks = k0 + jnp.arange(spec.chunk, dtype=jnp.int32)
@@ -169,9 +182,21 @@ _UNRAVEL: dict[Any, Callable[[jax.Array], Any]] = {}
 
 
 def _unravel_of(graphdef: Any, one: Any) -> Callable[[jax.Array], Any]:
-    """The (cached, so jitted code is reused) flat-vector -> nnx.State map of an architecture."""
+    """The (cached, so jitted code is reused) flat-vector -> nnx.State map of an architecture,
+    in the layout of :func:`_flat` (``ravel_pytree``'s); it only slices and reshapes, inside
+    the jitted programs."""
     if graphdef not in _UNRAVEL:
-        _UNRAVEL[graphdef] = ravel_pytree(one)[1]
+        leaves, treedef = jax.tree.flatten(one)
+        shapes = [tuple(np.shape(v)) for v in leaves]
+        ends = np.cumsum([int(np.prod(sh)) for sh in shapes]).tolist()
+
+        def unravel(z: jax.Array) -> Any:
+            parts = [
+                z[a:b].reshape(sh) for a, b, sh in zip([0, *ends[:-1]], ends, shapes, strict=True)
+            ]
+            return jax.tree.unflatten(treedef, parts)
+
+        _UNRAVEL[graphdef] = unravel
     return _UNRAVEL[graphdef]
 
 
@@ -194,12 +219,30 @@ def _pad_rows(a: np.ndarray, n: int) -> np.ndarray:
     return np.concatenate([a, np.zeros((a.shape[0], n - a.shape[1]), a.dtype)], 1)
 
 
-def _pad(a: np.ndarray | jax.Array, m: int) -> jax.Array:
+def _pad(a: Any, m: int) -> np.ndarray:
     """Pad the leading axis to ``m`` rows by repeating row 0 (padding networks are dropped)."""
-    a = jnp.asarray(a)
+    a = np.asarray(a)
     if a.shape[0] == m:
         return a
-    return jnp.concatenate([a, jnp.repeat(a[:1], m - a.shape[0], axis=0)])
+    return np.concatenate([a, np.repeat(a[:1], m - a.shape[0], axis=0)])
+
+
+def _flat(params: Any, m: int) -> np.ndarray:
+    """(m, P) flat vectors of stacked ``params`` (the layout of ``ravel_pytree``), on the host."""
+    return np.concatenate(
+        [np.asarray(v, np.float32).reshape(m, -1) for v in jax.tree.leaves(params)], axis=1
+    )
+
+
+def _unflat(z: np.ndarray, one: Any) -> Any:
+    """Stacked params (leading axis ``len(z)``) from flat vectors, the inverse of :func:`_flat`."""
+    leaves, treedef = jax.tree.flatten(one)
+    out, at = [], 0
+    for v in leaves:
+        size = int(np.size(v))
+        out.append(z[:, at : at + size].reshape(len(z), *np.shape(v)))
+        at += size
+    return jax.tree.unflatten(treedef, out)
 
 
 def run_loop(
@@ -219,6 +262,9 @@ def run_loop(
     progress: ProgressFn | None = None,
     phase: str = "fit",
     patience: int = 0,
+    workers: int | None = None,
+    group: int | None = None,
+    budget: np.ndarray | None = None,
 ) -> tuple[Any, dict[str, np.ndarray]]:
     """Train M networks at once.
 
@@ -241,22 +287,29 @@ def run_loop(
       patience: with ``w_val``, stop a group of networks once every one of them has not
         improved its validation error for this many chunks (0: never); the rest of its history
         repeats the last chunk, as if it had stopped training.
+      workers: groups trained concurrently (None: one per CPU the process may use).
+      group: networks per group (None: :func:`group_size`). The CV passes its fold count, so
+        that every group is one candidate x L2 value and stops on its own (``patience``),
+        whatever else runs beside it.
+      budget: (M,) iterations of each network (<= ``spec.steps``; None: ``spec.steps``). A
+        group runs for its largest budget; its history then repeats its last chunk.
 
     Returns:
       (params, history) with history["step"] (C,), ["loss"] (C, M) and, with ``w_val``,
       ["val_mae_mm"] (C + 1, M) (first entry: before training).
     """
     m = int(np.asarray(lam).shape[0])
-    mp = -(-m // GROUP) * GROUP
+    workers = available_cpus() if workers is None else max(int(workers), 1)
+    group = group_size(m, workers) if group is None else max(1, min(int(group), m))
+    mp = -(-m // group) * group
     n = int(np.shape(x)[-2])
-    one = jax.tree.map(lambda a: a[0], params0)
+    one = jax.tree.map(lambda a: np.asarray(a)[0], params0)
     unravel = _unravel_of(graphdef, one)
-    flat = jax.vmap(lambda q: ravel_pytree(q)[0])
-    z = _pad(flat(params0), mp)
-    a = _pad(flat(anchor), mp)
-    if jax.tree.leaves(tmask)[0].ndim == jax.tree.leaves(one)[0].ndim:  # one mask for all
-        tmask = jax.tree.map(lambda t, q: jnp.broadcast_to(t, (m, *q.shape)), tmask, one)
-    mk = _pad(flat(jax.tree.map(lambda t, q: t * jnp.ones_like(q), tmask, params0)), mp)
+    z = _pad(_flat(params0, m), mp)
+    a = _pad(_flat(anchor, m), mp)
+    # one mask for all networks, a scalar per leaf, or one per network: broadcast on the host
+    full = jax.tree.map(lambda t, q: np.broadcast_to(np.asarray(t), np.shape(q)), tmask, params0)
+    mk = _pad(_flat(full, m), mp)
     n_pad = row_bucket(n) if spec.optimizer == "lbfgs" else n
     xs = np.asarray(x, np.float32)
     ys = np.asarray(y, np.float32)
@@ -267,52 +320,90 @@ def run_loop(
     lj = _pad(np.asarray(lam, np.float32), mp)
     key_spec = dataclasses.replace(spec, steps=0) if spec.optimizer == "lbfgs" else spec
     init_fn, chunk_fn = _make_fns(graphdef, unravel, key_spec, n_pad)
-    keys = jax.random.split(jax.random.key(seed), mp)
+    keys = _pad(np.random.default_rng([seed, 4]).integers(0, 2**32, (m, 2), np.uint32), mp)
     std = np.ones(3) if out_std is None else np.asarray(out_std, np.float64)
     scale = 1e3 * np.broadcast_to(std, (m, 3))
     scale = np.concatenate([scale, np.repeat(scale[:1], mp - m, 0)])
     n_chunks = max(1, -(-spec.steps // spec.chunk))
     wvj = None if w_val is None else _pad(_pad_rows(np.asarray(w_val, np.float32), n_pad), mp)
-    k_end = jnp.int32(spec.steps)
-    outs, losses, vals = [], [], []
-    n_groups = mp // GROUP
-    for g in range(n_groups):  # one group at a time: same compiled program for any M
-        sl = slice(g * GROUP, (g + 1) * GROUP)
-        zg, ag, mg, xg, yg, wg, lg, kg = (v[sl] for v in (z, a, mk, xj, yj, wj, lj, keys))
+    if budget is not None:
+        budget = _pad(np.minimum(np.asarray(budget, np.int64), spec.steps), mp)
+    n_groups = mp // group
+    lock = threading.Lock()
+    done = [0] * n_groups
+
+    def report(g: int, steps_done: int, info: dict[str, Any]) -> None:
+        if progress is None:
+            return
+        with lock:  # one caller at a time, with the total over every group
+            done[g] = steps_done
+            progress(sum(done), n_groups * spec.steps, info)
+
+    def run_group(g: int) -> tuple[jax.Array, np.ndarray, np.ndarray | None]:
+        sl = slice(g * group, (g + 1) * group)
+        parts = (z, a, mk, xj, yj, wj, lj, keys)
+        zg, ag, mg, xg, yg, wg, lg, kg = (v[sl] for v in parts)  # host slices
         st = init_fn(zg, ag, mg, xg, yg, wg, lg)
 
-        def val(zz, sl=sl, xg=xg, yg=yg):
+        def val(zz):
             v = np.asarray(_val_mae(graphdef, unravel, zz, xg, yg, wvj[sl]))
             return (v * scale[sl]).mean(axis=1)
 
         gl, gv = [], [val(zg)] if wvj is not None else []
+        info: dict[str, Any] = {"phase": phase}
+        g_steps = spec.steps if budget is None else int(np.max(budget[sl]))
+        g_chunks = max(1, -(-g_steps // spec.chunk))
         for c in range(n_chunks):
+            if stop.is_set():  # the caller was interrupted: leave within one chunk
+                raise _Cancelled
+            if c >= g_chunks:  # past this group's budget: its models stay as they are
+                gl += [gl[-1]] * (n_chunks - c)
+                gv += [gv[-1]] * (n_chunks - c) if gv else []
+                report(g, spec.steps, info)
+                break
             zg, st, kg, loss = chunk_fn(
-                jnp.int32(c * spec.chunk), k_end, zg, st, kg, ag, mg, xg, yg, wg, lg
+                jnp.int32(c * spec.chunk), jnp.int32(g_steps), zg, st, kg, ag, mg, xg, yg, wg, lg
             )
             gl.append(np.asarray(loss))
-            info: dict[str, Any] = {"phase": phase, "loss": _finite_mean(gl[-1])}
+            info = {"phase": phase, "loss": _finite_mean(gl[-1])}
             if wvj is not None:
                 gv.append(val(zg))
                 info["val_mm"] = _finite_mean(gv[-1])
-            if progress is not None:
-                done = g * spec.steps + min((c + 1) * spec.chunk, spec.steps)
-                progress(done, n_groups * spec.steps, info)
+            report(g, min((c + 1) * spec.chunk, spec.steps), info)
             if patience and wvj is not None and _stalled(gv, patience):
                 gl += [gl[-1]] * (n_chunks - 1 - c)  # the group stops: its models stay as they
                 gv += [gv[-1]] * (n_chunks - 1 - c)  # are for the rest of the budget
+                report(g, spec.steps, info)
                 break
-        outs.append(zg)
-        losses.append(np.stack(gl))
-        vals.append(np.stack(gv) if gv else None)
-    z = jnp.concatenate(outs)
+        return zg, np.stack(gl), np.stack(gv) if gv else None
+
+    stop = threading.Event()
+    if n_groups == 1 or workers == 1:
+        results = [run_group(g) for g in range(n_groups)]
+    else:  # XLA releases the GIL while a program runs: one group per core at a time
+        with ThreadPoolExecutor(max_workers=min(workers, n_groups)) as pool:
+            futures = [pool.submit(run_group, g) for g in range(n_groups)]
+            try:
+                results = [f.result() for f in futures]
+            except BaseException:  # a signal or an error: the other workers stop too
+                stop.set()
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
+    outs = [r[0] for r in results]
+    losses = [r[1] for r in results]
+    vals = [r[2] for r in results]
+    z = np.concatenate([np.asarray(o) for o in outs])
     hist = {
         "step": np.asarray([min((c + 1) * spec.chunk, spec.steps) for c in range(n_chunks)]),
         "loss": np.concatenate(losses, axis=1)[:, :m],
     }
     if wvj is not None:
         hist["val_mae_mm"] = np.concatenate(vals, axis=1)[:, :m]
-    return jax.vmap(unravel)(z[:m]), hist
+    return _unflat(z[:m], one), hist
+
+
+class _Cancelled(Exception):
+    """A worker's group stopped because the run was interrupted."""
 
 
 def _stalled(vals: list[np.ndarray], patience: int) -> bool:

@@ -1,0 +1,97 @@
+"""The training loop's groups: concurrent groups give the same networks as one group after the
+other, per-network budgets stop a group where its budget ends, an error in one worker stops the
+others, and the host-side flattening is ``ravel_pytree``'s layout."""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import numpy as np
+import pytest
+from jax.flatten_util import ravel_pytree
+
+from cablecal.learn import trainloop as tl
+from cablecal.learn.model import ModelConfig, graphdef_of, stack_states, state_of
+
+CFG = ModelConfig((16, 16), "tanh", 3)
+
+
+def _problem(m: int, n: int = 24, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(n, 3))
+    y = np.tanh(x @ rng.normal(size=(3, 3)))
+    p0 = stack_states([state_of(CFG, i) for i in range(m)])
+    anchor = jax.tree.map(np.zeros_like, p0)
+    mask = jax.tree.map(lambda a: np.float32(1.0), state_of(CFG, 0))
+    return p0, anchor, mask, x, y, np.ones((m, n)), np.full(m, 0.1)
+
+
+def _leaves(params) -> list[np.ndarray]:
+    return [np.asarray(v) for v in jax.tree.leaves(params)]
+
+
+def test_group_size_splits_evenly_over_workers():
+    assert tl.group_size(40, 2) == 10
+    assert tl.group_size(5, 2) == 3
+    assert tl.group_size(1, 2) == 1
+    assert tl.group_size(40, 1) == 14  # three groups of at most GROUP_MAX
+    assert all(tl.group_size(m, w) <= tl.GROUP_MAX for m in range(1, 200) for w in (1, 2, 4))
+
+
+def test_concurrent_groups_equal_sequential_groups():
+    p0, a, mk, x, y, w, lam = _problem(8)
+    spec = tl.LoopSpec(steps=60, chunk=20)
+    gd = graphdef_of(CFG)
+    one, h1 = tl.run_loop(gd, p0, a, mk, x, y, w, lam, spec, workers=1, group=2, w_val=w)
+    two, h2 = tl.run_loop(gd, p0, a, mk, x, y, w, lam, spec, workers=2, group=2, w_val=w)
+    for u, v in zip(_leaves(one), _leaves(two), strict=True):
+        np.testing.assert_array_equal(u, v)
+    np.testing.assert_array_equal(h1["val_mae_mm"], h2["val_mae_mm"])
+    assert h1["loss"].shape == (3, 8)
+    assert np.all(h1["loss"][-1] < h1["loss"][0])  # it trains
+
+
+def test_budget_per_network_stops_its_group():
+    p0, a, mk, x, y, w, lam = _problem(4)
+    gd = graphdef_of(CFG)
+    spec = tl.LoopSpec(steps=60, chunk=20)
+    mixed, h = tl.run_loop(
+        gd, p0, a, mk, x, y, w, lam, spec, workers=2, group=2, budget=np.array([20, 20, 60, 60])
+    )
+    short, _ = tl.run_loop(gd, p0, a, mk, x, y, w, lam, tl.LoopSpec(steps=20, chunk=20), group=2)
+    full, _ = tl.run_loop(gd, p0, a, mk, x, y, w, lam, spec, group=2)
+    for got, s, f in zip(_leaves(mixed), _leaves(short), _leaves(full), strict=True):
+        np.testing.assert_allclose(got[:2], s[:2], rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(got[2:], f[2:], rtol=1e-6, atol=1e-7)
+    assert np.all(h["loss"][1:, :2] == h["loss"][0, :2])  # the stopped group's history repeats
+
+
+def test_error_in_one_worker_stops_the_others():
+    p0, a, mk, x, y, w, lam = _problem(8)
+    gd = graphdef_of(CFG)
+    spec = tl.LoopSpec(steps=200_000, chunk=50)
+    calls = []
+
+    def progress(done, total, info):
+        calls.append(done)
+        if len(calls) == 2:
+            raise RuntimeError("stop here")
+
+    t0 = time.monotonic()
+    with pytest.raises(RuntimeError, match="stop here"):
+        tl.run_loop(gd, p0, a, mk, x, y, w, lam, spec, workers=2, group=2, progress=progress)
+    assert time.monotonic() - t0 < 30  # 200,000 iterations x 4 groups would take far longer
+
+
+def test_host_flattening_is_ravel_pytree_layout():
+    p0, *_ = _problem(3)
+    flat = tl._flat(p0, 3)
+    one = jax.tree.map(lambda v: np.asarray(v)[1], p0)
+    np.testing.assert_array_equal(flat[1], np.asarray(ravel_pytree(one)[0]))
+    back = tl._unflat(flat, one)
+    for u, v in zip(_leaves(back), _leaves(p0), strict=True):
+        np.testing.assert_array_equal(u, v)
+    unravel = tl._unravel_of(graphdef_of(CFG), one)
+    for u, v in zip(_leaves(unravel(flat[1])), _leaves(one), strict=True):
+        np.testing.assert_array_equal(u, v)
