@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
+from cablecal.learn import batching
 from cablecal.learn import trainloop as tl
 from cablecal.learn.model import ModelConfig, graphdef_of, stack_states, state_of
 
@@ -32,11 +33,12 @@ def _leaves(params) -> list[np.ndarray]:
 
 
 def test_group_size_splits_evenly_over_workers():
-    assert tl.group_size(40, 2) == 10
-    assert tl.group_size(5, 2) == 3
-    assert tl.group_size(1, 2) == 1
-    assert tl.group_size(40, 1) == 14  # three groups of at most GROUP_MAX
-    assert all(tl.group_size(m, w) <= tl.GROUP_MAX for m in range(1, 200) for w in (1, 2, 4))
+    assert batching.group_size(40, 2) == 10
+    assert batching.group_size(5, 2) == 3
+    assert batching.group_size(1, 2) == 1
+    assert batching.group_size(40, 1) == 14  # three groups of at most GROUP_MAX
+    sizes = [batching.group_size(m, w) for m in range(1, 200) for w in (1, 2, 4)]
+    assert max(sizes) <= batching.GROUP_MAX
 
 
 def test_concurrent_groups_equal_sequential_groups():
@@ -86,12 +88,12 @@ def test_error_in_one_worker_stops_the_others():
 
 def test_host_flattening_is_ravel_pytree_layout():
     p0, *_ = _problem(3)
-    flat = tl._flat(p0, 3)
+    flat = batching.flat_params(p0, 3)
     one = jax.tree.map(lambda v: np.asarray(v)[1], p0)
     np.testing.assert_array_equal(flat[1], np.asarray(ravel_pytree(one)[0]))
-    back = tl._unflat(flat, one)
+    back = batching.unflat_params(flat, one)
     for u, v in zip(_leaves(back), _leaves(p0), strict=True):
         np.testing.assert_array_equal(u, v)
-    unravel = tl._unravel_of(graphdef_of(CFG), one)
+    unravel = batching.unravel_of(graphdef_of(CFG), one)
     for u, v in zip(_leaves(unravel(flat[1])), _leaves(one), strict=True):
         np.testing.assert_array_equal(u, v)

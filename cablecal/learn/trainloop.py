@@ -13,14 +13,10 @@ weight makes ``lam`` a prior strength that keeps its meaning from 20 rows to 20,
 
 Every network has its own inputs, targets, weights, anchor, mask and ``lam``, so one call can
 train several transfer strategies side by side. Networks run in groups (a ``vmap`` of one
-group's networks per jitted call, :func:`group_size`), and the groups run concurrently, one
-per CPU the process may use, from worker threads: each group's program then runs on one core
-with its L-BFGS memory in that core's cache. Measured on 2 cores, 40 networks on 20 rows: one
-group after the other in groups of 8, 217 us per network-iteration; one group of 40, 150 us;
-two concurrent groups of 10, 92 us (``benchmarks/RESULTS.md``). The compiled program depends
-only on the architecture, the loop spec, the group size and the (bucketed, :func:`row_bucket`)
-row count, so it is shared across fits (also across runs, through JAX's persistent compilation
-cache). Parameters travel as flat vectors.
+group's networks per jitted call), the groups concurrently, one per CPU
+(:mod:`cablecal.learn.batching`). The compiled program depends only on the architecture, the
+loop spec, the group size and the bucketed row count, so it is shared across fits (also across
+runs, through JAX's persistent compilation cache). Parameters travel as flat vectors.
 """
 
 from __future__ import annotations
@@ -29,7 +25,6 @@ import dataclasses
 import functools
 import threading
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import jax
@@ -38,24 +33,25 @@ import numpy as np
 import optax
 
 from cablecal.learn import lbfgs
+from cablecal.learn.batching import (
+    GROUP_MAX,
+    Cancelled,
+    flat_params,
+    group_size,
+    pad_networks,
+    pad_rows,
+    row_bucket,
+    run_concurrently,
+    unflat_params,
+    unravel_of,
+)
 from cablecal.learn.model import apply_network
 from cablecal.progress import ProgressFn
 from cablecal.threads import available_cpus
 
-__all__ = ["GROUP_MAX", "LoopSpec", "group_size", "row_bucket", "run_loop"]
+__all__ = ["GROUP_MAX", "LoopSpec", "group_size", "row_bucket", "run_loop"]  # re-exported
 
 L1_SMOOTH = 1e-3
-GROUP_MAX = 16
-"""Most networks per ``vmap`` group inside one jitted chunk."""
-
-
-def group_size(m: int, workers: int) -> int:
-    """Networks per group for ``m`` networks on ``workers`` concurrent groups: the smallest
-    size that gives every worker the same number of groups of at most :data:`GROUP_MAX`
-    (e.g. 40 networks on 2 workers: 10; 5 networks: 3)."""
-    workers = max(int(workers), 1)
-    rounds = -(-m // (workers * GROUP_MAX))
-    return max(1, -(-m // (workers * rounds)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -178,73 +174,6 @@ def _val_mae(graphdef, unravel, z, x, y, wv):
     return jax.vmap(one)(z, x, y, wv)
 
 
-_UNRAVEL: dict[Any, Callable[[jax.Array], Any]] = {}
-
-
-def _unravel_of(graphdef: Any, one: Any) -> Callable[[jax.Array], Any]:
-    """The (cached, so jitted code is reused) flat-vector -> nnx.State map of an architecture,
-    in the layout of :func:`_flat` (``ravel_pytree``'s); it only slices and reshapes, inside
-    the jitted programs."""
-    if graphdef not in _UNRAVEL:
-        leaves, treedef = jax.tree.flatten(one)
-        shapes = [tuple(np.shape(v)) for v in leaves]
-        ends = np.cumsum([int(np.prod(sh)) for sh in shapes]).tolist()
-
-        def unravel(z: jax.Array) -> Any:
-            parts = [
-                z[a:b].reshape(sh) for a, b, sh in zip([0, *ends[:-1]], ends, shapes, strict=True)
-            ]
-            return jax.tree.unflatten(treedef, parts)
-
-        _UNRAVEL[graphdef] = unravel
-    return _UNRAVEL[graphdef]
-
-
-def row_bucket(n: int) -> int:
-    """Rows a full-batch problem of ``n`` rows is padded to (zero-weight rows), so that fits of
-    nearby sizes share compiled programs: powers of two up to 1,024, then multiples of 512."""
-    if n <= 16:
-        return 16
-    if n <= 1024:
-        return 1 << (n - 1).bit_length()
-    return -(-n // 512) * 512
-
-
-def _pad_rows(a: np.ndarray, n: int) -> np.ndarray:
-    """Zero-pad axis -2 (rows) of ``a`` to ``n``; axis -1 for 2-D weight arrays."""
-    if a.shape[-2 if a.ndim == 3 else -1] == n:
-        return a
-    if a.ndim == 3:
-        return np.concatenate([a, np.zeros((a.shape[0], n - a.shape[1], a.shape[2]), a.dtype)], 1)
-    return np.concatenate([a, np.zeros((a.shape[0], n - a.shape[1]), a.dtype)], 1)
-
-
-def _pad(a: Any, m: int) -> np.ndarray:
-    """Pad the leading axis to ``m`` rows by repeating row 0 (padding networks are dropped)."""
-    a = np.asarray(a)
-    if a.shape[0] == m:
-        return a
-    return np.concatenate([a, np.repeat(a[:1], m - a.shape[0], axis=0)])
-
-
-def _flat(params: Any, m: int) -> np.ndarray:
-    """(m, P) flat vectors of stacked ``params`` (the layout of ``ravel_pytree``), on the host."""
-    return np.concatenate(
-        [np.asarray(v, np.float32).reshape(m, -1) for v in jax.tree.leaves(params)], axis=1
-    )
-
-
-def _unflat(z: np.ndarray, one: Any) -> Any:
-    """Stacked params (leading axis ``len(z)``) from flat vectors, the inverse of :func:`_flat`."""
-    leaves, treedef = jax.tree.flatten(one)
-    out, at = [], 0
-    for v in leaves:
-        size = int(np.size(v))
-        out.append(z[:, at : at + size].reshape(len(z), *np.shape(v)))
-        at += size
-    return jax.tree.unflatten(treedef, out)
-
-
 def run_loop(
     graphdef: Any,
     params0: Any,
@@ -302,108 +231,111 @@ def run_loop(
     workers = available_cpus() if workers is None else max(int(workers), 1)
     group = group_size(m, workers) if group is None else max(1, min(int(group), m))
     mp = -(-m // group) * group
-    n = int(np.shape(x)[-2])
     one = jax.tree.map(lambda a: np.asarray(a)[0], params0)
-    unravel = _unravel_of(graphdef, one)
-    z = _pad(_flat(params0, m), mp)
-    a = _pad(_flat(anchor, m), mp)
-    # one mask for all networks, a scalar per leaf, or one per network: broadcast on the host
-    full = jax.tree.map(lambda t, q: np.broadcast_to(np.asarray(t), np.shape(q)), tmask, params0)
-    mk = _pad(_flat(full, m), mp)
+    unravel = unravel_of(graphdef, one)
+    n = int(np.shape(x)[-2])
     n_pad = row_bucket(n) if spec.optimizer == "lbfgs" else n
-    xs = np.asarray(x, np.float32)
-    ys = np.asarray(y, np.float32)
-    xs = _pad_rows(np.broadcast_to(xs, (m, *xs.shape)) if xs.ndim == 2 else xs, n_pad)
-    ys = _pad_rows(np.broadcast_to(ys, (m, n, 3)) if ys.ndim == 2 else ys, n_pad)
-    xj, yj = _pad(xs, mp), _pad(ys, mp)
-    wj = _pad(_pad_rows(np.asarray(w, np.float32), n_pad), mp)
-    lj = _pad(np.asarray(lam, np.float32), mp)
+    b = _host_batch(params0, anchor, tmask, x, y, w, lam, w_val, out_std, m, mp, n_pad, seed)
+    b["budget"] = pad_networks(
+        np.minimum(np.full(m, spec.steps) if budget is None else np.asarray(budget), spec.steps),
+        mp,
+    )
     key_spec = dataclasses.replace(spec, steps=0) if spec.optimizer == "lbfgs" else spec
-    init_fn, chunk_fn = _make_fns(graphdef, unravel, key_spec, n_pad)
-    keys = _pad(np.random.default_rng([seed, 4]).integers(0, 2**32, (m, 2), np.uint32), mp)
-    std = np.ones(3) if out_std is None else np.asarray(out_std, np.float64)
-    scale = 1e3 * np.broadcast_to(std, (m, 3))
-    scale = np.concatenate([scale, np.repeat(scale[:1], mp - m, 0)])
-    n_chunks = max(1, -(-spec.steps // spec.chunk))
-    wvj = None if w_val is None else _pad(_pad_rows(np.asarray(w_val, np.float32), n_pad), mp)
-    if budget is not None:
-        budget = _pad(np.minimum(np.asarray(budget, np.int64), spec.steps), mp)
+    fns = (*_make_fns(graphdef, unravel, key_spec, n_pad), graphdef, unravel)
     n_groups = mp // group
     lock = threading.Lock()
     done = [0] * n_groups
 
     def report(g: int, steps_done: int, info: dict[str, Any]) -> None:
-        if progress is None:
-            return
-        with lock:  # one caller at a time, with the total over every group
-            done[g] = steps_done
-            progress(sum(done), n_groups * spec.steps, info)
+        if progress is not None:
+            with lock:  # one caller at a time, with the total over every group
+                done[g] = steps_done
+                progress(sum(done), n_groups * spec.steps, dict(info, phase=phase))
 
-    def run_group(g: int) -> tuple[jax.Array, np.ndarray, np.ndarray | None]:
+    def one_group(g: int, stop: threading.Event):
         sl = slice(g * group, (g + 1) * group)
-        parts = (z, a, mk, xj, yj, wj, lj, keys)
-        zg, ag, mg, xg, yg, wg, lg, kg = (v[sl] for v in parts)  # host slices
-        st = init_fn(zg, ag, mg, xg, yg, wg, lg)
+        return _train_group(
+            fns,
+            {k: v[sl] for k, v in b.items()},
+            spec,
+            patience,
+            stop,
+            lambda d, info: report(g, d, info),
+        )
 
-        def val(zz):
-            v = np.asarray(_val_mae(graphdef, unravel, zz, xg, yg, wvj[sl]))
-            return (v * scale[sl]).mean(axis=1)
-
-        gl, gv = [], [val(zg)] if wvj is not None else []
-        info: dict[str, Any] = {"phase": phase}
-        g_steps = spec.steps if budget is None else int(np.max(budget[sl]))
-        g_chunks = max(1, -(-g_steps // spec.chunk))
-        for c in range(n_chunks):
-            if stop.is_set():  # the caller was interrupted: leave within one chunk
-                raise _Cancelled
-            if c >= g_chunks:  # past this group's budget: its models stay as they are
-                gl += [gl[-1]] * (n_chunks - c)
-                gv += [gv[-1]] * (n_chunks - c) if gv else []
-                report(g, spec.steps, info)
-                break
-            zg, st, kg, loss = chunk_fn(
-                jnp.int32(c * spec.chunk), jnp.int32(g_steps), zg, st, kg, ag, mg, xg, yg, wg, lg
-            )
-            gl.append(np.asarray(loss))
-            info = {"phase": phase, "loss": _finite_mean(gl[-1])}
-            if wvj is not None:
-                gv.append(val(zg))
-                info["val_mm"] = _finite_mean(gv[-1])
-            report(g, min((c + 1) * spec.chunk, spec.steps), info)
-            if patience and wvj is not None and _stalled(gv, patience):
-                gl += [gl[-1]] * (n_chunks - 1 - c)  # the group stops: its models stay as they
-                gv += [gv[-1]] * (n_chunks - 1 - c)  # are for the rest of the budget
-                report(g, spec.steps, info)
-                break
-        return zg, np.stack(gl), np.stack(gv) if gv else None
-
-    stop = threading.Event()
-    if n_groups == 1 or workers == 1:
-        results = [run_group(g) for g in range(n_groups)]
-    else:  # XLA releases the GIL while a program runs: one group per core at a time
-        with ThreadPoolExecutor(max_workers=min(workers, n_groups)) as pool:
-            futures = [pool.submit(run_group, g) for g in range(n_groups)]
-            try:
-                results = [f.result() for f in futures]
-            except BaseException:  # a signal or an error: the other workers stop too
-                stop.set()
-                pool.shutdown(wait=True, cancel_futures=True)
-                raise
-    outs = [r[0] for r in results]
-    losses = [r[1] for r in results]
-    vals = [r[2] for r in results]
-    z = np.concatenate([np.asarray(o) for o in outs])
+    results = run_concurrently(one_group, n_groups, workers)
+    z = np.concatenate([np.asarray(r[0]) for r in results])
+    n_chunks = max(1, -(-spec.steps // spec.chunk))
     hist = {
         "step": np.asarray([min((c + 1) * spec.chunk, spec.steps) for c in range(n_chunks)]),
-        "loss": np.concatenate(losses, axis=1)[:, :m],
+        "loss": np.concatenate([r[1] for r in results], axis=1)[:, :m],
     }
-    if wvj is not None:
-        hist["val_mae_mm"] = np.concatenate(vals, axis=1)[:, :m]
-    return _unflat(z[:m], one), hist
+    if w_val is not None:
+        hist["val_mae_mm"] = np.concatenate([r[2] for r in results], axis=1)[:, :m]
+    return unflat_params(z[:m], one), hist
 
 
-class _Cancelled(Exception):
-    """A worker's group stopped because the run was interrupted."""
+def _host_batch(params0, anchor, tmask, x, y, w, lam, w_val, out_std, m, mp, n_pad, seed):
+    """Every network's arrays as host arrays padded to ``mp`` networks and ``n_pad`` rows."""
+    n = int(np.shape(x)[-2])
+    # one mask for all networks, a scalar per leaf, or one per network: broadcast on the host
+    full = jax.tree.map(lambda t, q: np.broadcast_to(np.asarray(t), np.shape(q)), tmask, params0)
+    xs, ys = np.asarray(x, np.float32), np.asarray(y, np.float32)
+    xs = pad_rows(np.broadcast_to(xs, (m, *xs.shape)) if xs.ndim == 2 else xs, n_pad)
+    ys = pad_rows(np.broadcast_to(ys, (m, n, 3)) if ys.ndim == 2 else ys, n_pad)
+    std = np.ones(3) if out_std is None else np.asarray(out_std, np.float64)
+    b = {
+        "z": flat_params(params0, m),
+        "a": flat_params(anchor, m),
+        "mk": flat_params(full, m),
+        "x": xs,
+        "y": ys,
+        "w": pad_rows(np.asarray(w, np.float32), n_pad),
+        "lam": np.asarray(lam, np.float32),
+        "key": np.random.default_rng([seed, 4]).integers(0, 2**32, (m, 2), np.uint32),
+        "scale": 1e3 * np.broadcast_to(std, (m, 3)),
+    }
+    if w_val is not None:
+        b["wv"] = pad_rows(np.asarray(w_val, np.float32), n_pad)
+    return {k: pad_networks(v, mp) for k, v in b.items()}
+
+
+def _train_group(fns, g: dict[str, np.ndarray], spec: LoopSpec, patience: int, stop, report):
+    """Train one group (its host arrays ``g``) chunk by chunk; (params, losses, val errors)."""
+    init_fn, chunk_fn, graphdef, unravel = fns
+    z, key = g["z"], g["key"]
+    args = (g["a"], g["mk"], g["x"], g["y"], g["w"], g["lam"])
+    st = init_fn(z, *args)
+    has_val = "wv" in g
+
+    def val(zz):
+        v = np.asarray(_val_mae(graphdef, unravel, zz, g["x"], g["y"], g["wv"]))
+        return (v * g["scale"]).mean(axis=1)
+
+    n_chunks = max(1, -(-spec.steps // spec.chunk))
+    g_steps = int(np.max(g["budget"]))
+    g_chunks = max(1, -(-g_steps // spec.chunk))
+    losses, vals = [], [val(z)] if has_val else []
+    info: dict[str, Any] = {}
+    for c in range(n_chunks):
+        if stop.is_set():  # another group failed or the caller was interrupted
+            raise Cancelled
+        stalled = has_val and patience and _stalled(vals, patience)
+        if c >= g_chunks or stalled:  # the group stops: its models stay as they are for
+            losses += [losses[-1]] * (n_chunks - c)  # the rest of the budget
+            vals += [vals[-1]] * (n_chunks - c) if has_val else []
+            report(spec.steps, info)
+            break
+        z, st, key, loss = chunk_fn(
+            jnp.int32(c * spec.chunk), jnp.int32(g_steps), z, st, key, *args
+        )
+        losses.append(np.asarray(loss))
+        info = {"loss": _finite_mean(losses[-1])}
+        if has_val:
+            vals.append(val(z))
+            info["val_mm"] = _finite_mean(vals[-1])
+        report(min((c + 1) * spec.chunk, spec.steps), info)
+    return z, np.stack(losses), np.stack(vals) if has_val else None
 
 
 def _stalled(vals: list[np.ndarray], patience: int) -> bool:

@@ -1,0 +1,142 @@
+"""How M networks x N rows become fixed-shape groups: row buckets, group sizes, the host-side
+flat parameter layout, padding, and the runner that trains groups concurrently.
+
+The training loop (:mod:`cablecal.learn.trainloop`) runs networks in groups, a ``vmap`` of one
+group's networks per jitted call, and the groups concurrently, one per CPU the process may use,
+from worker threads (XLA releases the GIL while a program runs): each group's program then runs
+on one core with its L-BFGS memory in that core's cache. Measured on 2 cores, 40 networks on 20
+rows: one group after the other in groups of 8, 217 us per network-iteration; one group of 40,
+150 us; two concurrent groups of 10, 92 us (``benchmarks/RESULTS.md``).
+
+Everything here works on host (numpy) arrays: stacking, slicing and padding on the host
+compile nothing, where each eager JAX op is a compiled program of its own.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, TypeVar
+
+import jax
+import numpy as np
+
+__all__ = [
+    "GROUP_MAX",
+    "Cancelled",
+    "flat_params",
+    "group_size",
+    "pad_networks",
+    "pad_rows",
+    "row_bucket",
+    "run_concurrently",
+    "unflat_params",
+    "unravel_of",
+]
+
+GROUP_MAX = 16
+"""Most networks per ``vmap`` group inside one jitted chunk."""
+
+T = TypeVar("T")
+
+
+class Cancelled(Exception):
+    """A worker's group stopped because another one failed or the caller was interrupted."""
+
+
+def group_size(m: int, workers: int) -> int:
+    """Networks per group for ``m`` networks on ``workers`` concurrent groups: the smallest
+    size that gives every worker the same number of groups of at most :data:`GROUP_MAX`
+    (e.g. 40 networks on 2 workers: 10; 5 networks: 3)."""
+    workers = max(int(workers), 1)
+    rounds = -(-m // (workers * GROUP_MAX))
+    return max(1, -(-m // (workers * rounds)))
+
+
+def row_bucket(n: int) -> int:
+    """Rows a full-batch problem of ``n`` rows is padded to (zero-weight rows), so that fits of
+    nearby sizes share compiled programs: powers of two up to 256 (below that the cost of an
+    iteration hardly depends on the rows), then multiples of 128 (at most 1/3 padding: 1,200
+    rows run as 1,280, not 1,536)."""
+    if n <= 16:
+        return 16
+    if n <= 256:
+        return 1 << (n - 1).bit_length()
+    return -(-n // 128) * 128
+
+
+def pad_rows(a: np.ndarray, n: int) -> np.ndarray:
+    """Zero-pad axis -2 (rows) of ``a`` to ``n``; axis -1 for 2-D weight arrays."""
+    if a.shape[-2 if a.ndim == 3 else -1] == n:
+        return a
+    if a.ndim == 3:
+        return np.concatenate([a, np.zeros((a.shape[0], n - a.shape[1], a.shape[2]), a.dtype)], 1)
+    return np.concatenate([a, np.zeros((a.shape[0], n - a.shape[1]), a.dtype)], 1)
+
+
+def pad_networks(a: Any, m: int) -> np.ndarray:
+    """Pad the leading axis to ``m`` by repeating entry 0 (padding networks are dropped)."""
+    a = np.asarray(a)
+    if a.shape[0] == m:
+        return a
+    return np.concatenate([a, np.repeat(a[:1], m - a.shape[0], axis=0)])
+
+
+def flat_params(params: Any, m: int) -> np.ndarray:
+    """(m, P) float32 flat vectors of stacked ``params`` (the layout of ``ravel_pytree``)."""
+    return np.concatenate(
+        [np.asarray(v, np.float32).reshape(m, -1) for v in jax.tree.leaves(params)], axis=1
+    )
+
+
+def unflat_params(z: np.ndarray, one: Any) -> Any:
+    """Stacked params (leading axis ``len(z)``) shaped like ``one`` from flat vectors: the
+    inverse of :func:`flat_params`."""
+    leaves, treedef = jax.tree.flatten(one)
+    out, at = [], 0
+    for v in leaves:
+        size = int(np.size(v))
+        out.append(z[:, at : at + size].reshape(len(z), *np.shape(v)))
+        at += size
+    return jax.tree.unflatten(treedef, out)
+
+
+_UNRAVEL: dict[Any, Callable[[jax.Array], Any]] = {}
+
+
+def unravel_of(graphdef: Any, one: Any) -> Callable[[jax.Array], Any]:
+    """The (cached per architecture, so jitted code is reused) flat vector -> params map in the
+    layout of :func:`flat_params`; it only slices and reshapes, inside the jitted programs."""
+    if graphdef not in _UNRAVEL:
+        leaves, treedef = jax.tree.flatten(one)
+        shapes = [tuple(np.shape(v)) for v in leaves]
+        ends = np.cumsum([int(np.prod(sh)) for sh in shapes]).tolist()
+        starts = [0, *ends[:-1]]
+
+        def unravel(z: jax.Array) -> Any:
+            parts = [z[a:b].reshape(sh) for a, b, sh in zip(starts, ends, shapes, strict=True)]
+            return jax.tree.unflatten(treedef, parts)
+
+        _UNRAVEL[graphdef] = unravel
+    return _UNRAVEL[graphdef]
+
+
+def run_concurrently(fn: Callable[[int, threading.Event], T], n: int, workers: int) -> list[T]:
+    """``[fn(0, stop), ..., fn(n - 1, stop)]`` on up to ``workers`` threads, in order.
+
+    ``fn`` should check ``stop`` between its steps and raise :class:`Cancelled` once it is set:
+    an error in one call (or an interrupt of the caller) sets it, so the others end within one
+    step and the error propagates.
+    """
+    stop = threading.Event()
+    if n == 1 or workers <= 1:
+        return [fn(i, stop) for i in range(n)]
+    with ThreadPoolExecutor(max_workers=min(workers, n)) as pool:
+        futures = [pool.submit(fn, i, stop) for i in range(n)]
+        try:
+            return [f.result() for f in futures]
+        except BaseException:
+            stop.set()
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
