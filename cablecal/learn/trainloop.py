@@ -21,6 +21,7 @@ runs, through JAX's persistent compilation cache). Parameters travel as flat vec
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import threading
@@ -305,7 +306,8 @@ def _train_group(fns, g: dict[str, np.ndarray], spec: LoopSpec, patience: int, s
     init_fn, chunk_fn, graphdef, unravel = fns
     z, key = g["z"], g["key"]
     args = (g["a"], g["mk"], g["x"], g["y"], g["w"], g["lam"])
-    st = init_fn(z, *args)
+    with _FIRST_CALLS:  # one thread traces (or loads) the programs, the others then reuse them
+        st = init_fn(z, *args)
     has_val = "wv" in g
 
     def val(zz):
@@ -326,9 +328,9 @@ def _train_group(fns, g: dict[str, np.ndarray], spec: LoopSpec, patience: int, s
             vals += [vals[-1]] * (n_chunks - c) if has_val else []
             report(spec.steps, info)
             break
-        z, st, key, loss = chunk_fn(
-            jnp.int32(c * spec.chunk), jnp.int32(g_steps), z, st, key, *args
-        )
+        with _FIRST_CALLS if c == 0 else contextlib.nullcontext():
+            k0, k_end = jnp.int32(c * spec.chunk), jnp.int32(g_steps)
+            z, st, key, loss = chunk_fn(k0, k_end, z, st, key, *args)
         losses.append(np.asarray(loss))
         info = {"loss": _finite_mean(losses[-1])}
         if has_val:
@@ -336,6 +338,11 @@ def _train_group(fns, g: dict[str, np.ndarray], spec: LoopSpec, patience: int, s
             info["val_mm"] = _finite_mean(vals[-1])
         report(min((c + 1) * spec.chunk, spec.steps), info)
     return z, np.stack(losses), np.stack(vals) if has_val else None
+
+
+_FIRST_CALLS = threading.Lock()
+"""Held around the first call of a group's programs: concurrent first calls would each trace
+the same program (Python work, serialised by the GIL)."""
 
 
 def _stalled(vals: list[np.ndarray], patience: int) -> bool:
