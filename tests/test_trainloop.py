@@ -97,3 +97,42 @@ def test_host_flattening_is_ravel_pytree_layout():
     unravel = batching.unravel_of(graphdef_of(CFG), one)
     for u, v in zip(_leaves(unravel(flat[1])), _leaves(one), strict=True):
         np.testing.assert_array_equal(u, v)
+
+
+def test_group_step_equals_the_per_network_step():
+    """lbfgs.step_group (shorter trials only when a full step fails Armijo) takes the same
+    steps as vmap(lbfgs.step) (every trial every iteration), iteration after iteration."""
+    import jax.numpy as jnp
+
+    from cablecal.learn import lbfgs
+
+    with jax.enable_x64(
+        True
+    ):  # float64: the two paths' rounding differences stay far below the steps
+        _compare_group_and_per_network_steps(jnp, lbfgs)
+
+
+def _compare_group_and_per_network_steps(jnp, lbfgs):
+    rng = np.random.default_rng(3)
+    g, p_dim = 4, 12
+    a = jnp.asarray(rng.normal(size=(g, p_dim, p_dim)) / 4)
+    b = jnp.asarray(rng.normal(size=(g, p_dim)))
+
+    def fun(q, a_i, b_i):  # smooth, non-quadratic: the full step fails now and then
+        return jnp.sum(jnp.log(jnp.cosh(a_i @ q - b_i))) + 0.05 * jnp.sum(q**4)
+
+    z = jnp.asarray(rng.normal(size=(g, p_dim)) * 2)
+    st = jax.vmap(lambda q, ai, bi: lbfgs.init(lambda x: fun(x, ai, bi), q))(z, a, b)
+    z1, s1, z2, s2 = z, st, z, st
+    per_net = jax.jit(
+        jax.vmap(
+            lambda q, s, ai, bi, k: lbfgs.step(lambda x: fun(x, ai, bi), q, s, k),
+            in_axes=(0, 0, 0, 0, None),
+        )
+    )
+    group = jax.jit(lambda q, s, k: lbfgs.step_group(fun, q, s, k, (a, b)))
+    for k in range(25):
+        z1, s1 = per_net(z1, s1, a, b, jnp.int32(k))
+        z2, s2 = group(z2, s2, jnp.int32(k))
+        np.testing.assert_allclose(np.asarray(z1), np.asarray(z2), rtol=1e-9, atol=1e-10)
+    assert float(jnp.max(s2.value)) < float(jnp.max(st.value))

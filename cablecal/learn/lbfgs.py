@@ -31,7 +31,17 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-__all__ = ["MEMORY", "TRIAL_STEPS", "LbfgsState", "init", "step"]
+__all__ = [
+    "MEMORY",
+    "TRIAL_STEPS",
+    "LbfgsState",
+    "armijo_ok",
+    "finish",
+    "init",
+    "prepare",
+    "step",
+    "step_group",
+]
 
 MEMORY = 5
 """Curvature pairs kept."""
@@ -112,26 +122,34 @@ def _direction(st: LbfgsState, k: jax.Array) -> jax.Array:
     return jnp.where(gamma > 0, -hg, _steepest(st.grad))
 
 
-def step(
-    fun: Callable[[jax.Array], jax.Array], p: jax.Array, st: LbfgsState, k: jax.Array
-) -> tuple[jax.Array, LbfgsState]:
-    """One iteration (see module docstring).
-
-    Args:
-      fun: objective of flat parameters (P,) -> scalar.
-      p: (P,) current parameters.  st: the state at ``p``.
-      k: iteration index (int32), the same for every network under ``vmap`` (do not batch it).
-
-    Returns:
-      ``(p_new, state_new)``.
-    """
+def prepare(st: LbfgsState, k: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(direction, slope): the L-BFGS direction at the current point (steepest descent when it
+    is not a descent direction) and the directional derivative ``g . d``."""
     d = _direction(st, k)
     slope = jnp.dot(st.grad, d)
     descent = slope < 0
     d = jnp.where(descent, d, _steepest(st.grad))
     slope = jnp.where(descent, slope, jnp.dot(st.grad, d))
+    return d, slope
+
+
+def armijo_ok(st: LbfgsState, slope: jax.Array, value: jax.Array, t: float) -> jax.Array:
+    """Whether the objective ``value`` at step ``t`` meets the Armijo condition."""
+    return jnp.isfinite(value) & (value <= st.value + ARMIJO_C1 * t * slope)
+
+
+def finish(
+    fun: Callable[[jax.Array], jax.Array],
+    p: jax.Array,
+    st: LbfgsState,
+    k: jax.Array,
+    d: jax.Array,
+    slope: jax.Array,
+    vals: jax.Array,
+) -> tuple[jax.Array, LbfgsState]:
+    """Take the step chosen from the trial values ``vals`` (one per ``TRIAL_STEPS``; ``inf``
+    for a trial not evaluated) and update the memory: the second half of :func:`step`."""
     ts = jnp.asarray(TRIAL_STEPS, p.dtype)
-    vals = jax.vmap(lambda t: fun(p + t * d))(ts)
     vals = jnp.where(jnp.isfinite(vals), vals, jnp.inf)
     armijo = vals <= st.value + ARMIJO_C1 * ts * slope
     i_best = jnp.argmin(vals)
@@ -159,3 +177,58 @@ def step(
     valid = valid * movedf
     gamma = jnp.where(keep, sy_k / jnp.maximum(yy_k, 1e-30), st.gamma * movedf)
     return p_new, LbfgsState(v_new, g_new, s, y, sy, yy, valid, gamma)
+
+
+def step(
+    fun: Callable[[jax.Array], jax.Array], p: jax.Array, st: LbfgsState, k: jax.Array
+) -> tuple[jax.Array, LbfgsState]:
+    """One iteration (see module docstring).
+
+    Args:
+      fun: objective of flat parameters (P,) -> scalar.
+      p: (P,) current parameters.  st: the state at ``p``.
+      k: iteration index (int32), the same for every network under ``vmap`` (do not batch it).
+
+    Returns:
+      ``(p_new, state_new)``.
+    """
+    d, slope = prepare(st, k)
+    ts = jnp.asarray(TRIAL_STEPS, p.dtype)
+    vals = jax.vmap(lambda t: fun(p + t * d))(ts)
+    return finish(fun, p, st, k, d, slope, vals)
+
+
+def step_group(
+    fun: Callable[..., jax.Array],
+    p: jax.Array,
+    st: LbfgsState,
+    k: jax.Array,
+    data: tuple[jax.Array, ...],
+) -> tuple[jax.Array, LbfgsState]:
+    """One iteration of G networks at once, the same result as ``vmap(step)``, cheaper.
+
+    The largest trial step wins whenever it meets the Armijo condition, so the shorter trials
+    are evaluated (for the whole group) only when some network's full step fails it: after the
+    first iterations most iterations then cost one forward pass fewer x ``len(TRIAL_STEPS) - 1``.
+
+    Args:
+      fun: ``fun(q, *data_i)`` the objective of one network.
+      p: (G, P) parameters.  st: (G, ...) their states.  k: iteration index (not batched).
+      data: per-network arguments of ``fun``, each with a leading G axis.
+    """
+    d, slope = jax.vmap(prepare, in_axes=(0, None))(st, k)
+    t0, rest = TRIAL_STEPS[0], jnp.asarray(TRIAL_STEPS[1:], p.dtype)
+    v0 = jax.vmap(lambda q, dd, *a: fun(q + t0 * dd, *a))(p, d, *data)
+    all_ok = jnp.all(jax.vmap(armijo_ok, in_axes=(0, 0, 0, None))(st, slope, v0, t0))
+
+    def shorter(_):
+        one = lambda q, dd, *a: jax.vmap(lambda t: fun(q + t * dd, *a))(rest)  # noqa: E731
+        return jax.vmap(one)(p, d, *data)
+
+    skipped = jnp.full((p.shape[0], len(TRIAL_STEPS) - 1), jnp.inf, p.dtype)
+    vr = jax.lax.cond(all_ok, lambda _: skipped, shorter, None)
+    vals = jnp.concatenate([v0[:, None], vr], axis=1)
+    finish_one = lambda q, s, dd, sl, v, *a: finish(  # noqa: E731
+        lambda x: fun(x, *a), q, s, k, dd, sl, v
+    )
+    return jax.vmap(finish_one)(p, st, d, slope, vals, *data)

@@ -113,21 +113,7 @@ def _make_fns(graphdef, unravel, spec: LoopSpec, n_rows: int) -> tuple[Callable,
             return tx.init(z)
         return lbfgs.init(lambda q: obj(True, q, a, m, x, y, w, lam, w), z)
 
-    def chunk_one(z, st, key, k0, k_end, a, m, x, y, w, lam):
-        if tx is None:
-
-            def fun(q):
-                return obj(True, q, a, m, x, y, w, lam, w)
-
-            def body(c, k):
-                # steps past the budget (a partial last chunk) change nothing; ``k`` is not
-                # batched, so this stays a branch under vmap (no select over the state)
-                q, s = jax.lax.cond(k < k_end, lambda c: lbfgs.step(fun, *c, k), lambda c: c, c)
-                return (q, s), s.value
-
-            ks = k0 + jnp.arange(spec.chunk, dtype=jnp.int32)
-            (z, st), vals = jax.lax.scan(body, (z, st), ks)
-            return z, st, key, vals[-1]
+    def chunk_one(z, st, key, k0, k_end, a, m, x, y, w, lam):  # Adam, one network
         bsz = n_rows if spec.batch is None else min(spec.batch, n_rows)
         nb = -(-n_rows // bsz)
 
@@ -157,11 +143,29 @@ def _make_fns(graphdef, unravel, spec: LoopSpec, n_rows: int) -> tuple[Callable,
         return z, st, key, vals[-1]
 
     def chunk_all(k0, k_end, z, st, key, a, m, x, y, w, lam):
+        if tx is None:  # L-BFGS: the group's iterations, shorter trials only when needed
+            return _lbfgs_chunk(obj, spec.chunk, k0, k_end, z, st, key, (a, m, x, y, w, lam))
         return jax.vmap(chunk_one, in_axes=(0, 0, 0, None, None, 0, 0, 0, 0, 0, 0))(
             z, st, key, k0, k_end, a, m, x, y, w, lam
         )
 
     return jax.jit(jax.vmap(init_one)), jax.jit(chunk_all)
+
+
+def _lbfgs_chunk(obj, chunk: int, k0, k_end, z, st, key, data):
+    """``chunk`` L-BFGS iterations of a group (:func:`lbfgs.step_group`); steps past
+    ``k_end`` (a partial last chunk) change nothing."""
+
+    def fun(q, a, m, x, y, w, lam):
+        return obj(True, q, a, m, x, y, w, lam, w)
+
+    def body(c, k):
+        c = jax.lax.cond(k < k_end, lambda c: lbfgs.step_group(fun, *c, k, data), lambda c: c, c)
+        return c, c[1].value
+
+    ks = k0 + jnp.arange(chunk, dtype=jnp.int32)
+    (z, st), vals = jax.lax.scan(body, (z, st), ks)
+    return z, st, key, vals[-1]
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
