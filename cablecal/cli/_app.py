@@ -40,6 +40,7 @@ from cablecal.atomic import discard_temporaries, json_default
 from cablecal.compat import check_versions
 from cablecal.deploy.table import TABLE_FORMATS
 from cablecal.errors import CablecalError
+from cablecal.jaxcache import enable_compile_cache
 from cablecal.learn.options import TRANSFERS
 from cablecal.progress import ProgressFn
 from cablecal.sim.sampling import SAMPLERS
@@ -205,6 +206,7 @@ def _main(
     try:
         check_versions()  # an untested jax / flax pair: one line here, not a crash at first fit
         limit_cpu_threads(threads_from_env(threads))
+        enable_compile_cache()  # every command: simulate, identify, evaluate, fit, ...
     except CablecalError as exc:
         raise _fail(error_line(exc), exc.exit_code) from None
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import os
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -28,17 +26,6 @@ from ._app import (
 
 LossKind = choices("LossKind", LOSSES)
 OptimizerKind = choices("OptimizerKind", OPTIMIZERS)
-
-
-def _enable_compile_cache() -> None:
-    """Persist jitted training loops across runs (a fresh fit then starts in seconds)."""
-    import jax
-
-    cache = os.environ.get("CABLECAL_JAX_CACHE", str(Path.home() / ".cache" / "cablecal" / "jax"))
-    if cache and cache != "0":
-        with contextlib.suppress(Exception):
-            jax.config.update("jax_compilation_cache_dir", cache)
-            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 @app.command("fit")
@@ -156,7 +143,6 @@ def fit_cmd(
         payload_aware=payload_aware,
         physics=None if physics is None else str(physics),
     )
-    _enable_compile_cache()
     with progress_bar("fit", enabled=not as_json) as prog:
         result = fit_files(data, out_dir=out, init=init, options=options, progress=prog)
     for w in result["warnings"]:
@@ -240,7 +226,6 @@ def curve_cmd(
     widths = tuple(parse_ints(hidden, "--hidden")) if hidden is not None else None
     ds = read_dataset(data)
     ts = read_dataset(test) if test is not None else None
-    _enable_compile_cache()
     with progress_bar("curve", enabled=not as_json) as prog:
         result = learning_curve(
             ds,
