@@ -157,7 +157,11 @@ class Setup:
         """Iterations of the batched CV run (0 without CV or iterative candidates)."""
         if self.folds is None or not loops:
             return 0
-        return max(self.cv_budget if not s.warm else self.budget_warm for s in loops)
+        return max(self.cv_steps(s) for s in loops)
+
+    def cv_steps(self, s: Strategy) -> int:
+        """Iteration budget of ``s``'s CV networks (warm: ``budget_warm``, cold: ``cv_budget``)."""
+        return self.budget_warm if s.warm else self.cv_budget
 
     def final_steps(self, s: Strategy | str) -> int:
         """Iteration budget of the final fit of ``s`` (0 for closed-form strategies)."""
@@ -220,7 +224,7 @@ def cv_loops(
         stds.append(np.repeat(s.scalers(st)[1].std[None], m, 0))
         lams.append(np.repeat(np.asarray(grid, np.float64), k))
         sizes.append(len(grid))
-        budgets.append(np.full(m, s.budget_warm if st.warm else s.cv_budget))
+        budgets.append(np.full(m, s.cv_steps(st)))
     nm = sum(sizes) * k
     _, hist = run_loop(
         s.graphdef,
@@ -248,7 +252,7 @@ def cv_loops(
         grid = (o.l2,) if o.l2 is not None else st.grid
         oof = _oof(v[:, col : col + size * k], s.fold_weight)
         col += size * k
-        own = (s.budget_warm if st.warm else s.cv_budget) // spec.chunk
+        own = s.cv_steps(st) // spec.chunk
         oof[:, own + 1 :] = np.inf  # a candidate is judged within its own budget
         if not st.from_source:
             oof[:, 0] = np.inf  # an untrained random network is not a candidate

@@ -168,14 +168,14 @@ def fit_model(
         raise InputError(f"pass either options or option values, not both: {list(option_values)}")
     o = options
     o.check(len(data))
-    rows = select_rows(len(data), o.samples, o.seed)
-    notes = []
-    if o.samples is None and len(data) > FIT_MAX_ROWS:
-        rows = select_rows(len(data), FIT_MAX_ROWS, o.seed)
+    samples, notes = o.samples, []
+    if samples is None and len(data) > FIT_MAX_ROWS:
+        samples = FIT_MAX_ROWS
         notes.append(
             f"trained on a seeded subset of {FIT_MAX_ROWS:,} of the {len(data):,} rows "
             "(--samples N to use more)"
         )
+    rows = select_rows(len(data), samples, o.seed)
     x_m = data.measured_m[rows]
     e_m = data.target_m[rows] - x_m
     src = None

@@ -133,8 +133,9 @@ def prepare(st: LbfgsState, k: jax.Array) -> tuple[jax.Array, jax.Array]:
     return d, slope
 
 
-def armijo_ok(st: LbfgsState, slope: jax.Array, value: jax.Array, t: float) -> jax.Array:
-    """Whether the objective ``value`` at step ``t`` meets the Armijo condition."""
+def armijo_ok(st: LbfgsState, slope: jax.Array, value: jax.Array, t) -> jax.Array:
+    """Whether the objective ``value`` at step ``t`` (scalars, or matching arrays of trial
+    values and steps) meets the Armijo condition."""
     return jnp.isfinite(value) & (value <= st.value + ARMIJO_C1 * t * slope)
 
 
@@ -151,7 +152,7 @@ def finish(
     for a trial not evaluated) and update the memory: the second half of :func:`step`."""
     ts = jnp.asarray(TRIAL_STEPS, p.dtype)
     vals = jnp.where(jnp.isfinite(vals), vals, jnp.inf)
-    armijo = vals <= st.value + ARMIJO_C1 * ts * slope
+    armijo = armijo_ok(st, slope, vals, ts)
     i_best = jnp.argmin(vals)
     ok_arm = jnp.any(armijo)
     i = jnp.where(ok_arm, jnp.argmax(armijo), i_best)
