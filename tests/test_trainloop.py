@@ -72,7 +72,7 @@ def test_budget_per_network_stops_its_group():
 def test_error_in_one_worker_stops_the_others():
     p0, a, mk, x, y, w, lam = _problem(8)
     gd = graphdef_of(CFG)
-    spec = tl.LoopSpec(steps=200_000, chunk=50)
+    spec = tl.LoopSpec(steps=5_000_000, chunk=50)
     calls = []
 
     def progress(done, total, info):
@@ -83,7 +83,8 @@ def test_error_in_one_worker_stops_the_others():
     t0 = time.monotonic()
     with pytest.raises(RuntimeError, match="stop here"):
         tl.run_loop(gd, p0, a, mk, x, y, w, lam, spec, workers=2, group=2, progress=progress)
-    assert time.monotonic() - t0 < 30  # 200,000 iterations x 4 groups would take far longer
+    # 5,000,000 iterations x 4 groups would take an hour; a compile on a loaded machine, < 60 s
+    assert time.monotonic() - t0 < 60
 
 
 def test_host_flattening_is_ravel_pytree_layout():
@@ -136,3 +137,62 @@ def _compare_group_and_per_network_steps(jnp, lbfgs):
         z2, s2 = group(z2, s2, jnp.int32(k))
         np.testing.assert_allclose(np.asarray(z1), np.asarray(z2), rtol=1e-9, atol=1e-10)
     assert float(jnp.max(s2.value)) < float(jnp.max(st.value))
+
+
+def test_keep_rows_keeps_each_networks_weighted_rows_in_order():
+    rng = np.random.default_rng(5)
+    w = rng.integers(0, 3, size=(3, 40)).astype(np.float32)  # bootstrap-like counts, zeros
+    w[2] = 0.0
+    w[2, [4, 9]] = 1.0
+    x = rng.normal(size=(3, 40, 4)).astype(np.float32)
+    wk, xk = batching.keep_rows(w, x)
+    n_keep = int((w > 0).sum(axis=1).max())
+    assert wk.shape == (3, batching.row_bucket(n_keep)) and xk.shape[:2] == wk.shape
+    for i in range(3):
+        idx = np.flatnonzero(w[i])
+        np.testing.assert_array_equal(wk[i, : len(idx)], w[i, idx])
+        np.testing.assert_array_equal(xk[i, : len(idx)], x[i, idx])
+        assert np.all(wk[i, len(idx) :] == 0)  # the rest weigh nothing
+        np.testing.assert_allclose(
+            (wk[i, :, None] * xk[i]).sum(0), (w[i, :, None] * x[i]).sum(0), rtol=1e-5, atol=1e-5
+        )
+
+
+def test_zero_weight_rows_train_as_if_absent():
+    """A network trained with fold-mask weights over all rows = the same network trained on its
+    own rows alone (the loop drops the rows a network does not see)."""
+    p0, a, mk, x, y, _, lam = _problem(4, n=40)
+    folds = np.random.default_rng(1).random((4, 40)) < 0.6
+    spec = tl.LoopSpec(steps=20, chunk=10)
+    gd = graphdef_of(CFG)
+    masked, h = tl.run_loop(gd, p0, a, mk, x, y, folds.astype(float), lam, spec, w_val=~folds)
+    for i in range(4):
+        one, ai = (jax.tree.map(lambda v, i=i: np.asarray(v)[i : i + 1], t) for t in (p0, a))
+        rows = folds[i]
+        alone, hv = tl.run_loop(
+            gd, one, ai, mk, x[rows], y[rows], np.ones((1, rows.sum())), lam[i : i + 1], spec
+        )
+        for u, v in zip(_leaves(masked), _leaves(alone), strict=True):
+            np.testing.assert_allclose(u[i], v[0], rtol=2e-3, atol=2e-4)
+        np.testing.assert_allclose(h["loss"][:, i], hv["loss"][:, 0], rtol=1e-3)
+    assert h["val_mae_mm"].shape == (3, 4)
+
+
+def test_a_later_groups_error_stops_an_earlier_running_group():
+    """The error of group 1 stops group 0 at once (not when group 0 ends by itself)."""
+    seen = []
+
+    def fn(i, stop):
+        if i == 1:
+            raise ValueError("group 1 failed")
+        for _ in range(2000):  # 200 s unless stopped
+            if stop.is_set():
+                seen.append(i)
+                raise batching.Cancelled
+            time.sleep(0.1)
+        return i
+
+    t0 = time.monotonic()
+    with pytest.raises(ValueError, match="group 1 failed"):
+        batching.run_concurrently(fn, 2, 2)
+    assert time.monotonic() - t0 < 5 and seen == [0]

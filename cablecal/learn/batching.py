@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 from typing import Any, TypeVar
 
 import jax
@@ -27,6 +27,7 @@ __all__ = [
     "Cancelled",
     "flat_params",
     "group_size",
+    "keep_rows",
     "pad_networks",
     "pad_rows",
     "row_bucket",
@@ -73,6 +74,30 @@ def pad_rows(a: np.ndarray, n: int) -> np.ndarray:
     if a.ndim == 3:
         return np.concatenate([a, np.zeros((a.shape[0], n - a.shape[1], a.shape[2]), a.dtype)], 1)
     return np.concatenate([a, np.zeros((a.shape[0], n - a.shape[1]), a.dtype)], 1)
+
+
+def keep_rows(w: np.ndarray, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Each network's rows of nonzero weight, first and in their order, cut to the largest such
+    count and zero-padded to its :func:`row_bucket`: a network then computes nothing on the rows
+    it does not see (a fold's held-out rows, the rows a bootstrap drew no copy of). Every sum
+    of weighted rows keeps its value (up to the order of the terms).
+
+    Args:
+      w: (M, N) row weights >= 0.
+      *arrays: (M, N, ...) per-network row arrays (inputs, targets).
+
+    Returns:
+      ``(w, *arrays)`` with N replaced by ``row_bucket(max_m count_m)``.
+    """
+    w = np.asarray(w)
+    keep = w > 0
+    n_keep = max(int(keep.sum(axis=1).max(initial=0)), 1)
+    order = np.argsort(~keep, axis=1, kind="stable")[:, :n_keep]
+    n_pad = row_bucket(n_keep)
+    out = [pad_rows(np.take_along_axis(w, order, axis=1), n_pad)]
+    for a in arrays:
+        out.append(pad_rows(np.take_along_axis(np.asarray(a), order[:, :, None], axis=1), n_pad))
+    return tuple(out)
 
 
 def pad_networks(a: Any, m: int) -> np.ndarray:
@@ -132,11 +157,24 @@ def run_concurrently(fn: Callable[[int, threading.Event], T], n: int, workers: i
     stop = threading.Event()
     if n == 1 or workers <= 1:
         return [fn(i, stop) for i in range(n)]
-    with ThreadPoolExecutor(max_workers=min(workers, n)) as pool:
-        futures = [pool.submit(fn, i, stop) for i in range(n)]
+
+    def guarded(i: int) -> T:  # a failing call stops the others at once, whichever it is
         try:
-            return [f.result() for f in futures]
+            return fn(i, stop)
         except BaseException:
+            stop.set()
+            raise
+
+    with ThreadPoolExecutor(max_workers=min(workers, n)) as pool:
+        futures = [pool.submit(guarded, i) for i in range(n)]
+        try:
+            wait(futures, return_when=FIRST_EXCEPTION)
+        except BaseException:  # an interrupt of the caller
             stop.set()
             pool.shutdown(wait=True, cancel_futures=True)
             raise
+        if stop.is_set():
+            pool.shutdown(wait=True, cancel_futures=True)
+            errors = [f.exception() for f in futures if not f.cancelled() and f.exception()]
+            raise next((e for e in errors if not isinstance(e, Cancelled)), errors[0])
+        return [f.result() for f in futures]
