@@ -39,8 +39,8 @@ from cablecal.learn.batching import (
     Cancelled,
     flat_params,
     group_size,
+    keep_rows,
     pad_networks,
-    pad_rows,
     row_bucket,
     run_concurrently,
     unflat_params,
@@ -238,9 +238,8 @@ def run_loop(
     mp = -(-m // group) * group
     one = jax.tree.map(lambda a: np.asarray(a)[0], params0)
     unravel = unravel_of(graphdef, one)
-    n = int(np.shape(x)[-2])
-    n_pad = row_bucket(n) if spec.optimizer == "lbfgs" else n
-    b = _host_batch(params0, anchor, tmask, x, y, w, lam, w_val, out_std, m, mp, n_pad, seed)
+    b = _host_batch(params0, anchor, tmask, x, y, w, lam, w_val, out_std, m, mp, spec, seed)
+    n_pad = int(b["x"].shape[1])
     b["budget"] = pad_networks(
         np.minimum(np.full(m, spec.steps) if budget is None else np.asarray(budget), spec.steps),
         mp,
@@ -280,28 +279,35 @@ def run_loop(
     return unflat_params(z[:m], one), hist
 
 
-def _host_batch(params0, anchor, tmask, x, y, w, lam, w_val, out_std, m, mp, n_pad, seed):
-    """Every network's arrays as host arrays padded to ``mp`` networks and ``n_pad`` rows."""
+def _host_batch(params0, anchor, tmask, x, y, w, lam, w_val, out_std, m, mp, spec, seed):
+    """Every network's arrays as host arrays padded to ``mp`` networks. Full-batch L-BFGS
+    networks keep only their rows of nonzero weight (:func:`keep_rows`), the validation rows
+    likewise (``xv``, ``yv``, ``wv``); Adam's minibatches draw from all N rows."""
     n = int(np.shape(x)[-2])
     # one mask for all networks, a scalar per leaf, or one per network: broadcast on the host
     full = jax.tree.map(lambda t, q: np.broadcast_to(np.asarray(t), np.shape(q)), tmask, params0)
     xs, ys = np.asarray(x, np.float32), np.asarray(y, np.float32)
-    xs = pad_rows(np.broadcast_to(xs, (m, *xs.shape)) if xs.ndim == 2 else xs, n_pad)
-    ys = pad_rows(np.broadcast_to(ys, (m, n, 3)) if ys.ndim == 2 else ys, n_pad)
+    xs = np.broadcast_to(xs, (m, *xs.shape)) if xs.ndim == 2 else xs
+    ys = np.broadcast_to(ys, (m, n, 3)) if ys.ndim == 2 else ys
+    w32 = np.asarray(w, np.float32)
+    if spec.optimizer == "lbfgs":
+        w_fit, x_fit, y_fit = keep_rows(w32, xs, ys)
+    else:
+        w_fit, x_fit, y_fit = w32, np.ascontiguousarray(xs), np.ascontiguousarray(ys)
     std = np.ones(3) if out_std is None else np.asarray(out_std, np.float64)
     b = {
         "z": flat_params(params0, m),
         "a": flat_params(anchor, m),
         "mk": flat_params(full, m),
-        "x": xs,
-        "y": ys,
-        "w": pad_rows(np.asarray(w, np.float32), n_pad),
+        "x": x_fit,
+        "y": y_fit,
+        "w": w_fit,
         "lam": np.asarray(lam, np.float32),
         "key": np.random.default_rng([seed, 4]).integers(0, 2**32, (m, 2), np.uint32),
         "scale": 1e3 * np.broadcast_to(std, (m, 3)),
     }
     if w_val is not None:
-        b["wv"] = pad_rows(np.asarray(w_val, np.float32), n_pad)
+        b["wv"], b["xv"], b["yv"] = keep_rows(np.asarray(w_val, np.float32), xs, ys)
     return {k: pad_networks(v, mp) for k, v in b.items()}
 
 
@@ -315,7 +321,7 @@ def _train_group(fns, g: dict[str, np.ndarray], spec: LoopSpec, patience: int, s
     has_val = "wv" in g
 
     def val(zz):
-        v = np.asarray(_val_mae(graphdef, unravel, zz, g["x"], g["y"], g["wv"]))
+        v = np.asarray(_val_mae(graphdef, unravel, zz, g["xv"], g["yv"], g["wv"]))
         return (v * g["scale"]).mean(axis=1)
 
     n_chunks = max(1, -(-spec.steps // spec.chunk))
