@@ -277,3 +277,27 @@ def test_weight_derivative_at_zero_weight_sees_slack_cables(default_config):
         fd = (np.asarray(at(jnp.float64(2 * h))) - np.asarray(at(jnp.float64(h)))) / h
     assert np.abs(fd).max() > 1e-4  # the slack cable's pull moves the payload (m per N/m)
     np.testing.assert_allclose(jac, fd, rtol=0.05, atol=1e-6)
+
+
+def test_solver_stops_at_a_kinked_minimum():
+    """A cost with a kink at its minimum (a cable going slack): no step lowers it there, however
+    damped, and the solve ends converged at the kink instead of refusing."""
+    from cablecal.identify.solve import solve
+
+    def data_fn(z):
+        return np.array([[abs(z[0] - 1.0) + 1.0, 0.1 * z[0], 0.0]]) * 1e-3
+
+    def jac_fn(z):
+        return np.array([[np.sign(z[0] - 1.0)], [0.1], [0.0]]) * 1e-3
+
+    fit = solve(
+        data_fn,
+        jac_fn,
+        np.array([0.3]),
+        mask=np.ones(1),
+        prior=np.zeros(1),
+        lower=np.array([-np.inf]),
+        sigma0_m=1e-3,
+    )
+    assert fit.converged
+    assert fit.z[0] == pytest.approx(1.0, abs=1e-6)

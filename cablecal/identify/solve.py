@@ -40,6 +40,14 @@ settled the cost is about the number of residuals M, so the step changed chi^2 b
 and a stricter test would keep the solve creeping for many iterations without meaningful gain."""
 
 
+LAMBDA_MAX = 1e10
+"""Levenberg-Marquardt damping (relative to the normal matrix's diagonal) at which a rejected
+step is given up: the step is then a negligible steepest-descent one."""
+LAMBDA_MIN_REJECTED = 1e-6
+"""After a rejected step the damping is at least this (then x4 per rejection), so that a solve
+whose damping had shrunk to nearly Gauss-Newton reaches a short step in a few trials."""
+
+
 @dataclasses.dataclass(frozen=True)
 class FitResult:
     """The solver's answer.
@@ -107,7 +115,7 @@ def _round(
         held = (z <= lower) & (g > 0.0)
         g_free = np.where(held, 0.0, g)
         accepted = False
-        for _ in range(12):
+        while True:
             m = a + lam * np.diag(diag)
             m[held, :] = 0.0
             m[:, held] = 0.0
@@ -121,11 +129,15 @@ def _round(
             if np.isfinite(cn) and cn <= cost:
                 accepted = True
                 break
-            lam *= 4.0
+            if lam >= LAMBDA_MAX:
+                break
+            lam = max(4.0 * lam, LAMBDA_MIN_REJECTED)
         if progress is not None:
             progress(done + it, done + max_iterations, {"cost": cost, "lambda": lam})
-        if not accepted:  # no step lowers the cost: at the minimum (to rounding)
-            converged = bool(np.max(np.abs(g_free)) < 1e-6 * (1.0 + cost))
+        if not accepted:  # no step lowers the cost, down to a negligible steepest-descent one:
+            # a minimum (to rounding), smooth or at a kink (a cable going slack)
+            tiny = np.max(np.abs(dz)) <= 1e-9 * (1.0 + np.max(np.abs(z)))
+            converged = bool(tiny or np.max(np.abs(g_free)) < 1e-6 * (1.0 + cost))
             break
         z, r = zn, rn
         lam = max(lam / 3.0, 1e-12)
@@ -217,9 +229,14 @@ def solve(
         if not converged and not strict:
             break
         if not converged:
+            why = (
+                f"in {max_iterations} iterations"
+                if it >= max_iterations
+                else f"(no step lowers the cost at iteration {it}, the gradient is not zero)"
+            )
             raise NumericalError(
-                f"identify: the solve did not converge in {max_iterations} iterations (cost "
-                f"{cost:.4g}); fix poorly determined parameter groups or check the data"
+                f"identify: the solve did not converge {why} (cost {cost:.4g}); fix poorly "
+                "determined parameter groups or check the data"
             )
         a = jw.T @ jw + np.diag(prior)
         dof = max(m_eff - float(np.trace(np.linalg.solve(a, jw.T @ jw))), 1.0)
