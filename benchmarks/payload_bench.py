@@ -14,14 +14,28 @@ Simulated default robot (``simulate --config default``): training payloads 5, 17
   warm 40 kg     20 rows of 40 kg (outside the range): the payload-aware model warm-started
                  (auto) vs single-payload transfer from the nearest payload (33 kg, auto)
 
+With ``--physics``, the same comparisons on the identified physics: ``identify`` of the 5 / 17 /
+33 kg files jointly (``--identify-rows`` of them, robot frame) from the default config, then
+
+  physics only   the identified robot's own correction (``evaluate ROBOT.toml``)
+  zero-shot      ``fit 5 17 33 --physics ROBOT.toml``: a payload-aware residual on the physics
+  own fit        ``fit OWN --physics ROBOT.toml`` on 2,000 rows of that payload
+  blend          the mass-weighted blend of the neighbours' ``--physics`` models
+
+The simulator's physics is the identified model's own class (straight or sagging elastic cables,
+pulleys, winch scale and homing), so this is the best case for the physics.
+
 Paper's real robot (``../shared/seed-data``, skipped when absent): 5 kg (the 343 rows copied
 from the 33 kg file dropped), 17 and 33 kg, each file registered to the robot frame by its own
 similarity transform (``--frames per-file``) or all by the one fitted on 33 kg (``shared``).
 17 kg zero-shot from a payload-aware model of 5 + 33 kg, beside the blend of the 5 and 33 kg
-models and n = 20 transfers to 17 kg; test = the 474 rows of paper_repro's split 0.
+models and n = 20 transfers to 17 kg; test = the 474 rows of paper_repro's split 0. With
+``--physics``, also the physics identified on the 5 and 33 kg files (registered, Huber loss)
+under a payload-aware residual, beside the blend of the two single-payload ``--physics`` models.
 
   python benchmarks/payload_bench.py                      # 2,000 rows per payload, 3 seeds
   python benchmarks/payload_bench.py --rows 500 --seeds 1 # quicker
+  python benchmarks/payload_bench.py --physics --skip-plain --skip-real  # the physics part only
 """
 
 from __future__ import annotations
@@ -42,6 +56,7 @@ sys.path.insert(0, str(ROOT))
 TRAIN_KG = (5.0, 17.0, 33.0)
 ZERO_SHOT_KG = (11.0, 25.0)
 OUTSIDE_KG = 40.0
+REAL_IDENTIFY_ROWS = 600
 
 
 def mae_mm(ds, pred_m: np.ndarray) -> float:
@@ -102,14 +117,11 @@ def warm_starts(pool, test, init_aware, init_single, seeds: int, work: Path) -> 
     return out
 
 
-def sim_part(work: Path, rows: int, test_rows: int, seeds: int, log) -> dict:
+def sim_part(work: Path, data: dict, seeds: int, log) -> dict:
     from cablecal.data.dataset import read_dataset
     from cablecal.learn.fit import fit_files, fit_model
     from cablecal.learn.modeldir import load_compensator
 
-    t0 = time.time()
-    data = simulate(work, rows, test_rows)
-    log(f"simulated ({time.time() - t0:.0f} s)")
     t1 = time.time()
     rep = fit_files([data["train"][kg] for kg in TRAIN_KG], out_dir=work / "m_aware")
     aware = load_compensator(work / "m_aware")
@@ -155,6 +167,68 @@ def sim_part(work: Path, rows: int, test_rows: int, seeds: int, log) -> dict:
     return res
 
 
+def physics_part(work: Path, data: dict, identify_rows: int, log) -> dict:
+    """Zero-shot, own fit and blend with the jointly identified physics underneath."""
+    from cablecal.data.dataset import read_dataset
+    from cablecal.identify.run import identify_robot
+    from cablecal.learn.fit import fit_files, fit_model
+    from cablecal.learn.modeldir import load_compensator
+    from cablecal.learn.options import FitOptions
+    from cablecal.learn.prior import load_prior
+
+    t0 = time.time()
+    robot = work / "robot.toml"
+    rep = identify_robot(
+        [data["train"][kg] for kg in TRAIN_KG],
+        config="default",
+        out=robot,
+        frame="none",
+        folds=0,
+        samples=identify_rows,
+    )
+    res: dict = {
+        "identify_s": time.time() - t0,
+        "identify_rows": identify_rows,
+        "identify_fit_physics_mm": rep["metrics"]["fit"]["physics"]["mae_mm"],
+        "fit_s": {},
+    }
+    log(f"identified ({res['identify_s']:.0f} s): {res['identify_fit_physics_mm']:.4f} mm")
+    prior = load_prior(robot, "robot")
+    opts = FitOptions(physics=str(robot))
+    t1 = time.time()
+    rep = fit_files([data["train"][kg] for kg in TRAIN_KG], out_dir=work / "p_aware", options=opts)
+    aware = load_compensator(work / "p_aware")
+    res["fit_s"]["payload-aware"] = time.time() - t1
+    res["cv"] = rep["cv"]["method"]
+    log(f"payload-aware physics fit: {res['fit_s']['payload-aware']:.0f} s, {res['cv']}")
+    single = {}
+    for kg in [*TRAIN_KG, *ZERO_SHOT_KG]:
+        t1 = time.time()
+        fit_model(read_dataset(data["train"][kg]), out_dir=work / f"p_{kg:g}", options=opts)
+        single[kg] = load_compensator(work / f"p_{kg:g}")
+        res["fit_s"][f"single {kg:g} kg"] = time.time() - t1
+        log(f"single {kg:g} kg physics fit: {time.time() - t1:.0f} s")
+    res["zero_shot"] = {}
+    for kg in [*ZERO_SHOT_KG, 17.0, OUTSIDE_KG]:
+        te = data["test"][kg]
+        x = te.measured_m
+        row = {
+            "raw": float(np.abs(te.error_m).mean() * 1e3),
+            "physics only": mae_mm(te, prior.error_m(x, kg)),
+            "payload-aware": mae_mm(te, aware.error_m(x, kg)),
+        }
+        if kg in single:
+            row["own fit"] = mae_mm(te, single[kg].error_m(x))
+        if kg in ZERO_SHOT_KG:
+            i = int(np.searchsorted(TRAIN_KG, kg))
+            lo, hi = TRAIN_KG[i - 1], TRAIN_KG[i]
+            w = blend_weight(kg, lo, hi)
+            row["blend"] = mae_mm(te, w * single[lo].error_m(x) + (1 - w) * single[hi].error_m(x))
+        res["zero_shot"][f"{kg:g}"] = row
+        log(f"{kg:g} kg (physics): {row}")
+    return res
+
+
 def read_real(work: Path, frames: str) -> dict:
     """The three real files in the robot frame (m), 5 kg without the copied rows."""
     from cablecal.data.importing import ImportOptions, import_file, read_external
@@ -182,7 +256,49 @@ def read_real(work: Path, frames: str) -> dict:
     return {"data": out, "dropped_5kg_rows": len(lines5) - len(kept)}
 
 
-def real_part(work: Path, seeds: int, frames: str, log) -> dict:
+def real_physics(work: Path, paths: list[Path], data: dict, test, log) -> dict:
+    """17 kg zero-shot with physics identified on the 5 and 33 kg files (robot frame as
+    registered, Huber loss, ``REAL_IDENTIFY_ROWS`` rows), beside the blend of the two
+    single-payload ``--physics`` models and the physics alone."""
+    from cablecal.identify.run import identify_robot
+    from cablecal.learn.fit import fit_files, fit_model
+    from cablecal.learn.modeldir import load_compensator
+    from cablecal.learn.options import FitOptions
+    from cablecal.learn.prior import load_prior
+
+    robot = work / "robot_5_33.toml"
+    t0 = time.time()
+    rep = identify_robot(
+        paths,
+        config="default",
+        out=robot,
+        frame="none",
+        folds=0,
+        samples=REAL_IDENTIFY_ROWS,
+        loss="huber",
+        max_iterations=200,
+    )
+    opts = FitOptions(physics=str(robot))
+    fit_files(paths, out_dir=work / "rp_aware", options=opts)
+    for kg in (5.0, 33.0):
+        fit_model(data[kg], out_dir=work / f"rp_{kg:g}", options=opts)
+    aware = load_compensator(work / "rp_aware")
+    m5, m33 = load_compensator(work / "rp_5"), load_compensator(work / "rp_33")
+    w, x = blend_weight(17.0, 5.0, 33.0), test.measured_m
+    res = {
+        "identify_fit_physics_mm": rep["metrics"]["fit"]["physics"]["mae_mm"],
+        "physics_only": mae_mm(test, load_prior(robot, "robot").error_m(x, 17.0)),
+        "zero_shot": mae_mm(test, aware.error_m(x, 17.0)),
+        "zero_shot_strategy": aware.meta["strategy"],
+        "blend": mae_mm(test, w * m5.error_m(x) + (1 - w) * m33.error_m(x)),
+        "blend_strategies": [m5.meta["strategy"], m33.meta["strategy"]],
+        "wall_s": time.time() - t0,
+    }
+    log(f"real physics: {res}")
+    return res
+
+
+def real_part(work: Path, seeds: int, frames: str, log, physics: bool = False) -> dict:
     from cablecal.data.dataset import write_dataset
     from cablecal.learn.fit import fit_files, fit_model
     from cablecal.learn.modeldir import load_compensator
@@ -213,6 +329,8 @@ def real_part(work: Path, seeds: int, frames: str, log) -> dict:
         "single_33kg_at_17": mae_mm(test, m33.error_m(x)),
     }
     log(f"real ({frames}): {res}")
+    if physics:
+        res["physics"] = real_physics(work, paths, data, test, log)
     res["n20"] = warm_starts(pool, test, work / "r_aware", work / "r_33", seeds, work)
     log(f"real n = 20: {res['n20']}")
     return res
@@ -242,6 +360,21 @@ def report(doc: dict) -> None:
             f"40 kg, n = 20: payload-aware warm start {_stat(w['payload-aware'])} mm, "
             f"single-payload transfer from 33 kg {_stat(w['single'])} mm ({w['choice']})"
         )
+    phys = doc.get("physics")
+    if phys:
+        print(
+            f"\nwith the physics identified on {phys['identify_rows']} rows of 5/17/33 kg "
+            f"(fit {phys['identify_fit_physics_mm']:.4f} mm), CV: {phys['cv']}"
+        )
+        head = ("raw", 7), ("physics", 8), ("zero-shot", 10), ("own fit", 8), ("blend", 8)
+        print(f"{'payload':>8s} " + " ".join(f"{h:>{k}s}" for h, k in head))
+        for kg, r in phys["zero_shot"].items():
+            own, blend = r.get("own fit"), r.get("blend")
+            f = lambda v: f"{v:8.3f}" if v is not None else f"{'-':>8s}"  # noqa: E731
+            print(
+                f"{kg:>6s}kg {r['raw']:7.2f} {r['physics only']:8.3f} {r['payload-aware']:10.3f} "
+                f"{f(own)} {f(blend)}"
+            )
     for r in doc.get("real", []):
         print(
             f"\nreal 17 kg ({r['frames']} frames, {r['test_rows']} test rows, raw {r['raw']:.2f} "
@@ -250,6 +383,12 @@ def report(doc: dict) -> None:
             f"payload-aware {_stat(r['n20']['payload-aware'])}, from 33 kg "
             f"{_stat(r['n20']['single'])} ({r['n20']['choice']})"
         )
+        if "physics" in r:
+            q = r["physics"]
+            print(
+                f"  with physics of 5 + 33 kg: physics only {q['physics_only']:.3f}, zero-shot "
+                f"{q['zero_shot']:.3f} ({q['zero_shot_strategy']}), blend {q['blend']:.3f}"
+            )
 
 
 def main() -> int:
@@ -258,7 +397,10 @@ def main() -> int:
     ap.add_argument("--test-rows", type=int, default=1000)
     ap.add_argument("--seeds", type=int, default=3, help="seeds of the n = 20 warm starts")
     ap.add_argument("--frames", default="per-file,shared", help="real data: per-file, shared")
-    ap.add_argument("--skip-sim", action="store_true")
+    ap.add_argument("--skip-sim", action="store_true", help="no simulated robot at all")
+    ap.add_argument("--skip-plain", action="store_true", help="simulated: no payload-free part")
+    ap.add_argument("--physics", action="store_true", help="the physics parts too")
+    ap.add_argument("--identify-rows", type=int, default=600, help="rows identify uses")
     ap.add_argument("--skip-real", action="store_true")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "payload_bench.json"))
     args = ap.parse_args()
@@ -270,13 +412,19 @@ def main() -> int:
     doc: dict = {"rows": args.rows, "test_rows": args.test_rows, "seeds": args.seeds}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        if not args.skip_sim:
-            doc["sim"] = sim_part(work / "sim", args.rows, args.test_rows, args.seeds, log)
+        if not args.skip_sim and not (args.skip_plain and not args.physics):
+            data = simulate(work / "sim", args.rows, args.test_rows)
+            log("simulated")
+            if not args.skip_plain:
+                doc["sim"] = sim_part(work / "sim", data, args.seeds, log)
+            if args.physics:
+                doc["physics"] = physics_part(work / "sim", data, args.identify_rows, log)
         if not args.skip_real and SEED_DATA.is_dir():
             doc["real"] = []
             for frames in args.frames.split(","):
                 (work / frames).mkdir()
-                doc["real"].append(real_part(work / frames, args.seeds, frames, log))
+                part = real_part(work / frames, args.seeds, frames, log, args.physics)
+                doc["real"].append(part)
         elif not args.skip_real:
             log(f"real data skipped: {SEED_DATA} not found")
     doc["wall_s"] = time.time() - t0
