@@ -8,11 +8,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cablecal.jaxcache import enable_compile_cache
+
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("SOURCE_DATE_EPOCH", "1765000000")
-# The CLI's persistent JAX compile cache goes to a per-run folder, never to the user's home.
-_CACHE = Path(os.environ.get("TMPDIR", "/tmp")) / f"cablecal-test-jax-cache-{os.getpid()}"
+# The CLI's persistent JAX compile cache goes to a per-run folder, never to the user's home;
+# the workers of one pytest-xdist run share theirs.
+_RUN = os.environ.get("PYTEST_XDIST_TESTRUNUID") or str(os.getpid())
+_CACHE = Path(os.environ.get("TMPDIR", "/tmp")) / f"cablecal-test-jax-cache-{_RUN}"
 os.environ["CABLECAL_JAX_CACHE"] = str(_CACHE)
+enable_compile_cache()  # library calls too: a program compiled once serves every worker
 
 ROOT = Path(__file__).resolve().parents[1]
 SEED_DATA = ROOT.parent / "shared" / "seed-data"
