@@ -7,6 +7,8 @@ DEMO   ?= out/demo
 CONFIG ?= configs/default.toml
 export XLA_FLAGS ?= --xla_cpu_multi_thread_eigen=true
 export PYTHONUNBUFFERED := 1
+# pytest-xdist processes of `make test` (each takes one test file at a time)
+TEST_WORKERS ?= 2
 
 .PHONY: install demo test bench lint clean
 
@@ -53,7 +55,7 @@ demo: $(STAMP)
 	@echo "demo artefacts in $(DEMO)/ (datasets, models, table_33kg.csv, results/*.json, plot)"
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/simulate_bench.py --quick
