@@ -117,9 +117,27 @@ def warm_starts(pool, test, init_aware, init_single, seeds: int, work: Path) -> 
     return out
 
 
+def fit_singles(data: dict, work: Path, prefix: str, fit_s: dict, log, options=None) -> dict:
+    """Single-payload models of the training and zero-shot payloads (their wall times in
+    ``fit_s``), by payload."""
+    from cablecal.data.dataset import read_dataset
+    from cablecal.learn.fit import fit_model
+    from cablecal.learn.modeldir import load_compensator
+
+    single = {}
+    for kg in [*TRAIN_KG, *ZERO_SHOT_KG]:
+        t1 = time.time()
+        out = work / f"{prefix}_{kg:g}"
+        fit_model(read_dataset(data["train"][kg]), out_dir=out, options=options)
+        single[kg] = load_compensator(out)
+        fit_s[f"single {kg:g} kg"] = time.time() - t1
+        log(f"single {kg:g} kg fit ({prefix}): {time.time() - t1:.0f} s")
+    return single
+
+
 def sim_part(work: Path, data: dict, seeds: int, log) -> dict:
     from cablecal.data.dataset import read_dataset
-    from cablecal.learn.fit import fit_files, fit_model
+    from cablecal.learn.fit import fit_files
     from cablecal.learn.modeldir import load_compensator
 
     t1 = time.time()
@@ -127,13 +145,7 @@ def sim_part(work: Path, data: dict, seeds: int, log) -> dict:
     aware = load_compensator(work / "m_aware")
     res: dict = {"fit_s": {"payload-aware": time.time() - t1}, "cv": rep["cv"]["method"]}
     log(f"payload-aware fit: {res['fit_s']['payload-aware']:.0f} s, {res['cv']}")
-    single = {}
-    for kg in [*TRAIN_KG, *ZERO_SHOT_KG]:
-        t1 = time.time()
-        fit_model(read_dataset(data["train"][kg]), out_dir=work / f"m_{kg:g}")
-        single[kg] = load_compensator(work / f"m_{kg:g}")
-        res["fit_s"][f"single {kg:g} kg"] = time.time() - t1
-        log(f"single {kg:g} kg fit: {time.time() - t1:.0f} s")
+    single = fit_singles(data, work, "m", res["fit_s"], log)
     res["zero_shot"] = {}
     for kg in [*ZERO_SHOT_KG, 17.0, OUTSIDE_KG]:
         te = data["test"][kg]
@@ -169,9 +181,8 @@ def sim_part(work: Path, data: dict, seeds: int, log) -> dict:
 
 def physics_part(work: Path, data: dict, identify_rows: int, log) -> dict:
     """Zero-shot, own fit and blend with the jointly identified physics underneath."""
-    from cablecal.data.dataset import read_dataset
     from cablecal.identify.run import identify_robot
-    from cablecal.learn.fit import fit_files, fit_model
+    from cablecal.learn.fit import fit_files
     from cablecal.learn.modeldir import load_compensator
     from cablecal.learn.options import FitOptions
     from cablecal.learn.prior import load_prior
@@ -201,13 +212,7 @@ def physics_part(work: Path, data: dict, identify_rows: int, log) -> dict:
     res["fit_s"]["payload-aware"] = time.time() - t1
     res["cv"] = rep["cv"]["method"]
     log(f"payload-aware physics fit: {res['fit_s']['payload-aware']:.0f} s, {res['cv']}")
-    single = {}
-    for kg in [*TRAIN_KG, *ZERO_SHOT_KG]:
-        t1 = time.time()
-        fit_model(read_dataset(data["train"][kg]), out_dir=work / f"p_{kg:g}", options=opts)
-        single[kg] = load_compensator(work / f"p_{kg:g}")
-        res["fit_s"][f"single {kg:g} kg"] = time.time() - t1
-        log(f"single {kg:g} kg physics fit: {time.time() - t1:.0f} s")
+    single = fit_singles(data, work, "p", res["fit_s"], log, opts)
     res["zero_shot"] = {}
     for kg in [*ZERO_SHOT_KG, 17.0, OUTSIDE_KG]:
         te = data["test"][kg]
