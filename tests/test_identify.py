@@ -202,6 +202,18 @@ def test_fit_with_physics_prior(nominal, data, tmp_path, runner):
     assert model_mm < ev["linear"]["mae_mm"] / 10
     strategy, phys_mm, model_mm, _ = scores["nominal"]  # [errors] unknown to the physics
     assert strategy != "physics" and model_mm < 0.7 * phys_mm
+    # both payloads on the physics: a payload-aware model that predicts 17 kg, never measured
+    unseen = write_dataset(
+        tmp_path / "sim_17kg.csv", _synthetic(load_robot(nominal), 24, 17.0, 7), make_meta()
+    )
+    aware = tmp_path / "m_aware"
+    res = runner.invoke(app, ["fit", *map(str, data), "--out", str(aware), "--physics", str(ident)])
+    assert res.exit_code == 0, res.output
+    assert json.loads((aware / "model.json").read_text())["payload_aware"]
+    ev = runner.invoke(app, ["evaluate", str(aware), str(unseen), "--json"])
+    assert ev.exit_code == 0, ev.output
+    ev = json.loads(ev.stdout)
+    assert ev["model"]["mae_mm"] < 0.06 and ev["model"]["mae_mm"] < ev["linear"]["mae_mm"] / 10
     table = tmp_path / "table.csv"
     res = runner.invoke(
         app,
