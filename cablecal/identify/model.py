@@ -205,6 +205,11 @@ def to_robot_frame(
     return base @ rotation_matrix(frame_dev[:3]).T + frame_dev[3:]
 
 
+NEWTON_TOL_M = 1e-10
+"""The command inversion stops once a row's Newton step is below this (m); on the simulated
+robot 3 steps reach 2e-11 m, 4 steps the float64 limit."""
+
+
 @partial(jax.jit, static_argnames=("iterations",))
 def _invert(robot, dev, p, m, iterations):
     nom = Nominal.of(robot)
@@ -213,12 +218,18 @@ def _invert(robot, dev, p, m, iterations):
         return reached(nom, dev, c[None], command_lengths(robot, c[None]), mm[None])[0]
 
     def one(pp: jax.Array, mm: jax.Array) -> jax.Array:
-        def step(_: int, c: jax.Array) -> jax.Array:
+        def step(state: tuple) -> tuple:
+            k, c, _ = state
             j, x = jax.jacfwd(lambda cc: (forward(cc, mm),) * 2, has_aux=True)(c)
             d = jnp.linalg.solve(j, pp - x)
-            return c + d * jnp.minimum(1.0, 0.05 / (jnp.linalg.norm(d) + 1e-30))
+            size = jnp.linalg.norm(d)
+            return k + 1, c + d * jnp.minimum(1.0, 0.05 / (size + 1e-30)), size
 
-        return jax.lax.fori_loop(0, iterations, step, pp)
+        def going(state: tuple) -> jax.Array:
+            return (state[0] < iterations) & (state[2] > NEWTON_TOL_M)
+
+        start = (jnp.int32(0), pp, jnp.asarray(jnp.inf, pp.dtype))
+        return jax.lax.while_loop(going, step, start)[1]
 
     return jax.vmap(one)(p, m)
 
@@ -230,7 +241,8 @@ def commands_for(
 
     Newton on ``reached(c) = p`` from ``c = p`` with the forward map's exact Jacobian (steps of
     at most 5 cm; the map is close to the identity, but not in the soft corners where a cable
-    goes slack). Runs in float64.
+    goes slack), at most ``iterations`` steps, fewer once every row's step is below
+    :data:`NEWTON_TOL_M`. Runs in float64.
     """
     with jax.enable_x64(True):
         robot = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), physics.robot)
