@@ -175,6 +175,6 @@ def run_concurrently(fn: Callable[[int, threading.Event], T], n: int, workers: i
             raise
         if stop.is_set():
             pool.shutdown(wait=True, cancel_futures=True)
-            errors = [f.exception() for f in futures if not f.cancelled() and f.exception()]
+            errors = [e for f in futures if not f.cancelled() and (e := f.exception())]
             raise next((e for e in errors if not isinstance(e, Cancelled)), errors[0])
         return [f.result() for f in futures]

@@ -293,7 +293,7 @@ def _host_batch(params0, anchor, tmask, x, y, w, lam, w_val, out_std, m, mp, spe
     if spec.optimizer == "lbfgs":
         w_fit, x_fit, y_fit = keep_rows(w32, xs, ys)
     else:
-        w_fit, x_fit, y_fit = w32, np.ascontiguousarray(xs), np.ascontiguousarray(ys)
+        w_fit, x_fit, y_fit = w32, xs, ys
     std = np.ones(3) if out_std is None else np.asarray(out_std, np.float64)
     b = {
         "z": flat_params(params0, m),
