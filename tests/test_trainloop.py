@@ -4,6 +4,7 @@ others, and the host-side flattening is ``ravel_pytree``'s layout."""
 
 from __future__ import annotations
 
+import threading
 import time
 
 import jax
@@ -196,3 +197,61 @@ def test_a_later_groups_error_stops_an_earlier_running_group():
     with pytest.raises(ValueError, match="group 1 failed"):
         batching.run_concurrently(fn, 2, 2)
     assert time.monotonic() - t0 < 5 and seen == [0]
+
+
+def test_rivals_stop_a_group_behind_a_weaker_regularised_one():
+    """Group 1 (larger lam) stops after ``patience`` chunks behind group 0, compared after the
+    same number of chunks (it waits for group 0 to get there); group 0 and another family are
+    never stopped by it."""
+    stop = threading.Event()
+    league = batching.Rivals(np.array([0, 0, 1]), np.array([0.1, 1.0, 1.0]), np.ones((3, 1)), 2)
+    assert league.rivals == [[], [0], []]
+    got: list[bool] = []
+
+    def group1():
+        vals = []
+        for v in (9.0, 8.0, 7.0, 6.0):
+            vals.append(np.array([v]))
+            got.append(league.beaten(1, vals, stop))
+
+    t = threading.Thread(target=group1)
+    t.start()
+    time.sleep(0.2)
+    assert got == []  # waiting: group 0 has not recorded chunk 0 yet
+    vals0 = []
+    for v in (5.0, 4.0, 3.0):  # group 0 is ahead after every chunk, then finishes
+        vals0.append(np.array([v]))
+        assert league.beaten(0, vals0, stop) is False
+    league.finish(0)
+    t.join(5)
+    assert got == [False, True, True, True]  # chunk 0 never counts; behind twice -> stop
+    assert [league.beaten(2, [np.array([99.0])] * (i + 1), stop) for i in range(3)] == [False] * 3
+
+
+def test_run_loop_rivals_stop_dominated_groups_deterministically():
+    """A strongly regularised group behind a weak one stops early (its history repeats from
+    then on), the same way on one worker or two, and the winning group trains as without
+    rivals."""
+    p0, a, mk, x, y, w, _ = _problem(4)
+    lam = np.array([1e-3, 1e-3, 0.1, 0.1])
+    gd = graphdef_of(CFG)
+    rng = np.random.default_rng(5)
+    wv = (rng.random(w.shape) < 0.3).astype(float)
+    wt = 1.0 - wv
+    spec = tl.LoopSpec(steps=200, chunk=20)
+    kw = {"group": 2, "w_val": wv, "patience": 3}
+    runs = [
+        tl.run_loop(gd, p0, a, mk, x, y, wt, lam, spec, workers=k, rivals=np.zeros(4), **kw)
+        for k in (1, 2)
+    ]
+    free, hf = tl.run_loop(gd, p0, a, mk, x, y, wt, lam, spec, workers=2, **kw)
+    (one, h1), (two, h2) = runs
+    np.testing.assert_array_equal(h1["val_mae_mm"], h2["val_mae_mm"])
+    for u, v, f in zip(_leaves(one), _leaves(two), _leaves(free), strict=True):
+        np.testing.assert_array_equal(u, v)
+        np.testing.assert_allclose(u[:2], f[:2], rtol=1e-6, atol=1e-7)
+    v = h1["val_mae_mm"]
+    assert v[:, :2].mean(1).min() < v[:, 2:].mean(1).min()  # the weak prior wins here
+    stopped = np.flatnonzero(np.all(v[1:, 2:] == v[-1, 2:], axis=1))[0]
+    assert stopped <= 4  # behind from the start: stopped after ~patience chunks
+    assert not np.all(hf["val_mae_mm"][stopped + 1 :, 2:] == hf["val_mae_mm"][-1, 2:])

@@ -25,6 +25,7 @@ import numpy as np
 __all__ = [
     "GROUP_MAX",
     "Cancelled",
+    "Rivals",
     "flat_params",
     "group_size",
     "keep_rows",
@@ -178,3 +179,67 @@ def run_concurrently(fn: Callable[[int, threading.Event], T], n: int, workers: i
             errors = [e for f in futures if not f.cancelled() and (e := f.exception())]
             raise next((e for e in errors if not isinstance(e, Cancelled)), errors[0])
         return [f.result() for f in futures]
+
+
+class Rivals:
+    """Stops the groups of networks that have lost to a rival group while they train concurrently.
+
+    The groups of one family (one CV candidate) differ by their L2 prior strength ``lam``. A
+    more strongly regularised network converges sooner, so once a group with a smaller ``lam``
+    has the lower best validation score, the stronger-regularised group is not going to win:
+    :meth:`beaten` says so after ``patience`` such chunks in a row. Two groups are compared
+    after the same number of chunks (a group waits for an earlier rival to get there), so the
+    outcome does not depend on which thread ran first. A rival is an earlier group of the family
+    with a smaller ``lam``: with groups started in order, the rival is running or done.
+
+    Args:
+      family: (G,) family of each group.  lam: (G,) its L2 strength.
+      weight: (G, K) weights of its networks' validation MAE in its score.
+      patience: chunks in a row behind a rival before the group stops.
+    """
+
+    def __init__(self, family: np.ndarray, lam: np.ndarray, weight: np.ndarray, patience: int):
+        self.weight, self.patience = np.asarray(weight, np.float64), max(int(patience), 1)
+        n = len(family)
+        self.rivals = [
+            [h for h in range(g) if family[h] == family[g] and lam[h] < lam[g]] for g in range(n)
+        ]
+        self.best: list[list[float]] = [[] for _ in range(n)]  # best score after each chunk
+        self.final = [False] * n
+        self.behind = [0] * n
+        self.cond = threading.Condition()
+
+    def _after(self, h: int, c: int) -> float | None:
+        best = self.best[h]
+        if c < len(best):
+            return best[c]
+        return best[-1] if self.final[h] and best else None
+
+    def beaten(self, g: int, vals: list[np.ndarray], stop: threading.Event) -> bool:
+        """Record group ``g``'s validation MAE after its latest chunk (``vals[-1]``, (K,) mm);
+        True once a rival has been ahead for ``patience`` chunks in a row.
+
+        Raises:
+          Cancelled: ``stop`` was set while waiting for a rival.
+        """
+        v = np.where(np.isfinite(vals[-1]), vals[-1], np.inf)
+        score = float(self.weight[g] @ v) if np.all(np.isfinite(v)) else np.inf
+        with self.cond:
+            best = self.best[g]
+            best.append(min(score, best[-1]) if best else score)
+            self.cond.notify_all()
+            c, ahead = len(best) - 1, False
+            for h in self.rivals[g]:
+                while (other := self._after(h, c)) is None:
+                    if stop.is_set():
+                        raise Cancelled
+                    self.cond.wait(0.05)
+                ahead = ahead or other < best[c]
+            self.behind[g] = self.behind[g] + 1 if ahead else 0
+            return c >= 1 and self.behind[g] >= self.patience
+
+    def finish(self, g: int) -> None:
+        """Group ``g`` trains no more: its rivals read its last best score from now on."""
+        with self.cond:
+            self.final[g] = True
+            self.cond.notify_all()

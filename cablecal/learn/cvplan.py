@@ -211,8 +211,8 @@ def cv_loops(
     k = fm.shape[0]
     steps = s.loop_steps(loops)
     spec = s.spec(steps)
-    p0, anc, xs, ys, stds, lams, sizes, budgets = [], [], [], [], [], [], [], []
-    for st in loops:
+    p0, anc, xs, ys, stds, lams, sizes, budgets, family = [], [], [], [], [], [], [], [], []
+    for i, st in enumerate(loops):
         grid = (o.l2,) if o.l2 is not None else st.grid
         start = source_member(s.src, 0) if st.from_source else state_of(s.config, o.seed)
         xn, yn = s.standardised(st)
@@ -225,6 +225,7 @@ def cv_loops(
         lams.append(np.repeat(np.asarray(grid, np.float64), k))
         sizes.append(len(grid))
         budgets.append(np.full(m, s.cv_steps(st)))
+        family.append(np.full(m, i))
     nm = sum(sizes) * k
     _, hist = run_loop(
         s.graphdef,
@@ -244,6 +245,8 @@ def cv_loops(
         patience=CV_PATIENCE,
         group=k,  # one group per candidate x L2 value: each stops on its own
         budget=np.concatenate(budgets),
+        rivals=np.concatenate(family),  # an L2 value behind a weaker one stops (Rivals)
+        score_weight=np.tile(s.fold_weight, sum(sizes)),
     )
     v = hist["val_mae_mm"]
     assert v.shape[1] == nm

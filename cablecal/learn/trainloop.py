@@ -37,6 +37,7 @@ from cablecal.learn import lbfgs
 from cablecal.learn.batching import (
     GROUP_MAX,
     Cancelled,
+    Rivals,
     flat_params,
     group_size,
     keep_rows,
@@ -199,6 +200,8 @@ def run_loop(
     workers: int | None = None,
     group: int | None = None,
     budget: np.ndarray | None = None,
+    rivals: np.ndarray | None = None,
+    score_weight: np.ndarray | None = None,
 ) -> tuple[Any, dict[str, np.ndarray]]:
     """Train M networks at once.
 
@@ -265,6 +268,17 @@ def run_loop(
             patience,
             stop,
             lambda d, info: report(g, d, info),
+            None if league is None else (league, g),
+        )
+
+    league = None
+    if rivals is not None and w_val is not None and patience:
+        sw = np.full(m, 1.0 / group) if score_weight is None else np.asarray(score_weight)
+        league = Rivals(
+            pad_networks(np.asarray(rivals), mp)[::group],
+            b["lam"][::group].astype(np.float64),
+            np.concatenate([sw, np.zeros(mp - m)]).reshape(n_groups, group),  # padding: 0
+            patience,
         )
 
     results = run_concurrently(one_group, n_groups, workers)
@@ -311,8 +325,21 @@ def _host_batch(params0, anchor, tmask, x, y, w, lam, w_val, out_std, m, mp, spe
     return {k: pad_networks(v, mp) for k, v in b.items()}
 
 
-def _train_group(fns, g: dict[str, np.ndarray], spec: LoopSpec, patience: int, stop, report):
-    """Train one group (its host arrays ``g``) chunk by chunk; (params, losses, val errors)."""
+def _train_group(fns, g, spec: LoopSpec, patience: int, stop, report, league=None):
+    """Train one group (its host arrays ``g``) chunk by chunk; (params, losses, val errors).
+    ``league`` (optional): ``(Rivals, index)``, which stops the group once a rival beat it."""
+    if league is None:
+        return _train_chunks(fns, g, spec, patience, stop, report, None)
+    rivals, i = league
+    try:
+        return _train_chunks(
+            fns, g, spec, patience, stop, report, lambda v: rivals.beaten(i, v, stop)
+        )
+    finally:
+        rivals.finish(i)
+
+
+def _train_chunks(fns, g, spec: LoopSpec, patience: int, stop, report, beaten):
     init_fn, chunk_fn, graphdef, unravel = fns
     z, key = g["z"], g["key"]
     args = (g["a"], g["mk"], g["x"], g["y"], g["w"], g["lam"])
@@ -333,7 +360,8 @@ def _train_group(fns, g: dict[str, np.ndarray], spec: LoopSpec, patience: int, s
         if stop.is_set():  # another group failed or the caller was interrupted
             raise Cancelled
         stalled = has_val and patience and _stalled(vals, patience)
-        if c >= g_chunks or stalled:  # the group stops: its models stay as they are for
+        lost = beaten is not None and c < g_chunks and not stalled and beaten(vals)
+        if c >= g_chunks or stalled or lost:  # the group stops: its models stay as they are for
             losses += [losses[-1]] * (n_chunks - c)  # the rest of the budget
             vals += [vals[-1]] * (n_chunks - c) if has_val else []
             report(spec.steps, info)
