@@ -6,14 +6,17 @@ Runs cablecal's own commands (each printed before it runs) on the paper's real m
   1. ``cablecal import`` both real files with ``--layout paper-real``; the tracker -> robot
      transform is fitted (rigid) on the *other* payload's file and applied with
      ``--transform`` (no test row of a file is used to register that file);
-  2. ``cablecal simulate`` the default robot (and the randomised family) at that payload;
+  2. ``cablecal simulate`` the default robot, the randomised family and the robot
+     ``cablecal identify`` found in the *other* payload's real file (``identified``: nominal
+     config ``default``, tracker frame fitted, Huber loss) at that payload;
   3. ``cablecal fit`` a source model on the simulated data;
   4. ``cablecal curve`` on the real file with ``--init`` the simulated model: linear, scratch
      and every transfer strategy, over training sizes x seeds, fixed 40 % test set.
 
 Prints one table (per-axis MAE on the held-out real rows, mm) and writes JSON (+ PNG curves).
 
-  python benchmarks/sim_to_real.py [--quick] [--out benchmarks/out/sim_to_real.json]
+  python benchmarks/sim_to_real.py [--quick] [--configs default,family,identified]
+      [--out benchmarks/out/sim_to_real.json]
 """
 
 from __future__ import annotations
@@ -46,6 +49,9 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--sizes", default="10,20,50,100,200")
     ap.add_argument("--sim-samples", type=int, default=3000)
+    ap.add_argument(
+        "--configs", default="default,family,identified", help="simulated robots to pretrain on"
+    )
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "sim_to_real.json"))
     args = ap.parse_args()
     if not SEED_DATA.is_dir():
@@ -90,8 +96,28 @@ def main() -> int:
                 ]
             )
         for kg in payloads:
-            for config in ("default", "family"):
+            for config in args.configs.split(","):
                 cfg = str(ROOT / "configs" / f"{config}.toml")
+                if config == "identified":  # the robot of the other payload's real file
+                    other = 17 if kg == 33 else 33
+                    cfg = str(d / f"robot_{other}kg.toml")
+                    rep = run(
+                        [
+                            "identify",
+                            str(d / f"real_{other}kg.csv"),
+                            "--config",
+                            "default",
+                            "--loss",
+                            "huber",
+                            "--folds",
+                            "0",
+                            "--out",
+                            cfg,
+                        ]
+                    )
+                    results[f"identify on real {other} kg"] = {
+                        k: rep[k] for k in ("metrics", "iterations", "warnings") if k in rep
+                    }
                 run(
                     [
                         "simulate",
@@ -142,6 +168,9 @@ def main() -> int:
         "transfer = source pretrained on simulation"
     )
     for name, res in results.items():
+        if "methods" not in res:
+            print(f"\n{name}: {json.dumps(res)}")
+            continue
         methods = res["methods"]
         print(f"\n{name} (test rows {res['test_rows']}, raw {res['raw_test_mae_mm']:.1f} mm)")
         print(f"{'n':>5s} " + " ".join(f"{m:>8s}" for m in methods))

@@ -44,6 +44,9 @@ __all__ = ["__version__", *_WORKFLOW]
 
 def __getattr__(name: str) -> Any:
     if name in _WORKFLOW:
+        from cablecal.precision import use_full_precision
+
+        use_full_precision()  # full float32 products on a GPU too (cablecal.precision)
         return getattr(importlib.import_module(_WORKFLOW[name]), name)
     raise AttributeError(f"module 'cablecal' has no attribute {name!r}")
 

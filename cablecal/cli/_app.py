@@ -42,6 +42,7 @@ from cablecal.deploy.table import TABLE_FORMATS
 from cablecal.errors import CablecalError
 from cablecal.jaxcache import enable_compile_cache
 from cablecal.learn.options import TRANSFERS
+from cablecal.precision import use_full_precision
 from cablecal.progress import ProgressFn
 from cablecal.sim.sampling import SAMPLERS
 from cablecal.threads import limit_cpu_threads, threads_from_env
@@ -207,6 +208,7 @@ def _main(
         check_versions()  # an untested jax / flax pair: one line here, not a crash at first fit
         limit_cpu_threads(threads_from_env(threads))
         enable_compile_cache()  # every command: simulate, identify, evaluate, fit, ...
+        use_full_precision()  # float32 products in full float32 on a GPU too (not TF32)
     except CablecalError as exc:
         raise _fail(error_line(exc), exc.exit_code) from None
 
