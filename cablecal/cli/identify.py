@@ -172,3 +172,94 @@ def identify_cmd(
     for w in result["warnings"]:
         err_console.print(f"[yellow]warning:[/yellow] {w}", markup=True, soft_wrap=True)
     emit(result, as_json=as_json, render=_render)
+
+
+def _render_plan(r: dict[str, Any]) -> None:
+    rows = [
+        [
+            g,
+            _UNITS.get(g, ("", 1.0))[0],
+            r["se"][g] * _UNITS.get(g, ("", 1.0))[1],
+            r["se_random"][g] * _UNITS.get(g, ("", 1.0))[1],
+        ]
+        for g in r["se"]
+    ]
+    table(
+        f"planned {r['samples']} of {r['candidates']} poses: largest standard error per group "
+        f"(log det {r['logdet']:.1f}, random sets {r['logdet_random']:.1f})",
+        ["group", "unit", "plan", "random (mean)"],
+        rows,
+    )
+    out_console.print(f"wrote {r['out']} and {r['sidecar']}")
+
+
+_UNITS = {
+    "anchor_m": ("mm", 1e3),
+    "winch_scale": ("ppm", 1e6),
+    "winch_homing_m": ("mm", 1e3),
+    "attach_offset_m": ("mm", 1e3),
+    "pulley_radius_m": ("mm", 1e3),
+    "ea_rel": ("rel", 1.0),
+    "weight_n_per_m": ("N/m", 1.0),
+    "frame": ("mm|mrad", 1e3),
+}
+
+
+@app.command("plan")
+@command
+def plan_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Poses CSV to write (+ .json sidecar).")],
+    samples: Annotated[int, typer.Option("--samples", min=1, help="Poses to choose.")],
+    config: Annotated[
+        Path, typer.Option("--config", help="Robot config (TOML or built-in name).")
+    ] = Path("default"),
+    payload: Annotated[
+        float | None, typer.Option("--payload", help="Payload of the poses (kg).")
+    ] = None,
+    candidates: Annotated[
+        Path | None,
+        typer.Option(
+            "--candidates",
+            help="Choose among this dataset's targets (its chosen rows are written as a "
+            "dataset); default: Sobol targets in the workspace.",
+        ),
+    ] = None,
+    pool: Annotated[
+        int, typer.Option("--pool", min=1, help="Sobol candidates without --candidates.")
+    ] = 4096,
+    fix: Annotated[
+        list[str] | None, typer.Option("--fix", help="Parameter groups held (as identify).")
+    ] = None,
+    prior: Annotated[
+        list[str] | None, typer.Option("--prior", help="Prior spreads NAME=SIGMA (as identify).")
+    ] = None,
+    frame: Annotated[
+        FrameMode, typer.Option("--frame", help="fit: the tracker frame is identified too.")
+    ] = FrameMode.fit,
+    sigma_mm: Annotated[
+        float, typer.Option("--sigma-mm", help="Expected residual per axis (mm).")
+    ] = 1.0,
+    seed: SeedOpt = 0,
+    as_json: JsonOpt = False,
+) -> None:
+    """Choose the poses to measure for 'identify': greedy D-optimal on its Jacobian.
+
+    Reports each parameter group's largest standard error for the plan beside random sets of
+    the same size. Example: cablecal plan --config default --payload 33 --samples 30 --out poses.csv
+    """
+    from cablecal.identify.plan import run_plan
+
+    result = run_plan(
+        config,
+        out,
+        samples=samples,
+        payload_kg=payload,
+        candidates=candidates,
+        pool=pool,
+        fix=tuple(fix or ()),
+        priors=prior or None,
+        frame=frame.value,
+        sigma_mm=sigma_mm,
+        seed=seed,
+    )
+    emit(result, as_json=as_json, render=_render_plan)

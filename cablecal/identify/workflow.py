@@ -39,7 +39,15 @@ from cablecal.metrics import error_metrics
 from cablecal.sim.config import load_robot, resolve_config
 from cablecal.sim.robot import Robot
 
-__all__ = ["LOSSES", "FRAMES", "fit_rows", "metrics_on", "load_nominal", "rotvec"]
+__all__ = [
+    "LOSSES",
+    "FRAMES",
+    "fit_rows",
+    "metrics_on",
+    "load_nominal",
+    "residual_jacobian",
+    "rotvec",
+]
 
 LOSSES = ("l2", "huber")
 FRAMES = ("fit", "none")
@@ -89,6 +97,12 @@ def _residual(z, base, idx, scale, n_cables, nom, rows, frame0):
 def _jacobian(z, base, idx, scale, n_cables, nom, rows, frame0):
     j = jax.jacfwd(_residual)(z, base, idx, scale, n_cables, nom, rows, frame0)
     return j.reshape(-1, z.shape[0])
+
+
+def residual_jacobian(z, base, idx, scale, n_cables, nom, rows, frame0) -> jax.Array:
+    """(3N, F) Jacobian of the residuals (m) w.r.t. the free scaled unknowns ``z`` (the
+    arguments of the residual: see :func:`fit_rows`)."""
+    return _jacobian(z, base, idx, scale, n_cables, nom, rows, frame0)
 
 
 def rotvec(rotation: np.ndarray) -> np.ndarray:
