@@ -8,9 +8,6 @@ imported with cablecal's ``paper-real`` preset in the tracker frame as recorded 
   A. new robot, no other payload: ``identify`` on 20 rows of 33 kg (``--samples 20 --seed s``,
      tracker frame fitted, 5-fold CV) and ``fit --physics`` on the same 20 rows; beside
      ``fit`` from scratch on them, and the physics alone.
-  P. as A, but the 20 rows are the ones ``cablecal plan --candidates POOL --samples 20`` chooses
-     (greedy D-optimal on the nominal robot's identification Jacobian; the seeds only change
-     the fits), beside A's random rows.
   B. 17 -> 33 kg: ``identify`` on all 1,185 rows of 17 kg, ``fit --physics`` on them (the
      source), then ``fit --init SOURCE --physics ROBOT17`` on 20 rows of 33 kg; beside today's
      ``fit --init`` from a plain 17 kg model.
@@ -58,8 +55,7 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--max-iterations", type=int, default=100, help="identify's LM iterations")
-    ap.add_argument("--only", choices=("A", "B", "P"), default=None, help="run one experiment")
-    ap.add_argument("--sigma-mm", type=float, default=1.0, help="plan's residual level (P)")
+    ap.add_argument("--only", choices=("A", "B"), default=None, help="run one experiment")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "physics_prior.json"))
     args = ap.parse_args()
     if not SEED_DATA.is_dir():
@@ -68,7 +64,6 @@ def main() -> int:
     from cablecal.data.dataset import read_dataset, write_dataset
     from cablecal.data.importing import ImportOptions, read_external
     from cablecal.errors import NumericalError
-    from cablecal.identify.plan import run_plan
     from cablecal.identify.run import identify_robot
     from cablecal.learn.fit import fit_model
 
@@ -77,7 +72,7 @@ def main() -> int:
     def log(msg: str) -> None:
         print(f"[{time.time() - t0:6.0f} s] {msg}", flush=True)
 
-    res: dict = {"A": [], "B": [], "P": [], "n": args.n}
+    res: dict = {"A": [], "B": [], "n": args.n}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         files = {}
@@ -96,35 +91,6 @@ def main() -> int:
                 write_dataset(files[17], ds, ds.meta)
         pool, test = files["pool"], files["test"]
         log("imported")
-        if args.only in (None, "P"):  # P: the planned 20 rows
-            planned = tmp / "planned.csv"
-            rp = run_plan(
-                "default", planned, samples=args.n, candidates=pool, sigma_mm=args.sigma_mm
-            )
-            log(f"planned: log det {rp['logdet']:.1f} (random {rp['logdet_random']:.1f})")
-            robot = tmp / "robot33_plan.toml"
-            try:
-                rep = identify_robot([planned], config="default", out=robot, folds=5)
-                data = read_dataset(planned)
-                for s in range(args.seeds):
-                    mp = tmp / f"m33p_plan_s{s}"
-                    r = fit_model(data, out_dir=mp, seed=s, physics=str(robot))
-                    phys = test_mae(mp, test)
-                    fit_model(data, out_dir=tmp / f"m33s_plan_s{s}", seed=s)
-                    scratch = test_mae(tmp / f"m33s_plan_s{s}", test)
-                    row = {
-                        "seed": s,
-                        "physics_only": phys.get("physics"),
-                        "physics_fit": phys["model"],
-                        "strategy": r["strategy"],
-                        "scratch": scratch["model"],
-                        "linear": scratch["linear"],
-                    }
-                    res["P"].append(row)
-                    log(f"P seed {s}: {row}")
-            except NumericalError as exc:
-                res["P"].append({"identify_failed": str(exc)})
-                log(f"P: {exc}")
         for s in range(args.seeds if args.only in (None, "A") else 0):  # A: new robot, 20 rows
             robot = tmp / f"robot33_s{s}.toml"
             try:
@@ -201,7 +167,6 @@ def main() -> int:
     print("|---|---|---:|---|")
     for key, names in (
         ("A", ("physics_fit", "physics_only", "scratch", "linear")),
-        ("P", ("physics_fit", "physics_only", "scratch", "linear")),
         ("B", ("physics_transfer", "physics17_only", "transfer")),
     ):
         for name in names:

@@ -2,7 +2,7 @@
 
 The only package that imports Typer and Rich. Commands are registered in workflow order:
 ``simulate``, ``import`` (:mod:`.data`), ``fit``, ``curve`` (:mod:`.training`), ``evaluate``,
-``export``, ``verify``, ``summary`` (:mod:`.deploy`), ``identify``, ``plan`` (:mod:`.identify`). Each
+``export``, ``verify``, ``summary`` (:mod:`.deploy`), ``identify`` (:mod:`.identify`). Each
 command parses its flags, calls one library function and renders the result dict as a table or
 as ``--json``.
 """
@@ -11,7 +11,7 @@ as ``--json``.
 from . import data  # noqa: F401  (registers simulate, import)
 from . import training  # noqa: F401  (registers fit, curve)
 from . import deploy  # noqa: F401  (registers evaluate, export, verify, summary)
-from . import identify  # noqa: F401  (registers identify, plan)
+from . import identify  # noqa: F401  (registers identify)
 
 # isort: on
 from ._app import app, main

@@ -45,7 +45,6 @@ __all__ = [
     "fit_rows",
     "metrics_on",
     "load_nominal",
-    "residual_jacobian",
     "rotvec",
 ]
 
@@ -97,12 +96,6 @@ def _residual(z, base, idx, scale, n_cables, nom, rows, frame0):
 def _jacobian(z, base, idx, scale, n_cables, nom, rows, frame0):
     j = jax.jacfwd(_residual)(z, base, idx, scale, n_cables, nom, rows, frame0)
     return j.reshape(-1, z.shape[0])
-
-
-def residual_jacobian(z, base, idx, scale, n_cables, nom, rows, frame0) -> jax.Array:
-    """(3N, F) Jacobian of the residuals (m) w.r.t. the free scaled unknowns ``z`` (the
-    arguments of the residual: see :func:`fit_rows`)."""
-    return _jacobian(z, base, idx, scale, n_cables, nom, rows, frame0)
 
 
 def rotvec(rotation: np.ndarray) -> np.ndarray:
