@@ -39,14 +39,7 @@ from cablecal.metrics import error_metrics
 from cablecal.sim.config import load_robot, resolve_config
 from cablecal.sim.robot import Robot
 
-__all__ = [
-    "LOSSES",
-    "FRAMES",
-    "fit_rows",
-    "metrics_on",
-    "load_nominal",
-    "rotvec",
-]
+__all__ = ["LOSSES", "FRAMES", "fit_rows", "metrics_on", "load_nominal", "rotvec"]
 
 LOSSES = ("l2", "huber")
 FRAMES = ("fit", "none")
