@@ -37,7 +37,7 @@ demo: $(STAMP)
 	    --samples 20 --seed 0
 	$(BIN)/cablecal fit $(DEMO)/sim/sim_33kg.csv --out $(DEMO)/models/m33_full
 	$(BIN)/cablecal identify $(DEMO)/sim/sim_33kg.csv --config $(CONFIG) --samples 300 \
-	    --folds 3 --frame none --out $(DEMO)/robot_33kg.toml
+	    --folds 0 --frame none --out $(DEMO)/robot_33kg.toml
 	$(BIN)/cablecal evaluate $(DEMO)/robot_33kg.toml $(DEMO)/test/test_33kg.csv --json \
 	    > $(DEMO)/results/physics_33kg.json
 	$(BIN)/cablecal fit $(DEMO)/sim/sim_33kg.csv --out $(DEMO)/models/m33_physics_n20 \
