@@ -50,6 +50,7 @@ __all__ = [
     "n_post",
     "post_features",
     "graphdef_of",
+    "abstract_state_of",
     "state_of",
     "stack_states",
     "member",
@@ -179,14 +180,25 @@ def create_model(cfg: ModelConfig, seed: int) -> MLP:
     return MLP(cfg, rngs=nnx.Rngs(int(seed)))
 
 
-_GRAPHDEFS: dict[ModelConfig, Any] = {}
+_ABSTRACT: dict[ModelConfig, tuple[Any, Any]] = {}
+
+
+def _abstract(cfg: ModelConfig) -> tuple[Any, Any]:
+    """(graphdef, state of shapes) of an architecture, built once by ``nnx.eval_shape`` (no
+    weights drawn: constructing the module eagerly costs ~0.25 s of small compiled ops)."""
+    if cfg not in _ABSTRACT:
+        _ABSTRACT[cfg] = nnx.split(nnx.eval_shape(lambda: create_model(cfg, 0)))
+    return _ABSTRACT[cfg]
 
 
 def graphdef_of(cfg: ModelConfig) -> Any:
     """The (cached, so jitted code is reused across fits) NNX graphdef of an architecture."""
-    if cfg not in _GRAPHDEFS:
-        _GRAPHDEFS[cfg] = nnx.split(nnx.eval_shape(lambda: create_model(cfg, 0)))[0]
-    return _GRAPHDEFS[cfg]
+    return _abstract(cfg)[0]
+
+
+def abstract_state_of(cfg: ModelConfig) -> Any:
+    """The nnx.State of an architecture with ``jax.ShapeDtypeStruct`` leaves (cached)."""
+    return _abstract(cfg)[1]
 
 
 _INITS: dict[ModelConfig, Any] = {}

@@ -36,7 +36,8 @@ from cablecal.learn.model import (
     LinearBaseline,
     ModelConfig,
     Scaler,
-    create_model,
+    abstract_state_of,
+    graphdef_of,
     members_error_m,
     n_post,
 )
@@ -68,7 +69,7 @@ def _key(path: tuple[Any, ...]) -> str:
 
 def template_state(cfg: ModelConfig, ensemble: int = 1) -> tuple[Any, Any]:
     """(graphdef, params) of ``cfg`` with a leading ensemble axis of size ``ensemble``."""
-    graphdef, state = nnx.split(nnx.eval_shape(lambda: create_model(cfg, 0)))
+    graphdef, state = graphdef_of(cfg), abstract_state_of(cfg)
     stacked = jax.tree.map(lambda a: np.zeros((ensemble, *a.shape), a.dtype), state)
     return graphdef, stacked
 
@@ -284,7 +285,7 @@ def load_compensator(model_dir: str | os.PathLike[str]) -> Compensator:
             raise ValueError(f"post has shape {post.shape}, expected {(k, n_post(cfg.n_in), 3)}")
     except Exception as exc:  # msgpack raises many types on garbage
         raise InputError(f"{wf}: unreadable or inconsistent weights: {exc}") from None
-    graphdef, _ = nnx.split(create_model(cfg, 0))
+    graphdef = graphdef_of(cfg)
     prior = None
     if meta.get("physics"):
         try:
