@@ -50,7 +50,7 @@ __all__ = [
     "n_post",
     "post_features",
     "graphdef_of",
-    "abstract_state_of",
+    "abstract_of",
     "state_of",
     "stack_states",
     "member",
@@ -183,9 +183,9 @@ def create_model(cfg: ModelConfig, seed: int) -> MLP:
 _ABSTRACT: dict[ModelConfig, tuple[Any, Any]] = {}
 
 
-def _abstract(cfg: ModelConfig) -> tuple[Any, Any]:
-    """(graphdef, state of shapes) of an architecture, built once by ``nnx.eval_shape`` (no
-    weights drawn: constructing the module eagerly costs ~0.25 s of small compiled ops)."""
+def abstract_of(cfg: ModelConfig) -> tuple[Any, Any]:
+    """(graphdef, nnx.State of ``ShapeDtypeStruct`` leaves), cached per architecture: built by
+    ``nnx.eval_shape``, no weights drawn (an eager construction costs ~0.25 s of small ops)."""
     if cfg not in _ABSTRACT:
         _ABSTRACT[cfg] = nnx.split(nnx.eval_shape(lambda: create_model(cfg, 0)))
     return _ABSTRACT[cfg]
@@ -193,12 +193,7 @@ def _abstract(cfg: ModelConfig) -> tuple[Any, Any]:
 
 def graphdef_of(cfg: ModelConfig) -> Any:
     """The (cached, so jitted code is reused across fits) NNX graphdef of an architecture."""
-    return _abstract(cfg)[0]
-
-
-def abstract_state_of(cfg: ModelConfig) -> Any:
-    """The nnx.State of an architecture with ``jax.ShapeDtypeStruct`` leaves (cached)."""
-    return _abstract(cfg)[1]
+    return abstract_of(cfg)[0]
 
 
 _INITS: dict[ModelConfig, Any] = {}

@@ -36,7 +36,7 @@ from cablecal.learn.model import (
     LinearBaseline,
     ModelConfig,
     Scaler,
-    abstract_state_of,
+    abstract_of,
     graphdef_of,
     members_error_m,
     n_post,
@@ -69,7 +69,7 @@ def _key(path: tuple[Any, ...]) -> str:
 
 def template_state(cfg: ModelConfig, ensemble: int = 1) -> tuple[Any, Any]:
     """(graphdef, params) of ``cfg`` with a leading ensemble axis of size ``ensemble``."""
-    graphdef, state = graphdef_of(cfg), abstract_state_of(cfg)
+    graphdef, state = abstract_of(cfg)
     stacked = jax.tree.map(lambda a: np.zeros((ensemble, *a.shape), a.dtype), state)
     return graphdef, stacked
 
