@@ -12,6 +12,7 @@ own ``JAX_DEFAULT_MATMUL_PRECISION`` is kept.
 from __future__ import annotations
 
 import contextlib
+import functools
 import importlib.util
 import os
 import sys
@@ -27,8 +28,10 @@ _PLUGINS = (
 )
 
 
+@functools.cache
 def gpu_plugin_installed() -> bool:
-    """Whether one of JAX's CUDA plugins can be imported (found without importing JAX)."""
+    """Whether one of JAX's CUDA plugins can be imported (found without importing JAX; looked
+    up once per process, not at every workflow-function access)."""
     for name in _PLUGINS:
         with contextlib.suppress(ImportError, ValueError):
             if importlib.util.find_spec(name) is not None:

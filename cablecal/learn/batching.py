@@ -222,7 +222,7 @@ class Rivals:
         Raises:
           Cancelled: ``stop`` was set while waiting for a rival.
         """
-        v = np.where(np.isfinite(vals[-1]), vals[-1], np.inf)
+        v = vals[-1]
         score = float(self.weight[g] @ v) if np.all(np.isfinite(v)) else np.inf
         with self.cond:
             best = self.best[g]

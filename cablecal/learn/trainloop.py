@@ -259,6 +259,16 @@ def run_loop(
                 done[g] = steps_done
                 progress(sum(done), n_groups * spec.steps, dict(info, phase=phase))
 
+    league = None  # the CV groups that a rival group can stop (Rivals)
+    if rivals is not None and w_val is not None and patience:
+        sw = np.full(m, 1.0 / group) if score_weight is None else np.asarray(score_weight)
+        league = Rivals(
+            pad_networks(np.asarray(rivals), mp)[::group],
+            b["lam"][::group].astype(np.float64),
+            np.concatenate([sw, np.zeros(mp - m)]).reshape(n_groups, group),  # padding: 0
+            patience,
+        )
+
     def one_group(g: int, stop: threading.Event):
         sl = slice(g * group, (g + 1) * group)
         return _train_group(
@@ -269,16 +279,6 @@ def run_loop(
             stop,
             lambda d, info: report(g, d, info),
             None if league is None else (league, g),
-        )
-
-    league = None
-    if rivals is not None and w_val is not None and patience:
-        sw = np.full(m, 1.0 / group) if score_weight is None else np.asarray(score_weight)
-        league = Rivals(
-            pad_networks(np.asarray(rivals), mp)[::group],
-            b["lam"][::group].astype(np.float64),
-            np.concatenate([sw, np.zeros(mp - m)]).reshape(n_groups, group),  # padding: 0
-            patience,
         )
 
     results = run_concurrently(one_group, n_groups, workers)
