@@ -77,16 +77,17 @@ def test_reach_reports_progress_before_and_after_every_chunk(robot, targets):
 
     assert sim.chunk_size(100_000) == sim.CPU_MAX_CHUNK  # the CPU default
     assert sim.chunk_size(100_000, max_chunk=sim.MAX_CHUNK) == sim.MAX_CHUNK
+    assert sim.chunk_size(10) == sim.chunk_size(sim.MIN_CHUNK) == sim.MIN_CHUNK  # one program
     calls = []
-    t = np.concatenate([targets] * 6)[:520]  # 3 chunks of 256 worlds
-    sim.reach(
-        robot, t, 17.0, seed=1, noise=False, max_chunk=256, progress=lambda *a: calls.append(a)
-    )
-    assert [(d, n, i["chunk"]) for d, n, i in calls] == [
-        (0, 520, "1/3"),
-        (256, 520, "2/3"),
-        (512, 520, "3/3"),
-        (520, 520, "3/3"),
+    c = sim.MIN_CHUNK  # the settled fixture's chunk: its compiled program serves this test
+    t = np.resize(targets, (2 * c + 8, 3))  # 3 chunks
+    sim.reach(robot, t, 17.0, seed=1, noise=False, max_chunk=c, progress=lambda *a: calls.append(a))
+    n = len(t)
+    assert [(d, k, i["chunk"]) for d, k, i in calls] == [
+        (0, n, "1/3"),
+        (c, n, "2/3"),
+        (2 * c, n, "3/3"),
+        (n, n, "3/3"),
     ]
     assert all(i["unsettled"] == 0 for _, _, i in calls)
 
@@ -110,6 +111,8 @@ def test_randomize_draws_per_world_fields():
     from cablecal.sim.robot import command_lengths
 
     fam = load_robot(ROOT / "configs" / "family.toml")
+    # one predictor step: the worlds start off their rest and need different settle times
+    fam = fam.replace(sim=dataclasses.replace(fam.sim, predictor_iterations=1))
     _, mjx_model = worlds.make_mjx_model(fam)
     cmd = jnp.asarray(sample_targets(fam.workspace_lo_m, fam.workspace_hi_m, 8, "uniform"))
     keys = jax.random.split(jax.random.PRNGKey(0), 8)
@@ -126,8 +129,17 @@ def test_randomize_draws_per_world_fields():
     mass = np.asarray(model_b.body_mass)[:, 1]
     assert mass.shape == (8,) and np.std(mass) > 0.0  # payload spread
     assert np.std(np.asarray(model_b.tendon_stiffness)[:, 0]) > 0.0  # EA spread
-    x, ok, _ = jax.jit(lambda m: sim.settle(m, in_axes, fam))(model_b)
+    x, ok, steps = jax.jit(lambda m: sim.settle(m, in_axes, fam))(model_b)
     assert np.asarray(ok).all() and np.all(np.isfinite(np.asarray(x)))
+    # the CPU's single-copy settle (first check and stragglers in rounds of one world here)
+    # runs every world exactly as the all-worlds first phase with a 4-world straggler batch
+    assert np.asarray(steps).max() > fam.sim.check_every  # some worlds are stragglers
+    x2, ok2, steps2 = jax.jit(
+        lambda m: sim.settle(m, in_axes, fam, tail_fraction=0.5, first_in_rounds=False)
+    )(model_b)
+    np.testing.assert_array_equal(np.asarray(steps2), np.asarray(steps))
+    np.testing.assert_array_equal(np.asarray(ok2), np.asarray(ok))
+    np.testing.assert_allclose(np.asarray(x2), np.asarray(x), atol=1e-6)
 
 
 def test_world_axis_is_sharded_over_devices(tmp_path):

@@ -17,8 +17,10 @@ Settling starts at rest from a static predictor (``sim.predictor_iterations`` Ne
 the oracle's energy, :mod:`cablecal.sim.oracle`) and runs ``check_every`` steps at a time inside a
 ``lax.while_loop`` until every world's speed is below ``sim.settle_speed_m_per_s`` or
 ``sim.max_steps`` is spent; worlds still moving are reported unsettled. After the first check
-the few stragglers are gathered into a batch of 1/8 the size, so the vmapped loop does not run
-every world as long as the slowest one. Worlds are sharded over all ``jax.devices()``.
+the stragglers are gathered into rounds of batches of 1/8 the size, so the vmapped loop does not
+run every world as long as the slowest one. On the CPU the first check runs in rounds of that
+size too (below the largest chunk), so the program holds a single copy of the step (half the
+compile time of a separate all-worlds phase). Worlds are sharded over all ``jax.devices()``.
 
 On the CPU the settle factorises the 3x3 mass matrix with MJX's sparse (pure-JAX) LDL path
 instead of LAPACK (:func:`settle_model`). jaxlib 0.10's LAPACK kernels split a batch of more
@@ -60,6 +62,7 @@ __all__ = [
     "settle",
     "ReachResult",
     "chunk_size",
+    "MIN_CHUNK",
     "settle_model",
     "batch_fn",
     "wait_ready",
@@ -75,6 +78,7 @@ def settle(
     max_steps: int | None = None,
     first_steps: int | None = None,
     tail_fraction: float = 0.125,
+    first_in_rounds: bool | None = None,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Step every world from rest at q = 0 until it settles (or the budget is spent).
 
@@ -84,8 +88,14 @@ def settle(
     worlds stop (``lax.while_loop``; under ``vmap`` finished worlds are frozen).
 
     A vmapped while loop runs as long as its slowest world, so the settle runs in two phases:
-    all worlds for ``first_steps``, then only the stragglers, gathered into a batch of
-    ``tail_fraction`` of the worlds (all worlds again if there are more stragglers than that).
+    every world for ``first_steps``, then only the stragglers, in rounds of ``tail_fraction``
+    of the worlds gathered into one batch, each round running its worlds to the budget. Each
+    world runs the same steps whatever the batching.
+
+    Compile time grows with every traced copy of the step (``benchmarks/RESULTS.md``): the
+    straggler rounds are one loop (one copy), and ``first_in_rounds`` runs the first phase in
+    the same loop, batch by batch (one copy in all), instead of over all worlds at once (a
+    second copy, which runs sagging cables ~30 % faster per world on the CPU).
 
     Args:
       batched_model: per-world models from :func:`randomize`.
@@ -93,7 +103,8 @@ def settle(
       robot: the robot (``sim`` settings).
       max_steps: override of ``robot.sim.max_steps``.
       first_steps: steps of the first phase (default ``check_every``: one settle test).
-      tail_fraction: size of the straggler batch relative to all worlds (0: one phase).
+      tail_fraction: worlds per straggler round, as a fraction of all worlds (at least one).
+      first_in_rounds: run the first phase in rounds of that size too (default: on the CPU).
 
     Returns:
       ``(x_m, settled, steps)``: (B, 3) final attachment points (m), (B,) bool settled,
@@ -111,7 +122,7 @@ def settle(
         data = mjx.make_data(model)
         return data.replace(qpos=jnp.zeros_like(data.qpos), qvel=jnp.zeros_like(data.qvel))
 
-    def run(model: Any, data: Any, done0: jax.Array, steps0: jax.Array, limit: int):
+    def run(model: Any, data: Any, done0: jax.Array, steps0: jax.Array, limit: jax.Array):
         def cond(c: tuple[Any, jax.Array, jax.Array]) -> jax.Array:
             _, done, steps = c
             return jnp.logical_and(~done, steps < limit)
@@ -125,37 +136,44 @@ def settle(
 
         return jax.lax.while_loop(cond, body, (data, done0, steps0))
 
-    def run_all(model: Any, data: Any, done: jax.Array, steps: jax.Array, limit: int):
+    def run_all(model: Any, data: Any, done: jax.Array, steps: jax.Array, limit: jax.Array):
         return jax.vmap(lambda m, d, o, t: run(m, d, o, t, limit), in_axes=(in_axes, 0, 0, 0))(
             model, data, done, steps
         )
 
     b = batched_model.body_mass.shape[0]
-    data = jax.vmap(init, in_axes=(in_axes,))(batched_model)
-    zeros = jnp.zeros(b, jnp.int32)
-    data, done, steps = run_all(batched_model, data, jnp.zeros(b, bool), zeros, first)
-    cap = int(b * tail_fraction)
-    if budget > first and cap >= 1:
-        batched = [k for k in BATCHED_FIELDS if getattr(in_axes, k) == 0]
+    state = (
+        jax.vmap(init, in_axes=(in_axes,))(batched_model),
+        jnp.zeros(b, bool),
+        jnp.zeros(b, jnp.int32),
+    )
+    cap = min(b, max(1, int(b * tail_fraction)))
+    if first_in_rounds is None:
+        first_in_rounds = _on_cpu()
+    n_first = -(-b // cap) if first_in_rounds else 0
+    if not first_in_rounds:
+        state = run_all(batched_model, *state, jnp.int32(first))
+    batched = [k for k in BATCHED_FIELDS if getattr(in_axes, k) == 0]
 
-        def tail(c: tuple[Any, jax.Array, jax.Array]) -> tuple[Any, jax.Array, jax.Array]:
-            d, o, t = c
-            idx = jnp.nonzero(~o, size=cap, fill_value=b)[0]
-            take = jnp.minimum(idx, b - 1)
-            sub_m = batched_model.tree_replace(
-                {k: getattr(batched_model, k)[take] for k in batched}
-            )
-            sub = jax.tree_util.tree_map(lambda x: x[take], (d, o, t))
-            sub = run_all(sub_m, *sub, budget)
-            return jax.tree_util.tree_map(
-                lambda full, part: full.at[idx].set(part, mode="drop"), (d, o, t), sub
-            )
+    def pending(c: tuple[jax.Array, Any]) -> jax.Array:
+        i, (_, done, steps) = c
+        return (i < n_first) | jnp.any(~done & (steps < budget))
 
-        def everyone(c: tuple[Any, jax.Array, jax.Array]) -> tuple[Any, jax.Array, jax.Array]:
-            return run_all(batched_model, *c, budget)
+    def one_round(c: tuple[jax.Array, Any]) -> tuple[jax.Array, Any]:
+        i, st = c
+        _, done, steps = st
+        in_first = i < n_first
+        block = i * cap + jnp.arange(cap)
+        late = jnp.nonzero(~done & (steps < budget), size=cap, fill_value=b)[0]
+        idx = jnp.where(in_first, jnp.where(block < b, block, b), late)
+        take = jnp.minimum(idx, b - 1)
+        sub_m = batched_model.tree_replace({k: getattr(batched_model, k)[take] for k in batched})
+        sub = jax.tree_util.tree_map(lambda x: x[take], st)
+        sub = run_all(sub_m, *sub, jnp.where(in_first, first, budget).astype(jnp.int32))
+        st = jax.tree_util.tree_map(lambda full, part: full.at[idx].set(part, mode="drop"), st, sub)
+        return i + 1, st
 
-        few = jnp.sum(~done) <= cap
-        data, done, steps = jax.lax.cond(few, tail, everyone, (data, done, steps))
+    _, (data, done, steps) = jax.lax.while_loop(pending, one_round, (jnp.int32(0), state))
     return batched_model.body_pos[:, 1] + data.qpos, done, steps
 
 
@@ -168,6 +186,10 @@ CPU_MAX_CHUNK = 16384
 (``benchmarks/RESULTS.md``), so smaller chunks cost no time there; they move the progress bar
 every few seconds on two cores, pad less and lower the peak memory (100k samples: 1.2 GB
 resident against 1.5 GB with 64k chunks)."""
+MIN_CHUNK = 1024
+"""Fewest worlds per compiled call: every request up to this size runs the same program (one
+compilation, then the persistent compile cache), at a cost of well under a second of padded
+worlds on the CPU (``benchmarks/RESULTS.md``)."""
 POLL_S = 0.02
 """Sleep between readiness checks while a chunk runs (signal handlers run in between)."""
 
@@ -196,14 +218,15 @@ def _on_cpu() -> bool:
 
 
 def chunk_size(n: int, *, max_chunk: int | None = None) -> int:
-    """Worlds per call for n requested: a power of two >= 256, a multiple of the devices.
+    """Worlds per call for n requested: a power of two >= :data:`MIN_CHUNK`, a multiple of the
+    devices.
 
     ``max_chunk`` defaults to :data:`CPU_MAX_CHUNK` on the CPU and :data:`MAX_CHUNK` elsewhere.
     """
     if max_chunk is None:
         max_chunk = CPU_MAX_CHUNK if _on_cpu() else MAX_CHUNK
     ndev = len(jax.devices())
-    c = min(max(256, 1 << max(0, (n - 1).bit_length())), max_chunk)
+    c = min(max(MIN_CHUNK, 1 << max(0, (n - 1).bit_length())), max_chunk)
     return -(-c // ndev) * ndev
 
 
@@ -260,6 +283,10 @@ def batch_fn(
     if cache_key in _CACHE:
         return _CACHE[cache_key]
     mjx_model = settle_model(robot)
+    # one copy of the step (half the compile time) below the CPU's largest chunk; the largest
+    # chunks, which long runs repeat, keep the all-worlds first phase (sagging cables: ~30 %
+    # faster per world there, benchmarks/RESULTS.md)
+    rounds = _on_cpu() and chunk < CPU_MAX_CHUNK
     nominal = robot if randomize_worlds else robot.replace(randomization=Randomization())
     off = jnp.asarray(robot.attach_offset_m, jnp.float32)
 
@@ -274,7 +301,7 @@ def batch_fn(
             lengths_m=command_lengths(robot, command),
             command_m=command,
         )
-        x, ok, steps = settle(model_b, in_axes, robot, max_steps=max_steps)
+        x, ok, steps = settle(model_b, in_axes, robot, max_steps=max_steps, first_in_rounds=rounds)
         measured = x - off
         if noise:
             dist = jnp.linalg.norm(measured - jnp.asarray(robot.tracker_m, jnp.float32), axis=-1)
