@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# fit on a GPU machine: full float32 products (cablecal's default) against JAX's default (TF32
+# fit (and simulate) on a GPU machine: full float32 products (cablecal's default) against JAX's default (TF32
 # on recent NVIDIA GPUs), and fit wall times on the GPU and on that host's CPU, on the same data.
 # Usage: bash benchmarks/gpu_fit.sh DEMO_DIR OUT_DIR   (DEMO_DIR: a `make demo` output: sim/,
 # test/, models/m17). Expects cablecal importable; prints one line per step.
@@ -35,5 +35,9 @@ for dev in gpu cpu; do
     step "${dev}_auto_n20_r$rep" $cc fit "$data" --out "$out/x" --init "$demo/models/m17" --samples 20 --seed 0
     step "${dev}_scratch_n1200_r$rep" $cc fit "$data" --out "$out/x" --samples 1200 --seed 0
   done
+done
+unset JAX_PLATFORMS
+for n in 2000 65536; do  # simulate on the GPU: compile-bound at 2,000 samples, a full chunk at 65,536
+  step "gpu_simulate_$n" $cc simulate --payload 33 --samples $n --seed 0 --out "$out/x" --json
 done
 rm -rf "$out/x" "$out"/m_* "$out"/t_*
