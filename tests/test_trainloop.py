@@ -102,8 +102,9 @@ def test_host_flattening_is_ravel_pytree_layout():
 
 
 def test_group_step_equals_the_per_network_step():
-    """lbfgs.step_group (shorter trials only when a full step fails Armijo) takes the same
-    steps as vmap(lbfgs.step) (every trial every iteration), iteration after iteration."""
+    """lbfgs.step_group (the full step's value and gradient reused when every network's full
+    step meets Armijo, shorter trials otherwise) takes the same steps as vmap(lbfgs.step)
+    (every trial every iteration), iteration after iteration."""
     import jax.numpy as jnp
 
     from cablecal.learn import lbfgs
@@ -137,6 +138,9 @@ def _compare_group_and_per_network_steps(jnp, lbfgs):
         z1, s1 = per_net(z1, s1, a, b, jnp.int32(k))
         z2, s2 = group(z2, s2, jnp.int32(k))
         np.testing.assert_allclose(np.asarray(z1), np.asarray(z2), rtol=1e-9, atol=1e-10)
+        # the full steps' reused value and gradient are the ones the new point has
+        np.testing.assert_allclose(np.asarray(s1.grad), np.asarray(s2.grad), rtol=1e-8, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(s1.value), np.asarray(s2.value), rtol=1e-10)
     assert float(jnp.max(s2.value)) < float(jnp.max(st.value))
 
 

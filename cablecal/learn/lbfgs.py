@@ -147,9 +147,11 @@ def finish(
     d: jax.Array,
     slope: jax.Array,
     vals: jax.Array,
+    new: tuple[jax.Array, jax.Array] | None = None,
 ) -> tuple[jax.Array, LbfgsState]:
     """Take the step chosen from the trial values ``vals`` (one per ``TRIAL_STEPS``; ``inf``
-    for a trial not evaluated) and update the memory: the second half of :func:`step`."""
+    for a trial not evaluated) and update the memory: the second half of :func:`step`.
+    ``new``: the value and gradient at the chosen point when the caller has them."""
     ts = jnp.asarray(TRIAL_STEPS, p.dtype)
     vals = jnp.where(jnp.isfinite(vals), vals, jnp.inf)
     armijo = armijo_ok(st, slope, vals, ts)
@@ -159,7 +161,7 @@ def finish(
     moved = ok_arm | (vals[i_best] < st.value)
     t = jnp.where(moved, ts[i], 0.0)
     p_new = p + t * d
-    v_new, g_new = jax.value_and_grad(fun)(p_new)
+    v_new, g_new = jax.value_and_grad(fun)(p_new) if new is None else new
     s_k, y_k = t * d, g_new - st.grad
     sy_k, yy_k = jnp.dot(s_k, y_k), jnp.dot(y_k, y_k)
     keep = moved & (sy_k > 1e-10 * jnp.maximum(yy_k, 1e-30))
@@ -208,9 +210,11 @@ def step_group(
 ) -> tuple[jax.Array, LbfgsState]:
     """One iteration of G networks at once, the same result as ``vmap(step)``, cheaper.
 
-    The largest trial step wins whenever it meets the Armijo condition, so the shorter trials
-    are evaluated (for the whole group) only when some network's full step fails it: after the
-    first iterations most iterations then cost one forward pass fewer x ``len(TRIAL_STEPS) - 1``.
+    The largest trial step wins whenever it meets the Armijo condition, so the group first
+    takes the value *and gradient* at the full step; when every network's full step meets it
+    (most iterations after the first few), that is the whole iteration: one value-and-gradient
+    per network. Otherwise the shorter trials are evaluated (for the whole group) and the
+    chosen point's value and gradient computed as in :func:`step`.
 
     Args:
       fun: ``fun(q, *data_i)`` the objective of one network.
@@ -219,17 +223,23 @@ def step_group(
     """
     d, slope = jax.vmap(prepare, in_axes=(0, None))(st, k)
     t0, rest = TRIAL_STEPS[0], jnp.asarray(TRIAL_STEPS[1:], p.dtype)
-    v0 = jax.vmap(lambda q, dd, *a: fun(q + t0 * dd, *a))(p, d, *data)
+    v0, g0 = jax.vmap(lambda q, dd, *a: jax.value_and_grad(fun)(q + t0 * dd, *a))(p, d, *data)
     all_ok = jnp.all(jax.vmap(armijo_ok, in_axes=(0, 0, 0, None))(st, slope, v0, t0))
+    skipped = jnp.full((p.shape[0], len(TRIAL_STEPS) - 1), jnp.inf, p.dtype)
+
+    def full_steps(_):
+        vals = jnp.concatenate([v0[:, None], skipped], axis=1)
+        one = lambda q, s, dd, sl, v, vn, gn, *a: finish(  # noqa: E731
+            lambda x: fun(x, *a), q, s, k, dd, sl, v, (vn, gn)
+        )
+        return jax.vmap(one)(p, st, d, slope, vals, v0, g0, *data)
 
     def shorter(_):
         one = lambda q, dd, *a: jax.vmap(lambda t: fun(q + t * dd, *a))(rest)  # noqa: E731
-        return jax.vmap(one)(p, d, *data)
+        vals = jnp.concatenate([v0[:, None], jax.vmap(one)(p, d, *data)], axis=1)
+        finish_one = lambda q, s, dd, sl, v, *a: finish(  # noqa: E731
+            lambda x: fun(x, *a), q, s, k, dd, sl, v
+        )
+        return jax.vmap(finish_one)(p, st, d, slope, vals, *data)
 
-    skipped = jnp.full((p.shape[0], len(TRIAL_STEPS) - 1), jnp.inf, p.dtype)
-    vr = jax.lax.cond(all_ok, lambda _: skipped, shorter, None)
-    vals = jnp.concatenate([v0[:, None], vr], axis=1)
-    finish_one = lambda q, s, dd, sl, v, *a: finish(  # noqa: E731
-        lambda x: fun(x, *a), q, s, k, dd, sl, v
-    )
-    return jax.vmap(finish_one)(p, st, d, slope, vals, *data)
+    return jax.lax.cond(all_ok, full_steps, shorter, None)
