@@ -186,10 +186,11 @@ CPU_MAX_CHUNK = 16384
 (``benchmarks/RESULTS.md``), so smaller chunks cost no time there; they move the progress bar
 every few seconds on two cores, pad less and lower the peak memory (100k samples: 1.2 GB
 resident against 1.5 GB with 64k chunks)."""
-MIN_CHUNK = 1024
+MIN_CHUNK = 2048
 """Fewest worlds per compiled call: every request up to this size runs the same program (one
-compilation, then the persistent compile cache), at a cost of well under a second of padded
-worlds on the CPU (``benchmarks/RESULTS.md``)."""
+compilation, then the persistent compile cache); the padded worlds cost 0.15 s on the CPU for
+the default robot, 1.6 s with sagging cables (``benchmarks/RESULTS.md``), against ~13 s for
+compiling another size."""
 POLL_S = 0.02
 """Sleep between readiness checks while a chunk runs (signal handlers run in between)."""
 
