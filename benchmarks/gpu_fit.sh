@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# fit (and simulate) on a GPU machine: full float32 products (cablecal's default) against JAX's default (TF32
-# on recent NVIDIA GPUs), and fit wall times on the GPU and on that host's CPU, on the same data.
+# fit on a GPU machine: full float32 products (cablecal's default) against JAX's default (TF32
+# on recent NVIDIA GPUs), fit wall times on the GPU and on that host's CPU on the same data, and
+# simulate wall times on the GPU.
 # Usage: bash benchmarks/gpu_fit.sh DEMO_DIR OUT_DIR   (DEMO_DIR: a `make demo` output: sim/,
 # test/, models/m17). Expects cablecal importable; prints one line per step.
 set -euo pipefail
@@ -37,7 +38,7 @@ for dev in gpu cpu; do
   done
 done
 unset JAX_PLATFORMS
-for n in 2000 65536; do  # simulate on the GPU: compile-bound at 2,000 samples, a full chunk at 65,536
+for n in 2000 65536; do  # compile-bound at 2,000 samples, one full GPU chunk at 65,536
   step "gpu_simulate_$n" $cc simulate --payload 33 --samples $n --seed 0 --out "$out/x" --json
 done
 rm -rf "$out/x" "$out"/m_* "$out"/t_*

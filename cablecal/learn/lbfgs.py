@@ -227,19 +227,17 @@ def step_group(
     all_ok = jnp.all(jax.vmap(armijo_ok, in_axes=(0, 0, 0, None))(st, slope, v0, t0))
     skipped = jnp.full((p.shape[0], len(TRIAL_STEPS) - 1), jnp.inf, p.dtype)
 
-    def full_steps(_):
-        vals = jnp.concatenate([v0[:, None], skipped], axis=1)
-        one = lambda q, s, dd, sl, v, vn, gn, *a: finish(  # noqa: E731
-            lambda x: fun(x, *a), q, s, k, dd, sl, v, (vn, gn)
+    def finish_all(vals, new):  # new: (values, gradients) at the full steps, or None
+        one = lambda q, s, dd, sl, v, n, *a: finish(  # noqa: E731
+            lambda x: fun(x, *a), q, s, k, dd, sl, v, n
         )
-        return jax.vmap(one)(p, st, d, slope, vals, v0, g0, *data)
+        return jax.vmap(one)(p, st, d, slope, vals, new, *data)
+
+    def full_steps(_):
+        return finish_all(jnp.concatenate([v0[:, None], skipped], axis=1), (v0, g0))
 
     def shorter(_):
         one = lambda q, dd, *a: jax.vmap(lambda t: fun(q + t * dd, *a))(rest)  # noqa: E731
-        vals = jnp.concatenate([v0[:, None], jax.vmap(one)(p, d, *data)], axis=1)
-        finish_one = lambda q, s, dd, sl, v, *a: finish(  # noqa: E731
-            lambda x: fun(x, *a), q, s, k, dd, sl, v
-        )
-        return jax.vmap(finish_one)(p, st, d, slope, vals, *data)
+        return finish_all(jnp.concatenate([v0[:, None], jax.vmap(one)(p, d, *data)], 1), None)
 
     return jax.lax.cond(all_ok, full_steps, shorter, None)

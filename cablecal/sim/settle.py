@@ -104,7 +104,8 @@ def settle(
       max_steps: override of ``robot.sim.max_steps``.
       first_steps: steps of the first phase (default ``check_every``: one settle test).
       tail_fraction: worlds per straggler round, as a fraction of all worlds (at least one).
-      first_in_rounds: run the first phase in rounds of that size too (default: on the CPU).
+      first_in_rounds: run the first phase in rounds of that size too (default: on the CPU
+        below its largest chunk).
 
     Returns:
       ``(x_m, settled, steps)``: (B, 3) final attachment points (m), (B,) bool settled,
@@ -149,7 +150,7 @@ def settle(
     )
     cap = min(b, max(1, int(b * tail_fraction)))
     if first_in_rounds is None:
-        first_in_rounds = _on_cpu()
+        first_in_rounds = _first_in_rounds(b)
     n_first = -(-b // cap) if first_in_rounds else 0
     if not first_in_rounds:
         state = run_all(batched_model, *state, jnp.int32(first))
@@ -218,6 +219,14 @@ def _on_cpu() -> bool:
     return jax.devices()[0].platform == "cpu"
 
 
+def _first_in_rounds(worlds: int) -> bool:
+    """Whether a settle of ``worlds`` runs its first check batch by batch (one traced copy of
+    the step, half the compile time): on the CPU below its largest chunk. The largest chunks,
+    which long runs repeat, keep the all-worlds first phase (sagging cables ~30 % faster per
+    world there, ``benchmarks/RESULTS.md``)."""
+    return _on_cpu() and worlds < CPU_MAX_CHUNK
+
+
 def chunk_size(n: int, *, max_chunk: int | None = None) -> int:
     """Worlds per call for n requested: a power of two >= :data:`MIN_CHUNK`, a multiple of the
     devices.
@@ -284,10 +293,7 @@ def batch_fn(
     if cache_key in _CACHE:
         return _CACHE[cache_key]
     mjx_model = settle_model(robot)
-    # one copy of the step (half the compile time) below the CPU's largest chunk; the largest
-    # chunks, which long runs repeat, keep the all-worlds first phase (sagging cables: ~30 %
-    # faster per world there, benchmarks/RESULTS.md)
-    rounds = _on_cpu() and chunk < CPU_MAX_CHUNK
+    rounds = _first_in_rounds(chunk)
     nominal = robot if randomize_worlds else robot.replace(randomization=Randomization())
     off = jnp.asarray(robot.attach_offset_m, jnp.float32)
 
