@@ -1,6 +1,6 @@
 """The training loop's groups: concurrent groups give the same networks as one group after the
-other, per-network budgets stop a group where its budget ends, an error in one worker stops the
-others, and the host-side flattening is ``ravel_pytree``'s layout."""
+other, per-network budgets stop a group where its budget ends (also inside a chunk), an error in
+one worker stops the others, and the flattening is ``ravel_pytree``'s layout and gradient."""
 
 from __future__ import annotations
 
@@ -40,6 +40,34 @@ def test_group_size_splits_evenly_over_workers():
     assert batching.group_size(40, 1) == 14  # three groups of at most GROUP_MAX
     sizes = [batching.group_size(m, w) for m in range(1, 200) for w in (1, 2, 4)]
     assert max(sizes) <= batching.GROUP_MAX
+    assert batching.group_size(5, 2, rows=batching.SOLO_ROWS) == 1  # large rows: one each
+    assert batching.group_size(5, 2, rows=batching.SOLO_ROWS - 1) == 3
+
+
+def test_round_robin_takes_turns_and_stops_on_an_error():
+    """Generators advance one step at a time in turn (one worker: 0, 1, 2, 0, 1, 2, ...),
+    give their return values in order, and an error in one stops the others."""
+    order = []
+
+    def start(i, stop, steps=3, fail_at=None):
+        for k in range(steps):
+            if stop.is_set():
+                raise batching.Cancelled
+            if (i, k) == fail_at:
+                raise ValueError("broken group")
+            order.append((i, k))
+            yield
+        return i * 10
+
+    assert batching.run_round_robin(start, 3, 1) == [0, 10, 20]
+    assert order == [(i, k) for k in range(3) for i in range(3)]
+    order.clear()
+    assert batching.run_round_robin(lambda i, s: start(i, s, steps=4), 5, 2) == [0, 10, 20, 30, 40]
+    assert sorted(order) == [(i, k) for i in range(5) for k in range(4)]
+    order.clear()
+    with pytest.raises(ValueError, match="broken group"):
+        batching.run_round_robin(lambda i, s: start(i, s, 1000, fail_at=(1, 2)), 3, 2)
+    assert len(order) < 30  # the others stopped within a step or two
 
 
 def test_concurrent_groups_equal_sequential_groups():
@@ -68,6 +96,20 @@ def test_budget_per_network_stops_its_group():
         np.testing.assert_allclose(got[:2], s[:2], rtol=1e-6, atol=1e-7)
         np.testing.assert_allclose(got[2:], f[2:], rtol=1e-6, atol=1e-7)
     assert np.all(h["loss"][1:, :2] == h["loss"][0, :2])  # the stopped group's history repeats
+
+
+def test_partial_last_chunk_stops_at_the_budget():
+    """A budget that is not a multiple of the chunk ends inside the last chunk: the networks
+    equal those of one chunk of the whole budget (and differ from a longer run)."""
+    p0, a, mk, x, y, w, lam = _problem(2)
+    gd = graphdef_of(CFG)
+    runs = [
+        tl.run_loop(gd, p0, a, mk, x, y, w, lam, tl.LoopSpec(steps=s, chunk=c), group=2)[0]
+        for s, c in ((30, 20), (30, 30), (40, 40))
+    ]
+    for partial, whole, longer in zip(*map(_leaves, runs), strict=True):
+        np.testing.assert_allclose(partial, whole, rtol=1e-6, atol=1e-7)
+        assert not np.allclose(partial, longer, rtol=1e-4, atol=1e-5)
 
 
 def test_error_in_one_worker_stops_the_others():
@@ -99,6 +141,25 @@ def test_host_flattening_is_ravel_pytree_layout():
     unravel = batching.unravel_of(graphdef_of(CFG), one)
     for u, v in zip(_leaves(unravel(flat[1])), _leaves(one), strict=True):
         np.testing.assert_array_equal(u, v)
+
+
+def test_flat_gradient_is_ravel_pytree_gradient():
+    """The flat vector -> params map has its own backward pass (one concatenation); the
+    gradient of a function through it is the one autodiff gives through ``ravel_pytree``."""
+    p0, *_ = _problem(1)
+    one = jax.tree.map(lambda v: np.asarray(v)[0], p0)
+    flat, unravel_ref = ravel_pytree(one)
+    unravel = batching.unravel_of(graphdef_of(CFG), one)
+    weights = [np.arange(np.size(v)).reshape(np.shape(v)) % 7 - 3.0 for v in jax.tree.leaves(one)]
+
+    def fun(unr, z):
+        pairs = zip(weights, jax.tree.leaves(unr(z)), strict=True)
+        return sum(jax.numpy.sum(c * v**2 + jax.numpy.sin(v)) for c, v in pairs)
+
+    got = jax.jit(jax.grad(lambda z: fun(unravel, z)))(flat)
+    want = jax.jit(jax.grad(lambda z: fun(unravel_ref, z)))(flat)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-6, atol=1e-7)
+    assert np.count_nonzero(np.asarray(got)) > 0.5 * flat.size
 
 
 def test_group_step_equals_the_per_network_step():

@@ -1,12 +1,14 @@
 """How M networks x N rows become fixed-shape groups: row buckets, group sizes, the host-side
-flat parameter layout, padding, and the runner that trains groups concurrently.
+flat parameter layout, padding, and the runners that train groups concurrently.
 
 The training loop (:mod:`cablecal.learn.trainloop`) runs networks in groups, a ``vmap`` of one
 group's networks per jitted call, and the groups concurrently, one per CPU the process may use,
 from worker threads (XLA releases the GIL while a program runs): each group's program then runs
 on one core with its L-BFGS memory in that core's cache. Measured on 2 cores, 40 networks on 20
 rows: one group after the other in groups of 8, 217 us per network-iteration; one group of 40,
-150 us; two concurrent groups of 10, 92 us (``benchmarks/RESULTS.md``).
+150 us; two concurrent groups of 10, 92 us (``benchmarks/RESULTS.md``). Groups without
+rivals take turns chunk by chunk (:func:`run_round_robin`), so an odd number of groups keeps
+every worker busy to the end.
 
 Everything here works on host (numpy) arrays: stacking, slicing and padding on the host
 compile nothing, where each eager JAX op is a compiled program of its own.
@@ -15,15 +17,17 @@ compile nothing, where each eager JAX op is a compiled program of its own.
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 from typing import Any, TypeVar
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 __all__ = [
     "GROUP_MAX",
+    "SOLO_ROWS",
     "Cancelled",
     "Rivals",
     "flat_params",
@@ -33,12 +37,18 @@ __all__ = [
     "pad_rows",
     "row_bucket",
     "run_concurrently",
+    "run_round_robin",
     "unflat_params",
     "unravel_of",
 ]
 
 GROUP_MAX = 16
 """Most networks per ``vmap`` group inside one jitted chunk."""
+SOLO_ROWS = 512
+"""Full-batch problems of this many rows or more run one network per group: an iteration is
+then mostly the network's own matrix products, and 5 members of 2,000 rows on 2 cores took
+1.0 s in turns of single networks against 1.25-1.5 s as two groups of 3 (one padded);
+on 20 rows single networks cost twice as much per iteration (``benchmarks/RESULTS.md``)."""
 
 T = TypeVar("T")
 
@@ -47,10 +57,14 @@ class Cancelled(Exception):
     """A worker's group stopped because another one failed or the caller was interrupted."""
 
 
-def group_size(m: int, workers: int) -> int:
+def group_size(m: int, workers: int, rows: int = 0) -> int:
     """Networks per group for ``m`` networks on ``workers`` concurrent groups: the smallest
     size that gives every worker the same number of groups of at most :data:`GROUP_MAX`
-    (e.g. 40 networks on 2 workers: 10; 5 networks: 3)."""
+    (e.g. 40 networks on 2 workers: 10; 5 networks: 3). From :data:`SOLO_ROWS` training rows
+    on, one network per group: groups that take turns (:func:`run_round_robin`) then keep
+    every worker busy without padding (5 networks on 2 workers: 2.5 each, not 3 + 3)."""
+    if rows >= SOLO_ROWS:
+        return 1
     workers = max(int(workers), 1)
     rounds = -(-m // (workers * GROUP_MAX))
     return max(1, -(-m // (workers * rounds)))
@@ -140,9 +154,19 @@ def unravel_of(graphdef: Any, one: Any) -> Callable[[jax.Array], Any]:
         ends = np.cumsum([int(np.prod(sh)) for sh in shapes]).tolist()
         starts = [0, *ends[:-1]]
 
+        @jax.custom_vjp
         def unravel(z: jax.Array) -> Any:
             parts = [z[a:b].reshape(sh) for a, b, sh in zip(starts, ends, shapes, strict=True)]
             return jax.tree.unflatten(treedef, parts)
+
+        def unravel_fwd(z):
+            return unravel(z), None
+
+        def unravel_bwd(_, ct):  # the flat gradient as one concatenation (autodiff of the
+            # slices pads every leaf to the full length and adds them)
+            return (jnp.concatenate([jnp.ravel(c) for c in jax.tree.leaves(ct)]),)
+
+        unravel.defvjp(unravel_fwd, unravel_bwd)
 
         _UNRAVEL[graphdef] = unravel
     return _UNRAVEL[graphdef]
@@ -179,6 +203,50 @@ def run_concurrently(fn: Callable[[int, threading.Event], T], n: int, workers: i
             errors = [e for f in futures if not f.cancelled() and (e := f.exception())]
             raise next((e for e in errors if not isinstance(e, Cancelled)), errors[0])
         return [f.result() for f in futures]
+
+
+def run_round_robin(
+    start: Callable[[int, threading.Event], Generator[None, None, T]], n: int, workers: int
+) -> list[T]:
+    """Results of the generators ``start(0, stop)``, ..., ``start(n - 1, stop)``, advanced one
+    step at a time on up to ``workers`` threads, each generator by one thread at a time, in
+    turn: 5 groups on 2 workers keep both busy to the end (2.5 groups each) where
+    :func:`run_concurrently` runs 3 on one worker and 2 on the other. Errors and ``stop`` as
+    in :func:`run_concurrently`; a generator's return value is its result."""
+    stop = threading.Event()
+    gens = [start(i, stop) for i in range(n)]
+    results: list[Any] = [None] * n
+    ready, live = list(range(n)), [n]
+    cond = threading.Condition()
+
+    def worker(_: int, outer: threading.Event) -> None:  # outer: set on an interrupt
+        while True:
+            with cond:
+                while not ready and live[0] and not (stop.is_set() or outer.is_set()):
+                    cond.wait(0.05)
+                if stop.is_set() or outer.is_set():
+                    stop.set()
+                    raise Cancelled
+                if not ready:
+                    return
+                i = ready.pop(0)
+            try:
+                next(gens[i])
+            except StopIteration as done:
+                results[i] = done.value
+                with cond:
+                    live[0] -= 1
+                    cond.notify_all()
+            except BaseException:
+                stop.set()
+                raise
+            else:
+                with cond:
+                    ready.append(i)
+                    cond.notify()
+
+    run_concurrently(worker, max(1, min(workers, n)), workers)
+    return results
 
 
 class Rivals:

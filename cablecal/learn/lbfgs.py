@@ -36,11 +36,13 @@ __all__ = [
     "TRIAL_STEPS",
     "LbfgsState",
     "armijo_ok",
+    "choose",
     "finish",
     "init",
     "prepare",
     "step",
     "step_group",
+    "update",
 ]
 
 MEMORY = 5
@@ -139,29 +141,33 @@ def armijo_ok(st: LbfgsState, slope: jax.Array, value: jax.Array, t) -> jax.Arra
     return jnp.isfinite(value) & (value <= st.value + ARMIJO_C1 * t * slope)
 
 
-def finish(
-    fun: Callable[[jax.Array], jax.Array],
-    p: jax.Array,
-    st: LbfgsState,
-    k: jax.Array,
-    d: jax.Array,
-    slope: jax.Array,
-    vals: jax.Array,
-    new: tuple[jax.Array, jax.Array] | None = None,
-) -> tuple[jax.Array, LbfgsState]:
-    """Take the step chosen from the trial values ``vals`` (one per ``TRIAL_STEPS``; ``inf``
-    for a trial not evaluated) and update the memory: the second half of :func:`step`.
-    ``new``: the value and gradient at the chosen point when the caller has them."""
-    ts = jnp.asarray(TRIAL_STEPS, p.dtype)
+def choose(st: LbfgsState, slope: jax.Array, vals: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(step size, moved) chosen from the trial values ``vals`` (one per ``TRIAL_STEPS``;
+    ``inf`` for a trial not evaluated): the largest Armijo step, else the best trial if it
+    lowers the objective, else no step (``moved`` false, step 0)."""
+    ts = jnp.asarray(TRIAL_STEPS, vals.dtype)
     vals = jnp.where(jnp.isfinite(vals), vals, jnp.inf)
     armijo = armijo_ok(st, slope, vals, ts)
     i_best = jnp.argmin(vals)
     ok_arm = jnp.any(armijo)
     i = jnp.where(ok_arm, jnp.argmax(armijo), i_best)
     moved = ok_arm | (vals[i_best] < st.value)
-    t = jnp.where(moved, ts[i], 0.0)
+    return jnp.where(moved, ts[i], 0.0), moved
+
+
+def update(
+    p: jax.Array,
+    st: LbfgsState,
+    k: jax.Array,
+    d: jax.Array,
+    t: jax.Array,
+    moved: jax.Array,
+    new: tuple[jax.Array, jax.Array],
+) -> tuple[jax.Array, LbfgsState]:
+    """Take the step ``t`` along ``d`` (from :func:`choose`) and update the memory with the
+    value and gradient ``new`` at the new point."""
     p_new = p + t * d
-    v_new, g_new = jax.value_and_grad(fun)(p_new) if new is None else new
+    v_new, g_new = new
     s_k, y_k = t * d, g_new - st.grad
     sy_k, yy_k = jnp.dot(s_k, y_k), jnp.dot(y_k, y_k)
     keep = moved & (sy_k > 1e-10 * jnp.maximum(yy_k, 1e-30))
@@ -180,6 +186,21 @@ def finish(
     valid = valid * movedf
     gamma = jnp.where(keep, sy_k / jnp.maximum(yy_k, 1e-30), st.gamma * movedf)
     return p_new, LbfgsState(v_new, g_new, s, y, sy, yy, valid, gamma)
+
+
+def finish(
+    fun: Callable[[jax.Array], jax.Array],
+    p: jax.Array,
+    st: LbfgsState,
+    k: jax.Array,
+    d: jax.Array,
+    slope: jax.Array,
+    vals: jax.Array,
+) -> tuple[jax.Array, LbfgsState]:
+    """Take the step chosen from the trial values ``vals`` and update the memory: the second
+    half of :func:`step` (:func:`choose`, a value-and-gradient, :func:`update`)."""
+    t, moved = choose(st, slope, vals)
+    return update(p, st, k, d, t, moved, jax.value_and_grad(fun)(p + t * d))
 
 
 def step(
@@ -214,7 +235,9 @@ def step_group(
     takes the value *and gradient* at the full step; when every network's full step meets it
     (most iterations after the first few), that is the whole iteration: one value-and-gradient
     per network. Otherwise the shorter trials are evaluated (for the whole group) and the
-    chosen point's value and gradient computed as in :func:`step`.
+    chosen point's value and gradient computed as in :func:`step`. Only that choice is a
+    branch; the memory update follows it (a branch that returned the (G, MEMORY, P) memory
+    made XLA copy it every iteration).
 
     Args:
       fun: ``fun(q, *data_i)`` the objective of one network.
@@ -226,18 +249,18 @@ def step_group(
     v0, g0 = jax.vmap(lambda q, dd, *a: jax.value_and_grad(fun)(q + t0 * dd, *a))(p, d, *data)
     all_ok = jnp.all(jax.vmap(armijo_ok, in_axes=(0, 0, 0, None))(st, slope, v0, t0))
     skipped = jnp.full((p.shape[0], len(TRIAL_STEPS) - 1), jnp.inf, p.dtype)
-
-    def finish_all(vals, new):  # new: (values, gradients) at the full steps, or None
-        one = lambda q, s, dd, sl, v, n, *a: finish(  # noqa: E731
-            lambda x: fun(x, *a), q, s, k, dd, sl, v, n
-        )
-        return jax.vmap(one)(p, st, d, slope, vals, new, *data)
+    pick = jax.vmap(choose)
 
     def full_steps(_):
-        return finish_all(jnp.concatenate([v0[:, None], skipped], axis=1), (v0, g0))
+        return jnp.concatenate([v0[:, None], skipped], axis=1), v0, g0
 
     def shorter(_):
         one = lambda q, dd, *a: jax.vmap(lambda t: fun(q + t * dd, *a))(rest)  # noqa: E731
-        return finish_all(jnp.concatenate([v0[:, None], jax.vmap(one)(p, d, *data)], 1), None)
+        vals = jnp.concatenate([v0[:, None], jax.vmap(one)(p, d, *data)], 1)
+        t, _ = pick(st, slope, vals)
+        at = lambda q, dd, tt, *a: jax.value_and_grad(fun)(q + tt * dd, *a)  # noqa: E731
+        return (vals, *jax.vmap(at)(p, d, t, *data))
 
-    return jax.lax.cond(all_ok, full_steps, shorter, None)
+    vals, v_new, g_new = jax.lax.cond(all_ok, full_steps, shorter, None)
+    t, moved = pick(st, slope, vals)
+    return jax.vmap(update, in_axes=(0, 0, None, 0, 0, 0, 0))(p, st, k, d, t, moved, (v_new, g_new))

@@ -13,10 +13,11 @@ weight makes ``lam`` a prior strength that keeps its meaning from 20 rows to 20,
 
 Every network has its own inputs, targets, weights, anchor, mask and ``lam``, so one call can
 train several transfer strategies side by side. Networks run in groups (a ``vmap`` of one
-group's networks per jitted call), the groups concurrently, one per CPU
-(:mod:`cablecal.learn.batching`). The compiled program depends only on the architecture, the
-loop spec, the group size and the bucketed row count, so it is shared across fits (also across
-runs, through JAX's persistent compilation cache). Parameters travel as flat vectors.
+group's networks per jitted call), the groups concurrently, one per CPU, or in turns chunk
+by chunk (:mod:`cablecal.learn.batching`). The compiled program depends only on the
+architecture, the loop spec, the group size and the bucketed row count, so it is shared across
+fits (also across runs, through JAX's persistent compilation cache). Parameters travel as flat
+vectors.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ from cablecal.learn.batching import (
     pad_networks,
     row_bucket,
     run_concurrently,
+    run_round_robin,
     unflat_params,
     unravel_of,
 )
@@ -160,13 +162,13 @@ def _lbfgs_chunk(obj, chunk: int, k0, k_end, z, st, key, data):
     def fun(q, a, m, x, y, w, lam):
         return obj(True, q, a, m, x, y, w, lam, w)
 
-    def body(c, k):
-        c = jax.lax.cond(k < k_end, lambda c: lbfgs.step_group(fun, *c, k, data), lambda c: c, c)
-        return c, c[1].value
+    def body(k, c):
+        return lbfgs.step_group(fun, *c, k, data)
 
-    ks = k0 + jnp.arange(chunk, dtype=jnp.int32)
-    (z, st), vals = jax.lax.scan(body, (z, st), ks)
-    return z, st, key, vals[-1]
+    # dynamic bounds (a while loop): a partial last chunk needs neither its own program nor
+    # a branch per iteration
+    z, st = jax.lax.fori_loop(k0, jnp.minimum(k0 + chunk, k_end), body, (z, st))
+    return z, st, key, st.value
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
@@ -237,7 +239,8 @@ def run_loop(
     """
     m = int(np.asarray(lam).shape[0])
     workers = available_cpus() if workers is None else max(int(workers), 1)
-    group = group_size(m, workers) if group is None else max(1, min(int(group), m))
+    rows = int(np.shape(x)[-2]) if spec.optimizer == "lbfgs" else 0
+    group = group_size(m, workers, rows) if group is None else max(1, min(int(group), m))
     mp = -(-m // group) * group
     one = jax.tree.map(lambda a: np.asarray(a)[0], params0)
     unravel = unravel_of(graphdef, one)
@@ -269,19 +272,16 @@ def run_loop(
             patience,
         )
 
-    def one_group(g: int, stop: threading.Event):
+    def chunks(g: int, stop: threading.Event, beaten=None):  # a generator: one chunk a step
         sl = slice(g * group, (g + 1) * group)
-        return _train_group(
-            fns,
-            {k: v[sl] for k, v in b.items()},
-            spec,
-            patience,
-            stop,
-            lambda d, info: report(g, d, info),
-            None if league is None else (league, g),
-        )
+        b_g = {k: v[sl] for k, v in b.items()}
+        return _train_chunks(fns, b_g, spec, patience, stop, lambda d, i: report(g, d, i), beaten)
 
-    results = run_concurrently(one_group, n_groups, workers)
+    if league is None:  # groups take turns chunk by chunk: every worker busy to the end
+        results = run_round_robin(chunks, n_groups, workers)
+    else:  # a CV group waits for its rivals: each group keeps its worker
+        in_league = lambda g, stop: _league(league, g, stop, chunks)  # noqa: E731
+        results = run_concurrently(in_league, n_groups, workers)
     z = np.concatenate([np.asarray(r[0]) for r in results])
     n_chunks = max(1, -(-spec.steps // spec.chunk))
     hist = {
@@ -325,21 +325,21 @@ def _host_batch(params0, anchor, tmask, x, y, w, lam, w_val, out_std, m, mp, spe
     return {k: pad_networks(v, mp) for k, v in b.items()}
 
 
-def _train_group(fns, g, spec: LoopSpec, patience: int, stop, report, league=None):
-    """Train one group (its host arrays ``g``) chunk by chunk; (params, losses, val errors).
-    ``league`` (optional): ``(Rivals, index)``, which stops the group once a rival beat it."""
-    if league is None:
-        return _train_chunks(fns, g, spec, patience, stop, report, None)
-    rivals, i = league
+def _league(rivals: Rivals, g: int, stop, chunks):
+    """Train CV group ``g`` to the end, stopped once a rival beat it (:class:`Rivals`)."""
+    gen = chunks(g, stop, lambda v: rivals.beaten(g, v, stop))
     try:
-        return _train_chunks(
-            fns, g, spec, patience, stop, report, lambda v: rivals.beaten(i, v, stop)
-        )
+        while True:
+            next(gen)
+    except StopIteration as done:
+        return done.value
     finally:
-        rivals.finish(i)
+        rivals.finish(g)
 
 
 def _train_chunks(fns, g, spec: LoopSpec, patience: int, stop, report, beaten):
+    """Train one group (its host arrays ``g``), a chunk per step of this generator; returns
+    (params, losses, val errors). ``beaten(vals)``: True stops the group (or None)."""
     init_fn, chunk_fn, graphdef, unravel = fns
     z, key = g["z"], g["key"]
     args = (g["a"], g["mk"], g["x"], g["y"], g["w"], g["lam"])
@@ -375,6 +375,7 @@ def _train_chunks(fns, g, spec: LoopSpec, patience: int, stop, report, beaten):
             vals.append(val(z))
             info["val_mm"] = _finite_mean(vals[-1])
         report(min((c + 1) * spec.chunk, spec.steps), info)
+        yield
     return z, np.stack(losses), np.stack(vals) if has_val else None
 
 
