@@ -149,6 +149,19 @@ def test_implicit_derivatives_match_finite_differences():
         np.testing.assert_allclose(np.asarray(jac), np.asarray(fd), rtol=1e-5, atol=1e-9)
 
 
+def test_rest_jacobian_is_the_autodiff_jacobian():
+    """The implicit derivative in the unstretched lengths, written out, equals ``jacfwd`` of
+    :func:`equilibrium` (through its custom JVP), and the point is the equilibrium's."""
+    p, a, rest = _problem([0.5, 0.2, 1.0], [1e-3] * 4)
+    with jax.enable_x64(True):
+        args = (a, rest, EA, W, 17.0, 0.02)
+        x, jac = catenary_oracle.equilibrium_rest_jacobian(p, *args)
+        want = jax.jacfwd(lambda r: catenary_oracle.equilibrium(p, a, r, *args[2:]))(rest)
+        np.testing.assert_allclose(np.asarray(jac), np.asarray(want), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(x), catenary_oracle.equilibrium(p, *args), atol=1e-12)
+    assert np.abs(np.asarray(jac)).max() > 0.1  # a length change moves the point
+
+
 # ----------------------------------------------------------------------------- config and MJX
 
 

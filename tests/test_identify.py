@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import jax
@@ -232,6 +233,40 @@ def test_fit_with_physics_prior(nominal, data, tmp_path, runner):
     ]
     res = runner.invoke(app, bad)
     assert res.exit_code == 1 and "--physics" in res.stderr and not (tmp_path / "x").exists()
+
+
+def test_commands_for_inverts_reached(nominal):
+    """The command that ``commands_for`` returns makes the (sagging, deviated) robot reach the
+    asked point, to well below the tracker's noise."""
+    from cablecal.identify.model import (
+        Nominal,
+        Physics,
+        _reached_with_jacobian,
+        commands_for,
+        reached,
+    )
+    from cablecal.sim.robot import command_lengths
+
+    robot = load_robot(nominal)
+    goal = _synthetic(robot, 12, 20.0, 7).target_m  # points inside the workspace
+    physics = dataclasses.replace(
+        Physics.of_config(robot), deviations={k: np.asarray(v) for k, v in TRUE.items()}
+    )
+    cmd = commands_for(physics, goal, np.full(len(goal), 20.0))
+    with jax.enable_x64(True):
+        dev = {k: jnp.asarray(v, jnp.float64) for k, v in TRUE.items()}
+        c = jnp.asarray(cmd)
+        got = reached(Nominal.of(robot), dev, c, command_lengths(robot, c), jnp.full(12, 20.0))
+        assert np.abs(np.asarray(got) - goal).max() < 1e-9
+        # the Newton steps' Jacobian is the forward map's (IK, winches and rest point chained)
+        nom, c0, m0 = Nominal.of(robot), c[0], jnp.asarray(20.0)
+        _, jac = _reached_with_jacobian(robot, nom, dev, c0, m0)
+
+        def one(cc):
+            return reached(nom, dev, cc[None], command_lengths(robot, cc[None]), m0[None])[0]
+
+        np.testing.assert_allclose(np.asarray(jac), np.asarray(jax.jacfwd(one)(c0)), rtol=1e-8)
+    assert np.abs(cmd - goal).max() > 1e-3  # the physics needs a correction here
 
 
 def test_solver_holds_a_bound_out_of_the_step():

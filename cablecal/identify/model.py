@@ -27,7 +27,7 @@ import numpy as np
 from flax import struct
 
 from cablecal.identify.params import rotation_matrix
-from cablecal.sim.catenary_oracle import equilibrium
+from cablecal.sim.catenary_oracle import equilibrium, equilibrium_rest_jacobian
 from cablecal.sim.robot import Robot, command_lengths
 
 __all__ = [
@@ -210,17 +210,35 @@ NEWTON_TOL_M = 1e-10
 robot 3 steps reach 2e-11 m, 4 steps the float64 limit."""
 
 
+def _reached_with_jacobian(robot, nom, dev, c, mm, iterations: int = 8):
+    """One row of :func:`reached` for the command ``c`` (3,) with the nominal IK's lengths,
+    and its (3, 3) derivative in ``c`` (the implicit one of the rest point, chained with the
+    IK's and the winches')."""
+    tv = true_values(nom, dev)
+    lengths = lambda cc: command_lengths(robot, cc[None])[0]  # noqa: E731
+    dl_dc, length = jax.jacfwd(lambda cc: (lengths(cc),) * 2, has_aux=True)(c)
+    scale = 1.0 + tv["winch_scale"]
+    x, dx_drest = equilibrium_rest_jacobian(
+        c + jnp.asarray(nom.attach_offset_m),
+        tv["anchors_m"],
+        scale * length + tv["winch_homing_m"],
+        tv["ea_n"],
+        tv["weight_n_per_m"],
+        mm,
+        tv["pulley_radius_m"],
+        iterations=iterations,
+    )
+    return x - tv["attach_offset_m"], dx_drest @ (scale[:, None] * dl_dc)
+
+
 @partial(jax.jit, static_argnames=("iterations",))
 def _invert(robot, dev, p, m, iterations):
     nom = Nominal.of(robot)
 
-    def forward(c: jax.Array, mm: jax.Array) -> jax.Array:
-        return reached(nom, dev, c[None], command_lengths(robot, c[None]), mm[None])[0]
-
     def one(pp: jax.Array, mm: jax.Array) -> jax.Array:
         def step(state: tuple) -> tuple:
             k, c, _ = state
-            j, x = jax.jacfwd(lambda cc: (forward(cc, mm),) * 2, has_aux=True)(c)
+            x, j = _reached_with_jacobian(robot, nom, dev, c, mm)
             d = jnp.linalg.solve(j, pp - x)
             size = jnp.linalg.norm(d)
             return k + 1, c + d * jnp.minimum(1.0, 0.05 / (size + 1e-30)), size

@@ -21,7 +21,7 @@ from cablecal.sim import oracle
 from cablecal.sim.catenary import as_floats, cable_force
 from cablecal.sim.oracle import GRAVITY_M_PER_S2
 
-__all__ = ["net_force", "newton_step", "equilibrium"]
+__all__ = ["net_force", "newton_step", "equilibrium", "equilibrium_rest_jacobian"]
 
 _STRAIGHT_START = 10
 """Newton iterations of the straight-cable oracle that starts :func:`equilibrium`."""
@@ -204,3 +204,36 @@ def equilibrium(
     """
     x0, params = _params(x0_m, anchors_m, rest_m, ea_n, weight_n_per_m, mass_kg, radius_m)
     return _equilibrium(x0, params, iterations, cable_iterations)
+
+
+def equilibrium_rest_jacobian(
+    x0_m: jax.Array,
+    anchors_m: jax.Array,
+    rest_m: jax.Array,
+    ea_n: jax.Array,
+    weight_n_per_m: jax.Array,
+    mass_kg: jax.Array,
+    radius_m: jax.Array | float = 0.0,
+    *,
+    iterations: int = 8,
+    cable_iterations: int = 8,
+) -> tuple[jax.Array, jax.Array]:
+    """:func:`equilibrium` and its derivative with respect to the unstretched lengths.
+
+    The implicit function theorem written out (``dx/drest = K^-1 dF/drest`` at the rest point),
+    what ``jax.jacfwd`` of :func:`equilibrium` in ``rest_m`` computes through its custom JVP,
+    at a fraction of the tracing: a command inversion traced 4.0 s through ``jacfwd`` of the
+    solver. Same arguments as :func:`equilibrium`.
+
+    Returns:
+      ``(x, dx_drest)``: the rest point (3,) (m) and its (3, n) derivative.
+    """
+    x0, params = _params(x0_m, anchors_m, rest_m, ea_n, weight_n_per_m, mass_kg, radius_m)
+    x = _solve_x(jax.lax.stop_gradient(x0), params, iterations, cable_iterations)
+    a, rest, ea, w, m, r = params
+
+    def force(xx: jax.Array, rr: jax.Array) -> jax.Array:
+        return _forces(xx, (a, rr, ea, w, m, r), cable_iterations)
+
+    df_dx, df_drest = jax.jacfwd(force, argnums=(0, 1))(x, rest)
+    return x, jnp.linalg.solve(-df_dx, df_drest)
