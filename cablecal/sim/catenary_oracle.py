@@ -25,6 +25,12 @@ __all__ = ["net_force", "newton_step", "equilibrium", "equilibrium_rest_jacobian
 
 _STRAIGHT_START = 10
 """Newton iterations of the straight-cable oracle that starts :func:`equilibrium`."""
+STEP_TOL_M = 1e-12
+"""The Newton iterations stop once a step moves the point less than this (m, float64): the
+point is then converged to rounding (steps shrink quadratically), and a row whose cables are
+all taut needs 2-3 iterations instead of the budget."""
+STEP_TOL_M_F32 = 1e-7
+"""The same in float32 (m)."""
 
 
 def _forces(x_m: jax.Array, params: tuple[jax.Array, ...], iterations: int) -> jax.Array:
@@ -144,10 +150,18 @@ def _solve_x(x0, params, iterations, cable_iterations):
     # A zero first step (F = 0, K = I) only evaluates F and K at the start: one traced copy.
     state = (jnp.zeros(3, x0.dtype), jnp.eye(3, dtype=x0.dtype))
 
-    def body(_: int, c: tuple) -> tuple:
-        return newton_step(c[0], params, iterations=cable_iterations, state=c[1])
+    tol = STEP_TOL_M if x0.dtype == jnp.float64 else STEP_TOL_M_F32
 
-    return jax.lax.fori_loop(0, iterations + 1, body, (x0, state))[0]
+    def going(c: tuple) -> jax.Array:  # the first step only evaluates the start
+        return (c[0] <= iterations) & ((c[0] < 2) | (c[3] > tol))
+
+    def body(c: tuple) -> tuple:
+        k, x, st, _ = c
+        xn, st = newton_step(x, params, iterations=cable_iterations, state=st)
+        return k + 1, xn, st, jnp.max(jnp.abs(xn - x))
+
+    start = (jnp.int32(0), x0, state, jnp.asarray(jnp.inf, x0.dtype))
+    return jax.lax.while_loop(going, body, start)[1]
 
 
 @partial(jax.custom_jvp, nondiff_argnums=(2, 3))
@@ -195,8 +209,9 @@ def equilibrium(
       weight_n_per_m: () cable weight per unstretched metre (N/m).
       mass_kg: () payload mass (kg).
       radius_m: () pulley radius (m); 0 for point anchors.
-      iterations: Newton iterations on the payload position, after a start at the straight
-        elastic cables' rest point (:func:`cablecal.sim.oracle.equilibrium`).
+      iterations: most Newton iterations on the payload position, after a start at the
+        straight elastic cables' rest point (:func:`cablecal.sim.oracle.equilibrium`); they
+        stop once a step is below :data:`STEP_TOL_M` (float32: :data:`STEP_TOL_M_F32`).
       cable_iterations: Newton iterations of each cable's tensions (from the straight cable).
 
     Returns:
