@@ -258,14 +258,14 @@ def test_commands_for_inverts_reached(nominal):
         c = jnp.asarray(cmd)
         got = reached(Nominal.of(robot), dev, c, command_lengths(robot, c), jnp.full(12, 20.0))
         assert np.abs(np.asarray(got) - goal).max() < 1e-9
-        # the Newton steps' Jacobian is the forward map's (IK, winches and rest point chained)
-        nom, c0, m0 = Nominal.of(robot), c[0], jnp.asarray(20.0)
-        _, jac = _reached_with_jacobian(robot, nom, dev, c0, m0)
-
-        def one(cc):
-            return reached(nom, dev, cc[None], command_lengths(robot, cc[None]), m0[None])[0]
-
-        np.testing.assert_allclose(np.asarray(jac), np.asarray(jax.jacfwd(one)(c0)), rtol=1e-8)
+        # the Newton steps' Jacobian is the forward map's (IK, winches and rest point chained):
+        # against central differences of the map itself
+        nom, m0 = Nominal.of(robot), jnp.asarray(20.0)
+        fwd = jax.jit(lambda cc: _reached_with_jacobian(robot, nom, dev, cc, m0))
+        _, jac = fwd(c[0])
+        h = 1e-6
+        fd = [(fwd(c[0].at[i].add(h))[0] - fwd(c[0].at[i].add(-h))[0]) / (2 * h) for i in range(3)]
+        np.testing.assert_allclose(np.asarray(jac), np.stack(fd, axis=1), rtol=1e-6, atol=1e-9)
     assert np.abs(cmd - goal).max() > 1e-3  # the physics needs a correction here
 
 

@@ -27,6 +27,7 @@ import numpy as np
 from flax import struct
 
 from cablecal.identify.params import rotation_matrix
+from cablecal.programs import stored_call
 from cablecal.sim.catenary_oracle import equilibrium, equilibrium_rest_jacobian
 from cablecal.sim.robot import Robot, command_lengths
 
@@ -267,7 +268,8 @@ def commands_for(
         dev = {k: jnp.asarray(v, jnp.float64) for k, v in physics.deviations.items()}
         p = jnp.asarray(reached_m, jnp.float64)
         m = jnp.asarray(payload_kg, jnp.float64)
-        return np.asarray(_invert(robot, dev, p, m, iterations), np.float64)
+        run = lambda r, d, pp, mm: _invert(r, d, pp, mm, iterations)  # noqa: E731
+        return np.asarray(stored_call(f"commands_for/{iterations}", run, robot, dev, p, m))
 
 
 def load_physics(path: str | Path) -> tuple[Physics, str | None]:

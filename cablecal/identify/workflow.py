@@ -36,6 +36,7 @@ from cablecal.identify.params import (
 from cablecal.identify.rows import Rows, load_rows
 from cablecal.identify.solve import FitResult, solve
 from cablecal.metrics import error_metrics
+from cablecal.programs import stored_call
 from cablecal.sim.config import load_robot, resolve_config
 from cablecal.sim.robot import Robot
 
@@ -148,12 +149,18 @@ def fit_rows(
     args = (*args[:5], (target, measured, lengths, jnp.asarray(rows.payload_kg)), args[6])
     keep = np.repeat(mask > 0, 3)
 
+    n = robot.n_cables  # static; the rest are arguments of the stored programs
+    rest = (*args[:3], *args[4:])
+    residual = lambda zz, *a: _residual(zz, *a[:3], n, *a[3:])  # noqa: E731
+    jacobian = lambda zz, *a: _jacobian(zz, *a[:3], n, *a[3:])  # noqa: E731
+
     def data_fn(z: np.ndarray) -> np.ndarray:
-        r = np.asarray(_residual(jnp.asarray(z), *args))
+        r = np.asarray(stored_call(f"identify/residual/{n}", residual, jnp.asarray(z), *rest))
         return np.where(mask[:, None] > 0, r, 0.0)
 
     def jac_fn(z: np.ndarray) -> np.ndarray:
-        return np.where(keep[:, None], np.asarray(_jacobian(jnp.asarray(z), *args)), 0.0)
+        j = np.asarray(stored_call(f"identify/jacobian/{n}", jacobian, jnp.asarray(z), *rest))
+        return np.where(keep[:, None], j, 0.0)
 
     groups = np.asarray(layout.groups)[idx]
     nom_value = {

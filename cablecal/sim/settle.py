@@ -26,11 +26,11 @@ On the CPU the settle factorises the 3x3 mass matrix with MJX's sparse (pure-JAX
 instead of LAPACK (:func:`settle_model`). jaxlib 0.10's LAPACK kernels split a batch of more
 than ``ceil(200000 / cost)`` matrices (3x3 ``potrf`` / ``trsm``: cost 9, so > 22,223 worlds per
 device) into tasks on XLA:CPU's intra-op thread pool and block the calling pool thread until
-those tasks finish. Every ``mjx.step`` runs two independent batched Cholesky factor-and-solve
-chains (the forward acceleration and Euler's implicit damping); XLA runs them at the same time,
-one on each pool thread of a 2-core machine, and both then wait for tasks that no free thread
-is left to run: a deadlock from 32,768 worlds per chunk. The mass matrix is diagonal (a point
-mass on three orthogonal slides), so both paths give the same positions.
+those tasks finish. Every ``mjx.step`` runs two independent batched Cholesky chains (forward
+acceleration, Euler's implicit damping) at the same time, one on each pool thread of a 2-core
+machine, and both then wait for tasks no free thread is left to run: a deadlock from 32,768
+worlds per chunk. The mass matrix is diagonal, so both paths give the same positions. On one
+device the traced settle program is kept on disk (:mod:`cablecal.programs`).
 """
 
 from __future__ import annotations
@@ -47,6 +47,7 @@ from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
 from cablecal.errors import InputError
+from cablecal.programs import stored_call, value_digest
 from cablecal.progress import ProgressFn
 from cablecal.sim import sag
 from cablecal.sim.robot import Randomization, Robot, command_lengths
@@ -58,16 +59,8 @@ from cablecal.sim.worlds import (
     randomize,
 )
 
-__all__ = [
-    "settle",
-    "ReachResult",
-    "chunk_size",
-    "MIN_CHUNK",
-    "settle_model",
-    "batch_fn",
-    "wait_ready",
-    "reach",
-]
+__all__ = ["settle", "ReachResult", "chunk_size", "MIN_CHUNK", "settle_model", "batch_fn"]
+__all__ += ["wait_ready", "reach"]
 
 
 def settle(
@@ -327,6 +320,10 @@ def batch_fn(
             check_vma=False,
         )
     )
+    if ndev == 1:  # one device: the traced program is kept on disk (cablecal.programs)
+        name = f"settle/{value_digest(robot)}/{chunk}/{noise}/{randomize_worlds}/{max_steps}"
+        jitted = fn
+        fn = lambda *a: stored_call(name, jitted, *a)  # noqa: E731
     _CACHE[cache_key] = fn
     return fn
 
