@@ -17,6 +17,7 @@ it off with the compilation cache; an unreadable or stale file is traced and wri
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import tempfile
@@ -29,23 +30,23 @@ from cablecal.jaxcache import cache_dir
 __all__ = ["code_hash", "program_key", "stored_call", "value_digest"]
 
 _LOADED: dict[str, Any] = {}
-_CODE: list[str] = []
 
 
+@functools.cache
 def code_hash() -> str:
     """SHA-256 of every cablecal source file (computed once per process)."""
-    if not _CODE:
-        root = Path(__file__).resolve().parent
-        h = hashlib.sha256()
-        for path in sorted(root.rglob("*.py")):
-            h.update(str(path.relative_to(root)).encode())
-            h.update(path.read_bytes())
-        _CODE.append(h.hexdigest())
-    return _CODE[0]
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
 
 
-def _versions() -> list[str]:
-    """The versions of the libraries whose code a program may hold (jax, MJX, ...)."""
+@functools.cache
+def _versions() -> tuple[str, ...]:
+    """The versions of the libraries whose code a program may hold (jax, MJX, ...), looked up
+    once per process."""
     from importlib import metadata
 
     out = []
@@ -54,7 +55,7 @@ def _versions() -> list[str]:
             out.append(f"{dist}={metadata.version(dist)}")
         except metadata.PackageNotFoundError:
             out.append(f"{dist}=-")
-    return out
+    return tuple(out)
 
 
 def value_digest(tree: Any) -> str:
@@ -75,12 +76,12 @@ def value_digest(tree: Any) -> str:
 def program_key(name: str, args: tuple) -> str:
     """The key of the program ``name`` for these arguments (a hex digest)."""
     import jax
-    import jax.numpy as jnp
+    import numpy as np
 
     leaves, tree = jax.tree.flatten(args)
-    sig = [name, repr(tree), *_versions(), jax.default_backend(), str(jnp.asarray(1.0).dtype)]
+    x64 = str(jax.dtypes.canonicalize_dtype(np.float64))  # float32 unless x64 is on
+    sig = [name, repr(tree), code_hash(), *_versions(), jax.default_backend(), x64]
     sig += [f"{tuple(v.shape)}:{v.dtype}" for v in leaves]
-    sig.append(code_hash())
     return hashlib.sha256("\n".join(sig).encode()).hexdigest()[:32]
 
 

@@ -136,21 +136,19 @@ def fit_rows(
     """
     idx = np.flatnonzero(layout.free)
     nominal = Nominal.of(robot)
-    args = (
+    n = robot.n_cables  # static; the rest are arguments of the stored programs
+    rest = (
         jnp.zeros(len(layout.names)),
         jnp.asarray(idx),
         jnp.asarray(layout.scale[idx]),
-        robot.n_cables,
         nominal,
-        tuple(jnp.asarray(a) for a in (rows.target_m, rows.measured_m, rows.lengths_m)),
+        tuple(
+            jnp.asarray(a)
+            for a in (rows.target_m, rows.measured_m, rows.lengths_m, rows.payload_kg)
+        ),
         (jnp.asarray(frame0[0]), jnp.asarray(frame0[1])),
     )
-    target, measured, lengths = args[5]
-    args = (*args[:5], (target, measured, lengths, jnp.asarray(rows.payload_kg)), args[6])
     keep = np.repeat(mask > 0, 3)
-
-    n = robot.n_cables  # static; the rest are arguments of the stored programs
-    rest = (*args[:3], *args[4:])
     residual = lambda zz, *a: _residual(zz, *a[:3], n, *a[3:])  # noqa: E731
     jacobian = lambda zz, *a: _jacobian(zz, *a[:3], n, *a[3:])  # noqa: E731
 
