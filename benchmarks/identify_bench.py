@@ -28,11 +28,14 @@ B. The paper's real 33 kg robot (``../shared/seed-data``; skipped when it is abs
    rows), the fit's noise level and its wall time. The main fit's parameter table (estimate,
    nominal, se) is printed, then where its test residual is (MAE per grid column x) beside the
    raw data's steps between grid neighbours. Default variants: main, straight, sag, nopulley,
-   huber, fixgeo, fixea. ``loose`` (the winch, EA and pulley priors ten times wider, up to 300
-   iterations a round) is run only when named: on 2026-12-15 it took 161 iterations (5 min)
-   to 5.17 mm on the test rows, but its anchors moved 5-7 cm inwards in x and up to 19 mm in y,
-   so the identified config fails the check that the anchors' hull encloses the workspace
-   (1 cm tolerance) and ``identify`` refuses to write it.
+   huber, fixgeo, fixea, nocurve (the winch curve held at 0: linear winches). ``left`` and
+   ``right`` identify and test each side of the jump in the real data between the grid columns
+   x = 0 and x = 0.58 m on its own (x <= 0, x >= 1.17 m). ``loose`` (the winch, EA and
+   pulley priors ten times wider, up to 300 iterations a round) is run only when named: on
+   2026-12-15 (linear winches) it took 161 iterations (5 min) to 5.17 mm on the test rows,
+   but its anchors moved 5-7 cm inwards in x and up to 19 mm in y, so the identified config
+   fails the check that the anchors' hull encloses the workspace (1 cm tolerance) and
+   ``identify`` refuses to write it.
 
   python benchmarks/identify_bench.py                       # A and the default B variants
   python benchmarks/identify_bench.py --quick               # A, B main + straight cables only
@@ -91,9 +94,22 @@ VARIANTS: dict[str, tuple[str, dict[str, Any], dict[str, Any]]] = {
         {"priors": LOOSE, "max_iterations": 300},
     ),
     "fixgeo": ("anchors and offset fixed (--fix anchor,attach)", {}, {"fix": ["anchor", "attach"]}),
+    "nocurve": ("linear winches (--fix curve)", {}, {"fix": ["curve"]}),
+    "hubernocurve": ("huber loss, linear winches", {}, {"loss": "huber", "fix": ["curve"]}),
+    "left": ("left half only (target x <= 0)", {"workspace": {"hi_m": [0.01, 1.5, 1.2]}}, {}),
+    "right": (
+        "right half only (target x >= 1.17 m)",
+        {"workspace": {"lo_m": [1.0, -1.5, 0.0]}},
+        {},
+    ),
     "fixea": ("EA fixed at the nominal 6e4 N (--fix ea)", {}, {"fix": ["ea"]}),
 }
-DEFAULT_VARIANTS = ("main", "straight", "sag", "nopulley", "huber", "fixgeo", "fixea")
+DEFAULT_VARIANTS = ("main", "nocurve", "straight", "sag", "nopulley", "huber", "fixgeo", "fixea")
+SIDES = {"left": (-np.inf, 0.01), "right": (1.0, np.inf)}
+"""Target x ranges (m) of the half-workspace variants: each side of the jump between the grid
+columns x = 0 and x = 0.58 m (the column x = 0.58 m, where the jump's place varies with y, is
+left out), identified and tested on its own; the nominal config's workspace is that side's (the
+identified anchors must enclose the workspace the data cover, not the other side's)."""
 QUICK_VARIANTS = ("main", "straight")
 
 
@@ -270,7 +286,7 @@ def real_data(work: Path) -> tuple[Path, Path]:
 
 
 def real_variant(work: Path, name: str, train: Path, test: Path) -> dict[str, Any]:
-    from cablecal.data.dataset import read_dataset
+    from cablecal.data.dataset import read_dataset, write_dataset
     from cablecal.data.registration import register
     from cablecal.deploy.evaluate import evaluate_robot
     from cablecal.errors import CablecalError
@@ -278,6 +294,15 @@ def real_variant(work: Path, name: str, train: Path, test: Path) -> dict[str, An
     from cablecal.sim.config import load_robot
 
     label, change, opts = VARIANTS[name]
+    if name in SIDES:
+        lo, hi = SIDES[name]
+        halves = []
+        for path in (train, test):
+            ds = read_dataset(path)
+            keep = np.flatnonzero((ds.target_m[:, 0] >= lo) & (ds.target_m[:, 0] <= hi))
+            halves.append(work / f"{name}_{path.name}")
+            write_dataset(halves[-1], ds.subset(keep), ds.meta)
+        train, test = halves
     config: str | Path = "default"
     if change:
         base = load_robot("default").config
@@ -407,7 +432,7 @@ def print_real(results: dict[str, dict[str, Any]]) -> None:
         "(raw: rigid registration on the training rows)"
     )
     head = (
-        f"{'variant':48s} {'raw':>7s} {'linear':>7s} {'physics':>8s} {'fit':>6s} "
+        f"{'variant':48s} {'rows':>5s} {'raw':>7s} {'linear':>7s} {'physics':>8s} {'fit':>6s} "
         f"{'sigma':>6s} {'EA kN':>7s} {'w N/m':>6s} {'r mm':>6s} {'it':>4s} {'s':>5s}"
     )
     print(head)
@@ -417,7 +442,8 @@ def print_real(results: dict[str, dict[str, Any]]) -> None:
             continue
         flag = " ok" if r["physics_mae_mm"] <= TARGETS["real_physics_mae_mm"] else ""
         print(
-            f"{r['label']:48s} {r['raw_mae_mm']:7.2f} {r['linear_mae_mm']:7.2f} "
+            f"{r['label']:48s} {r['test_rows']:5d} {r['raw_mae_mm']:7.2f} "
+            f"{r['linear_mae_mm']:7.2f} "
             f"{r['physics_mae_mm']:8.3f} {r['fit_physics_mae_mm']:6.2f} {r['sigma_mm']:6.2f} "
             f"{r['ea_n'] / 1e3:7.1f} {r['weight_n_per_m']:6.3f} {r['pulley_radius_mm']:6.1f} "
             f"{r['iterations']:4d} {r['wall_s']:5.0f}{flag}"

@@ -27,6 +27,7 @@ TRUE = {
     ),
     "winch_scale": np.array([4e-4, -3e-4, 2e-4, -4e-4]),
     "winch_homing_m": np.array([0.0015, -0.001, 0.002, -0.0015]),
+    "winch_curve": np.array([1.5e-3, -1e-3, 5e-4, -1.5e-3]),  # 1/m: up to ~5 mm at the edges
     "ea_rel": np.log(1.05),
     "attach_offset_m": np.zeros(3),
     "pulley_radius_m": 0.0,
@@ -91,12 +92,23 @@ def test_recovers_known_parameters(nominal, data, tmp_path):
             assert abs(p["estimate"] - truth) < 2e-4, p  # 0.2 mm
         assert abs(est[f"winch_homing_m[{i}]"]["estimate"] - TRUE["winch_homing_m"][i]) < 1e-4
         assert abs(est[f"winch_scale[{i}]"]["estimate"] - TRUE["winch_scale"][i]) < 2e-5
+        assert abs(est[f"winch_curve[{i}]"]["estimate"] - TRUE["winch_curve"][i]) < 5e-5
+        assert est[f"winch_curve[{i}]"]["unit"] == "1/m"
     assert abs(est["ea_n"]["estimate"] / (6e4 * 1.05) - 1) < 2e-3
     assert est["ea_n"]["se"] > 0 and not est["weight_n_per_m"]["free"]
     assert rep["metrics"]["fit"]["physics"]["mae_mm"] < 0.05  # noise is 0.02 mm
     assert rep["metrics"]["fit"]["linear"]["mae_mm"] > 1.0
     # the common anchor z shift and the homing offsets are what the data cannot separate
     assert any("cannot determine" in w or "correlated" in w for w in rep["warnings"])
+    # a sidecar written before the winch curve existed loads as a robot without one
+    from cablecal.identify.model import load_physics
+
+    side = tmp_path / "r.toml.json"
+    meta = json.loads(side.read_text())
+    del meta["physics"]["deviations"]["winch_curve"]
+    side.write_text(json.dumps(meta))
+    old, _ = load_physics(tmp_path / "r.toml")
+    assert not np.any(old.deviations["winch_curve"]) and old.deviations["winch_curve"].shape == (4,)
 
 
 def test_cli_end_to_end(nominal, data, tmp_path, runner):
@@ -348,3 +360,22 @@ def test_solver_stops_at_a_kinked_minimum():
     )
     assert fit.converged
     assert fit.z[0] == pytest.approx(1.0, abs=1e-6)
+
+
+def test_group_names_and_short_forms():
+    """``--fix``/``--prior`` take group names or short forms; an unknown one names the groups."""
+    from cablecal.errors import InputError
+    from cablecal.identify.params import GROUPS, parse_fix, parse_priors
+
+    assert parse_fix(["anchor,curve", "ea", "homing", "weight"]) == (
+        "anchor_m",
+        "winch_curve",
+        "ea_rel",
+        "winch_homing_m",
+        "weight_n_per_m",
+    )
+    assert parse_fix(["winch"]) == ("winch_scale",)  # the first winch group, as before
+    assert parse_priors(["curve=0.01"])["winch_curve"] == 0.01
+    with pytest.raises(InputError, match="winch_curve"):
+        parse_fix(["bogus"])
+    assert GROUPS.index("winch_curve") == GROUPS.index("winch_homing_m") + 1

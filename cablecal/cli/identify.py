@@ -52,6 +52,8 @@ def _display(row: dict[str, Any]) -> tuple[str, float, float, float, float]:
     dev = est - nom
     if row["group"] == "winch_scale":
         return "ppm", nom * 1e6, est * 1e6, dev * 1e6, se * 1e6
+    if row["group"] == "winch_curve":  # mm of rest length per m^2 of commanded change
+        return "mm/m2", nom * 1e3, est * 1e3, dev * 1e3, se * 1e3
     if unit == "m":
         return "mm", nom * 1e3, est * 1e3, dev * 1e3, se * 1e3
     if unit == "rad":
@@ -102,8 +104,8 @@ def identify_cmd(
         typer.Option(
             "--fix",
             help="Hold parameter groups at nominal (comma separated or repeated): anchor_m, "
-            "winch_scale, winch_homing_m, ea_rel, attach_offset_m, pulley_radius_m, "
-            "weight_n_per_m, frame (short names: anchor, ea, weight, ...).",
+            "winch_scale, winch_homing_m, winch_curve, ea_rel, attach_offset_m, "
+            "pulley_radius_m, weight_n_per_m, frame (short names: anchor, ea, curve, ...).",
         ),
     ] = None,
     prior: Annotated[
@@ -112,7 +114,8 @@ def identify_cmd(
             "--prior",
             help="Prior 1-sigma spread NAME=SIGMA in the group's unit (e.g. anchor_m=0.01; "
             "inf = flat). Defaults: anchor_m 0.01, winch_scale 0.002, winch_homing_m 0.005, "
-            "ea_rel 0.3, attach_offset_m 0.01, pulley_radius_m 0.01, weight_n_per_m 0.5.",
+            "winch_curve 0.002 (1/m), ea_rel 0.3, attach_offset_m 0.01, pulley_radius_m 0.01, "
+            "weight_n_per_m 0.5.",
         ),
     ] = None,
     loss: Annotated[Loss, typer.Option("--loss", help="l2, or huber (robust).")] = Loss.l2,

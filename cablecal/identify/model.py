@@ -3,7 +3,8 @@
 The controller commands cable lengths from the *nominal* robot's IK of the target
 (:func:`cablecal.sim.robot.command_lengths`, or the lengths a dataset recorded). The true robot
 (nominal + deviations, :mod:`cablecal.identify.params`) pays out ``(1 + scale) * length +
-homing`` per winch and comes to rest where its elastic catenary cables (pulleys, sag; straight
+homing + curve * (length - reference)^2`` per winch (``reference``: the nominal length at the
+workspace centre) and comes to rest where its elastic catenary cables (pulleys, sag; straight
 when the weight is 0) balance the payload (:func:`cablecal.sim.catenary_oracle.equilibrium`).
 The tracker reads the reflector (attachment point - offset) in its own frame; ``frame`` maps it
 to the robot frame: ``p_robot = R(w) (R0 p_tracker + t0) + tau``.
@@ -35,6 +36,8 @@ __all__ = [
     "Nominal",
     "Physics",
     "WEIGHT_FLOOR_N_PER_M",
+    "winch_reference_m",
+    "paid_out_m",
     "true_values",
     "reached",
     "to_robot_frame",
@@ -53,6 +56,8 @@ class Nominal:
       pulley_radius_m: () pulley radius (m).
       ea_n: () cable axial stiffness (N).
       weight_n_per_m: () cable weight per metre (N/m).
+      winch_reference_m: (n,) commanded lengths at the workspace centre (m): where the
+        ``winch_curve`` term is zero and flat.
     """
 
     anchors_m: jax.Array
@@ -60,6 +65,7 @@ class Nominal:
     pulley_radius_m: jax.Array
     ea_n: jax.Array
     weight_n_per_m: jax.Array
+    winch_reference_m: jax.Array
 
     @classmethod
     def of(cls, robot: Robot) -> Nominal:
@@ -70,6 +76,7 @@ class Nominal:
             pulley_radius_m=jnp.asarray(robot.pulley_radius_m),
             ea_n=jnp.asarray(robot.cable_ea_n),
             weight_n_per_m=jnp.asarray(robot.cable_weight_n_per_m),
+            winch_reference_m=winch_reference_m(robot),
         )
 
 
@@ -98,6 +105,7 @@ class Physics:
             "anchor_m": np.asarray(e.anchor_offset_m, np.float64).reshape(n, 3),
             "winch_scale": np.asarray(e.winch_scale, np.float64),
             "winch_homing_m": np.asarray(e.winch_homing_m, np.float64),
+            "winch_curve": np.zeros(n),
             "ea_rel": np.float64(0.0),
             "attach_offset_m": np.zeros(3),
             "pulley_radius_m": np.float64(0.0),
@@ -128,6 +136,7 @@ class Physics:
 
         robot = robot_from_dict(d["nominal"], source=source)
         dev = {k: np.asarray(v, np.float64) for k, v in d["deviations"].items()}
+        dev.setdefault("winch_curve", np.zeros(robot.n_cables))  # sidecars before the group
         fr = d["frame"]
         return cls(robot, dev, np.asarray(fr["rotation"]), np.asarray(fr["translation_m"]))
 
@@ -139,6 +148,19 @@ weight makes it pull in proportion (the derivative the solver needs to leave the
 slack cable of 1e-4 N/m pulls with about a millinewton: well under a micrometre of position."""
 
 
+def winch_reference_m(robot: Robot) -> jax.Array:
+    """(n,) the commanded cable lengths at the workspace centre (m)."""
+    centre = 0.5 * (jnp.asarray(robot.workspace_lo_m) + jnp.asarray(robot.workspace_hi_m))
+    return command_lengths(robot, centre[None])[0]
+
+
+def paid_out_m(tv: dict[str, jax.Array], ref_m: jax.Array, lengths_m: jax.Array) -> jax.Array:
+    """(..., n) rest lengths the true winches pay out for commanded ``lengths_m`` (m):
+    ``(1 + scale) * L + homing + curve * (L - ref)^2``."""
+    d = lengths_m - ref_m
+    return (1.0 + tv["winch_scale"]) * lengths_m + tv["winch_homing_m"] + tv["winch_curve"] * d * d
+
+
 def _at_least(x: jax.Array, lo: float) -> jax.Array:
     """``max(x, lo)`` with the derivative of ``x``: the solver keeps a bounded value >= 0 (up to
     rounding), and at the bound the derivative is the one-sided one into the feasible side."""
@@ -146,7 +168,8 @@ def _at_least(x: jax.Array, lo: float) -> jax.Array:
 
 
 def true_values(nom: Nominal, dev: dict[str, jax.Array]) -> dict[str, jax.Array]:
-    """The true robot's values: anchors (n, 3), offset (3,), radius, ea, weight, scale, homing."""
+    """The true robot's values: anchors (n, 3), offset (3,), radius, ea, weight, and the
+    winches' scale, homing and curve."""
     return {
         "anchors_m": jnp.asarray(nom.anchors_m) + dev["anchor_m"],
         "attach_offset_m": jnp.asarray(nom.attach_offset_m) + dev["attach_offset_m"],
@@ -157,6 +180,8 @@ def true_values(nom: Nominal, dev: dict[str, jax.Array]) -> dict[str, jax.Array]
         ),
         "winch_scale": dev["winch_scale"],
         "winch_homing_m": dev["winch_homing_m"],
+        # absent in deviations written before the group existed: no curve
+        "winch_curve": dev.get("winch_curve", jnp.zeros_like(dev["winch_homing_m"])),
     }
 
 
@@ -180,7 +205,7 @@ def reached(
       iterations: catenary Newton iterations per row.
     """
     tv = true_values(nom, dev)
-    rest = (1.0 + tv["winch_scale"]) * lengths_m + tv["winch_homing_m"]
+    rest = paid_out_m(tv, nom.winch_reference_m, lengths_m)
     start = target_m + jnp.asarray(nom.attach_offset_m)
 
     def one(x0: jax.Array, L: jax.Array, m: jax.Array) -> jax.Array:
@@ -218,18 +243,19 @@ def _reached_with_jacobian(robot, nom, dev, c, mm, iterations: int = 8):
     tv = true_values(nom, dev)
     lengths = lambda cc: command_lengths(robot, cc[None])[0]  # noqa: E731
     dl_dc, length = jax.jacfwd(lambda cc: (lengths(cc),) * 2, has_aux=True)(c)
-    scale = 1.0 + tv["winch_scale"]
+    # d rest / d length: the scale and the curve's slope
+    slope = 1.0 + tv["winch_scale"] + 2.0 * tv["winch_curve"] * (length - nom.winch_reference_m)
     x, dx_drest = equilibrium_rest_jacobian(
         c + jnp.asarray(nom.attach_offset_m),
         tv["anchors_m"],
-        scale * length + tv["winch_homing_m"],
+        paid_out_m(tv, nom.winch_reference_m, length),
         tv["ea_n"],
         tv["weight_n_per_m"],
         mm,
         tv["pulley_radius_m"],
         iterations=iterations,
     )
-    return x - tv["attach_offset_m"], dx_drest @ (scale[:, None] * dl_dc)
+    return x - tv["attach_offset_m"], dx_drest @ (slope[:, None] * dl_dc)
 
 
 @partial(jax.jit, static_argnames=("iterations",))

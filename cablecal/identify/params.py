@@ -8,6 +8,9 @@ group                         size   meaning                                    
 ``anchor_m``                  n x 3  pulley entry point offsets (m)                    0.01
 ``winch_scale``               n      paid-out rest = (1 + scale) * commanded + homing  0.002
 ``winch_homing_m``            n      winch zero offsets (m)                            0.005
+``winch_curve``               n      rest += curve * (commanded - reference)^2         0.002
+                                     (1/m): a length error that grows with the square
+                                     of the paid-out change (drum layering, spooling)
 ``ea_rel``                    1      log(EA / EA_nominal)                              0.3
 ``attach_offset_m``           3      cable attachment point offset (m)                 0.01
 ``pulley_radius_m``           1      pulley radius offset (m); radius kept >= 0        0.01
@@ -47,6 +50,7 @@ GROUPS = (
     "anchor_m",
     "winch_scale",
     "winch_homing_m",
+    "winch_curve",
     "ea_rel",
     "attach_offset_m",
     "pulley_radius_m",
@@ -57,6 +61,7 @@ DEFAULT_PRIORS = {
     "anchor_m": 0.01,
     "winch_scale": 0.002,
     "winch_homing_m": 0.005,
+    "winch_curve": 0.002,
     "ea_rel": 0.3,
     "attach_offset_m": 0.01,
     "pulley_radius_m": 0.01,
@@ -70,6 +75,7 @@ UNITS = {
     "anchor_m": "m",
     "winch_scale": "1",
     "winch_homing_m": "m",
+    "winch_curve": "1/m",
     "ea_rel": "log",
     "attach_offset_m": "m",
     "pulley_radius_m": "m",
@@ -81,12 +87,14 @@ LOWER_BOUNDED = ("pulley_radius_m", "weight_n_per_m")
 
 
 def _alias(name: str) -> str:
-    """Canonical group name: ``anchor`` -> ``anchor_m``, ``ea`` -> ``ea_rel``, ``weight`` ..."""
+    """Canonical group name: ``anchor`` -> ``anchor_m``, ``ea`` -> ``ea_rel``, ``curve`` ->
+    ``winch_curve``, ``weight`` ..."""
     name = name.strip()
     if name in GROUPS:
         return name
     for g in GROUPS:
-        if g.rsplit("_", 1)[0] == name or g.split("_")[0] == name:
+        parts = g.split("_")
+        if g.rsplit("_", 1)[0] == name or parts[0] == name or parts[1:2] == [name]:
             return g
     raise InputError(f"fix/prior: unknown parameter group {name!r}; groups are {', '.join(GROUPS)}")
 
@@ -179,6 +187,7 @@ def make_layout(n_cables: int, fix: tuple[str, ...], priors: dict[str, float]) -
         "anchor_m": (n_cables, 3),
         "winch_scale": (n_cables,),
         "winch_homing_m": (n_cables,),
+        "winch_curve": (n_cables,),
         "ea_rel": (),
         "attach_offset_m": (3,),
         "pulley_radius_m": (),
@@ -189,7 +198,7 @@ def make_layout(n_cables: int, fix: tuple[str, ...], priors: dict[str, float]) -
     for g, shape in shapes.items():
         if g == "anchor_m":
             labels = [f"anchor_m[{i}].{ax}" for i in range(n_cables) for ax in "xyz"]
-        elif g in ("winch_scale", "winch_homing_m"):
+        elif g in ("winch_scale", "winch_homing_m", "winch_curve"):
             labels = [f"{g}[{i}]" for i in range(n_cables)]
         elif g == "attach_offset_m":
             labels = [f"attach_offset_m.{ax}" for ax in "xyz"]

@@ -65,7 +65,7 @@ def parameter_table(
 
 def layout_unit(group: str) -> str:
     """Unit of a group's entries in the parameter table."""
-    return {"winch_scale": "1", "weight_n_per_m": "N/m"}.get(group, "m")
+    return {"winch_scale": "1", "winch_curve": "1/m", "weight_n_per_m": "N/m"}.get(group, "m")
 
 
 def diagnostics(layout: Layout, normal: np.ndarray, data_jacobian: np.ndarray) -> list[str]:

@@ -322,6 +322,7 @@ def _nominal_vector(robot: Any, layout: Any) -> np.ndarray:
         "anchor_m": np.asarray(robot.anchors_m).reshape(-1),
         "winch_scale": np.zeros(n),
         "winch_homing_m": np.zeros(n),
+        "winch_curve": np.zeros(n),
         "ea_rel": [float(np.asarray(robot.cable_ea_n))],
         "attach_offset_m": np.asarray(robot.attach_offset_m),
         "pulley_radius_m": [float(np.asarray(robot.pulley_radius_m))],
@@ -342,4 +343,5 @@ def _header(rows: Any, phys: Any) -> list[str]:
         "Identified winch calibration (no config key; applied by 'cablecal evaluate'):",
         f"  winch_scale = [{fmt(dev['winch_scale'])}]",
         f"  winch_homing_m = [{fmt(dev['winch_homing_m'])}]",
+        f"  winch_curve_per_m = [{fmt(dev['winch_curve'])}]",
     ]
