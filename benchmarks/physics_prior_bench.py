@@ -10,7 +10,11 @@ imported with cablecal's ``paper-real`` preset in the tracker frame as recorded 
      ``fit`` from scratch on them, and the physics alone.
   B. 17 -> 33 kg: ``identify`` on all 1,185 rows of 17 kg, ``fit --physics`` on them (the
      source), then ``fit --init SOURCE --physics ROBOT17`` on 20 rows of 33 kg; beside today's
-     ``fit --init`` from a plain 17 kg model.
+     ``fit --init`` from a plain 17 kg model. Also the 17 kg physics alone on the 33 kg test
+     rows (``evaluate ROBOT17``: how well one payload's identification predicts another), and
+     the source's chosen strategy.
+  J. (``--only J``) one robot identified on both payloads (all 1,185 rows of 17 kg and the
+     711-row 33 kg pool): its physics on the 33 kg test rows and on the 17 kg rows, EA.
 
   python benchmarks/physics_prior_bench.py [--seeds 3] [--out benchmarks/out/physics_prior.json]
 """
@@ -55,7 +59,7 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--max-iterations", type=int, default=100, help="identify's LM iterations")
-    ap.add_argument("--only", choices=("A", "B"), default=None, help="run one experiment")
+    ap.add_argument("--only", choices=("A", "B", "J"), default=None, help="run one experiment")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "physics_prior.json"))
     args = ap.parse_args()
     if not SEED_DATA.is_dir():
@@ -63,6 +67,7 @@ def main() -> int:
         return 0
     from cablecal.data.dataset import read_dataset, write_dataset
     from cablecal.data.importing import ImportOptions, read_external
+    from cablecal.deploy.evaluate import evaluate_robot
     from cablecal.errors import NumericalError
     from cablecal.identify.run import identify_robot
     from cablecal.learn.fit import fit_model
@@ -72,7 +77,7 @@ def main() -> int:
     def log(msg: str) -> None:
         print(f"[{time.time() - t0:6.0f} s] {msg}", flush=True)
 
-    res: dict = {"A": [], "B": [], "n": args.n}
+    res: dict = {"A": [], "B": [], "J": [], "n": args.n}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         files = {}
@@ -135,10 +140,12 @@ def main() -> int:
                 "identified 17 kg: fit physics "
                 f"{rep17['metrics']['fit']['physics']['mae_mm']:.3f} mm"
             )
+            zero = evaluate_robot(robot17, test)["physics"]["mae_mm"]
+            log(f"17 kg physics alone on the 33 kg test rows: {zero:.3f} mm")
             data17 = read_dataset(files[17])
-            fit_model(data17, out_dir=tmp / "m17p", physics=str(robot17))
+            src = fit_model(data17, out_dir=tmp / "m17p", physics=str(robot17))
             fit_model(data17, out_dir=tmp / "m17")
-            log("17 kg sources fitted")
+            log(f"17 kg sources fitted (with --physics, auto chose {src['strategy']})")
             data33 = read_dataset(pool)
             for s in range(args.seeds):  # B: 17 -> 33 kg
                 r = fit_model(
@@ -155,12 +162,23 @@ def main() -> int:
                 row = {
                     "seed": s,
                     "physics_transfer": with_phys["model"],
-                    "physics17_only": with_phys.get("physics"),
+                    "physics17_only": zero,
                     "strategy": r["strategy"],
                     "transfer": plain["model"],
                 }
                 res["B"].append(row)
                 log(f"B seed {s}: {row}")
+        if args.only == "J":  # one robot from both payloads
+            robot = tmp / "robot_both.toml"
+            rep = identify_robot([files[17], pool], config="default", out=robot, folds=0)
+            est = {p["name"]: p["estimate"] for p in rep["parameters"]}
+            row = {
+                "physics_33_test": evaluate_robot(robot, test)["physics"]["mae_mm"],
+                "physics_17": evaluate_robot(robot, files[17])["physics"]["mae_mm"],
+                "ea_n": est["ea_n"],
+            }
+            res["J"].append(row)
+            log(f"J: {row}")
     print()
     print(f"per-axis MAE on 474 held-out real 33 kg rows, mm, n = {args.n}, {args.seeds} seeds")
     print("| experiment | method | mean | per seed |")
