@@ -138,7 +138,7 @@ def identify_cmd(
     ] = 100,
     as_json: JsonOpt = False,
 ) -> None:
-    """Identify anchors, winch scale/homing, EA, offsets, pulley radius, sag and the tracker frame.
+    """Identify anchors, winch scale/homing/curve, EA, offsets, pulleys, sag and the tracker frame.
 
     Least squares through the static (catenary) oracle with priors centred on --config.
     Writes OUT (a robot config for simulate/verify/export) and OUT.json (provenance,
