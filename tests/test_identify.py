@@ -198,6 +198,12 @@ def test_fit_with_physics_prior(nominal, data, tmp_path, runner):
     args += ["--fix", FIX[0], "--fix", FIX[1], "--frame", "none", "--folds", "2"]
     res = runner.invoke(app, args)
     assert res.exit_code == 0, res.output
+    # the sidecar keeps every row's residual from the CV fold that did not fit it
+    side = json.loads((tmp_path / "robot.toml.json").read_text())
+    held = np.asarray(side["cv_residuals"]["residual_m"])
+    assert held.shape == (2 * N, 3) and len(side["cv_residuals"]["target_m"]) == 2 * N
+    cv_mm = side["metrics"]["cv"]["physics"]["mae_mm"]
+    assert np.abs(held).mean() * 1e3 == pytest.approx(cv_mm, rel=1e-9)
     scores = {}
     for name, physics in (("ident", ident), ("nominal", nominal)):
         out = tmp_path / f"m_{name}"
@@ -210,6 +216,9 @@ def test_fit_with_physics_prior(nominal, data, tmp_path, runner):
         assert ev.exit_code == 0, ev.output
         ev = json.loads(ev.stdout)
         scores[name] = (rep["strategy"], ev["physics"]["mae_mm"], ev["model"]["mae_mm"], ev)
+        # identified on these rows: its residual candidates validate on held-out residuals
+        val = json.loads((out / "model.json").read_text())["metrics"]["val"]
+        assert val["physics_held_out_rows"] == (24 if name == "ident" else 0)
     strategy, phys_mm, model_mm, ev = scores["ident"]
     assert strategy.startswith("physics") and model_mm < 0.06 and phys_mm < 0.06
     assert model_mm < ev["linear"]["mae_mm"] / 10

@@ -80,3 +80,29 @@ def test_large_files_train_on_a_bounded_subset(tmp_path):
         fit_mod.FIT_MAX_ROWS = old
     assert rep["rows_train"] == 30 and rep["rows"] == 40
     assert any("subset of 30" in w for w in rep["warnings"])
+
+
+def test_validation_errors_score_held_out_rows_only(source):
+    """``e_val_m`` (a physics prior's held-out residuals) replaces the targets of each fold's
+    held-out rows only: the folds train on ``e_m`` as before, and every score moves."""
+    import dataclasses
+
+    from cablecal.learn.cvplan import cv_closed
+
+    ds = make(24, 2.0, 4)
+    x, e = ds.measured_m, ds.error_m
+    s = Setup.make(x, e, source, FitOptions(seed=1, hidden=SMALL["hidden"]))
+    worse = dataclasses.replace(s, e_val_m=e + 0.005)  # 5 mm the training rows never show
+    st = STRATEGY_TABLE["scratch"]
+    y, yv = s.fold_targets(st), worse.fold_targets(st)
+    train = ~s.folds
+    np.testing.assert_array_equal(yv[train], y[train])
+    assert np.all(yv[s.folds] != y[s.folds])
+    same = dataclasses.replace(s, e_val_m=e.copy())
+    _, base, _ = cv_loops([st], s, None)
+    _, moved, _ = cv_loops([st], worse, None)
+    _, equal, _ = cv_loops([st], same, None)
+    assert equal == base
+    assert all(moved[k] > base[k] + 2.0 for k in base)  # mm: shifted by 5 mm per axis
+    head = STRATEGY_TABLE["head"]
+    assert cv_closed(head, worse)[0][0] > cv_closed(head, s)[0][0] + 2.0

@@ -67,6 +67,7 @@ def _identified_config(robot: Any, physics: Any) -> dict[str, Any]:
 def _cv(robot, rows, layout, frame0, folds, seed, loss, max_iterations, progress):
     masks = make_folds(len(rows), folds, seed)
     res: dict[str, list[np.ndarray]] = {"raw": [], "linear": [], "physics": []}
+    held_out = np.zeros((len(rows), 3))  # each row's physics residual from the fold without it
     unconverged = 0
     for f, val in enumerate(masks):
         train = (~val).astype(np.float64)
@@ -92,9 +93,27 @@ def _cv(robot, rows, layout, frame0, folds, seed, loss, max_iterations, progress
         lin = fit_linear(meas[tr], rows.target_m[tr] - meas[tr])
         for k in res:  # pooled over the folds' held-out rows
             res[k].append(_residuals(k, phys, rows, val, lin))
+        held_out[val] = res["physics"][-1]
     out: dict[str, Any] = {k: _pool(v) for k, v in res.items()}
     out["unconverged_folds"] = int(unconverged)
-    return out
+    return out, held_out
+
+
+HELD_OUT_MAX_ROWS = 4000
+"""The sidecar keeps each row's held-out physics residual up to this many rows (about 200 bytes
+a row): ``fit --physics`` on the same rows scores its residual candidates with them."""
+
+
+def _held_out_table(rows: Any, residual_m: np.ndarray) -> dict[str, Any] | None:
+    """The sidecar's ``cv_residuals``: per row its target, measured point (as in the file) and
+    the physics residual ``target - c(measured)`` of the CV fold that did not fit it (m)."""
+    if len(rows) > HELD_OUT_MAX_ROWS:
+        return None
+    return {
+        "target_m": rows.target_m.tolist(),
+        "measured_m": rows.measured_m.tolist(),
+        "residual_m": residual_m.tolist(),
+    }
 
 
 def _cv_warnings(cv: dict[str, Any], folds: int, max_iterations: int) -> list[str]:
@@ -201,9 +220,12 @@ def identify_robot(
         meas = rows.measured_m @ phys.frame_rotation.T + phys.frame_translation_m
         lin = fit_linear(meas, rows.target_m - meas)
         fit_metrics = metrics_on(phys, rows, np.ones(len(rows), bool), lin)
-        cv = None
+        cv, held_out = None, None
         if folds:
-            cv = _cv(robot, rows, layout, frame0, folds, seed, loss, max_iterations, progress)
+            cv, resid = _cv(
+                robot, rows, layout, frame0, folds, seed, loss, max_iterations, progress
+            )
+            held_out = _held_out_table(rows, resid)
             warnings += _cv_warnings(cv, folds, max_iterations)
         if progress is not None:
             progress(stages, stages, {"stage": "done"})
@@ -244,7 +266,8 @@ def identify_robot(
         out=out,
     )
     atomic_write_text(out, text)
-    atomic_write_json(sidecar_of(out), result)
+    side = result if held_out is None else {**result, "cv_residuals": held_out}
+    atomic_write_json(sidecar_of(out), side)
     return result
 
 

@@ -67,6 +67,8 @@ class Setup:
       payload_folds_kg: the payloads held out as folds (after the row folds).
       budget, budget_warm, cv_budget: iteration budgets (final cold / final warm / CV cold).
       ensemble: members of the final model.  distinct: members that need no bootstrap.
+      e_val_m: (N, 3) the errors the CV validates on (m), or None: ``e_m``. A physics prior
+        fitted on these rows validates its residual candidates on the held-out residuals.
     """
 
     x_m: np.ndarray
@@ -86,6 +88,7 @@ class Setup:
     cv_budget: int
     ensemble: int
     distinct: int
+    e_val_m: np.ndarray | None = None
 
     @classmethod
     def make(cls, x_m: np.ndarray, e_m: np.ndarray, src: Compensator | None, o: FitOptions):
@@ -148,10 +151,25 @@ class Setup:
     def scalers(self, s: Strategy) -> tuple[Scaler, Scaler]:
         return self.warm if s.warm else self.cold
 
+    @property
+    def validation_m(self) -> np.ndarray:
+        """(N, 3) the errors held-out rows are scored on (m)."""
+        return self.e_m if self.e_val_m is None else self.e_val_m
+
     def standardised(self, s: Strategy) -> tuple[np.ndarray, np.ndarray]:
         """(N, C) inputs and (N, 3) targets in the scalers of strategy ``s``."""
         sx, se = self.scalers(s)
         return sx.transform(self.x_m), se.transform(self.e_m)
+
+    def fold_targets(self, s: Strategy) -> np.ndarray:
+        """(k, len(idx), 3) standardised targets of each CV fold's network: the training errors,
+        and on the fold's held-out rows the validation errors (:attr:`validation_m`)."""
+        se = self.scalers(s)[1]
+        yn = se.transform(self.e_m[self.idx])
+        if self.e_val_m is None:
+            return np.repeat(yn[None], len(self.folds), 0)
+        yv = se.transform(self.e_val_m[self.idx])
+        return np.where(self.folds[:, :, None], yv[None], yn[None])
 
     def loop_steps(self, loops: list[Strategy]) -> int:
         """Iterations of the batched CV run (0 without CV or iterative candidates)."""
@@ -215,12 +233,12 @@ def cv_loops(
     for i, st in enumerate(loops):
         grid = (o.l2,) if o.l2 is not None else st.grid
         start = source_member(s.src, 0) if st.from_source else state_of(s.config, o.seed)
-        xn, yn = s.standardised(st)
+        xn, _ = s.standardised(st)
         m = len(grid) * k
         p0 += [start] * m
         anc += [start if st.from_source else jax.tree.map(np.zeros_like, start)] * m
         xs.append(np.repeat(xn[s.idx][None], m, 0))
-        ys.append(np.repeat(yn[s.idx][None], m, 0))
+        ys.append(np.tile(s.fold_targets(st), (len(grid), 1, 1)))  # networks: L2 x fold
         stds.append(np.repeat(s.scalers(st)[1].std[None], m, 0))
         lams.append(np.repeat(np.asarray(grid, np.float64), k))
         sizes.append(len(grid))
@@ -288,13 +306,14 @@ def cv_closed(st: Strategy, s: Setup) -> tuple[tuple[float, dict[str, Any]], dic
     """
     view = source_view(s, 0, s.idx)
     yn = s.warm[1].transform(s.e_m[s.idx])
+    yv = s.warm[1].transform(s.validation_m[s.idx])
     std = s.warm[1].std
     scores: dict[str, float] = {}
     for value in st.grid:
         total = 0.0
         for va, fw in zip(s.folds, s.fold_weight, strict=True):
             coef = st.solve(_rows(view, ~va), yn[~va], value, None)
-            err = st.predict(_rows(view, va), coef) - yn[va]
+            err = st.predict(_rows(view, va), coef) - yv[va]
             total += fw * float((np.abs(err) * std).mean())
         scores[score_name(st, value)] = total * 1e3
     value = min(st.grid, key=lambda q: scores[score_name(st, q)])

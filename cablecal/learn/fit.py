@@ -189,15 +189,25 @@ def fit_model(
     x_in = model_inputs(x_m, kg) if aware else x_m
     from cablecal.learn.plan import run_fit
 
-    prior, prior_m, prior_cv = _prior(o, data, rows, kg)
+    prior, prior_m, prior_cv, prior_val_m = _prior(o, data, rows, kg)
     result = run_fit(
-        x_in, e_m, src=src, options=o, progress=progress, prior_m=prior_m, prior_cv_mm=prior_cv
+        x_in,
+        e_m,
+        src=src,
+        options=o,
+        progress=progress,
+        prior_m=prior_m,
+        prior_cv_mm=prior_cv,
+        prior_val_m=prior_val_m,
     )
     lin = fit_linear(x_in, e_m)
     meta = _meta(data, rows, result, lin, init, src, o, x_in)
     if prior is not None:
         meta["metrics"]["train"]["physics"] = error_metrics(e_m - prior_m)
         meta["metrics"]["val"]["physics_mae_mm"] = result.cv.candidates_mm.get("physics")
+        # rows whose residual candidates were validated on the physics' held-out residual
+        held = 0 if prior_val_m is None else int(np.sum(np.any(prior_val_m != e_m - prior_m, 1)))
+        meta["metrics"]["val"]["physics_held_out_rows"] = held
         if result.on_prior:
             meta["physics"] = prior.to_dict()
     warnings = list(data.meta.get("warnings") or []) + notes
@@ -225,11 +235,11 @@ def fit_model(
 
 
 def _prior(o: FitOptions, data: Dataset, rows: np.ndarray, kg: np.ndarray | None) -> tuple:
-    """(prior, (n, 3) its error on the training rows (m), its CV score or None) with
-    ``--physics``, else (None, None, None)."""
+    """(prior, (n, 3) its error on the training rows (m), its CV score or None, (n, 3) the
+    residuals to validate on or None) with ``--physics``, else four Nones."""
     if o.physics is None:
-        return None, None, None
-    from cablecal.learn.prior import load_prior, prior_cv_mae_mm
+        return None, None, None, None
+    from cablecal.learn.prior import held_out_residuals, load_prior, prior_cv_mae_mm
 
     prior = load_prior(o.physics, data.meta.get("frame", "robot"))
     if kg is None:
@@ -242,7 +252,13 @@ def _prior(o: FitOptions, data: Dataset, rows: np.ndarray, kg: np.ndarray | None
             )
         kg = kg[rows]
     prior_m = prior.error_m(data.measured_m[rows], kg)
-    return prior, prior_m, prior_cv_mae_mm(prior, data.sha256 or None)
+    t_m, x_m = data.target_m[rows], data.measured_m[rows]
+    e_m = t_m - x_m
+    held = held_out_residuals(prior, data.sha256 or None, t_m, x_m)
+    # the residual candidates' validation targets: a row's held-out residual where identify
+    # kept one, else what the physics leaves in-sample
+    val_m = None if held is None else np.where(np.isnan(held), e_m - prior_m, held)
+    return prior, prior_m, prior_cv_mae_mm(prior, data.sha256 or None), val_m
 
 
 def _meta(data, rows, result, lin, init, src, o: FitOptions, x_in) -> dict[str, Any]:

@@ -129,7 +129,7 @@ def _physics_only_mm(s: Setup, cv_mm: float | None) -> float:
         return float("nan")
     if cv_mm is not None:
         return float(cv_mm)
-    r = s.e_m[s.idx]
+    r = s.validation_m[s.idx]
     pairs = zip(s.folds, s.fold_weight, strict=True)
     return float(sum(fw * np.abs(r[va]).mean() for va, fw in pairs)) * 1e3
 
@@ -155,6 +155,7 @@ def run_fit(
     also: tuple[str, ...] = (),
     prior_m: np.ndarray | None = None,
     prior_cv_mm: float | None = None,
+    prior_val_m: np.ndarray | None = None,
 ) -> FitResult:
     """Score the candidates by CV, fit the chosen one on all rows (see module docstring).
 
@@ -171,6 +172,10 @@ def run_fit(
         ``prior`` says whether it stands on the prior (:mod:`cablecal.learn.prior`).
       prior_cv_mm: the score of "physics only" when the physics was identified on these rows
         (its own CV); None: scored on the CV rows.
+      prior_val_m: (N, 3) what the physics leaves on each row when that row was held out of
+        the physics' own fit (m), or None: the ``physics+NAME`` candidates are validated on it
+        (and trained on ``e_m - prior_m``), so a physics fitted on these rows does not flatter
+        them.
 
     Returns:
       The :class:`FitResult`.
@@ -188,6 +193,8 @@ def run_fit(
     setups = {c: s for c in best}
     if prior_m is not None:
         sr = Setup.make(x_m, e_m - prior_m, src, options)
+        if prior_val_m is not None:
+            sr = dataclasses.replace(sr, e_val_m=np.asarray(prior_val_m, np.float64))
         b2, sc2, cu2 = _score(cands, sr, prog, loops)
         best.update({f"{PHYSICS_ONLY}+{k}": v for k, v in b2.items()})
         scores.update({f"{PHYSICS_ONLY}+{k}": v for k, v in sc2.items()})

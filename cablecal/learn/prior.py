@@ -28,7 +28,7 @@ import numpy as np
 from cablecal.atomic import sha256_bytes
 from cablecal.errors import InputError
 
-__all__ = ["CHUNK", "PhysicsPrior", "load_prior", "prior_cv_mae_mm"]
+__all__ = ["CHUNK", "PhysicsPrior", "load_prior", "prior_cv_mae_mm", "held_out_residuals"]
 
 CHUNK = 256
 """Rows go through the physics' Newton solve in chunks of this many (the last one padded), so it
@@ -153,3 +153,47 @@ def prior_cv_mae_mm(prior: PhysicsPrior, data_sha256: str | None) -> float | Non
     cv = (ident.get("metrics") or {}).get("cv") or {}
     mae = (cv.get("physics") or {}).get("mae_mm")
     return None if mae is None else float(mae)
+
+
+def held_out_residuals(
+    prior: PhysicsPrior, data_sha256: str | None, target_m: np.ndarray, measured_m: np.ndarray
+) -> np.ndarray | None:
+    """(N, 3) what the physics leaves on each row when the row was held out of its fit (m).
+
+    A physics identified on the training rows leaves less on them than on new rows, so a network
+    on its residual, scored on those rows, looks better than it is. ``cablecal identify`` keeps
+    each row's residual from the CV fold that did not fit it (sidecar ``cv_residuals``); rows
+    are matched by target and measured point as in the file. NaN rows: not found.
+
+    Args:
+      prior: the physics prior.  data_sha256: the training file's hash.
+      target_m, measured_m: (N, 3) the training rows, as in the file (m).
+
+    Returns:
+      The residuals, or None when the physics was not identified on this file or kept none.
+    """
+    from cablecal.atomic import read_json
+
+    ident = prior.identify or {}
+    if not data_sha256 or data_sha256 not in (ident.get("data_sha256") or []):
+        return None
+    side = Path(prior.path + ".json")
+    table = read_json(side, what="identify sidecar").get("cv_residuals") if side.is_file() else None
+    if not table:
+        return None
+    key = lambda t, m: tuple(np.round(np.concatenate([t, m]), 9))  # noqa: E731
+    known = {
+        key(t, m): r
+        for t, m, r in zip(
+            np.asarray(table["target_m"]),
+            np.asarray(table["measured_m"]),
+            np.asarray(table["residual_m"]),
+            strict=True,
+        )
+    }
+    out = np.full((len(target_m), 3), np.nan)
+    for i, (t, m) in enumerate(zip(np.asarray(target_m), np.asarray(measured_m), strict=True)):
+        r = known.get(key(t, m))
+        if r is not None:
+            out[i] = r
+    return out
