@@ -139,6 +139,14 @@ def _pool(parts: list[np.ndarray]) -> dict[str, float]:
     return error_metrics(np.concatenate(parts))
 
 
+def _start_frame(rows: Any, frame: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(R0, t0)``: the rigid registration of the rows' pairs with ``frame`` "fit", else none."""
+    if frame != "fit":
+        return np.eye(3), np.zeros(3)
+    t0 = register(rows.target_m, rows.measured_m, mode="rigid")
+    return np.asarray(t0.rotation), np.asarray(t0.translation_m)
+
+
 def identify_robot(
     data: list[str | Path],
     *,
@@ -195,11 +203,7 @@ def identify_robot(
         config, data, fix=fix, priors=priors, frame=frame, samples=samples, seed=seed
     )
     with jax.enable_x64(True):
-        if frame == "fit":
-            t0 = register(rows.target_m, rows.measured_m, mode="rigid")
-            frame0 = (np.asarray(t0.rotation), np.asarray(t0.translation_m))
-        else:
-            frame0 = (np.eye(3), np.zeros(3))
+        frame0 = _start_frame(rows, frame)
         stages = 1 + (folds if folds else 0)
 
         def main_part(done: int, total: int, info: dict) -> None:
