@@ -180,8 +180,7 @@ def true_values(nom: Nominal, dev: dict[str, jax.Array]) -> dict[str, jax.Array]
         ),
         "winch_scale": dev["winch_scale"],
         "winch_homing_m": dev["winch_homing_m"],
-        # absent in deviations written before the group existed: no curve
-        "winch_curve": dev.get("winch_curve", jnp.zeros_like(dev["winch_homing_m"])),
+        "winch_curve": dev["winch_curve"],
     }
 
 

@@ -40,6 +40,8 @@ __all__ = [
     "FLAT_SCALES",
     "UNITS",
     "Layout",
+    "group_shapes",
+    "unflatten",
     "parse_fix",
     "parse_priors",
     "make_layout",
@@ -167,12 +169,7 @@ class Layout:
 
     def unflatten(self, full: jnp.ndarray) -> dict[str, jnp.ndarray]:
         """Group -> deviation array from the (P,) full vector (physical units)."""
-        out, i = {}, 0
-        for g, shape in self.shapes.items():
-            size = int(np.prod(shape, dtype=int))
-            out[g] = full[i : i + size].reshape(shape)
-            i += size
-        return out
+        return unflatten(self.shapes, full)
 
     def full(self, z_free: jnp.ndarray, base: np.ndarray | None = None) -> jnp.ndarray:
         """(P,) physical deviations from the free scaled unknowns (fixed ones from ``base``)."""
@@ -181,19 +178,37 @@ class Layout:
         return jnp.asarray(base).at[idx].set(z_free * self.scale[idx])
 
 
-def make_layout(n_cables: int, fix: tuple[str, ...], priors: dict[str, float]) -> Layout:
-    """The layout for ``n_cables`` cables with ``fix`` groups held and ``priors`` spreads."""
+def group_shapes(n_cables: int) -> dict[str, tuple[int, ...]]:
+    """Group -> shape of its deviation array, in the flat vector's order (:data:`GROUPS`)."""
+    n = n_cables
     shapes = {
-        "anchor_m": (n_cables, 3),
-        "winch_scale": (n_cables,),
-        "winch_homing_m": (n_cables,),
-        "winch_curve": (n_cables,),
+        "anchor_m": (n, 3),
+        "winch_scale": (n,),
+        "winch_homing_m": (n,),
+        "winch_curve": (n,),
         "ea_rel": (),
         "attach_offset_m": (3,),
         "pulley_radius_m": (),
         "weight_n_per_m": (),
         "frame": (6,),
     }
+    assert tuple(shapes) == GROUPS
+    return shapes
+
+
+def unflatten(shapes: dict[str, tuple[int, ...]], full: jnp.ndarray) -> dict[str, jnp.ndarray]:
+    """Group -> deviation array from the (P,) full vector laid out as ``shapes``."""
+    out, i = {}, 0
+    for g, shape in shapes.items():
+        size = int(np.prod(shape, dtype=int))
+        out[g] = full[i : i + size].reshape(shape)
+        i += size
+    return out
+
+
+def make_layout(n_cables: int, fix: tuple[str, ...], priors: dict[str, float]) -> Layout:
+    """The layout for ``n_cables`` cables with ``fix`` groups held and ``priors`` spreads."""
+    shapes = group_shapes(n_cables)
     names, groups, scale, prior = [], [], [], []
     for g, shape in shapes.items():
         if g == "anchor_m":

@@ -28,10 +28,12 @@ from cablecal.identify.model import Nominal, Physics, commands_for, reached, to_
 from cablecal.identify.params import (
     LOWER_BOUNDED,
     Layout,
+    group_shapes,
     make_layout,
     parse_fix,
     parse_priors,
     rotation_matrix,
+    unflatten,
 )
 from cablecal.identify.rows import Rows, load_rows
 from cablecal.identify.solve import FitResult, solve
@@ -68,20 +70,7 @@ def load_nominal(config: str | Path) -> Robot:
 def _residual(z, base, idx, scale, n_cables, nom, rows, frame0):
     """(N, 3) robot-frame measured minus predicted (m) for scaled free unknowns ``z``."""
     full = base.at[idx].set(z * scale)
-    n = n_cables
-    sizes = (3 * n, n, n, n, 1, 3, 1, 1, 6)
-    cut = np.cumsum((0, *sizes))
-    dev = {
-        "anchor_m": full[cut[0] : cut[1]].reshape(n, 3),
-        "winch_scale": full[cut[1] : cut[2]],
-        "winch_homing_m": full[cut[2] : cut[3]],
-        "winch_curve": full[cut[3] : cut[4]],
-        "ea_rel": full[cut[4]],
-        "attach_offset_m": full[cut[5] : cut[6]],
-        "pulley_radius_m": full[cut[6]],
-        "weight_n_per_m": full[cut[7]],
-        "frame": full[cut[8] : cut[9]],
-    }
+    dev = unflatten(group_shapes(n_cables), full)
     target, measured, lengths, payload = rows
     meas = to_robot_frame(dev["frame"], frame0[0], frame0[1], measured)
     return meas - reached(nom, dev, target, lengths, payload)

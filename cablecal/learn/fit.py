@@ -189,7 +189,7 @@ def fit_model(
     x_in = model_inputs(x_m, kg) if aware else x_m
     from cablecal.learn.plan import run_fit
 
-    prior, prior_m, prior_cv, prior_val_m = _prior(o, data, rows, kg)
+    prior, prior_m, prior_cv, prior_val_m, held_rows = _prior(o, data, rows, kg, e_m)
     result = run_fit(
         x_in,
         e_m,
@@ -206,8 +206,7 @@ def fit_model(
         meta["metrics"]["train"]["physics"] = error_metrics(e_m - prior_m)
         meta["metrics"]["val"]["physics_mae_mm"] = result.cv.candidates_mm.get("physics")
         # rows whose residual candidates were validated on the physics' held-out residual
-        held = 0 if prior_val_m is None else int(np.sum(np.any(prior_val_m != e_m - prior_m, 1)))
-        meta["metrics"]["val"]["physics_held_out_rows"] = held
+        meta["metrics"]["val"]["physics_held_out_rows"] = held_rows
         if result.on_prior:
             meta["physics"] = prior.to_dict()
     warnings = list(data.meta.get("warnings") or []) + notes
@@ -234,11 +233,14 @@ def fit_model(
     }
 
 
-def _prior(o: FitOptions, data: Dataset, rows: np.ndarray, kg: np.ndarray | None) -> tuple:
+def _prior(
+    o: FitOptions, data: Dataset, rows: np.ndarray, kg: np.ndarray | None, e_m: np.ndarray
+) -> tuple:
     """(prior, (n, 3) its error on the training rows (m), its CV score or None, (n, 3) the
-    residuals to validate on or None) with ``--physics``, else four Nones."""
+    residuals to validate on or None, how many of them are held-out ones) with ``--physics``
+    (``e_m``: the rows' errors, m), else (None, None, None, None, 0)."""
     if o.physics is None:
-        return None, None, None, None
+        return None, None, None, None, 0
     from cablecal.learn.prior import held_out_residuals, load_prior, prior_cv_mae_mm
 
     prior = load_prior(o.physics, data.meta.get("frame", "robot"))
@@ -252,13 +254,17 @@ def _prior(o: FitOptions, data: Dataset, rows: np.ndarray, kg: np.ndarray | None
             )
         kg = kg[rows]
     prior_m = prior.error_m(data.measured_m[rows], kg)
-    t_m, x_m = data.target_m[rows], data.measured_m[rows]
-    e_m = t_m - x_m
-    held = held_out_residuals(prior, data.sha256 or None, t_m, x_m)
+    held = held_out_residuals(
+        prior, data.sha256 or None, data.target_m[rows], data.measured_m[rows]
+    )
+    cv_mm = prior_cv_mae_mm(prior, data.sha256 or None)
+    if held is None:
+        return prior, prior_m, cv_mm, None, 0
     # the residual candidates' validation targets: a row's held-out residual where identify
     # kept one, else what the physics leaves in-sample
-    val_m = None if held is None else np.where(np.isnan(held), e_m - prior_m, held)
-    return prior, prior_m, prior_cv_mae_mm(prior, data.sha256 or None), val_m
+    found = ~np.isnan(held[:, 0])
+    val_m = np.where(found[:, None], held, e_m - prior_m)
+    return prior, prior_m, cv_mm, val_m, int(found.sum())
 
 
 def _meta(data, rows, result, lin, init, src, o: FitOptions, x_in) -> dict[str, Any]:
