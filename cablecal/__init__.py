@@ -37,6 +37,7 @@ _WORKFLOW = {
     "export_table": "cablecal.deploy.export",
     "verify_table": "cablecal.deploy.verify",
     "summarize": "cablecal.deploy.summary",
+    "write_report": "cablecal.report.build",
 }
 
 __all__ = ["__version__", *_WORKFLOW]

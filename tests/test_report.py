@@ -1,0 +1,229 @@
+"""`cablecal report`: sections follow the inputs, numbers are the CLI's, refusals write nothing."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from cablecal.atomic import sha256_file
+from cablecal.cli import app
+from cablecal.deploy.export import model_hash
+from cablecal.report.build import SECTIONS
+from cablecal.report.markup import fmt_mm
+
+from .report_artefacts import artefacts, cli
+
+
+@pytest.fixture(scope="module")
+def art(tmp_path_factory):
+    return artefacts(tmp_path_factory.mktemp("report_art"))
+
+
+@pytest.fixture(scope="module")
+def full(art, tmp_path_factory):
+    """A report of every input but a robot config: (its --json summary, its HTML)."""
+    out = tmp_path_factory.mktemp("report_full") / "report.html"
+    summary = cli(
+        "report",
+        art["model"],
+        "--data",
+        art["calib"],
+        "--test",
+        art["test"],
+        "--table",
+        art["table_csv"],
+        "--verify",
+        art["verify"],
+        "--out",
+        out,
+        "--json",
+    )
+    return summary, out.read_text(encoding="utf-8")
+
+
+def _embedded(page: str) -> dict:
+    """The report's numbers as the page embeds them (``<script type=application/json>``)."""
+    m = re.search(r'<script type="application/json" id="report-data">(.*?)</script>', page, re.S)
+    assert m, "no embedded report data"
+    return json.loads(m.group(1).replace("<\\/", "</"))
+
+
+def test_every_section_of_the_inputs_given(full):
+    summary, page = full
+    want = [s for s in SECTIONS if s != "identification"]
+    assert summary["sections"] == want
+    for s in want:
+        assert f'<section id="{s}">' in page
+    assert '<section id="identification">' not in page
+
+
+def test_headline_numbers_are_evaluates(full, art):
+    summary, page = full
+    ev = art["evaluate"]
+    rows = {(r["method"], r["by"]): r for r in summary["headline"]["rows"]}
+    assert summary["headline"]["n"] == ev["n"] == 20
+    for method in ("raw", "linear", "model"):
+        row = rows[(method, "" if method == "raw" else "m17")]
+        for key in ("mae_mm", "euclid_mm", "p95_mm", "max_mm", "mae_z_mm"):
+            assert row[key] == ev[method][key], (method, key)
+    cell = re.search(
+        r'<tr data-method="model" data-by="m17">.*?<td data-key="mae_mm">([^<]+)</td>', page
+    )
+    assert cell and cell.group(1) == fmt_mm(ev["model"]["mae_mm"])
+    acc = _embedded(page)["accuracy"]["files"][0]
+    assert acc["results"]["m17"]["model"]["spread_mm"] == ev["model"]["spread_mm"]
+
+
+def test_hashes_and_cv_choice_are_shown(full, art):
+    _, page = full
+    assert model_hash(art["model"]) in page
+    for name in ("calib", "test", "table_csv", "verify"):
+        assert sha256_file(art[name]) in page, name
+    meta = json.loads((art["model"] / "model.json").read_text())
+    assert meta["weights_sha256"] in page
+    for cand, score in meta["cv"]["scores_mm"].items():
+        assert f'{cand}</td><td class="">{fmt_mm(score)}' in page
+    prov = _embedded(page)["provenance"]
+    assert prov["models"][0]["options"]["epochs"] == 30
+    assert prov["datasets"][0]["trained_on_by"] == [str(art["model"])]
+
+
+def test_table_numbers_are_exports(full, art):
+    summary, page = full
+    ex = art["export"]
+    t = _embedded(page)["table"]
+    assert t["grid"] == ex["grid"] and t["rows"] == ex["rows"]
+    assert t["interpolation"]["max_mm"] == pytest.approx(ex["interp_max_mm"], rel=1e-6)
+    assert t["interpolation"]["mean_mm"] == pytest.approx(ex["interp_mean_mm"], rel=1e-6)
+    assert t["interpolation"]["p99_mm"] == pytest.approx(ex["interp_p99_mm"], rel=1e-6)
+    assert t["extrapolated"] == ex["extrapolated"] == summary["table_extrapolated"]
+    assert t["max_correction_mm"] == pytest.approx(ex["max_correction_mm"], rel=1e-6)
+    assert "commands equal" in t["match"]
+
+
+def test_verify_numbers_are_shown(full, art):
+    summary, page = full
+    doc = json.loads(art["verify"].read_text())
+    assert summary["table_vs_uncompensated"] == doc["table_vs_uncompensated"]
+    v = _embedded(page)["verify"]
+    assert [r["method"] for r in v["rows"]] == ["uncompensated", "linear", "model", "table"]
+    assert v["rows"][3]["mae_mm"] == doc["table"]["mae_mm"]
+    assert fmt_mm(doc["table"]["max_mm"]) in page
+
+
+def test_page_is_self_contained(full):
+    _, page = full
+    assert not re.search(r'(src|href)="(?!data:|#)', page), "an external reference"
+    assert "<script src" not in page and "http://" not in page and "https://" not in page
+    images = re.findall(r'<img src="([^"]+)"', page)
+    assert len(images) >= 4 and all(u.startswith("data:image/png;base64,") for u in images)
+
+
+def test_json_table_from_its_model_is_matched_by_hash(art, tmp_path):
+    out = tmp_path / "r.html"
+    summary = cli("report", art["model"], "--table", art["table_json"], "--out", out, "--json")
+    assert summary["sections"] == ["provenance", "table", "trust"]
+    t = _embedded(out.read_text())["table"]
+    assert (
+        t["match"].startswith("model_hash ")
+        and t["recorded"]["interp_max_mm"] == (art["export_json"]["interp_max_mm"])
+    )
+
+
+def test_sections_only_for_their_inputs(art, tmp_path):
+    out = tmp_path / "data_only.html"
+    summary = cli("report", "--data", art["calib"], "--out", out, "--json")
+    assert summary["sections"] == ["provenance", "coverage"] and summary["headline"] is None
+    page = out.read_text()
+    for s in ("headline", "accuracy", "table", "verify", "trust", "identification"):
+        assert f'<section id="{s}">' not in page
+    cov = _embedded(page)["coverage"]["files"][0]
+    assert cov["rows"] == 40 and cov["rows_per_payload_kg"] == {"17": 40}
+    assert cov["imported"] is False
+
+
+def _refused(runner, tmp_path, args, needle):
+    before = sorted(p.name for p in tmp_path.iterdir())
+    res = runner.invoke(app, ["report", *map(str, args)])
+    assert res.exit_code == 1, res.output
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:"), res.stderr
+    assert needle in lines[0], lines[0]
+    assert "Traceback" not in res.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written
+
+
+@pytest.mark.parametrize(
+    "kind, needle",
+    [
+        ("other_table_json", "--table: "),
+        ("other_table_csv", "exported from another model"),
+    ],
+)
+def test_table_of_another_model_is_refused(art, tmp_path, runner, kind, needle):
+    out = tmp_path / "r.html"
+    _refused(runner, tmp_path, [art["model"], "--table", art[kind], "--out", out], needle)
+
+
+def test_bad_inputs_are_refused_in_one_line(art, tmp_path, runner):
+    out = tmp_path / "r.html"
+    _refused(runner, tmp_path, [tmp_path / "no_model", "--out", out], "no_model")
+    _refused(
+        runner, tmp_path, [art["model"], "--test", tmp_path / "no.csv", "--out", out], "--test: "
+    )
+    _refused(
+        runner,
+        tmp_path,
+        [art["model"], "--table", tmp_path / "no.csv", "--out", out],
+        "table file not found",
+    )
+    _refused(runner, tmp_path, [art["model"], "--verify", art["calib"], "--out", out], "--verify: ")
+    _refused(runner, tmp_path, [art["model"], "--out", tmp_path / "nodir" / "r.html"], "--out: ")
+    _refused(runner, tmp_path, [art["calib"], "--out", out], "neither a model directory")
+    _refused(runner, tmp_path, ["--out", out], "at least one")
+
+
+@pytest.mark.slow
+def test_identification_section_from_identify(art, tmp_path):
+    """A robot config from ``identify`` (with its sidecar): parameters, warnings, physics map,
+    and the physics row equal to ``evaluate ROBOT.toml --json``."""
+    robot = tmp_path / "robot_17kg.toml"
+    cli(
+        "identify",
+        art["calib"],
+        "--config",
+        "default",
+        "--folds",
+        "0",
+        "--frame",
+        "none",
+        "--out",
+        robot,
+    )
+    ev = cli("evaluate", robot, art["test"], "--json")
+    out = tmp_path / "r.html"
+    summary = cli(
+        "report",
+        art["model"],
+        robot,
+        "--data",
+        art["calib"],
+        "--test",
+        art["test"],
+        "--out",
+        out,
+        "--json",
+    )
+    assert "identification" in summary["sections"]
+    rows = {(r["method"], r["by"]): r for r in summary["headline"]["rows"]}
+    assert rows[("physics", "robot_17kg.toml")]["mae_mm"] == ev["physics"]["mae_mm"]
+    page = out.read_text()
+    side = json.loads(Path(str(robot) + ".json").read_text())
+    ident = _embedded(page)["identification"][0]
+    assert [p["name"] for p in ident["parameters"]] == [p["name"] for p in side["parameters"]]
+    assert ident["warnings"] == side["warnings"]
+    assert sha256_file(robot) in page
+    assert 'alt="physics residual map"' in page
