@@ -1,0 +1,96 @@
+"""Compare an accuracy-ledger run with the committed baseline; exit 1 where a case got worse.
+
+A case fails when its mean test MAE exceeds the baseline's mean by more than the baseline's
+noise band (the seed spread's standard error, at least 1 % of the mean: see ledger.py), or
+when it ran into an error. Cases better than the baseline by more than the band are listed
+as improvements (a reason to commit a new baseline with the change that made them).
+
+  python benchmarks/ledger_check.py --quick        # run the quick subset, then compare
+  python benchmarks/ledger_check.py                # run the full ledger, then compare
+  python benchmarks/ledger_check.py --run benchmarks/ledger.json   # compare an existing run
+  python benchmarks/ledger_check.py --run X.json --baseline benchmarks/ledger_1f01581.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BASELINE = ROOT / "benchmarks" / "ledger_baseline.json"
+
+
+def compare(run: dict, base: dict) -> tuple[list[dict], bool]:
+    """Rows (case, baseline, run, diff, band, verdict) and whether every case passed.
+
+    Args:
+      run: a ledger JSON document (``ledger.py``'s output).
+      base: the baseline ledger document.
+
+    Returns:
+      One row per case of ``run`` that the baseline has, and True when none is worse.
+    """
+    rows, ok = [], True
+    for name, r in run["cases"].items():
+        b = base["cases"].get(name)
+        if b is None or b.get("status") != "ok":
+            rows.append({"case": name, "verdict": "new"})
+            continue
+        if r.get("status") != "ok":
+            ok = ok and r.get("status") in ("skipped",)
+            rows.append({"case": name, "verdict": r.get("status"), "why": r.get("why", "")})
+            continue
+        diff = r["mean_mm"] - b["mean_mm"]
+        band = b["band_mm"]
+        verdict = "WORSE" if diff > band else ("better" if diff < -band else "same")
+        ok = ok and verdict != "WORSE"
+        rows.append(
+            {
+                "case": name,
+                "baseline_mm": b["mean_mm"],
+                "run_mm": r["mean_mm"],
+                "diff_mm": diff,
+                "band_mm": band,
+                "verdict": verdict,
+            }
+        )
+    return rows, ok
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="run the quick subset first")
+    ap.add_argument("--run", type=Path, default=None, help="compare this ledger JSON (no run)")
+    ap.add_argument("--baseline", type=Path, default=BASELINE)
+    ap.add_argument("--tool", type=Path, default=None, help="source tree to run (ledger --tool)")
+    args = ap.parse_args(argv)
+    run_path = args.run
+    if run_path is None:
+        sys.path.insert(0, str(ROOT / "benchmarks"))
+        import ledger
+
+        run_path = (
+            ROOT / "benchmarks" / "out" / f"ledger_check_{'quick' if args.quick else 'full'}.json"
+        )
+        extra = ["--tool", str(args.tool)] if args.tool else []
+        ledger.main([*(["--quick"] if args.quick else []), "--out", str(run_path), *extra])
+    run = json.loads(run_path.read_text())
+    base = json.loads(args.baseline.read_text())
+    rows, ok = compare(run, base)
+    print(f"\n{'case':44s} {'baseline':>9s} {'run':>9s} {'diff':>8s} {'band':>7s}  verdict")
+    for r in rows:
+        if "diff_mm" in r:
+            print(
+                f"{r['case']:44s} {r['baseline_mm']:9.3f} {r['run_mm']:9.3f} "
+                f"{r['diff_mm']:+8.3f} {r['band_mm']:7.3f}  {r['verdict']}"
+            )
+        else:
+            print(f"{r['case']:44s} {'':>36s}  {r['verdict']} {r.get('why', '')}")
+    print(f"\n{'PASS' if ok else 'FAIL'}: {run_path} against {args.baseline}")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
