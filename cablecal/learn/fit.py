@@ -30,8 +30,10 @@ from cablecal.data.payloads import combine_datasets, row_payloads
 from cablecal.errors import InputError
 from cablecal.learn.model import fit_linear
 from cablecal.learn.modeldir import Compensator, load_compensator, save_model_dir
+from cablecal.learn.nearest import nearest_payload_kg, single_payload
 from cablecal.learn.options import FitOptions
 from cablecal.learn.payload import distinct_payloads, extrapolation_kg, model_inputs
+from cablecal.learn.plan import FitResult, run_fit
 from cablecal.learn.schedule import FIT_MAX_ROWS
 from cablecal.metrics import error_metrics
 from cablecal.progress import ProgressFn
@@ -187,21 +189,22 @@ def fit_model(
     o = dataclasses.replace(o, payload_aware=aware)
     kg = _payloads(data, rows, src, init) if aware else None
     x_in = model_inputs(x_m, kg) if aware else x_m
-    from cablecal.learn.plan import run_fit
-
     prior, prior_m, prior_cv, prior_val_m, held_rows = _prior(o, data, rows, kg, e_m)
-    result = run_fit(
-        x_in,
-        e_m,
-        src=src,
-        options=o,
-        progress=progress,
-        prior_m=prior_m,
-        prior_cv_mm=prior_cv,
-        prior_val_m=prior_val_m,
-    )
+    prior_kw = {"prior_m": prior_m, "prior_cv_mm": prior_cv, "prior_val_m": prior_val_m}
+    result = run_fit(x_in, e_m, src=src, options=o, progress=progress, **prior_kw)
+    read_at = _nearest_payload(src, kg, options.payload_aware)
+    if read_at is not None:  # the source as the single-payload model at its nearest payload
+        src_1 = single_payload(src, read_at)
+        o_1 = dataclasses.replace(o, payload_aware=False)
+        result_1 = run_fit(x_m, e_m, src=src_1, options=o_1, progress=progress, **prior_kw)
+        result, keep_1 = _better(result, result_1, f"at {read_at:g}kg: ")
+        if keep_1:
+            src, o, aware, kg, x_in = src_1, o_1, False, None, x_m
+        else:
+            read_at = None
     lin = fit_linear(x_in, e_m)
     meta = _meta(data, rows, result, lin, init, src, o, x_in)
+    meta["source_read_at_payload_kg"] = read_at
     if prior is not None:
         meta["metrics"]["train"]["physics"] = error_metrics(e_m - prior_m)
         meta["metrics"]["val"]["physics_mae_mm"] = result.cv.candidates_mm.get("physics")
@@ -231,6 +234,43 @@ def fit_model(
         "physics": (meta.get("physics") or {}).get("path"),
         "warnings": warnings,
     }
+
+
+def _nearest_payload(
+    src: Compensator | None, kg: np.ndarray | None, asked: bool | None
+) -> float | None:
+    """The payload (kg) to read a payload-aware source at for a second set of candidates:
+    with one new payload and no explicit payload-aware option, the trained payload nearest it
+    (:mod:`cablecal.learn.nearest`); else None."""
+    if src is None or not src.payload_aware or kg is None or asked is not None:
+        return None
+    new = distinct_payloads(kg)
+    trained = src.meta.get("payloads_kg") or []
+    if len(new) != 1 or not trained:
+        return None
+    return nearest_payload_kg(trained, new[0])
+
+
+def _better(a: FitResult, b: FitResult, prefix: str) -> tuple[FitResult, bool]:
+    """The result with the lower CV score (``a`` on a tie or without CV), its CV report
+    holding both sets of scores (``b``'s keys prefixed), and whether it is ``b``."""
+    take_b = a.cv.best_mm is not None and b.cv.best_mm is not None and b.cv.best_mm < a.cv.best_mm
+    keep, other = (b, a) if take_b else (a, b)
+    tag = (lambda k: prefix + k) if take_b else (lambda k: k)
+    tag_other = (lambda k: k) if take_b else (lambda k: prefix + k)
+    cv = dataclasses.replace(
+        keep.cv,
+        scores_mm={
+            **{tag_other(k): v for k, v in other.cv.scores_mm.items()},
+            **{tag(k): v for k, v in keep.cv.scores_mm.items()},
+        },
+        candidates_mm={
+            **{tag_other(k): v for k, v in other.cv.candidates_mm.items()},
+            **{tag(k): v for k, v in keep.cv.candidates_mm.items()},
+        },
+        chosen=tag(keep.cv.chosen),
+    )
+    return dataclasses.replace(keep, cv=cv), take_b
 
 
 def _prior(
