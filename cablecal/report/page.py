@@ -198,10 +198,10 @@ def _accuracy(a: dict[str, Any], figs: dict[str, str]) -> str:
         out.append("<h3>Cross-validated (calibration rows, held out fold by fold)</h3>")
         out.append(metric_rows(a["cv"], count="scheme"))
     for f in a["files"]:
+        among = "; the fitted rows are among them (no test file given)"
         out.append(
             f"<h3>{f['role']}: <code>{html.escape(f['path'])}</code> ({f['n']} rows"
-            f"{', in-sample for a model fitted on it' if f['role'] == 'data' else ''})"
-            "</h3>"
+            f"{among if f['role'] == 'data' else ''})</h3>"
         )
         out.append(metric_rows(f["rows"]))
         spreads = [f"{r['by']} {fmt_mm(r['spread_mm'])} mm" for r in f["rows"] if "spread_mm" in r]

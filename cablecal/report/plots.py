@@ -230,8 +230,11 @@ def field_layers_figure(
     """
     plt = _pyplot()
     n = len(layers)
-    fig, axes = plt.subplots(n, 1, figsize=(9, 2.6 * n), squeeze=False)
-    fig.subplots_adjust(left=0.08, right=0.97, bottom=0.07, top=0.95, hspace=0.45)
+    height = 2.6 * n + 0.4
+    fig, axes = plt.subplots(n, 1, figsize=(9, height), squeeze=False)
+    fig.subplots_adjust(
+        left=0.08, right=0.97, bottom=0.5 / height, top=1 - 0.3 / height, hspace=0.45
+    )
     vmax = max(max(float(np.nanmax(lay["value_mm"])) for lay in layers), 1e-9)
     dz = np.diff([lay["z_m"] for lay in layers]).min() / 2 if n > 1 else np.inf
     for row, lay in enumerate(layers):
@@ -240,19 +243,23 @@ def field_layers_figure(
         im = ax.pcolormesh(
             x, y, lay["value_mm"], cmap="magma", vmin=0, vmax=vmax, shading="nearest"
         )
-        if np.any(lay["outside"]):
-            ax.contourf(
+        if np.any(lay["outside"]):  # hatch exactly the cells beyond the training data
+            beyond = np.ma.masked_where(~lay["outside"], np.ones(lay["outside"].shape))
+            ax.pcolor(
                 x,
                 y,
-                lay["outside"].astype(float),
-                levels=[0.5, 1.5],
-                colors="none",
-                hatches=["///"],
+                beyond,
+                shading="nearest",
+                facecolor="none",
+                edgecolor="0.35",
+                linewidth=0,
+                hatch="///",
+                alpha=0.7,
             )
         if points_m is not None:
             near = np.abs(points_m[:, 2] - lay["z_m"]) <= dz
             p = points_m[near][_thin(int(near.sum()))]
-            ax.scatter(p[:, 0], p[:, 1], s=3, c="c", alpha=0.7)
+            ax.scatter(p[:, 0], p[:, 1], s=9, c="c", edgecolors="k", linewidths=0.3)
         ax.set_title(f"z = {lay['z_m']:.2f} m (hatched: beyond the training data)", fontsize=9)
         ax.set_aspect("equal", adjustable="box")
         ax.set_xlabel("x (m)")
