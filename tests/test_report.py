@@ -227,3 +227,16 @@ def test_identification_section_from_identify(art, tmp_path):
     assert ident["warnings"] == side["warnings"]
     assert sha256_file(robot) in page
     assert 'alt="physics residual map"' in page
+
+
+def test_coverage_shows_what_the_import_found(art, tmp_path):
+    """An imported file: its outliers (source lines) and the tracker registration residual
+    are the ones ``import --json`` reported."""
+    imported = tmp_path / "imported_17kg.csv"
+    rep = cli("import", art["test"], "--register", "rigid", "--out", imported, "--json")
+    out = tmp_path / "r.html"
+    cli("report", "--data", imported, "--out", out)
+    cov = _embedded(out.read_text())["coverage"]["files"][0]
+    assert cov["imported"] is True and cov["registration"] == "rigid"
+    assert cov["registration_residual_mm"] == rep["residual_mm"]
+    assert cov["outliers"] == rep["outliers"]

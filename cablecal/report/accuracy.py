@@ -29,8 +29,14 @@ __all__ = ["labels", "accuracy_section", "identification_section", "display_para
 
 
 def labels(sources: Sources) -> list[str]:
-    """A short, unique label per model and robot input (file or folder name; the path when two
-    names collide), models first."""
+    """A short, unique label per model and robot input.
+
+    Args:
+      sources: the inputs.
+
+    Returns:
+      Per model, then per robot: its file or folder name (its path where two names collide).
+    """
     paths = [m.path for m in sources.models] + [r.path for r in sources.robots]
     names = [p.name for p in paths]
     return [n if names.count(n) == 1 else str(p) for n, p in zip(names, paths, strict=True)]

@@ -33,6 +33,9 @@ def headline(accuracy: dict[str, Any] | None) -> dict[str, Any] | None:
     """The headline: every method's error on the first test file (else the first calibration
     file), as in the accuracy section.
 
+    Args:
+      accuracy: the accuracy section, or None.
+
     Returns:
       ``{"path", "role", "n", "rows": [{"method", "by", <metric keys>}...]}`` or None.
     """

@@ -28,13 +28,27 @@ METRIC_COLUMNS = METRIC_KEYS
 
 
 def fmt_mm(v: Any) -> str:
-    """A metric in mm with three decimals (the headline's and the tables' format); '-' for
-    a missing value."""
+    """A metric in mm with three decimals (the headline's and the tables' format).
+
+    Args:
+      v: the value (mm), or None.
+
+    Returns:
+      e.g. ``"0.124"``; ``"-"`` for None.
+    """
     return "-" if v is None else f"{float(v):.3f}"
 
 
 def fmt_num(v: Any) -> str:
-    """Any other value: numbers with up to 6 significant digits, lists joined, text as is."""
+    """Any other value as text.
+
+    Args:
+      v: a number, bool, list, dict, text or None.
+
+    Returns:
+      Numbers with up to 6 significant digits, lists and dicts joined, text as is, ``"-"``
+      for None (not yet HTML-escaped: see :func:`esc`).
+    """
     if v is None:
         return "-"
     if isinstance(v, bool):
@@ -51,11 +65,22 @@ def fmt_num(v: Any) -> str:
 
 
 def esc(v: Any) -> str:
+    """:func:`fmt_num`, HTML-escaped."""
     return html.escape(fmt_num(v))
 
 
 def table(columns: list[str], rows: list[list[str]], *, ident: str = "", text: int = 1) -> str:
-    """A table; cells are already HTML. The first ``text`` columns are left-aligned."""
+    """An HTML table.
+
+    Args:
+      columns: header texts (escaped here).
+      rows: cells, already HTML.
+      ident: the table's ``id``, or none.
+      text: how many leading columns are left-aligned text (the rest: numbers).
+
+    Returns:
+      The ``<table>`` element.
+    """
     attr = f' id="{ident}"' if ident else ""
     head = "".join(
         f'<th class="{"t" if i < text else ""}">{html.escape(c)}</th>'

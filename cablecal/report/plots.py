@@ -62,7 +62,14 @@ def png_uri(fig: Any) -> str:
 
 
 def file_uri(path: str | Path) -> str:
-    """A PNG file (e.g. the error field that ``evaluate`` plots) as a data URI."""
+    """A PNG file as a data URI.
+
+    Args:
+      path: the PNG (e.g. the error field that ``evaluate`` plots).
+
+    Returns:
+      ``data:image/png;base64,...``.
+    """
     return "data:image/png;base64," + base64.b64encode(Path(path).read_bytes()).decode("ascii")
 
 

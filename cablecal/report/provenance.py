@@ -157,8 +157,15 @@ def provenance_section(sources: Sources) -> dict[str, Any]:
 
 
 def workspace_box(sources: Sources) -> tuple[list[float], list[float]] | None:
-    """The box the maps cover (m): the table's, else a robot config's workspace, else the first
-    model's training box grown by 10 % per side; None without any of them."""
+    """The box the maps cover.
+
+    Args:
+      sources: the inputs.
+
+    Returns:
+      ``(lo, hi)`` corners (m): the table's, else a robot config's workspace, else the first
+      model's training box grown by 10 % per side; None without any of them.
+    """
     if sources.table is not None:
         t = sources.table.table
         return t.lo_m.tolist(), t.hi_m.tolist()

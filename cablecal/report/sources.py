@@ -107,6 +107,12 @@ def _utc(path: Path) -> str:
 def check_out(out: str | Path) -> Path:
     """The report's path, refused when its folder does not exist or it is a folder.
 
+    Args:
+      out: the HTML file to write.
+
+    Returns:
+      It as a :class:`Path`.
+
     Raises:
       InputError: with ``param="out"``.
     """
@@ -179,9 +185,15 @@ def _datasets(paths: list[Path], param: str) -> list[Dataset]:
 
 
 def table_payload_kg(table: Table, model: ModelInput, data: list[Dataset]) -> float | None:
-    """The payload a 3-D table of a payload-aware model was exported at (kg): its JSON's
-    ``payload_kg``, else the payload of the first dataset that gives one; None when unknown
-    (and for payload-free models)."""
+    """The payload a 3-D table of a payload-aware model was exported at.
+
+    Args:
+      table: the table.  model: the model it should come from.  data: the datasets given.
+
+    Returns:
+      The table JSON's ``payload_kg``, else the (median) payload of the first dataset that
+      gives one (kg); None when unknown, for a 4-D table and for a payload-free model.
+    """
     if not model.comp.payload_aware or table.payloads_kg is not None:
         return None
     if table.meta.get("payload_kg") is not None:

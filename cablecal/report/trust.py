@@ -142,6 +142,9 @@ def table_section(sources: Sources) -> tuple[dict[str, Any] | None, dict[str, st
 def verify_section(sources: Sources) -> dict[str, Any] | None:
     """The closed-loop check: reached error of uncompensated / linear / model / table commands.
 
+    Args:
+      sources: the inputs (the verify JSON, and the table to compare its path with).
+
     Returns:
       None without a verify JSON; else its n, payload, table path, unsettled worlds,
       ``table_vs_uncompensated``, warnings and one row of metrics (mm) per method.
@@ -198,6 +201,9 @@ def training_rows(m: ModelInput, data: list[Dataset]) -> tuple[np.ndarray | None
     ``training_files``), cut to its ``train_rows_index`` when it trained on a subset; else
     every calibration file given.
 
+    Args:
+      m: the model.  data: the calibration datasets given.
+
     Returns:
       ``((N, 3) positions or None without calibration files, where they come from)``.
     """
@@ -217,8 +223,16 @@ def training_rows(m: ModelInput, data: list[Dataset]) -> tuple[np.ndarray | None
 
 
 def far_from(points_m: np.ndarray, rows_m: np.ndarray) -> tuple[np.ndarray, float]:
-    """(M,) points farther than :data:`SPARSE_FACTOR` x the rows' median spacing from every
-    row, and that distance (m)."""
+    """Which points lie in a hole of the training data.
+
+    Args:
+      points_m: (M, 3) points (m).
+      rows_m: (N, 3) training rows (m).
+
+    Returns:
+      ``((M,) True where farther than the radius from every row, the radius in m)``; the
+      radius is :data:`SPARSE_FACTOR` times the rows' median nearest-neighbour spacing.
+    """
     from scipy.spatial import cKDTree
 
     tree = cKDTree(rows_m)
