@@ -53,6 +53,11 @@ demo: $(STAMP)
 	    > $(DEMO)/results/closed_loop_m33_full.json
 	$(BIN)/cablecal summary $(DEMO)/results/*.json
 	@echo "demo artefacts in $(DEMO)/ (datasets, models, table_33kg.csv, results/*.json, plot)"
+	$(BIN)/cablecal report $(DEMO)/models/m33_full $(DEMO)/robot_33kg.toml \
+	    --data $(DEMO)/sim/sim_33kg.csv --test $(DEMO)/test/test_33kg.csv \
+	    --table $(DEMO)/table_33kg.csv --verify $(DEMO)/results/closed_loop_m33_full.json \
+	    --out $(DEMO)/report.html
+	@echo "report: $(DEMO)/report.html"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
