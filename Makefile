@@ -10,7 +10,7 @@ export PYTHONUNBUFFERED := 1
 # pytest-xdist processes of `make test` (each takes one test file at a time)
 TEST_WORKERS ?= 2
 
-.PHONY: install demo test bench lint clean
+.PHONY: install demo test bench ledger ledger-check lint clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -65,6 +65,16 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/simulate_bench.py --quick
 	$(BIN)/python benchmarks/fit_bench.py --quick
+
+## ledger: the accuracy ledger (benchmarks/ledger.py, <= 15 min on 2 cores) compared with the
+## committed baseline; ledger-check: its quick subset (<= 4 min), before a change to learn/,
+## identify/ or sim/ lands.
+ledger: $(STAMP)
+	$(BIN)/python benchmarks/ledger.py
+	$(BIN)/python benchmarks/ledger_check.py --run benchmarks/ledger.json
+
+ledger-check: $(STAMP)
+	$(BIN)/python benchmarks/ledger_check.py --quick
 
 lint: $(STAMP)
 	$(BIN)/ruff check cablecal tests benchmarks

@@ -84,8 +84,8 @@ def _data_key() -> str:
 class Runner:
     """Runs one tool's CLI over the ledger's data; fits and scores are memoised by name."""
 
-    def __init__(self, tool: Path, work: Path, log) -> None:
-        self.tool, self.work, self.log = tool, work, log
+    def __init__(self, tool: Path, work: Path, log, resume: bool = False) -> None:
+        self.tool, self.work, self.log, self.resume = tool, work, log, resume
         self.data_dir = DATA_CACHE / _data_key()
         self._scores: dict[tuple[str, str], float] = {}
         self._made: set[str] = set()
@@ -152,6 +152,8 @@ class Runner:
     # --- the tool under test ---
     def fit(self, name: str, files: list[Path], *flags) -> Path:
         out = self.work / "models" / name
+        if self.resume and (out / "model.json").is_file():
+            self._made.add(name)
         if name not in self._made:
             _cli(self.tool, ["fit", *files, "--out", out, *flags], self.work)
             self._made.add(name)
@@ -159,6 +161,8 @@ class Runner:
 
     def identify(self, name: str, data: Path, config: str, *flags) -> Path:
         out = self.work / "robots" / f"{name}.toml"
+        if self.resume and out.is_file():
+            self._made.add(name)
         if name not in self._made:
             out.parent.mkdir(parents=True, exist_ok=True)
             args = ["identify", data, "--config", config, "--out", out, *flags]
@@ -206,6 +210,26 @@ def _git_head(tool: Path) -> str | None:
     return r.stdout.decode().strip() or None
 
 
+def _document(args, results: dict, t0: float) -> dict:
+    return {
+        "tool": str(args.tool),
+        "commit": _git_head(args.tool),
+        "quick": args.quick,
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.python_version()}",
+        "wall_s": round(time.perf_counter() - t0, 1),
+        "metric": "per-axis MAE on held-out rows, mm (evaluate --json: model.mae_mm)",
+        "cases": results,
+    }
+
+
+def _write(path: Path, doc: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".part")
+    tmp.write_text(json.dumps(doc, indent=1) + "\n")
+    tmp.replace(path)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="the quick subset (<= 4 min on 2 cores)")
@@ -216,6 +240,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--work", type=Path, default=None, help="keep models here (default: temp)")
     ap.add_argument("--prepare", action="store_true", help="only make the cached data")
+    ap.add_argument(
+        "--resume", action="store_true", help="reuse the models a stopped run left in --work"
+    )
     args = ap.parse_args(argv)
     out = args.out or (
         ROOT / "benchmarks" / ("out/ledger_quick.json" if args.quick else "ledger.json")
@@ -228,27 +255,20 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="ledger-") as tmp:
         work = (args.work or Path(tmp)).resolve()
         work.mkdir(parents=True, exist_ok=True)
-        runner = Runner(args.tool.resolve(), work, log)
+        runner = Runner(args.tool.resolve(), work, log, resume=args.resume)
         log(f"tool {args.tool} ({_git_head(args.tool)}), data {runner.data_dir.name}")
         if args.prepare:
             runner.prepare()
             return 0
-        results = {c.name: run_case(c, runner, log) for c in cases}
+        results = {}
+        for c in cases:  # the JSON is rewritten after every case: a stopped run keeps its cases
+            results[c.name] = run_case(c, runner, log)
+            _write(out, _document(args, results, t0))
     for name, r in results.items():
         if r["status"] != "ok":
             log(f"{name:44s} {r['status']}: {r['why']}")
-    doc = {
-        "tool": str(args.tool),
-        "commit": _git_head(args.tool),
-        "quick": args.quick,
-        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.python_version()}",
-        "wall_s": round(time.perf_counter() - t0, 1),
-        "metric": "per-axis MAE on held-out rows, mm (evaluate --json: model.mae_mm)",
-        "cases": results,
-    }
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(doc, indent=1) + "\n")
+    doc = _document(args, results, t0)
+    _write(out, doc)
     log(f"wrote {out} ({doc['wall_s']:.0f} s)")
     return 0 if all(r["status"] in ("ok", "n/a", "skipped") for r in results.values()) else 1
 
