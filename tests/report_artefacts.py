@@ -2,9 +2,9 @@
 
 The 60 rows of ``datasets/example_17kg.csv`` (a simulated 17 kg set with its sidecar) are split
 into 40 calibration and 20 test rows; two small models are fitted on the calibration rows (few
-iterations, a 2-member ensemble; the second with another seed, so its table differs); then the
-CLI's own ``evaluate --json`` and ``export --json`` are run, as a user would before
-``cablecal report``. Everything is built once per test process.
+iterations, a 2-member ensemble; the second, only where a test needs it, with another seed, so
+its table differs); then the CLI's own ``evaluate --json`` and ``export --json`` are run, as a
+user would before ``cablecal report``. Everything is built once per test process.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from cablecal.metrics import error_metrics
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "datasets" / "example_17kg.csv"
 FIT = ["--epochs", "30", "--ensemble", "2", "--folds", "3"]
+GRID = ["--grid", "5,4,3"]
 
 
 def cli(*args: str) -> dict | None:
@@ -54,34 +55,44 @@ def _verify_doc(table_path: Path, n: int = 50) -> dict:
 
 @functools.cache
 def artefacts(root: Path) -> dict[str, Path | dict]:
-    """Build (once) every input of a report under ``root``.
+    """Build (once) the inputs of a report of one model under ``root``.
 
     Returns:
-      Paths (``calib``, ``test``, ``model``, ``other_model``, ``table_csv``, ``table_json``,
-      ``other_table_json``, ``other_table_csv``, ``verify``) and the CLI's JSON results
-      (``evaluate``, ``export``, ``export_json``).
+      Paths (``calib``, ``test``, ``model``, ``table_csv``, ``table_json``, ``verify``) and
+      the CLI's JSON results (``evaluate``, ``export``, ``export_json``).
     """
     root.mkdir(parents=True, exist_ok=True)
     ds = read_dataset(EXAMPLE)
     calib, test = root / "calib_17kg.csv", root / "test_17kg.csv"
     write_dataset(calib, ds.subset(np.arange(40)), ds.meta)
     write_dataset(test, ds.subset(np.arange(40, 60)), ds.meta)
-    model, other = root / "models" / "m17", root / "models" / "m17_seed1"
+    model = root / "models" / "m17"
     cli("fit", calib, "--out", model, *FIT, "--seed", "0")
-    cli("fit", calib, "--out", other, *FIT, "--seed", "1")
     out: dict[str, Path | dict] = {"calib": calib, "test": test, "model": model}
-    out["other_model"] = other
     out["evaluate"] = cli("evaluate", model, test, "--json")
-    grid = ["--grid", "5,4,3"]
     out["table_csv"], out["table_json"] = root / "table.csv", root / "table.json"
-    out["export"] = cli("export", model, "--out", out["table_csv"], *grid, "--json")
+    out["export"] = cli("export", model, "--out", out["table_csv"], *GRID, "--json")
     out["export_json"] = cli(
-        "export", model, "--out", out["table_json"], "--format", "json", *grid, "--json"
+        "export", model, "--out", out["table_json"], "--format", "json", *GRID, "--json"
     )
-    out["other_table_csv"] = root / "other_table.csv"
-    out["other_table_json"] = root / "other_table.json"
-    cli("export", other, "--out", out["other_table_csv"], *grid)
-    cli("export", other, "--out", out["other_table_json"], "--format", "json", *grid)
     out["verify"] = root / "closed_loop.json"
     out["verify"].write_text(json.dumps(_verify_doc(out["table_csv"])))
+    return out
+
+
+@functools.cache
+def other_artefacts(root: Path) -> dict[str, Path | dict]:
+    """:func:`artefacts` plus a second model (another seed) and its tables, CSV and JSON.
+
+    Returns:
+      The paths of :func:`artefacts` and ``other_model``, ``other_table_csv``,
+      ``other_table_json``.
+    """
+    out = dict(artefacts(root))
+    other = out["other_model"] = root / "models" / "m17_seed1"
+    cli("fit", out["calib"], "--out", other, *FIT, "--seed", "1")
+    out["other_table_csv"] = root / "other_table.csv"
+    out["other_table_json"] = root / "other_table.json"
+    cli("export", other, "--out", out["other_table_csv"], *GRID)
+    cli("export", other, "--out", out["other_table_json"], "--format", "json", *GRID)
     return out

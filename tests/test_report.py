@@ -14,12 +14,12 @@ from cablecal.deploy.export import model_hash
 from cablecal.report.build import SECTIONS
 from cablecal.report.markup import fmt_mm
 
-from .report_artefacts import artefacts, cli
+from .report_artefacts import cli, other_artefacts
 
 
 @pytest.fixture(scope="module")
 def art(tmp_path_factory):
-    return artefacts(tmp_path_factory.mktemp("report_art"))
+    return other_artefacts(tmp_path_factory.mktemp("report_art"))
 
 
 @pytest.fixture(scope="module")
