@@ -320,3 +320,32 @@ def test_run_loop_rivals_stop_dominated_groups_deterministically():
     stopped = np.flatnonzero(np.all(v[1:, 2:] == v[-1, 2:], axis=1))[0]
     assert stopped <= 4  # behind from the start: stopped after ~patience chunks
     assert not np.all(hf["val_mae_mm"][stopped + 1 :, 2:] == hf["val_mae_mm"][-1, 2:])
+
+
+def test_lbfgs_memory_size_is_the_states_and_more_pairs_converge_further():
+    """``init``'s memory sets every later step's memory; on an ill-conditioned quadratic 10
+    pairs reach a lower objective than 5 in the same iterations (the reason fits of many rows
+    keep 10: schedule.lbfgs_memory)."""
+    import jax
+    import jax.numpy as jnp
+
+    from cablecal.learn import lbfgs
+    from cablecal.learn.schedule import LBFGS_MEMORY_ROWS, lbfgs_memory
+
+    assert lbfgs_memory(LBFGS_MEMORY_ROWS) == 5 and lbfgs_memory(LBFGS_MEMORY_ROWS + 1) == 10
+    rng = np.random.default_rng(0)
+    q, _ = np.linalg.qr(rng.normal(size=(40, 40)))
+    h = jnp.asarray(q @ np.diag(np.logspace(0, 4, 40)) @ q.T, jnp.float32)
+    fun = lambda z: 0.5 * z @ h @ z  # noqa: E731
+    z0 = jnp.asarray(rng.normal(size=40), jnp.float32)
+    final = {}
+    for mem in (5, 10):
+        st = lbfgs.init(fun, z0, mem)
+        assert st.s.shape == (mem, 40) and st.sy.shape == (mem, mem)
+        step = jax.jit(lambda z, s, k: lbfgs.step(fun, z, s, k))
+        z = z0
+        for k in range(60):
+            z, st = step(z, st, jnp.int32(k))
+        assert st.s.shape == (mem, 40)
+        final[mem] = float(fun(z))
+    assert final[10] < final[5] < float(fun(z0))

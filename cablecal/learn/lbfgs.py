@@ -46,7 +46,8 @@ __all__ = [
 ]
 
 MEMORY = 5
-"""Curvature pairs kept."""
+"""Curvature pairs kept by default (``init``'s ``memory``; :func:`cablecal.learn.schedule.
+lbfgs_memory` chooses it by the rows of a fit)."""
 TRIAL_STEPS = (1.0, 0.4, 0.1, 0.01)
 """Step sizes along the direction tried at every iteration (the largest Armijo step wins)."""
 ARMIJO_C1 = 1e-4
@@ -75,12 +76,13 @@ class LbfgsState(NamedTuple):
     gamma: jax.Array
 
 
-def init(fun: Callable[[jax.Array], jax.Array], p: jax.Array) -> LbfgsState:
-    """State at the starting point ``p`` (P,): value, gradient and an empty memory."""
+def init(fun: Callable[[jax.Array], jax.Array], p: jax.Array, memory: int = MEMORY) -> LbfgsState:
+    """State at the starting point ``p`` (P,): value, gradient and an empty memory of
+    ``memory`` curvature pairs (every later step keeps that size)."""
     v, g = jax.value_and_grad(fun)(p)
-    z = jnp.zeros((MEMORY, p.shape[0]), p.dtype)
-    zz = jnp.zeros((MEMORY, MEMORY), p.dtype)
-    return LbfgsState(v, g, z, z, zz, zz, jnp.zeros((MEMORY,), p.dtype), jnp.zeros((), p.dtype))
+    z = jnp.zeros((memory, p.shape[0]), p.dtype)
+    zz = jnp.zeros((memory, memory), p.dtype)
+    return LbfgsState(v, g, z, z, zz, zz, jnp.zeros((memory,), p.dtype), jnp.zeros((), p.dtype))
 
 
 def _steepest(g: jax.Array) -> jax.Array:
@@ -108,7 +110,8 @@ def _solve_upper(r: jax.Array, b: jax.Array, *, transpose: bool = False) -> jax.
 
 def _direction(st: LbfgsState, k: jax.Array) -> jax.Array:
     """``-H g``: ``H = gamma I + [S, gamma Y] W [S, gamma Y]^T``, pairs oldest to newest."""
-    order = (k + jnp.arange(MEMORY)) % MEMORY  # slot k is the oldest (next to be overwritten)
+    mem = st.valid.shape[0]
+    order = (k + jnp.arange(mem)) % mem  # slot k is the oldest (next to be overwritten)
     v = st.valid[order]
     sg, yg = (st.s @ st.grad)[order], (st.y @ st.grad)[order]
     sy = st.sy[order][:, order]
@@ -173,7 +176,7 @@ def update(
     keep = moved & (sy_k > 1e-10 * jnp.maximum(yy_k, 1e-30))
     keepf = keep.astype(p.dtype)
     s_k, y_k = s_k * keepf, y_k * keepf
-    slot = k % MEMORY
+    slot = k % st.valid.shape[0]
     s = jax.lax.dynamic_update_index_in_dim(st.s, s_k, slot, 0)
     y = jax.lax.dynamic_update_index_in_dim(st.y, y_k, slot, 0)
     row_sy = s @ y_k  # s_i . y_new  (column ``slot``)

@@ -15,9 +15,11 @@ __all__ = [
     "CV_PATIENCE",
     "SCRATCH_L2_GRID",
     "TRANSFER_L2_GRID",
+    "HEAD_L2_GRID",
     "cv_folds",
     "default_ensemble",
     "iteration_budget",
+    "lbfgs_memory",
     "make_folds",
     "member_row_weights",
 ]
@@ -25,7 +27,12 @@ __all__ = [
 SCRATCH_L2_GRID = (1e-3, 1e-2, 1e-1, 1.0)
 """L2 prior strengths tried from scratch (the penalty is divided by the row count)."""
 TRANSFER_L2_GRID = (0.1, 1.0, 10.0, 100.0)
-"""Strengths of the pull towards the source weights tried by ``full`` / ``head``."""
+"""Strengths of the pull towards the source weights tried by ``full``."""
+HEAD_L2_GRID = (1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0, 10.0, 100.0)
+"""Strengths of the pull towards the source's output layer tried by the closed-form ``head``
+(each value costs one small solve per fold). The CV chose 0.1, the smallest value of
+``TRANSFER_L2_GRID``, on most ledger seeds; with this grid it chose 0.003-0.03 on the wide
+robot's 12 -> 25 kg warm start at 30 rows, 0.593 -> 0.586 mm (benchmarks/RESULTS.md)."""
 CV_MAX_ROWS = 1000
 """CV runs on a seeded subset of at most this many rows (the final fit uses all)."""
 CV_PATIENCE = 3
@@ -64,6 +71,23 @@ def iteration_budget(n: int, optimizer: str, epochs: int | None, warm: bool) -> 
     if n <= 300:
         return 1000
     return 2000 if n <= 5000 else 1000
+
+
+LBFGS_MEMORY_ROWS = 100
+"""Fits of more rows keep 10 L-BFGS curvature pairs, smaller ones 5."""
+
+
+def lbfgs_memory(n: int) -> int:
+    """L-BFGS curvature pairs for a fit on ``n`` training rows.
+
+    10 pairs above :data:`LBFGS_MEMORY_ROWS` rows, 5 up to it. Measured with the accuracy
+    ledger (benchmarks/RESULTS.md): 10 pairs instead of 5 took the 1,200-row fit of the ledger's
+    wide robot from 0.052 to 0.050 mm and the paper's real 33 kg (711 rows, 3 splits) from 0.979
+    to 0.960 mm, and a better 17 kg source model moved the real 17 -> 33 kg warm start at 20
+    rows from 1.555 to 1.40 mm; on 20 rows (the same source) it changed no chosen strategy and
+    no test figure, while the memory's share of an iteration is largest there.
+    """
+    return 10 if n > LBFGS_MEMORY_ROWS else 5
 
 
 def cv_folds(n: int) -> int:

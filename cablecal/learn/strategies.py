@@ -30,7 +30,7 @@ import numpy as np
 
 from cablecal.learn import closedform as cf
 from cablecal.learn.model import with_output_layer
-from cablecal.learn.schedule import SCRATCH_L2_GRID, TRANSFER_L2_GRID
+from cablecal.learn.schedule import HEAD_L2_GRID, SCRATCH_L2_GRID, TRANSFER_L2_GRID
 
 __all__ = [
     "SourceView",
@@ -107,7 +107,7 @@ STRATEGY_TABLE: dict[str, Strategy] = {
             True,
             True,
             "l2",
-            TRANSFER_L2_GRID,
+            HEAD_L2_GRID,
             10.0,
             solve=lambda v, yn, lam, w: cf.fit_head(v.h, yn, v.b0, lam, w),
             predict=lambda v, b: cf.head_predict(v.h, b),

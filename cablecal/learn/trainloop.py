@@ -70,6 +70,7 @@ class LoopSpec:
       lr: Adam learning rate (cosine-decayed to 1% over ``steps`` when ``decay``).
       batch: Adam minibatch size (None: full batch).
       decay: use a cosine learning-rate decay with Adam.
+      memory: L-BFGS curvature pairs (:func:`cablecal.learn.schedule.lbfgs_memory`).
     """
 
     optimizer: str = "lbfgs"
@@ -79,6 +80,7 @@ class LoopSpec:
     lr: float = 1e-3
     batch: int | None = None
     decay: bool = True
+    memory: int = lbfgs.MEMORY
 
 
 def _rho(r: jax.Array, loss: str, smooth: bool) -> jax.Array:
@@ -114,7 +116,7 @@ def _make_fns(graphdef, unravel, spec: LoopSpec, n_rows: int) -> tuple[Callable,
     def init_one(z, a, m, x, y, w, lam):
         if tx is not None:
             return tx.init(z)
-        return lbfgs.init(lambda q: obj(True, q, a, m, x, y, w, lam, w), z)
+        return lbfgs.init(lambda q: obj(True, q, a, m, x, y, w, lam, w), z, spec.memory)
 
     def chunk_one(z, st, key, k0, k_end, a, m, x, y, w, lam):  # Adam, one network
         bsz = n_rows if spec.batch is None else min(spec.batch, n_rows)
