@@ -18,6 +18,8 @@ Pure JAX; the identification runs it in float64.
 from __future__ import annotations
 
 import dataclasses
+import functools
+from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -41,6 +43,7 @@ __all__ = [
     "true_values",
     "reached",
     "to_robot_frame",
+    "COMMAND_ROWS",
     "commands_for",
     "load_physics",
 ]
@@ -278,6 +281,23 @@ def _invert(robot, dev, p, m, iterations):
     return jax.vmap(one)(p, m)
 
 
+@functools.cache
+def _inverter(iterations: int) -> Callable[..., jax.Array]:
+    """``f(robot, dev, p, m)``: :func:`_invert` with ``iterations`` bound, one function object
+    per count (with the compile cache off, ``jax.jit`` of the same function reuses its compiled
+    program; a new function every call would compile again)."""
+    return lambda r, d, pp, mm: _invert(r, d, pp, mm, iterations)
+
+
+COMMAND_ROWS = 64
+"""Rows per call of the command inversion: a request is cut into blocks of this many (the last
+padded with copies of its last row), so every request runs one compiled program, whatever its
+number of rows (identify's fit and folds, evaluate, the prior's chunks). Each row's Newton
+solve is its own, so the padding changes no row's command beyond float64 rounding (a row's
+last bits already varied with the number of rows sent together, ~1e-14 m). Small blocks: the
+padding costs at most 63 rows, and a block's Newton loop runs as long as its slowest row."""
+
+
 def commands_for(
     physics: Physics, reached_m: np.ndarray, payload_kg: np.ndarray, *, iterations: int = 8
 ) -> np.ndarray:
@@ -286,15 +306,34 @@ def commands_for(
     Newton on ``reached(c) = p`` from ``c = p`` with the forward map's exact Jacobian (steps of
     at most 5 cm; the map is close to the identity, but not in the soft corners where a cable
     goes slack), at most ``iterations`` steps, fewer once every row's step is below
-    :data:`NEWTON_TOL_M`. Runs in float64.
+    :data:`NEWTON_TOL_M`. Runs in float64, :data:`COMMAND_ROWS` rows per call.
     """
+    p_all = np.asarray(reached_m, np.float64)
+    m_all = np.asarray(payload_kg, np.float64)
+    n = p_all.shape[0]
+    if n == 0:
+        return np.zeros((0, 3))
+    size = -(-n // COMMAND_ROWS) * COMMAND_ROWS
+    p_all = np.concatenate([p_all, np.repeat(p_all[-1:], size - n, axis=0)])
+    m_all = np.concatenate([m_all, np.repeat(m_all[-1:], size - n, axis=0)])
     with jax.enable_x64(True):
         robot = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), physics.robot)
         dev = {k: jnp.asarray(v, jnp.float64) for k, v in physics.deviations.items()}
-        p = jnp.asarray(reached_m, jnp.float64)
-        m = jnp.asarray(payload_kg, jnp.float64)
-        run = lambda r, d, pp, mm: _invert(r, d, pp, mm, iterations)  # noqa: E731
-        return np.asarray(stored_call(f"commands_for/{iterations}", run, robot, dev, p, m))
+        run = _inverter(iterations)
+        parts = [
+            np.asarray(
+                stored_call(
+                    f"commands_for/{iterations}",
+                    run,
+                    robot,
+                    dev,
+                    jnp.asarray(p_all[i : i + COMMAND_ROWS]),
+                    jnp.asarray(m_all[i : i + COMMAND_ROWS]),
+                )
+            )
+            for i in range(0, size, COMMAND_ROWS)
+        ]
+    return np.concatenate(parts)[:n]
 
 
 def load_physics(path: str | Path) -> tuple[Physics, str | None]:
