@@ -46,23 +46,31 @@ def nominal(tmp_path_factory, default_config):
     return path
 
 
-def _synthetic(robot, n, payload, seed, noise_m=20e-6):
+def _reached(robot, dev, t, payload, lengths=None):
+    """(n, 3) ``reached`` in float64: the robot with deviations ``dev`` (by group) at commands
+    ``t`` (m), with the nominal IK's lengths unless ``lengths`` (n, cables) is given. The rows
+    are padded to N, so every call of this file runs one compiled program (each new number of
+    rows compiles the catenary equilibrium again, ~10 s on 2 cores)."""
     from cablecal.identify.model import Nominal, reached
     from cablecal.sim.robot import command_lengths
 
+    def pad(a):
+        assert len(a) <= N
+        return jnp.concatenate([a, jnp.repeat(a[-1:], N - len(a), axis=0)])
+
+    tp = pad(jnp.asarray(t, jnp.float64))
+    lp = command_lengths(robot, tp) if lengths is None else pad(lengths)
+    dev = {k: jnp.asarray(v, jnp.float64) for k, v in dev.items()}
+    return reached(Nominal.of(robot), dev, tp, lp, jnp.full(N, payload))[: len(t)]
+
+
+def _synthetic(robot, n, payload, seed, noise_m=20e-6):
     rng = np.random.default_rng(seed)
     lo, hi = np.asarray(robot.workspace_lo_m), np.asarray(robot.workspace_hi_m)
     t = rng.uniform(lo + [0.3, 0.2, 0.1], hi - [0.3, 0.2, 0.1], (n, 3))
     with jax.enable_x64(True):
-        dev = {k: jnp.asarray(v, jnp.float64) for k, v in TRUE.items()}
-        x = reached(
-            Nominal.of(robot),
-            dev,
-            jnp.asarray(t),
-            command_lengths(robot, jnp.asarray(t)),
-            jnp.full(n, payload),
-        )
-    return Dataset(t, np.asarray(x) + rng.normal(0, noise_m, (n, 3)), np.full(n, payload))
+        x = np.asarray(_reached(robot, TRUE, t, payload))
+    return Dataset(t, x + rng.normal(0, noise_m, (n, 3)), np.full(n, payload))
 
 
 @pytest.fixture(scope="module")
@@ -75,6 +83,59 @@ def data(tmp_path_factory, nominal):
         write_dataset(p, _synthetic(robot, N, m, k), make_meta(kind="synthetic"))
         paths.append(p)
     return paths
+
+
+# The model's own checks come first: they compile the float64 programs (the catenary
+# equilibrium at N rows, the command inversion) that the identifications below reuse.
+
+
+def test_weight_derivative_at_zero_weight_sees_slack_cables(default_config):
+    """At cable weight 0 (the bound) the model's weight derivative is the one-sided slope into
+    w > 0: a weightless slack cable carries nothing, but any weight makes it pull, and the
+    clamp at the bound passes the full derivative (not half of it)."""
+    from cablecal.sim.robot import command_lengths
+
+    robot = load_robot(default_config)
+    t = jnp.array([[2.5, -1.0, 0.6], [-1.0, 0.5, 0.3]])
+    with jax.enable_x64(True):
+        lengths = command_lengths(robot, t) + jnp.array([0.0, 0.0, 0.0, 0.01])  # cable 4 slack
+        dev = {k: jnp.zeros_like(jnp.asarray(v, jnp.float64)) for k, v in TRUE.items()}
+
+        def at(w):
+            return _reached(robot, {**dev, "weight_n_per_m": w}, t, 33.0, lengths)
+
+        jac = np.asarray(jax.jacfwd(at)(jnp.float64(0.0)))
+        h = 1e-3  # a slack cable pulls in proportion to a small weight: the slope from 0 on
+        fd = (np.asarray(at(jnp.float64(2 * h))) - np.asarray(at(jnp.float64(h)))) / h
+    assert np.abs(fd).max() > 1e-4  # the slack cable's pull moves the payload (m per N/m)
+    np.testing.assert_allclose(jac, fd, rtol=0.05, atol=1e-6)
+
+
+def test_commands_for_inverts_reached(nominal):
+    """The command that ``commands_for`` returns makes the (sagging, deviated) robot reach the
+    asked point, to well below the tracker's noise."""
+    from cablecal.identify.model import Nominal, Physics, _reached_with_jacobian, commands_for
+
+    robot = load_robot(nominal)
+    goal = _synthetic(robot, 12, 20.0, 7).target_m  # points inside the workspace
+    physics = dataclasses.replace(
+        Physics.of_config(robot), deviations={k: np.asarray(v) for k, v in TRUE.items()}
+    )
+    cmd = commands_for(physics, goal, np.full(len(goal), 20.0))
+    with jax.enable_x64(True):
+        dev = {k: jnp.asarray(v, jnp.float64) for k, v in TRUE.items()}
+        c = jnp.asarray(cmd)
+        got = _reached(robot, TRUE, c, 20.0)
+        assert np.abs(np.asarray(got) - goal).max() < 1e-9
+        # the Newton steps' Jacobian is the forward map's (IK, winches and rest point chained):
+        # against central differences of the map itself
+        nom, m0 = Nominal.of(robot), jnp.asarray(20.0)
+        fwd = jax.jit(lambda cc: _reached_with_jacobian(robot, nom, dev, cc, m0))
+        _, jac = fwd(c[0])
+        h = 1e-6
+        fd = [(fwd(c[0].at[i].add(h))[0] - fwd(c[0].at[i].add(-h))[0]) / (2 * h) for i in range(3)]
+        np.testing.assert_allclose(np.asarray(jac), np.stack(fd, axis=1), rtol=1e-6, atol=1e-9)
+    assert np.abs(cmd - goal).max() > 1e-3  # the physics needs a correction here
 
 
 def test_recovers_known_parameters(nominal, data, tmp_path):
@@ -111,13 +172,21 @@ def test_recovers_known_parameters(nominal, data, tmp_path):
     assert not np.any(old.deviations["winch_curve"]) and old.deviations["winch_curve"].shape == (4,)
 
 
-def test_cli_end_to_end(nominal, data, tmp_path, runner):
-    out = tmp_path / "robot.toml"
+@pytest.fixture(scope="module")
+def identified(nominal, data, tmp_path_factory):
+    """``cablecal identify`` of both files with 2 CV folds: the robot TOML and the --json."""
+    from typer.testing import CliRunner
+
+    out = tmp_path_factory.mktemp("ident") / "robot.toml"
     args = ["identify", *map(str, data), "--config", str(nominal), "--out", str(out)]
     args += ["--fix", FIX[0], "--fix", FIX[1], "--frame", "none", "--folds", "2", "--json"]
-    res = runner.invoke(app, args)
+    res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
-    rep = json.loads(res.stdout)
+    return out, json.loads(res.stdout)
+
+
+def test_cli_end_to_end(identified, data, runner):
+    out, rep = identified
     for key in ("parameters", "metrics", "warnings", "frame", "sigma_mm", "data", "out"):
         assert key in rep
     assert {"fit", "cv"} == set(rep["metrics"])
@@ -130,6 +199,11 @@ def test_cli_end_to_end(nominal, data, tmp_path, runner):
     for key in ("data", "parameters", "metrics", "physics", "options", "config_hash"):
         assert key in side
     assert side["data"][0]["sha256"] and side["data"][0]["commands"] == "nominal_ik"
+    # the sidecar keeps every row's residual from the CV fold that did not fit it
+    held = np.asarray(side["cv_residuals"]["residual_m"])
+    assert held.shape == (2 * N, 3) and len(side["cv_residuals"]["target_m"]) == 2 * N
+    cv_mm = side["metrics"]["cv"]["physics"]["mae_mm"]
+    assert np.abs(held).mean() * 1e3 == pytest.approx(cv_mm, rel=1e-9)
     # evaluate with the identified config: the physics-only prediction beside raw
     ev = runner.invoke(app, ["evaluate", str(out), str(data[1]), "--json"])
     assert ev.exit_code == 0, ev.output
@@ -190,104 +264,78 @@ def test_diverging_solve_is_refused(nominal, data, tmp_path, runner):
     _one_line_error(res, "did not converge", tmp_path, [])
 
 
-def test_fit_with_physics_prior(nominal, data, tmp_path, runner):
-    """`fit --physics`: the identified physics under the network; the nominal one needs the
-    residual network; export works on such a model; a model directory is refused."""
-    ident = tmp_path / "robot.toml"
-    args = ["identify", *map(str, data), "--config", str(nominal), "--out", str(ident)]
-    args += ["--fix", FIX[0], "--fix", FIX[1], "--frame", "none", "--folds", "2"]
-    res = runner.invoke(app, args)
+def _fit_on_physics(runner, data_csv, physics, out):
+    """``fit --physics`` on 24 rows of ``data_csv``, then ``evaluate`` on all of its rows."""
+    fit = ["fit", str(data_csv), "--out", str(out), "--physics", str(physics)]
+    res = runner.invoke(app, [*fit, "--samples", "24", "--seed", "1", "--json"])
     assert res.exit_code == 0, res.output
-    # the sidecar keeps every row's residual from the CV fold that did not fit it
-    side = json.loads((tmp_path / "robot.toml.json").read_text())
-    held = np.asarray(side["cv_residuals"]["residual_m"])
-    assert held.shape == (2 * N, 3) and len(side["cv_residuals"]["target_m"]) == 2 * N
-    cv_mm = side["metrics"]["cv"]["physics"]["mae_mm"]
-    assert np.abs(held).mean() * 1e3 == pytest.approx(cv_mm, rel=1e-9)
-    scores = {}
-    for name, physics in (("ident", ident), ("nominal", nominal)):
-        out = tmp_path / f"m_{name}"
-        fit = ["fit", str(data[1]), "--out", str(out), "--physics", str(physics)]
-        res = runner.invoke(app, [*fit, "--samples", "24", "--seed", "1", "--json"])
-        assert res.exit_code == 0, res.output
-        rep = json.loads(res.stdout)
-        assert {"physics", "scratch", "physics+scratch"} <= set(rep["cv"]["candidates_mm"])
-        ev = runner.invoke(app, ["evaluate", str(out), str(data[1]), "--json"])
-        assert ev.exit_code == 0, ev.output
-        ev = json.loads(ev.stdout)
-        scores[name] = (rep["strategy"], ev["physics"]["mae_mm"], ev["model"]["mae_mm"], ev)
-        # identified on these rows: its residual candidates validate on held-out residuals
-        val = json.loads((out / "model.json").read_text())["metrics"]["val"]
-        assert val["physics_held_out_rows"] == (24 if name == "ident" else 0)
-    strategy, phys_mm, model_mm, ev = scores["ident"]
-    assert strategy.startswith("physics") and model_mm < 0.06 and phys_mm < 0.06
-    assert model_mm < ev["linear"]["mae_mm"] / 10
-    strategy, phys_mm, model_mm, _ = scores["nominal"]  # [errors] unknown to the physics
-    assert strategy != "physics" and model_mm < 0.7 * phys_mm
-    # both payloads on the physics: a payload-aware model that predicts 17 kg, never measured
+    rep = json.loads(res.stdout)
+    assert {"physics", "scratch", "physics+scratch"} <= set(rep["cv"]["candidates_mm"])
+    ev = runner.invoke(app, ["evaluate", str(out), str(data_csv), "--json"])
+    assert ev.exit_code == 0, ev.output
+    return rep, json.loads(ev.stdout)
+
+
+@pytest.fixture(scope="module")
+def ident_model(identified, data, tmp_path_factory):
+    """A model fitted on 24 rows of the 33 kg file on the identified physics."""
+    from typer.testing import CliRunner
+
+    out = tmp_path_factory.mktemp("m_ident") / "m"
+    rep, ev = _fit_on_physics(CliRunner(), data[1], identified[0], out)
+    return out, rep, ev
+
+
+def test_fit_on_the_identified_physics(ident_model):
+    """`fit --physics`: the identified physics under the network; its residual candidates
+    validate on the identification's held-out residuals of these rows."""
+    out, rep, ev = ident_model
+    assert rep["strategy"].startswith("physics")
+    assert ev["model"]["mae_mm"] < 0.06 and ev["physics"]["mae_mm"] < 0.06
+    assert ev["model"]["mae_mm"] < ev["linear"]["mae_mm"] / 10
+    val = json.loads((out / "model.json").read_text())["metrics"]["val"]
+    assert val["physics_held_out_rows"] == 24
+
+
+def test_fit_on_the_nominal_physics_needs_the_network(nominal, data, tmp_path, runner):
+    """The nominal physics does not know the robot's [errors]: the residual network wins."""
+    rep, ev = _fit_on_physics(runner, data[1], nominal, tmp_path / "m")
+    assert rep["strategy"] != "physics" and ev["model"]["mae_mm"] < 0.7 * ev["physics"]["mae_mm"]
+    val = json.loads((tmp_path / "m" / "model.json").read_text())["metrics"]["val"]
+    assert val["physics_held_out_rows"] == 0  # not identified on these rows
+
+
+def test_payload_aware_fit_on_the_physics(identified, nominal, data, tmp_path, runner):
+    """Both payloads on the physics: a payload-aware model that predicts 17 kg, never measured."""
     unseen = write_dataset(
         tmp_path / "sim_17kg.csv", _synthetic(load_robot(nominal), 24, 17.0, 7), make_meta()
     )
     aware = tmp_path / "m_aware"
-    res = runner.invoke(app, ["fit", *map(str, data), "--out", str(aware), "--physics", str(ident)])
+    args = ["fit", *map(str, data), "--out", str(aware), "--physics", str(identified[0])]
+    res = runner.invoke(app, args)
     assert res.exit_code == 0, res.output
     assert json.loads((aware / "model.json").read_text())["payload_aware"]
     ev = runner.invoke(app, ["evaluate", str(aware), str(unseen), "--json"])
     assert ev.exit_code == 0, ev.output
     ev = json.loads(ev.stdout)
     assert ev["model"]["mae_mm"] < 0.06 and ev["model"]["mae_mm"] < ev["linear"]["mae_mm"] / 10
+
+
+def test_export_of_a_physics_model_and_physics_refusal(
+    ident_model, nominal, data, tmp_path, runner
+):
+    """Export works on a model on the physics; a model directory as --physics is refused."""
+    model = ident_model[0]
     table = tmp_path / "table.csv"
     res = runner.invoke(
         app,
-        ["export", str(tmp_path / "m_ident"), "--out", str(table), "--config", str(nominal)]
-        + ["--grid", "6,5,4"],
+        ["export", str(model), "--out", str(table), "--config", str(nominal)] + ["--grid", "6,5,4"],
     )
     assert res.exit_code == 0, res.output
     assert len(table.read_text().splitlines()) > 6 * 5 * 4
-    bad = [
-        "fit",
-        str(data[1]),
-        "--out",
-        str(tmp_path / "x"),
-        "--physics",
-        str(tmp_path / "m_ident"),
-    ]
+    bad = ["fit", str(data[1]), "--out", str(tmp_path / "x"), "--physics", str(model)]
     res = runner.invoke(app, bad)
     assert res.exit_code == 1 and "--physics" in res.stderr and not (tmp_path / "x").exists()
-
-
-def test_commands_for_inverts_reached(nominal):
-    """The command that ``commands_for`` returns makes the (sagging, deviated) robot reach the
-    asked point, to well below the tracker's noise."""
-    from cablecal.identify.model import (
-        Nominal,
-        Physics,
-        _reached_with_jacobian,
-        commands_for,
-        reached,
-    )
-    from cablecal.sim.robot import command_lengths
-
-    robot = load_robot(nominal)
-    goal = _synthetic(robot, 12, 20.0, 7).target_m  # points inside the workspace
-    physics = dataclasses.replace(
-        Physics.of_config(robot), deviations={k: np.asarray(v) for k, v in TRUE.items()}
-    )
-    cmd = commands_for(physics, goal, np.full(len(goal), 20.0))
-    with jax.enable_x64(True):
-        dev = {k: jnp.asarray(v, jnp.float64) for k, v in TRUE.items()}
-        c = jnp.asarray(cmd)
-        got = reached(Nominal.of(robot), dev, c, command_lengths(robot, c), jnp.full(12, 20.0))
-        assert np.abs(np.asarray(got) - goal).max() < 1e-9
-        # the Newton steps' Jacobian is the forward map's (IK, winches and rest point chained):
-        # against central differences of the map itself
-        nom, m0 = Nominal.of(robot), jnp.asarray(20.0)
-        fwd = jax.jit(lambda cc: _reached_with_jacobian(robot, nom, dev, cc, m0))
-        _, jac = fwd(c[0])
-        h = 1e-6
-        fd = [(fwd(c[0].at[i].add(h))[0] - fwd(c[0].at[i].add(-h))[0]) / (2 * h) for i in range(3)]
-        np.testing.assert_allclose(np.asarray(jac), np.stack(fd, axis=1), rtol=1e-6, atol=1e-9)
-    assert np.abs(cmd - goal).max() > 1e-3  # the physics needs a correction here
 
 
 def test_solver_holds_a_bound_out_of_the_step():
@@ -320,31 +368,6 @@ def test_solver_holds_a_bound_out_of_the_step():
     z1 = jac[:, 1] @ b / (jac[:, 1] @ jac[:, 1])  # the best z1 with z0 = 0
     assert fit.z[0] == 0.0
     assert fit.z[1] == pytest.approx(z1, rel=1e-6)
-
-
-def test_weight_derivative_at_zero_weight_sees_slack_cables(default_config):
-    """At cable weight 0 (the bound) the model's weight derivative is the one-sided slope into
-    w > 0: a weightless slack cable carries nothing, but any weight makes it pull, and the
-    clamp at the bound passes the full derivative (not half of it)."""
-    from cablecal.identify.model import Nominal, reached
-    from cablecal.sim.robot import command_lengths
-
-    robot = load_robot(default_config)
-    t = jnp.array([[2.5, -1.0, 0.6], [-1.0, 0.5, 0.3]])
-    with jax.enable_x64(True):
-        lengths = command_lengths(robot, t) + jnp.array([0.0, 0.0, 0.0, 0.01])  # cable 4 slack
-        nom = Nominal.of(robot)
-        dev = {k: jnp.zeros_like(jnp.asarray(v, jnp.float64)) for k, v in TRUE.items()}
-
-        def at(w):
-            d = {**dev, "weight_n_per_m": w}
-            return reached(nom, d, t, lengths, jnp.full(2, 33.0))
-
-        jac = np.asarray(jax.jacfwd(at)(jnp.float64(0.0)))
-        h = 1e-3  # a slack cable pulls in proportion to a small weight: the slope from 0 on
-        fd = (np.asarray(at(jnp.float64(2 * h))) - np.asarray(at(jnp.float64(h)))) / h
-    assert np.abs(fd).max() > 1e-4  # the slack cable's pull moves the payload (m per N/m)
-    np.testing.assert_allclose(jac, fd, rtol=0.05, atol=1e-6)
 
 
 def test_solver_stops_at_a_kinked_minimum():
