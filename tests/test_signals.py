@@ -14,13 +14,8 @@ import subprocess
 import sys
 import textwrap
 import time
-from pathlib import Path
 
 import pytest
-
-from cablecal.threads import available_cpus
-
-from .conftest import ROOT
 
 pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 
@@ -79,48 +74,3 @@ def test_signal_while_blocked_in_a_device_call_exits_at_once(tmp_path, sig, code
     assert not out.exists()
     assert [p.name for p in tmp_path.iterdir()] == []  # the temporary folder is gone too
     assert b"nothing was written" in err and b"Traceback" not in err
-
-
-def _xla_pool_cpu_s(pid: int) -> float:
-    """CPU seconds used by the XLA:CPU intra-op pool threads ("tf_XLAEigen") of ``pid``."""
-    tick = os.sysconf("SC_CLK_TCK")
-    total = 0.0
-    for tid in os.listdir(f"/proc/{pid}/task"):
-        with contextlib.suppress(OSError, ValueError):
-            stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
-            if stat[stat.index("(") + 1 : stat.rindex(")")].startswith("tf_XLAEigen"):
-                fields = stat[stat.rindex(")") + 2 :].split()
-                total += (int(fields[11]) + int(fields[12])) / tick
-    return total
-
-
-@pytest.mark.slow
-@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
-@pytest.mark.skipif(available_cpus() < 2, reason="spots the device call by XLA's pool threads")
-def test_sigterm_during_simulate_device_call(tmp_path):
-    """SIGTERM while ``simulate`` runs a settle chunk: exit 143 within 2 s, no output."""
-    out = tmp_path / "d"
-    cmd = [sys.executable, "-m", "cablecal.cli", "simulate", "--config"]
-    cmd += [str(ROOT / "configs" / "default.toml"), "--payload", "33", "--samples", "100000"]
-    cmd += ["--seed", "5", "--out", str(out)]
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env(), cwd=tmp_path
-    )
-    try:
-        t_start = time.monotonic()
-        while _xla_pool_cpu_s(proc.pid) < 0.5:  # compiled; a chunk of worlds is running
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() - t_start < 400, "the settle never started"
-            time.sleep(0.1)
-        t0 = time.monotonic()
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
-        took = time.monotonic() - t0
-    finally:
-        with contextlib.suppress(ProcessLookupError):
-            proc.kill()
-    assert proc.returncode == 143, err.decode()
-    assert took < 2.0, took
-    assert not out.exists()
-    assert [p.name for p in tmp_path.iterdir()] == []
-    assert b"terminated; nothing was written" in err and b"Traceback" not in err

@@ -1,0 +1,126 @@
+"""The largest settle chunk: 32,768 worlds in one compiled call finish (no deadlock), and
+SIGTERM while ``simulate`` waits on such a chunk exits at once.
+
+Both run the same program in a subprocess (the default robot, 32,768 worlds, tracker noise):
+the first compiles it and keeps it in the run's compile cache and stored programs
+(``tests/conftest.py``), the second loads it there instead of compiling it again (~30 s on 2
+cores). They stay in one file, so one worker runs them one after the other.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from cablecal.threads import available_cpus
+
+from .conftest import ROOT
+from .test_signals import _env
+
+CONFIG = str(ROOT / "configs" / "default.toml")
+WORLDS = 32768
+
+
+def _xla_pool_cpu_s(pid: int) -> float:
+    """CPU seconds used by the XLA:CPU intra-op pool threads ("tf_XLAEigen") of ``pid``."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        with contextlib.suppress(OSError, ValueError):
+            stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+            if stat[stat.index("(") + 1 : stat.rindex(")")].startswith("tf_XLAEigen"):
+                fields = stat[stat.rindex(")") + 2 :].split()
+                total += (int(fields[11]) + int(fields[12])) / tick
+    return total
+
+
+@pytest.mark.slow
+def test_one_chunk_of_32k_worlds_does_not_deadlock(tmp_path):
+    """One compiled call of 32,768 worlds with the default XLA:CPU thread count finishes."""
+    code = textwrap.dedent(
+        f"""
+        import json, os, sys
+        try:  # undo an affinity limit inherited from the test process: all cores, the default
+            os.sched_setaffinity(0, range(os.cpu_count()))
+        except (AttributeError, OSError):
+            pass
+        import numpy as np
+        from cablecal.sim.config import load_robot
+        from cablecal.sim.sampling import sample_targets
+        from cablecal.sim import settle as sim
+        n = {WORLDS}
+        r = load_robot(sys.argv[1])
+        t = sample_targets(r.workspace_lo_m, r.workspace_hi_m, n, "uniform", seed=5)
+        assert sim.chunk_size(n, max_chunk=n) == n
+        res = sim.reach(r, t, 33.0, seed=5, noise=True, max_chunk=n)  # simulate's settle
+        cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+        print(json.dumps({{"n": int(res.settled.size), "settled": float(res.settled.mean()),
+                          "cpus": cpus, "finite": bool(np.isfinite(res.measured_m).all())}}))
+        """
+    )
+    env = {k: v for k, v in os.environ.items() if k != "CABLECAL_THREADS"}
+    env["JAX_PLATFORMS"] = "cpu"
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", code, CONFIG],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=420,
+        )
+    except subprocess.TimeoutExpired:
+        pytest.fail("reach() on one chunk of 32,768 worlds did not finish in 7 min (deadlock)")
+    assert out.returncode == 0, out.stderr[-3000:]
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["n"] == WORLDS and got["finite"] and got["settled"] > 0.99
+    here = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+    assert got["cpus"] >= min(2, here)  # the default pool: every core (2 threads or more)
+
+
+# `cablecal simulate` with chunks of 32,768 worlds (the CLI's own chunk on the CPU is 16,384):
+# the program of the test above, from the cache
+SIMULATE = (
+    f"from cablecal.sim import settle; settle.CPU_MAX_CHUNK = {WORLDS}; "
+    "from cablecal.cli import main; main()"
+)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
+@pytest.mark.skipif(available_cpus() < 2, reason="spots the device call by XLA's pool threads")
+def test_sigterm_during_simulate_device_call(tmp_path):
+    """SIGTERM while ``simulate`` runs a settle chunk: exit 143 within 2 s, no output."""
+    out = tmp_path / "d"
+    cmd = [sys.executable, "-c", SIMULATE, "simulate", "--config", CONFIG]
+    cmd += ["--payload", "33", "--samples", str(4 * WORLDS), "--seed", "5", "--out", str(out)]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env(), cwd=tmp_path
+    )
+    try:
+        t_start = time.monotonic()
+        while _xla_pool_cpu_s(proc.pid) < 0.5:  # compiled; a chunk of worlds is running
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() - t_start < 400, "the settle never started"
+            time.sleep(0.1)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+        took = time.monotonic() - t0
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            proc.kill()
+    assert proc.returncode == 143, err.decode()
+    assert took < 2.0, took
+    assert not out.exists()
+    assert [p.name for p in tmp_path.iterdir()] == []
+    assert b"terminated; nothing was written" in err and b"Traceback" not in err
