@@ -151,23 +151,23 @@ class Runner:
 
     # --- the tool under test ---
     def fit(self, name: str, files: list[Path], *flags) -> Path:
-        out = self.work / "models" / name
+        out, key = self.work / "models" / name, f"fit {name}"
         if self.resume and (out / "model.json").is_file():
-            self._made.add(name)
-        if name not in self._made:
+            self._made.add(key)
+        if key not in self._made:
             _cli(self.tool, ["fit", *files, "--out", out, *flags], self.work)
-            self._made.add(name)
+            self._made.add(key)
         return out
 
     def identify(self, name: str, data: Path, config: str, *flags) -> Path:
-        out = self.work / "robots" / f"{name}.toml"
+        out, key = self.work / "robots" / f"{name}.toml", f"identify {name}"
         if self.resume and out.is_file():
-            self._made.add(name)
-        if name not in self._made:
+            self._made.add(key)
+        if key not in self._made:
             out.parent.mkdir(parents=True, exist_ok=True)
             args = ["identify", data, "--config", config, "--out", out, *flags]
             _cli(self.tool, args, self.work)
-            self._made.add(name)
+            self._made.add(key)
         return out
 
     def mae(self, model: Path, test: Path) -> float:

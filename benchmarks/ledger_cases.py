@@ -140,7 +140,7 @@ AWARE, PHYS = ("files",), ("physics", "identify")
 CASES: tuple[Case, ...] = (
     # the default robot
     Case("default 33kg scratch n=10", scratch("default", 33, 10)),
-    Case("default 33kg scratch n=20", scratch("default", 33, 20), quick=True),
+    Case("default 33kg scratch n=20", scratch("default", 33, 20)),
     Case("default 33kg scratch n=50", scratch("default", 33, 50)),
     Case("default 33kg n=200", scratch("default", 33, 200), seeds=(0, 1)),
     Case("default 33kg n=1200", scratch("default", 33, None), seeds=(0, 1)),

@@ -324,15 +324,15 @@ def test_run_loop_rivals_stop_dominated_groups_deterministically():
 
 def test_lbfgs_memory_size_is_the_states_and_more_pairs_converge_further():
     """``init``'s memory sets every later step's memory; on an ill-conditioned quadratic 10
-    pairs reach a lower objective than 5 in the same iterations (the reason fits of many rows
-    keep 10: schedule.lbfgs_memory)."""
+    pairs reach a lower objective than 5 in the same iterations (the reason fits keep 10:
+    lbfgs.MEMORY)."""
     import jax
     import jax.numpy as jnp
 
     from cablecal.learn import lbfgs
-    from cablecal.learn.schedule import LBFGS_MEMORY_ROWS, lbfgs_memory
+    from cablecal.learn.trainloop import LoopSpec
 
-    assert lbfgs_memory(LBFGS_MEMORY_ROWS) == 5 and lbfgs_memory(LBFGS_MEMORY_ROWS + 1) == 10
+    assert LoopSpec().memory == lbfgs.MEMORY == 10
     rng = np.random.default_rng(0)
     q, _ = np.linalg.qr(rng.normal(size=(40, 40)))
     h = jnp.asarray(q @ np.diag(np.logspace(0, 4, 40)) @ q.T, jnp.float32)

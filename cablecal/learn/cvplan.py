@@ -38,7 +38,6 @@ from cablecal.learn.schedule import (
     cv_folds,
     default_ensemble,
     iteration_budget,
-    lbfgs_memory,
     make_folds,
 )
 from cablecal.learn.strategies import SourceView, Strategy, cold_strategy
@@ -199,7 +198,6 @@ class Setup:
             chunk=min(CHUNK, steps),
             lr=o.lr,
             batch=o.batch,
-            memory=lbfgs_memory(len(self.x_m)),
         )
 
 

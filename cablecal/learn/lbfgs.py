@@ -45,9 +45,12 @@ __all__ = [
     "update",
 ]
 
-MEMORY = 5
-"""Curvature pairs kept by default (``init``'s ``memory``; :func:`cablecal.learn.schedule.
-lbfgs_memory` chooses it by the rows of a fit)."""
+MEMORY = 10
+"""Curvature pairs kept (``init``'s ``memory``, ``LoopSpec.memory``). Measured with the accuracy
+ledger (benchmarks/RESULTS.md): 10 pairs instead of 5 took the 1,200-row fit of the ledger's wide
+robot from 0.052 to 0.050 mm, the paper's real 33 kg (711 rows, 3 splits) from 0.979 to 0.960
+mm and 10 rows of the default robot from 5.64 to 5.28 mm; the better 17 kg source model moved
+the real 17 -> 33 kg warm start at 20 rows from 1.555 to 1.42 mm."""
 TRIAL_STEPS = (1.0, 0.4, 0.1, 0.01)
 """Step sizes along the direction tried at every iteration (the largest Armijo step wins)."""
 ARMIJO_C1 = 1e-4

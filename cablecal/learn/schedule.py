@@ -19,7 +19,6 @@ __all__ = [
     "cv_folds",
     "default_ensemble",
     "iteration_budget",
-    "lbfgs_memory",
     "make_folds",
     "member_row_weights",
 ]
@@ -71,23 +70,6 @@ def iteration_budget(n: int, optimizer: str, epochs: int | None, warm: bool) -> 
     if n <= 300:
         return 1000
     return 2000 if n <= 5000 else 1000
-
-
-LBFGS_MEMORY_ROWS = 100
-"""Fits of more rows keep 10 L-BFGS curvature pairs, smaller ones 5."""
-
-
-def lbfgs_memory(n: int) -> int:
-    """L-BFGS curvature pairs for a fit on ``n`` training rows.
-
-    10 pairs above :data:`LBFGS_MEMORY_ROWS` rows, 5 up to it. Measured with the accuracy
-    ledger (benchmarks/RESULTS.md): 10 pairs instead of 5 took the 1,200-row fit of the ledger's
-    wide robot from 0.052 to 0.050 mm and the paper's real 33 kg (711 rows, 3 splits) from 0.979
-    to 0.960 mm, and a better 17 kg source model moved the real 17 -> 33 kg warm start at 20
-    rows from 1.555 to 1.40 mm; on 20 rows (the same source) it changed no chosen strategy and
-    no test figure, while the memory's share of an iteration is largest there.
-    """
-    return 10 if n > LBFGS_MEMORY_ROWS else 5
 
 
 def cv_folds(n: int) -> int:

@@ -70,7 +70,7 @@ class LoopSpec:
       lr: Adam learning rate (cosine-decayed to 1% over ``steps`` when ``decay``).
       batch: Adam minibatch size (None: full batch).
       decay: use a cosine learning-rate decay with Adam.
-      memory: L-BFGS curvature pairs (:func:`cablecal.learn.schedule.lbfgs_memory`).
+      memory: L-BFGS curvature pairs (:data:`cablecal.learn.lbfgs.MEMORY`).
     """
 
     optimizer: str = "lbfgs"
