@@ -214,24 +214,38 @@ def _oracle64(robot, targets, payload):
         return np.asarray(x - off)
 
 
-@pytest.mark.parametrize("predictor_iterations", [12, 1])
-def test_mjx_settle_agrees_with_catenary_oracle(sag_robot, predictor_iterations):
-    from cablecal.sim import settle as sim
+@pytest.fixture(scope="module")
+def catenary_rest(sag_robot):
+    """64 targets and their float64 catenary rest positions at 33 kg (m)."""
     from cablecal.sim.sampling import sample_targets
+
+    rb = sag_robot
+    targets = sample_targets(rb.workspace_lo_m, rb.workspace_hi_m, 64, "uniform", seed=5)
+    return targets, _oracle64(rb, targets, 33.0)
+
+
+@pytest.mark.parametrize("predictor_iterations", [12, 1])
+def test_mjx_settle_agrees_with_catenary_oracle(sag_robot, catenary_rest, predictor_iterations):
+    from cablecal.sim import settle as sim
 
     rb = sag_robot.replace(
         sim=dataclasses.replace(sag_robot.sim, predictor_iterations=predictor_iterations)
     )
-    targets = sample_targets(rb.workspace_lo_m, rb.workspace_hi_m, 64, "uniform", seed=5)
-    res = sim.reach(rb, targets, 33.0, seed=1, noise=False)
-    ref = _oracle64(rb, targets, 33.0)
+    targets, ref = catenary_rest
+    # one chunk of the 64 worlds: the smallest default chunk pads them to 2,048 sagging worlds,
+    # ~1.6 s of settling on 2 cores
+    res = sim.reach(rb, targets, 33.0, seed=1, noise=False, max_chunk=64)
     gap_mm = np.linalg.norm(res.measured_m - ref, axis=1) * 1e3
     ok = res.settled
     assert ok.mean() > 0.9
     assert gap_mm[ok].max() < 0.01, f"max MJX-catenary gap {gap_mm[ok].max():.4f} mm"
     if predictor_iterations == 1:  # the settle itself moved the payload onto the catenary rest
         assert res.steps.mean() > 2 * rb.sim.check_every
+
+
+def test_sag_changes_the_rest_position(catenary_rest):
     from cablecal.sim.statics import oracle_reach
 
+    targets, ref = catenary_rest
     straight = oracle_reach(load_robot("default"), targets, 33.0, seed=1)
-    assert np.linalg.norm(straight - ref, axis=1).mean() > 1e-3  # sag changes the answer
+    assert np.linalg.norm(straight - ref, axis=1).mean() > 1e-3  # 1 mm on average
