@@ -55,15 +55,6 @@ def test_payload_changes_the_error(settled):
     assert np.mean(z5 - z33) > 5e-3  # heavier payload sags more (m)
 
 
-def test_settle_detection_flags_too_few_steps(robot, targets):
-    from cablecal.sim import settle as sim
-
-    cold = robot.replace(sim=dataclasses.replace(robot.sim, predictor_iterations=0))
-    res = sim.reach(cold, targets, 17.0, noise=False, max_steps=cold.sim.check_every)
-    assert (~res.settled).sum() > N // 2
-    assert np.all(res.steps == cold.sim.check_every)
-
-
 def test_reach_is_deterministic_and_seeded(robot, targets):
     from cablecal.sim import settle as sim
 

@@ -1,10 +1,12 @@
-"""``cablecal simulate`` end to end, in-process (CliRunner)."""
+"""``cablecal simulate`` end to end, in-process (CliRunner); worlds that do not settle:
+flagged by ``reach()``, reported and never written by ``simulate``."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from cablecal.cli import app
@@ -89,20 +91,41 @@ def test_grid_sampling(runner, tmp_path):
     assert json.loads(res.stdout)["datasets"][0]["samples"] == 24
 
 
-def test_unsettled_worlds_are_reported_and_never_written(runner, tmp_path):
+@pytest.fixture(scope="module")
+def impatient(tmp_path_factory) -> Path:
+    """The default robot with a budget of one settle check (10 steps) from one predictor step:
+    no world settles."""
     text = Path(CONFIG).read_text()
     text = text.replace("max_steps = 600", "max_steps = 10").replace(
         "predictor_iterations = 12", "predictor_iterations = 1"
     )
-    cfg = tmp_path / "impatient.toml"
+    cfg = tmp_path_factory.mktemp("impatient") / "impatient.toml"
     cfg.write_text(text)
+    return cfg
+
+
+def test_settle_detection_flags_too_few_steps(impatient):
+    """reach() flags the worlds still moving when the budget ends (simulate's settle: the
+    program serves the next test)."""
+    from cablecal.sim import settle as sim
+    from cablecal.sim.config import load_robot
+    from cablecal.sim.sampling import sample_targets
+
+    robot = load_robot(impatient)
+    targets = sample_targets(robot.workspace_lo_m, robot.workspace_hi_m, 96, "uniform", seed=3)
+    res = sim.reach(robot, targets, 17.0, noise=True)
+    assert (~res.settled).sum() > 96 // 2
+    assert np.all(res.steps == robot.sim.check_every)
+
+
+def test_unsettled_worlds_are_reported_and_never_written(runner, tmp_path, impatient):
     out = tmp_path / "sim"
     res = runner.invoke(
         app,
         [
             "simulate",
             "--config",
-            str(cfg),
+            str(impatient),
             "--payload",
             "5",
             "--samples",
