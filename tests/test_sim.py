@@ -93,7 +93,10 @@ def test_reach_rejects_bad_input(robot):
         sim.reach(robot, np.zeros((4, 3)), -1.0)
 
 
-def test_randomize_draws_per_world_fields():
+@pytest.fixture(scope="module")
+def family_worlds():
+    """8 randomised worlds of the family robot one predictor step off their rest (so they need
+    different settle times), and their settle on the CPU's single copy of the step."""
     import jax
     import jax.numpy as jnp
 
@@ -102,7 +105,6 @@ def test_randomize_draws_per_world_fields():
     from cablecal.sim.robot import command_lengths
 
     fam = load_robot(ROOT / "configs" / "family.toml")
-    # one predictor step: the worlds start off their rest and need different settle times
     fam = fam.replace(sim=dataclasses.replace(fam.sim, predictor_iterations=1))
     _, mjx_model = worlds.make_mjx_model(fam)
     cmd = jnp.asarray(sample_targets(fam.workspace_lo_m, fam.workspace_hi_m, 8, "uniform"))
@@ -115,16 +117,29 @@ def test_randomize_draws_per_world_fields():
         lengths_m=command_lengths(fam, cmd),
         command_m=cmd,
     )
+    settled = jax.jit(lambda m: sim.settle(m, in_axes, fam))(model_b)
+    return fam, model_b, in_axes, settled
+
+
+def test_randomize_draws_per_world_fields(family_worlds):
+    fam, model_b, in_axes, (x, ok, steps) = family_worlds
     assert in_axes.body_mass == 0 and in_axes.tendon_stiffness == 0
     assert in_axes.geom_size is None
     mass = np.asarray(model_b.body_mass)[:, 1]
     assert mass.shape == (8,) and np.std(mass) > 0.0  # payload spread
     assert np.std(np.asarray(model_b.tendon_stiffness)[:, 0]) > 0.0  # EA spread
-    x, ok, steps = jax.jit(lambda m: sim.settle(m, in_axes, fam))(model_b)
     assert np.asarray(ok).all() and np.all(np.isfinite(np.asarray(x)))
-    # the CPU's single-copy settle (first check and stragglers in rounds of one world here)
-    # runs every world exactly as the all-worlds first phase with a 4-world straggler batch
     assert np.asarray(steps).max() > fam.sim.check_every  # some worlds are stragglers
+
+
+def test_settle_in_rounds_equals_the_all_worlds_first_phase(family_worlds):
+    """The CPU's single-copy settle (first check and stragglers in rounds of one world here)
+    runs every world exactly as the all-worlds first phase with a 4-world straggler batch."""
+    import jax
+
+    from cablecal.sim import settle as sim
+
+    fam, model_b, in_axes, (x, ok, steps) = family_worlds
     x2, ok2, steps2 = jax.jit(
         lambda m: sim.settle(m, in_axes, fam, tail_fraction=0.5, first_in_rounds=False)
     )(model_b)
@@ -133,18 +148,19 @@ def test_randomize_draws_per_world_fields():
     np.testing.assert_allclose(np.asarray(x2), np.asarray(x), atol=1e-6)
 
 
-def test_world_axis_is_sharded_over_devices(tmp_path):
+def test_world_axis_is_sharded_over_devices(robot, targets, settled):
+    """The settle's worlds over 4 host devices: the positions of the one-device settle."""
     code = textwrap.dedent(
-        """
+        f"""
         import json, sys, jax, numpy as np
         from cablecal.sim.config import load_robot
         from cablecal.sim.sampling import sample_targets
         from cablecal.sim import settle as sim
         r = load_robot(sys.argv[1])
-        t = sample_targets(r.workspace_lo_m, r.workspace_hi_m, 40, "halton", seed=2)
-        res = sim.reach(r, t, 17.0, seed=5, noise=False)
-        print(json.dumps({"ndev": len(jax.devices()), "m": res.measured_m.tolist(),
-                          "ok": bool(res.settled.all())}))
+        t = sample_targets(r.workspace_lo_m, r.workspace_hi_m, {N}, "uniform", seed=3)
+        res = sim.reach(r, t, 17.0, seed=1, noise=False)
+        print(json.dumps({{"ndev": len(jax.devices()), "m": res.measured_m.tolist(),
+                          "ok": bool(res.settled.all())}}))
         """
     )
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
@@ -155,10 +171,11 @@ def test_world_axis_is_sharded_over_devices(tmp_path):
     )
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["ndev"] == 4 and got["ok"]
-
-    r = load_robot(cfg)
-    t = sample_targets(r.workspace_lo_m, r.workspace_hi_m, 40, "halton", seed=2)
-    oracle = statics.oracle_reach(r, t, 17.0, seed=5)
+    # the same worlds as the settled fixture's 17 kg ones (checked against the oracle above)
+    one = settled[17.0].measured_m
+    # float32 rounding of 512-world device batches against one 2,048 batch: 2.4e-6 m measured
+    assert np.abs(np.asarray(got["m"]) - one).max() < 1e-5
+    oracle = statics.oracle_reach(robot, targets, 17.0, seed=1)
     assert np.abs(np.asarray(got["m"]) - oracle).max() < 1e-4
 
 
