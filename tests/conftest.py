@@ -17,6 +17,10 @@ os.environ.setdefault("SOURCE_DATE_EPOCH", "1765000000")
 _RUN = os.environ.get("PYTEST_XDIST_TESTRUNUID") or str(os.getpid())
 _CACHE = Path(os.environ.get("TMPDIR", "/tmp")) / f"cablecal-test-jax-cache-{_RUN}"
 os.environ["CABLECAL_JAX_CACHE"] = str(_CACHE)
+# JAX's own variable too: a worker inherits the controller's (its pid's folder), while the CLI
+# points JAX at CABLECAL_JAX_CACHE, so the workers and their CLI subprocesses looked in two
+# folders and compiled each other's programs again
+os.environ["JAX_COMPILATION_CACHE_DIR"] = str(_CACHE)
 enable_compile_cache()  # library calls too: a program compiled once serves every worker
 
 ROOT = Path(__file__).resolve().parents[1]
