@@ -12,6 +12,7 @@ import pytest
 
 from cablecal.cli import app
 from cablecal.data.dataset import Dataset, make_meta, write_dataset
+from cablecal.identify.model import Nominal, reached
 from cablecal.sim.config import load_robot
 
 N = 48  # rows per payload
@@ -46,12 +47,16 @@ def nominal(tmp_path_factory, default_config):
     return path
 
 
+@jax.jit
+def _reached_rows(robot, dev, t, lengths, payload):
+    return reached(Nominal.of(robot), dev, t, lengths, payload)
+
+
 def _reached(robot, dev, t, payload, lengths=None):
     """(n, 3) ``reached`` in float64: the robot with deviations ``dev`` (by group) at commands
-    ``t`` (m), with the nominal IK's lengths unless ``lengths`` (n, cables) is given. The rows
-    are padded to N, so every call of this file runs one compiled program (each new number of
-    rows compiles the catenary equilibrium again, ~10 s on 2 cores)."""
-    from cablecal.identify.model import Nominal, reached
+    ``t`` (m), with the nominal IK's lengths unless ``lengths`` (n, cables) is given. One
+    jitted program of N rows (the rows padded) serves every call of this file: each new number
+    of rows compiled the catenary equilibrium again (~10 s on 2 cores)."""
     from cablecal.sim.robot import command_lengths
 
     def pad(a):
@@ -61,7 +66,8 @@ def _reached(robot, dev, t, payload, lengths=None):
     tp = pad(jnp.asarray(t, jnp.float64))
     lp = command_lengths(robot, tp) if lengths is None else pad(lengths)
     dev = {k: jnp.asarray(v, jnp.float64) for k, v in dev.items()}
-    return reached(Nominal.of(robot), dev, tp, lp, jnp.full(N, payload))[: len(t)]
+    m = jnp.full(N, payload, jnp.float64)
+    return _reached_rows(robot, dev, tp, jnp.asarray(lp, jnp.float64), m)[: len(t)]
 
 
 def _synthetic(robot, n, payload, seed, noise_m=20e-6):
