@@ -1,0 +1,65 @@
+"""The accuracy ledger's bookkeeping (benchmarks/ledger.py, ledger_check.py): noise bands and the
+verdicts that make a regression fail."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+sys.path.insert(0, str(BENCH))
+
+import ledger  # noqa: E402
+import ledger_check  # noqa: E402
+from ledger_cases import CASES  # noqa: E402
+
+
+def _doc(**cases) -> dict:
+    return {"cases": {k: dict(v, status=v.get("status", "ok")) for k, v in cases.items()}}
+
+
+def test_band_is_the_standard_error_with_a_one_percent_floor():
+    s = ledger.summarise([1.0, 1.2, 1.4])
+    assert s["mean_mm"] == pytest.approx(1.2)
+    assert s["band_mm"] == pytest.approx(0.2 / 3**0.5)  # sd 0.2 over 3 seeds
+    assert ledger.summarise([2.0, 2.0])["band_mm"] == pytest.approx(0.02)  # 1 % of the mean
+    assert ledger.summarise([5.0])["band_mm"] == pytest.approx(0.05)
+
+
+def test_a_case_worse_than_its_band_fails_and_one_within_passes():
+    base = _doc(a={"mean_mm": 1.0, "band_mm": 0.05}, b={"mean_mm": 2.0, "band_mm": 0.1})
+    rows, ok = ledger_check.compare(
+        _doc(a={"mean_mm": 1.04, "band_mm": 0.05}, b={"mean_mm": 1.7, "band_mm": 0.1}), base
+    )
+    assert ok and [r["verdict"] for r in rows] == ["same", "better"]
+    rows, ok = ledger_check.compare(_doc(a={"mean_mm": 1.06, "band_mm": 0.01}), base)
+    assert not ok and rows[0]["verdict"] == "WORSE"
+
+
+def test_an_error_fails_and_a_case_new_to_the_baseline_does_not():
+    base = _doc(a={"mean_mm": 1.0, "band_mm": 0.05})
+    run = _doc(a={"status": "error", "why": "fit exited 1"}, c={"mean_mm": 9.0, "band_mm": 1.0})
+    rows, ok = ledger_check.compare(run, base)
+    assert not ok
+    assert {r["case"]: r["verdict"] for r in rows} == {"a": "error", "c": "new"}
+
+
+def test_check_exits_nonzero_on_a_regression(tmp_path, capsys):
+    base, run = tmp_path / "base.json", tmp_path / "run.json"
+    base.write_text(json.dumps(_doc(a={"mean_mm": 1.0, "band_mm": 0.05})))
+    run.write_text(json.dumps(_doc(a={"mean_mm": 1.2, "band_mm": 0.05})))
+    assert ledger_check.main(["--run", str(run), "--baseline", str(base)]) == 1
+    assert "FAIL" in capsys.readouterr().out
+    run.write_text(json.dumps(_doc(a={"mean_mm": 0.99, "band_mm": 0.05})))
+    assert ledger_check.main(["--run", str(run), "--baseline", str(base)]) == 0
+
+
+def test_committed_baseline_covers_every_case():
+    doc = json.loads((BENCH / "ledger_baseline.json").read_text())
+    names = [c.name for c in CASES]
+    assert len(set(names)) == len(names)
+    assert set(doc["cases"]) == set(names)
+    assert any(c.quick for c in CASES) and all(len(c.seeds) >= 2 for c in CASES)
