@@ -139,14 +139,22 @@ def test_warm_start_outside_the_range(model, files, runner, tmp_path):
     assert any("outside the source's payloads" in w for w in rep["warnings"])
     meta = json.loads((out / "model.json").read_text())
     assert meta["architecture"]["n_in"] == 4 and meta["source_payloads_kg"] == KG4
-    assert set(meta["cv"]["candidates_mm"]) == {"offset", "affine", "head", "full", "payload"}
+    # the source as it is, and read as the payload-free model at its nearest payload (33 kg)
+    near = {f"at 33kg: {k}" for k in ("offset", "affine", "head", "full", "scratch")}
+    assert (
+        set(meta["cv"]["candidates_mm"]) == {"offset", "affine", "head", "full", "payload"} | near
+    )
+    assert meta["source_read_at_payload_kg"] is None  # the payload-aware reading won here
     out2 = tmp_path / "w2"
     args = ["fit", p[40], "--out", str(out2), "--init", str(m), "--samples", "20"]
     res = runner.invoke(app, [*args, "--transfer", "affine", "--json"])
     assert res.exit_code == 0, res.output
     res = runner.invoke(app, ["evaluate", str(out2), p[40], "--json"])
     assert res.exit_code == 0, res.output
-    assert json.loads(res.stdout)["payload_kg"] == 40.0
+    # affine on the source read at 33 kg scored better here: a payload-free model of 40 kg
+    meta2 = json.loads((out2 / "model.json").read_text())
+    assert meta2["source_read_at_payload_kg"] == 33.0 and meta2["payload_aware"] is False
+    assert meta2["payload_kg"] == 40.0 and meta2["strategy"] == "affine"
 
 
 def test_export_4d_table_rows_columns_and_verify_between_grid_payloads(model, runner, tmp_path):
