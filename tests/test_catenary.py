@@ -224,6 +224,15 @@ def catenary_rest(sag_robot):
     return targets, _oracle64(rb, targets, 33.0)
 
 
+# before the settle checks: its set-up computes the float64 reference they share
+def test_sag_changes_the_rest_position(catenary_rest):
+    from cablecal.sim.statics import oracle_reach
+
+    targets, ref = catenary_rest
+    straight = oracle_reach(load_robot("default"), targets, 33.0, seed=1)
+    assert np.linalg.norm(straight - ref, axis=1).mean() > 1e-3  # 1 mm on average
+
+
 @pytest.mark.parametrize("predictor_iterations", [12, 1])
 def test_mjx_settle_agrees_with_catenary_oracle(sag_robot, catenary_rest, predictor_iterations):
     from cablecal.sim import settle as sim
@@ -241,11 +250,3 @@ def test_mjx_settle_agrees_with_catenary_oracle(sag_robot, catenary_rest, predic
     assert gap_mm[ok].max() < 0.01, f"max MJX-catenary gap {gap_mm[ok].max():.4f} mm"
     if predictor_iterations == 1:  # the settle itself moved the payload onto the catenary rest
         assert res.steps.mean() > 2 * rb.sim.check_every
-
-
-def test_sag_changes_the_rest_position(catenary_rest):
-    from cablecal.sim.statics import oracle_reach
-
-    targets, ref = catenary_rest
-    straight = oracle_reach(load_robot("default"), targets, 33.0, seed=1)
-    assert np.linalg.norm(straight - ref, axis=1).mean() > 1e-3  # 1 mm on average
