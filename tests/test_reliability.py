@@ -50,7 +50,10 @@ def work(tmp_path_factory) -> Path:
 def model_dir(work) -> Path:
     from typer.testing import CliRunner
 
-    res = CliRunner().invoke(app, ["fit", str(work / "train.csv"), "--out", str(work / "m")])
+    # a small, short fit: the tests below only need a valid model directory to refuse with
+    small = ["--hidden", "16,16", "--epochs", "100", "--l2", "0.01", "--ensemble", "2"]
+    args = ["fit", str(work / "train.csv"), "--out", str(work / "m"), *small]
+    res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
     return work / "m"
 
