@@ -63,9 +63,10 @@ def paper_recipe(x_tr, e_tr, x_te, e_te, epochs: int) -> dict:
     import jax.numpy as jnp
     from flax import nnx
 
-    from cablecal.learn.model import ModelConfig, Scaler, create_model
-    from cablecal.learn.modeldir import template_state
     from cablecal.learn.trainloop import LoopSpec, run_loop
+    from cablecal.models.mlp import ModelConfig, create_model
+    from cablecal.models.modeldir import template_state
+    from cablecal.models.scaler import Scaler
 
     cfg = ModelConfig((8,), "tanh")
     sc = Scaler.fit(x_tr)
@@ -100,7 +101,7 @@ def paper_recipe(x_tr, e_tr, x_te, e_te, epochs: int) -> dict:
 def default_recipe(x_tr, t_tr, x_te, t_te, **kw) -> dict:
     from cablecal.data.dataset import Dataset
     from cablecal.learn.fit import fit_model
-    from cablecal.learn.modeldir import load_compensator
+    from cablecal.models.modeldir import load_compensator
 
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()

@@ -80,7 +80,7 @@ def _timed(cmd: list[str], env: dict[str, str]) -> float:
 
 def _test_mae(model: Path, test: Path) -> float:
     from cablecal.data.dataset import read_dataset
-    from cablecal.learn.modeldir import load_compensator
+    from cablecal.models.modeldir import load_compensator
 
     te = read_dataset(test)
     return float(np.abs(te.error_m - load_compensator(model).error_m(te.measured_m)).mean() * 1e3)

@@ -134,7 +134,7 @@ def by_name(report: dict[str, Any]) -> dict[str, dict[str, Any]]:
 
 
 def linear_mae_mm(train_meas, train_err, test_meas, test_err) -> float:
-    from cablecal.learn.model import fit_linear
+    from cablecal.models.linear import fit_linear
 
     lin = fit_linear(train_meas, train_err)
     return float(np.abs(test_err - np.asarray(lin.error_m(test_meas))).mean() * 1e3)
@@ -290,7 +290,7 @@ def real_variant(work: Path, name: str, train: Path, test: Path) -> dict[str, An
     from cablecal.data.registration import register
     from cablecal.deploy.evaluate import evaluate_robot
     from cablecal.errors import CablecalError
-    from cablecal.identify.model import load_physics
+    from cablecal.models.physics import load_physics
     from cablecal.sim.config import load_robot
 
     label, change, opts = VARIANTS[name]
@@ -385,7 +385,7 @@ def structure(work: Path, name: str, train: Path, test: Path) -> dict[str, Any]:
     """
     from cablecal.data.dataset import read_dataset
     from cablecal.data.registration import register
-    from cablecal.identify.model import commands_for, load_physics
+    from cablecal.models.physics import commands_for, load_physics
 
     phys, _ = load_physics(work / f"real_{name}.toml")
     te = read_dataset(test)

@@ -66,8 +66,8 @@ def full_fit(ds, test, out: Path, seed: int) -> float:
     """Default fit on ``ds``, per-axis MAE (mm) of the model on ``test``."""
     from cablecal.deploy.evaluate import residuals
     from cablecal.learn.fit import fit_model
-    from cablecal.learn.modeldir import load_compensator
     from cablecal.metrics import error_metrics
+    from cablecal.models.modeldir import load_compensator
 
     fit_model(ds, out_dir=out, seed=seed)
     return error_metrics(residuals(load_compensator(out), test)["model"])["mae_mm"]
@@ -85,7 +85,7 @@ def main() -> int:
         print(f"skipped: {SEED_DATA} not found (the paper's data is not shipped with cablecal)")
         return 0
     from cablecal.data.importing import ImportOptions, read_external
-    from cablecal.deploy.curve import learning_curve, plot_curve
+    from cablecal.learn.curve import learning_curve, plot_curve
 
     splits = 1 if args.quick else args.splits
     seeds = 3 if args.quick else args.seeds

@@ -72,7 +72,7 @@ def node_weights(kg: float) -> np.ndarray:
     """(3,) weights of the payload-aware network's curve through ``TRAIN_KG`` at ``kg``."""
     import jax.numpy as jnp
 
-    from cablecal.learn.payload import payload_basis
+    from cablecal.models.mlp import payload_basis
 
     # the family 1, q, 1/q is closed under q -> c q: nodes in kg give the weights of q = m/m_ref
     return np.asarray(payload_basis(jnp.asarray([kg]), "inverse", TRAIN_KG), np.float64)[0]
@@ -102,7 +102,7 @@ def warm_starts(pool, test, init_aware, init_single, seeds: int, work: Path) -> 
     """Test MAE (mm) of 20-row warm starts (auto) from each source, per seed, with the chosen
     strategy and its hyperparameters."""
     from cablecal.learn.fit import fit_model
-    from cablecal.learn.modeldir import load_compensator
+    from cablecal.models.modeldir import load_compensator
 
     out = {"payload-aware": [], "single": [], "choice": [], "hyper": []}
     for s in range(seeds):
@@ -122,7 +122,7 @@ def fit_singles(data: dict, work: Path, prefix: str, fit_s: dict, log, options=N
     ``fit_s``), by payload."""
     from cablecal.data.dataset import read_dataset
     from cablecal.learn.fit import fit_model
-    from cablecal.learn.modeldir import load_compensator
+    from cablecal.models.modeldir import load_compensator
 
     single = {}
     for kg in [*TRAIN_KG, *ZERO_SHOT_KG]:
@@ -138,7 +138,7 @@ def fit_singles(data: dict, work: Path, prefix: str, fit_s: dict, log, options=N
 def sim_part(work: Path, data: dict, seeds: int, log) -> dict:
     from cablecal.data.dataset import read_dataset
     from cablecal.learn.fit import fit_files
-    from cablecal.learn.modeldir import load_compensator
+    from cablecal.models.modeldir import load_compensator
 
     t1 = time.time()
     rep = fit_files([data["train"][kg] for kg in TRAIN_KG], out_dir=work / "m_aware")
@@ -183,9 +183,9 @@ def physics_part(work: Path, data: dict, identify_rows: int, log) -> dict:
     """Zero-shot, own fit and blend with the jointly identified physics underneath."""
     from cablecal.identify.run import identify_robot
     from cablecal.learn.fit import fit_files
-    from cablecal.learn.modeldir import load_compensator
     from cablecal.learn.options import FitOptions
-    from cablecal.learn.prior import load_prior
+    from cablecal.models.modeldir import load_compensator
+    from cablecal.models.prior import load_prior
 
     t0 = time.time()
     robot = work / "robot.toml"
@@ -267,9 +267,9 @@ def real_physics(work: Path, paths: list[Path], data: dict, test, log) -> dict:
     single-payload ``--physics`` models and the physics alone."""
     from cablecal.identify.run import identify_robot
     from cablecal.learn.fit import fit_files, fit_model
-    from cablecal.learn.modeldir import load_compensator
     from cablecal.learn.options import FitOptions
-    from cablecal.learn.prior import load_prior
+    from cablecal.models.modeldir import load_compensator
+    from cablecal.models.prior import load_prior
 
     robot = work / "robot_5_33.toml"
     t0 = time.time()
@@ -306,7 +306,7 @@ def real_physics(work: Path, paths: list[Path], data: dict, test, log) -> dict:
 def real_part(work: Path, seeds: int, frames: str, log, physics: bool = False) -> dict:
     from cablecal.data.dataset import write_dataset
     from cablecal.learn.fit import fit_files, fit_model
-    from cablecal.learn.modeldir import load_compensator
+    from cablecal.models.modeldir import load_compensator
 
     real = read_real(work, frames)
     data = real["data"]

@@ -47,8 +47,8 @@ def test_mae(model: Path, test: Path) -> dict[str, float]:
     the model was trained: ``residuals`` directly, as paper_repro.py does)."""
     from cablecal.data.dataset import read_dataset
     from cablecal.deploy.evaluate import residuals
-    from cablecal.learn.modeldir import load_compensator
     from cablecal.metrics import error_metrics
+    from cablecal.models.modeldir import load_compensator
 
     res = residuals(load_compensator(model), read_dataset(test))
     return {k: error_metrics(v)["mae_mm"] for k, v in res.items()}

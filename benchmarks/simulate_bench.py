@@ -30,8 +30,9 @@ from cablecal.sim import settle as sim
 from cablecal.sim import statics
 from cablecal.sim.config import load_robot
 from cablecal.sim.robot import command_lengths
+from cablecal.sim.sag import world_models
 from cablecal.sim.sampling import sample_targets
-from cablecal.sim.worlds import import_mjx, make_mjx_model, model_xml, randomize
+from cablecal.sim.worlds import import_mjx, make_mjx_model, model_xml
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -97,7 +98,7 @@ def bench_mujoco_c(robot, worlds: int, nstep: int, payload: float) -> dict:
 
     model = mujoco.MjModel.from_xml_string(model_xml(robot))
     cmd = sample_targets(robot.workspace_lo_m, robot.workspace_hi_m, 1, "uniform", seed=0)
-    model_b, _ = randomize(
+    model_b, _ = world_models(
         make_mjx_model(robot)[1],
         jax.random.split(jax.random.PRNGKey(0), 1),
         robot=robot,

@@ -23,6 +23,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from cablecal.errors import InputError
+
 __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
@@ -249,8 +251,6 @@ def read_json(path: str | os.PathLike[str], *, what: str = "JSON file") -> Any:
     Raises:
       InputError: naming the file and what is wrong.
     """
-    from cablecal.errors import InputError
-
     p = Path(path)
     if not p.exists():
         raise InputError(f"{p}: {what} not found")

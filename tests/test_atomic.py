@@ -55,7 +55,7 @@ def test_killed_after_the_exchange_leaves_the_new_directory(tmp_path):
 
 
 def test_killed_between_the_two_renames_is_recovered(tmp_path):
-    from cablecal.learn.modeldir import read_model_json
+    from cablecal.models.modeldir import read_model_json
 
     dest = tmp_path / "m"
     _make(dest, '{"format": "cablecal-model/1"}')

@@ -9,7 +9,7 @@ import pytest
 
 from cablecal.cli import app
 from cablecal.data.dataset import write_dataset
-from cablecal.deploy.curve import learning_curve
+from cablecal.learn.curve import learning_curve
 from cablecal.learn.fit import fit_model
 
 from .conftest import payload_field

@@ -12,7 +12,7 @@ import pytest
 
 from cablecal.cli import app
 from cablecal.data.dataset import Dataset, make_meta, write_dataset
-from cablecal.identify.model import Nominal, reached
+from cablecal.models.physics import Nominal, reached
 from cablecal.sim.config import load_robot
 
 N = 48  # rows per payload
@@ -120,7 +120,7 @@ def test_weight_derivative_at_zero_weight_sees_slack_cables(default_config):
 def test_commands_for_inverts_reached(nominal):
     """The command that ``commands_for`` returns makes the (sagging, deviated) robot reach the
     asked point, to well below the tracker's noise."""
-    from cablecal.identify.model import Nominal, Physics, _reached_with_jacobian, commands_for
+    from cablecal.models.physics import Nominal, Physics, _reached_with_jacobian, commands_for
 
     robot = load_robot(nominal)
     goal = _synthetic(robot, 12, 20.0, 7).target_m  # points inside the workspace
@@ -168,7 +168,7 @@ def test_recovers_known_parameters(nominal, data, tmp_path):
     # the common anchor z shift and the homing offsets are what the data cannot separate
     assert any("cannot determine" in w or "correlated" in w for w in rep["warnings"])
     # a sidecar written before the winch curve existed loads as a robot without one
-    from cablecal.identify.model import load_physics
+    from cablecal.models.physics import load_physics
 
     side = tmp_path / "r.toml.json"
     meta = json.loads(side.read_text())

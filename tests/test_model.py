@@ -8,19 +8,15 @@ import numpy as np
 import pytest
 
 from cablecal.errors import InputError
-from cablecal.learn.model import (
-    ModelConfig,
-    Scaler,
-    create_model,
-    fit_linear,
-    post_features,
-)
-from cablecal.learn.modeldir import (
+from cablecal.models.linear import fit_linear
+from cablecal.models.mlp import ModelConfig, create_model, post_features
+from cablecal.models.modeldir import (
     load_compensator,
     params_to_flat,
     save_model_dir,
     template_state,
 )
+from cablecal.models.scaler import Scaler
 
 
 def _meta(cfg: ModelConfig, k: int) -> dict:

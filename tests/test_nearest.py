@@ -10,8 +10,8 @@ from typer.testing import CliRunner
 
 from cablecal.cli import app
 from cablecal.data.dataset import Dataset, make_meta, write_dataset
-from cablecal.learn.modeldir import load_compensator
 from cablecal.learn.nearest import nearest_payload_kg, single_payload
+from cablecal.models.modeldir import load_compensator
 
 FAST = ["--hidden", "16,16", "--epochs", "100", "--ensemble", "2"]
 

@@ -8,9 +8,9 @@ import pytest
 
 from cablecal.learn.cvplan import Setup, cv_loops
 from cablecal.learn.fit import fit_model
-from cablecal.learn.modeldir import load_compensator
 from cablecal.learn.options import FitOptions
 from cablecal.learn.strategies import AUTO_ORDER, STRATEGY_TABLE, candidates
+from cablecal.models.modeldir import load_compensator
 
 from .test_train import SMALL, make
 

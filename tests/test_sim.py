@@ -100,8 +100,8 @@ def family_worlds():
     import jax
     import jax.numpy as jnp
 
+    from cablecal.sim import sag, worlds
     from cablecal.sim import settle as sim
-    from cablecal.sim import worlds
     from cablecal.sim.robot import command_lengths
 
     fam = load_robot(ROOT / "configs" / "family.toml")
@@ -109,7 +109,7 @@ def family_worlds():
     _, mjx_model = worlds.make_mjx_model(fam)
     cmd = jnp.asarray(sample_targets(fam.workspace_lo_m, fam.workspace_hi_m, 8, "uniform"))
     keys = jax.random.split(jax.random.PRNGKey(0), 8)
-    model_b, in_axes = worlds.randomize(
+    model_b, in_axes = sag.world_models(
         mjx_model,
         keys,
         robot=fam,

@@ -14,7 +14,7 @@ import pytest
 from cablecal.data.dataset import Dataset
 from cablecal.errors import InputError, NumericalError
 from cablecal.learn.fit import fit_model
-from cablecal.learn.modeldir import load_compensator, params_to_flat
+from cablecal.models.modeldir import load_compensator, params_to_flat
 
 SMALL = {"hidden": (16, 16)}
 

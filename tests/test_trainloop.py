@@ -14,7 +14,7 @@ from jax.flatten_util import ravel_pytree
 
 from cablecal.learn import batching
 from cablecal.learn import trainloop as tl
-from cablecal.learn.model import ModelConfig, graphdef_of, stack_states, state_of
+from cablecal.models.mlp import ModelConfig, graphdef_of, stack_states, state_of
 
 CFG = ModelConfig((16, 16), "tanh", 3)
 

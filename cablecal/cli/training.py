@@ -208,28 +208,37 @@ def curve_cmd(
     ensemble: Annotated[
         int | None, typer.Option("--ensemble", min=1, help="Members per fit (default: as fit).")
     ] = None,
+    physics: Annotated[
+        Path | None,
+        typer.Option(
+            "--physics",
+            help="Robot config (e.g. from identify): every fit stands on its physics where the "
+            "CV says so (as fit --physics); adds a physics-only column.",
+        ),
+    ] = None,
     plot: Annotated[Path | None, typer.Option("--plot", help="Write the curve (PNG).")] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Learning curves: test MAE vs training rows for linear, scratch and transfer methods.
 
-    With a payload-aware --init (the rows need their payload), a zero-shot column gives the
-    source itself on the test set, with no rows of the target payload.
+    Every model is fitted as 'cablecal fit --samples N --seed S' fits it. With a payload-aware
+    --init (the rows need their payload), a zero-shot column gives the source itself on the test
+    set, with no rows of the target payload.
 
     Example: cablecal curve datasets/sim/sim_33kg.csv --init models/m17 --test-fraction 0.4
     --sizes 10,20,50,100 --seeds 5 --out curve.json --plot curve.png
     """
-    from cablecal.data.dataset import read_dataset
-    from cablecal.deploy.curve import learning_curve, plot_curve, write_curve
+    from cablecal.learn.curve import curve_files
 
     size_list = parse_ints(sizes, "--sizes")
     widths = tuple(parse_ints(hidden, "--hidden")) if hidden is not None else None
-    ds = read_dataset(data)
-    ts = read_dataset(test) if test is not None else None
     with progress_bar("curve", enabled=not as_json) as prog:
-        result = learning_curve(
-            ds,
-            test=ts,
+        result = curve_files(
+            data,
+            out=out,
+            test_path=test,
+            plot=plot,
+            progress=prog,
             test_fraction=test_fraction,
             init=init,
             sizes=size_list,
@@ -238,13 +247,8 @@ def curve_cmd(
             hidden=widths,
             epochs=epochs,
             ensemble=ensemble,
-            progress=prog,
+            physics=physics,
         )
-    result["out"] = str(out)
-    write_curve(result, out)
-    if plot is not None:
-        plot_curve(result, plot)
-        result["plot"] = str(plot)
 
     def render(r: dict[str, Any]) -> None:
         methods = list(r["methods"])

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from cablecal import __version__
 from cablecal.atomic import atomic_write_json, atomic_write_text, sha256_bytes
 from cablecal.data.textcells import check_positive, largest_abs, numeric_rows, read_text
 from cablecal.errors import InputError
@@ -106,8 +107,6 @@ def created_at() -> str:
 
 def make_meta(**provenance: Any) -> dict[str, Any]:
     """Standard sidecar fields plus ``provenance`` (robot config, payload_kg, seed, sampler...)."""
-    from cablecal import __version__
-
     meta = {"units": "m", "frame": "robot", "cablecal_version": __version__}
     meta["created_at"] = created_at()
     meta.update(provenance)

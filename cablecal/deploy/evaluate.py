@@ -23,7 +23,10 @@ from cablecal.data.dataset import Dataset, read_dataset
 from cablecal.data.payloads import payload_of
 from cablecal.deploy.export import extrapolated
 from cablecal.errors import InputError
+from cablecal.learn.payload import distinct_payloads, payload_check
 from cablecal.metrics import error_metrics
+from cablecal.models.modeldir import load_compensator
+from cablecal.models.prior import load_prior
 
 __all__ = [
     "check_compatible",
@@ -110,11 +113,8 @@ def evaluate_model(
       InputError: a payload-aware model and no payload (``param="payload"``), units or
         frame that differ from the model's.
     """
-    from cablecal.learn.modeldir import load_compensator
-    from cablecal.learn.payload import payload_check
-
     if Path(model_dir).is_file():
-        return evaluate_robot(model_dir, data_path, plot=plot)
+        return evaluate_robot(model_dir, data_path, plot=plot, payload_kg=payload_kg)
     comp = load_compensator(model_dir)
     data = read_dataset(data_path)
     warnings = check_compatible(comp.meta, data)
@@ -151,45 +151,51 @@ def evaluate_model(
 
 
 def evaluate_robot(
-    robot_path: str | Path, data_path: str | Path, *, plot: str | Path | None = None
+    robot_path: str | Path,
+    data_path: str | Path,
+    *,
+    plot: str | Path | None = None,
+    payload_kg: float | None = None,
 ) -> dict[str, Any]:
     """Physics-only prediction of a robot config (e.g. from ``cablecal identify``) on a dataset.
 
-    ``physics`` is ``target - c(measured)`` with ``c`` the command the config's physics needs to
-    reach the measured point (:func:`cablecal.identify.model.commands_for`; the identify sidecar's
-    complete model when present), beside ``raw`` (``target - measured``). Data measured in the
-    frame the robot was identified on is mapped by the identified tracker -> robot transform.
+    The physics is the config's error model (:class:`cablecal.models.prior.PhysicsPrior`, the
+    identify sidecar's complete model when present), ``physics`` its residual
+    ``target - c(T measured)``, beside ``raw`` (``target - T measured``); ``T`` is the
+    identified tracker -> robot transform for data measured in the frame the robot was
+    identified on (else the identity).
+
+    Args:
+      robot_path: a robot config TOML.  data_path: dataset CSV.  plot: PNG to write, or None.
+      payload_kg: the payload of the rows (kg) when the file gives none; a file's own payload
+        that differs is refused.
 
     Returns:
-      ``{"n", "robot", "data", "raw", "physics", "frame", "warnings"}``, metrics as in
-      :func:`evaluate_model`.
-    """
-    from cablecal.identify.model import commands_for, load_physics
+      ``{"n", "robot", "data", "raw", "physics", "frame", "payload_kg", "warnings"}``, metrics
+      as in :func:`evaluate_model`.
 
-    physics, fitted_frame = load_physics(robot_path)
+    Raises:
+      InputError: no payload, or tracker-frame data for a robot with no identified tracker
+        frame.
+    """
     data = read_dataset(data_path)
-    frame = data.meta.get("frame", "robot")
-    if frame == "tracker" and fitted_frame != "tracker":
+    prior = load_prior(robot_path, data.meta.get("frame", "robot"))
+    kg = payload_of(data, payload_kg)
+    if kg is None:
         raise InputError(
-            f"{data.source}: measured in the tracker frame, but {robot_path} has no identified "
-            "tracker frame; import the data into the robot frame"
+            f"{data.source}: no payload (payload_kg column or sidecar key); give the payload "
+            "of its rows",
+            param="payload_kg",
         )
-    measured = data.measured_m
-    if fitted_frame is not None and frame == fitted_frame:
-        measured = measured @ physics.frame_rotation.T + physics.frame_translation_m
-    if data.payload_kg is not None:
-        payload = np.asarray(data.payload_kg, np.float64)
-    elif data.meta.get("payload_kg") is not None:
-        payload = np.full(len(data), float(data.meta["payload_kg"]))
-    else:
-        raise InputError(f"{data.source}: no payload (payload_kg column or sidecar key)")
+    measured = prior.robot_frame_m(data.measured_m)
     res = {
         "raw": data.target_m - measured,
-        "physics": data.target_m - commands_for(physics, measured, payload),
+        "physics": data.error_m - prior.error_m(data.measured_m, kg),
     }
     out: dict[str, Any] = {"n": len(data), "robot": str(robot_path), "data": str(data_path)}
     out.update({k: error_metrics(v) for k, v in res.items()})
-    out["frame"] = "identified" if measured is not data.measured_m else "as measured"
+    out["frame"] = "identified" if prior.use_frame else "as measured"
+    out["payload_kg"] = distinct_payloads(kg)[0] if len(distinct_payloads(kg)) == 1 else None
     out["warnings"] = []
     if plot is not None:
         plot_error_field(dataclasses.replace(data, measured_m=measured), res, plot)

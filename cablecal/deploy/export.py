@@ -21,11 +21,13 @@ from typing import Any
 
 import numpy as np
 
+from cablecal import __version__
 from cablecal.atomic import sha256_file
 from cablecal.data.dataset import created_at
 from cablecal.deploy.table import TABLE_FORMATS, Table, grid_targets, interpolate, write_table
 from cablecal.errors import InputError
 from cablecal.learn.payload import extrapolation_kg, payload_check, trained_payloads
+from cablecal.models.modeldir import load_compensator
 from cablecal.progress import ProgressFn
 from cablecal.sim.config import load_robot
 from cablecal.sim.robot import Robot, command_lengths
@@ -314,8 +316,6 @@ def export_table(
       InputError: bad grid/box/payloads, or (``strict``) a table that misses the tolerance
         (with a suggested grid); nothing is written then.
     """
-    from cablecal.learn.modeldir import load_compensator
-
     _check_args(fmt, tolerance_mm, grid)
     model = load_compensator(model_dir)
     comp, kg, preport, warnings = _payload_plan(model, payload_kg, payloads_kg)
@@ -324,8 +324,6 @@ def export_table(
     rhash = model.meta.get("robot_config_hash")
     if rhash and rhash != robot.config_hash:
         warnings.append(f"{config}: differs from the robot config the model was trained on")
-    from cablecal import __version__
-
     meta = {
         "cablecal_version": __version__,
         "units": "m",

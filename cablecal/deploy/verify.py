@@ -19,8 +19,10 @@ import numpy as np
 from cablecal.deploy.table import interpolate, read_table
 from cablecal.errors import InputError, NumericalError
 from cablecal.metrics import error_metrics
+from cablecal.models.modeldir import load_compensator
 from cablecal.progress import ProgressFn
 from cablecal.sim.config import load_robot
+from cablecal.sim.settle import reach
 
 __all__ = ["verify_table"]
 
@@ -52,8 +54,6 @@ def verify_table(
       (``uncompensated``, ``table``, ``linear``, ``model``) holds
       :func:`cablecal.metrics.error_metrics`.
     """
-    from cablecal.sim.settle import reach
-
     if samples < 1:
         raise InputError(f"must be >= 1, got {samples}", param="samples")
     if payload_kg <= 0:
@@ -78,8 +78,6 @@ def verify_table(
             f"{table.payloads_kg[0]:g}-{table.payloads_kg[-1]:g} kg (clamped)"
         )
     if model_dir is not None:
-        from cablecal.learn.modeldir import load_compensator
-
         comp = load_compensator(model_dir).at_payload(payload_kg)
         commands["linear"] = np.asarray(comp.linear_command_m(targets))
         commands["model"] = np.asarray(comp.command_m(targets))

@@ -45,7 +45,6 @@ __all__ = [
     "parse_fix",
     "parse_priors",
     "make_layout",
-    "rotation_matrix",
 ]
 
 GROUPS = (
@@ -231,17 +230,3 @@ def make_layout(n_cables: int, fix: tuple[str, ...], priors: dict[str, float]) -
         assert len(labels) == int(np.prod(shape, dtype=int))
     free = np.array([g not in fix for g in groups])
     return Layout(shapes, tuple(names), tuple(groups), free, np.array(scale), np.array(prior))
-
-
-def rotation_matrix(rotvec: jnp.ndarray) -> jnp.ndarray:
-    """(3, 3) rotation of a rotation vector (rad; Rodrigues, smooth at zero)."""
-    theta2 = jnp.sum(rotvec**2)
-    small = theta2 < 1e-12
-    t2 = jnp.where(small, 1.0, theta2)
-    t = jnp.sqrt(t2)
-    a = jnp.where(small, 1.0 - theta2 / 6.0, jnp.sin(t) / t)
-    b = jnp.where(small, 0.5 - theta2 / 24.0, (1.0 - jnp.cos(t)) / t2)
-    x, y, z = rotvec[0], rotvec[1], rotvec[2]
-    zero = jnp.zeros_like(x)
-    k = jnp.array([[zero, -z, y], [z, zero, -x], [-y, x, zero]])
-    return jnp.eye(3, dtype=rotvec.dtype) + a * k + b * (k @ k)

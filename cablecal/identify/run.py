@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -24,22 +23,24 @@ from cablecal.atomic import atomic_write_json, atomic_write_text, sha256_bytes
 from cablecal.data.dataset import created_at
 from cablecal.data.registration import Transform, register, transform_to_dict
 from cablecal.errors import InputError
-from cablecal.identify.model import commands_for
 from cablecal.identify.report import diagnostics, parameter_table, robot_toml
-from cablecal.identify.workflow import check_options, fit_rows, metrics_on, rotvec, setup
-from cablecal.learn.model import fit_linear
-from cablecal.learn.schedule import make_folds
+from cablecal.identify.workflow import (
+    check_options,
+    fit_rows,
+    metrics_on,
+    residuals_on,
+    rotvec,
+    setup,
+)
 from cablecal.metrics import error_metrics
+from cablecal.models.folds import make_folds
+from cablecal.models.linear import fit_linear
+from cablecal.models.sidecar import sidecar_of
+from cablecal.progress import ProgressFn
 from cablecal.sim.config import robot_from_dict
 
-__all__ = ["identify_robot", "sidecar_of"]
+__all__ = ["identify_robot"]
 
-ProgressFn = Callable[[int, int, dict[str, Any]], None]
-
-
-def sidecar_of(out: str | Path) -> Path:
-    """The sidecar of ``ROBOT.toml`` is ``ROBOT.toml.json``."""
-    return Path(str(out) + ".json")
 
 
 def _identified_config(robot: Any, physics: Any) -> dict[str, Any]:
@@ -91,8 +92,9 @@ def _cv(robot, rows, layout, frame0, folds, seed, loss, max_iterations, progress
         tr = train > 0
         meas = rows.measured_m @ phys.frame_rotation.T + phys.frame_translation_m
         lin = fit_linear(meas[tr], rows.target_m[tr] - meas[tr])
+        fold = residuals_on(phys, rows, val, lin)
         for k in res:  # pooled over the folds' held-out rows
-            res[k].append(_residuals(k, phys, rows, val, lin))
+            res[k].append(fold[k])
         held_out[val] = res["physics"][-1]
     out: dict[str, Any] = {k: _pool(v) for k, v in res.items()}
     out["unconverged_folds"] = int(unconverged)
@@ -123,16 +125,6 @@ def _cv_warnings(cv: dict[str, Any], folds: int, max_iterations: int) -> list[st
         f"{cv['unconverged_folds']} of {folds} CV folds did not converge in {max_iterations} "
         "iterations; their last iterates are scored"
     ]
-
-
-def _residuals(kind, phys, rows, sel, lin) -> np.ndarray:
-    meas = rows.measured_m[sel] @ phys.frame_rotation.T + phys.frame_translation_m
-    t = rows.target_m[sel]
-    if kind == "raw":
-        return t - meas
-    if kind == "linear":
-        return t - meas - np.asarray(lin.error_m(meas))
-    return t - commands_for(phys, meas, rows.payload_kg[sel])
 
 
 def _pool(parts: list[np.ndarray]) -> dict[str, float]:

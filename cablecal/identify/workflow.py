@@ -1,12 +1,12 @@
 """``cablecal identify``: fit a robot config's physical parameters to measured rows.
 
-Least squares through the static oracle (:mod:`cablecal.identify.model`), priors centred on the
+Least squares through the static oracle (:mod:`cablecal.models.physics`), priors centred on the
 nominal config (:mod:`cablecal.identify.params`), Levenberg-Marquardt in float64 on the CPU
 with JAX Jacobians (:mod:`cablecal.identify.solve`). Residuals are ``measured - predicted`` in
 the robot frame (the tracker frame mapped by the fitted rigid transform). Reported metrics are
 in the compensators' terms (as ``cablecal evaluate``): ``physics`` is ``target - c(measured)``
 with ``c`` the command the identified model needs to reach the measured point, beside ``raw``
-(``target - measured``) and ``linear`` (:func:`cablecal.learn.model.fit_linear`), on the fitted
+(``target - measured``) and ``linear`` (:func:`cablecal.models.linear.fit_linear`), on the fitted
 rows and on k-fold held-out rows (each fold refitted from the nominal). Everything is computed
 before anything is written; the robot TOML and its ``.json`` sidecar are written atomically.
 """
@@ -14,7 +14,6 @@ before anything is written; the robot TOML and its ``.json`` sidecar are written
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -24,7 +23,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from cablecal.errors import ConfigError, InputError
-from cablecal.identify.model import Nominal, Physics, commands_for, reached, to_robot_frame
 from cablecal.identify.params import (
     LOWER_BOUNDED,
     Layout,
@@ -32,21 +30,28 @@ from cablecal.identify.params import (
     make_layout,
     parse_fix,
     parse_priors,
-    rotation_matrix,
     unflatten,
 )
 from cablecal.identify.rows import Rows, load_rows
 from cablecal.identify.solve import FitResult, solve
 from cablecal.metrics import error_metrics
+from cablecal.models.physics import (
+    Nominal,
+    Physics,
+    reached,
+    rotation_matrix,
+    to_robot_frame,
+)
+from cablecal.models.prior import PhysicsPrior
 from cablecal.programs import stored_call
+from cablecal.progress import ProgressFn
 from cablecal.sim.config import load_robot, resolve_config
 from cablecal.sim.robot import Robot
 
-__all__ = ["LOSSES", "FRAMES", "fit_rows", "metrics_on", "load_nominal", "rotvec"]
+__all__ = ["LOSSES", "FRAMES", "fit_rows", "metrics_on", "residuals_on", "load_nominal", "rotvec"]
 
 LOSSES = ("l2", "huber")
 FRAMES = ("fit", "none")
-ProgressFn = Callable[[int, int, dict[str, Any]], None]
 
 
 def load_nominal(config: str | Path) -> Robot:
@@ -184,25 +189,33 @@ def fit_rows(
     return fit, Physics(robot, dev, r_total, t_total), full
 
 
-def metrics_on(
+def residuals_on(
     physics: Physics, rows: Rows, sel: np.ndarray, linear: Any
-) -> dict[str, dict[str, float]]:
-    """``raw``, ``linear`` and ``physics`` metrics (command space) on the rows ``sel``.
+) -> dict[str, np.ndarray]:
+    """(N, 3) ``raw``, ``linear`` and ``physics`` residuals (command space, m) on the rows ``sel``.
 
     Args:
       physics: the identified physics (its frame maps the measured points).
       rows: all rows.
       sel: (N,) bool, the rows to score.
-      linear: a fitted :class:`cablecal.learn.model.LinearBaseline` (robot-frame inputs).
+      linear: a fitted :class:`cablecal.models.linear.LinearBaseline` (robot-frame inputs).
     """
-    meas = rows.measured_m[sel] @ physics.frame_rotation.T + physics.frame_translation_m
+    prior = PhysicsPrior.identified(physics)
+    measured = rows.measured_m[sel]
+    meas = prior.robot_frame_m(measured)
     target = rows.target_m[sel]
-    cmd = commands_for(physics, meas, rows.payload_kg[sel])
     return {
-        "raw": error_metrics(target - meas),
-        "linear": error_metrics(target - meas - np.asarray(linear.error_m(meas))),
-        "physics": error_metrics(target - cmd),
+        "raw": target - meas,
+        "linear": target - meas - np.asarray(linear.error_m(meas)),
+        "physics": target - measured - prior.error_m(measured, rows.payload_kg[sel]),
     }
+
+
+def metrics_on(
+    physics: Physics, rows: Rows, sel: np.ndarray, linear: Any
+) -> dict[str, dict[str, float]]:
+    """The metrics (:func:`cablecal.metrics.error_metrics`) of :func:`residuals_on`."""
+    return {k: error_metrics(v) for k, v in residuals_on(physics, rows, sel, linear).items()}
 
 
 def check_options(loss: str, frame: str, folds: int, max_iterations: int) -> None:

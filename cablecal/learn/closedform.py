@@ -3,27 +3,27 @@
 All in the source's standardised units. ``fn`` (N, 3) is a source member's corrected output,
 ``xn`` (N, C) the standardised input (C = 3 positions, or 4 with the payload of a payload-aware
 model, so the corrections can depend on the payload), ``w`` (N,) row weights (bootstrap counts
-or fold masks). A post-correction has P = 3 + C + 1 rows (:func:`cablecal.learn.model.n_post`).
+or fold masks). A post-correction has P = 3 + C + 1 rows (:func:`cablecal.models.mlp.n_post`).
 
 - ``offset``: ``post[6] = median(y - fn)`` per axis (robust to a few bad rows);
 - ``affine``: ridge regression of the residual ``y - fn`` on ``[fn, xn, 1]``; the slope rows
   are pulled towards 0 with strength ``ridge``, the intercept is free;
 - ``head``: the output layer refitted on the features it is linear in, ``Phi`` (the last hidden
   layer's activations and 1, times each payload term for a payload-aware network, see
-  :func:`cablecal.learn.model.head_features`): weighted ridge regression of ``y`` on ``Phi``
+  :func:`cablecal.models.mlp.head_features`): weighted ridge regression of ``y`` on ``Phi``
   pulled towards the source's output layer ``B0``. It is the exact minimiser of the training
   objective of :mod:`cablecal.learn.trainloop` with only the last layer trainable
   (``(Phi' W Phi + 3 lam I) B = Phi' W y + 3 lam B0``).
 
 ``offset`` and ``affine`` leave the network untouched and return a post-correction (P, 3) of
-:mod:`cablecal.learn.model`; :func:`compose_post` puts it on top of the source member's own.
+:mod:`cablecal.models.mlp`; :func:`compose_post` puts it on top of the source member's own.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from cablecal.learn.model import n_post
+from cablecal.models.mlp import n_post
 
 __all__ = [
     "AFFINE_RIDGE_GRID",

@@ -26,20 +26,30 @@ import numpy as np
 
 from cablecal import __version__
 from cablecal.data.dataset import Dataset, read_dataset
-from cablecal.data.payloads import combine_datasets, row_payloads
+from cablecal.data.payloads import combine_datasets
 from cablecal.errors import InputError
-from cablecal.learn.model import fit_linear
-from cablecal.learn.modeldir import Compensator, load_compensator, save_model_dir
-from cablecal.learn.nearest import nearest_payload_kg, single_payload
+from cablecal.learn.fitchecks import (
+    check_robot,
+    check_source,
+    nearest_payload,
+    payload_aware,
+    row_payloads_of,
+)
+from cablecal.learn.nearest import single_payload
 from cablecal.learn.options import FitOptions
-from cablecal.learn.payload import distinct_payloads, extrapolation_kg, model_inputs
-from cablecal.learn.plan import FitResult, run_fit
+from cablecal.learn.payload import distinct_payloads, extrapolation_kg
+from cablecal.learn.plan import FitResult, better_of, run_fit
+from cablecal.learn.prior import prior_on_rows
 from cablecal.learn.schedule import FIT_MAX_ROWS
 from cablecal.metrics import error_metrics
+from cablecal.models.inputs import model_inputs
+from cablecal.models.linear import LinearBaseline, fit_linear
+from cablecal.models.modeldir import Compensator, load_compensator, save_model_dir
+from cablecal.models.prior import PhysicsPrior
 from cablecal.progress import ProgressFn
 from cablecal.threads import available_cpus
 
-__all__ = ["fit_files", "fit_model", "select_rows"]
+__all__ = ["Trained", "fit_files", "fit_model", "select_rows", "train_model"]
 
 
 def select_rows(n: int, samples: int | None, seed: int) -> np.ndarray:
@@ -47,59 +57,6 @@ def select_rows(n: int, samples: int | None, seed: int) -> np.ndarray:
     if samples is None or samples >= n:
         return np.arange(n)
     return np.sort(np.random.default_rng([seed, 0]).choice(n, samples, replace=False))
-
-
-def _check_source(src: Compensator, init: Path, hidden: Any, activation: str | None) -> None:
-    """Refuse a source whose architecture differs from the requested one."""
-    arch = src.config
-    bad = (hidden is not None and tuple(hidden) != arch.hidden) or (
-        activation is not None and activation != arch.activation
-    )
-    if bad:
-        want = f"{list(hidden) if hidden is not None else list(arch.hidden)} "
-        want += activation or arch.activation
-        raise InputError(
-            f"{init}: architecture {list(arch.hidden)} {arch.activation} does not match "
-            f"the requested {want} (leave hidden/activation unset to use the source's)",
-            param="init",
-        )
-
-
-def _check_robot(src: Compensator, init: Path, data: Dataset, allow: bool) -> None:
-    """Refuse a source trained on another robot config than the data's (both must declare it)."""
-    a, b = src.meta.get("robot_config_hash"), data.meta.get("robot_config_hash")
-    if a and b and a != b and not allow:
-        raise InputError(
-            f"{init}: the source was trained on another robot config than "
-            f"{data.source or 'the data'} (robot_config_hash {a[:12]} vs {b[:12]}); "
-            "set the allow-other-robot option to transfer across robots on purpose",
-            param="init",
-        )
-
-
-def _payload_aware(o: FitOptions, src: Compensator | None, init: Any) -> bool:
-    """Whether the fit is payload-aware: the source's kind with ``init``, else the option."""
-    if src is None:
-        return bool(o.payload_aware)
-    if o.payload_aware is not None and o.payload_aware != src.payload_aware:
-        kind = "payload-aware" if src.payload_aware else "payload-free"
-        raise InputError(
-            f"the --init model {init} is {kind}, and so is a model warm-started from it",
-            param="payload_aware",
-        )
-    return src.payload_aware
-
-
-def _payloads(data: Dataset, rows: np.ndarray, src: Compensator | None, init: Any) -> np.ndarray:
-    """(n,) payloads (kg) of the training rows of a payload-aware fit."""
-    kg = row_payloads(data)
-    if kg is None:
-        why = f"the --init model {init} is payload-aware" if src else "the fit is payload-aware"
-        raise InputError(
-            f"{data.source or 'the data'}: no payload (no 'payload_kg' column or sidecar key), "
-            f"but {why}; add the payload of the rows"
-        )
-    return kg[rows]
 
 
 def fit_files(
@@ -133,6 +90,121 @@ def fit_files(
     return fit_model(data, out_dir=out_dir, init=init, options=o, progress=progress)
 
 
+@dataclasses.dataclass(frozen=True)
+class Trained:
+    """A fit in memory, before anything is written: what :func:`fit_model` saves.
+
+    Attributes:
+      result: the CV choice and the chosen model (and the ``also`` candidates).
+      linear: the affine baseline on the same rows.  meta: the model.json content.
+      prior: the physics prior of the fit (``options.physics``) or None; the chosen model
+        stands on it when ``result.on_prior``.
+      warnings: what the report says beside the numbers.
+      rows: (n,) the training rows of the data.  payload_aware: the model reads the payload.
+    """
+
+    result: FitResult
+    linear: LinearBaseline
+    meta: dict[str, Any]
+    prior: PhysicsPrior | None
+    warnings: list[str]
+    rows: np.ndarray
+    payload_aware: bool
+
+    def compensator(self, label: str | None = None) -> Compensator:
+        """The chosen model (or the fitted candidate ``label`` of ``also``) as a loaded model
+        directory would be: its network, on the prior when the candidate stands on it."""
+        fm = self.result.model if label is None else self.result.others[label]
+        prior = self.prior if fm.candidate.on_prior else None
+        return Compensator(self.meta, fm.network, self.linear, prior)
+
+
+def _options(options: FitOptions | None, option_values: dict[str, Any]) -> FitOptions:
+    if options is None:
+        try:
+            return FitOptions(**option_values)
+        except TypeError as exc:
+            raise InputError(f"unknown fit option: {exc}") from None
+    if option_values:
+        raise InputError(f"pass either options or option values, not both: {list(option_values)}")
+    return options
+
+
+def train_model(
+    data: Dataset,
+    *,
+    init: str | Path | None = None,
+    options: FitOptions | None = None,
+    progress: ProgressFn | None = None,
+    also: tuple[str, ...] = (),
+    source: Compensator | None = None,
+    **option_values: Any,
+) -> Trained:
+    """Fit the compensator and the linear baseline on ``data``, in memory (see :func:`fit_model`).
+
+    Args:
+      data, init, options, progress, option_values: as :func:`fit_model`.
+      also: further candidates to fit on all rows (by label), see ``FitResult.others``.
+      source: the model directory ``init`` already loaded (read from ``init`` when None).
+
+    Raises:
+      InputError: bad options or source model.  NumericalError: the fit diverged.
+    """
+    o = _options(options, option_values)
+    o.check(len(data))
+    samples, notes = o.samples, []
+    if samples is None and len(data) > FIT_MAX_ROWS:
+        samples = FIT_MAX_ROWS
+        notes.append(
+            f"trained on a seeded subset of {FIT_MAX_ROWS:,} of the {len(data):,} rows "
+            "(--samples N to use more)"
+        )
+    rows = select_rows(len(data), samples, o.seed)
+    x_m = data.measured_m[rows]
+    e_m = data.target_m[rows] - x_m
+    src = source
+    if init is not None:
+        src = src if src is not None else load_compensator(init)
+        check_source(src, Path(init), o.hidden, o.activation)
+        check_robot(src, Path(init), data, o.allow_other_robot)
+    aware = payload_aware(o, src, init)
+    asked_aware = o.payload_aware
+    o = dataclasses.replace(o, payload_aware=aware)
+    kg = row_payloads_of(data, rows, src, init) if aware else None
+    x_in = model_inputs(x_m, kg) if aware else x_m
+    on_rows = None if o.physics is None else prior_on_rows(o.physics, data, rows, kg, e_m)
+    prior_kw = on_rows.run_fit_kwargs() if on_rows is not None else {}
+    result = run_fit(x_in, e_m, src=src, options=o, progress=progress, also=also, **prior_kw)
+    read_at = nearest_payload(src, kg, asked_aware)
+    if read_at is not None:  # the source as the single-payload model at its nearest payload
+        src_1 = single_payload(src, read_at)
+        o_1 = dataclasses.replace(o, payload_aware=False)
+        result_1 = run_fit(
+            x_m, e_m, src=src_1, options=o_1, progress=progress, also=also, **prior_kw
+        )
+        result, keep_1 = better_of(result, result_1, f"at {read_at:g}kg: ")
+        if keep_1:
+            src, o, aware, kg, x_in = src_1, o_1, False, None, x_m
+        else:
+            read_at = None
+    lin = fit_linear(x_in, e_m)
+    meta = _meta(data, rows, result, lin, init, src, o, x_in)
+    meta["source_read_at_payload_kg"] = read_at
+    if on_rows is not None:
+        meta["metrics"]["train"]["physics"] = error_metrics(e_m - on_rows.error_m)
+        meta["metrics"]["val"]["physics_mae_mm"] = result.cv.candidates_mm.get("physics")
+        # rows whose residual candidates were validated on the physics' held-out residual
+        meta["metrics"]["val"]["physics_held_out_rows"] = on_rows.held_out_rows
+        if result.on_prior:
+            meta["physics"] = on_rows.prior.to_dict()
+    warnings = list(data.meta.get("warnings") or []) + notes
+    far = extrapolation_kg(meta["source_payloads_kg"] or [], kg) if kg is not None else 0.0
+    if far > 0:
+        warnings.append(f"the new rows lie up to {far:g} kg outside the source's payloads")
+    prior = None if on_rows is None else on_rows.prior
+    return Trained(result, lin, meta, prior, warnings, rows, aware)
+
+
 def fit_model(
     data: Dataset,
     *,
@@ -161,150 +233,25 @@ def fit_model(
       InputError: bad options or source model.  NumericalError: the fit diverged.
     """
     t0 = time.time()
-    if options is None:
-        try:
-            options = FitOptions(**option_values)
-        except TypeError as exc:
-            raise InputError(f"unknown fit option: {exc}") from None
-    elif option_values:
-        raise InputError(f"pass either options or option values, not both: {list(option_values)}")
-    o = options
-    o.check(len(data))
-    samples, notes = o.samples, []
-    if samples is None and len(data) > FIT_MAX_ROWS:
-        samples = FIT_MAX_ROWS
-        notes.append(
-            f"trained on a seeded subset of {FIT_MAX_ROWS:,} of the {len(data):,} rows "
-            "(--samples N to use more)"
-        )
-    rows = select_rows(len(data), samples, o.seed)
-    x_m = data.measured_m[rows]
-    e_m = data.target_m[rows] - x_m
-    src = None
-    if init is not None:
-        src = load_compensator(init)
-        _check_source(src, Path(init), o.hidden, o.activation)
-        _check_robot(src, Path(init), data, o.allow_other_robot)
-    aware = _payload_aware(o, src, init)
-    o = dataclasses.replace(o, payload_aware=aware)
-    kg = _payloads(data, rows, src, init) if aware else None
-    x_in = model_inputs(x_m, kg) if aware else x_m
-    prior, prior_m, prior_cv, prior_val_m, held_rows = _prior(o, data, rows, kg, e_m)
-    prior_kw = {"prior_m": prior_m, "prior_cv_mm": prior_cv, "prior_val_m": prior_val_m}
-    result = run_fit(x_in, e_m, src=src, options=o, progress=progress, **prior_kw)
-    read_at = _nearest_payload(src, kg, options.payload_aware)
-    if read_at is not None:  # the source as the single-payload model at its nearest payload
-        src_1 = single_payload(src, read_at)
-        o_1 = dataclasses.replace(o, payload_aware=False)
-        result_1 = run_fit(x_m, e_m, src=src_1, options=o_1, progress=progress, **prior_kw)
-        result, keep_1 = _better(result, result_1, f"at {read_at:g}kg: ")
-        if keep_1:
-            src, o, aware, kg, x_in = src_1, o_1, False, None, x_m
-        else:
-            read_at = None
-    lin = fit_linear(x_in, e_m)
-    meta = _meta(data, rows, result, lin, init, src, o, x_in)
-    meta["source_read_at_payload_kg"] = read_at
-    if prior is not None:
-        meta["metrics"]["train"]["physics"] = error_metrics(e_m - prior_m)
-        meta["metrics"]["val"]["physics_mae_mm"] = result.cv.candidates_mm.get("physics")
-        # rows whose residual candidates were validated on the physics' held-out residual
-        meta["metrics"]["val"]["physics_held_out_rows"] = held_rows
-        if result.on_prior:
-            meta["physics"] = prior.to_dict()
-    warnings = list(data.meta.get("warnings") or []) + notes
-    far = extrapolation_kg(meta["source_payloads_kg"] or [], kg) if kg is not None else 0.0
-    if far > 0:
-        warnings.append(f"the new rows lie up to {far:g} kg outside the source's payloads")
-    fm = result.model
-    save_model_dir(out_dir, meta, fm.params, fm.post, result.history)
+    t = train_model(data, init=init, options=options, progress=progress, **option_values)
+    fm, meta = t.result.model, t.meta
+    save_model_dir(out_dir, meta, fm.network.params, fm.network.post, t.result.history)
     return {
         "out": str(out_dir),
         "rows": len(data),
-        "rows_train": len(rows),
+        "rows_train": len(t.rows),
         "strategy": fm.strategy,
-        "transfer": o.transfer if src else None,
-        "cv": result.cv.to_dict(),
+        "transfer": meta["options"]["transfer"] if meta["source_model"] else None,
+        "cv": t.result.cv.to_dict(),
         "metrics": meta["metrics"],
         "seconds": round(time.time() - t0, 3),
         "cpu_threads": meta["cpu_threads"],
         "ensemble": meta["ensemble"],
-        "payload_aware": aware,
+        "payload_aware": t.payload_aware,
         "payloads_kg": meta["payloads_kg"],
         "physics": (meta.get("physics") or {}).get("path"),
-        "warnings": warnings,
+        "warnings": t.warnings,
     }
-
-
-def _nearest_payload(
-    src: Compensator | None, kg: np.ndarray | None, asked: bool | None
-) -> float | None:
-    """The payload (kg) to read a payload-aware source at for a second set of candidates:
-    with one new payload and no explicit payload-aware option, the trained payload nearest it
-    (:mod:`cablecal.learn.nearest`); else None."""
-    if src is None or not src.payload_aware or kg is None or asked is not None:
-        return None
-    new = distinct_payloads(kg)
-    trained = src.meta.get("payloads_kg") or []
-    if len(new) != 1 or not trained:
-        return None
-    return nearest_payload_kg(trained, new[0])
-
-
-def _better(a: FitResult, b: FitResult, prefix: str) -> tuple[FitResult, bool]:
-    """The result with the lower CV score (``a`` on a tie or without CV), its CV report
-    holding both sets of scores (``b``'s keys prefixed), and whether it is ``b``."""
-    take_b = a.cv.best_mm is not None and b.cv.best_mm is not None and b.cv.best_mm < a.cv.best_mm
-    keep, other = (b, a) if take_b else (a, b)
-    tag = (lambda k: prefix + k) if take_b else (lambda k: k)
-    tag_other = (lambda k: k) if take_b else (lambda k: prefix + k)
-    cv = dataclasses.replace(
-        keep.cv,
-        scores_mm={
-            **{tag_other(k): v for k, v in other.cv.scores_mm.items()},
-            **{tag(k): v for k, v in keep.cv.scores_mm.items()},
-        },
-        candidates_mm={
-            **{tag_other(k): v for k, v in other.cv.candidates_mm.items()},
-            **{tag(k): v for k, v in keep.cv.candidates_mm.items()},
-        },
-        chosen=tag(keep.cv.chosen),
-    )
-    return dataclasses.replace(keep, cv=cv), take_b
-
-
-def _prior(
-    o: FitOptions, data: Dataset, rows: np.ndarray, kg: np.ndarray | None, e_m: np.ndarray
-) -> tuple:
-    """(prior, (n, 3) its error on the training rows (m), its CV score or None, (n, 3) the
-    residuals to validate on or None, how many of them are held-out ones) with ``--physics``
-    (``e_m``: the rows' errors, m), else (None, None, None, None, 0)."""
-    if o.physics is None:
-        return None, None, None, None, 0
-    from cablecal.learn.prior import held_out_residuals, load_prior, prior_cv_mae_mm
-
-    prior = load_prior(o.physics, data.meta.get("frame", "robot"))
-    if kg is None:
-        kg = row_payloads(data)
-        if kg is None:
-            raise InputError(
-                f"{data.source or 'the data'}: no payload (no 'payload_kg' column or sidecar "
-                "key), which the physics prior needs",
-                param="physics",
-            )
-        kg = kg[rows]
-    prior_m = prior.error_m(data.measured_m[rows], kg)
-    held = held_out_residuals(
-        prior, data.sha256 or None, data.target_m[rows], data.measured_m[rows]
-    )
-    cv_mm = prior_cv_mae_mm(prior, data.sha256 or None)
-    if held is None:
-        return prior, prior_m, cv_mm, None, 0
-    # the residual candidates' validation targets: a row's held-out residual where identify
-    # kept one, else what the physics leaves in-sample
-    found = ~np.isnan(held[:, 0])
-    val_m = np.where(found[:, None], held, e_m - prior_m)
-    return prior, prior_m, cv_mm, val_m, int(found.sum())
 
 
 def _meta(data, rows, result, lin, init, src, o: FitOptions, x_in) -> dict[str, Any]:
@@ -339,10 +286,7 @@ def _meta(data, rows, result, lin, init, src, o: FitOptions, x_in) -> dict[str, 
             "data_sha256": src.meta.get("data_sha256"),
         }
     return {
-        "architecture": fm.config.to_dict(),
-        "ensemble": int(fm.post.shape[0]),
-        "input_scaler": fm.in_scaler.to_dict(),
-        "output_scaler": fm.out_scaler.to_dict(),
+        **fm.network.to_dict(),
         "linear": lin.to_dict(),
         "units": "m",
         "frame": "robot",

@@ -8,84 +8,48 @@ seeded bootstrap row weights (:func:`cablecal.learn.schedule.member_row_weights`
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from cablecal.errors import NumericalError
-from cablecal.learn.model import (
-    ModelConfig,
-    Scaler,
-    head_features,
-    member,
-    members_error_m,
-    n_post,
-    output_layer,
-    predict_members,
-    stack_states,
-    state_of,
-)
-from cablecal.learn.modeldir import Compensator
 from cablecal.learn.schedule import member_row_weights
-from cablecal.learn.strategies import SourceView, Strategy
+from cablecal.learn.setup import Setup
+from cablecal.learn.source import source_member
+from cablecal.learn.strategies import Candidate, Strategy
 from cablecal.learn.trainloop import run_loop
+from cablecal.models.ensemble import Network
+from cablecal.models.mlp import member, n_post, stack_states, state_of
 from cablecal.progress import ProgressFn
 
-if TYPE_CHECKING:
-    from cablecal.learn.cvplan import Setup
-
-__all__ = ["FittedModel", "fit_members", "source_member", "source_view"]
+__all__ = ["FittedModel", "fit_members"]
 
 
 @dataclasses.dataclass(frozen=True)
 class FittedModel:
-    """One strategy fitted on all training rows (what a model directory stores).
+    """One strategy fitted on all training rows: the network and how it was trained.
 
     Attributes:
-      strategy: its name.  hyper: the hyperparameters used ({"l2", "steps"}, {"ridge"}, ...).
-      config, graphdef: the architecture.
-      params: (K, ...) stacked network weights.  post: (K, P, 3) post-corrections.
-      in_scaler, out_scaler: the standardisation (m).
+      candidate: what was fitted (a strategy, on the physics prior or not).
+      hyper: the hyperparameters used ({"l2", "steps"}, {"ridge"}, ...).
+      network: the fitted error model (what a model directory stores).
       history: the final training loop's {"step", "loss"} ({} for closed-form strategies).
     """
 
-    strategy: str
+    candidate: Candidate
     hyper: dict[str, Any]
-    config: ModelConfig
-    graphdef: Any
-    params: Any
-    post: np.ndarray
-    in_scaler: Scaler
-    out_scaler: Scaler
+    network: Network
     history: dict[str, Any]
+
+    @property
+    def strategy(self) -> str:
+        """The candidate's label ("scratch", "physics+head", "physics", ...)."""
+        return self.candidate.label
 
     def error_m(self, x_m: np.ndarray) -> np.ndarray:
         """(N, C) inputs (positions m, [payload kg]) -> (N, 3) ensemble-mean error (m)."""
-        scalers = (self.in_scaler, self.out_scaler)
-        return members_error_m(self.graphdef, self.params, self.post, scalers, x_m).mean(axis=0)
-
-
-_head_features = jax.jit(head_features, static_argnums=0)
-
-
-def source_member(src: Compensator, i: int) -> Any:
-    """Weights of member ``i % K`` of the source model."""
-    return member(src.params, i % src.ensemble)
-
-
-def source_view(s: Setup, i: int, rows: np.ndarray) -> SourceView:
-    """What closed-form strategies see of source member ``i`` on ``rows`` (standardised)."""
-    xn = s.warm[0].transform(s.x_m[rows])
-    p = source_member(s.src, i)
-    k = i % s.src.ensemble
-    one = jax.tree.map(lambda a: a[None], p)
-    post = jnp.asarray(s.src.post[k : k + 1], jnp.float32)
-    xj = jnp.asarray(xn, jnp.float32)
-    fn = np.asarray(predict_members(s.graphdef, one, post, xj)[0], np.float64)
-    h = np.asarray(_head_features(s.graphdef, p, xj), np.float64)
-    return SourceView(xn, fn, h, output_layer(p))
+        return self.network.error_m(x_m)
 
 
 def _closed_members(st: Strategy, hyper: dict[str, Any], s: Setup, w: np.ndarray):
@@ -94,7 +58,7 @@ def _closed_members(st: Strategy, hyper: dict[str, Any], s: Setup, w: np.ndarray
     value = float(hyper.get(st.hyper, 0.0)) if st.hyper else 0.0
     params, posts = [], []
     for i in range(s.ensemble):
-        coef = st.solve(source_view(s, i, rows), yn, value, w[i])
+        coef = st.solve(s.source_view(i, rows), yn, value, w[i])
         p, post = st.install(source_member(s.src, i), s.src.post[i % s.src.ensemble], coef)
         params.append(p)
         posts.append(post)
@@ -156,4 +120,5 @@ def fit_members(
     if not all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree.leaves(params)):
         raise NumericalError("fit diverged (NaN/inf weights); nothing was written")
     sx, se = s.scalers(st)
-    return FittedModel(st.name, dict(hyper), s.config, s.graphdef, params, post, sx, se, hist)
+    network = Network(s.config, s.graphdef, params, post, sx, se)
+    return FittedModel(Candidate(st.name), dict(hyper), network, hist)

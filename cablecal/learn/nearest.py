@@ -1,6 +1,6 @@
 """A payload-aware model read as the single-payload model it is at one payload.
 
-A payload-aware network (:mod:`cablecal.learn.model`) reads ``(x, y, z)`` through its trunk and
+A payload-aware network (:mod:`cablecal.models.mlp`) reads ``(x, y, z)`` through its trunk and
 the payload only through the weights of its output fields, ``out = sum_k b_k(q) field_k``; its
 post-correction is affine in the standardised payload ``q``. At a fixed payload both are plain
 linear maps again, so the model at that payload *is* a payload-free network of the same trunk:
@@ -23,9 +23,11 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from cablecal.learn.model import LinearBaseline, ModelConfig, Scaler, graphdef_of
-from cablecal.learn.modeldir import Compensator, flat_to_params, params_to_flat
-from cablecal.learn.payload import payload_basis
+from cablecal.models.ensemble import Network
+from cablecal.models.linear import LinearBaseline
+from cablecal.models.mlp import ModelConfig, graphdef_of, payload_basis
+from cablecal.models.modeldir import Compensator, flat_to_params, params_to_flat
+from cablecal.models.scaler import Scaler
 
 __all__ = ["nearest_payload_kg", "single_payload"]
 
@@ -91,13 +93,12 @@ def single_payload(src: Compensator, payload_kg: float) -> Compensator:
         payloads_kg=None,
         read_at_payload_kg=float(payload_kg),
     )
+    network = Network(
+        new_cfg, graphdef_of(new_cfg), params, post3.astype(np.float32), in_sc, src.out_scaler
+    )
     return dataclasses.replace(
         src,
         meta=meta,
-        config=new_cfg,
-        graphdef=graphdef_of(new_cfg),
-        params=params,
-        post=post3.astype(np.float32),
-        in_scaler=in_sc,
+        network=network,
         linear=lin,
     )

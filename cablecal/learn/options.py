@@ -12,9 +12,11 @@ from typing import Any
 
 from cablecal.errors import InputError
 
-__all__ = ["DEFAULT_HIDDEN", "LOSSES", "OPTIMIZERS", "TRANSFERS", "FitOptions"]
+__all__ = ["DEFAULT_HIDDEN", "LOSSES", "OPTIMIZERS", "TRANSFERS", "WARM_STRATEGIES", "FitOptions"]
 
-TRANSFERS = ("auto", "full", "head", "offset", "affine")
+WARM_STRATEGIES = ("full", "head", "offset", "affine")
+"""The strategies that start from a source model (:mod:`cablecal.learn.strategies`)."""
+TRANSFERS = ("auto", *WARM_STRATEGIES)
 """Warm-start choices (``auto``: every strategy of :mod:`cablecal.learn.strategies`, by CV)."""
 LOSSES = ("l2", "l1")
 OPTIMIZERS = ("lbfgs", "adam")
@@ -77,7 +79,7 @@ class FitOptions:
         _choice("loss", self.loss, LOSSES)
         _choice("optimizer", self.optimizer, OPTIMIZERS)
         if self.activation is not None:
-            from cablecal.learn.model import ACTIVATIONS  # jax: not imported for the CLI's enums
+            from cablecal.models.mlp import ACTIVATIONS  # jax: not imported for the CLI's enums
 
             _choice("activation", self.activation, tuple(ACTIVATIONS))
         if self.samples is not None and not 1 <= self.samples <= n_rows:

@@ -11,7 +11,7 @@ rows, so what is validated is interpolation between payloads (holding out the li
 heaviest would validate extrapolation). A candidate's score is the mean of the two (row folds
 weighted by their rows, then payload folds by theirs), see :func:`fold_weights`. Four payloads
 at least, because the network reads the payload through a 3-term curve
-(:mod:`cablecal.learn.model`): with 3 payloads a held-out one leaves 2 to pin down 3 terms, and
+(:mod:`cablecal.models.mlp`): with 3 payloads a held-out one leaves 2 to pin down 3 terms, and
 that fold then judges the prior, not the interpolation (measured: benchmarks/RESULTS.md).
 
 The payload basis of a fit is the strategy's (:mod:`cablecal.learn.strategies`); its node
@@ -30,19 +30,14 @@ from __future__ import annotations
 
 from typing import Any
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from cablecal.errors import InputError
+from cablecal.models.scaler import Scaler
 
 __all__ = [
-    "PAYLOAD_BASES",
-    "payload_basis",
     "MIN_PAYLOADS_FOR_CV",
     "ROW_SHARE",
     "distinct_payloads",
-    "model_inputs",
     "input_scaler",
     "payload_folds",
     "budget_rows",
@@ -64,36 +59,14 @@ def distinct_payloads(payload_kg: np.ndarray) -> list[float]:
     return [float(v) for v in np.unique(np.round(np.asarray(payload_kg, np.float64), 6))]
 
 
-def model_inputs(position_m: np.ndarray, payload_kg: Any) -> np.ndarray:
-    """(N, 4) inputs of a payload-aware model: positions (m) and the payload (kg).
-
-    Args:
-      position_m: (N, 3) positions (m).
-      payload_kg: one payload for every row, or (N,) one per row.
-
-    Raises:
-      InputError: a payload count that does not match the rows, or a payload <= 0.
-    """
-    p = np.asarray(position_m, dtype=np.float64).reshape(-1, 3)
-    kg = np.asarray(payload_kg, dtype=np.float64)
-    kg = np.full(len(p), float(kg)) if kg.ndim == 0 else kg.reshape(-1)
-    if len(kg) != len(p):
-        raise InputError(f"{len(kg)} payloads for {len(p)} positions", param="payload")
-    if not np.all(np.isfinite(kg)) or np.any(kg <= 0):
-        raise InputError(f"must be > 0 kg, got {float(kg.min()):g}", param="payload")
-    return np.concatenate([p, kg[:, None]], axis=1)
-
-
 def input_scaler(x: np.ndarray) -> Any:
     """The input standardisation of a fit on inputs ``x`` (N, 3 or 4): positions to zero mean
     and unit std; the payload (4th column) divided by its mean, ``q = m / m_ref``, so that
     ``q > 0`` and ``q = 1`` at the mean training payload (``model.payload_basis`` reads it).
 
     Returns:
-      A :class:`cablecal.learn.model.Scaler`.
+      A :class:`cablecal.models.scaler.Scaler`.
     """
-    from cablecal.learn.model import Scaler  # jax: not imported for evaluate's checks
-
     sc = Scaler.fit(x)
     if x.shape[1] == 3:
         return sc
@@ -198,25 +171,3 @@ def payload_check(meta: dict[str, Any], payload_kg: Any) -> tuple[dict[str, Any]
             f"{min(trained):g}-{max(trained):g} kg (extrapolation)"
         )
     return report, warnings
-
-
-PAYLOAD_BASES = ("", "inverse", "quadratic")
-"""How a payload-aware network reads the payload (:mod:`cablecal.learn.model`)."""
-
-
-def _terms(q: Any, kind: str, k: int, xp: Any = jnp) -> Any:
-    """(..., k) the first k terms of the family ``kind`` at scaled payloads q."""
-    terms = [xp.ones_like(q), q, 1.0 / q if kind == "inverse" else q * q]
-    return xp.stack(terms[:k], axis=-1)
-
-
-def payload_basis(q: jax.Array, kind: str, nodes: tuple[float, ...]) -> jax.Array:
-    """(N,) scaled payloads q = m / m_ref -> (N, K) interpolation weights through the K
-    ``nodes`` (:mod:`cablecal.learn.model`); q <= 0 (the zero rows that pad a batch) reads as q = 1.
-
-    Example: at ``q = nodes[j]`` the weights are the unit vector j.
-    """
-    k = len(nodes)
-    inv = np.linalg.inv(_terms(np.asarray(nodes, np.float64), kind, k, np))
-    q = jnp.where(q > 0, q, 1.0)
-    return _terms(q, kind, k) @ jnp.asarray(inv, q.dtype)

@@ -6,8 +6,10 @@ All iterative candidates x L2 strengths x folds are trained in one :func:`run_lo
 compiled program), with early stopping by the recorded out-of-fold error; closed-form candidates
 are solved exactly per fold. Then the chosen strategy is fitted on all rows as an ensemble.
 
-With a physics prior (:mod:`cablecal.learn.prior`) every candidate is also scored on what the
-physics leaves (``physics+NAME``), beside "physics only" (``physics``), on the same folds.
+With a physics prior (:mod:`cablecal.models.prior`) every candidate is also scored on what the
+physics leaves, beside "physics only", on the same folds. A candidate is a :class:`Candidate`
+(a strategy, and whether it stands on the prior); its label (``physics+NAME``, ``physics``)
+is only how ``model.json`` and the reports print it.
 """
 
 from __future__ import annotations
@@ -19,26 +21,18 @@ from typing import Any
 import numpy as np
 
 from cablecal.errors import NumericalError
-from cablecal.learn.cvplan import Setup, cv_closed, cv_loops, defaults_without_cv, linear_cv
+from cablecal.learn.cvplan import cv_closed, cv_loops, defaults_without_cv, linear_cv
 from cablecal.learn.members import FittedModel, fit_members
-from cablecal.learn.model import (
-    Scaler,
-    n_post,
-    output_layer,
-    stack_states,
-    state_of,
-    with_output_layer,
-)
-from cablecal.learn.modeldir import Compensator
 from cablecal.learn.options import FitOptions
-from cablecal.learn.strategies import STRATEGY_TABLE, candidates
+from cablecal.learn.setup import Setup
+from cablecal.learn.strategies import PHYSICS_ONLY, STRATEGY_TABLE, Candidate, candidates
+from cablecal.models.ensemble import Network
+from cablecal.models.mlp import n_post, output_layer, stack_states, state_of, with_output_layer
+from cablecal.models.modeldir import Compensator
+from cablecal.models.scaler import Scaler
 from cablecal.progress import ProgressFn
 
-__all__ = ["CvReport", "FitResult", "run_fit", "PHYSICS_ONLY"]
-
-PHYSICS_ONLY = "physics"
-"""The candidate "physics only" of a fit with a physics prior; ``physics+NAME`` is strategy
-NAME fitted on what the physics leaves."""
+__all__ = ["Candidate", "CvReport", "FitResult", "run_fit", "better_of", "PHYSICS_ONLY"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,17 +103,26 @@ class _Progress:
         return cb
 
 
-def _score(cands, s: Setup, prog: _Progress, loops) -> tuple[dict, dict, dict]:
+def _score(cands, s: Setup, prog: _Progress, loops, on_prior: bool) -> tuple[dict, dict, dict]:
     """(best, scores, cv curves) of the candidates on the CV folds of ``s`` (defaults
-    without CV)."""
+    without CV), keyed by :class:`Candidate` (best) and by label (scores, curves)."""
     if s.folds is None:
-        return defaults_without_cv(cands, s), {}, {}
-    best, scores, curves = cv_loops(loops, s, prog.phase(s.loop_steps(loops)))
-    for c in cands:
-        if c.closed_form:
-            best[c.name], sc = cv_closed(c, s)
-            scores.update(sc)
-    return best, scores, curves
+        best, scores, curves = defaults_without_cv(cands, s), {}, {}
+    else:
+        best, scores, curves = cv_loops(loops, s, prog.phase(s.loop_steps(loops)))
+        for c in cands:
+            if c.closed_form:
+                best[c.name], sc = cv_closed(c, s)
+                scores.update(sc)
+
+    def label(k: str) -> str:
+        return f"{PHYSICS_ONLY}+{k}" if on_prior else k
+
+    return (
+        {Candidate(k, on_prior): v for k, v in best.items()},
+        {label(k): v for k, v in scores.items()},
+        {label(k): v for k, v in curves.items()},
+    )
 
 
 def _physics_only_mm(s: Setup, cv_mm: float | None) -> float:
@@ -142,7 +145,8 @@ def _physics_only_model(s: Setup) -> FittedModel:
     zero = Scaler(mean=np.zeros_like(se.mean), std=se.std)
     post = np.zeros((1, n_post(s.config.n_in), 3), np.float32)
     stacked = stack_states([params])
-    return FittedModel(PHYSICS_ONLY, {}, s.config, s.graphdef, stacked, post, sx, zero, {})
+    network = Network(s.config, s.graphdef, stacked, post, sx, zero)
+    return FittedModel(Candidate(None, on_prior=True), {}, network, {})
 
 
 def run_fit(
@@ -188,40 +192,38 @@ def run_fit(
     loops = [c for c in cands if not c.closed_form]
     runs = 1 if prior_m is None else 2
     prog = _Progress(progress, runs * s.loop_steps(loops) + s.final_steps(cands[0]))
-    best, scores, curves = _score(cands, s, prog, loops)
+    best, scores, curves = _score(cands, s, prog, loops, on_prior=False)
     history: dict[str, Any] = {"cv": curves}
     setups = {c: s for c in best}
     if prior_m is not None:
         sr = Setup.make(x_m, e_m - prior_m, src, options)
         if prior_val_m is not None:
             sr = dataclasses.replace(sr, e_val_m=np.asarray(prior_val_m, np.float64))
-        b2, sc2, cu2 = _score(cands, sr, prog, loops)
-        best.update({f"{PHYSICS_ONLY}+{k}": v for k, v in b2.items()})
-        scores.update({f"{PHYSICS_ONLY}+{k}": v for k, v in sc2.items()})
-        history["cv"].update({f"{PHYSICS_ONLY}+{k}": v for k, v in cu2.items()})
-        setups.update({f"{PHYSICS_ONLY}+{k}": sr for k in b2})
+        b2, sc2, cu2 = _score(cands, sr, prog, loops, on_prior=True)
+        scores.update(sc2)
+        history["cv"].update(cu2)
+        setups.update({c: sr for c in b2})
         if s.folds is not None:
-            best[PHYSICS_ONLY] = (_physics_only_mm(sr, prior_cv_mm), {})
-            scores[PHYSICS_ONLY] = best[PHYSICS_ONLY][0]
-            setups[PHYSICS_ONLY] = sr
+            best.update(b2)
+            alone = Candidate(None, on_prior=True)
+            best[alone] = (_physics_only_mm(sr, prior_cv_mm), {})
+            scores[alone.label] = best[alone][0]
+            setups[alone] = sr
         else:  # too few rows to choose: the physics with the safest residual
-            best = {k: v for k, v in best.items() if k.startswith(PHYSICS_ONLY)}
-    order = list(best)
-    chosen = min(order, key=lambda c: best[c][0] if np.isfinite(best[c][0]) else np.inf)
+            best = b2
+    chosen = min(best, key=lambda c: best[c][0] if np.isfinite(best[c][0]) else np.inf)
 
-    def fit(name: str, prog_fn: ProgressFn | None) -> FittedModel:
-        if name == PHYSICS_ONLY:
-            return _physics_only_model(setups[name])
-        base = name.split("+")[-1]
-        fm = fit_members(STRATEGY_TABLE[base], best[name][1], setups[name], prog_fn)
-        return dataclasses.replace(fm, strategy=name)
+    def fit(c: Candidate, prog_fn: ProgressFn | None) -> FittedModel:
+        if c.strategy is None:
+            return _physics_only_model(setups[c])
+        fm = fit_members(STRATEGY_TABLE[c.strategy], best[c][1], setups[c], prog_fn)
+        return dataclasses.replace(fm, candidate=c)
 
-    base = chosen.split("+")[-1]
-    model = fit(chosen, prog.phase(s.final_steps(base) if base in STRATEGY_TABLE else 0))
-    others = {c: fit(c, None) for c in also if c in best}
-    others[chosen] = model
-    on_prior = chosen.startswith(PHYSICS_ONLY)
-    train_pred = model.error_m(x_m) + (prior_m if on_prior else 0.0)
+    steps = 0 if chosen.strategy is None else s.final_steps(chosen.strategy)
+    model = fit(chosen, prog.phase(steps))
+    others = {c.label: fit(c, None) for c in best if c.label in also and c != chosen}
+    others[chosen.label] = model
+    train_pred = model.error_m(x_m) + (prior_m if chosen.on_prior else 0.0)
     if not np.all(np.isfinite(train_pred)):
         raise NumericalError("fit diverged (NaN/inf weights); nothing was written")
     history["final"] = model.history
@@ -230,10 +232,32 @@ def run_fit(
         folds=len(s.folds) if s.folds is not None else None,
         rows=len(s.idx) if s.folds is not None else 0,
         scores_mm=scores,
-        candidates_mm={c: best[c][0] for c in best},
-        chosen=chosen,
+        candidates_mm={c.label: best[c][0] for c in best},
+        chosen=chosen.label,
         best_mm=best[chosen][0] if s.folds is not None else None,
         payload_folds_kg=list(s.payload_folds_kg),
     )
     lin = linear_cv(s) if s.folds is not None else None
-    return FitResult(model, cv, train_pred, lin, history, others, on_prior)
+    return FitResult(model, cv, train_pred, lin, history, others, chosen.on_prior)
+
+
+def better_of(a: FitResult, b: FitResult, prefix: str) -> tuple[FitResult, bool]:
+    """The result with the lower CV score (``a`` on a tie or without CV), its CV report
+    holding both sets of scores (``b``'s keys prefixed), and whether it is ``b``."""
+    take_b = a.cv.best_mm is not None and b.cv.best_mm is not None and b.cv.best_mm < a.cv.best_mm
+    keep, other = (b, a) if take_b else (a, b)
+    tag = (lambda k: prefix + k) if take_b else (lambda k: k)
+    tag_other = (lambda k: k) if take_b else (lambda k: prefix + k)
+    cv = dataclasses.replace(
+        keep.cv,
+        scores_mm={
+            **{tag_other(k): v for k, v in other.cv.scores_mm.items()},
+            **{tag(k): v for k, v in keep.cv.scores_mm.items()},
+        },
+        candidates_mm={
+            **{tag_other(k): v for k, v in other.cv.candidates_mm.items()},
+            **{tag(k): v for k, v in keep.cv.candidates_mm.items()},
+        },
+        chosen=tag(keep.cv.chosen),
+    )
+    return dataclasses.replace(keep, cv=cv), take_b

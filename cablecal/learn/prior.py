@@ -1,144 +1,91 @@
-"""A physics prior under the network: the identified robot's own correction.
+"""What a fit needs of a physics prior beyond its error map: the identification's own scores.
 
-``cablecal fit DATA --physics ROBOT.toml`` (a robot config, usually from ``cablecal identify``)
-makes the model's correction the physics' correction plus a network trained on what the physics
-leaves::
-
-    e(p) = e_phys(p) + net(p),     e_phys(p) = c(T p) - p
-
-where ``c(q)`` is the command the physics needs to make the tracked point reach ``q``
-(:func:`cablecal.identify.model.commands_for`, Newton through the catenary oracle) and ``T`` the
-identified tracker -> robot transform, applied when the data is in the frame the robot was
-identified on (as :func:`cablecal.deploy.evaluate.evaluate_robot` does). The physics needs the
-payload of every row: a payload-aware model's input, else the model's one payload.
-
-The prior travels inside ``model.json`` (``physics``: its physics model, path and hash), so a
-model directory stays self-contained; ``export`` and ``verify`` see the sum through
-:class:`cablecal.learn.modeldir.Compensator`.
+The prior itself is an error model (:class:`cablecal.models.prior.PhysicsPrior`); a physics
+identified on the training rows leaves less on them than on new rows, so the fit reads the
+identification's cross-validated view of those rows from the identify sidecar
+(:mod:`cablecal.models.sidecar`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from cablecal.atomic import sha256_bytes
+from cablecal.data.dataset import Dataset
+from cablecal.data.payloads import row_payloads
 from cablecal.errors import InputError
+from cablecal.models.prior import PhysicsPrior, load_prior
+from cablecal.models.sidecar import read_sidecar
 
-__all__ = ["CHUNK", "PhysicsPrior", "load_prior", "prior_cv_mae_mm", "held_out_residuals"]
-
-CHUNK = 256
-"""Rows go through the physics' Newton solve in chunks of this many (the last one padded), so it
-compiles once for every call: training rows, CV rows, export grids, verify samples."""
+__all__ = ["PriorOnRows", "prior_on_rows", "prior_cv_mae_mm", "held_out_residuals"]
 
 
 @dataclasses.dataclass(frozen=True)
-class PhysicsPrior:
-    """The physics a model adds under its network.
+class PriorOnRows:
+    """A physics prior and what it says on a fit's training rows.
 
     Attributes:
-      physics: the physics model (:class:`cablecal.identify.model.Physics`).
-      use_frame: map positions by the identified tracker -> robot transform first.
-      path: the robot config it was read from.  toml_sha256: that file's hash (None for a
-        built-in name).
-      identify: the identify sidecar's summary (data hashes, CV metrics) or None.
+      prior: the physics prior.
+      error_m: (n, 3) its error on the rows (m).
+      cv_mm: the identification's own CV MAE when it was fitted on this data (mm), or None.
+      validation_m: (n, 3) the residuals the residual candidates are validated on (m): a row's
+        held-out residual where identify kept one, else what the physics leaves in-sample; or
+        None when the physics was not identified on this data.
+      held_out_rows: how many rows have a held-out residual.
     """
 
-    physics: Any
-    use_frame: bool
-    path: str
-    toml_sha256: str | None
-    identify: dict[str, Any] | None
+    prior: PhysicsPrior
+    error_m: np.ndarray
+    cv_mm: float | None
+    validation_m: np.ndarray | None
+    held_out_rows: int
 
-    def error_m(self, position_m: np.ndarray, payload_kg: Any) -> np.ndarray:
-        """(N, 3) positions (m), payload (kg: one, or (N,)) -> (N, 3) ``c(T p) - p`` (m)."""
-        from cablecal.identify.model import commands_for
-
-        p = np.asarray(position_m, np.float64).reshape(-1, 3)
-        n = len(p)
-        if n == 0:
-            return np.zeros((0, 3))
-        kg = np.broadcast_to(np.asarray(payload_kg, np.float64), (n,))
-        q = p
-        if self.use_frame:
-            q = p @ np.asarray(self.physics.frame_rotation).T + self.physics.frame_translation_m
-        size = -(-n // CHUNK) * CHUNK
-        qp = np.concatenate([q, np.repeat(q[-1:], size - n, axis=0)])
-        kp = np.concatenate([kg, np.repeat(kg[-1:], size - n)])
-        parts = [
-            commands_for(self.physics, qp[i : i + CHUNK], kp[i : i + CHUNK])
-            for i in range(0, size, CHUNK)
-        ]
-        cmd = np.concatenate(parts)[:n]
-        if not np.all(np.isfinite(cmd)):
-            raise InputError(f"{self.path}: the physics gives no finite command for some rows")
-        return cmd - p
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-able form for ``model.json["physics"]``."""
+    def run_fit_kwargs(self) -> dict[str, Any]:
+        """The prior's arguments of :func:`cablecal.learn.plan.run_fit`."""
         return {
-            "path": self.path,
-            "toml_sha256": self.toml_sha256,
-            "use_frame": self.use_frame,
-            "model": self.physics.to_dict(),
-            "identify": self.identify,
+            "prior_m": self.error_m,
+            "prior_cv_mm": self.cv_mm,
+            "prior_val_m": self.validation_m,
         }
 
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> PhysicsPrior:
-        """Inverse of :meth:`to_dict`."""
-        from cablecal.identify.model import Physics
 
-        return cls(
-            physics=Physics.from_dict(d["model"], source="model.json physics"),
-            use_frame=bool(d["use_frame"]),
-            path=str(d["path"]),
-            toml_sha256=d.get("toml_sha256"),
-            identify=d.get("identify"),
-        )
-
-
-def load_prior(path: str | Path, data_frame: str) -> PhysicsPrior:
-    """The physics prior of a robot config for data measured in ``data_frame``.
+def prior_on_rows(
+    physics: str, data: Dataset, rows: np.ndarray, kg: np.ndarray | None, e_m: np.ndarray
+) -> PriorOnRows:
+    """The physics prior of the robot config ``physics`` on the training rows of ``data``.
 
     Args:
-      path: a robot config TOML (``<path>.json`` from ``cablecal identify`` beside it gives
-        the complete identified model), or a built-in robot name.
-      data_frame: the training data's frame ("robot" or "tracker").
+      physics: a robot config (usually from ``cablecal identify``).
+      data: the training data.  rows: the indices of the training rows.
+      kg: (n,) the rows' payloads (kg), or None: read from the data.
+      e_m: (n, 3) the rows' errors target - measured (m).
 
     Raises:
-      InputError: a model directory instead of a robot config (``param="physics"``).
-      ConfigError: an unreadable config or sidecar.
+      InputError: the data gives no payload (``param="physics"``), or the physics gives no
+        finite command for a row.
     """
-    from cablecal.atomic import read_json
-    from cablecal.identify.model import load_physics
-
-    p = Path(path)
-    if p.is_dir():
-        raise InputError(
-            f"{p} is a directory (a model?); --physics takes a robot config TOML, e.g. from "
-            "'cablecal identify'",
-            param="physics",
-        )
-    physics, fitted_frame = load_physics(path)
-    side = Path(str(path) + ".json")
-    summary = None
-    if side.is_file():
-        meta = read_json(side, what="identify sidecar")
-        summary = {
-            "data_sha256": [f.get("sha256") for f in meta.get("data", [])],
-            "metrics": meta.get("metrics"),
-        }
-    return PhysicsPrior(
-        physics=physics,
-        use_frame=fitted_frame is not None and fitted_frame == data_frame,
-        path=str(path),
-        toml_sha256=sha256_bytes(p.read_bytes()) if p.is_file() else None,
-        identify=summary,
+    prior = load_prior(physics, data.meta.get("frame", "robot"))
+    if kg is None:
+        kg = row_payloads(data)
+        if kg is None:
+            raise InputError(
+                f"{data.source or 'the data'}: no payload (no 'payload_kg' column or sidecar "
+                "key), which the physics prior needs",
+                param="physics",
+            )
+        kg = kg[rows]
+    prior_m = prior.error_m(data.measured_m[rows], kg)
+    held = held_out_residuals(
+        prior, data.sha256 or None, data.target_m[rows], data.measured_m[rows]
     )
+    cv_mm = prior_cv_mae_mm(prior, data.sha256 or None)
+    if held is None:
+        return PriorOnRows(prior, prior_m, cv_mm, None, 0)
+    found = ~np.isnan(held[:, 0])
+    val_m = np.where(found[:, None], held, e_m - prior_m)
+    return PriorOnRows(prior, prior_m, cv_mm, val_m, int(found.sum()))
 
 
 def prior_cv_mae_mm(prior: PhysicsPrior, data_sha256: str | None) -> float | None:
@@ -172,13 +119,10 @@ def held_out_residuals(
     Returns:
       The residuals, or None when the physics was not identified on this file or kept none.
     """
-    from cablecal.atomic import read_json
-
     ident = prior.identify or {}
     if not data_sha256 or data_sha256 not in (ident.get("data_sha256") or []):
         return None
-    side = Path(prior.path + ".json")
-    table = read_json(side, what="identify sidecar").get("cv_residuals") if side.is_file() else None
+    table = (read_sidecar(prior.path) or {}).get("cv_residuals")
     if not table:
         return None
     key = lambda t, m: tuple(np.round(np.concatenate([t, m]), 9))  # noqa: E731

@@ -19,7 +19,6 @@ __all__ = [
     "cv_folds",
     "default_ensemble",
     "iteration_budget",
-    "make_folds",
     "member_row_weights",
 ]
 
@@ -112,12 +111,3 @@ def member_row_weights(n: int, k: int, seed: int, distinct: int = 1) -> np.ndarr
     for i in range(max(distinct, 1), k):
         w[i] = np.bincount(rng.integers(0, n, n), minlength=n)
     return w
-
-
-def make_folds(n: int, k: int, seed: int) -> np.ndarray:
-    """(k, n) boolean validation masks of one seeded k-fold partition (each row in one fold)."""
-    perm = np.random.default_rng([seed, 1]).permutation(n)
-    masks = np.zeros((k, n), dtype=bool)
-    for f in range(k):
-        masks[f, perm[f::k]] = True
-    return masks

@@ -29,10 +29,12 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from cablecal.learn import closedform as cf
-from cablecal.learn.model import with_output_layer
 from cablecal.learn.schedule import HEAD_L2_GRID, SCRATCH_L2_GRID, TRANSFER_L2_GRID
+from cablecal.models.mlp import with_output_layer
 
 __all__ = [
+    "PHYSICS_ONLY",
+    "Candidate",
     "SourceView",
     "Strategy",
     "STRATEGY_TABLE",
@@ -94,6 +96,32 @@ def _post_install(params: Any, post: np.ndarray, coef: np.ndarray) -> tuple[Any,
 
 def _head_install(params: Any, post: np.ndarray, coef: np.ndarray) -> tuple[Any, np.ndarray]:
     return with_output_layer(params, coef), np.zeros(np.shape(post))
+
+
+PHYSICS_ONLY = "physics"
+"""The label of "physics only" in a fit with a physics prior; ``physics+NAME`` labels strategy
+NAME fitted on what the physics leaves."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Candidate:
+    """One candidate of the fit plan.
+
+    Attributes:
+      strategy: the strategy's name (:data:`cablecal.learn.strategies.STRATEGY_TABLE`), or None
+        for the prior alone.
+      on_prior: the strategy is fitted on what the physics prior leaves.
+    """
+
+    strategy: str | None
+    on_prior: bool = False
+
+    @property
+    def label(self) -> str:
+        """How reports and ``model.json`` name it: ``NAME``, ``physics+NAME`` or ``physics``."""
+        if self.strategy is None:
+            return PHYSICS_ONLY
+        return f"{PHYSICS_ONLY}+{self.strategy}" if self.on_prior else self.strategy
 
 
 STRATEGY_TABLE: dict[str, Strategy] = {

@@ -49,7 +49,7 @@ from cablecal.learn.batching import (
     unflat_params,
     unravel_of,
 )
-from cablecal.learn.model import apply_network
+from cablecal.models.mlp import apply_network
 from cablecal.progress import ProgressFn
 from cablecal.threads import available_cpus
 

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from cablecal import __version__
 from cablecal.data.dataset import Dataset, created_at
 from cablecal.data.payloads import row_payloads
 from cablecal.report import plots
@@ -113,8 +114,6 @@ def provenance_section(sources: Sources) -> dict[str, Any]:
       "verify", "robot_config_hashes"}`` (the last: every robot config hash the inputs name,
       to see at a glance whether they agree).
     """
-    from cablecal import __version__
-
     names = labels(sources)
     models = [_model(m, n) for m, n in zip(sources.models, names, strict=False)]
     robots = [

@@ -24,6 +24,9 @@ from cablecal.data.payloads import row_payloads
 from cablecal.deploy.export import model_hash
 from cablecal.deploy.table import Table, read_table
 from cablecal.errors import InputError
+from cablecal.models.modeldir import load_compensator
+from cablecal.models.sidecar import sidecar_of
+from cablecal.sim.config import load_robot
 
 __all__ = [
     "SAME_COMMAND_M",
@@ -142,16 +145,11 @@ def _need_file(path: Path, what: str, param: str | None) -> None:
 
 
 def _load_model(path: Path) -> ModelInput:
-    from cablecal.learn.modeldir import load_compensator
-
     comp = load_compensator(path)
     return ModelInput(path, comp, model_hash(path), _utc(path / "model.json"))
 
 
 def _load_robot(path: Path) -> RobotInput:
-    from cablecal.identify.run import sidecar_of
-    from cablecal.sim.config import load_robot
-
     side = sidecar_of(path)
     sidecar = read_json(side, what="identify sidecar") if side.is_file() else None
     if sidecar is not None and not isinstance(sidecar, dict):

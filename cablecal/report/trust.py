@@ -6,7 +6,7 @@ The table's interpolation check is :func:`cablecal.deploy.export.interpolation_e
 :func:`cablecal.deploy.export.extrapolated` (the model's training box grown by 5 %), so the
 numbers are those ``cablecal export --json`` printed for it. The closed-loop numbers are the
 ``verify`` JSON as it is. Trust is the ensemble's spread (the standard deviation of its
-members' predictions, :meth:`cablecal.learn.modeldir.Compensator.error_spread_m`) on a grid
+members' predictions, :meth:`cablecal.models.modeldir.Compensator.error_spread_m`) on a grid
 over the workspace, with the cells beyond the training box hatched.
 """
 

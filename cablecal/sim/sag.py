@@ -25,11 +25,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cablecal.sim import catenary_oracle
+from cablecal.sim import catenary_oracle, worlds
 from cablecal.sim.robot import Robot
 from cablecal.sim.worlds import BATCHED_FIELDS, World, draw_worlds, oracle_worlds, rest_lengths
 
 __all__ = [
+    "world_models",
     "FORCE_ITERATIONS",
     "ORACLE_ITERATIONS",
     "predictor",
@@ -155,3 +156,12 @@ def oracle_positions(
     cmd, world, rest, _ = oracle_worlds(robot, command_m, payload_kg, key, randomize_worlds)
     off = jnp.asarray(robot.attach_offset_m, jnp.float32)
     return _solve(robot, world, rest, cmd + off, ORACLE_ITERATIONS) - off
+
+
+def world_models(
+    mjx_model: Any, keys: jax.Array, *, robot: Robot, **fields: Any
+) -> tuple[Any, Any]:
+    """Per-world models of ``robot``: :func:`randomize` for cables with weight, else
+    :func:`cablecal.sim.worlds.randomize` (same arguments, same ``(model, in_axes)``)."""
+    fn = randomize if robot.has_sag else worlds.randomize
+    return fn(mjx_model, keys, robot=robot, **fields)

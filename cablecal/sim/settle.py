@@ -56,7 +56,6 @@ from cablecal.sim.worlds import (
     BATCHED_FIELDS,
     import_mjx,
     model_xml,
-    randomize,
 )
 
 __all__ = ["settle", "ReachResult", "chunk_size", "MIN_CHUNK", "settle_model", "batch_fn"]
@@ -293,7 +292,7 @@ def batch_fn(
     def local(key: jax.Array, index: jax.Array, command: jax.Array, payload: jax.Array):
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(index)
         pair = jax.vmap(jax.random.split)(keys)
-        model_b, in_axes = randomize(
+        model_b, in_axes = sag.world_models(
             mjx_model,
             pair[:, 0],
             robot=nominal,

@@ -18,6 +18,7 @@ from cablecal.errors import InputError
 from cablecal.progress import ProgressFn
 from cablecal.sim.robot import Robot, command_lengths
 from cablecal.sim.sampling import SAMPLERS, default_grid_shape, sample_targets
+from cablecal.sim.settle import reach
 
 __all__ = ["format_kg", "dataset_name", "simulate_datasets"]
 
@@ -127,8 +128,6 @@ def simulate_datasets(
     Raises:
       InputError: bad samples, payload, sampler, prefix, grid or output folder.
     """
-    from cablecal.sim.settle import reach
-
     out = Path(out_dir)
     payloads = [float(p) for p in (robot.payloads_kg if payloads_kg is None else payloads_kg)]
     _check_inputs(payloads, samples, sampling, prefix, out)

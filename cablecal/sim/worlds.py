@@ -252,24 +252,16 @@ def randomize(
       lengths_m: (B, n) commanded cable lengths (m).
       command_m: (B, 3) commanded targets (m).
 
-    With cable weight (``robot.has_sag``) the worlds come from :func:`cablecal.sim.sag.randomize`
-    instead (catenary force per step, catenary predictor).
+    Straight cables only: with cable weight (``robot.has_sag``) the worlds come from
+    :func:`cablecal.sim.sag.randomize` (catenary force per step, catenary predictor);
+    :func:`cablecal.sim.settle.world_models` picks the one a robot needs.
 
     Returns:
       ``(batched_model, in_axes)``: the model with a leading world axis on the fields above,
       and the matching ``in_axes`` pytree for ``jax.vmap``.
     """
     if robot.has_sag:
-        from cablecal.sim import sag
-
-        return sag.randomize(
-            mjx_model,
-            keys,
-            robot=robot,
-            payload_kg=payload_kg,
-            lengths_m=lengths_m,
-            command_m=command_m,
-        )
+        raise ValueError("a robot with cable weight needs cablecal.sim.sag.randomize")
     world = draw_worlds(robot, keys, payload_kg)
     x0 = predictor(robot, world, lengths_m, command_m)
     return _apply_spans(mjx_model, spans(robot, world, lengths_m, x0), robot, x0)

@@ -29,12 +29,15 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from cablecal.identify.params import rotation_matrix
+from cablecal.errors import ConfigError
+from cablecal.models.sidecar import read_sidecar, sidecar_of
 from cablecal.programs import stored_call
 from cablecal.sim.catenary_oracle import equilibrium, equilibrium_rest_jacobian
+from cablecal.sim.config import load_robot, robot_from_dict
 from cablecal.sim.robot import Robot, command_lengths
 
 __all__ = [
+    "rotation_matrix",
     "Nominal",
     "Physics",
     "WEIGHT_FLOOR_N_PER_M",
@@ -135,8 +138,6 @@ class Physics:
     @classmethod
     def from_dict(cls, d: dict[str, Any], *, source: str = "sidecar") -> Physics:
         """Inverse of :meth:`to_dict`."""
-        from cablecal.sim.config import robot_from_dict
-
         robot = robot_from_dict(d["nominal"], source=source)
         dev = {k: np.asarray(v, np.float64) for k, v in d["deviations"].items()}
         dev.setdefault("winch_curve", np.zeros(robot.n_cables))  # sidecars before the group
@@ -350,17 +351,27 @@ def load_physics(path: str | Path) -> tuple[Physics, str | None]:
     Raises:
       ConfigError: the config or its sidecar is unreadable.
     """
-    import json
-
-    from cablecal.errors import ConfigError
-    from cablecal.sim.config import load_robot
-
     robot = load_robot(path)
-    side = Path(str(path) + ".json")
-    if not side.is_file():
+    meta = read_sidecar(path)
+    if meta is None:
         return Physics.of_config(robot), None
     try:
-        meta = json.loads(side.read_text(encoding="utf-8"))
-        return Physics.from_dict(meta["physics"], source=str(side)), meta.get("data_frame")
-    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as exc:
-        raise ConfigError(f"{side}: not an identify sidecar: {exc}") from None
+        return Physics.from_dict(meta["physics"], source=str(sidecar_of(path))), meta.get(
+            "data_frame"
+        )
+    except (KeyError, TypeError) as exc:
+        raise ConfigError(f"{sidecar_of(path)}: not an identify sidecar: {exc}") from None
+
+
+def rotation_matrix(rotvec: jnp.ndarray) -> jnp.ndarray:
+    """(3, 3) rotation of a rotation vector (rad; Rodrigues, smooth at zero)."""
+    theta2 = jnp.sum(rotvec**2)
+    small = theta2 < 1e-12
+    t2 = jnp.where(small, 1.0, theta2)
+    t = jnp.sqrt(t2)
+    a = jnp.where(small, 1.0 - theta2 / 6.0, jnp.sin(t) / t)
+    b = jnp.where(small, 0.5 - theta2 / 24.0, (1.0 - jnp.cos(t)) / t2)
+    x, y, z = rotvec[0], rotvec[1], rotvec[2]
+    zero = jnp.zeros_like(x)
+    k = jnp.array([[zero, -z, y], [z, zero, -x], [-y, x, zero]])
+    return jnp.eye(3, dtype=rotvec.dtype) + a * k + b * (k @ k)

@@ -32,17 +32,14 @@ from cablecal.atomic import (
     sha256_bytes,
 )
 from cablecal.errors import InputError
-from cablecal.learn.model import (
-    LinearBaseline,
-    ModelConfig,
-    Scaler,
-    abstract_of,
-    graphdef_of,
-    members_error_m,
-    n_post,
-)
-from cablecal.learn.payload import model_inputs
-from cablecal.learn.prior import PhysicsPrior
+from cablecal.models.compose import Sum
+from cablecal.models.ensemble import Network
+from cablecal.models.inputs import inputs_of
+from cablecal.models.linear import LinearBaseline
+from cablecal.models.mlp import ModelConfig, abstract_of, graphdef_of, n_post
+from cablecal.models.prior import PhysicsPrior
+from cablecal.models.protocol import ErrorModel, command_m
+from cablecal.models.scaler import Scaler
 
 __all__ = [
     "FORMAT",
@@ -101,59 +98,65 @@ def flat_to_params(cfg: ModelConfig, flat: dict[str, Any], ensemble: int) -> Any
 
 @dataclasses.dataclass(frozen=True)
 class Compensator:
-    """A loaded model directory: the error field e(p) = command - reached, in metres.
+    """A loaded model directory: its error model, the linear baseline beside it, and model.json.
+
+    ``model`` is the error model (:mod:`cablecal.models.protocol`) that ``evaluate``, ``export``
+    and ``verify`` use: the network, or ``Sum(physics prior, network)`` for a model fitted with
+    a physics prior. Everything in metres, robot frame.
 
     Attributes:
       meta: the model.json content.
-      config: the architecture.
-      graphdef: static NNX graph of the network.
-      params: network weights with a leading ensemble axis (K, ...).
-      post: (K, P, 3) post-correction (zero unless ``offset``/``affine`` warm start),
-        P = n_in + 4.
-      in_scaler: input standardisation (m).
-      out_scaler: output standardisation (m).
+      network: the network ensemble (:class:`cablecal.models.ensemble.Network`).
       linear: the affine baseline fitted on the same rows.
-      prior: the physics prior the network stands on (:mod:`cablecal.learn.prior`), or None.
+      prior: the physics prior the network stands on (:mod:`cablecal.models.prior`), or None.
     """
 
     meta: dict[str, Any]
-    config: ModelConfig
-    graphdef: Any
-    params: Any
-    post: np.ndarray
-    in_scaler: Scaler
-    out_scaler: Scaler
+    network: Network
     linear: LinearBaseline
     prior: PhysicsPrior | None = None
 
     @property
+    def model(self) -> ErrorModel:
+        """The error model: the network, on the physics prior when there is one."""
+        return self.network if self.prior is None else Sum(self.prior, self.network)
+
+    # the network's fields, read by the warm start and the table export
+    config = property(lambda self: self.network.config)
+    graphdef = property(lambda self: self.network.graphdef)
+    params = property(lambda self: self.network.params)
+    post = property(lambda self: self.network.post)
+    in_scaler = property(lambda self: self.network.in_scaler)
+    out_scaler = property(lambda self: self.network.out_scaler)
+
+    @property
     def ensemble(self) -> int:
-        return int(self.post.shape[0])
+        return self.network.ensemble
 
     @property
     def payload_aware(self) -> bool:
         """The model takes the payload (kg) as a fourth input."""
-        return self.config.n_in == 4
+        return self.network.n_in == 4
+
+    def _kg(self, payload_kg: Any) -> Any:
+        """The payload the model is asked at: the given one, else (with a physics prior, which
+        always needs one) the payload it was fitted on."""
+        if payload_kg is None and self.prior is not None and not self.payload_aware:
+            return self.meta.get("payload_kg")
+        return payload_kg
 
     def inputs(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
         """(N, n_in) network inputs: positions (m), with the payload (kg) when payload-aware.
 
         Raises:
-          InputError: a payload-aware model asked without a payload (``param="payload"``).
+          InputError: a payload-aware model asked without a payload (``param="payload_kg"``).
         """
-        p = np.asarray(position_m, dtype=np.float64).reshape(-1, 3)
-        if not self.payload_aware:
-            return p
-        if payload_kg is None:
-            raise InputError("the model is payload-aware: give the payload (kg)", param="payload")
-        return model_inputs(p, payload_kg)
+        return inputs_of(self.network.n_in, position_m, payload_kg)
 
     def members_error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
         """(N, 3) positions (m) [, payload kg] -> (K, N, 3) error of each ensemble member (m),
         the physics prior's error included."""
-        scalers = (self.in_scaler, self.out_scaler)
-        x = self.inputs(position_m, payload_kg)
-        net = members_error_m(self.graphdef, self.params, self.post, scalers, x)
+        net = self.network.members_error_m(position_m, payload_kg)
         if self.prior is None:
             return net
         return net + self.prior_error_m(position_m, payload_kg)[None]
@@ -163,30 +166,24 @@ class Compensator:
         payload.
 
         Raises:
-          InputError: no prior, or no payload for it (``param="payload"``).
+          InputError: no prior, or no payload for it (``param="payload_kg"``).
         """
         if self.prior is None:
             raise InputError("the model has no physics prior")
-        kg = payload_kg if payload_kg is not None else self.meta.get("payload_kg")
-        if kg is None:
-            raise InputError("the physics prior needs the payload (kg)", param="payload")
-        return self.prior.error_m(np.asarray(position_m).reshape(-1, 3), kg)
+        return self.prior.error_m(np.asarray(position_m).reshape(-1, 3), self._kg(payload_kg))
 
     def error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
         """(N, 3) positions (m) [, payload kg: one, or (N,)] -> (N, 3) predicted
         command - reached (m), ensemble mean."""
-        return self.members_error_m(position_m, payload_kg).mean(axis=0)
+        return self.model.error_m(position_m, self._kg(payload_kg))
 
     def error_spread_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray | None:
         """(N, 3) ensemble standard deviation of the error (m), or None for a single model."""
-        if self.ensemble < 2:
-            return None
-        return self.members_error_m(position_m, payload_kg).std(axis=0)
+        return self.model.spread_m(position_m, self._kg(payload_kg))
 
     def command_m(self, target_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
         """(N, 3) desired targets (m) [, payload kg] -> (N, 3) commands t + e(t) (m)."""
-        t = np.asarray(target_m, dtype=np.float64).reshape(-1, 3)
-        return t + self.error_m(t, payload_kg)
+        return command_m(self.model, target_m, self._kg(payload_kg))
 
     def linear_error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
         """(N, 3) error predicted by the linear baseline (m)."""
@@ -292,7 +289,8 @@ def load_compensator(model_dir: str | os.PathLike[str]) -> Compensator:
             prior = PhysicsPrior.from_dict(meta["physics"])
         except Exception as exc:  # noqa: BLE001  (any malformed entry: one message)
             raise InputError(f"{mj}: bad 'physics' entry: {exc}") from None
-    return Compensator(meta, cfg, graphdef, params, post, in_sc, out_sc, lin, prior)
+    network = Network(cfg, graphdef, params, post, in_sc, out_sc)
+    return Compensator(meta, network, lin, prior)
 
 
 def save_model_dir(

@@ -7,6 +7,11 @@ every method: ``linear``, ``scratch`` and, with a source model, ``offset``, ``af
 so ``auto`` is exactly "the candidate with the best CV score". All methods are scored on one
 fixed held-out test set (per-axis MAE, mm).
 
+Every model is fitted by the fit's own path (:func:`cablecal.learn.fit.train_model`, the
+training rows chosen by ``samples`` and ``seed`` as ``fit --samples N --seed S`` chooses them),
+so with a physics prior (``physics``: a robot config, as ``fit --physics``) the network methods
+stand on it where the CV says so, and ``physics`` (the prior alone) joins them.
+
 With a payload-aware source the rows need their payload (column or sidecar); the warm methods
 see it as the source's fourth input, ``linear`` and ``scratch`` stay payload-free (today's
 single-payload fits), and ``zero-shot`` is the source model itself on the test set (no row of
@@ -23,22 +28,21 @@ from typing import Any
 import numpy as np
 
 from cablecal.atomic import atomic_write_bytes, atomic_write_json
-from cablecal.data.dataset import Dataset
+from cablecal.data.dataset import Dataset, read_dataset
 from cablecal.data.payloads import row_payloads
 from cablecal.errors import InputError
-from cablecal.learn.fit import select_rows
-from cablecal.learn.model import fit_linear
-from cablecal.learn.modeldir import load_compensator
-from cablecal.learn.options import FitOptions
-from cablecal.learn.payload import model_inputs, payload_check
-from cablecal.learn.plan import run_fit
+from cablecal.learn.fit import select_rows, train_model
+from cablecal.learn.options import WARM_STRATEGIES, FitOptions
+from cablecal.learn.payload import payload_check
 from cablecal.learn.strategies import AUTO_ORDER
+from cablecal.models.linear import fit_linear
+from cablecal.models.modeldir import Compensator, load_compensator
+from cablecal.models.prior import load_prior
 from cablecal.progress import ProgressFn
 
-__all__ = ["DEFAULT_SIZES", "WARM_METHODS", "learning_curve", "plot_curve", "write_curve"]
+__all__ = ["DEFAULT_SIZES", "curve_files", "learning_curve", "plot_curve", "write_curve"]
 
 DEFAULT_SIZES = (10, 20, 50, 100, 200, 500)
-WARM_METHODS = ("offset", "affine", "head", "full", "auto")
 
 
 def _mae_mm(e_m: np.ndarray, pred_m: np.ndarray) -> float:
@@ -58,6 +62,7 @@ def learning_curve(
     epochs: int | None = None,
     loss: str = "l2",
     ensemble: int | None = None,
+    physics: str | os.PathLike[str] | None = None,
     progress: ProgressFn | None = None,
 ) -> dict[str, Any]:
     """Sweep training sizes x seeds x methods against a fixed test set.
@@ -74,6 +79,7 @@ def learning_curve(
       epochs: fixed iteration budget (default: by size, early stopping by CV).
       loss: "l2" or "l1".
       ensemble: members per fit (None: as ``fit``, the source's count or by data size).
+      physics: a robot config whose physics the fits stand on (as ``fit --physics``), or None.
       progress: ``progress(done, total, info)`` after every (size, seed).
 
     Returns:
@@ -107,16 +113,24 @@ def learning_curve(
     skipped = sorted({int(s) for s in sizes if int(s) > len(pool)})
     if not ok:
         raise InputError(f"all sizes exceed the {len(pool)} training rows", param="sizes")
-    methods = ["linear", "scratch"] + (list(WARM_METHODS) if src is not None else [])
+    warm = [*(m for m in AUTO_ORDER if m in WARM_STRATEGIES), "auto"] if src is not None else []
+    methods = ["linear", "scratch", *warm]
     per: dict[str, dict[int, list[float]]] = {m: {n: [] for n in ok} for m in methods}
     choice: dict[int, list[str]] = {n: [] for n in ok}
-    xi_pool, xi_test = _inputs(pool, src, init), _inputs(test, src, init)
+    kg_test = _payloads(test, src, init, physics)
     total, done = len(ok) * seeds, 0
     for n in ok:
         for s in range(seed, seed + seeds):
-            rows = select_rows(len(pool), n, s)
-            opts = FitOptions(seed=s, epochs=epochs, hidden=hidden, ensemble=ensemble, loss=loss)
-            got, chosen = _methods_at(pool, rows, xi_pool[rows], test, xi_test, src, opts)
+            opts = FitOptions(
+                samples=n,
+                seed=s,
+                epochs=epochs,
+                hidden=hidden,
+                ensemble=ensemble,
+                loss=loss,
+                physics=None if physics is None else str(physics),
+            )
+            got, chosen = _methods_at(pool, test, kg_test, init, src, opts)
             for m, v in got.items():
                 per[m][n].append(v)
             if chosen is not None:
@@ -128,10 +142,15 @@ def learning_curve(
                 progress(done, total, info)
     zero = None
     if src is not None and src.payload_aware:  # the source itself: no row of the new payload
-        mae = _mae_mm(test.error_m, src.error_m(test.measured_m, xi_test[:, 3]))
+        mae = _mae_mm(test.error_m, src.error_m(test.measured_m, kg_test))
         per["zero-shot"] = {n: [mae] * seeds for n in ok}
         methods.append("zero-shot")
-        zero = {"mae_mm": mae, **payload_check(src.meta, xi_test[:, 3])[0]}
+        zero = {"mae_mm": mae, **payload_check(src.meta, kg_test)[0]}
+    if physics is not None:  # the physics alone: the same value at every size
+        prior = load_prior(physics, test.meta.get("frame", "robot"))
+        mae = _mae_mm(test.error_m, prior.error_m(test.measured_m, kg_test))
+        per["physics"] = {n: [mae] * seeds for n in ok}
+        methods.append("physics")
     out_methods = {
         m: {
             str(n): {
@@ -151,6 +170,7 @@ def learning_curve(
         "first_seed": int(seed),
         "ensemble": "default (as fit)" if ensemble is None else int(ensemble),
         "init": None if init is None else str(init),
+        "physics": None if physics is None else str(physics),
         "test_rows": len(test),
         "pool_rows": len(pool),
         "raw_test_mae_mm": float(np.abs(test.error_m).mean() * 1e3),
@@ -160,43 +180,84 @@ def learning_curve(
     }
 
 
-def _inputs(ds: Dataset, src: Any, init: Any) -> np.ndarray:
-    """(N, C) inputs of ``src`` for ``ds``'s rows: positions, and the payload when it is
-    payload-aware (refused when ``ds`` gives none)."""
-    if src is None or not src.payload_aware:
-        return ds.measured_m
+def _payloads(ds: Dataset, src: Any, init: Any, physics: Any) -> np.ndarray | None:
+    """(N,) payloads (kg) of ``ds``'s rows when a payload-aware source or the physics needs
+    them (refused when ``ds`` gives none), else None."""
+    if (src is None or not src.payload_aware) and physics is None:
+        return None
     kg = row_payloads(ds)
     if kg is None:
+        need = (
+            "the physics prior needs it" if physics is not None else "the source is payload-aware"
+        )
         raise InputError(
             f"{ds.source or 'the data'}: no payload (no 'payload_kg' column or sidecar key), "
-            f"but the --init model {init} is payload-aware",
-            param="init",
+            f"but {need}",
+            param="physics" if physics is not None else "init",
         )
-    return model_inputs(ds.measured_m, kg)
+    return kg
 
 
-def _methods_at(pool, rows, xi, test, xi_test, src, opts) -> tuple[dict[str, float], str | None]:
-    """Test MAE (mm) of every method fitted on ``pool``'s ``rows`` (inputs ``xi`` for the warm
-    methods), and the strategy ``auto`` chose (None without a source)."""
-    x_m, e_m, e_test = pool.measured_m[rows], pool.error_m[rows], test.error_m
-    out = {"linear": _mae_mm(e_test, fit_linear(x_m, e_m).error_m(test.measured_m))}
-    fitted: dict[str, Any] = {}
+def _mae_of(comp: Compensator, test: Dataset, kg: np.ndarray | None) -> float:
+    return _mae_mm(test.error_m, comp.error_m(test.measured_m, kg))
+
+
+def _methods_at(
+    pool: Dataset,
+    test: Dataset,
+    kg_test: np.ndarray | None,
+    init: Any,
+    src: Compensator | None,
+    opts: FitOptions,
+) -> tuple[dict[str, float], str | None]:
+    """Test MAE (mm) of every method fitted on the rows of ``pool`` that ``opts`` selects, and
+    the strategy ``auto`` chose (None without a source)."""
+    rows = select_rows(len(pool), opts.samples, opts.seed)
+    x_m, e_m = pool.measured_m[rows], pool.error_m[rows]
+    out = {"linear": _mae_mm(test.error_m, fit_linear(x_m, e_m).error_m(test.measured_m))}
+    fitted: dict[str, Compensator] = {}
     chosen = None
     if src is not None:
-        r = run_fit(xi, e_m, src=src, options=opts, also=AUTO_ORDER)
-        fitted = dict(r.others)
-        out["auto"] = _mae_mm(e_test, r.model.error_m(xi_test))
-        chosen = r.model.strategy
+        t = train_model(pool, init=init, source=src, options=opts, also=AUTO_ORDER)
+        fitted = {m: t.compensator(m) for m in t.result.others}
+        out["auto"] = _mae_of(t.compensator(), test, kg_test)
+        chosen = t.result.model.strategy
     if "scratch" not in fitted:  # no source, a payload-aware one, or too few rows for CV
-        fitted["scratch"] = run_fit(x_m, e_m, src=None, options=opts).model
-    for m in WARM_METHODS[:-1] if src is not None else ():
+        fitted["scratch"] = train_model(pool, options=opts).compensator()
+    for m in WARM_STRATEGIES if src is not None else ():
         if m not in fitted:  # too few rows for CV: fit it with its defaults
             one = dataclasses.replace(opts, transfer=m)
-            fitted[m] = run_fit(xi, e_m, src=src, options=one).model
-    for m, fm in fitted.items():
-        if m in WARM_METHODS or m == "scratch":
-            out[m] = _mae_mm(e_test, fm.error_m(test.measured_m if m == "scratch" else xi_test))
+            fitted[m] = train_model(pool, init=init, source=src, options=one).compensator()
+    for m, comp in fitted.items():
+        if m in WARM_STRATEGIES or m == "scratch":
+            out[m] = _mae_of(comp, test, kg_test)
     return out, chosen
+
+
+def curve_files(
+    data_path: str | os.PathLike[str],
+    *,
+    out: str | os.PathLike[str],
+    test_path: str | os.PathLike[str] | None = None,
+    plot: str | os.PathLike[str] | None = None,
+    progress: ProgressFn | None = None,
+    **options: Any,
+) -> dict[str, Any]:
+    """The ``curve`` command: read the files, sweep (:func:`learning_curve` with ``options``),
+    write the JSON (and the PNG with ``plot``).
+
+    Returns:
+      The result of :func:`learning_curve`, with ``out`` (and ``plot``).
+    """
+    data = read_dataset(data_path)
+    test = read_dataset(test_path) if test_path is not None else None
+    result = learning_curve(data, test=test, progress=progress, **options)
+    result["out"] = str(out)
+    write_curve(result, out)
+    if plot is not None:
+        plot_curve(result, plot)
+        result["plot"] = str(plot)
+    return result
 
 
 def plot_curve(result: dict[str, Any], path: str | os.PathLike[str], *, title: str = "") -> Path:

@@ -37,16 +37,13 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from cablecal.learn.payload import PAYLOAD_BASES, payload_basis
-
 __all__ = [
+    "PAYLOAD_BASES",
+    "payload_basis",
     "ACTIVATIONS",
     "ModelConfig",
     "MLP",
     "create_model",
-    "Scaler",
-    "LinearBaseline",
-    "fit_linear",
     "n_post",
     "post_features",
     "graphdef_of",
@@ -62,7 +59,6 @@ __all__ = [
     "with_output_layer",
     "predict_standardised",
     "predict_members",
-    "members_error_m",
 ]
 
 ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
@@ -299,102 +295,23 @@ def predict_members(graphdef: Any, params: Any, post: jax.Array, xn: jax.Array) 
     return jax.vmap(predict_standardised, in_axes=(None, 0, 0, None))(graphdef, params, post, xn)
 
 
-@dataclasses.dataclass(frozen=True)
-class Scaler:
-    """Per-column standardisation ``(v - mean) / std``.
+PAYLOAD_BASES = ("", "inverse", "quadratic")
+"""How a payload-aware network reads the payload (:mod:`cablecal.models.mlp`)."""
 
-    Attributes:
-      mean: (C,) column means (m; kg for a payload column).
-      std: (C,) column standard deviations, floored so they are never 0.
+
+def _terms(q: Any, kind: str, k: int, xp: Any = jnp) -> Any:
+    """(..., k) the first k terms of the family ``kind`` at scaled payloads q."""
+    terms = [xp.ones_like(q), q, 1.0 / q if kind == "inverse" else q * q]
+    return xp.stack(terms[:k], axis=-1)
+
+
+def payload_basis(q: jax.Array, kind: str, nodes: tuple[float, ...]) -> jax.Array:
+    """(N,) scaled payloads q = m / m_ref -> (N, K) interpolation weights through the K
+    ``nodes`` (:mod:`cablecal.models.mlp`); q <= 0 (the zero rows that pad a batch) reads as q = 1.
+
+    Example: at ``q = nodes[j]`` the weights are the unit vector j.
     """
-
-    mean: np.ndarray
-    std: np.ndarray
-
-    @classmethod
-    def fit(cls, v: np.ndarray, *, floor: float | np.ndarray = 1e-6) -> Scaler:
-        """Fit on rows ``v`` (N, C), N >= 1 (std floored at ``floor``, one value or (C,);
-        1.0 when N = 1)."""
-        v = np.asarray(v, dtype=np.float64)
-        std = v.std(axis=0) if len(v) > 1 else np.ones(v.shape[1])
-        return cls(mean=v.mean(axis=0), std=np.maximum(std, floor))
-
-    def transform(self, v: np.ndarray) -> np.ndarray:
-        return (np.asarray(v) - self.mean) / self.std
-
-    def inverse(self, vn: np.ndarray) -> np.ndarray:
-        return np.asarray(vn) * self.std + self.mean
-
-    def to_dict(self) -> dict[str, list[float]]:
-        return {"mean": [float(v) for v in self.mean], "std": [float(v) for v in self.std]}
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Scaler:
-        mean = np.asarray(d["mean"], dtype=np.float64)
-        std = np.asarray(d["std"], dtype=np.float64)
-        if mean.ndim != 1 or mean.shape != std.shape or not len(mean) or not np.all(std > 0):
-            raise ValueError("scaler needs as many means as positive stds (one per column)")
-        return cls(mean=mean, std=std)
-
-
-def members_error_m(
-    graphdef: Any, params: Any, post: np.ndarray, scalers: tuple[Scaler, Scaler], x_m: np.ndarray
-) -> np.ndarray:
-    """(N, C) inputs (positions m, [payload kg]) -> (K, N, 3) error of each ensemble member (m),
-    given the (input, output) scalers: the one prediction path of fitted and loaded models."""
-    p = np.asarray(x_m, dtype=np.float64).reshape(-1, len(scalers[0].mean))
-    xn = jnp.asarray(scalers[0].transform(p), dtype=jnp.float32)
-    yn = np.asarray(predict_members(graphdef, params, jnp.asarray(post, jnp.float32), xn))
-    return scalers[1].inverse(yn.astype(np.float64))
-
-
-@dataclasses.dataclass(frozen=True)
-class LinearBaseline:
-    """The affine least-squares inverse map ``e(p) = p @ A + b``.
-
-    Attributes:
-      A: (C, 3) matrix (m/m; m/kg for a payload input), C = 3 or 4 inputs.
-      b: (3,) offset (m).
-    """
-
-    A: np.ndarray
-    b: np.ndarray
-
-    def error_m(self, position_m: np.ndarray) -> np.ndarray:
-        """(N, C) inputs (position m, [payload kg]) -> (N, 3) predicted command - reached (m)."""
-        return np.asarray(position_m, dtype=np.float64) @ self.A + self.b
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"A": self.A.tolist(), "b": self.b.tolist()}
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> LinearBaseline:
-        A = np.asarray(d["A"], dtype=np.float64)
-        b = np.asarray(d["b"], dtype=np.float64)
-        if A.ndim != 2 or A.shape[0] not in (3, 4) or A.shape[1] != 3 or b.shape != (3,):
-            raise ValueError("linear baseline needs A (3 or 4, 3) and b (3,)")
-        return cls(A=A, b=b)
-
-
-def fit_linear(x: np.ndarray, y: np.ndarray, *, ridge: float = 1e-8) -> LinearBaseline:
-    """Affine least squares ``y ~ x @ A + b`` (tiny ridge on A so 1..3 rows still work).
-
-    Args:
-      x: (N, C) reached positions (m), then the payload (kg) for a payload-aware baseline.
-      y: (N, 3) errors target - measured (m).
-      ridge: penalty on A in standardised-input units (the offset is not penalised).
-
-    Returns:
-      The baseline. Example: ``fit_linear(p, e).error_m(p)`` reproduces ``e`` for affine e.
-    """
-    x = np.asarray(x, dtype=np.float64)
-    y = np.asarray(y, dtype=np.float64)
-    sc = Scaler.fit(x)
-    xn = sc.transform(x)
-    phi = np.concatenate([xn, np.ones((len(x), 1))], axis=1)
-    c = x.shape[1]
-    reg = np.diag([ridge * max(len(x), 1)] * c + [0.0])
-    coef = np.linalg.solve(phi.T @ phi + reg + 1e-12 * np.eye(c + 1), phi.T @ y)
-    A = coef[:c] / sc.std[:, None]
-    b = coef[c] - sc.mean @ A
-    return LinearBaseline(A=A, b=b)
+    k = len(nodes)
+    inv = np.linalg.inv(_terms(np.asarray(nodes, np.float64), kind, k, np))
+    q = jnp.where(q > 0, q, 1.0)
+    return _terms(q, kind, k) @ jnp.asarray(inv, q.dtype)

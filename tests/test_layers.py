@@ -1,0 +1,149 @@
+"""The package's import graph: layers that only point down, no cycle of files or packages.
+
+Every import counts: module level, inside functions, and under ``TYPE_CHECKING``. The layers
+(docs/DESIGN.md, "Layers"), lowest first::
+
+    errors, atomic, progress, ... (top-level modules)
+    sim/, data/                      the robot and its measurements
+    models/                          what an error model is (protocol, implementations, model dir)
+    learn/, identify/                produce error models
+    deploy/, report/                 consume them
+    cli/                             the only one that speaks Typer and flags
+"""
+
+from __future__ import annotations
+
+import ast
+from collections import defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "cablecal"
+
+
+def _name(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _graph() -> dict[str, set[str]]:
+    """Module -> the cablecal modules it imports (module names as files; ``from cablecal.x
+    import y`` counts ``cablecal.x.y`` when that is a module)."""
+    mods = {_name(p): p for p in PKG.rglob("*.py") if "__pycache__" not in p.parts}
+    edges: dict[str, set[str]] = defaultdict(set)
+    for name, path in mods.items():
+        pkg = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    up = pkg.split(".")[: len(pkg.split(".")) - node.level + 1]
+                    base = ".".join([*up, base] if base else up)
+                targets = [base] + [f"{base}.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            else:
+                continue
+            for t in targets:
+                while t and t not in mods:  # "cablecal.sim.robot.Robot" -> cablecal.sim.robot
+                    t = t.rpartition(".")[0]
+                if t and t != name and t.startswith("cablecal"):
+                    edges[name].add(t)
+    return {m: edges.get(m, set()) for m in mods}
+
+
+def _package(mod: str) -> str:
+    parts = mod.split(".")
+    return ".".join(parts[:2])
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One cycle of ``graph`` as a list of nodes, or None."""
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(u: str) -> list[str] | None:
+        state[u] = 1
+        stack.append(u)
+        for v in sorted(graph.get(u, ())):
+            if state.get(v) == 1:
+                return stack[stack.index(v) :] + [v]
+            if v not in state and (found := visit(v)):
+                return found
+        stack.pop()
+        state[u] = 2
+        return None
+
+    for u in sorted(graph):
+        if u not in state and (found := visit(u)):
+            return found
+    return None
+
+
+def test_no_file_imports_itself_in_a_circle():
+    assert _cycle(_graph()) is None, " -> ".join(_cycle(_graph()) or [])
+
+
+def test_no_package_cycle():
+    pk: dict[str, set[str]] = defaultdict(set)
+    for a, bs in _graph().items():
+        for b in bs:
+            # the package's own __init__ (version, lazy public names) is not a layer
+            if _package(a) != _package(b) and _package(b) != "cablecal":
+                pk[_package(a)].add(_package(b))
+    assert _cycle(pk) is None, " -> ".join(_cycle(pk) or [])
+
+
+def _imports_of(prefix: str) -> dict[str, set[str]]:
+    return {m: deps for m, deps in _graph().items() if m == prefix or m.startswith(prefix + ".")}
+
+
+def test_only_the_cli_imports_the_cli():
+    bad = {
+        m: sorted(d for d in deps if d.startswith("cablecal.cli"))
+        for m, deps in _graph().items()
+        if not m.startswith("cablecal.cli")
+    }
+    assert not {m: d for m, d in bad.items() if d}
+
+
+def test_layers_point_down():
+    above = {
+        "cablecal.sim": ("learn", "identify", "deploy", "report", "models", "cli"),
+        "cablecal.data": ("learn", "identify", "deploy", "report", "models", "cli"),
+        "cablecal.models": ("learn", "identify", "deploy", "report", "cli"),
+        "cablecal.learn": ("deploy", "report", "cli"),
+        "cablecal.identify": ("deploy", "report", "cli"),
+        "cablecal.deploy": ("report", "cli"),
+    }
+    bad = []
+    for layer, higher in above.items():
+        for m, deps in _imports_of(layer).items():
+            bad += [
+                f"{m} -> {d}" for d in deps if any(d.startswith(f"cablecal.{h}") for h in higher)
+            ]
+    assert not bad, bad
+
+
+def test_learn_and_identify_do_not_import_each_other():
+    bad = [
+        f"{m} -> {d}"
+        for a, b in (("learn", "identify"), ("identify", "learn"))
+        for m, deps in _imports_of(f"cablecal.{a}").items()
+        for d in deps
+        if d.startswith(f"cablecal.{b}")
+    ]
+    assert not bad, bad
+
+
+def test_the_graph_sees_local_and_type_checking_imports(tmp_path):
+    """The reader is not blind to the imports a circle hides behind."""
+    src = (
+        "from typing import TYPE_CHECKING\n"
+        "if TYPE_CHECKING:\n    from cablecal.sim.robot import Robot\n"
+        "def f():\n    from cablecal.data import dataset\n"
+    )
+    tree = ast.parse(src)
+    found = [n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+    assert found == ["typing", "cablecal.sim.robot", "cablecal.data"]
+    assert "cablecal.learn.plan" in _graph()["cablecal.learn.fit"]
