@@ -217,6 +217,41 @@ def test_cli_end_to_end(identified, data, runner):
     assert {"raw", "physics"} <= set(ev) and ev["physics"]["mae_mm"] < 0.05
 
 
+def test_evaluate_robot_reads_the_payload_it_is_given(identified, data, tmp_path, runner):
+    """``evaluate ROBOT.toml DATA --payload KG``: the physics at KG for a file that gives none,
+    the file's own payload otherwise (a different --payload is refused)."""
+    from cablecal.data.dataset import read_dataset
+
+    ds = read_dataset(data[1])  # 33 kg
+    bare = write_dataset(
+        tmp_path / "bare.csv", Dataset(ds.target_m, ds.measured_m, None), make_meta()
+    )
+    base = ["evaluate", str(identified[0])]
+    none = runner.invoke(app, [*base, str(bare), "--json"])
+    assert none.exit_code == 1 and "payload" in none.stderr
+    own = json.loads(runner.invoke(app, [*base, str(data[1]), "--json"]).stdout)
+    at33 = json.loads(runner.invoke(app, [*base, str(bare), "--payload", "33", "--json"]).stdout)
+    at5 = json.loads(runner.invoke(app, [*base, str(bare), "--payload", "5", "--json"]).stdout)
+    assert at33["physics"]["mae_mm"] == pytest.approx(own["physics"]["mae_mm"], rel=1e-9)
+    assert at33["payload_kg"] == 33.0 and at5["payload_kg"] == 5.0
+    assert at5["physics"]["mae_mm"] > 3 * at33["physics"]["mae_mm"]  # the wrong payload
+    clash = runner.invoke(app, [*base, str(data[1]), "--payload", "5", "--json"])
+    assert clash.exit_code == 1 and "conflicts" in clash.stderr
+
+
+def test_curve_on_the_physics(identified, data, tmp_path, runner):
+    """``curve --physics``: every fit goes the fit's own way, on the physics where CV says so."""
+    args = ["curve", str(data[1]), "--physics", str(identified[0]), "--out", str(tmp_path / "c")]
+    args += ["--sizes", "10", "--seeds", "1", "--hidden", "8,8", "--epochs", "30"]
+    res = runner.invoke(app, [*args, "--ensemble", "1", "--json"])
+    assert res.exit_code == 0, res.output
+    rep = json.loads(res.stdout)
+    assert set(rep["methods"]) == {"linear", "scratch", "physics"}
+    mean = {m: v["10"]["mean"] for m, v in rep["methods"].items()}
+    assert mean["physics"] < 0.05 and mean["scratch"] < 0.1 * mean["linear"]
+    assert rep["physics"] == str(identified[0])
+
+
 def _one_line_error(res, needle, tmp_path, before):
     assert res.exit_code == 1, res.output
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]

@@ -15,6 +15,7 @@ between the grid payloads too, so it measures the payload interpolation as well.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Any
@@ -227,16 +228,29 @@ def _payload_report(meta: dict[str, Any], used: Any, table_kg: np.ndarray | None
     }, warns
 
 
-def _refine(
-    comp, robot, lo, hi, meta, grid, tolerance_mm, check_points, seed, max_rows, progress, kg
-):
-    """Build the table on ``grid``, or (None) halve the spacing from ``DEFAULT_GRID`` until the
-    interpolation check passes or the next grid would exceed ``max_rows`` (all payloads'
-    rows together for a 4-D table of payloads ``kg``).
+@dataclasses.dataclass(frozen=True)
+class _Refinement:
+    """How the table's grid is chosen: ``grid`` as given, or (None) refined from
+    ``DEFAULT_GRID`` until the interpolation error at ``check_points`` random points (``seed``)
+    is within ``tolerance_mm`` or the next grid would exceed ``max_rows`` rows."""
+
+    grid: tuple[int, ...] | None
+    tolerance_mm: float
+    check_points: int
+    seed: int
+    max_rows: int
+
+
+def _refine(comp, robot, box, meta, kg, how: _Refinement, progress):
+    """Build the table on ``how.grid``, or (None) halve the spacing from ``DEFAULT_GRID`` until
+    the interpolation check passes or the next grid would exceed ``how.max_rows`` (all
+    payloads' rows together for a 4-D table of payloads ``kg``); ``box``: (lo, hi) in m.
 
     Returns:
       (shape, table, check) of the last grid built.
     """
+    lo, hi = box
+    grid, tolerance_mm, max_rows = how.grid, how.tolerance_mm, how.max_rows
     shape = tuple(int(n) for n in (grid or DEFAULT_GRID))
     tries = 0
     while True:
@@ -245,7 +259,7 @@ def _refine(
             progress(tries, tries, {"grid": "x".join(map(str, shape))})
         table = build_table(comp, robot, lo, hi, shape, {**meta, "shape": list(shape)}, kg)
         check = interpolation_error(
-            comp, table, points=check_points, seed=seed, tolerance_mm=tolerance_mm
+            comp, table, points=how.check_points, seed=how.seed, tolerance_mm=tolerance_mm
         )
         if check["max_mm"] <= tolerance_mm or grid is not None:
             return shape, table, check
@@ -336,9 +350,8 @@ def export_table(
     if model.payload_aware:
         key = "payload_kg" if kg is None else "payloads_kg"
         meta[key] = preport[key]
-    shape, table, check = _refine(
-        comp, robot, lo, hi, meta, grid, tolerance_mm, check_points, seed, max_rows, progress, kg
-    )
+    how = _Refinement(grid, tolerance_mm, check_points, seed, max_rows)
+    shape, table, check = _refine(comp, robot, (lo, hi), meta, kg, how, progress)
     within = check["max_mm"] <= tolerance_mm
     if not within:
         msg = _tolerance_message(shape, check, tolerance_mm)

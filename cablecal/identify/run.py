@@ -65,7 +65,7 @@ def _identified_config(robot: Any, physics: Any) -> dict[str, Any]:
     return cfg
 
 
-def _cv(robot, rows, layout, frame0, folds, seed, loss, max_iterations, progress):
+def _cv(robot, rows, layout, frame0, *, folds, seed, loss, max_iterations, progress):
     masks = make_folds(len(rows), folds, seed)
     res: dict[str, list[np.ndarray]] = {"raw": [], "linear": [], "physics": []}
     held_out = np.zeros((len(rows), 3))  # each row's physics residual from the fold without it
@@ -219,7 +219,15 @@ def identify_robot(
         cv, held_out = None, None
         if folds:
             cv, resid = _cv(
-                robot, rows, layout, frame0, folds, seed, loss, max_iterations, progress
+                robot,
+                rows,
+                layout,
+                frame0,
+                folds=folds,
+                seed=seed,
+                loss=loss,
+                max_iterations=max_iterations,
+                progress=progress,
             )
             held_out = _held_out_table(rows, resid)
             warnings += _cv_warnings(cv, folds, max_iterations)
@@ -244,11 +252,11 @@ def identify_robot(
         rows,
         layout,
         table,
-        tr,
-        fit,
-        phys,
-        warnings,
-        text,
+        tr=tr,
+        fit=fit,
+        phys=phys,
+        warnings=warnings,
+        text=text,
         metrics={"fit": fit_metrics, "cv": cv},
         options={
             "loss": loss,
@@ -285,12 +293,12 @@ def _report(
     rows: Any,
     layout: Any,
     table: list[dict[str, Any]],
+    *,
     tr: Transform,
     fit: Any,
     phys: Any,
     warnings: list[str],
     text: str,
-    *,
     metrics: dict[str, Any],
     options: dict[str, Any],
     config: str | Path,
