@@ -21,15 +21,15 @@ ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "cablecal"
 
 
-def _name(path: Path) -> str:
-    parts = path.relative_to(ROOT).with_suffix("").parts
+def _name(path: Path, root: Path = ROOT) -> str:
+    parts = path.relative_to(root).with_suffix("").parts
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def _graph() -> dict[str, set[str]]:
+def _graph(pkg: Path = PKG) -> dict[str, set[str]]:
     """Module -> the cablecal modules it imports (module names as files; ``from cablecal.x
     import y`` counts ``cablecal.x.y`` when that is a module)."""
-    mods = {_name(p): p for p in PKG.rglob("*.py") if "__pycache__" not in p.parts}
+    mods = {_name(p, pkg.parent): p for p in pkg.rglob("*.py") if "__pycache__" not in p.parts}
     edges: dict[str, set[str]] = defaultdict(set)
     for name, path in mods.items():
         pkg = name if path.name == "__init__.py" else name.rpartition(".")[0]
@@ -138,12 +138,52 @@ def test_learn_and_identify_do_not_import_each_other():
 
 def test_the_graph_sees_local_and_type_checking_imports(tmp_path):
     """The reader is not blind to the imports a circle hides behind."""
-    src = (
-        "from typing import TYPE_CHECKING\n"
-        "if TYPE_CHECKING:\n    from cablecal.sim.robot import Robot\n"
-        "def f():\n    from cablecal.data import dataset\n"
+    pkg = tmp_path / "cablecal"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "sub" / "__init__.py").write_text("")
+    (pkg / "sub" / "a.py").write_text(
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from cablecal.sub.b import B\n"
     )
-    tree = ast.parse(src)
-    found = [n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
-    assert found == ["typing", "cablecal.sim.robot", "cablecal.data"]
+    (pkg / "sub" / "b.py").write_text("def f():\n    from cablecal.sub import a\n")
+    graph = _graph(pkg)
+    assert graph["cablecal.sub.a"] == {"cablecal.sub.b"}
+    assert "cablecal.sub.a" in graph["cablecal.sub.b"]
+    assert _cycle(graph) is not None
     assert "cablecal.learn.plan" in _graph()["cablecal.learn.fit"]
+
+
+def _command_calls() -> dict[str, list[str]]:
+    """Each CLI command -> the cablecal names its body imports and calls (options values, the
+    error base class and the CLI's own helpers aside)."""
+    out: dict[str, list[str]] = {}
+    for path in (PKG / "cli").glob("*.py"):
+        for fn in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(fn, ast.FunctionDef) or not any(
+                isinstance(d, ast.Call) and getattr(d.func, "attr", "") == "command"
+                for d in fn.decorator_list
+            ):
+                continue
+            imported = {
+                a.asname or a.name
+                for n in ast.walk(fn)
+                if isinstance(n, ast.ImportFrom) and (n.module or "").startswith("cablecal")
+                for a in n.names
+            }
+            called = {
+                n.func.id
+                for n in ast.walk(fn)
+                if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)
+            }
+            used = sorted(c for c in imported & called if not c.endswith(("Options", "Error")))
+            out[f"{path.name}:{fn.name}"] = used
+    return out
+
+
+def test_every_command_calls_one_public_workflow_function():
+    import cablecal
+
+    calls = _command_calls()
+    assert len(calls) >= 10, calls  # simulate, import, fit, curve, identify, evaluate, ...
+    bad = {k: v for k, v in calls.items() if len(v) != 1 or v[0] not in cablecal.__all__}
+    assert not bad, bad

@@ -63,7 +63,6 @@ def simulate_cmd(
     Example: cablecal simulate --config configs/default.toml --payload 5 --payload 33
     --samples 2000 --sampling uniform --seed 0 --out datasets/sim/
     """
-    from cablecal.sim.config import load_robot
     from cablecal.sim.simulate import simulate_datasets
 
     shape = None
@@ -71,10 +70,9 @@ def simulate_cmd(
         shape = parse_ints(grid, "--grid")
         if len(shape) != 3:
             raise typer.BadParameter(f"expected NX,NY,NZ, got {grid!r}", param_hint="--grid")
-    robot = load_robot(config)
     with progress_bar("simulate", enabled=not as_json) as progress:
         result = simulate_datasets(
-            robot,
+            config,
             out_dir=out,
             payloads_kg=payload,
             samples=samples,

@@ -218,17 +218,8 @@ def identify_robot(
         fit_metrics = metrics_on(phys, rows, np.ones(len(rows), bool), lin)
         cv, held_out = None, None
         if folds:
-            cv, resid = _cv(
-                robot,
-                rows,
-                layout,
-                frame0,
-                folds=folds,
-                seed=seed,
-                loss=loss,
-                max_iterations=max_iterations,
-                progress=progress,
-            )
+            how = {"folds": folds, "seed": seed, "loss": loss, "max_iterations": max_iterations}
+            cv, resid = _cv(robot, rows, layout, frame0, progress=progress, **how)
             held_out = _held_out_table(rows, resid)
             warnings += _cv_warnings(cv, folds, max_iterations)
         if progress is not None:

@@ -92,12 +92,7 @@ def learning_curve(
     Raises:
       InputError: bad sizes, seeds, test fraction, or source model.
     """
-    if seeds < 1:
-        raise InputError(f"must be >= 1, got {seeds}", param="seeds")
-    if ensemble is not None and ensemble < 1:
-        raise InputError(f"must be >= 1, got {ensemble}", param="ensemble")
-    if not sizes or any(int(s) < 1 for s in sizes):
-        raise InputError(f"need whole numbers >= 1, got {list(sizes)}", param="sizes")
+    _check_sweep(seeds, ensemble, sizes)
     if test is None:
         if not 0.0 < test_fraction < 1.0:
             raise InputError(f"must be in (0, 1), got {test_fraction}", param="test_fraction")
@@ -140,17 +135,7 @@ def learning_curve(
                 info = {"n": n, "seed": s}
                 info.update({m: per[m][n][-1] for m in methods})
                 progress(done, total, info)
-    zero = None
-    if src is not None and src.payload_aware:  # the source itself: no row of the new payload
-        mae = _mae_mm(test.error_m, src.error_m(test.measured_m, kg_test))
-        per["zero-shot"] = {n: [mae] * seeds for n in ok}
-        methods.append("zero-shot")
-        zero = {"mae_mm": mae, **payload_check(src.meta, kg_test)[0]}
-    if physics is not None:  # the physics alone: the same value at every size
-        prior = load_prior(physics, test.meta.get("frame", "robot"))
-        mae = _mae_mm(test.error_m, prior.error_m(test.measured_m, kg_test))
-        per["physics"] = {n: [mae] * seeds for n in ok}
-        methods.append("physics")
+    zero = _constant_methods(per, methods, test, kg_test, src, physics, ok, seeds)
     out_methods = {
         m: {
             str(n): {
@@ -178,6 +163,33 @@ def learning_curve(
         "auto_choice": {str(n): v for n, v in choice.items()} if src is not None else {},
         "zero_shot": zero,
     }
+
+
+def _constant_methods(per, methods, test, kg_test, src, physics, ok, seeds) -> dict | None:
+    """Add the methods that fit nothing (the same value at every size) to ``per`` and
+    ``methods``: ``zero-shot`` (a payload-aware source on the test set) and ``physics`` (the
+    physics prior alone). Returns the zero-shot summary, or None."""
+    zero = None
+    if src is not None and src.payload_aware:  # the source itself: no row of the new payload
+        mae = _mae_mm(test.error_m, src.error_m(test.measured_m, kg_test))
+        per["zero-shot"] = {n: [mae] * seeds for n in ok}
+        methods.append("zero-shot")
+        zero = {"mae_mm": mae, **payload_check(src.meta, kg_test)[0]}
+    if physics is not None:  # the physics alone: the same value at every size
+        prior = load_prior(physics, test.meta.get("frame", "robot"))
+        mae = _mae_mm(test.error_m, prior.error_m(test.measured_m, kg_test))
+        per["physics"] = {n: [mae] * seeds for n in ok}
+        methods.append("physics")
+    return zero
+
+
+def _check_sweep(seeds: int, ensemble: int | None, sizes: Any) -> None:
+    if seeds < 1:
+        raise InputError(f"must be >= 1, got {seeds}", param="seeds")
+    if ensemble is not None and ensemble < 1:
+        raise InputError(f"must be >= 1, got {ensemble}", param="ensemble")
+    if not sizes or any(int(s) < 1 for s in sizes):
+        raise InputError(f"need whole numbers >= 1, got {list(sizes)}", param="sizes")
 
 
 def _payloads(ds: Dataset, src: Any, init: Any, physics: Any) -> np.ndarray | None:

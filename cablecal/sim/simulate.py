@@ -16,6 +16,7 @@ import numpy as np
 from cablecal.data.dataset import Dataset, make_meta, write_dataset
 from cablecal.errors import InputError
 from cablecal.progress import ProgressFn
+from cablecal.sim.config import load_robot
 from cablecal.sim.robot import Robot, command_lengths
 from cablecal.sim.sampling import SAMPLERS, default_grid_shape, sample_targets
 from cablecal.sim.settle import reach
@@ -93,7 +94,7 @@ def _write_payload(path: Path, p: float, targets, cables, res, meta, max_steps: 
 
 
 def simulate_datasets(
-    robot: Robot,
+    robot: Robot | str | Path,
     *,
     out_dir: str | Path,
     payloads_kg: list[float] | None = None,
@@ -108,7 +109,8 @@ def simulate_datasets(
     """Simulate and write one dataset per payload.
 
     Args:
-      robot: the robot (nominal description, errors, randomisation, sim settings).
+      robot: the robot (nominal description, errors, randomisation, sim settings), or a robot
+        config to load (a TOML file or a built-in name; ``config_source`` defaults to it).
       out_dir: output folder (created if missing).
       payloads_kg: payloads (kg); default the config's ``payload.masses_kg``.
       samples: targets per payload (the grid sampler uses ``grid`` or a shape derived from it:
@@ -128,6 +130,9 @@ def simulate_datasets(
     Raises:
       InputError: bad samples, payload, sampler, prefix, grid or output folder.
     """
+    if not isinstance(robot, Robot):
+        config_source = config_source or str(robot)
+        robot = load_robot(robot)
     out = Path(out_dir)
     payloads = [float(p) for p in (robot.payloads_kg if payloads_kg is None else payloads_kg)]
     _check_inputs(payloads, samples, sampling, prefix, out)
