@@ -187,3 +187,16 @@ def test_every_command_calls_one_public_workflow_function():
     assert len(calls) >= 10, calls  # simulate, import, fit, curve, identify, evaluate, ...
     bad = {k: v for k, v in calls.items() if len(v) != 1 or v[0] not in cablecal.__all__}
     assert not bad, bad
+
+
+def test_the_option_lists_name_what_the_code_has():
+    from cablecal.learn.options import ACTIVATION_NAMES, TRANSFERS, WARM_STRATEGIES
+    from cablecal.learn.strategies import AUTO_ORDER, STRATEGY_TABLE
+    from cablecal.models.mlp import ACTIVATIONS
+
+    assert set(ACTIVATION_NAMES) == set(ACTIVATIONS)
+    assert set(TRANSFERS) == {"auto", *WARM_STRATEGIES}
+    assert set(AUTO_ORDER) == {*WARM_STRATEGIES, "scratch"} and set(AUTO_ORDER) <= set(
+        STRATEGY_TABLE
+    )
+    assert all(STRATEGY_TABLE[s].warm for s in WARM_STRATEGIES)

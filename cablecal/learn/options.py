@@ -12,8 +12,19 @@ from typing import Any
 
 from cablecal.errors import InputError
 
-__all__ = ["DEFAULT_HIDDEN", "LOSSES", "OPTIMIZERS", "TRANSFERS", "WARM_STRATEGIES", "FitOptions"]
+__all__ = [
+    "DEFAULT_HIDDEN",
+    "LOSSES",
+    "OPTIMIZERS",
+    "TRANSFERS",
+    "WARM_STRATEGIES",
+    "ACTIVATION_NAMES",
+    "FitOptions",
+]
 
+ACTIVATION_NAMES = ("tanh", "relu", "gelu", "silu", "softplus")
+"""The activations of :data:`cablecal.models.mlp.ACTIVATIONS` (named here without JAX, which
+the CLI does not import to parse its options)."""
 WARM_STRATEGIES = ("full", "head", "offset", "affine")
 """The strategies that start from a source model (:mod:`cablecal.learn.strategies`)."""
 TRANSFERS = ("auto", *WARM_STRATEGIES)
@@ -79,9 +90,7 @@ class FitOptions:
         _choice("loss", self.loss, LOSSES)
         _choice("optimizer", self.optimizer, OPTIMIZERS)
         if self.activation is not None:
-            from cablecal.models.mlp import ACTIVATIONS  # jax: not imported for the CLI's enums
-
-            _choice("activation", self.activation, tuple(ACTIVATIONS))
+            _choice("activation", self.activation, ACTIVATION_NAMES)
         if self.samples is not None and not 1 <= self.samples <= n_rows:
             raise InputError(
                 f"{self.samples} is out of range; the dataset has {n_rows} rows (use 1..{n_rows})",
