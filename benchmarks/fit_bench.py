@@ -63,7 +63,7 @@ def paper_recipe(x_tr, e_tr, x_te, e_te, epochs: int) -> dict:
     import jax.numpy as jnp
     from flax import nnx
 
-    from cablecal.learn.trainloop import LoopSpec, run_loop
+    from cablecal.learn.trainloop import LoopSpec, Problem, run_loop
     from cablecal.models.mlp import ModelConfig, create_model
     from cablecal.models.modeldir import template_state
     from cablecal.models.scaler import Scaler
@@ -85,7 +85,7 @@ def paper_recipe(x_tr, e_tr, x_te, e_te, epochs: int) -> dict:
     )
     w, lam = np.ones((1, len(x_tr))), np.zeros(1)
     t0 = time.perf_counter()
-    p, _ = run_loop(g, p0, zero, mask, sc.transform(x_tr), e_tr, w, lam, spec)
+    p, _ = run_loop(g, Problem(p0, zero, mask, sc.transform(x_tr), e_tr, w, lam), spec)
     jax.block_until_ready(p)
     wall = time.perf_counter() - t0
     pred = np.asarray(

@@ -200,3 +200,24 @@ def test_the_option_lists_name_what_the_code_has():
         STRATEGY_TABLE
     )
     assert all(STRATEGY_TABLE[s].warm for s in WARM_STRATEGIES)
+
+
+KERNELS = {"_objective", "chunk_one", "chunk_all"}
+"""Jitted, vmapped kernels of the training loop: their arrays are positional because
+``jax.vmap``'s ``in_axes`` names them by position (cablecal/learn/trainloop.py)."""
+
+
+def test_no_function_takes_more_than_eight_positional_arguments():
+    """Options go by name (keyword-only) or in a value (``FitOptions``, ``Problem``); the CLI's
+    commands are Typer's (one parameter per flag) and not counted."""
+    bad = []
+    for path in PKG.rglob("*.py"):
+        if "cli" in path.relative_to(PKG).parts:
+            continue
+        for fn in ast.walk(ast.parse(path.read_text())):
+            if isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef) and fn.name not in KERNELS:
+                a = fn.args
+                names = [x.arg for x in (*a.posonlyargs, *a.args) if x.arg not in ("self", "cls")]
+                if len(names) > 8:
+                    bad.append(f"{path.relative_to(ROOT)}:{fn.lineno} {fn.name} ({len(names)})")
+    assert not bad, bad

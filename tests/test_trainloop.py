@@ -74,8 +74,12 @@ def test_concurrent_groups_equal_sequential_groups():
     p0, a, mk, x, y, w, lam = _problem(8)
     spec = tl.LoopSpec(steps=60, chunk=20)
     gd = graphdef_of(CFG)
-    one, h1 = tl.run_loop(gd, p0, a, mk, x, y, w, lam, spec, workers=1, group=2, w_val=w)
-    two, h2 = tl.run_loop(gd, p0, a, mk, x, y, w, lam, spec, workers=2, group=2, w_val=w)
+    one, h1 = tl.run_loop(
+        gd, tl.Problem(p0, a, mk, x, y, w, lam), spec, workers=1, group=2, w_val=w
+    )
+    two, h2 = tl.run_loop(
+        gd, tl.Problem(p0, a, mk, x, y, w, lam), spec, workers=2, group=2, w_val=w
+    )
     for u, v in zip(_leaves(one), _leaves(two), strict=True):
         np.testing.assert_array_equal(u, v)
     np.testing.assert_array_equal(h1["val_mae_mm"], h2["val_mae_mm"])
@@ -88,10 +92,17 @@ def test_budget_per_network_stops_its_group():
     gd = graphdef_of(CFG)
     spec = tl.LoopSpec(steps=60, chunk=20)
     mixed, h = tl.run_loop(
-        gd, p0, a, mk, x, y, w, lam, spec, workers=2, group=2, budget=np.array([20, 20, 60, 60])
+        gd,
+        tl.Problem(p0, a, mk, x, y, w, lam),
+        spec,
+        workers=2,
+        group=2,
+        budget=np.array([20, 20, 60, 60]),
     )
-    short, _ = tl.run_loop(gd, p0, a, mk, x, y, w, lam, tl.LoopSpec(steps=20, chunk=20), group=2)
-    full, _ = tl.run_loop(gd, p0, a, mk, x, y, w, lam, spec, group=2)
+    short, _ = tl.run_loop(
+        gd, tl.Problem(p0, a, mk, x, y, w, lam), tl.LoopSpec(steps=20, chunk=20), group=2
+    )
+    full, _ = tl.run_loop(gd, tl.Problem(p0, a, mk, x, y, w, lam), spec, group=2)
     for got, s, f in zip(_leaves(mixed), _leaves(short), _leaves(full), strict=True):
         np.testing.assert_allclose(got[:2], s[:2], rtol=1e-6, atol=1e-7)
         np.testing.assert_allclose(got[2:], f[2:], rtol=1e-6, atol=1e-7)
@@ -104,7 +115,9 @@ def test_partial_last_chunk_stops_at_the_budget():
     p0, a, mk, x, y, w, lam = _problem(2)
     gd = graphdef_of(CFG)
     runs = [
-        tl.run_loop(gd, p0, a, mk, x, y, w, lam, tl.LoopSpec(steps=s, chunk=c), group=2)[0]
+        tl.run_loop(
+            gd, tl.Problem(p0, a, mk, x, y, w, lam), tl.LoopSpec(steps=s, chunk=c), group=2
+        )[0]
         for s, c in ((30, 20), (30, 30), (40, 40))
     ]
     for partial, whole, longer in zip(*map(_leaves, runs), strict=True):
@@ -125,7 +138,9 @@ def test_error_in_one_worker_stops_the_others():
 
     t0 = time.monotonic()
     with pytest.raises(RuntimeError, match="stop here"):
-        tl.run_loop(gd, p0, a, mk, x, y, w, lam, spec, workers=2, group=2, progress=progress)
+        tl.run_loop(
+            gd, tl.Problem(p0, a, mk, x, y, w, lam), spec, workers=2, group=2, progress=progress
+        )
     # 5,000,000 iterations x 4 groups would take an hour; a compile on a loaded machine, < 60 s
     assert time.monotonic() - t0 < 60
 
@@ -231,12 +246,16 @@ def test_zero_weight_rows_train_as_if_absent():
     folds = np.random.default_rng(1).random((4, 40)) < 0.6
     spec = tl.LoopSpec(steps=20, chunk=10)
     gd = graphdef_of(CFG)
-    masked, h = tl.run_loop(gd, p0, a, mk, x, y, folds.astype(float), lam, spec, w_val=~folds)
+    masked, h = tl.run_loop(
+        gd, tl.Problem(p0, a, mk, x, y, folds.astype(float), lam), spec, w_val=~folds
+    )
     for i in range(4):
         one, ai = (jax.tree.map(lambda v, i=i: np.asarray(v)[i : i + 1], t) for t in (p0, a))
         rows = folds[i]
         alone, hv = tl.run_loop(
-            gd, one, ai, mk, x[rows], y[rows], np.ones((1, rows.sum())), lam[i : i + 1], spec
+            gd,
+            tl.Problem(one, ai, mk, x[rows], y[rows], np.ones((1, rows.sum())), lam[i : i + 1]),
+            spec,
         )
         for u, v in zip(_leaves(masked), _leaves(alone), strict=True):
             np.testing.assert_allclose(u[i], v[0], rtol=2e-3, atol=2e-4)
@@ -306,10 +325,12 @@ def test_run_loop_rivals_stop_dominated_groups_deterministically():
     spec = tl.LoopSpec(steps=200, chunk=20)
     kw = {"group": 2, "w_val": wv, "patience": 3}
     runs = [
-        tl.run_loop(gd, p0, a, mk, x, y, wt, lam, spec, workers=k, rivals=np.zeros(4), **kw)
+        tl.run_loop(
+            gd, tl.Problem(p0, a, mk, x, y, wt, lam), spec, workers=k, rivals=np.zeros(4), **kw
+        )
         for k in (1, 2)
     ]
-    free, hf = tl.run_loop(gd, p0, a, mk, x, y, wt, lam, spec, workers=2, **kw)
+    free, hf = tl.run_loop(gd, tl.Problem(p0, a, mk, x, y, wt, lam), spec, workers=2, **kw)
     (one, h1), (two, h2) = runs
     np.testing.assert_array_equal(h1["val_mae_mm"], h2["val_mae_mm"])
     for u, v, f in zip(_leaves(one), _leaves(two), _leaves(free), strict=True):

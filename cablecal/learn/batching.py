@@ -26,6 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = [
+    "no_progress_for",
+    "finite_mean",
     "GROUP_MAX",
     "SOLO_ROWS",
     "Cancelled",
@@ -311,3 +313,15 @@ class Rivals:
         with self.cond:
             self.final[g] = True
             self.cond.notify_all()
+
+
+def no_progress_for(vals: list[np.ndarray], patience: int) -> bool:
+    """Every network's validation error was lowest ``patience`` or more chunks ago."""
+    v = np.stack(vals)
+    v = np.where(np.isfinite(v), v, np.inf)
+    return bool(np.all(len(v) - 1 - np.argmin(v, axis=0) >= patience))
+
+
+def finite_mean(v: np.ndarray) -> float | None:
+    f = v[np.isfinite(v)]
+    return float(f.mean()) if f.size else None

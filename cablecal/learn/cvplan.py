@@ -11,6 +11,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from cablecal.learn.problem import Problem
 from cablecal.learn.schedule import (
     CV_PATIENCE,
 )
@@ -71,13 +72,15 @@ def cv_loops(
     nm = sum(sizes) * k
     _, hist = run_loop(
         s.graphdef,
-        stack_states(p0),
-        stack_states(anc),
-        jax.tree.map(lambda a: np.float32(1.0), p0[0]),
-        np.concatenate(xs),
-        np.concatenate(ys),
-        np.tile(~fm, (sum(sizes), 1)).astype(np.float64),
-        np.concatenate(lams),
+        Problem(
+            stack_states(p0),
+            stack_states(anc),
+            jax.tree.map(lambda a: np.float32(1.0), p0[0]),
+            np.concatenate(xs),
+            np.concatenate(ys),
+            np.tile(~fm, (sum(sizes), 1)).astype(np.float64),
+            np.concatenate(lams),
+        ),
         spec,
         seed=o.seed,
         w_val=np.tile(fm, (sum(sizes), 1)).astype(np.float64),

@@ -14,6 +14,7 @@ import jax
 import numpy as np
 
 from cablecal.errors import NumericalError
+from cablecal.learn.problem import Problem
 from cablecal.learn.schedule import member_row_weights
 from cablecal.learn.setup import Setup
 from cablecal.learn.source import source_member
@@ -80,13 +81,15 @@ def _loop_members(st: Strategy, hyper: dict[str, Any], s: Setup, w, progress):
     xn, yn = s.standardised(st)
     params, h = run_loop(
         s.graphdef,
-        params0,
-        anchor,
-        jax.tree.map(lambda a: np.float32(1.0), member(params0, 0)),
-        xn,
-        yn,
-        w,
-        np.full(kk, float(hyper["l2"])),
+        Problem(
+            params0,
+            anchor,
+            jax.tree.map(lambda a: np.float32(1.0), member(params0, 0)),
+            xn,
+            yn,
+            w,
+            np.full(kk, float(hyper["l2"])),
+        ),
         s.spec(steps),
         seed=o.seed,
         progress=progress,

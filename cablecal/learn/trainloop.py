@@ -39,9 +39,11 @@ from cablecal.learn.batching import (
     GROUP_MAX,
     Cancelled,
     Rivals,
+    finite_mean,
     flat_params,
     group_size,
     keep_rows,
+    no_progress_for,
     pad_networks,
     row_bucket,
     run_concurrently,
@@ -49,38 +51,21 @@ from cablecal.learn.batching import (
     unflat_params,
     unravel_of,
 )
+from cablecal.learn.problem import LoopSpec, Problem
 from cablecal.models.mlp import apply_network
 from cablecal.progress import ProgressFn
 from cablecal.threads import available_cpus
 
-__all__ = ["GROUP_MAX", "LoopSpec", "group_size", "row_bucket", "run_loop"]  # re-exported
+__all__ = [
+    "GROUP_MAX",
+    "LoopSpec",
+    "Problem",
+    "group_size",
+    "row_bucket",
+    "run_loop",
+]  # re-exported
 
 L1_SMOOTH = 1e-3
-
-
-@dataclasses.dataclass(frozen=True)
-class LoopSpec:
-    """Static description of a training loop.
-
-    Attributes:
-      optimizer: "lbfgs" (full batch, :mod:`cablecal.learn.lbfgs`) or "adam".
-      loss: "l2" or "l1".
-      steps: L-BFGS iterations or Adam epochs.
-      chunk: steps per jitted call (progress and validation are reported between chunks).
-      lr: Adam learning rate (cosine-decayed to 1% over ``steps`` when ``decay``).
-      batch: Adam minibatch size (None: full batch).
-      decay: use a cosine learning-rate decay with Adam.
-      memory: L-BFGS curvature pairs (:data:`cablecal.learn.lbfgs.MEMORY`).
-    """
-
-    optimizer: str = "lbfgs"
-    loss: str = "l2"
-    steps: int = 1000
-    chunk: int = 50
-    lr: float = 1e-3
-    batch: int | None = None
-    decay: bool = True
-    memory: int = lbfgs.MEMORY
 
 
 def _rho(r: jax.Array, loss: str, smooth: bool) -> jax.Array:
@@ -186,13 +171,7 @@ def _val_mae(graphdef, unravel, z, x, y, wv):
 
 def run_loop(
     graphdef: Any,
-    params0: Any,
-    anchor: Any,
-    tmask: Any,
-    x: np.ndarray,
-    y: np.ndarray,
-    w: np.ndarray,
-    lam: np.ndarray,
+    problem: Problem,
     spec: LoopSpec,
     *,
     seed: int = 0,
@@ -211,13 +190,7 @@ def run_loop(
 
     Args:
       graphdef: NNX graph definition.
-      params0: (M, ...) initial weights (nnx.State with a leading network axis).
-      anchor: (M, ...) weights the L2 penalty pulls towards.
-      tmask: 0/1 trainable mask, (M, ...) or one (...) for all networks.
-      x: standardised inputs, (N, C) shared or (M, N, C) per network.
-      y: standardised targets, (N, 3) or (M, N, 3).
-      w: (M, N) training row weights (fold masks, bootstrap counts).
-      lam: (M,) L2 prior strengths.
+      problem: the networks' weights, rows and priors (:class:`Problem`).
       spec: loop description.
       seed: minibatch shuffling seed.
       w_val: (M, N) validation row weights; when given, the per-axis MAE (mm, using
@@ -239,14 +212,14 @@ def run_loop(
       (params, history) with history["step"] (C,), ["loss"] (C, M) and, with ``w_val``,
       ["val_mae_mm"] (C + 1, M) (first entry: before training).
     """
-    m = int(np.asarray(lam).shape[0])
+    m = int(np.asarray(problem.lam).shape[0])
     workers = available_cpus() if workers is None else max(int(workers), 1)
-    rows = int(np.shape(x)[-2]) if spec.optimizer == "lbfgs" else 0
+    rows = int(np.shape(problem.x)[-2]) if spec.optimizer == "lbfgs" else 0
     group = group_size(m, workers, rows) if group is None else max(1, min(int(group), m))
     mp = -(-m // group) * group
-    one = jax.tree.map(lambda a: np.asarray(a)[0], params0)
+    one = jax.tree.map(lambda a: np.asarray(a)[0], problem.params0)
     unravel = unravel_of(graphdef, one)
-    b = _host_batch(params0, anchor, tmask, x, y, w, lam, w_val, out_std, m, mp, spec, seed)
+    b = _host_batch(problem, w_val, out_std, mp, spec, seed)
     n_pad = int(b["x"].shape[1])
     b["budget"] = pad_networks(
         np.minimum(np.full(m, spec.steps) if budget is None else np.asarray(budget), spec.steps),
@@ -295,10 +268,20 @@ def run_loop(
     return unflat_params(z[:m], one), hist
 
 
-def _host_batch(params0, anchor, tmask, x, y, w, lam, w_val, out_std, m, mp, spec, seed):
+def _host_batch(pb: Problem, w_val, out_std, mp: int, spec: LoopSpec, seed: int):
     """Every network's arrays as host arrays padded to ``mp`` networks. Full-batch L-BFGS
     networks keep only their rows of nonzero weight (:func:`keep_rows`), the validation rows
     likewise (``xv``, ``yv``, ``wv``); Adam's minibatches draw from all N rows."""
+    params0, anchor, tmask, x, y, w, lam = (
+        pb.params0,
+        pb.anchor,
+        pb.tmask,
+        pb.x,
+        pb.y,
+        pb.w,
+        pb.lam,
+    )
+    m = int(np.asarray(lam).shape[0])
     n = int(np.shape(x)[-2])
     # one mask for all networks, a scalar per leaf, or one per network: broadcast on the host
     full = jax.tree.map(lambda t, q: np.broadcast_to(np.asarray(t), np.shape(q)), tmask, params0)
@@ -361,7 +344,7 @@ def _train_chunks(fns, g, spec: LoopSpec, patience: int, stop, report, beaten):
     for c in range(n_chunks):
         if stop.is_set():  # another group failed or the caller was interrupted
             raise Cancelled
-        stalled = has_val and patience and _stalled(vals, patience)
+        stalled = has_val and patience and no_progress_for(vals, patience)
         lost = beaten is not None and c < g_chunks and not stalled and beaten(vals)
         if c >= g_chunks or stalled or lost:  # the group stops: its models stay as they are for
             losses += [losses[-1]] * (n_chunks - c)  # the rest of the budget
@@ -372,10 +355,10 @@ def _train_chunks(fns, g, spec: LoopSpec, patience: int, stop, report, beaten):
             k0, k_end = jnp.int32(c * spec.chunk), jnp.int32(g_steps)
             z, st, key, loss = chunk_fn(k0, k_end, z, st, key, *args)
         losses.append(np.asarray(loss))
-        info = {"loss": _finite_mean(losses[-1])}
+        info = {"loss": finite_mean(losses[-1])}
         if has_val:
             vals.append(val(z))
-            info["val_mm"] = _finite_mean(vals[-1])
+            info["val_mm"] = finite_mean(vals[-1])
         report(min((c + 1) * spec.chunk, spec.steps), info)
         yield
     return z, np.stack(losses), np.stack(vals) if has_val else None
@@ -384,15 +367,3 @@ def _train_chunks(fns, g, spec: LoopSpec, patience: int, stop, report, beaten):
 _FIRST_CALLS = threading.Lock()
 """Held around the first call of a group's programs: concurrent first calls would each trace
 the same program (Python work, serialised by the GIL)."""
-
-
-def _stalled(vals: list[np.ndarray], patience: int) -> bool:
-    """Every network's validation error was lowest ``patience`` or more chunks ago."""
-    v = np.stack(vals)
-    v = np.where(np.isfinite(v), v, np.inf)
-    return bool(np.all(len(v) - 1 - np.argmin(v, axis=0) >= patience))
-
-
-def _finite_mean(v: np.ndarray) -> float | None:
-    f = v[np.isfinite(v)]
-    return float(f.mean()) if f.size else None
