@@ -221,3 +221,18 @@ def test_no_function_takes_more_than_eight_positional_arguments():
                 if len(names) > 8:
                     bad.append(f"{path.relative_to(ROOT)}:{fn.lineno} {fn.name} ({len(names)})")
     assert not bad, bad
+
+
+def test_one_physics_error_map_and_no_label_parsing():
+    """The physics' error map is the prior's (models/prior.py): nothing else inverts the
+    physics; and nothing parses a candidate's label back (a candidate is a value)."""
+    users = sorted(
+        m
+        for m, deps in _graph().items()
+        if "cablecal.models.physics" in deps
+        and "commands_for" in (PKG.parent / (m.replace(".", "/") + ".py")).read_text()
+    )
+    assert users == ["cablecal.models.prior"], users
+    for path in (PKG / "learn").glob("*.py"):
+        src = path.read_text()
+        assert 'split("+")' not in src and "startswith(PHYSICS_ONLY" not in src, path
