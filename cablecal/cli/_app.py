@@ -1,9 +1,10 @@
 """The Typer app and its plumbing: error mapping, progress bars, JSON output, shared options.
 
-Library errors (:class:`CablecalError`) become one red line on stderr and exit code 1; usage
-errors exit 2 (Typer/Click); Ctrl-C / SIGTERM exit 130 / 143 with nothing half-written (the
-library writes atomically). Progress bars and tables go to stderr/stdout through Rich, so
-``--json`` output on stdout stays machine-readable.
+Library errors (:class:`CablecalError`) become one red line on stderr (led by the flag of the
+argument at fault, :mod:`.flags`) and exit code 1; usage errors exit 2 (Typer/Click); Ctrl-C /
+SIGTERM exit 130 / 143 with nothing half-written (the library writes atomically). Progress
+bars and tables go to stderr/stdout through Rich, so ``--json`` output on stdout stays
+machine-readable.
 
 Signals: Python runs a signal handler only between bytecodes of the main thread, never while
 that thread waits inside XLA (a compile, or a device call not polled like
@@ -47,6 +48,8 @@ from cablecal.progress import ProgressFn
 from cablecal.sim.sampling import SAMPLERS
 from cablecal.threads import limit_cpu_threads, threads_from_env
 
+from .flags import spelling
+
 err_console = Console(stderr=True, highlight=False)
 out_console = Console(highlight=False)
 if not out_console.is_terminal:  # pipes and logs: wide enough for the metric tables
@@ -74,11 +77,22 @@ def _fail(message: str, code: int = 1) -> typer.Exit:
     return typer.Exit(code)
 
 
-def error_line(exc: CablecalError) -> str:
-    """The message of a library error, prefixed by the CLI flag of its parameter if it has one."""
+def _click_command(callback: Callable[..., Any]) -> Any:
+    """The Click command of the app that runs ``callback`` (None: not a command of the app)."""
+    group = typer.main.get_command(app)
+    for info in app.registered_commands:
+        if info.callback is callback:
+            return group.commands.get(info.name or "")
+    return None
+
+
+def error_line(exc: CablecalError, cmd: Any = None) -> str:
+    """The message of a library error, prefixed by the spelling of its parameter in the Click
+    command ``cmd`` (None: the app's own options) when it has one (:mod:`.flags`)."""
     if exc.param is None:
         return exc.message
-    return f"--{exc.param.replace('_', '-')}: {exc.message}"
+    flag = spelling(exc.param, typer.main.get_command(app) if cmd is None else cmd)
+    return exc.message if flag is None else f"{flag}: {exc.message}"
 
 
 def command(fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -91,7 +105,7 @@ def command(fn: Callable[..., Any]) -> Callable[..., Any]:
         except (typer.Exit, typer.Abort, typer.TyperException):
             raise
         except CablecalError as exc:
-            raise _fail(error_line(exc), exc.exit_code) from None
+            raise _fail(error_line(exc, _click_command(wrapper)), exc.exit_code) from None
         except Terminated:
             raise _fail("terminated; nothing was written", 143) from None
         except KeyboardInterrupt:
