@@ -39,24 +39,24 @@ def _backend_started() -> bool:
     return bool(started()) if callable(started) else False
 
 
-def limit_cpu_threads(n: int | None) -> int:
-    """Restrict this process (and the XLA:CPU pool it will start) to ``n`` CPUs.
+def limit_cpu_threads(threads: int | None) -> int:
+    """Restrict this process (and the XLA:CPU pool it will start) to ``threads`` CPUs.
 
     Args:
-      n: number of CPUs; None or 0 keeps every CPU the process may use. Values above the
+      threads: number of CPUs; None or 0 keeps every CPU the process may use. Values above the
         available count are clipped to it.
 
     Returns:
       The number of CPUs the process may use afterwards.
 
     Raises:
-      InputError: ``n`` < 0, or JAX's backend has already started with another size (the
+      InputError: ``threads`` < 0, or JAX's backend has already started with another size (the
         thread pool cannot be resized then), or the OS cannot set CPU affinity.
     """
-    if n is not None and n < 0:
-        raise InputError(f"must be >= 0 (0 = all cores), got {n}", param="threads")
+    if threads is not None and threads < 0:
+        raise InputError(f"must be >= 0 (0 = all cores), got {threads}", param="threads")
     count = available_cpus()
-    if n is None or n == 0 or n >= count:
+    if threads is None or threads == 0 or threads >= count:
         return count
     have = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
     if have is None or not hasattr(os, "sched_setaffinity"):
@@ -66,8 +66,8 @@ def limit_cpu_threads(n: int | None) -> int:
             "JAX has already started its CPU backend; set it before any computation",
             param="threads",
         )
-    os.sched_setaffinity(0, set(have[:n]))
-    return n
+    os.sched_setaffinity(0, set(have[:threads]))
+    return threads
 
 
 def threads_from_env(value: int | None) -> int | None:

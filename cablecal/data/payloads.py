@@ -51,19 +51,19 @@ def payload_of(ds: Dataset, payload_kg: float | None) -> np.ndarray | None:
     """(N,) payloads of ``ds``'s rows from the file or, when it has none, ``payload_kg``.
 
     Raises:
-      InputError: the file's payload differs from ``payload_kg`` (``param="payload"``), or
+      InputError: the file's payload differs from ``payload_kg`` (``param="payload_kg"``), or
         its column conflicts with its sidecar.
     """
     rows = row_payloads(ds)
     if payload_kg is None:
         return rows
     if not payload_kg > 0:
-        raise InputError(f"must be > 0 kg, got {payload_kg:g}", param="payload")
+        raise InputError(f"must be > 0 kg, got {payload_kg:g}", param="payload_kg")
     if rows is not None and not np.allclose(rows, payload_kg):
         raise InputError(
             f"{payload_kg:g} kg conflicts with the payload {ds.source} gives "
             f"({', '.join(f'{v:g}' for v in np.unique(rows)[:4])} kg)",
-            param="payload",
+            param="payload_kg",
         )
     return np.full(len(ds), float(payload_kg))
 

@@ -107,7 +107,7 @@ def evaluate_model(
       ``payloads_kg`` (trained) and ``payload_extrapolation_kg`` (kg outside them).
 
     Raises:
-      InputError: a payload-aware model and no payload (``param="payload"``), units or
+      InputError: a payload-aware model and no payload (``param="payload_kg"``), units or
         frame that differ from the model's.
     """
     from cablecal.learn.modeldir import load_compensator
@@ -123,7 +123,7 @@ def evaluate_model(
         raise InputError(
             f"{model_dir} is payload-aware and {data_path} gives no payload (no 'payload_kg' "
             "column or sidecar key); give the payload of its rows",
-            param="payload",
+            param="payload_kg",
         )
     trained = comp.meta.get("payload_kg")
     if not comp.payload_aware and payload_kg is not None and trained is not None:

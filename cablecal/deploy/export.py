@@ -154,11 +154,9 @@ def refine(shape) -> tuple[int, int, int]:
 
 def _check_args(fmt: str, tolerance_mm: float, grid: tuple[int, int, int] | None) -> None:
     if fmt not in TABLE_FORMATS:
-        raise InputError(
-            f"unknown table format {fmt!r} ({', '.join(TABLE_FORMATS)})", param="format"
-        )
+        raise InputError(f"unknown table format {fmt!r} ({', '.join(TABLE_FORMATS)})", param="fmt")
     if tolerance_mm <= 0:
-        raise InputError(f"must be > 0 mm, got {tolerance_mm}", param="tolerance")
+        raise InputError(f"must be > 0 mm, got {tolerance_mm}", param="tolerance_mm")
     if grid is not None and (len(grid) != 3 or any(int(n) < 2 for n in grid)):
         raise InputError(f"needs at least 2 points on every axis, got {list(grid)}", param="grid")
 
@@ -167,10 +165,14 @@ def _box(robot: Robot, lo_m: list[float] | None, hi_m: list[float] | None):
     """(3,) lo and hi corners of the table (m): the workspace unless overridden."""
     lo = np.asarray(robot.workspace_lo_m if lo_m is None else lo_m, float)
     hi = np.asarray(robot.workspace_hi_m if hi_m is None else hi_m, float)
-    if lo.shape != (3,) or hi.shape != (3,):
-        raise InputError("needs three numbers x,y,z (m) for lo and hi", param="lo")
+    for corner, name in ((lo, "lo_m"), (hi, "hi_m")):
+        if corner.shape != (3,):
+            raise InputError(f"needs three numbers x,y,z (m), got {corner.tolist()}", param=name)
     if np.any(lo >= hi):
-        raise InputError(f"{lo.tolist()} must be below hi {hi.tolist()} on every axis", param="lo")
+        raise InputError(
+            f"{lo.tolist()} must be below the upper corner {hi.tolist()} on every axis",
+            param="lo_m",
+        )
     return lo, hi
 
 
@@ -183,33 +185,33 @@ def _payload_plan(comp: Any, payload_kg: float | None, payloads_kg: list[float] 
         ``payloads_kg`` not increasing, <= 0, fewer than 2, or for a payload-free model.
     """
     if payload_kg is not None and payloads_kg is not None:
-        raise InputError("give one payload or a list of payloads, not both", param="payloads")
+        raise InputError("give one payload or a list of payloads, not both", param="payloads_kg")
     if payloads_kg is not None:
         kg = np.asarray(payloads_kg, float)
         if len(kg) < 2 or not np.all(np.isfinite(kg)) or np.any(kg <= 0):
             raise InputError(
-                f"needs >= 2 payloads > 0 kg, got {list(payloads_kg)}", param="payloads"
+                f"needs >= 2 payloads > 0 kg, got {list(payloads_kg)}", param="payloads_kg"
             )
         if np.any(np.diff(kg) <= 0):
             raise InputError(
                 f"must be strictly increasing, got {','.join(f'{v:g}' for v in kg)}",
-                param="payloads",
+                param="payloads_kg",
             )
         if not comp.payload_aware:
             raise InputError(
                 "the model is payload-free, so its table does not depend on the payload "
                 "(fit several payloads for a 4-D table)",
-                param="payloads",
+                param="payloads_kg",
             )
         return comp, kg, *_payload_report(comp.meta, kg, kg)
     if comp.payload_aware and payload_kg is None:
         raise InputError(
             "the model is payload-aware: give one payload (a 3-D table) or, with the list of "
             "payloads, a 4-D table",
-            param="payload",
+            param="payload_kg",
         )
     if payload_kg is not None and not payload_kg > 0:
-        raise InputError(f"must be > 0 kg, got {payload_kg:g}", param="payload")
+        raise InputError(f"must be > 0 kg, got {payload_kg:g}", param="payload_kg")
     return comp.at_payload(payload_kg), None, *_payload_report(comp.meta, payload_kg, None)
 
 

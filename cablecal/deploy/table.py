@@ -182,12 +182,12 @@ def interpolate(t: Table, points_m: np.ndarray, payload_kg: Any = None) -> np.nd
     """(M, 3) commands of table ``t`` at points (m) [and payload(s) kg for a 4-D table].
 
     Raises:
-      InputError: a 4-D table without a payload (``param="payload"``).
+      InputError: a 4-D table without a payload (``param="payload_kg"``).
     """
     if t.payloads_kg is None:
         return trilinear(t.lo_m, t.hi_m, t.shape, t.command_m, points_m)
     if payload_kg is None:
-        raise InputError("the table has a payload axis: give the payload (kg)", param="payload")
+        raise InputError("the table has a payload axis: give the payload (kg)", param="payload_kg")
     return quadrilinear(t.lo_m, t.hi_m, t.shape, t.payloads_kg, t.command_m, points_m, payload_kg)
 
 

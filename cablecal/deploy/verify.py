@@ -57,7 +57,7 @@ def verify_table(
     if samples < 1:
         raise InputError(f"must be >= 1, got {samples}", param="samples")
     if payload_kg <= 0:
-        raise InputError(f"must be > 0 kg, got {payload_kg}", param="payload")
+        raise InputError(f"must be > 0 kg, got {payload_kg}", param="payload_kg")
     table = read_table(table_path)
     robot = load_robot(config)
     lo = np.maximum(table.lo_m, np.asarray(robot.workspace_lo_m))

@@ -139,13 +139,15 @@ class Compensator:
         """(N, n_in) network inputs: positions (m), with the payload (kg) when payload-aware.
 
         Raises:
-          InputError: a payload-aware model asked without a payload (``param="payload"``).
+          InputError: a payload-aware model asked without a payload (``param="payload_kg"``).
         """
         p = np.asarray(position_m, dtype=np.float64).reshape(-1, 3)
         if not self.payload_aware:
             return p
         if payload_kg is None:
-            raise InputError("the model is payload-aware: give the payload (kg)", param="payload")
+            raise InputError(
+                "the model is payload-aware: give the payload (kg)", param="payload_kg"
+            )
         return model_inputs(p, payload_kg)
 
     def members_error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
@@ -163,13 +165,13 @@ class Compensator:
         payload.
 
         Raises:
-          InputError: no prior, or no payload for it (``param="payload"``).
+          InputError: no prior, or no payload for it (``param="payload_kg"``).
         """
         if self.prior is None:
             raise InputError("the model has no physics prior")
         kg = payload_kg if payload_kg is not None else self.meta.get("payload_kg")
         if kg is None:
-            raise InputError("the physics prior needs the payload (kg)", param="payload")
+            raise InputError("the physics prior needs the payload (kg)", param="payload_kg")
         return self.prior.error_m(np.asarray(position_m).reshape(-1, 3), kg)
 
     def error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:

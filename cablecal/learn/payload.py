@@ -78,9 +78,9 @@ def model_inputs(position_m: np.ndarray, payload_kg: Any) -> np.ndarray:
     kg = np.asarray(payload_kg, dtype=np.float64)
     kg = np.full(len(p), float(kg)) if kg.ndim == 0 else kg.reshape(-1)
     if len(kg) != len(p):
-        raise InputError(f"{len(kg)} payloads for {len(p)} positions", param="payload")
+        raise InputError(f"{len(kg)} payloads for {len(p)} positions", param="payload_kg")
     if not np.all(np.isfinite(kg)) or np.any(kg <= 0):
-        raise InputError(f"must be > 0 kg, got {float(kg.min()):g}", param="payload")
+        raise InputError(f"must be > 0 kg, got {float(kg.min()):g}", param="payload_kg")
     return np.concatenate([p, kg[:, None]], axis=1)
 
 

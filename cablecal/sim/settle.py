@@ -365,7 +365,7 @@ def reach(
     if cmd.ndim != 2 or cmd.shape[1] != 3 or cmd.shape[0] == 0 or not np.all(np.isfinite(cmd)):
         raise InputError(f"command_m: expected a non-empty finite (N, 3) array, got {cmd.shape}")
     if not (np.isfinite(payload_kg) and payload_kg > 0):
-        raise InputError(f"must be > 0 kg, got {payload_kg}", param="payload")
+        raise InputError(f"must be > 0 kg, got {payload_kg}", param="payload_kg")
     n = cmd.shape[0]
     chunk = chunk_size(n, max_chunk=max_chunk)
     fn = batch_fn(robot, chunk, noise=noise, randomize_worlds=randomize_worlds, max_steps=max_steps)

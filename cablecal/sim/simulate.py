@@ -43,19 +43,19 @@ def _check_inputs(
     if samples < 1:
         raise InputError(f"must be >= 1, got {samples}", param="samples")
     if not payloads:
-        raise InputError("no payload given and the config lists none", param="payload")
+        raise InputError("no payload given and the config lists none", param="payloads_kg")
     for p in payloads:
         if not (np.isfinite(p) and p > 0):
-            raise InputError(f"must be > 0 kg, got {p:g}", param="payload")
+            raise InputError(f"must be > 0 kg, got {p:g}", param="payloads_kg")
     names = [format_kg(p) for p in payloads]
     if len(set(names)) != len(names):
-        raise InputError(f"repeated payload in {[float(p) for p in payloads]}", param="payload")
+        raise InputError(f"repeated payload in {[float(p) for p in payloads]}", param="payloads_kg")
     if sampling not in SAMPLERS:
         raise InputError(f"unknown sampler {sampling!r}; use one of {SAMPLERS}", param="sampling")
     if not prefix or any(c in prefix for c in "/\\:") or prefix.startswith("."):
         raise InputError(f"must be a plain file-name prefix, got {prefix!r}", param="prefix")
     if out_dir.exists() and not out_dir.is_dir():
-        raise InputError(f"{out_dir} exists and is not a folder", param="out")
+        raise InputError(f"{out_dir} exists and is not a folder", param="out_dir")
 
 
 def _write_payload(path: Path, p: float, targets, cables, res, meta, max_steps: int):
