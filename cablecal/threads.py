@@ -20,7 +20,7 @@ from cablecal.errors import InputError
 __all__ = ["THREADS_ENV", "available_cpus", "limit_cpu_threads", "threads_from_env"]
 
 THREADS_ENV = "CABLECAL_THREADS"
-"""Environment variable read by the CLI when ``--threads`` is not given (0 or empty: all)."""
+"""Environment variable read by the CLI when its threads option is not given (0 or empty: all)."""
 
 
 def available_cpus() -> int:

@@ -169,7 +169,7 @@ def _inputs(ds: Dataset, src: Any, init: Any) -> np.ndarray:
     if kg is None:
         raise InputError(
             f"{ds.source or 'the data'}: no payload (no 'payload_kg' column or sidecar key), "
-            f"but the --init model {init} is payload-aware",
+            f"but the source model {init} is payload-aware",
             param="init",
         )
     return model_inputs(ds.measured_m, kg)

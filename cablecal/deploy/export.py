@@ -259,12 +259,12 @@ def _tolerance_message(shape, check: dict[str, Any], tolerance_mm: float) -> str
     better = suggest_grid(shape, check["max_mm"], tolerance_mm)
     where = f"{np.round(check['worst_m'], 2).tolist()} m"
     if "worst_payload_kg" in check:
-        where += f" at {check['worst_payload_kg']:.1f} kg (closer --payloads may help too)"
+        where += f" at {check['worst_payload_kg']:.1f} kg (closer payloads may help too)"
     return (
         f"interpolation error of grid {','.join(map(str, shape))}: max {check['max_mm']:.3f} "
         f"mm (mean {check['mean_mm']:.3f}, p99 {check['p99_mm']:.3f}; "
-        f"{100 * check['above_tolerance']:.1f} % of check points) exceeds --tolerance "
-        f"{tolerance_mm} mm, worst near {where}; suggested --grid {','.join(map(str, better))}"
+        f"{100 * check['above_tolerance']:.1f} % of check points) exceeds the tolerance of "
+        f"{tolerance_mm} mm, worst near {where}; suggested grid {','.join(map(str, better))}"
     )
 
 

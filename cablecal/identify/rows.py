@@ -55,7 +55,8 @@ class Rows:
 
     def subset(self, samples: int | None, seed: int) -> Rows:
         """A seeded random subset of ``samples`` rows (all rows when None or more): the same
-        rows ``cablecal fit --samples N --seed S`` trains on for one file."""
+        rows a fit with ``samples=N, seed=S`` (:func:`cablecal.learn.fit.select_rows`) trains
+        on for one file."""
         n = len(self)
         if samples is None or samples >= n:
             return self
@@ -107,7 +108,7 @@ def load_rows(paths: list[str | Path], robot: Robot) -> Rows:
         else:
             raise InputError(
                 f"{ds.source}: no payload: add a payload_kg column or sidecar key "
-                "(import with a payload, e.g. cablecal import --payload-kg)"
+                "('cablecal import' adds one from its payload option)"
             )
         outside = ~np.all((ds.target_m >= lo) & (ds.target_m <= hi), axis=1)
         if outside.any():

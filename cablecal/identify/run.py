@@ -101,7 +101,8 @@ def _cv(robot, rows, layout, frame0, folds, seed, loss, max_iterations, progress
 
 HELD_OUT_MAX_ROWS = 4000
 """The sidecar keeps each row's held-out physics residual up to this many rows (about 200 bytes
-a row): ``fit --physics`` on the same rows scores its residual candidates with them."""
+a row): a fit on the same rows with this physics prior (``FitOptions.physics``) scores its
+residual candidates with them."""
 
 
 def _held_out_table(rows: Any, residual_m: np.ndarray) -> dict[str, Any] | None:
@@ -179,7 +180,7 @@ def identify_robot(
       seed: seed of the folds and of the ``samples`` subset.
       max_iterations: Levenberg-Marquardt iterations per round.
       samples: identify on a seeded random subset of this many rows (None: all rows; for one
-        file the rows ``cablecal fit --samples N --seed S`` uses).
+        file the rows a fit with ``samples=N, seed=S`` uses).
       progress: ``progress(done, total, info)`` over the fit and the folds.
 
     Returns:

@@ -84,7 +84,7 @@ def _payload_aware(o: FitOptions, src: Compensator | None, init: Any) -> bool:
     if o.payload_aware is not None and o.payload_aware != src.payload_aware:
         kind = "payload-aware" if src.payload_aware else "payload-free"
         raise InputError(
-            f"the --init model {init} is {kind}, and so is a model warm-started from it",
+            f"the source model {init} is {kind}, and so is a model warm-started from it",
             param="payload_aware",
         )
     return src.payload_aware
@@ -94,7 +94,7 @@ def _payloads(data: Dataset, rows: np.ndarray, src: Compensator | None, init: An
     """(n,) payloads (kg) of the training rows of a payload-aware fit."""
     kg = row_payloads(data)
     if kg is None:
-        why = f"the --init model {init} is payload-aware" if src else "the fit is payload-aware"
+        why = f"the source model {init} is payload-aware" if src else "the fit is payload-aware"
         raise InputError(
             f"{data.source or 'the data'}: no payload (no 'payload_kg' column or sidecar key), "
             f"but {why}; add the payload of the rows"
@@ -175,7 +175,7 @@ def fit_model(
         samples = FIT_MAX_ROWS
         notes.append(
             f"trained on a seeded subset of {FIT_MAX_ROWS:,} of the {len(data):,} rows "
-            "(--samples N to use more)"
+            "(set samples to use more)"
         )
     rows = select_rows(len(data), samples, o.seed)
     x_m = data.measured_m[rows]
@@ -277,7 +277,7 @@ def _prior(
     o: FitOptions, data: Dataset, rows: np.ndarray, kg: np.ndarray | None, e_m: np.ndarray
 ) -> tuple:
     """(prior, (n, 3) its error on the training rows (m), its CV score or None, (n, 3) the
-    residuals to validate on or None, how many of them are held-out ones) with ``--physics``
+    residuals to validate on or None, how many of them are held-out ones) with ``o.physics``
     (``e_m``: the rows' errors, m), else (None, None, None, None, 0)."""
     if o.physics is None:
         return None, None, None, None, 0

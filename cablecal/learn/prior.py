@@ -119,8 +119,8 @@ def load_prior(path: str | Path, data_frame: str) -> PhysicsPrior:
     p = Path(path)
     if p.is_dir():
         raise InputError(
-            f"{p} is a directory (a model?); --physics takes a robot config TOML, e.g. from "
-            "'cablecal identify'",
+            f"{p} is a directory (a model?); the physics prior is a robot config TOML, e.g. "
+            "from 'cablecal identify'",
             param="physics",
         )
     physics, fitted_frame = load_physics(path)

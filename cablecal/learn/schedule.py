@@ -42,10 +42,10 @@ SMALL_N_FOLDS = 10
 ENSEMBLE_MAX = 5
 ENSEMBLE_ROWS = 20_000
 FIT_MAX_ROWS = 20_000
-"""Without ``--samples`` a fit trains on a seeded subset of at most this many rows (measured on
+"""Without ``samples`` a fit trains on a seeded subset of at most this many rows (measured on
 100,000 rows of the default robot: 1,000 full-batch iterations on all rows do not finish in an
 hour on 2 cores, and 200 iterations on all of them, the same row-iterations as 1,000 on 20,000,
-left 0.94 mm CV against 0.30 mm from 10,000 rows). ``--samples N`` uses N rows."""
+left 0.94 mm CV against 0.30 mm from 10,000 rows). ``samples=N`` uses N rows."""
 
 
 def iteration_budget(n: int, optimizer: str, epochs: int | None, warm: bool) -> int:

@@ -63,7 +63,7 @@ class Strategy:
     """One way to fit the compensator.
 
     Attributes:
-      name: the name in ``model.json`` / ``--transfer``.
+      name: the name in ``model.json`` and in ``FitOptions.transfer``.
       warm: needs a source model.
       closed_form: solved exactly (no training loop).
       hyper: name of the hyperparameter chosen by CV ("l2", "ridge" or "" for none).
