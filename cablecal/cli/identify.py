@@ -21,20 +21,6 @@ from ._app import (
     table,
 )
 
-# Library errors name the parameter; here they name the flag.
-_FLAGS = {
-    "config:": "--config:",
-    "out:": "--out:",
-    "fix/prior:": "--fix/--prior:",
-    "prior:": "--prior:",
-    "loss:": "--loss:",
-    "frame:": "--frame:",
-    "folds:": "--folds:",
-    "max_iterations:": "--max-iterations:",
-    "samples:": "--samples:",
-    "data:": "DATA:",
-}
-
 
 class Loss(str, Enum):
     l2 = "l2"
@@ -146,32 +132,23 @@ def identify_cmd(
 
     Example: cablecal identify datasets/real/real_33kg.csv --config default --out robot.toml
     """
-    from cablecal.errors import CablecalError
     from cablecal.identify.run import identify_robot
 
-    try:
-        with progress_bar("identify", enabled=not as_json) as progress:
-            result = identify_robot(
-                list(data),
-                config=config,
-                out=out,
-                fix=fix or (),
-                priors=prior or None,
-                loss=loss.value,
-                frame=frame.value,
-                folds=folds,
-                seed=seed,
-                max_iterations=max_iterations,
-                samples=samples,
-                progress=progress,
-            )
-    except CablecalError as exc:
-        msg = str(exc)
-        for name, flag in _FLAGS.items():
-            if msg.startswith(name) or msg.startswith("identify: " + name):
-                msg = msg.replace(name, flag, 1)
-                break
-        raise type(exc)(msg) from None
+    with progress_bar("identify", enabled=not as_json) as progress:
+        result = identify_robot(
+            list(data),
+            config=config,
+            out=out,
+            fix=fix or (),
+            priors=prior or None,
+            loss=loss.value,
+            frame=frame.value,
+            folds=folds,
+            seed=seed,
+            max_iterations=max_iterations,
+            samples=samples,
+            progress=progress,
+        )
     for w in result["warnings"]:
         err_console.print(f"[yellow]warning:[/yellow] {w}", markup=True, soft_wrap=True)
     emit(result, as_json=as_json, render=_render)

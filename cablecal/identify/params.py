@@ -88,9 +88,10 @@ LOWER_BOUNDED = ("pulley_radius_m", "weight_n_per_m")
 """Groups whose *value* (nominal + deviation) must stay >= 0 (projected after each step)."""
 
 
-def _alias(name: str) -> str:
+def _alias(name: str, param: str) -> str:
     """Canonical group name: ``anchor`` -> ``anchor_m``, ``ea`` -> ``ea_rel``, ``curve`` ->
-    ``winch_curve``, ``weight`` ..."""
+    ``winch_curve``, ``weight`` ...; an unknown one is refused naming ``param`` (the argument
+    that gave it)."""
     name = name.strip()
     if name in GROUPS:
         return name
@@ -98,20 +99,22 @@ def _alias(name: str) -> str:
         parts = g.split("_")
         if g.rsplit("_", 1)[0] == name or parts[0] == name or parts[1:2] == [name]:
             return g
-    raise InputError(f"fix/prior: unknown parameter group {name!r}; groups are {', '.join(GROUPS)}")
+    raise InputError(
+        f"unknown parameter group {name!r}; groups are {', '.join(GROUPS)}", param=param
+    )
 
 
 def parse_fix(names: list[str] | tuple[str, ...] | None) -> tuple[str, ...]:
     """Groups to hold at nominal, from names (``anchor_m`` or the short ``anchor``; commas ok).
 
     Raises:
-      InputError: an unknown group (the message lists the groups).
+      InputError: an unknown group (the message lists the groups; ``param="fix"``).
     """
     out: list[str] = []
     for item in names or ():
         for part in str(item).split(","):
             if part.strip():
-                g = _alias(part)
+                g = _alias(part, param="fix")
                 if g not in out:
                     out.append(g)
     return tuple(out)
@@ -121,7 +124,8 @@ def parse_priors(specs: list[str] | tuple[str, ...] | dict[str, float] | None) -
     """Prior spreads: the defaults updated by ``NAME=SIGMA`` items (``inf`` = flat).
 
     Raises:
-      InputError: unknown group, malformed item, or a sigma that is not > 0.
+      InputError: unknown group, malformed item, or a sigma that is not > 0
+        (``param="priors"``).
     """
     priors = dict(DEFAULT_PRIORS)
     if isinstance(specs, dict):
@@ -130,15 +134,17 @@ def parse_priors(specs: list[str] | tuple[str, ...] | dict[str, float] | None) -
         items = [p for s in specs or () for p in str(s).split(",") if p.strip()]
     for item in items:
         if "=" not in item:
-            raise InputError(f"prior: expected NAME=SIGMA, got {item!r}")
+            raise InputError(f"expected NAME=SIGMA, got {item!r}", param="priors")
         name, value = item.split("=", 1)
         try:
             sigma = float(value)
         except ValueError:
-            raise InputError(f"prior: {name.strip()}: not a number: {value!r}") from None
+            raise InputError(f"{name.strip()}: not a number: {value!r}", param="priors") from None
         if not sigma > 0:
-            raise InputError(f"prior: {name.strip()}: sigma must be > 0 (use fix to hold it)")
-        priors[_alias(name)] = sigma
+            raise InputError(
+                f"{name.strip()}: sigma must be > 0 (fix the group to hold it)", param="priors"
+            )
+        priors[_alias(name, param="priors")] = sigma
     return priors
 
 

@@ -92,7 +92,7 @@ def load_rows(paths: list[str | Path], robot: Robot) -> Rows:
         outside the nominal workspace (file and row named).
     """
     if not paths:
-        raise InputError("data: no dataset given")
+        raise InputError("no dataset given", param="data")
     lo = np.asarray(robot.workspace_lo_m) - WORKSPACE_TOLERANCE_M
     hi = np.asarray(robot.workspace_hi_m) + WORKSPACE_TOLERANCE_M
     parts: list[tuple[np.ndarray, ...]] = []
@@ -144,8 +144,9 @@ def load_rows(paths: list[str | Path], robot: Robot) -> Rows:
         )
     if len(frames) > 1:
         raise InputError(
-            f"data: the files mix measurement frames ({', '.join(sorted(frames))}); import "
-            "them into one frame"
+            f"the files mix measurement frames ({', '.join(sorted(frames))}); import them "
+            "into one frame",
+            param="data",
         )
     cat = [np.concatenate([p[j] for p in parts]) for j in range(5)]
     return Rows(

@@ -198,7 +198,7 @@ def identify_robot(
     """
     out = Path(out)
     if out.suffix.lower() != ".toml":
-        raise InputError(f"out: {out} must end in .toml (the sidecar is {out.name}.json)")
+        raise InputError(f"{out} must end in .toml (the sidecar is {out.name}.json)", param="out")
     check_options(loss, frame, folds, max_iterations)
     robot, rows, layout, warnings = setup(
         config, data, fix=fix, priors=priors, frame=frame, samples=samples, seed=seed

@@ -62,7 +62,7 @@ def load_nominal(config: str | Path) -> Robot:
             if (p / "model.json").exists()
             else ("a directory")
         )
-        raise ConfigError(f"config: {p} is {what}; identify needs a robot config TOML")
+        raise ConfigError(f"{p} is {what}; identify needs a robot config TOML", param="config")
     return load_robot(p)
 
 
@@ -206,15 +206,15 @@ def metrics_on(
 
 
 def check_options(loss: str, frame: str, folds: int, max_iterations: int) -> None:
-    """Refuse unknown loss/frame values and bad fold or iteration counts (named)."""
+    """Refuse unknown loss/frame values and bad fold or iteration counts (named in ``param``)."""
     if loss not in LOSSES:
-        raise InputError(f"loss: unknown {loss!r}; choose one of {', '.join(LOSSES)}")
+        raise InputError(f"unknown {loss!r}; choose one of {', '.join(LOSSES)}", param="loss")
     if frame not in FRAMES:
-        raise InputError(f"frame: unknown {frame!r}; choose one of {', '.join(FRAMES)}")
+        raise InputError(f"unknown {frame!r}; choose one of {', '.join(FRAMES)}", param="frame")
     if folds < 0 or folds == 1:
-        raise InputError(f"folds: must be 0 (no cross-validation) or >= 2, got {folds}")
+        raise InputError(f"must be 0 (no cross-validation) or >= 2, got {folds}", param="folds")
     if max_iterations < 1:
-        raise InputError(f"max_iterations: must be >= 1, got {max_iterations}")
+        raise InputError(f"must be >= 1, got {max_iterations}", param="max_iterations")
 
 
 def setup(
@@ -235,22 +235,24 @@ def setup(
     """
     robot = load_nominal(config)
     if samples is not None and samples < 1:
-        raise InputError(f"samples: must be >= 1, got {samples}")
+        raise InputError(f"must be >= 1, got {samples}", param="samples")
     rows = load_rows(list(data), robot).subset(samples, seed)
     fixed = parse_fix(fix)
     if frame == "none":
         if rows.frame == "tracker":
             src = next(f["path"] for f in rows.files if f["frame"] == "tracker")
             raise InputError(
-                f"frame: {src} is measured in the tracker frame; fit the frame (frame='fit')"
+                f"{src} is measured in the tracker frame, so the frame must be fitted ('fit')",
+                param="frame",
             )
         fixed = (*fixed, "frame")
     layout = make_layout(robot.n_cables, fixed, parse_priors(priors))
     need = math.ceil((layout.n_free + 1) / 3) + 1
     if len(rows) < need:
         raise InputError(
-            f"data: {len(rows)} rows give {3 * len(rows)} residuals for {layout.n_free} free "
-            f"parameters; need at least {need} rows, or fix parameter groups (fix=...)"
+            f"{len(rows)} rows give {3 * len(rows)} residuals for {layout.n_free} free "
+            f"parameters; need at least {need} rows, or fix parameter groups",
+            param="data",
         )
     warnings = []
     e = robot.errors
