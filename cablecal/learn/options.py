@@ -73,22 +73,21 @@ class FitOptions:
         Raises:
           InputError: naming the option in ``param``.
         """
-        _choice("transfer", self.transfer, TRANSFERS)
-        _choice("loss", self.loss, LOSSES)
-        _choice("optimizer", self.optimizer, OPTIMIZERS)
+        _choice(self.transfer, TRANSFERS, param="transfer")
+        _choice(self.loss, LOSSES, param="loss")
+        _choice(self.optimizer, OPTIMIZERS, param="optimizer")
         if self.activation is not None:
             from cablecal.learn.model import ACTIVATIONS  # jax: not imported for the CLI's enums
 
-            _choice("activation", self.activation, tuple(ACTIVATIONS))
+            _choice(self.activation, tuple(ACTIVATIONS), param="activation")
         if self.samples is not None and not 1 <= self.samples <= n_rows:
             raise InputError(
                 f"{self.samples} is out of range; the dataset has {n_rows} rows (use 1..{n_rows})",
                 param="samples",
             )
-        for name in ("ensemble", "epochs", "batch"):
-            v = getattr(self, name)
-            if v is not None and v < 1:
-                raise InputError(f"must be >= 1, got {v}", param=name)
+        _at_least_1(self.ensemble, param="ensemble")
+        _at_least_1(self.epochs, param="epochs")
+        _at_least_1(self.batch, param="batch")
         if self.folds is not None and self.folds < 2:
             raise InputError(f"must be >= 2, got {self.folds}", param="folds")
         if self.hidden is not None and (not self.hidden or min(self.hidden) < 1):
@@ -105,6 +104,11 @@ class FitOptions:
         return d
 
 
-def _choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
+def _choice(value: str, allowed: tuple[str, ...], *, param: str) -> None:
     if value not in allowed:
-        raise InputError(f"unknown {name} {value!r}; use one of {', '.join(allowed)}", param=name)
+        raise InputError(f"unknown {param} {value!r}; use one of {', '.join(allowed)}", param=param)
+
+
+def _at_least_1(value: int | None, *, param: str) -> None:
+    if value is not None and value < 1:
+        raise InputError(f"must be >= 1, got {value}", param=param)

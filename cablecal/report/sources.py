@@ -124,7 +124,7 @@ def check_out(out: str | Path) -> Path:
     return p
 
 
-def _named(param: str, read: Any, path: Path) -> Any:
+def _named(read: Any, path: Path, *, param: str) -> Any:
     """``read(path)``, its :class:`InputError` naming ``param`` (the flag, in the CLI)."""
     try:
         return read(path)
@@ -134,7 +134,7 @@ def _named(param: str, read: Any, path: Path) -> Any:
         raise InputError(exc.message, param=param) from None
 
 
-def _need_file(path: Path, what: str, param: str | None) -> None:
+def _need_file(path: Path, what: str, *, param: str) -> None:
     if not path.exists():
         raise InputError(f"{path}: {what} not found", param=param)
     if path.is_dir():
@@ -176,11 +176,11 @@ def _classify(inputs: list[Path]) -> tuple[list[ModelInput], list[RobotInput]]:
     return models, robots
 
 
-def _datasets(paths: list[Path], param: str) -> list[Dataset]:
+def _datasets(paths: list[Path], *, param: str) -> list[Dataset]:
     out = []
     for p in paths:
-        _need_file(p, "dataset", param)
-        out.append(_named(param, read_dataset, p))
+        _need_file(p, "dataset", param=param)
+        out.append(_named(read_dataset, p, param=param))
     return out
 
 
@@ -260,8 +260,8 @@ def _match_table(
 
 
 def _load_verify(path: Path) -> VerifyInput:
-    _need_file(path, "verify result (JSON)", "verify")
-    doc = _named("verify", lambda p: read_json(p, what="verify result (JSON)"), path)
+    _need_file(path, "verify result (JSON)", param="verify")
+    doc = _named(lambda p: read_json(p, what="verify result (JSON)"), path, param="verify")
     if not isinstance(doc, dict) or "table_vs_uncompensated" not in doc:
         raise InputError(f"{path}: not the JSON of 'cablecal verify'", param="verify")
     return VerifyInput(path, sha256_file(path), doc)
@@ -294,14 +294,14 @@ def load_sources(
         raise InputError("give at least one model directory, robot config or file to report on")
     tab_path = None if table is None else Path(table)
     if tab_path is not None:
-        _need_file(tab_path, "table file", "table")
+        _need_file(tab_path, "table file", param="table")
     ver = None if verify is None else _load_verify(Path(verify))
     models, robots = _classify([Path(p) for p in inputs])
-    datasets = _datasets([Path(p) for p in data], "data")
-    tests = _datasets([Path(p) for p in test], "test")
+    datasets = _datasets([Path(p) for p in data], param="data")
+    tests = _datasets([Path(p) for p in test], param="test")
     tab = None
     if tab_path is not None:
-        t = _named("table", read_table, tab_path)
+        t = _named(read_table, tab_path, param="table")
         index, how = _match_table(tab_path, t, models, tests + datasets)
         tab = TableInput(tab_path, sha256_file(tab_path), t, index, how)
     return Sources(models, robots, datasets, tests, tab, ver)
