@@ -28,7 +28,7 @@ FLAGS: dict[str, dict[str, str]] = {
         "payload_kg": "--payload",
         "payloads_kg": "--payloads",
     },
-    "verify": {"payload_kg": "--payload", "model_dir": "--model"},
+    "verify": {"payload_kg": "--payload"},
     "identify": {"priors": "--prior", "data": "DATA"},
 }
 """Per command (its Typer name), the library argument names that are not their flag dashed.

@@ -165,9 +165,10 @@ def _box(robot: Robot, lo_m: list[float] | None, hi_m: list[float] | None):
     """(3,) lo and hi corners of the table (m): the workspace unless overridden."""
     lo = np.asarray(robot.workspace_lo_m if lo_m is None else lo_m, float)
     hi = np.asarray(robot.workspace_hi_m if hi_m is None else hi_m, float)
-    for corner, name in ((lo, "lo_m"), (hi, "hi_m")):
-        if corner.shape != (3,):
-            raise InputError(f"needs three numbers x,y,z (m), got {corner.tolist()}", param=name)
+    if lo.shape != (3,):
+        raise InputError(f"needs three numbers x,y,z (m), got {lo.tolist()}", param="lo_m")
+    if hi.shape != (3,):
+        raise InputError(f"needs three numbers x,y,z (m), got {hi.tolist()}", param="hi_m")
     if np.any(lo >= hi):
         raise InputError(
             f"{lo.tolist()} must be below the upper corner {hi.tolist()} on every axis",
