@@ -33,6 +33,8 @@ from cablecal.learn.payload import (
     payload_nodes,
 )
 from cablecal.learn.schedule import (
+    CV_FULL_BUDGET_ROWS,
+    CV_MAX_ITERATIONS,
     CV_MAX_ROWS,
     CV_PATIENCE,
     cv_folds,
@@ -115,7 +117,11 @@ class Setup:
             folds = np.concatenate([folds, held])
         n_b = budget_rows(x_m)  # rows per payload for a payload-aware fit
         budget = iteration_budget(n_b, o.optimizer, o.epochs, warm=False)
-        cv_budget = budget if n <= 200 or o.epochs is not None else min(budget, 1000)
+        cv_budget = (
+            budget
+            if n <= CV_FULL_BUDGET_ROWS or o.epochs is not None
+            else min(budget, CV_MAX_ITERATIONS)
+        )
         kk = o.ensemble if o.ensemble is not None else default_ensemble(n_b, src and src.ensemble)
         return cls(
             x_m=x_m,

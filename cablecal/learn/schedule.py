@@ -11,6 +11,8 @@ import numpy as np
 
 __all__ = [
     "CV_MAX_ROWS",
+    "CV_FULL_BUDGET_ROWS",
+    "CV_MAX_ITERATIONS",
     "FIT_MAX_ROWS",
     "CV_PATIENCE",
     "SCRATCH_L2_GRID",
@@ -34,6 +36,13 @@ HEAD_L2_GRID = (1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0, 10.0, 100.0)
 robot's 12 -> 25 kg warm start at 30 rows, 0.593 -> 0.586 mm (benchmarks/RESULTS.md)."""
 CV_MAX_ROWS = 1000
 """CV runs on a seeded subset of at most this many rows (the final fit uses all)."""
+CV_FULL_BUDGET_ROWS = 200
+"""Up to this many training rows (all rows of the fit, before the ``CV_MAX_ROWS`` subset) the
+CV networks get the final fit's whole iteration budget; above it the CV budget is capped at
+``CV_MAX_ITERATIONS``. A fixed ``epochs`` is never capped."""
+CV_MAX_ITERATIONS = 1000
+"""Cap of the CV's iteration budget above ``CV_FULL_BUDGET_ROWS`` rows (L-BFGS iterations, or
+Adam epochs); early stopping picks the iteration count within it."""
 CV_PATIENCE = 3
 """A group of CV networks stops once none has improved its fold error for this many chunks
 (of 50 iterations); early stopping picks the best chunk anyway."""
