@@ -55,9 +55,7 @@ __all__ = [
     "stack_states",
     "member",
     "apply_network",
-    "hidden_features",
     "head_features",
-    "layer_index",
     "output_layer",
     "with_output_layer",
     "predict_standardised",
@@ -224,11 +222,6 @@ def apply_network(graphdef: Any, params: Any, xn: jax.Array) -> jax.Array:
     return nnx.merge(graphdef, params)(xn)
 
 
-def hidden_features(graphdef: Any, params: Any, xn: jax.Array) -> jax.Array:
-    """(N, H) activations of the last hidden layer (the inputs of the output layer)."""
-    return nnx.merge(graphdef, params).trunk(xn)
-
-
 def head_features(graphdef: Any, params: Any, xn: jax.Array) -> jax.Array:
     """(N, P) features the network's output is linear in, for the layout of
     :func:`output_layer`: ``[h, 1]`` (P = H + 1), with a payload basis ``[b_k h, b_k]`` for
@@ -247,11 +240,6 @@ def _layer_leaves(params: Any) -> tuple[list[tuple[int, str]], Any, list[Any]]:
     leaves, treedef = jax.tree_util.tree_flatten_with_path(params)
     keys = [(int(getattr(p[1], "key", 0)), str(getattr(p[2], "key", ""))) for p, _ in leaves]
     return keys, treedef, [v for _, v in leaves]
-
-
-def layer_index(params: Any) -> list[int]:
-    """Layer number of every leaf of ``params`` (in ``jax.tree.leaves`` order)."""
-    return [i for i, _ in _layer_leaves(params)[0]]
 
 
 def output_layer(params: Any) -> np.ndarray:
