@@ -48,7 +48,10 @@ def test_candidates_come_from_the_table():
     for name, st in STRATEGY_TABLE.items():
         assert st.name == name
         assert st.closed_form == (st.solve is not None) == (st.install is not None)
-        assert (st.default in st.grid) or not st.hyper or st.default is not None
+        # the value used without CV (too few rows) is one the CV could have picked; a strategy
+        # without a hyperparameter has that one value as its whole grid
+        assert st.default is not None and st.default in st.grid, name
+        assert st.hyper or st.grid == (st.default,), name
 
 
 def test_closed_form_head_is_the_minimiser_of_the_head_objective():
