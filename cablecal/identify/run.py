@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -30,11 +29,10 @@ from cablecal.identify.workflow import check_options, fit_rows, metrics_on, rotv
 from cablecal.learn.model import fit_linear
 from cablecal.learn.schedule import make_folds
 from cablecal.metrics import error_metrics
+from cablecal.progress import ProgressFn
 from cablecal.sim.config import robot_from_dict
 
 __all__ = ["identify_robot", "sidecar_of"]
-
-ProgressFn = Callable[[int, int, dict[str, Any]], None]
 
 
 def sidecar_of(out: str | Path) -> Path:

@@ -24,13 +24,12 @@ from collections.abc import Callable
 import numpy as np
 
 from cablecal.errors import NumericalError
+from cablecal.progress import ProgressFn
 
 __all__ = ["HUBER_K", "FitResult", "solve"]
 
 HUBER_K = 1.345
 """Huber threshold in units of sigma (95 % efficiency for Gaussian noise)."""
-
-ProgressFn = Callable[[int, int, dict], None]
 
 FTOL = 1e-6
 """A round has converged when a step lowers the cost, and the Gauss-Newton model predicted

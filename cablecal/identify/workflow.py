@@ -14,7 +14,6 @@ before anything is written; the robot TOML and its ``.json`` sidecar are written
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -39,6 +38,7 @@ from cablecal.identify.rows import Rows, load_rows
 from cablecal.identify.solve import FitResult, solve
 from cablecal.metrics import error_metrics
 from cablecal.programs import stored_call
+from cablecal.progress import ProgressFn
 from cablecal.sim.config import load_robot, resolve_config
 from cablecal.sim.robot import Robot
 
@@ -46,7 +46,6 @@ __all__ = ["LOSSES", "FRAMES", "fit_rows", "metrics_on", "load_nominal", "rotvec
 
 LOSSES = ("l2", "huber")
 FRAMES = ("fit", "none")
-ProgressFn = Callable[[int, int, dict[str, Any]], None]
 
 
 def load_nominal(config: str | Path) -> Robot:
