@@ -152,11 +152,31 @@ def test_error_line_of_the_app_options_and_without_param():
     assert error_line(ConfigError("bad")) == "bad"
 
 
-def test_cli_prefixes_the_flag_of_a_library_argument(runner, tmp_path):
-    """``export_table(tolerance_mm=0)`` is refused naming ``tolerance_mm``; the CLI says
-    ``--tolerance``, in one line, exit 1, before the model is read."""
-    out = str(tmp_path / "t.csv")
-    res = runner.invoke(app, ["export", str(tmp_path / "m"), "--out", out, "--tolerance", "0"])
+@pytest.mark.parametrize(
+    "args, line",
+    [  # each refused before any data is read or anything computed
+        (
+            ["export", "{tmp}/m", "--out", "{tmp}/t.csv", "--tolerance", "0"],
+            "--tolerance: must be > 0 mm, got 0.0",
+        ),
+        (
+            ["simulate", "--payload", "0", "--out", "{tmp}/sim"],
+            "--payload: must be > 0 kg, got 0",
+        ),
+        (
+            ["identify", "d.csv", "--out", "{tmp}/r.toml", "--folds", "1"],
+            "--folds: must be 0 (no cross-validation) or >= 2, got 1",
+        ),
+        (
+            ["identify", "d.csv", "--out", "{tmp}/r.txt"],
+            "--out: {tmp}/r.txt must end in .toml (the sidecar is r.txt.json)",
+        ),
+    ],
+)
+def test_cli_prefixes_the_flag_of_a_library_argument(runner, tmp_path, args, line):
+    """The library names ``tolerance_mm``, ``payloads_kg``, ``folds``, ``out``; the command's
+    own flag leads the one stderr line, exit 1, nothing written."""
+    res = runner.invoke(app, [a.format(tmp=tmp_path) for a in args])
     assert res.exit_code == 1, res.output
-    assert res.stderr.splitlines() == ["error: --tolerance: must be > 0 mm, got 0.0"]
+    assert res.stderr.splitlines() == ["error: " + line.format(tmp=tmp_path)]
     assert list(tmp_path.iterdir()) == []
