@@ -198,14 +198,17 @@ def _payloads(ds: Dataset, src: Any, init: Any, physics: Any) -> np.ndarray | No
     if (src is None or not src.payload_aware) and physics is None:
         return None
     kg = row_payloads(ds)
-    if kg is None:
-        need = (
-            "the physics prior needs it" if physics is not None else "the source is payload-aware"
-        )
+    if kg is None and physics is not None:
         raise InputError(
             f"{ds.source or 'the data'}: no payload (no 'payload_kg' column or sidecar key), "
-            f"but {need}",
-            param="physics" if physics is not None else "init",
+            "which the physics prior needs",
+            param="physics",
+        )
+    if kg is None:
+        raise InputError(
+            f"{ds.source or 'the data'}: no payload (no 'payload_kg' column or sidecar key), "
+            f"but the source model {init} is payload-aware",
+            param="init",
         )
     return kg
 

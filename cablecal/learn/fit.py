@@ -157,7 +157,7 @@ def train_model(
         samples = FIT_MAX_ROWS
         notes.append(
             f"trained on a seeded subset of {FIT_MAX_ROWS:,} of the {len(data):,} rows "
-            "(--samples N to use more)"
+            "(set samples to use more)"
         )
     rows = select_rows(len(data), samples, o.seed)
     x_m = data.measured_m[rows]

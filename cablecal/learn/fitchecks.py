@@ -55,7 +55,7 @@ def payload_aware(o: FitOptions, src: Compensator | None, init: Any) -> bool:
     if o.payload_aware is not None and o.payload_aware != src.payload_aware:
         kind = "payload-aware" if src.payload_aware else "payload-free"
         raise InputError(
-            f"the --init model {init} is {kind}, and so is a model warm-started from it",
+            f"the source model {init} is {kind}, and so is a model warm-started from it",
             param="payload_aware",
         )
     return src.payload_aware
@@ -67,7 +67,7 @@ def row_payloads_of(
     """(n,) payloads (kg) of the training rows of a payload-aware fit."""
     kg = row_payloads(data)
     if kg is None:
-        why = f"the --init model {init} is payload-aware" if src else "the fit is payload-aware"
+        why = f"the source model {init} is payload-aware" if src else "the fit is payload-aware"
         raise InputError(
             f"{data.source or 'the data'}: no payload (no 'payload_kg' column or sidecar key), "
             f"but {why}; add the payload of the rows"
