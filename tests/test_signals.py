@@ -74,3 +74,34 @@ def test_signal_while_blocked_in_a_device_call_exits_at_once(tmp_path, sig, code
     assert not out.exists()
     assert [p.name for p in tmp_path.iterdir()] == []  # the temporary folder is gone too
     assert b"nothing was written" in err and b"Traceback" not in err
+
+
+def test_signal_inside_a_callback_reaches_the_main_thread():
+    """A handler that runs inside a callback Python cannot raise from (a ``__del__``, JAX's
+    garbage-collection callback) would be printed as "Exception ignored" and lost; the guard
+    delivers the signal again, so the main thread is interrupted and nothing is printed."""
+    code = textwrap.dedent(
+        """
+        import signal
+        from cablecal.cli._app import _SignalGuard
+
+        _SignalGuard().install()
+
+        class Dropped:
+            def __del__(self):
+                signal.raise_signal(signal.SIGINT)
+                for _ in range(10000):  # the handler runs here, inside __del__
+                    pass
+
+        try:
+            Dropped()
+            for _ in range(10**7):
+                pass
+            print("not interrupted")
+        except KeyboardInterrupt:
+            print("interrupted in the main thread")
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip() == "interrupted in the main thread", (out.stdout, out.stderr)
+    assert "Exception ignored" not in out.stderr and "Traceback" not in out.stderr, out.stderr

@@ -260,6 +260,8 @@ class _SignalGuard:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._on_signal)
         signal.set_wakeup_fd(write_fd, warn_on_full_buffer=False)
+        self._unraisable_before = sys.unraisablehook
+        sys.unraisablehook = self._unraisable
         threading.Thread(
             target=self._watch, args=(read_fd,), name="cablecal-signals", daemon=True
         ).start()
@@ -274,6 +276,18 @@ class _SignalGuard:
         self.signum = signum
         self.handled.set()
         raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+
+    def _unraisable(self, info: Any) -> None:
+        """The handler's exception was raised inside a callback Python cannot raise from (a
+        garbage-collection callback of JAX, a ``__del__``): Python would print it and go on.
+        Deliver the signal again instead, from another thread once this hook has returned (a
+        handler run inside the hook would be lost the same way), so the main thread takes it
+        at its next bytecode outside the callback."""
+        if isinstance(info.exc_value, KeyboardInterrupt) and self.signum is not None:
+            self.handled.clear()
+            threading.Timer(0.01, os.kill, (os.getpid(), self.signum)).start()
+            return
+        self._unraisable_before(info)
 
     def _watch(self, read_fd: int) -> None:
         while True:
