@@ -68,3 +68,41 @@ def payload_field(n: int, mass: float, seed: int):
         1,
     )
     return Dataset(meas + err, meas)
+
+
+# ---------------------------------------------------------------- pytest-xdist: longest first
+# `make test` runs `pytest -n 2 --dist loadfile`: one worker takes a whole file at a time, in the
+# order of the queue. pytest-xdist's default queue puts the files with the most tests first, so
+# the few-test files whose tests compile an MJX settle or fit for tens of seconds came last and
+# one worker finished them alone while the other sat idle. The queue here is longest first (the
+# worker seconds of a `make test` run on 2 cores, roughly; files not named follow in their
+# usual order): the short files fill the gaps at the end. Within a file the order is unchanged.
+# Files that compile the same program (simulate's settle: test_simulate_cli and test_workflow)
+# sit apart, so that the second finds the first's program in the run's compile cache.
+HEAVY_FIRST = (
+    "test_sim.py",
+    "test_payload.py",
+    "test_identify.py",
+    "test_catenary.py",
+    "test_simulate_cli.py",
+    "test_report.py",
+    "test_sim_chunks.py",
+    "test_reliability.py",
+    "test_train.py",
+    "test_nearest.py",
+    "test_trainloop.py",
+    "test_workflow.py",
+    "test_curve.py",
+    "test_threads.py",
+)
+
+
+def pytest_configure(config):
+    # the controller's scheduler reads this: keep the queue in the collection order made below
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(HEAVY_FIRST)))  # stable
