@@ -55,7 +55,11 @@ def pipeline(tmp_path_factory) -> dict:
             "test",
         ]
     )
-    out["fit"] = _ok(["fit", str(d / "sim" / "sim_33kg.csv"), "--out", str(d / "m33")])
+    # the CV's own choice of L2 on these rows (0.01 of 1e-3..1) given, and 2 members, not 5:
+    # 11 s, not 38 s (loaded 2 cores); model/linear MAE 0.042 (0.038 with the defaults),
+    # table/uncompensated 0.019 (0.019): the thresholds below hold with wide margins
+    fit = ["fit", str(d / "sim" / "sim_33kg.csv"), "--out", str(d / "m33")]
+    out["fit"] = _ok([*fit, "--l2", "0.01", "--ensemble", "2"])
     out["eval"] = _ok(
         [
             "evaluate",
