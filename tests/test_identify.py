@@ -270,9 +270,17 @@ def test_diverging_solve_is_refused(nominal, data, tmp_path, runner):
     _one_line_error(res, "did not converge", tmp_path, [])
 
 
+# The L2 that the fits' CV picks among 1e-3..1 where a network wins (physics+scratch on the
+# nominal physics, 1.37 mm against 1.84 at 0.01); where the physics alone wins (the identified
+# physics: 0.017 mm against 0.024 for physics+network at 0.1) the model has no network at
+# all. Giving it trains a quarter of the CV's networks (10 folds x 1 L2, not 4) for the same
+# chosen models.
+PHYSICS_L2 = ["--l2", "0.1"]
+
+
 def _fit_on_physics(runner, data_csv, physics, out):
     """``fit --physics`` on 24 rows of ``data_csv``, then ``evaluate`` on all of its rows."""
-    fit = ["fit", str(data_csv), "--out", str(out), "--physics", str(physics)]
+    fit = ["fit", str(data_csv), "--out", str(out), "--physics", str(physics), *PHYSICS_L2]
     res = runner.invoke(app, [*fit, "--samples", "24", "--seed", "1", "--json"])
     assert res.exit_code == 0, res.output
     rep = json.loads(res.stdout)
@@ -318,6 +326,7 @@ def test_payload_aware_fit_on_the_physics(identified, nominal, data, tmp_path, r
     )
     aware = tmp_path / "m_aware"
     args = ["fit", *map(str, data), "--out", str(aware), "--physics", str(identified[0])]
+    args += PHYSICS_L2
     res = runner.invoke(app, args)
     assert res.exit_code == 0, res.output
     assert json.loads((aware / "model.json").read_text())["payload_aware"]
