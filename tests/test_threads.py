@@ -89,7 +89,7 @@ def test_cli_fit_with_threads_env(tmp_path):
     env = dict(os.environ, **{THREADS_ENV: "1", "CABLECAL_JAX_CACHE": "0"})
     out = subprocess.run(
         [sys.executable, "-m", "cablecal.cli", "fit", str(data), "--out", str(tmp_path / "m")]
-        + ["--epochs", "20", "--l2", "0.01", "--json"],
+        + ["--epochs", "20", "--l2", "0.01", "--hidden", "8,8", "--ensemble", "1", "--json"],
         capture_output=True,
         text=True,
         env=env,
