@@ -79,21 +79,23 @@ def payload_field(n: int, mass: float, seed: int):
 # usual order): the short files fill the gaps at the end. Within a file the order is unchanged.
 # Files that compile the same program (simulate's settle: test_simulate_cli and test_workflow)
 # sit apart, so that the second finds the first's program in the run's compile cache.
-HEAVY_FIRST = (
-    "test_sim.py",
-    "test_payload.py",
-    "test_identify.py",
-    "test_catenary.py",
-    "test_simulate_cli.py",
-    "test_report.py",
-    "test_sim_chunks.py",
-    "test_reliability.py",
-    "test_train.py",
-    "test_nearest.py",
-    "test_trainloop.py",
-    "test_workflow.py",
-    "test_curve.py",
-    "test_threads.py",
+HEAVY_FIRST = (  # worker seconds by file, `make test` of ec1c689 on 2 cores at load ~4-5
+    "test_identify.py",  # 310
+    "test_catenary.py",  # 230
+    "test_simulate_cli.py",  # 173
+    "test_sim.py",  # 167
+    "test_report.py",  # 154
+    "test_payload.py",  # 123
+    "test_train.py",  # 62
+    "test_sim_chunks.py",  # 60
+    "test_reliability.py",  # 50
+    "test_curve.py",  # 48
+    "test_trainloop.py",  # 37
+    "test_workflow.py",  # 32
+    "test_nearest.py",  # 32
+    "test_fit_cli.py",  # 31
+    "test_threads.py",  # 25
+    "test_install.py",  # 17
 )
 
 
