@@ -181,6 +181,14 @@ def import_cmd(
     payload_kg: Annotated[
         float | None, typer.Option("--payload-kg", help="Payload of every row (kg).")
     ] = None,
+    station: Annotated[
+        str | None,
+        typer.Option(
+            "--station",
+            help="Measurement station of every row (an integer or a name), written as the "
+            "'station' column: identify fits one tracker frame per station.",
+        ),
+    ] = None,
     paired: Annotated[
         Path | None,
         typer.Option(
@@ -209,6 +217,7 @@ def import_cmd(
         delimiter=delimiter,
         paired=paired,
         payload_kg=payload_kg,
+        station=station,
         register=None if register is None else register.value,
         transform=transform,
         drop_outliers=drop_outliers,

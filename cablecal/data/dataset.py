@@ -3,7 +3,9 @@
 CSV: a header row, then one row per measurement. Required columns (robot frame, metres):
 ``target_x,target_y,target_z`` (the position the controller was commanded to reach) and
 ``measured_x,measured_y,measured_z`` (where the robot really was). Optional: ``payload_kg`` and
-``cable_1..cable_n`` (commanded cable lengths, m). Other columns are ignored.
+``cable_1..cable_n`` (commanded cable lengths, m) and ``station`` (the measurement station of
+the row: an integer or a name, letters, digits, ``_ - .``; :data:`STATION_PATTERN`). Other
+columns are ignored.
 
 Sign convention: ``error = target - measured`` (m; reported in mm). A robot that sags below
 its target has a positive z error.
@@ -20,6 +22,7 @@ import difflib
 import io
 import json
 import os
+import re
 import time
 from pathlib import Path
 from typing import Any
@@ -43,12 +46,38 @@ __all__ = [
     "make_meta",
     "created_at",
     "repeated_targets",
+    "STATION_PATTERN",
+    "check_stations",
 ]
 
 TARGET_COLUMNS = ("target_x", "target_y", "target_z")
 MEASURED_COLUMNS = ("measured_x", "measured_y", "measured_z")
 MAX_ABS_M = 100.0
 """Coordinates or lengths larger than this (m) are taken for millimetres and refused."""
+STATION_PATTERN = r"[A-Za-z0-9_.\-]+"
+"""A station label: an integer or a name (letters, digits, ``_``, ``-``, ``.``)."""
+
+
+def check_stations(src: str, labels: Any, lines: Any = None) -> np.ndarray:
+    """(N,) station labels as strings, each checked against :data:`STATION_PATTERN`.
+
+    Args:
+      src: the file (or option) named in the message.
+      labels: (N,) labels (strings or integers).
+      lines: (N,) 1-based source lines for the message, or None.
+
+    Raises:
+      InputError: an empty or malformed label, naming the line.
+    """
+    out = np.asarray([str(v).strip() for v in np.asarray(labels).reshape(-1)], dtype=object)
+    for i, v in enumerate(out):
+        if not re.fullmatch(STATION_PATTERN, v):
+            where = f"{src}:{lines[i]}" if lines is not None else src
+            raise InputError(
+                f"{where}: column 'station': {v!r} is not a station label (an integer or a "
+                "name of letters, digits, _ - .)"
+            )
+    return out.astype(str)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +92,7 @@ class Dataset:
       meta: the sidecar's provenance (empty when there is none).
       source: the file it was read from ("" when built in memory).
       sha256: hash of the CSV bytes ("" when built in memory).
+      station: (N,) measurement station of each row (strings), or None (one frame).
     """
 
     target_m: np.ndarray
@@ -72,6 +102,7 @@ class Dataset:
     meta: dict[str, Any] = dataclasses.field(default_factory=dict)
     source: str = ""
     sha256: str = ""
+    station: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.target_m.shape[0])
@@ -90,6 +121,7 @@ class Dataset:
             measured_m=self.measured_m[idx],
             payload_kg=None if self.payload_kg is None else self.payload_kg[idx],
             cables_m=None if self.cables_m is None else self.cables_m[idx],
+            station=None if self.station is None else self.station[idx],
         )
 
 
@@ -128,10 +160,12 @@ def dataset_to_csv(ds: Dataset) -> str:
         cols += [f"cable_{i + 1}" for i in range(ds.cables_m.shape[1])]
         parts.append(ds.cables_m)
     table = np.concatenate([np.asarray(p, dtype=np.float64) for p in parts], axis=1)
+    labels = None if ds.station is None else check_stations("station", ds.station)
     buf = io.StringIO()
-    buf.write(",".join(cols) + "\n")
-    for row in table:
-        buf.write(",".join(_fmt(v) for v in row) + "\n")
+    buf.write(",".join(cols + (["station"] if labels is not None else [])) + "\n")
+    for k, row in enumerate(table):
+        tail = "" if labels is None else "," + labels[k]
+        buf.write(",".join(_fmt(v) for v in row) + tail + "\n")
     return buf.getvalue()
 
 
@@ -227,6 +261,10 @@ def read_dataset(path: str | os.PathLike[str], *, check_units: bool = True) -> D
     if "payload_kg" in cols:
         check_positive(src, "payload_kg", cols["payload_kg"], lines)
     cables = [c for c in wanted if c.startswith("cable_")]
+    station = None
+    if "station" in header:
+        j = header.index("station")
+        station = check_stations(src, [row[j] for _, row in data], lines)
     return Dataset(
         target_m=arr[:, 0:3],
         measured_m=arr[:, 3:6],
@@ -235,6 +273,7 @@ def read_dataset(path: str | os.PathLike[str], *, check_units: bool = True) -> D
         meta=_read_sidecar(sidecar_path(p)),
         source=src,
         sha256=sha256_bytes(raw),
+        station=station,
     )
 
 

@@ -31,7 +31,14 @@ from cablecal.data.registration import (
     transform_to_dict,
 )
 from cablecal.data.registration import register as fit_transform
-from cablecal.data.textread import REQUIRED, TextTable, mad_outliers, read_text_table
+from cablecal.data.textread import (
+    REQUIRED,
+    TextTable,
+    mad_outliers,
+    paired_columns,
+    read_text_table,
+    same_stations,
+)
 from cablecal.errors import InputError
 from cablecal.progress import ProgressFn
 
@@ -87,7 +94,7 @@ def _read(src: str | os.PathLike[str], o: ImportOptions) -> _Source:
         columns = columns or list(lay.columns)
         header = lay.header if header is None else header
     elif o.paired is not None and columns is None:
-        columns = list(TARGET_COLUMNS)
+        columns = paired_columns(src, list(TARGET_COLUMNS), o.delimiter)
     tab = read_text_table(
         src,
         columns=columns,
@@ -106,13 +113,18 @@ def _read(src: str | os.PathLike[str], o: ImportOptions) -> _Source:
                 param="paired",
             )
         ptab = read_text_table(
-            o.paired, columns=missing, units=units, header=header, delimiter=o.delimiter
+            o.paired,
+            columns=paired_columns(o.paired, missing, o.delimiter),
+            units=units,
+            header=header,
+            delimiter=o.delimiter,
         )
         if len(ptab.lines) != len(tab.lines):
             raise InputError(
                 f"paired files do not match row by row: {tab.src} has {len(tab.lines)} data "
                 f"rows, {ptab.src} has {len(ptab.lines)}"
             )
+        same_stations(tab, ptab)
         cols.update(ptab.columns)
     for c in REQUIRED:
         if c not in cols:
@@ -142,7 +154,13 @@ def _frame(source: _Source, o: ImportOptions) -> _Rows:
                 f"{source.table.src} already has a payload_kg column", param="payload_kg"
             )
         payload = np.full(len(target), float(o.payload_kg))
-    return _Rows(Dataset(target, measured, payload, cables), source.table.lines)
+    station = cols.get("station")
+    if o.station is not None:
+        if station is not None:
+            raise InputError(f"{source.table.src} already has a station column", param="station")
+        station = np.full(len(target), str(o.station))
+    data = Dataset(target, measured, payload, cables, station=station)
+    return _Rows(data, source.table.lines)
 
 
 def _register(data: Dataset, o: ImportOptions) -> _Fit:
@@ -251,6 +269,7 @@ def _sidecar(source: _Source, fit: _Fit, report: dict[str, Any], o: ImportOption
         outliers=report["outliers"],
         dropped=report["dropped"],
         **({"payload_kg": float(o.payload_kg)} if o.payload_kg is not None else {}),
+        **({"station": str(o.station)} if o.station is not None else {}),
     )
 
 

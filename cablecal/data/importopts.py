@@ -10,7 +10,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 
+from cablecal.data.dataset import STATION_PATTERN
 from cablecal.data.registration import MODES, Transform
 from cablecal.data.textread import LAYOUTS, OUTLIER_K, Layout
 from cablecal.errors import InputError
@@ -33,6 +35,8 @@ class ImportOptions:
       paired: a second file, row by row, holding the coordinates the source lacks (measured,
         when the source holds targets).
       payload_kg: payload of every row (kg), stored as a column.
+      station: measurement station of every row (an integer or a name), stored as the
+        ``station`` column; None: the file's own ``station`` column, if any.
       register: "none", "rigid" or "similarity" (tracker -> robot fit on this file's pairs);
         default: "rigid" for paper-real, else "none".
       transform: a saved transform (path or :class:`Transform`) to apply instead of fitting.
@@ -49,6 +53,7 @@ class ImportOptions:
     delimiter: str | None = None
     paired: PathLike | None = None
     payload_kg: float | None = None
+    station: str | None = None
     register: str | None = None
     transform: Transform | PathLike | None = None
     drop_outliers: bool = False
@@ -89,3 +94,9 @@ class ImportOptions:
             math.isfinite(self.payload_kg) and self.payload_kg > 0
         ):
             raise InputError(f"must be > 0, got {self.payload_kg:g}", param="payload_kg")
+        if self.station is not None and not re.fullmatch(STATION_PATTERN, str(self.station)):
+            raise InputError(
+                f"{self.station!r} is not a station label (an integer or a name of letters, "
+                "digits, _ - .)",
+                param="station",
+            )

@@ -153,6 +153,13 @@ def combine_datasets(datasets: list[Dataset]) -> Dataset:
         "warnings": warnings,
     }
     joined = hashlib.sha256("".join(d.sha256 for d in datasets).encode()).hexdigest()
+    with_station = [d.station is not None for d in datasets]
+    if any(with_station) and not all(with_station):
+        bare = next(d.source for d, s in zip(datasets, with_station, strict=True) if not s)
+        raise InputError(
+            f"{bare}: no 'station' column while other files have one; give every file its "
+            "station (cablecal import --station NAME)"
+        )
     return Dataset(
         target_m=np.concatenate([d.target_m for d in datasets]),
         measured_m=np.concatenate([d.measured_m for d in datasets]),
@@ -165,4 +172,5 @@ def combine_datasets(datasets: list[Dataset]) -> Dataset:
         meta=meta,
         source=", ".join(d.source for d in datasets),
         sha256=joined,
+        station=np.concatenate([d.station for d in datasets]) if all(with_station) else None,
     )

@@ -29,7 +29,7 @@ import re
 import numpy as np
 
 from cablecal.atomic import sha256_bytes
-from cablecal.data.dataset import MAX_ABS_M, MEASURED_COLUMNS, TARGET_COLUMNS
+from cablecal.data.dataset import MAX_ABS_M, MEASURED_COLUMNS, TARGET_COLUMNS, check_stations
 from cablecal.data.textcells import check_positive, largest_abs, numeric_rows, read_text
 from cablecal.errors import InputError
 
@@ -40,6 +40,9 @@ __all__ = [
     "read_text_table",
     "mad_outliers",
     "DELIMITERS",
+    "header_names",
+    "paired_columns",
+    "same_stations",
 ]
 
 REQUIRED = (*MEASURED_COLUMNS, *TARGET_COLUMNS)
@@ -85,7 +88,7 @@ class TextTable:
     Attributes:
       src: the file path as given.
       sha256: hash of its bytes.
-      columns: {dataset column: (N,) values (m; payload_kg in kg)}.
+      columns: {dataset column: (N,) values (m; payload_kg in kg; station: labels)}.
       lines: (N,) 1-based source line of each data row.
       delimiter: the delimiter name used ("comma", "semicolon", "tab", "space").
       header: whether the first row was a header.
@@ -132,6 +135,50 @@ def _split(line: str, delim: str) -> list[str]:
     return [c.strip() for c in line.split(DELIMITERS[delim])]
 
 
+def header_names(src: str | os.PathLike[str], delimiter: str | None = None) -> list[str] | None:
+    """The lower-case cells of a file's header row (first non-comment line), or None when that
+    row holds a number (no header) or the file cannot be read (its reader says why)."""
+    try:
+        _, text = read_text(src, what="a text file")
+    except InputError:
+        return None
+    first = next(
+        (ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")), None
+    )
+    if first is None:
+        return None
+    cells = _split(first, _delimiter(first, delimiter))
+    return None if any(_is_float(c) for c in cells) else [c.lower() for c in cells]
+
+
+def paired_columns(
+    paired: str | os.PathLike[str], missing: list[str], delimiter: str | None
+) -> list[str]:
+    """The column map of a file of a paired import: the ``missing`` coordinates in order, or,
+    when its header has a ``station`` column, its header's names (the coordinates and the
+    station)."""
+    names = header_names(paired, delimiter)
+    if not names or "station" not in names:
+        return missing
+    return [n if n in (*missing, "station") else "skip" for n in names]
+
+
+def same_stations(tab: TextTable, ptab: TextTable) -> None:
+    """Refuse a paired import whose two files give a row two different stations."""
+    a, b = tab.columns.get("station"), ptab.columns.get("station")
+    if a is None or b is None:
+        return
+    bad = np.flatnonzero(a != b)
+    if len(bad):
+        i = int(bad[0])
+        here, there = f"{tab.src}:{tab.lines[i]}", f"{ptab.src}:{ptab.lines[i]}"
+        raise InputError(
+            f"{here}: station {str(a[i])!r}, but {there} of the same row says {str(b[i])!r} "
+            f"({len(bad)} rows differ); a row has one station",
+            param="paired",
+        )
+
+
 def _check_columns(names: list[str], where: str | None) -> None:
     """Refuse unknown, repeated or gappy names: of the header at ``where``, or of ``columns``."""
 
@@ -140,7 +187,7 @@ def _check_columns(names: list[str], where: str | None) -> None:
             return InputError(message, param="columns")
         return InputError(f"{where}: {message}")
 
-    known = [*REQUIRED, "payload_kg"]
+    known = [*REQUIRED, "payload_kg", "station"]
     seen: set[str] = set()
     for n in names:
         if n in SKIP:
@@ -171,7 +218,7 @@ def _column_names(
             "target_x,target_y,target_z) or a layout",
             param="columns",
         )
-    known = {*REQUIRED, "payload_kg"}
+    known = {*REQUIRED, "payload_kg", "station"}
     names = [c.lower() for c in first]
     names = [n if n in known or re.fullmatch(r"cable_\d+", n) else "skip" for n in names]
     _check_columns(names, f"{src}:{line}: header")
@@ -227,10 +274,11 @@ def read_text_table(
     data = rows[1:] if has_header else rows
     if not data:
         raise InputError(f"{s}: header only, no data rows")
-    used = [(j, n) for j, n in enumerate(names) if n not in SKIP]
+    used = [(j, n) for j, n in enumerate(names) if n not in (*SKIP, "station")]
+    cells = [(line, _split(ln, delim)) for line, ln in data]
     values = numeric_rows(
         s,
-        [(line, _split(ln, delim)) for line, ln in data],
+        cells,
         [(j, f"{j + 1} ({n})") for j, n in used],
         width=len(names),
         note=f" ({delim} separated)",
@@ -241,6 +289,9 @@ def read_text_table(
     for k, (_, n) in enumerate(used):
         cols[n] = values[:, k] if n == "payload_kg" else values[:, k] * factor
     _check_units(s, cols, lines, units)
+    if "station" in names:  # labels, not numbers: kept as text
+        j = names.index("station")
+        cols["station"] = check_stations(s, [c[j] for _, c in cells], lines)
     return TextTable(
         s, sha256_bytes(raw), cols, lines, delim, has_header, tuple(n or "skip" for n in names)
     )

@@ -42,7 +42,6 @@ from cablecal.sim.config import robot_from_dict
 __all__ = ["identify_robot"]
 
 
-
 def _identified_config(robot: Any, physics: Any) -> dict[str, Any]:
     cfg = robot.config
     dev = physics.deviations
