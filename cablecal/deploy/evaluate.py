@@ -187,10 +187,10 @@ def evaluate_robot(
             "of its rows",
             param="payload_kg",
         )
-    measured = prior.robot_frame_m(data.measured_m)
+    measured = prior.robot_frame_m(data.measured_m, data.station)
     res = {
         "raw": data.target_m - measured,
-        "physics": data.error_m - prior.error_m(data.measured_m, kg),
+        "physics": data.error_m - prior.error_m(data.measured_m, kg, data.station),
     }
     out: dict[str, Any] = {"n": len(data), "robot": str(robot_path), "data": str(data_path)}
     out.update({k: error_metrics(v) for k, v in res.items()})

@@ -177,7 +177,7 @@ def _constant_methods(per, methods, test, kg_test, src, physics, ok, seeds) -> d
         zero = {"mae_mm": mae, **payload_check(src.meta, kg_test)[0]}
     if physics is not None:  # the physics alone: the same value at every size
         prior = load_prior(physics, test.meta.get("frame", "robot"))
-        mae = _mae_mm(test.error_m, prior.error_m(test.measured_m, kg_test))
+        mae = _mae_mm(test.error_m, prior.error_m(test.measured_m, kg_test, test.station))
         per["physics"] = {n: [mae] * seeds for n in ok}
         methods.append("physics")
     return zero

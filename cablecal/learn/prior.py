@@ -76,7 +76,8 @@ def prior_on_rows(
                 param="physics",
             )
         kg = kg[rows]
-    prior_m = prior.error_m(data.measured_m[rows], kg)
+    station = None if data.station is None else data.station[rows]
+    prior_m = prior.error_m(data.measured_m[rows], kg, station)  # each row by its station
     held = held_out_residuals(
         prior, data.sha256 or None, data.target_m[rows], data.measured_m[rows]
     )

@@ -30,6 +30,13 @@ import numpy as np
 from flax import struct
 
 from cablecal.errors import ConfigError
+from cablecal.models.frames import (
+    map_by_station,
+    rotation_matrix,
+    stations_from_dict,
+    stations_to_dict,
+    to_robot_frame,
+)
 from cablecal.models.sidecar import read_sidecar, sidecar_of
 from cablecal.programs import stored_call
 from cablecal.sim.catenary_oracle import equilibrium, equilibrium_rest_jacobian
@@ -95,12 +102,36 @@ class Physics:
       deviations: group -> deviation array (:mod:`cablecal.identify.params`), NumPy.
       frame_rotation: (3, 3) tracker -> robot rotation (identity for robot-frame data).
       frame_translation_m: (3,) tracker -> robot translation (m).
+      stations: per measurement station ``{label: (rotation (3, 3), translation_m (3,),
+        scale)}``, ``p_robot = scale * rotation @ p + translation_m``; None: one frame (the
+        two above) for every row.
+      default_station: the station whose frame rows without a station use (the one with the
+        most rows; its rotation and translation are also ``frame_rotation`` and
+        ``frame_translation_m``), or None.
     """
 
     robot: Robot
     deviations: dict[str, np.ndarray]
     frame_rotation: np.ndarray
     frame_translation_m: np.ndarray
+    stations: dict[str, tuple[np.ndarray, np.ndarray, float]] | None = None
+    default_station: str | None = None
+
+    def robot_frame_m(self, position_m: np.ndarray, station: Any = None) -> np.ndarray:
+        """(N, 3) data-frame positions in the robot frame (m), each by its station's frame.
+
+        Args:
+          position_m: (N, 3) positions (m).
+          station: (N,) station labels, or None: the default frame (the default station's
+            when there is a station table).
+
+        Raises:
+          InputError: a label the physics has no frame for.
+        """
+        p = np.asarray(position_m, np.float64).reshape(-1, 3)
+        if self.stations is None:
+            return p @ np.asarray(self.frame_rotation).T + self.frame_translation_m
+        return map_by_station(p, station, self.stations, self.default_station)
 
     @classmethod
     def of_config(cls, robot: Robot) -> Physics:
@@ -126,7 +157,7 @@ class Physics:
             s: {k: v for k, v in t.items() if v is not None} if isinstance(t, dict) else t
             for s, t in self.robot.config.items()
         }
-        return {
+        out = {
             "nominal": cfg,
             "deviations": {k: np.asarray(v).tolist() for k, v in self.deviations.items()},
             "frame": {
@@ -134,6 +165,10 @@ class Physics:
                 "translation_m": np.asarray(self.frame_translation_m).tolist(),
             },
         }
+        if self.stations is not None:
+            out["stations"] = stations_to_dict(self.stations)
+            out["default_station"] = self.default_station
+        return out
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], *, source: str = "sidecar") -> Physics:
@@ -142,7 +177,15 @@ class Physics:
         dev = {k: np.asarray(v, np.float64) for k, v in d["deviations"].items()}
         dev.setdefault("winch_curve", np.zeros(robot.n_cables))  # sidecars before the group
         fr = d["frame"]
-        return cls(robot, dev, np.asarray(fr["rotation"]), np.asarray(fr["translation_m"]))
+        stations = stations_from_dict(d.get("stations"))  # None: one frame (older sidecars)
+        return cls(
+            robot,
+            dev,
+            np.asarray(fr["rotation"]),
+            np.asarray(fr["translation_m"]),
+            stations,
+            d.get("default_station"),
+        )
 
 
 WEIGHT_FLOOR_N_PER_M = 1e-4
@@ -224,14 +267,6 @@ def reached(
         )
 
     return jax.vmap(one)(start, rest, payload_kg) - tv["attach_offset_m"]
-
-
-def to_robot_frame(
-    frame_dev: jax.Array, rotation0: jax.Array, translation0_m: jax.Array, measured_m: jax.Array
-) -> jax.Array:
-    """(N, 3) measured points mapped to the robot frame: ``R(w) (R0 m + t0) + tau`` (m)."""
-    base = measured_m @ jnp.asarray(rotation0).T + jnp.asarray(translation0_m)
-    return base @ rotation_matrix(frame_dev[:3]).T + frame_dev[3:]
 
 
 NEWTON_TOL_M = 1e-10
@@ -361,17 +396,3 @@ def load_physics(path: str | Path) -> tuple[Physics, str | None]:
         )
     except (KeyError, TypeError) as exc:
         raise ConfigError(f"{sidecar_of(path)}: not an identify sidecar: {exc}") from None
-
-
-def rotation_matrix(rotvec: jnp.ndarray) -> jnp.ndarray:
-    """(3, 3) rotation of a rotation vector (rad; Rodrigues, smooth at zero)."""
-    theta2 = jnp.sum(rotvec**2)
-    small = theta2 < 1e-12
-    t2 = jnp.where(small, 1.0, theta2)
-    t = jnp.sqrt(t2)
-    a = jnp.where(small, 1.0 - theta2 / 6.0, jnp.sin(t) / t)
-    b = jnp.where(small, 0.5 - theta2 / 24.0, (1.0 - jnp.cos(t)) / t2)
-    x, y, z = rotvec[0], rotvec[1], rotvec[2]
-    zero = jnp.zeros_like(x)
-    k = jnp.array([[zero, -z, y], [z, zero, -x], [-y, x, zero]])
-    return jnp.eye(3, dtype=rotvec.dtype) + a * k + b * (k @ k)

@@ -58,8 +58,11 @@ class PhysicsPrior:
 
     KIND = "physics"
 
-    def error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
-        """(N, 3) positions (m), payload (kg: one, or (N,)) -> (N, 3) ``c(T p) - p`` (m).
+    def error_m(
+        self, position_m: np.ndarray, payload_kg: Any = None, station: Any = None
+    ) -> np.ndarray:
+        """(N, 3) positions (m), payload (kg: one, or (N,)) -> (N, 3) ``c(T p) - p`` (m);
+        ``station``: (N,) the rows' stations for :meth:`robot_frame_m` (None: default frame).
 
         Raises:
           InputError: no payload (``param="payload_kg"``), or no finite command for a row.
@@ -71,7 +74,7 @@ class PhysicsPrior:
         if n == 0:
             return np.zeros((0, 3))
         kg = np.broadcast_to(np.asarray(payload_kg, np.float64), (n,))
-        q = self.robot_frame_m(p)
+        q = self.robot_frame_m(p, station)
         size = -(-n // CHUNK) * CHUNK
         qp = np.concatenate([q, np.repeat(q[-1:], size - n, axis=0)])
         kp = np.concatenate([kg, np.repeat(kg[-1:], size - n)])
@@ -89,13 +92,16 @@ class PhysicsPrior:
         """The prior of a physics just identified on data in its own frame (no file yet)."""
         return cls(physics=physics, use_frame=True, path="", toml_sha256=None, identify=None)
 
-    def robot_frame_m(self, position_m: np.ndarray) -> np.ndarray:
+    def robot_frame_m(self, position_m: np.ndarray, station: Any = None) -> np.ndarray:
         """(N, 3) positions of the data's frame in the robot frame (m): ``T p`` when the data is
-        in the frame the robot was identified on, else ``p``."""
+        in the frame the robot was identified on, else ``p``. ``T`` is the frame of each row's
+        station (``station``: (N,) labels) when the physics has one per station, else (and for
+        ``station`` None) the one identified frame
+        (:meth:`cablecal.models.physics.Physics.robot_frame_m`)."""
         p = np.asarray(position_m, np.float64).reshape(-1, 3)
         if not self.use_frame:
             return p
-        return p @ np.asarray(self.physics.frame_rotation).T + self.physics.frame_translation_m
+        return self.physics.robot_frame_m(p, station)
 
     def spread_m(self, position_m: np.ndarray, payload_kg: Any = None) -> None:
         """No spread: one identified model (its standard errors are in the sidecar)."""
