@@ -32,6 +32,8 @@ _FLAGS = {
     "folds:": "--folds:",
     "max_iterations:": "--max-iterations:",
     "samples:": "--samples:",
+    "station_frame:": "--station-frame:",
+    "frames:": "--frames:",
     "data:": "DATA:",
 }
 
@@ -44,6 +46,8 @@ class Loss(str, Enum):
 class FrameMode(str, Enum):
     fit = "fit"
     none = "none"
+
+
 
 
 def _display(row: dict[str, Any]) -> tuple[str, float, float, float, float]:
@@ -84,6 +88,18 @@ def _render(r: dict[str, Any]) -> None:
             for method in ("raw", "linear", "physics"):
                 mrows.append([f"{split} {method}", *(block[method][k] for k in keys)])
     table("residuals (mm; command space, as in 'cablecal evaluate')", ["method", *keys], mrows)
+    st = r.get("stations")
+    if st:
+        srows = []
+        for name, f in st["frames"].items():
+            t = [v * 1e3 for v in f["translation_m"]]
+            srows.append([name, f["rows"], *t, (f["scale"] - 1.0) * 1e6])
+        table(
+            f"station frames ({st['station_frame']}, from {st['source']}; default "
+            f"{st['default']})",
+            ["station", "rows", "tx mm", "ty mm", "tz mm", "scale - 1 (ppm)"],
+            srows,
+        )
     fixed = ", ".join(r["options"]["fix"]) or "none"
     out_console.print(f"fixed groups: {fixed}")
     out_console.print(f"wrote {r['out']} and {r['sidecar']}")
@@ -136,6 +152,22 @@ def identify_cmd(
     max_iterations: Annotated[
         int, typer.Option("--max-iterations", help="Levenberg-Marquardt iterations per round.")
     ] = 100,
+    station_frame: Annotated[
+        str,
+        typer.Option(
+            "--station-frame",
+            help="Frame of each measurement station (rows of 2+ stations): rigid, similarity "
+            "(a scale too) or auto (the lower CV error).",
+        ),
+    ] = "auto",
+    frames: Annotated[
+        str,
+        typer.Option(
+            "--frames",
+            help="Several files without a station column: one tracker frame per file "
+            "(per-file) or one for all (shared).",
+        ),
+    ] = "per-file",
     as_json: JsonOpt = False,
 ) -> None:
     """Identify anchors, winch scale/homing/curve, EA, offsets, pulleys, sag and the tracker frame.
@@ -163,6 +195,8 @@ def identify_cmd(
                 seed=seed,
                 max_iterations=max_iterations,
                 samples=samples,
+                station_frame=station_frame,  # checked by the library: one line when unknown
+                frames=frames,
                 progress=progress,
             )
     except CablecalError as exc:

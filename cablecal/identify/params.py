@@ -19,6 +19,10 @@ group                         size   meaning                                    
                                      (rad), translation (m)
 ============================  =====  ================================================  =========
 
+With measurement stations (:mod:`cablecal.identify.stations`) the ``frame`` group is held and
+``station_frame`` (S x 7, flat) gives each of the S stations its own frame: rotation vector
+(rad), translation (m) and log scale (held at 0 for rigid frames), after the group above.
+
 Priors are independent Gaussians centred on the nominal (deviation 0) with the 1-sigma spreads
 above (``inf``: flat). The solver works in scaled units ``z = deviation / scale`` with ``scale``
 the prior sigma (or :data:`FLAT_SCALES` for flat priors), so a prior residual is ``z`` itself.
@@ -70,7 +74,7 @@ DEFAULT_PRIORS = {
     "frame": math.inf,
 }
 """Expected spreads (1 sigma) of the deviations from nominal, in each group's unit."""
-FLAT_SCALES = {"frame": (1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3)}
+FLAT_SCALES = {"frame": (1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3), "station_frame": (1e-3,) * 7}
 """Solver scales of flat-prior entries: 1 mrad and 1 mm for the frame."""
 UNITS = {
     "anchor_m": "m",
@@ -177,8 +181,9 @@ class Layout:
         return jnp.asarray(base).at[idx].set(z_free * self.scale[idx])
 
 
-def group_shapes(n_cables: int) -> dict[str, tuple[int, ...]]:
-    """Group -> shape of its deviation array, in the flat vector's order (:data:`GROUPS`)."""
+def group_shapes(n_cables: int, n_stations: int = 0) -> dict[str, tuple[int, ...]]:
+    """Group -> shape of its deviation array, in the flat vector's order (:data:`GROUPS`, then
+    ``station_frame`` (S, 7) with ``n_stations`` S > 0)."""
     n = n_cables
     shapes = {
         "anchor_m": (n, 3),
@@ -192,6 +197,8 @@ def group_shapes(n_cables: int) -> dict[str, tuple[int, ...]]:
         "frame": (6,),
     }
     assert tuple(shapes) == GROUPS
+    if n_stations:
+        shapes["station_frame"] = (n_stations, 7)
     return shapes
 
 
@@ -205,9 +212,17 @@ def unflatten(shapes: dict[str, tuple[int, ...]], full: jnp.ndarray) -> dict[str
     return out
 
 
-def make_layout(n_cables: int, fix: tuple[str, ...], priors: dict[str, float]) -> Layout:
-    """The layout for ``n_cables`` cables with ``fix`` groups held and ``priors`` spreads."""
-    shapes = group_shapes(n_cables)
+def make_layout(
+    n_cables: int,
+    fix: tuple[str, ...],
+    priors: dict[str, float],
+    stations: tuple[str, ...] = (),
+    free_scale: bool = False,
+) -> Layout:
+    """The layout for ``n_cables`` cables with ``fix`` groups held and ``priors`` spreads;
+    with ``stations`` (labels, two or more) one frame per station instead of ``frame``, with
+    its scale free when ``free_scale``."""
+    shapes = group_shapes(n_cables, len(stations))
     names, groups, scale, prior = [], [], [], []
     for g, shape in shapes.items():
         if g == "anchor_m":
@@ -218,9 +233,12 @@ def make_layout(n_cables: int, fix: tuple[str, ...], priors: dict[str, float]) -
             labels = [f"attach_offset_m.{ax}" for ax in "xyz"]
         elif g == "frame":
             labels = [f"frame.{k}" for k in ("rx", "ry", "rz", "tx", "ty", "tz")]
+        elif g == "station_frame":
+            keys = ("rx", "ry", "rz", "tx", "ty", "tz", "s")
+            labels = [f"station_frame[{st}].{k}" for st in stations for k in keys]
         else:
             labels = [g]
-        sigma = priors[g]
+        sigma = priors.get(g, math.inf)
         flat = FLAT_SCALES.get(g, (1e-3,) * len(labels))
         for j, lab in enumerate(labels):
             names.append(lab)
@@ -229,4 +247,10 @@ def make_layout(n_cables: int, fix: tuple[str, ...], priors: dict[str, float]) -
             scale.append(sigma if math.isfinite(sigma) else flat[j % len(flat)])
         assert len(labels) == int(np.prod(shape, dtype=int))
     free = np.array([g not in fix for g in groups])
+    if stations:
+        names_a = np.asarray(names)
+        free &= np.asarray(groups) != "frame"  # each station has its own
+        free &= np.asarray([g != "station_frame" or "frame" not in fix for g in groups])
+        if not free_scale:
+            free &= ~np.char.endswith(names_a.astype(str), ".s")
     return Layout(shapes, tuple(names), tuple(groups), free, np.array(scale), np.array(prior))

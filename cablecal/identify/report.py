@@ -48,6 +48,8 @@ def parameter_table(
         est = _estimate(group, float(nominal[i]), float(full[i]))
         se = float(se_dev[i]) * (est if group == "ea_rel" else 1.0)
         unit = {"ea_rel": "N", "frame": "rad" if name[-2] == "r" else "m"}.get(group)
+        if group == "station_frame":  # rotation vector, translation, scale (nominal 1)
+            unit = "1" if name.endswith(".s") else ("rad" if name[-2] == "r" else "m")
         rows.append(
             {
                 "name": "ea_n" if group == "ea_rel" else name,

@@ -39,7 +39,8 @@ class Rows:
       file_index: (N,) which input file each row came from.
       frame: "robot" or "tracker" (the frame of ``measured_m``).
       files: per file: path, sha256, rows, payload_kg (distinct values), commands (recorded or
-        nominal_ik), frame.
+        nominal_ik), frame, and stations (the labels of its ``station`` column) when it has one.
+      station: (N,) measurement station of each row (the files' ``station`` columns), or None.
     """
 
     target_m: np.ndarray
@@ -49,6 +50,7 @@ class Rows:
     file_index: np.ndarray
     frame: str
     files: list[dict[str, Any]]
+    station: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.target_m.shape[0])
@@ -72,6 +74,7 @@ class Rows:
             lengths_m=self.lengths_m[idx],
             file_index=self.file_index[idx],
             files=files,
+            station=None if self.station is None else self.station[idx],
         )
 
 
@@ -97,6 +100,7 @@ def load_rows(paths: list[str | Path], robot: Robot) -> Rows:
     parts: list[tuple[np.ndarray, ...]] = []
     files: list[dict[str, Any]] = []
     frames = set()
+    labels: list[np.ndarray | None] = []
     for k, path in enumerate(paths):
         ds = read_dataset(path)
         n = len(ds)
@@ -131,6 +135,7 @@ def load_rows(paths: list[str | Path], robot: Robot) -> Rows:
         frame = str(ds.meta.get("frame", "robot"))
         frames.add(frame)
         parts.append((ds.target_m, ds.measured_m, payload, lengths, np.full(n, k)))
+        labels.append(ds.station)
         files.append(
             {
                 "path": str(path),
@@ -139,12 +144,19 @@ def load_rows(paths: list[str | Path], robot: Robot) -> Rows:
                 "payload_kg": sorted({float(p) for p in payload}),
                 "commands": how,
                 "frame": frame,
+                **({} if ds.station is None else {"stations": sorted(set(ds.station.tolist()))}),
             }
         )
     if len(frames) > 1:
         raise InputError(
             f"data: the files mix measurement frames ({', '.join(sorted(frames))}); import "
             "them into one frame"
+        )
+    if any(lab is None for lab in labels) and not all(lab is None for lab in labels):
+        bare = next(f["path"] for f, lab in zip(files, labels, strict=True) if lab is None)
+        raise InputError(
+            f"{bare}: no 'station' column while other files have one; give every file its "
+            "station (cablecal import --station NAME)"
         )
     cat = [np.concatenate([p[j] for p in parts]) for j in range(5)]
     return Rows(
@@ -155,4 +167,5 @@ def load_rows(paths: list[str | Path], robot: Robot) -> Rows:
         file_index=cat[4].astype(np.int64),
         frame=frames.pop(),
         files=files,
+        station=None if labels[0] is None else np.concatenate(labels),
     )

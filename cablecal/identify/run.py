@@ -23,18 +23,13 @@ from cablecal.atomic import atomic_write_json, atomic_write_text, sha256_bytes
 from cablecal.data.dataset import created_at
 from cablecal.data.registration import Transform, register, transform_to_dict
 from cablecal.errors import InputError
+from cablecal.identify.fitcv import choose_station_frame, identify_once, stations_report
 from cablecal.identify.report import diagnostics, parameter_table, robot_toml
 from cablecal.identify.workflow import (
     check_options,
-    fit_rows,
-    metrics_on,
-    residuals_on,
     rotvec,
     setup,
 )
-from cablecal.metrics import error_metrics
-from cablecal.models.folds import make_folds
-from cablecal.models.linear import fit_linear
 from cablecal.models.sidecar import sidecar_of
 from cablecal.progress import ProgressFn
 from cablecal.sim.config import robot_from_dict
@@ -64,72 +59,6 @@ def _identified_config(robot: Any, physics: Any) -> dict[str, Any]:
     return cfg
 
 
-def _cv(robot, rows, layout, frame0, *, folds, seed, loss, max_iterations, progress):
-    masks = make_folds(len(rows), folds, seed)
-    res: dict[str, list[np.ndarray]] = {"raw": [], "linear": [], "physics": []}
-    held_out = np.zeros((len(rows), 3))  # each row's physics residual from the fold without it
-    unconverged = 0
-    for f, val in enumerate(masks):
-        train = (~val).astype(np.float64)
-
-        def part(done: int, total: int, info: dict, f: int = f) -> None:
-            if progress is not None:
-                progress(f + 1, folds + 1, {"stage": f"fold {f + 1}/{folds}", **info})
-
-        fit, phys, _ = fit_rows(
-            robot,
-            rows,
-            layout,
-            frame0,
-            train,
-            loss=loss,
-            max_iterations=max_iterations,
-            progress=part,
-            strict=False,  # a fold only estimates the error: its last iterate is scored
-        )
-        unconverged += not fit.converged
-        tr = train > 0
-        meas = rows.measured_m @ phys.frame_rotation.T + phys.frame_translation_m
-        lin = fit_linear(meas[tr], rows.target_m[tr] - meas[tr])
-        fold = residuals_on(phys, rows, val, lin)
-        for k in res:  # pooled over the folds' held-out rows
-            res[k].append(fold[k])
-        held_out[val] = res["physics"][-1]
-    out: dict[str, Any] = {k: _pool(v) for k, v in res.items()}
-    out["unconverged_folds"] = int(unconverged)
-    return out, held_out
-
-
-HELD_OUT_MAX_ROWS = 4000
-"""The sidecar keeps each row's held-out physics residual up to this many rows (about 200 bytes
-a row): ``fit --physics`` on the same rows scores its residual candidates with them."""
-
-
-def _held_out_table(rows: Any, residual_m: np.ndarray) -> dict[str, Any] | None:
-    """The sidecar's ``cv_residuals``: per row its target, measured point (as in the file) and
-    the physics residual ``target - c(measured)`` of the CV fold that did not fit it (m)."""
-    if len(rows) > HELD_OUT_MAX_ROWS:
-        return None
-    return {
-        "target_m": rows.target_m.tolist(),
-        "measured_m": rows.measured_m.tolist(),
-        "residual_m": residual_m.tolist(),
-    }
-
-
-def _cv_warnings(cv: dict[str, Any], folds: int, max_iterations: int) -> list[str]:
-    if not cv["unconverged_folds"]:
-        return []
-    return [
-        f"{cv['unconverged_folds']} of {folds} CV folds did not converge in {max_iterations} "
-        "iterations; their last iterates are scored"
-    ]
-
-
-def _pool(parts: list[np.ndarray]) -> dict[str, float]:
-    return error_metrics(np.concatenate(parts))
-
-
 def _start_frame(rows: Any, frame: str) -> tuple[np.ndarray, np.ndarray]:
     """``(R0, t0)``: the rigid registration of the rows' pairs with ``frame`` "fit", else none."""
     if frame != "fit":
@@ -151,6 +80,8 @@ def identify_robot(
     seed: int = 0,
     max_iterations: int = 100,
     samples: int | None = None,
+    station_frame: str = "auto",
+    frames: str = "per-file",
     progress: ProgressFn | None = None,
 ) -> dict[str, Any]:
     """Identify a robot's physical parameters from (target, measured) datasets.
@@ -171,6 +102,11 @@ def identify_robot(
       max_iterations: Levenberg-Marquardt iterations per round.
       samples: identify on a seeded random subset of this many rows (None: all rows; for one
         file the rows ``cablecal fit --samples N --seed S`` uses).
+      station_frame: the frame of each measurement station (rows of two or more stations,
+        :mod:`cablecal.identify.stations`): "rigid", "similarity" or "auto" (the one of lower
+        CV error; rigid without CV folds).
+      frames: "per-file" (files without a ``station`` column: one frame per file) or
+        "shared" (one frame for all rows); a ``station`` column decides when present.
       progress: ``progress(done, total, info)`` over the fit and the folds.
 
     Returns:
@@ -178,7 +114,8 @@ def identify_robot(
       estimate, se, prior_sigma, free), ``metrics`` (``fit`` and ``cv``: ``raw``, ``linear``,
       ``physics``, each :func:`cablecal.metrics.error_metrics`), ``frame`` (the tracker ->
       robot transform), ``warnings``, ``sigma_mm``, ``iterations``, ``data``, ``options``,
-      ``physics``, ``out``, ``sidecar``.
+      ``physics``, ``out``, ``sidecar``; with stations ``stations`` (their frames, rows, the
+      frame kind chosen and the CV of each kind tried).
 
     Raises:
       InputError: bad options, unreadable data, targets outside the nominal workspace, too few
@@ -189,40 +126,31 @@ def identify_robot(
     out = Path(out)
     if out.suffix.lower() != ".toml":
         raise InputError(f"out: {out} must end in .toml (the sidecar is {out.name}.json)")
-    check_options(loss, frame, folds, max_iterations)
-    robot, rows, layout, warnings = setup(
-        config, data, fix=fix, priors=priors, frame=frame, samples=samples, seed=seed
+    check_options(loss, frame, folds, max_iterations, station_frame, frames)
+    robot, rows, layouts, start, warnings = setup(
+        config,
+        data,
+        fix=fix,
+        priors=priors,
+        frame=frame,
+        samples=samples,
+        seed=seed,
+        station_frame=station_frame,
+        frames=frames,
     )
+    how = {"folds": folds, "seed": seed, "loss": loss, "max_iterations": max_iterations}
     with jax.enable_x64(True):
-        frame0 = _start_frame(rows, frame)
-        stages = 1 + (folds if folds else 0)
-
-        def main_part(done: int, total: int, info: dict) -> None:
-            if progress is not None:
-                progress(0, stages, {"stage": "fit", **info})
-
-        mask = np.ones(len(rows))
-        fit, phys, full = fit_rows(
-            robot,
-            rows,
-            layout,
-            frame0,
-            mask,
-            loss=loss,
-            max_iterations=max_iterations,
-            progress=main_part,
-        )
-        meas = rows.measured_m @ phys.frame_rotation.T + phys.frame_translation_m
-        lin = fit_linear(meas, rows.target_m - meas)
-        fit_metrics = metrics_on(phys, rows, np.ones(len(rows), bool), lin)
-        cv, held_out = None, None
-        if folds:
-            how = {"folds": folds, "seed": seed, "loss": loss, "max_iterations": max_iterations}
-            cv, resid = _cv(robot, rows, layout, frame0, progress=progress, **how)
-            held_out = _held_out_table(rows, resid)
-            warnings += _cv_warnings(cv, folds, max_iterations)
+        frame0 = _start_frame(rows, frame) if start is None else start
+        runs = {
+            kind: identify_once(robot, rows, lay, frame0, kind=kind, progress=progress, **how)
+            for kind, lay in layouts.items()
+        }
+        kind, note = choose_station_frame(runs, folds)
         if progress is not None:
-            progress(stages, stages, {"stage": "done"})
+            progress(1, 1, {"stage": "done"})
+    layout = layouts[kind]
+    fit, phys, full, fit_metrics, cv, held_out, cv_warnings = runs[kind]
+    warnings += cv_warnings + note
     table = _parameters(robot, layout, fit, phys, full)
     warnings += diagnostics(layout, fit.normal, fit.data_jacobian)
     cfg = _identified_config(robot, phys)
@@ -251,6 +179,8 @@ def identify_robot(
         options={
             "loss": loss,
             "frame": frame,
+            "station_frame": station_frame,
+            "frames": frames,
             "folds": folds,
             "seed": seed,
             "max_iterations": max_iterations,
@@ -259,6 +189,8 @@ def identify_robot(
         config=config,
         out=out,
     )
+    if start is not None:
+        result["stations"] = stations_report(start, kind, runs, phys, table)
     atomic_write_text(out, text)
     side = result if held_out is None else {**result, "cv_residuals": held_out}
     atomic_write_json(sidecar_of(out), side)
@@ -274,6 +206,9 @@ def _parameters(robot: Any, layout: Any, fit: Any, phys: Any, full: np.ndarray) 
     report_full = full.copy()
     fr = [i for i, g in enumerate(layout.groups) if g == "frame"]
     report_full[fr] = np.concatenate([rotvec(phys.frame_rotation), phys.frame_translation_m])
+    for name, (rot, tr, sc) in (phys.stations or {}).items():  # each station's whole frame
+        at = [i for i, n in enumerate(layout.names) if n.startswith(f"station_frame[{name}].")]
+        report_full[at] = np.concatenate([rotvec(rot), tr, [sc - 1.0]])
     return parameter_table(layout, _nominal_vector(robot, layout), report_full, se)
 
 
@@ -346,6 +281,9 @@ def _nominal_vector(robot: Any, layout: Any) -> np.ndarray:
         "weight_n_per_m": [float(np.asarray(robot.cable_weight_n_per_m))],
         "frame": np.zeros(6),
     }
+    if "station_frame" in layout.shapes:  # rotation, translation 0, scale 1
+        s = layout.shapes["station_frame"][0]
+        parts["station_frame"] = np.tile([0.0, 0, 0, 0, 0, 0, 1.0], s)
     return np.concatenate([np.asarray(parts[g], np.float64) for g in layout.shapes])
 
 

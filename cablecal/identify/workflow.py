@@ -13,6 +13,7 @@ before anything is written; the robot TOML and its ``.json`` sidecar are written
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from functools import partial
 from pathlib import Path
@@ -34,6 +35,16 @@ from cablecal.identify.params import (
 )
 from cablecal.identify.rows import Rows, load_rows
 from cablecal.identify.solve import FitResult, solve
+from cablecal.identify.stations import (
+    FRAME_SHARING,
+    STATION_FRAMES,
+    StationStart,
+    row_stations,
+    station_jacobian,
+    station_residual,
+    station_start,
+    station_table,
+)
 from cablecal.metrics import error_metrics
 from cablecal.models.physics import (
     Nominal,
@@ -104,7 +115,7 @@ def fit_rows(
     robot: Robot,
     rows: Rows,
     layout: Layout,
-    frame0: tuple[np.ndarray, np.ndarray],
+    frame0: tuple[np.ndarray, np.ndarray] | StationStart,
     mask: np.ndarray,
     *,
     loss: str,
@@ -119,7 +130,8 @@ def fit_rows(
       robot: the nominal robot.
       rows: all rows.
       layout: parameters, fixed groups, priors.
-      frame0: ``(R0, t0)``, the tracker -> robot start frame.
+      frame0: ``(R0, t0)``, the tracker -> robot start frame, or the stations and their start
+        frames (:class:`cablecal.identify.stations.StationStart`: one frame per station).
       mask: (N,) 1 for fitted rows.
       loss: ``"l2"`` or ``"huber"``.
       max_iterations: LM iterations per round.
@@ -127,32 +139,18 @@ def fit_rows(
 
     Returns:
       ``(fit, physics, full)``: the solver's result, the identified physics (frame folded into
-      its transform) and the (P,) deviations.
+      its transform; with stations, its station table) and the (P,) deviations.
     """
     idx = np.flatnonzero(layout.free)
-    nominal = Nominal.of(robot)
-    n = robot.n_cables  # static; the rest are arguments of the stored programs
-    rest = (
-        jnp.zeros(len(layout.names)),
-        jnp.asarray(idx),
-        jnp.asarray(layout.scale[idx]),
-        nominal,
-        tuple(
-            jnp.asarray(a)
-            for a in (rows.target_m, rows.measured_m, rows.lengths_m, rows.payload_kg)
-        ),
-        (jnp.asarray(frame0[0]), jnp.asarray(frame0[1])),
-    )
+    residual, jacobian, key, rest = _programs(robot, rows, layout, frame0)
     keep = np.repeat(mask > 0, 3)
-    residual = lambda zz, *a: _residual(zz, *a[:3], n, *a[3:])  # noqa: E731
-    jacobian = lambda zz, *a: _jacobian(zz, *a[:3], n, *a[3:])  # noqa: E731
 
     def data_fn(z: np.ndarray) -> np.ndarray:
-        r = np.asarray(stored_call(f"identify/residual/{n}", residual, jnp.asarray(z), *rest))
+        r = np.asarray(stored_call(f"identify/residual/{key}", residual, jnp.asarray(z), *rest))
         return np.where(mask[:, None] > 0, r, 0.0)
 
     def jac_fn(z: np.ndarray) -> np.ndarray:
-        j = np.asarray(stored_call(f"identify/jacobian/{n}", jacobian, jnp.asarray(z), *rest))
+        j = np.asarray(stored_call(f"identify/jacobian/{key}", jacobian, jnp.asarray(z), *rest))
         return np.where(keep[:, None], j, 0.0)
 
     groups = np.asarray(layout.groups)[idx]
@@ -181,12 +179,44 @@ def fit_rows(
     )
     full = np.zeros(len(layout.names))
     full[idx] = fit.z * layout.scale[idx]
-    dev = _deviations(layout, full)
+    return fit, _physics(robot, _deviations(layout, full), frame0), full
+
+
+def _programs(robot: Robot, rows: Rows, layout: Layout, frame0: Any) -> tuple:
+    """``(residual, jacobian, key, rest)``: the residual and Jacobian of the rows as functions
+    of ``(z, *rest)``, and the name of their stored programs (one frame, or one per station)."""
+    idx = np.flatnonzero(layout.free)
+    n = robot.n_cables  # static; the rest are arguments of the stored programs
+    rest = [
+        jnp.zeros(len(layout.names)),
+        jnp.asarray(idx),
+        jnp.asarray(layout.scale[idx]),
+        Nominal.of(robot),
+        tuple(
+            jnp.asarray(a)
+            for a in (rows.target_m, rows.measured_m, rows.lengths_m, rows.payload_kg)
+        ),
+    ]
+    if isinstance(frame0, StationStart):
+        s = len(frame0.labels)
+        residual = lambda zz, *a: station_residual(zz, *a[:3], n, s, *a[3:])  # noqa: E731
+        jacobian = lambda zz, *a: station_jacobian(zz, *a[:3], n, s, *a[3:])  # noqa: E731
+        return residual, jacobian, f"stations/{n}/{s}", (*rest, frame0.arrays())
+    residual = lambda zz, *a: _residual(zz, *a[:3], n, *a[3:])  # noqa: E731
+    jacobian = lambda zz, *a: _jacobian(zz, *a[:3], n, *a[3:])  # noqa: E731
+    return residual, jacobian, str(n), (*rest, (jnp.asarray(frame0[0]), jnp.asarray(frame0[1])))
+
+
+def _physics(robot: Robot, dev: dict[str, np.ndarray], frame0: Any) -> Physics:
+    """The identified physics: the frame deviations folded into the whole transform(s)."""
     rot = np.asarray(rotation_matrix(jnp.asarray(dev["frame"][:3])))
-    r_total = rot @ frame0[0]
-    t_total = rot @ frame0[1] + dev["frame"][3:]
+    tau = dev["frame"][3:]
     dev["frame"] = np.zeros(6)
-    return fit, Physics(robot, dev, r_total, t_total), full
+    if isinstance(frame0, StationStart):
+        table = station_table(frame0, dev.pop("station_frame"))
+        r_def, t_def, _ = table[frame0.default]
+        return Physics(robot, dev, r_def, t_def, table, frame0.default)
+    return Physics(robot, dev, rot @ frame0[0], rot @ frame0[1] + tau)
 
 
 def residuals_on(
@@ -202,12 +232,13 @@ def residuals_on(
     """
     prior = PhysicsPrior.identified(physics)
     measured = rows.measured_m[sel]
-    meas = prior.robot_frame_m(measured)
+    station = None if rows.station is None or physics.stations is None else rows.station[sel]
+    meas = prior.robot_frame_m(measured, station)
     target = rows.target_m[sel]
     return {
         "raw": target - meas,
         "linear": target - meas - np.asarray(linear.error_m(meas)),
-        "physics": target - measured - prior.error_m(measured, rows.payload_kg[sel]),
+        "physics": target - measured - prior.error_m(measured, rows.payload_kg[sel], station),
     }
 
 
@@ -218,12 +249,26 @@ def metrics_on(
     return {k: error_metrics(v) for k, v in residuals_on(physics, rows, sel, linear).items()}
 
 
-def check_options(loss: str, frame: str, folds: int, max_iterations: int) -> None:
-    """Refuse unknown loss/frame values and bad fold or iteration counts (named)."""
+def check_options(
+    loss: str,
+    frame: str,
+    folds: int,
+    max_iterations: int,
+    station_frame: str = "auto",
+    frames: str = "per-file",
+) -> None:
+    """Refuse unknown loss/frame/station-frame values and bad fold or iteration counts
+    (named)."""
     if loss not in LOSSES:
         raise InputError(f"loss: unknown {loss!r}; choose one of {', '.join(LOSSES)}")
     if frame not in FRAMES:
         raise InputError(f"frame: unknown {frame!r}; choose one of {', '.join(FRAMES)}")
+    for value, name, allowed in (
+        (station_frame, "station_frame", STATION_FRAMES),
+        (frames, "frames", FRAME_SHARING),
+    ):
+        if value not in allowed:
+            raise InputError(f"unknown {value!r}; choose one of {', '.join(allowed)}", param=name)
     if folds < 0 or folds == 1:
         raise InputError(f"folds: must be 0 (no cross-validation) or >= 2, got {folds}")
     if max_iterations < 1:
@@ -239,12 +284,17 @@ def setup(
     frame: str,
     samples: int | None = None,
     seed: int = 0,
-) -> tuple[Robot, Rows, Layout, list[str]]:
+    station_frame: str = "auto",
+    frames: str = "per-file",
+) -> tuple[Robot, Rows, dict[str, Layout], StationStart | None, list[str]]:
     """Load the nominal robot and the rows (a seeded subset of ``samples`` rows when given);
-    build the layout; refuse too few rows.
+    the rows' stations (:func:`cablecal.identify.stations.row_stations`, kept in
+    ``rows.station``); build the layouts; refuse too few rows.
 
     Returns:
-      ``(robot, rows, layout, warnings)``.
+      ``(robot, rows, layouts, start, warnings)``: ``layouts`` maps "" (one frame) or the
+      station frame kinds to try ("rigid", "similarity"; both for ``station_frame="auto"``) to
+      layouts; ``start`` the stations and their start frames (None: one frame).
     """
     robot = load_nominal(config)
     if samples is not None and samples < 1:
@@ -258,11 +308,27 @@ def setup(
                 f"frame: {src} is measured in the tracker frame; fit the frame (frame='fit')"
             )
         fixed = (*fixed, "frame")
-    layout = make_layout(robot.n_cables, fixed, parse_priors(priors))
-    need = math.ceil((layout.n_free + 1) / 3) + 1
+    labels, source = row_stations(rows, frames if frame == "fit" else "shared")
+    start = (
+        None
+        if labels is None
+        else station_start(rows, labels, source, station_frame, frame == "fit")
+    )
+    rows = dataclasses.replace(rows, station=None if start is None else labels)
+    prior = parse_priors(priors)
+    if start is None:
+        layouts = {"": make_layout(robot.n_cables, fixed, prior)}
+    else:
+        kinds = ("rigid", "similarity") if station_frame == "auto" else (station_frame,)
+        layouts = {
+            k: make_layout(robot.n_cables, fixed, prior, start.labels, k == "similarity")
+            for k in kinds
+        }
+    n_free = max(lay.n_free for lay in layouts.values())
+    need = math.ceil((n_free + 1) / 3) + 1
     if len(rows) < need:
         raise InputError(
-            f"data: {len(rows)} rows give {3 * len(rows)} residuals for {layout.n_free} free "
+            f"data: {len(rows)} rows give {3 * len(rows)} residuals for {n_free} free "
             f"parameters; need at least {need} rows, or fix parameter groups (fix=...)"
         )
     warnings = []
@@ -271,4 +337,4 @@ def setup(
         np.any(np.asarray(v) != 0) for v in (e.anchor_offset_m, e.winch_scale, e.winch_homing_m)
     ):
         warnings.append("config: its [errors] are ignored: identify starts from the nominal values")
-    return robot, rows, layout, warnings
+    return robot, rows, layouts, start, warnings

@@ -1,0 +1,163 @@
+"""One identification of the rows: the fit on all rows, its metrics and its k-fold CV; and the
+station frame kind (rigid / similarity) that the CV prefers.
+
+Each CV fold is refitted from the nominal on the other folds' rows; every row's physics residual
+comes from the fold that held it out (the sidecar's ``cv_residuals``, which ``fit --physics``
+validates its residual candidates on).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from cablecal.identify.workflow import fit_rows, metrics_on, residuals_on, rotvec
+from cablecal.metrics import error_metrics
+from cablecal.models.folds import make_folds
+from cablecal.models.linear import fit_linear
+
+__all__ = ["HELD_OUT_MAX_ROWS", "identify_once", "choose_station_frame", "stations_report"]
+
+
+def identify_once(
+    robot, rows, layout, frame0, *, kind, folds, seed, loss, max_iterations, progress
+):
+    """One identification of the rows with ``layout``: the fit on all rows, its metrics, and
+    the k-fold CV. Returns ``(fit, physics, full, fit_metrics, cv, held_out, warnings)``."""
+    stage = f"fit ({kind} station frames)" if kind else "fit"
+
+    def main_part(done: int, total: int, info: dict) -> None:
+        if progress is not None:
+            progress(0, 1 + folds, {"stage": stage, **info})
+
+    fit, phys, full = fit_rows(
+        robot,
+        rows,
+        layout,
+        frame0,
+        np.ones(len(rows)),
+        loss=loss,
+        max_iterations=max_iterations,
+        progress=main_part,
+    )
+    meas = phys.robot_frame_m(rows.measured_m, rows.station)
+    lin = fit_linear(meas, rows.target_m - meas)
+    fit_metrics = metrics_on(phys, rows, np.ones(len(rows), bool), lin)
+    if not folds:
+        return fit, phys, full, fit_metrics, None, None, []
+    how = {"folds": folds, "seed": seed, "loss": loss, "max_iterations": max_iterations}
+    cv, resid = _cv(robot, rows, layout, frame0, progress=progress, **how)
+    warn = _cv_warnings(cv, folds, max_iterations)
+    return fit, phys, full, fit_metrics, cv, _held_out_table(rows, resid), warn
+
+
+def choose_station_frame(runs: dict[str, tuple], folds: int) -> tuple[str, list[str]]:
+    """The station frame kind of the lowest CV physics MAE (the only one when one was run;
+    rigid without CV), and a note when the choice could not be made by CV."""
+    if len(runs) == 1:
+        return next(iter(runs)), []
+    if not folds:
+        return "rigid", ["station_frame auto without CV folds: rigid station frames kept"]
+    return min(runs, key=lambda k: runs[k][4]["physics"]["mae_mm"]), []
+
+
+def stations_report(start, kind, runs, phys, table) -> dict[str, Any]:
+    """The ``stations`` block of the report: each station's frame, rows, standard errors and
+    frame relative to the default station's, the kind chosen and the CV (physics MAE, mm) of
+    every kind tried."""
+    se = {r["name"]: r["se"] for r in table if r["group"] == "station_frame"}
+    frames = {}
+    r0, t0, s0 = phys.stations[start.default]
+    for k, name in enumerate(start.labels):
+        rot, tr, sc = phys.stations[name]
+        # relative to the default station (what the data pin down; their common motion is
+        # shared with the anchors): p_default = s_rel R_rel p + t_rel
+        rel = {
+            "scale": float(sc / s0),
+            "rotvec_rad": rotvec(r0.T @ rot).tolist(),
+            "translation_m": (r0.T @ (tr - t0) / s0).tolist(),
+        }
+        frames[name] = {
+            "rows": int(np.sum(start.index == k)),
+            "rotation": np.asarray(rot).tolist(),
+            "rotvec_rad": rotvec(rot).tolist(),
+            "translation_m": np.asarray(tr).tolist(),
+            "scale": float(sc),
+            "se": {key: se[f"station_frame[{name}].{key}"] for key in ("tx", "ty", "tz", "s")},
+            "relative_to_default": rel,
+        }
+    cv = {k: (None if r[4] is None else r[4]["physics"]["mae_mm"]) for k, r in runs.items()}
+    return {
+        "source": start.source,
+        "station_frame": kind,
+        "default": start.default,
+        "cv_physics_mae_mm": cv,
+        "frames": frames,
+    }
+
+
+def _cv(robot, rows, layout, frame0, *, folds, seed, loss, max_iterations, progress):
+    masks = make_folds(len(rows), folds, seed)
+    res: dict[str, list[np.ndarray]] = {"raw": [], "linear": [], "physics": []}
+    held_out = np.zeros((len(rows), 3))  # each row's physics residual from the fold without it
+    unconverged = 0
+    for f, val in enumerate(masks):
+        train = (~val).astype(np.float64)
+
+        def part(done: int, total: int, info: dict, f: int = f) -> None:
+            if progress is not None:
+                progress(f + 1, folds + 1, {"stage": f"fold {f + 1}/{folds}", **info})
+
+        fit, phys, _ = fit_rows(
+            robot,
+            rows,
+            layout,
+            frame0,
+            train,
+            loss=loss,
+            max_iterations=max_iterations,
+            progress=part,
+            strict=False,  # a fold only estimates the error: its last iterate is scored
+        )
+        unconverged += not fit.converged
+        tr = train > 0
+        meas = phys.robot_frame_m(rows.measured_m, rows.station)
+        lin = fit_linear(meas[tr], rows.target_m[tr] - meas[tr])
+        fold = residuals_on(phys, rows, val, lin)
+        for k in res:  # pooled over the folds' held-out rows
+            res[k].append(fold[k])
+        held_out[val] = res["physics"][-1]
+    out: dict[str, Any] = {k: _pool(v) for k, v in res.items()}
+    out["unconverged_folds"] = int(unconverged)
+    return out, held_out
+
+
+HELD_OUT_MAX_ROWS = 4000
+"""The sidecar keeps each row's held-out physics residual up to this many rows (about 200 bytes
+a row): ``fit --physics`` on the same rows scores its residual candidates with them."""
+
+
+def _held_out_table(rows: Any, residual_m: np.ndarray) -> dict[str, Any] | None:
+    """The sidecar's ``cv_residuals``: per row its target, measured point (as in the file) and
+    the physics residual ``target - c(measured)`` of the CV fold that did not fit it (m)."""
+    if len(rows) > HELD_OUT_MAX_ROWS:
+        return None
+    return {
+        "target_m": rows.target_m.tolist(),
+        "measured_m": rows.measured_m.tolist(),
+        "residual_m": residual_m.tolist(),
+    }
+
+
+def _cv_warnings(cv: dict[str, Any], folds: int, max_iterations: int) -> list[str]:
+    if not cv["unconverged_folds"]:
+        return []
+    return [
+        f"{cv['unconverged_folds']} of {folds} CV folds did not converge in {max_iterations} "
+        "iterations; their last iterates are scored"
+    ]
+
+
+def _pool(parts: list[np.ndarray]) -> dict[str, float]:
+    return error_metrics(np.concatenate(parts))

@@ -1,0 +1,181 @@
+"""Measurement stations: one tracker -> robot frame per station, fitted with the robot physics.
+
+A row's station is its dataset's ``station`` column (:mod:`cablecal.data.dataset`), or, for
+several files without one and ``frames="per-file"``, the file it came from (each campaign its
+own frame). With two or more stations the identification holds the single ``frame`` group and
+fits ``station_frame`` (:mod:`cablecal.identify.params`): station ``k`` maps a measured point
+``m`` to ``exp(ls_k) R(w_k) (R0_k m + t0_k) + tau_k``, with ``(R0_k, t0_k)`` the rigid
+registration of that station's own (target, measured) pairs and ``ls_k`` the log scale
+(held at 0 for ``rigid`` frames; free for ``similarity``). Every station's scale is free in a
+similarity fit: their common part is pinned by the robot's nominal geometry (the anchor and
+winch priors), since scaling the measurements means scaling the robot.
+
+A station needs at least :data:`MIN_STATION_ROWS` rows: 4 for a rigid frame (6 unknowns from
+12 residuals, one row beyond the 3 that fix a rigid frame), 5 for a similarity (``auto`` tries
+one).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cablecal.data.registration import register
+from cablecal.errors import InputError
+from cablecal.identify.params import group_shapes, unflatten
+from cablecal.models.frames import rotation_matrix
+from cablecal.models.physics import reached
+
+__all__ = [
+    "STATION_FRAMES",
+    "FRAME_SHARING",
+    "MIN_STATION_ROWS",
+    "StationStart",
+    "row_stations",
+    "station_start",
+    "station_residual",
+    "station_jacobian",
+    "station_table",
+]
+
+STATION_FRAMES = ("auto", "rigid", "similarity")
+FRAME_SHARING = ("per-file", "shared")
+MIN_STATION_ROWS = {"rigid": 4, "similarity": 5, "auto": 5}
+
+
+@dataclasses.dataclass(frozen=True)
+class StationStart:
+    """The stations of the rows and each one's start frame.
+
+    Attributes:
+      labels: (S,) station labels, sorted.
+      index: (N,) each row's station (index into ``labels``).
+      rotation0: (S, 3, 3) and translation0_m: (S, 3): each station's rigid registration.
+      default: the station with the most rows (rows without a station use its frame).
+      source: "column" (the files' ``station`` column) or "per-file".
+    """
+
+    labels: tuple[str, ...]
+    index: np.ndarray
+    rotation0: np.ndarray
+    translation0_m: np.ndarray
+    default: str
+    source: str
+
+    def arrays(self) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """``(index, R0, t0)`` as the residual takes them."""
+        return (
+            jnp.asarray(self.index),
+            jnp.asarray(self.rotation0),
+            jnp.asarray(self.translation0_m),
+        )
+
+
+def row_stations(rows: Any, frames: str) -> tuple[np.ndarray | None, str]:
+    """(N,) the rows' station labels and where they come from ("column", "per-file"), or
+    ``(None, "shared")`` for one frame.
+
+    Args:
+      rows: the identification's rows (:class:`cablecal.identify.rows.Rows`).
+      frames: "per-file" (several files without a station column: one frame per file) or
+        "shared".
+    """
+    if rows.station is not None:
+        return np.asarray(rows.station).astype(str), "column"
+    if frames == "per-file" and len(rows.files) > 1:
+        names: list[str] = []
+        for f in rows.files:
+            stem = Path(f["path"]).stem
+            names.append(stem if stem not in names else f"{stem}.{len(names) + 1}")
+        return np.asarray(names)[rows.file_index], "per-file"
+    return None, "shared"
+
+
+def station_start(
+    rows: Any, labels: np.ndarray, source: str, mode: str, fit_frame: bool
+) -> StationStart | None:
+    """The stations of ``labels`` and their start frames, or None for fewer than two.
+
+    Raises:
+      InputError: a station with fewer rows than its frame needs (:data:`MIN_STATION_ROWS`),
+        or stations with ``frame="none"`` (data in the robot frame has no station frames).
+    """
+    names, index, counts = np.unique(labels, return_inverse=True, return_counts=True)
+    if len(names) < 2:
+        return None
+    if not fit_frame:
+        raise InputError(
+            f"the rows come from {len(names)} stations ({source}), each with its own frame; "
+            "fit the frames (frame='fit')",
+            param="frame",
+        )
+    need = MIN_STATION_ROWS[mode]
+    if counts.min() < need:
+        k = int(np.argmin(counts))
+        what = "rigid" if mode == "rigid" else "similarity"
+        hint = "; a rigid frame needs 4 (station_frame='rigid')" if mode != "rigid" else ""
+        raise InputError(
+            f"station {str(names[k])!r} has {int(counts[k])} row(s); a {what} station frame "
+            f"needs at least {need}{hint}",
+            param="station_frame" if source == "column" else "frames",
+        )
+    rot, tr = [], []
+    for k in range(len(names)):
+        sel = index == k
+        t = register(rows.target_m[sel], rows.measured_m[sel], mode="rigid")
+        rot.append(np.asarray(t.rotation))
+        tr.append(np.asarray(t.translation_m))
+    return StationStart(
+        labels=tuple(str(n) for n in names),
+        index=index.astype(np.int64),
+        rotation0=np.stack(rot),
+        translation0_m=np.stack(tr),
+        default=str(names[int(np.argmax(counts))]),
+        source=source,
+    )
+
+
+def _mapped(sf: jax.Array, start: tuple, measured: jax.Array) -> jax.Array:
+    """(N, 3) measured points in the robot frame through their stations' frames ``sf`` (S, 7)."""
+    index, rotation0, translation0 = start
+    rot = jax.vmap(rotation_matrix)(sf[:, :3])[index]
+    base = jnp.einsum("nij,nj->ni", rotation0[index], measured) + translation0[index]
+    row = sf[index]
+    return jnp.exp(row[:, 6:7]) * jnp.einsum("nij,nj->ni", rot, base) + row[:, 3:6]
+
+
+@partial(jax.jit, static_argnames=("n_cables", "n_stations"))
+def station_residual(z, base, idx, scale, n_cables, n_stations, nom, rows, start):
+    """(N, 3) robot-frame measured minus predicted (m), each row mapped by its station."""
+    full = base.at[idx].set(z * scale)
+    dev = unflatten(group_shapes(n_cables, n_stations), full)
+    target, measured, lengths, payload = rows
+    meas = _mapped(dev["station_frame"], start, measured)
+    return meas - reached(nom, dev, target, lengths, payload)
+
+
+@partial(jax.jit, static_argnames=("n_cables", "n_stations"))
+def station_jacobian(z, base, idx, scale, n_cables, n_stations, nom, rows, start):
+    """The (3N, P) Jacobian of :func:`station_residual` in ``z``."""
+    j = jax.jacfwd(station_residual)(z, base, idx, scale, n_cables, n_stations, nom, rows, start)
+    return j.reshape(-1, z.shape[0])
+
+
+def station_table(
+    start: StationStart, station_dev: np.ndarray
+) -> dict[str, tuple[np.ndarray, np.ndarray, float]]:
+    """``{label: (rotation, translation_m, scale)}``: each station's whole frame
+    (``p_robot = scale * rotation @ p + translation_m``) from its deviations (S, 7)."""
+    out = {}
+    for k, name in enumerate(start.labels):
+        w, tau, ls = station_dev[k, :3], station_dev[k, 3:6], float(station_dev[k, 6])
+        rot = np.asarray(rotation_matrix(jnp.asarray(w)))
+        s = float(np.exp(ls))
+        out[name] = (rot @ start.rotation0[k], s * rot @ start.translation0_m[k] + tau, s)
+    return out
