@@ -150,3 +150,21 @@ def test_station_refusals(nominal, campaign, tmp_path, runner):
     ]
     for args, needle in cases:
         _one_line_error(runner.invoke(app, args), needle, tmp_path, before)
+
+
+def test_files_without_stations_keep_a_frame_each(nominal, campaign, tmp_path, runner):
+    """Two campaigns' files without a station column: one frame per file by default."""
+    ds = read_dataset(campaign[1])
+    a = write_dataset(tmp_path / "camp_a.csv", ds.subset(np.arange(N)), make_meta())
+    b = write_dataset(tmp_path / "camp_b.csv", ds.subset(np.arange(N, 2 * N)), make_meta())
+    args = ["identify", str(a), str(b), "--config", str(nominal), "--out", str(tmp_path / "r.toml")]
+    args += ["--fix", FIX[0], "--fix", FIX[1], "--folds", "0", "--station-frame", "similarity"]
+    res = runner.invoke(app, [*args, "--json"])
+    assert res.exit_code == 0, res.output
+    rep = json.loads(res.stdout)
+    st = rep["stations"]
+    assert st["source"] == "per-file" and set(st["frames"]) == {"camp_a", "camp_b"}
+    rel = st["frames"]["camp_b"]["relative_to_default"]
+    assert abs(rel["scale"] / SCALE_B - 1) < 2e-3
+    assert np.abs(np.asarray(rel["translation_m"]) - OFFSET_B).max() < 0.5e-3
+    assert rep["metrics"]["fit"]["physics"]["mae_mm"] < 0.05

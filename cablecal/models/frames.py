@@ -39,7 +39,7 @@ def map_by_station(
       default: the station of rows without one.
 
     Raises:
-      InputError: a label without a frame (``param="station"``).
+      InputError: a label without a frame.
     """
     p = np.asarray(position_m, np.float64).reshape(-1, 3)
     labels = np.full(len(p), str(default)) if station is None else station
@@ -48,9 +48,8 @@ def map_by_station(
     for name in np.unique(labels):
         if name not in stations:
             raise InputError(
-                f"station {name!r}: the physics has frames for stations "
-                f"{', '.join(sorted(stations))} only",
-                param="station",
+                f"the data's station {name!r} has no frame in the physics (it has frames for "
+                f"stations {', '.join(sorted(stations))})"
             )
         rot, tr, sc = stations[name]
         sel = labels == name
