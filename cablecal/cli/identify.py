@@ -48,8 +48,6 @@ class FrameMode(str, Enum):
     none = "none"
 
 
-
-
 def _display(row: dict[str, Any]) -> tuple[str, float, float, float, float]:
     """Unit, nominal, estimate, deviation and se in reading units (mm, ppm, mrad)."""
     unit, nom, est, se = row["unit"], row["nominal"], row["estimate"], row["se"]
@@ -92,12 +90,17 @@ def _render(r: dict[str, Any]) -> None:
     if st:
         srows = []
         for name, f in st["frames"].items():
-            t = [v * 1e3 for v in f["translation_m"]]
-            srows.append([name, f["rows"], *t, (f["scale"] - 1.0) * 1e6])
+            rel = f["relative_to_default"]
+            t = [v * 1e3 for v in rel["translation_m"]]
+            turn = sum(v * v for v in rel["rotvec_rad"]) ** 0.5 * 1e3
+            srows.append([name, f["rows"], *t, turn, (rel["scale"] - 1.0) * 1e6])
+        cv = ", ".join(
+            f"{k} {v:.4f} mm" for k, v in st["cv_physics_mae_mm"].items() if v is not None
+        )
         table(
-            f"station frames ({st['station_frame']}, from {st['source']}; default "
-            f"{st['default']})",
-            ["station", "rows", "tx mm", "ty mm", "tz mm", "scale - 1 (ppm)"],
+            f"station frames relative to {st['default']} ({st['station_frame']}, from "
+            f"{st['source']}{'; CV physics MAE ' + cv if cv else ''})",
+            ["station", "rows", "tx mm", "ty mm", "tz mm", "rotation mrad", "scale - 1 (ppm)"],
             srows,
         )
     fixed = ", ".join(r["options"]["fix"]) or "none"
