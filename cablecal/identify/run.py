@@ -206,9 +206,13 @@ def _parameters(robot: Any, layout: Any, fit: Any, phys: Any, full: np.ndarray) 
     report_full = full.copy()
     fr = [i for i, g in enumerate(layout.groups) if g == "frame"]
     report_full[fr] = np.concatenate([rotvec(phys.frame_rotation), phys.frame_translation_m])
-    for name, (rot, tr, sc) in (phys.stations or {}).items():  # each station's whole frame
-        at = [i for i, n in enumerate(layout.names) if n.startswith(f"station_frame[{name}].")]
-        report_full[at] = np.concatenate([rotvec(rot), tr, [sc - 1.0]])
+    if phys.stations:  # the default station's whole frame, the others' relative to it
+        r0, t0, s0 = phys.stations[phys.default_station]
+        for name, (rot, tr, sc) in phys.stations.items():
+            at = [i for i, n in enumerate(layout.names) if n.startswith(f"station_frame[{name}].")]
+            if name != phys.default_station:
+                rot, tr, sc = r0.T @ rot, r0.T @ (tr - t0) / s0, sc / s0
+            report_full[at] = np.concatenate([rotvec(rot), tr, [sc - 1.0]])
     return parameter_table(layout, _nominal_vector(robot, layout), report_full, se)
 
 

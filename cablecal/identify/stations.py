@@ -3,12 +3,14 @@
 A row's station is its dataset's ``station`` column (:mod:`cablecal.data.dataset`), or, for
 several files without one and ``frames="per-file"``, the file it came from (each campaign its
 own frame). With two or more stations the identification holds the single ``frame`` group and
-fits ``station_frame`` (:mod:`cablecal.identify.params`): station ``k`` maps a measured point
-``m`` to ``exp(ls_k) R(w_k) (R0_k m + t0_k) + tau_k``, with ``(R0_k, t0_k)`` the rigid
-registration of that station's own (target, measured) pairs and ``ls_k`` the log scale
-(held at 0 for ``rigid`` frames; free for ``similarity``). Every station's scale is free in a
-similarity fit: their common part is pinned by the robot's nominal geometry (the anchor and
-winch priors), since scaling the measurements means scaling the robot.
+fits ``station_frame`` (:mod:`cablecal.identify.params`), 7 numbers per station: a rotation
+vector ``w``, a translation ``tau`` and a log scale ``ls`` (held at 0 for ``rigid`` frames, free
+for ``similarity``), as ``F(q) = exp(ls) R(w) q + tau``. The default station ``d`` (the one with
+the most rows) maps a measured point ``m`` to ``F_d(S_d m)`` and every other station ``k`` to
+``F_d(F_k(S_k m))``, with ``S_k m = R0_k m + t0_k`` the rigid registration of that station's own
+(target, measured) pairs. So ``F_k`` is station ``k`` relative to the default station (what the
+data pin down), and ``F_d`` the motion and scale all stations share, which the robot's nominal
+geometry pins (the anchor and winch priors: scaling the measurements means scaling the robot).
 
 A station needs at least :data:`MIN_STATION_ROWS` rows: 4 for a rigid frame (6 unknowns from
 12 residuals, one row beyond the 3 that fix a rigid frame), 5 for a similarity (``auto`` tries
@@ -68,12 +70,15 @@ class StationStart:
     default: str
     source: str
 
-    def arrays(self) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """``(index, R0, t0)`` as the residual takes them."""
+    def arrays(self) -> tuple[jax.Array, ...]:
+        """``(index, R0, t0, relative)`` as the residual takes them (``relative``: (S,) 1 for
+        the stations mapped relative to the default one)."""
+        relative = np.array([name != self.default for name in self.labels], np.float64)
         return (
             jnp.asarray(self.index),
             jnp.asarray(self.rotation0),
             jnp.asarray(self.translation0_m),
+            jnp.asarray(relative),
         )
 
 
@@ -141,13 +146,20 @@ def station_start(
     )
 
 
+def _apply(f: jax.Array, q: jax.Array) -> jax.Array:
+    """``F(q) = exp(ls) R(w) q + tau`` per row: ``f`` (N, 7) frames, ``q`` (N, 3) points."""
+    rot = jax.vmap(rotation_matrix)(f[:, :3])
+    return jnp.exp(f[:, 6:7]) * jnp.einsum("nij,nj->ni", rot, q) + f[:, 3:6]
+
+
 def _mapped(sf: jax.Array, start: tuple, measured: jax.Array) -> jax.Array:
-    """(N, 3) measured points in the robot frame through their stations' frames ``sf`` (S, 7)."""
-    index, rotation0, translation0 = start
-    rot = jax.vmap(rotation_matrix)(sf[:, :3])[index]
+    """(N, 3) measured points in the robot frame through their stations' frames ``sf`` (S, 7)
+    (the module docstring: the default station's frame after each other station's own)."""
+    index, rotation0, translation0, relative = start
     base = jnp.einsum("nij,nj->ni", rotation0[index], measured) + translation0[index]
-    row = sf[index]
-    return jnp.exp(row[:, 6:7]) * jnp.einsum("nij,nj->ni", rot, base) + row[:, 3:6]
+    own = sf[index] * relative[index][:, None]  # the default station's rows: identity here
+    default = jnp.broadcast_to(sf[jnp.argmin(relative)], own.shape)
+    return _apply(default, _apply(own, base))
 
 
 @partial(jax.jit, static_argnames=("n_cables", "n_stations"))
@@ -171,11 +183,16 @@ def station_table(
     start: StationStart, station_dev: np.ndarray
 ) -> dict[str, tuple[np.ndarray, np.ndarray, float]]:
     """``{label: (rotation, translation_m, scale)}``: each station's whole frame
-    (``p_robot = scale * rotation @ p + translation_m``) from its deviations (S, 7)."""
+    (``p_robot = scale * rotation @ p + translation_m``) from the deviations (S, 7)."""
+
+    def frame(f: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        return np.asarray(rotation_matrix(jnp.asarray(f[:3]))), f[3:6], float(np.exp(f[6]))
+
+    rd, td, sd = frame(station_dev[start.labels.index(start.default)])
     out = {}
     for k, name in enumerate(start.labels):
-        w, tau, ls = station_dev[k, :3], station_dev[k, 3:6], float(station_dev[k, 6])
-        rot = np.asarray(rotation_matrix(jnp.asarray(w)))
-        s = float(np.exp(ls))
-        out[name] = (rot @ start.rotation0[k], s * rot @ start.translation0_m[k] + tau, s)
+        rk, tk, sk = frame(station_dev[k]) if name != start.default else (np.eye(3), 0.0, 1.0)
+        rot = rd @ rk @ start.rotation0[k]  # F_d(F_k(R0 m + t0))
+        tr = sd * rd @ (sk * rk @ start.translation0_m[k] + tk) + td
+        out[name] = (rot, tr, sd * sk)
     return out
