@@ -21,7 +21,8 @@ group                         size   meaning                                    
 
 With measurement stations (:mod:`cablecal.identify.stations`) the ``frame`` group is held and
 ``station_frame`` (S x 7, flat) gives each of the S stations its own frame: rotation vector
-(rad), translation (m) and log scale (held at 0 for rigid frames), after the group above.
+(rad), translation (m) and log scale (held at 0 for rigid frames and for the default
+station), after the group above.
 
 Priors are independent Gaussians centred on the nominal (deviation 0) with the 1-sigma spreads
 above (``inf``: flat). The solver works in scaled units ``z = deviation / scale`` with ``scale``
@@ -218,10 +219,12 @@ def make_layout(
     priors: dict[str, float],
     stations: tuple[str, ...] = (),
     free_scale: bool = False,
+    default_station: str | None = None,
 ) -> Layout:
     """The layout for ``n_cables`` cables with ``fix`` groups held and ``priors`` spreads;
     with ``stations`` (labels, two or more) one frame per station instead of ``frame``, with
-    its scale free when ``free_scale``."""
+    its scale free when ``free_scale`` (but the ``default_station``'s: the tracker is metric,
+    the other stations' scales are relative to it)."""
     shapes = group_shapes(n_cables, len(stations))
     names, groups, scale, prior = [], [], [], []
     for g, shape in shapes.items():
@@ -251,6 +254,8 @@ def make_layout(
         names_a = np.asarray(names)
         free &= np.asarray(groups) != "frame"  # each station has its own
         free &= np.asarray([g != "station_frame" or "frame" not in fix for g in groups])
+        scales = np.char.endswith(names_a.astype(str), ".s")
         if not free_scale:
-            free &= ~np.char.endswith(names_a.astype(str), ".s")
+            free &= ~scales
+        free &= names_a != f"station_frame[{default_station}].s"
     return Layout(shapes, tuple(names), tuple(groups), free, np.array(scale), np.array(prior))

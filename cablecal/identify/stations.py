@@ -9,8 +9,9 @@ for ``similarity``), as ``F(q) = exp(ls) R(w) q + tau``. The default station ``d
 the most rows) maps a measured point ``m`` to ``F_d(S_d m)`` and every other station ``k`` to
 ``F_d(F_k(S_k m))``, with ``S_k m = R0_k m + t0_k`` the rigid registration of that station's own
 (target, measured) pairs. So ``F_k`` is station ``k`` relative to the default station (what the
-data pin down), and ``F_d`` the motion and scale all stations share, which the robot's nominal
-geometry pins (the anchor and winch priors: scaling the measurements means scaling the robot).
+data pin down), and ``F_d`` the motion all stations share (rigid: the default station's scale is
+held at 1, as the single frame is; a tracker is metric, and a common scale of the measurements
+is the same as a common winch scale, which the data cannot tell apart).
 
 A station needs at least :data:`MIN_STATION_ROWS` rows: 4 for a rigid frame (6 unknowns from
 12 residuals, one row beyond the 3 that fix a rigid frame), 5 for a similarity (``auto`` tries

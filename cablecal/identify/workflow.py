@@ -321,7 +321,9 @@ def setup(
     else:
         kinds = ("rigid", "similarity") if station_frame == "auto" else (station_frame,)
         layouts = {
-            k: make_layout(robot.n_cables, fixed, prior, start.labels, k == "similarity")
+            k: make_layout(
+                robot.n_cables, fixed, prior, start.labels, k == "similarity", start.default
+            )
             for k in kinds
         }
     n_free = max(lay.n_free for lay in layouts.values())
