@@ -245,7 +245,9 @@ def _report(
         "rows": len(rows),
         "data_frame": rows.frame,
         "options": {
-            "fix": sorted(set(layout.groups[i] for i in np.flatnonzero(~layout.free))),
+            "fix": sorted(  # groups with no free entry (a station frame's held scale is not)
+                set(layout.groups) - {layout.groups[i] for i in np.flatnonzero(layout.free)}
+            ),
             "priors": {
                 g: (None if not math.isfinite(p) else p)
                 for g, p in zip(layout.groups, layout.prior, strict=True)
