@@ -109,6 +109,14 @@ def test_evaluate_and_the_prior_use_the_rows_stations(identified, campaign, runn
     rows = np.arange(len(ds))
     on = prior_on_rows(str(toml), ds, rows, None, ds.error_m)
     assert np.abs(ds.error_m - on.error_m).mean() * 1e3 < 0.05
+    # a model fitted on the physics: evaluate maps each row by its station (the model itself,
+    # as export and verify use it, is in the default station's frame)
+    out = toml.parent / "m"
+    args = ["fit", str(campaign[0]), "--physics", str(toml), "--out", str(out), "--samples", "20"]
+    res = runner.invoke(app, [*args, "--hidden", "8,8", "--epochs", "30", "--ensemble", "1"])
+    assert res.exit_code == 0, res.output
+    ev = json.loads(runner.invoke(app, ["evaluate", str(out), str(campaign[0]), "--json"]).stdout)
+    assert ev["physics"]["mae_mm"] < 0.05 and ev["model"]["mae_mm"] < 0.1, ev
 
 
 def test_old_single_frame_physics_loads_as_before():

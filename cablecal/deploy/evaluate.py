@@ -78,10 +78,13 @@ def residuals(comp: Any, data: Dataset, payload_kg: Any = None) -> dict[str, np.
     res = {
         "raw": err,
         "linear": err - np.asarray(comp.linear_error_m(m, **kw)),
-        "model": err - np.asarray(comp.error_m(m, **kw)),
     }
-    if getattr(comp, "prior", None) is not None:  # the physics prior alone
-        res["physics"] = err - np.asarray(comp.prior_error_m(m, **kw))
+    if getattr(comp, "prior", None) is not None:  # the physics prior: each row's station frame
+        st = {} if data.station is None else {"station": data.station}
+        res["model"] = err - np.asarray(comp.error_m(m, **kw, **st))
+        res["physics"] = err - np.asarray(comp.prior_error_m(m, **kw, **st))
+    else:
+        res["model"] = err - np.asarray(comp.error_m(m, **kw))
     return res
 
 

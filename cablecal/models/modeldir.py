@@ -161,21 +161,30 @@ class Compensator:
             return net
         return net + self.prior_error_m(position_m, payload_kg)[None]
 
-    def prior_error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
+    def prior_error_m(
+        self, position_m: np.ndarray, payload_kg: Any = None, station: Any = None
+    ) -> np.ndarray:
         """(N, 3) the physics prior's error alone (m): at ``payload_kg``, else the model's
-        payload.
+        payload; ``station``: (N,) the rows' measurement stations (None: the default frame).
 
         Raises:
           InputError: no prior, or no payload for it (``param="payload_kg"``).
         """
         if self.prior is None:
             raise InputError("the model has no physics prior")
-        return self.prior.error_m(np.asarray(position_m).reshape(-1, 3), self._kg(payload_kg))
+        p = np.asarray(position_m).reshape(-1, 3)
+        return self.prior.error_m(p, self._kg(payload_kg), station)
 
-    def error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
+    def error_m(
+        self, position_m: np.ndarray, payload_kg: Any = None, station: Any = None
+    ) -> np.ndarray:
         """(N, 3) positions (m) [, payload kg: one, or (N,)] -> (N, 3) predicted
-        command - reached (m), ensemble mean."""
-        return self.model.error_m(position_m, self._kg(payload_kg))
+        command - reached (m), ensemble mean; ``station``: (N,) the rows' measurement stations
+        for the physics prior's frames (None: the default frame, as export and verify use)."""
+        if station is None or self.prior is None:
+            return self.model.error_m(position_m, self._kg(payload_kg))
+        kg = self._kg(payload_kg)
+        return self.prior_error_m(position_m, kg, station) + self.network.error_m(position_m, kg)
 
     def error_spread_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray | None:
         """(N, 3) ensemble standard deviation of the error (m), or None for a single model."""
