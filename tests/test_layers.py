@@ -202,9 +202,10 @@ def test_the_option_lists_name_what_the_code_has():
     assert all(STRATEGY_TABLE[s].warm for s in WARM_STRATEGIES)
 
 
-KERNELS = {"_objective", "chunk_one", "chunk_all"}
-"""Jitted, vmapped kernels of the training loop: their arrays are positional because
-``jax.vmap``'s ``in_axes`` names them by position (cablecal/learn/trainloop.py)."""
+KERNELS = {"_objective", "chunk_one", "chunk_all", "station_residual", "station_jacobian"}
+"""Jitted kernels whose arrays are positional because ``jax.vmap``'s ``in_axes`` and
+``jax.jacfwd``'s ``argnums`` name them by position (cablecal/learn/trainloop.py,
+cablecal/identify/stations.py)."""
 
 
 def test_no_function_takes_more_than_eight_positional_arguments():

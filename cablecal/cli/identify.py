@@ -70,6 +70,23 @@ def _render(r: dict[str, Any]) -> None:
             for method in ("raw", "linear", "physics"):
                 mrows.append([f"{split} {method}", *(block[method][k] for k in keys)])
     table("residuals (mm; command space, as in 'cablecal evaluate')", ["method", *keys], mrows)
+    st = r.get("stations")
+    if st:
+        srows = []
+        for name, f in st["frames"].items():
+            rel = f["relative_to_default"]
+            t = [v * 1e3 for v in rel["translation_m"]]
+            turn = sum(v * v for v in rel["rotvec_rad"]) ** 0.5 * 1e3
+            srows.append([name, f["rows"], *t, turn, (rel["scale"] - 1.0) * 1e6])
+        cv = ", ".join(
+            f"{k} {v:.4f} mm" for k, v in st["cv_physics_mae_mm"].items() if v is not None
+        )
+        table(
+            f"station frames relative to {st['default']} ({st['station_frame']}, from "
+            f"{st['source']}{'; CV physics MAE ' + cv if cv else ''})",
+            ["station", "rows", "tx mm", "ty mm", "tz mm", "rotation mrad", "scale - 1 (ppm)"],
+            srows,
+        )
     fixed = ", ".join(r["options"]["fix"]) or "none"
     out_console.print(f"fixed groups: {fixed}")
     out_console.print(f"wrote {r['out']} and {r['sidecar']}")
@@ -122,6 +139,22 @@ def identify_cmd(
     max_iterations: Annotated[
         int, typer.Option("--max-iterations", help="Levenberg-Marquardt iterations per round.")
     ] = 100,
+    station_frame: Annotated[
+        str,
+        typer.Option(
+            "--station-frame",
+            help="Frame of each measurement station (rows of 2+ stations): rigid, similarity "
+            "(a scale too) or auto (the lower CV error).",
+        ),
+    ] = "auto",
+    frames: Annotated[
+        str,
+        typer.Option(
+            "--frames",
+            help="Several files without a station column: one tracker frame per file "
+            "(per-file) or one for all (shared).",
+        ),
+    ] = "per-file",
     as_json: JsonOpt = False,
 ) -> None:
     """Identify anchors, winch scale/homing/curve, EA, offsets, pulleys, sag and the tracker frame.
@@ -147,6 +180,8 @@ def identify_cmd(
             seed=seed,
             max_iterations=max_iterations,
             samples=samples,
+            station_frame=station_frame,
+            frames=frames,
             progress=progress,
         )
     for w in result["warnings"]:

@@ -78,10 +78,13 @@ def residuals(comp: Any, data: Dataset, payload_kg: Any = None) -> dict[str, np.
     res = {
         "raw": err,
         "linear": err - np.asarray(comp.linear_error_m(m, **kw)),
-        "model": err - np.asarray(comp.error_m(m, **kw)),
     }
-    if getattr(comp, "prior", None) is not None:  # the physics prior alone
-        res["physics"] = err - np.asarray(comp.prior_error_m(m, **kw))
+    if getattr(comp, "prior", None) is not None:  # the physics prior: each row's station frame
+        st = {} if data.station is None else {"station": data.station}
+        res["model"] = err - np.asarray(comp.error_m(m, **kw, **st))
+        res["physics"] = err - np.asarray(comp.prior_error_m(m, **kw, **st))
+    else:
+        res["model"] = err - np.asarray(comp.error_m(m, **kw))
     return res
 
 
@@ -187,10 +190,10 @@ def evaluate_robot(
             "of its rows",
             param="payload_kg",
         )
-    measured = prior.robot_frame_m(data.measured_m)
+    measured = prior.robot_frame_m(data.measured_m, data.station)
     res = {
         "raw": data.target_m - measured,
-        "physics": data.error_m - prior.error_m(data.measured_m, kg),
+        "physics": data.error_m - prior.error_m(data.measured_m, kg, data.station),
     }
     out: dict[str, Any] = {"n": len(data), "robot": str(robot_path), "data": str(data_path)}
     out.update({k: error_metrics(v) for k, v in res.items()})
