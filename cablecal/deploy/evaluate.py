@@ -198,7 +198,8 @@ def evaluate_robot(
     out: dict[str, Any] = {"n": len(data), "robot": str(robot_path), "data": str(data_path)}
     out.update({k: error_metrics(v) for k, v in res.items()})
     out["frame"] = "identified" if prior.use_frame else "as measured"
-    out["payload_kg"] = distinct_payloads(kg)[0] if len(distinct_payloads(kg)) == 1 else None
+    used = distinct_payloads(kg)
+    out["payload_kg"] = used[0] if len(used) == 1 else None
     out["warnings"] = []
     if plot is not None:
         plot_error_field(dataclasses.replace(data, measured_m=measured), res, plot)

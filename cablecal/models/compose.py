@@ -32,10 +32,12 @@ class Sum:
 
     KIND = "sum"
 
-    def error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
-        """(N, 3) ``prior(p) + residual(p)`` (m)."""
-        return self.prior.error_m(position_m, payload_kg) + self.residual.error_m(
-            position_m, payload_kg
+    def error_m(
+        self, position_m: np.ndarray, payload_kg: Any = None, station: Any = None
+    ) -> np.ndarray:
+        """(N, 3) ``prior(p) + residual(p)`` (m), both at the rows' ``station``."""
+        return self.prior.error_m(position_m, payload_kg, station) + self.residual.error_m(
+            position_m, payload_kg, station
         )
 
     def spread_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray | None:

@@ -75,8 +75,10 @@ class Network:
             self.graphdef, self.params, self.post, (self.in_scaler, self.out_scaler), x
         )
 
-    def error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
-        """(N, 3) the members' mean error (m)."""
+    def error_m(
+        self, position_m: np.ndarray, payload_kg: Any = None, station: Any = None
+    ) -> np.ndarray:
+        """(N, 3) the members' mean error (m); ``station`` is not read (one robot frame)."""
         return self.members_error_m(position_m, payload_kg).mean(axis=0)
 
     def spread_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray | None:

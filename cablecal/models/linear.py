@@ -37,9 +37,11 @@ class LinearBaseline:
         """Inputs: 3 (positions) or 4 (with the payload)."""
         return int(self.A.shape[0])
 
-    def error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
+    def error_m(
+        self, position_m: np.ndarray, payload_kg: Any = None, station: Any = None
+    ) -> np.ndarray:
         """(N, 3) positions (m) [, payload kg: one or (N,)], or (N, C) inputs -> (N, 3)
-        predicted command - reached (m)."""
+        predicted command - reached (m); ``station`` is not read (one robot frame)."""
         return inputs_of(self.n_in, position_m, payload_kg) @ self.A + self.b
 
     def spread_m(self, position_m: np.ndarray, payload_kg: Any = None) -> None:

@@ -181,10 +181,7 @@ class Compensator:
         """(N, 3) positions (m) [, payload kg: one, or (N,)] -> (N, 3) predicted
         command - reached (m), ensemble mean; ``station``: (N,) the rows' measurement stations
         for the physics prior's frames (None: the default frame, as export and verify use)."""
-        if station is None or self.prior is None:
-            return self.model.error_m(position_m, self._kg(payload_kg))
-        kg = self._kg(payload_kg)
-        return self.prior_error_m(position_m, kg, station) + self.network.error_m(position_m, kg)
+        return self.model.error_m(position_m, self._kg(payload_kg), station)
 
     def error_spread_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray | None:
         """(N, 3) ensemble standard deviation of the error (m), or None for a single model."""

@@ -34,11 +34,15 @@ class ErrorModel(Protocol):
 
     KIND: str
 
-    def error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
+    def error_m(
+        self, position_m: np.ndarray, payload_kg: Any = None, station: Any = None
+    ) -> np.ndarray:
         """(N, 3) positions (m) [, payload kg: one or (N,)] -> (N, 3) error (m).
 
         A model that needs the payload (a payload-aware network, the physics) raises
         ``InputError(param="payload_kg")`` without one; one that does not ignores it.
+        ``station``: (N,) the rows' measurement stations, read by a model whose frames depend
+        on them (the physics prior); None: the default frame; the others ignore it.
         """
         ...
 
