@@ -72,3 +72,16 @@ def test_console_script_exit_code_and_stderr(tmp_path):
     assert proc.returncode == 1
     assert proc.stdout == ""
     assert proc.stderr.count("\n") == 1 and "nope" in proc.stderr
+
+
+def test_warnings_and_errors_print_brackets_verbatim(capsys):
+    """A config section named in a message (``[errors]``) is printed, not read as markup."""
+    from cablecal.cli._app import _fail, warn
+
+    warn("config: its [errors] are ignored")
+    _fail("[sim] max_steps: must be > 0")
+    err = capsys.readouterr().err.splitlines()
+    assert err == [
+        "warning: config: its [errors] are ignored",
+        "error: [sim] max_steps: must be > 0",
+    ]

@@ -33,6 +33,7 @@ from typing import Annotated, Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
@@ -73,8 +74,14 @@ class Terminated(KeyboardInterrupt):
 
 
 def _fail(message: str, code: int = 1) -> typer.Exit:
-    err_console.print(f"[red]error:[/red] {message}", markup=True, soft_wrap=True)
+    err_console.print(f"[red]error:[/red] {escape(message)}", markup=True, soft_wrap=True)
     return typer.Exit(code)
+
+
+def warn(message: str) -> None:
+    """One ``warning:`` line on stderr (the message verbatim: a config section such as
+    ``[errors]`` is not read as Rich markup)."""
+    err_console.print(f"[yellow]warning:[/yellow] {escape(message)}", markup=True, soft_wrap=True)
 
 
 def _click_command(callback: Callable[..., Any]) -> Any:
@@ -164,7 +171,7 @@ def table(title: str, columns: list[str], rows: list[list[Any]]) -> None:
     for c in columns:
         t.add_column(c, justify="right" if c not in ("method", "payload", "path") else "left")
     for r in rows:
-        t.add_row(*[f"{v:.3f}" if isinstance(v, float) else str(v) for v in r])
+        t.add_row(*[f"{v:.3f}" if isinstance(v, float) else escape(str(v)) for v in r])
     out_console.print(t)
 
 

@@ -18,11 +18,11 @@ from ._app import (
     choices,
     command,
     emit,
-    err_console,
     out_console,
     parse_ints,
     progress_bar,
     table,
+    warn,
 )
 
 
@@ -84,7 +84,7 @@ def simulate_cmd(
             progress=progress,
         )
     for w in result["warnings"]:
-        err_console.print(f"[yellow]warning:[/yellow] {w}", markup=True, soft_wrap=True)
+        warn(w)
 
     def render(r: dict[str, Any]) -> None:
         rows = [
@@ -225,5 +225,5 @@ def import_cmd(
     )
     result = import_file(src, out, options)
     for w in result["warnings"]:
-        err_console.print(f"[yellow]warning:[/yellow] {w}", markup=True, soft_wrap=True)
+        warn(w)
     emit(result, as_json=as_json, render=_render_import)

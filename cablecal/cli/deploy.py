@@ -15,12 +15,12 @@ from ._app import (
     app,
     command,
     emit,
-    err_console,
     out_console,
     parse_floats,
     parse_ints,
     progress_bar,
     table,
+    warn,
 )
 
 
@@ -54,7 +54,7 @@ def evaluate_cmd(
 
     result = evaluate_model(model, data, plot=plot, payload_kg=payload)
     for w in result["warnings"]:
-        err_console.print(f"[yellow]warning:[/yellow] {w}")
+        warn(w)
     methods = ("raw", "linear", "model", "physics")
     emit(result, as_json=as_json, render=_render_metrics("evaluate", methods))
 
@@ -143,7 +143,7 @@ def export_cmd(
             payloads_kg=parse_floats(payloads, None, "--payloads") if payloads else None,
         )
     for w in result["warnings"]:
-        err_console.print(f"[yellow]warning:[/yellow] {w}")
+        warn(w)
 
     def render(r: dict[str, Any]) -> None:
         at = ""
@@ -205,9 +205,9 @@ def verify_cmd(
             progress=progress,
         )
     if result["unsettled"]:
-        err_console.print(f"[yellow]warning:[/yellow] {result['unsettled']} worlds unsettled")
+        warn(f"{result['unsettled']} worlds unsettled")
     for w in result["warnings"]:
-        err_console.print(f"[yellow]warning:[/yellow] {w}")
+        warn(w)
 
     def render(r: dict[str, Any]) -> None:
         _render_metrics(

@@ -15,10 +15,10 @@ from ._app import (
     app,
     command,
     emit,
-    err_console,
     out_console,
     progress_bar,
     table,
+    warn,
 )
 
 
@@ -185,5 +185,5 @@ def identify_cmd(
             progress=progress,
         )
     for w in result["warnings"]:
-        err_console.print(f"[yellow]warning:[/yellow] {w}", markup=True, soft_wrap=True)
+        warn(w)
     emit(result, as_json=as_json, render=_render)

@@ -7,7 +7,7 @@ from typing import Annotated, Any
 
 import typer
 
-from ._app import JsonOpt, app, command, emit, err_console, out_console, progress_bar, table
+from ._app import JsonOpt, app, command, emit, out_console, progress_bar, table, warn
 
 
 @app.command("report")
@@ -64,7 +64,7 @@ def report_cmd(
             progress=progress,
         )
     for w in result["warnings"]:
-        err_console.print(f"[yellow]warning:[/yellow] {w}")
+        warn(w)
 
     def render(r: dict[str, Any]) -> None:
         h = r.get("headline")

@@ -22,6 +22,7 @@ from ._app import (
     parse_ints,
     progress_bar,
     table,
+    warn,
 )
 
 LossKind = choices("LossKind", LOSSES)
@@ -146,7 +147,7 @@ def fit_cmd(
     with progress_bar("fit", enabled=not as_json) as prog:
         result = fit_files(data, out_dir=out, init=init, options=options, progress=prog)
     for w in result["warnings"]:
-        err_console.print(f"[yellow]warning:[/yellow] {w}")
+        warn(w)
 
     def render(r: dict[str, Any]) -> None:
         tr, va = r["metrics"]["train"], r["metrics"]["val"]
