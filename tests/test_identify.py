@@ -444,6 +444,44 @@ def test_solver_stops_at_a_kinked_minimum():
     assert fit.z[0] == pytest.approx(1.0, abs=1e-6)
 
 
+def _creeping(budget):
+    """A residual z^3 (a minimum of zero curvature, like a direction the data hardly
+    determine): every Gauss-Newton step only shrinks z by a third, so the per-step fall of the
+    cost stays far above the relative tolerance until it underflows."""
+    from cablecal.identify.solve import solve
+
+    def data_fn(z):
+        return np.array([[z[0] ** 3, 0.0, 0.0], [0.0, 0.0, 0.0]])
+
+    def jac_fn(z):
+        return np.array([[3 * z[0] ** 2], [0.0], [0.0], [0.0], [0.0], [0.0]])
+
+    kw = {"mask": np.ones(2), "prior": np.zeros(1), "lower": np.array([-np.inf])}
+    return solve(data_fn, jac_fn, np.ones(1), **kw, sigma0_m=1e-3, rounds=1, max_iterations=budget)
+
+
+def test_solver_ends_a_creeping_solve_and_refuses_only_a_falling_one():
+    """A solve whose last 10 steps moved chi^2 by < 0.01 has converged (it ran into the
+    100-iteration budget and was refused before); at a budget where the cost still falls by
+    less than 1 over 10 steps it returns its last iterate with a note; where it falls faster
+    it is refused."""
+    from cablecal.errors import NumericalError
+
+    fit = _creeping(100)
+    assert fit.converged and fit.note is None and fit.iterations < 30
+    assert abs(fit.z[0]) < 2e-3  # cost (z^3 / sigma)^2 < 0.01
+    at_budget = _creeping(16)
+    assert not at_budget.converged and "budget of 16 iterations" in at_budget.note
+    with pytest.raises(NumericalError, match="did not converge in 10 iterations"):
+        _creeping(10)
+
+
+def test_iteration_budget_grows_with_the_unknowns():
+    from cablecal.identify.solve import iteration_budget
+
+    assert iteration_budget(20) == 100 and iteration_budget(60) == 180
+
+
 def test_group_names_and_short_forms():
     """``--fix``/``--prior`` take group names or short forms; an unknown one names the groups."""
     from cablecal.errors import InputError

@@ -137,8 +137,13 @@ def identify_cmd(
         ),
     ] = None,
     max_iterations: Annotated[
-        int, typer.Option("--max-iterations", help="Levenberg-Marquardt iterations per round.")
-    ] = 100,
+        int | None,
+        typer.Option(
+            "--max-iterations",
+            help="Levenberg-Marquardt iterations per round (default: 100, or 3 per free "
+            "parameter where there are more).",
+        ),
+    ] = None,
     station_frame: Annotated[
         str,
         typer.Option(

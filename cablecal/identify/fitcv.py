@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from cablecal.identify.solve import iteration_budget
 from cablecal.identify.workflow import fit_rows, metrics_on, residuals_on, rotvec
 from cablecal.metrics import error_metrics
 from cablecal.models.folds import make_folds
@@ -26,6 +27,7 @@ def identify_once(
     """One identification of the rows with ``layout``: the fit on all rows, its metrics, and
     the k-fold CV. Returns ``(fit, physics, full, fit_metrics, cv, held_out, warnings)``."""
     stage = f"fit ({kind} station frames)" if kind else "fit"
+    max_iterations = max_iterations or iteration_budget(layout.n_free)
 
     def main_part(done: int, total: int, info: dict) -> None:
         if progress is not None:
@@ -44,11 +46,12 @@ def identify_once(
     meas = phys.robot_frame_m(rows.measured_m, rows.station)
     lin = fit_linear(meas, rows.target_m - meas)
     fit_metrics = metrics_on(phys, rows, np.ones(len(rows), bool), lin)
+    notes = [] if fit.note is None else [fit.note]
     if not folds:
-        return fit, phys, full, fit_metrics, None, None, []
+        return fit, phys, full, fit_metrics, None, None, notes
     how = {"folds": folds, "seed": seed, "loss": loss, "max_iterations": max_iterations}
     cv, resid = _cv(robot, rows, layout, frame0, progress=progress, **how)
-    warn = _cv_warnings(cv, folds, max_iterations)
+    warn = notes + _cv_warnings(cv, folds, max_iterations)
     return fit, phys, full, fit_metrics, cv, _held_out_table(rows, resid), warn
 
 

@@ -25,6 +25,7 @@ from cablecal.data.registration import Transform, register, transform_to_dict
 from cablecal.errors import InputError
 from cablecal.identify.fitcv import choose_station_frame, identify_once, stations_report
 from cablecal.identify.report import diagnostics, parameter_table, robot_toml
+from cablecal.identify.solve import iteration_budget
 from cablecal.identify.workflow import (
     check_options,
     rotvec,
@@ -78,7 +79,7 @@ def identify_robot(
     frame: str = "fit",
     folds: int = 5,
     seed: int = 0,
-    max_iterations: int = 100,
+    max_iterations: int | None = None,
     samples: int | None = None,
     station_frame: str = "auto",
     frames: str = "per-file",
@@ -99,7 +100,8 @@ def identify_robot(
         is in the robot frame).
       folds: k of the k-fold cross-validation (0: none).
       seed: seed of the folds and of the ``samples`` subset.
-      max_iterations: Levenberg-Marquardt iterations per round.
+      max_iterations: Levenberg-Marquardt iterations per round (None: 100, or 3 per free
+        parameter where there are more, :func:`cablecal.identify.solve.iteration_budget`).
       samples: identify on a seeded random subset of this many rows (None: all rows; for one
         file the rows ``cablecal fit --samples N --seed S`` uses).
       station_frame: the frame of each measurement station (rows of two or more stations,
@@ -183,7 +185,7 @@ def identify_robot(
             "frames": frames,
             "folds": folds,
             "seed": seed,
-            "max_iterations": max_iterations,
+            "max_iterations": max_iterations or iteration_budget(layout.n_free),
             "samples": samples,
         },
         config=config,

@@ -26,7 +26,7 @@ import numpy as np
 from cablecal.errors import NumericalError
 from cablecal.progress import ProgressFn
 
-__all__ = ["HUBER_K", "FitResult", "solve"]
+__all__ = ["HUBER_K", "FitResult", "iteration_budget", "solve"]
 
 HUBER_K = 1.345
 """Huber threshold in units of sigma (95 % efficiency for Gaussian noise)."""
@@ -38,6 +38,24 @@ it to lower the cost, by at most this fraction (MINPACK's ``ftol`` test). Once s
 settled the cost is about the number of residuals M, so the step changed chi^2 by at most
 1e-6 M (1 is a one-standard-error move). Straight cables that go slack make the cost kinked,
 and a stricter test would keep the solve creeping for many iterations without meaningful gain."""
+
+
+STALL_WINDOW = 10
+"""Accepted iterations over which the cost's fall is measured for the two tests below."""
+STALL_CHI2 = 0.01
+"""A round has also converged when the cost (chi^2 units: 1 is a one-standard-error move) fell by
+less than this over the last :data:`STALL_WINDOW` accepted steps: a solve creeping along a
+direction that the data hardly determine, whose per-step fall stays just above :data:`FTOL`."""
+BUDGET_FALL_CHI2 = 1.0
+"""At the iteration budget, a solve whose cost fell by less than this (chi^2) over its last
+:data:`STALL_WINDOW` steps returns its last iterate with a note (the estimates move by a fraction
+of their standard errors per window); a faster fall there is refused as not converged."""
+
+
+def iteration_budget(n_free: int) -> int:
+    """Levenberg-Marquardt iterations per round for ``n_free`` unknowns: 100, or 3 per unknown
+    where there are more (one frame per station adds 7)."""
+    return max(100, 3 * int(n_free))
 
 
 LAMBDA_MAX = 1e10
@@ -62,6 +80,8 @@ class FitResult:
       cost: final objective.
       iterations: LM iterations over all rounds.
       converged: whether the last round met the tolerances.
+      note: why a solve that did not converge was still returned (the budget ran out while
+        the cost hardly fell, :data:`BUDGET_FALL_CHI2`), else None.
     """
 
     z: np.ndarray
@@ -73,6 +93,7 @@ class FitResult:
     cost: float
     iterations: int
     converged: bool
+    note: str | None = None
 
 
 def _weights(r: np.ndarray, sigma: float, loss: str) -> np.ndarray:
@@ -95,11 +116,12 @@ def _round(
     max_iterations: int,
     progress: ProgressFn | None,
     done: int,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, int, bool]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, int, bool, float]:
     lam = 1e-3
     r = data_fn(z)
     converged = False
     it = 0
+    history: list[float] = []  # the cost before each accepted step
     for it in range(1, max_iterations + 1):
         w = _weights(r, sigma, loss) * mask[:, None]
         sw = np.sqrt(w).reshape(-1) / sigma
@@ -141,15 +163,20 @@ def _round(
             break
         z, r = zn, rn
         lam = max(lam / 3.0, 1e-12)
+        history.append(cost)
         if cost - cn <= FTOL * cost and pred <= FTOL * cost:
             converged = True
+            break
+        if len(history) >= STALL_WINDOW and history[-STALL_WINDOW] - cn < STALL_CHI2:
+            converged = True  # creeping: the last steps together moved chi^2 by < 0.01
             break
     w = _weights(r, sigma, loss) * mask[:, None]
     sw = np.sqrt(w).reshape(-1) / sigma
     jw = sw[:, None] * jac_fn(z)
     a = jw.T @ jw + np.diag(prior)
     cost = float(np.sum((sw * r.reshape(-1)) ** 2) + np.sum(prior * z * z))
-    return z, r, w, jw, cost, it, converged and bool(np.all(np.isfinite(a)))
+    fall = history[-STALL_WINDOW] - cost if len(history) >= STALL_WINDOW else np.inf
+    return z, r, w, jw, cost, it, converged and bool(np.all(np.isfinite(a))), float(fall)
 
 
 def solve(
@@ -162,7 +189,7 @@ def solve(
     lower: np.ndarray,
     loss: str = "l2",
     sigma0_m: float | None = None,
-    max_iterations: int = 100,
+    max_iterations: int | None = None,
     rounds: int = 4,
     progress: ProgressFn | None = None,
     strict: bool = True,
@@ -179,7 +206,7 @@ def solve(
       loss: ``"l2"`` or ``"huber"``.
       sigma0_m: first guess of the data noise (m); None: the RMS of the start's residuals
         (rows in the fit, per coordinate).
-      max_iterations: LM iterations per round.
+      max_iterations: LM iterations per round (None: :func:`iteration_budget`).
       rounds: most re-estimations of sigma.
       progress: ``progress(done, total, info)`` after each iteration.
       strict: refuse a solve that does not converge; False: return the last iterate with
@@ -189,10 +216,13 @@ def solve(
       The fit.
 
     Raises:
-      NumericalError: non-finite residuals at the start, a non-finite Jacobian, or no
-        convergence within ``max_iterations`` (a diverging or ill-posed solve).
+      NumericalError: non-finite residuals at the start, a non-finite Jacobian, no step that
+        lowers the cost where the gradient is not zero, or a cost still falling fast at the
+        end of ``max_iterations`` (a diverging or ill-posed solve).
     """
     z = np.maximum(np.asarray(z0, np.float64), lower)
+    if max_iterations is None:
+        max_iterations = iteration_budget(z.size)
     r0 = data_fn(z)
     bad = ~np.all(np.isfinite(r0), axis=1) & (mask > 0)
     if bad.any():
@@ -211,8 +241,9 @@ def solve(
     )
     sigma = max(sigma, 1e-9)
     total_it = 0
+    note = None
     for _ in range(rounds):
-        z, r, w, jw, cost, it, converged = _round(
+        z, r, w, jw, cost, it, converged, fall = _round(
             data_fn,
             jac_fn,
             z,
@@ -228,7 +259,13 @@ def solve(
         total_it += it
         if not converged and not strict:
             break
-        if not converged:
+        if not converged and it >= max_iterations and fall < BUDGET_FALL_CHI2:
+            note = (
+                f"the solve stopped at its budget of {max_iterations} iterations, its cost "
+                f"falling by {fall:.2g} (chi^2) over the last {STALL_WINDOW}; the estimates are "
+                "its last iterate (more iterations per round finish the solve)"
+            )
+        elif not converged:
             why = (
                 f"in {max_iterations} iterations"
                 if it >= max_iterations
@@ -242,7 +279,7 @@ def solve(
         dof = max(m_eff - float(np.trace(np.linalg.solve(a, jw.T @ jw))), 1.0)
         new = float(np.sqrt(np.sum(w * r * r) / dof))
         new = max(new, 1e-9)
-        if abs(new / sigma - 1.0) < 0.05:
+        if note is not None or abs(new / sigma - 1.0) < 0.05:
             sigma = new
             break
         sigma = new
@@ -261,4 +298,5 @@ def solve(
         cost=float(np.sum((sw * r.reshape(-1)) ** 2) + np.sum(prior * z * z)),
         iterations=total_it,
         converged=bool(converged),
+        note=note,
     )

@@ -119,7 +119,7 @@ def fit_rows(
     mask: np.ndarray,
     *,
     loss: str,
-    max_iterations: int,
+    max_iterations: int | None,
     progress: ProgressFn | None = None,
     strict: bool = True,
 ) -> tuple[FitResult, Physics, np.ndarray]:
@@ -253,7 +253,7 @@ def check_options(
     loss: str,
     frame: str,
     folds: int,
-    max_iterations: int,
+    max_iterations: int | None,
     station_frame: str = "auto",
     frames: str = "per-file",
 ) -> None:
@@ -274,7 +274,7 @@ def check_options(
         )
     if folds < 0 or folds == 1:
         raise InputError(f"must be 0 (no cross-validation) or >= 2, got {folds}", param="folds")
-    if max_iterations < 1:
+    if max_iterations is not None and max_iterations < 1:
         raise InputError(f"must be >= 1, got {max_iterations}", param="max_iterations")
 
 
