@@ -70,12 +70,13 @@ def _reached(robot, dev, t, payload, lengths=None):
     return _reached_rows(robot, dev, tp, jnp.asarray(lp, jnp.float64), m)[: len(t)]
 
 
-def _synthetic(robot, n, payload, seed, noise_m=20e-6):
+def _synthetic(robot, n, payload, seed, noise_m=20e-6, dev=None):
+    """n rows of the robot with deviations ``dev`` (default: TRUE) at ``payload`` kg."""
     rng = np.random.default_rng(seed)
     lo, hi = np.asarray(robot.workspace_lo_m), np.asarray(robot.workspace_hi_m)
     t = rng.uniform(lo + [0.3, 0.2, 0.1], hi - [0.3, 0.2, 0.1], (n, 3))
     with jax.enable_x64(True):
-        x = np.asarray(_reached(robot, TRUE, t, payload))
+        x = np.asarray(_reached(robot, TRUE if dev is None else dev, t, payload))
     return Dataset(t, x + rng.normal(0, noise_m, (n, 3)), np.full(n, payload))
 
 

@@ -119,6 +119,61 @@ def test_evaluate_and_the_prior_use_the_rows_stations(identified, campaign, runn
     assert ev["physics"]["mae_mm"] < 0.05 and ev["model"]["mae_mm"] < 0.1, ev
 
 
+EA_NEW = np.log(1.10)  # the new payload's cables: 10 % stiffer than nominal (5 % at 33 kg)
+
+
+@pytest.fixture(scope="module")
+def new_payload(nominal, tmp_path_factory):
+    """20 rows of 20 kg measured at station B, the cables' EA changed (everything else TRUE)."""
+    robot = load_robot(nominal)
+    ds = _synthetic(robot, 20, 20.0, 13, dev={**_ti.TRUE, "ea_rel": EA_NEW})
+    meas = (ds.measured_m - OFFSET_B) / SCALE_B
+    st = np.array(["B"] * len(ds))
+    path = tmp_path_factory.mktemp("newkg") / "b20.csv"
+    return write_dataset(path, Dataset(ds.target_m, meas, ds.payload_kg, station=st), make_meta())
+
+
+def test_init_re_estimates_only_the_free_groups(identified, new_payload, tmp_path, runner):
+    """identify --init ROBOT --free ea on 20 rows of a new payload, read at a known station:
+    EA comes back, every other parameter and every station frame is the init's."""
+    toml, rep, _ = identified
+    out = tmp_path / "r20.toml"
+    args = ["identify", str(new_payload), "--init", str(toml), "--free", "ea", "--out", str(out)]
+    res = runner.invoke(app, [*args, "--folds", "0", "--json"])
+    assert res.exit_code == 0, res.output
+    new = json.loads(res.stdout)
+    before = {p["name"]: p for p in rep["parameters"]}
+    for p in new["parameters"]:
+        if p["name"] == "ea_n":
+            assert p["free"] and abs(p["estimate"] / (6e4 * np.exp(EA_NEW)) - 1) < 2e-3, p
+        elif p["group"] != "station_frame":
+            assert not p["free"] and p["estimate"] == before[p["name"]]["estimate"], p
+    assert new["options"]["free"] == ["ea_rel"] and new["options"]["init"] == str(toml)
+    old_side = json.loads(Path(str(toml) + ".json").read_text())["physics"]["stations"]
+    new_side = json.loads(Path(str(out) + ".json").read_text())["physics"]["stations"]
+    assert new_side == old_side
+    ev = runner.invoke(app, ["evaluate", str(out), str(new_payload), "--json"])
+    assert ev.exit_code == 0, ev.output
+    assert json.loads(ev.stdout)["physics"]["mae_mm"] < 0.05  # the tracker noise: 0.02 mm
+    ev0 = json.loads(runner.invoke(app, ["evaluate", str(toml), str(new_payload), "--json"]).stdout)
+    assert ev0["physics"]["mae_mm"] > 5 * json.loads(ev.stdout)["physics"]["mae_mm"]
+
+
+def test_init_refusals(identified, new_payload, nominal, tmp_path, runner):
+    toml = str(identified[0])
+    out = str(tmp_path / "r.toml")
+    base = ["identify", str(new_payload), "--out", out, "--folds", "0"]
+    cases = [
+        ([*base, "--free", "ea", "--config", str(nominal)], "--free: needs an identified robot"),
+        ([*base, "--init", toml], "--init: name the parameter groups"),
+        ([*base, "--init", toml, "--free", "ea", "--config", str(nominal)], "--config: the robot"),
+        ([*base, "--init", toml, "--free", "stiffness"], "--free: unknown"),
+    ]
+    before = sorted(tmp_path.iterdir())
+    for args, needle in cases:
+        _one_line_error(runner.invoke(app, args), needle, tmp_path, before)
+
+
 def test_old_single_frame_physics_loads_as_before():
     """A physics written before stations (the 0.1.0 model's prior) has one frame for every row,
     station or not, and writes no station keys."""

@@ -100,8 +100,11 @@ def identify_cmd(
     ],
     out: Annotated[Path, typer.Option("--out", help="Identified robot config to write (.toml).")],
     config: Annotated[
-        Path, typer.Option("--config", help="Nominal robot config (TOML or built-in name).")
-    ] = Path("default"),
+        Path | None,
+        typer.Option(
+            "--config", help="Nominal robot config (TOML or built-in name; default: default)."
+        ),
+    ] = None,
     fix: Annotated[
         list[str] | None,
         typer.Option(
@@ -160,6 +163,22 @@ def identify_cmd(
             "(per-file) or one for all (shared).",
         ),
     ] = "per-file",
+    init: Annotated[
+        Path | None,
+        typer.Option(
+            "--init",
+            help="An identified robot (identify's TOML) to start from: only the --free groups "
+            "are estimated again (e.g. a new payload's few rows: --free ea).",
+        ),
+    ] = None,
+    free: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--free",
+            help="With --init: the groups to estimate again (comma list or repeated; the rest "
+            "are held at the init's values).",
+        ),
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Identify anchors, winch scale/homing/curve, EA, offsets, pulleys, sag and the tracker frame.
@@ -187,6 +206,8 @@ def identify_cmd(
             samples=samples,
             station_frame=station_frame,
             frames=frames,
+            init=init,
+            free=free or (),
             progress=progress,
         )
     for w in result["warnings"]:

@@ -108,17 +108,18 @@ def _alias(name: str, param: str) -> str:
     )
 
 
-def parse_fix(names: list[str] | tuple[str, ...] | None) -> tuple[str, ...]:
-    """Groups to hold at nominal, from names (``anchor_m`` or the short ``anchor``; commas ok).
+def parse_fix(names: list[str] | tuple[str, ...] | None, param: str = "fix") -> tuple[str, ...]:
+    """Parameter groups from names (``anchor_m`` or the short ``anchor``; commas ok): those to
+    hold at nominal (``fix``), or to estimate again (``free``).
 
     Raises:
-      InputError: an unknown group (the message lists the groups; ``param="fix"``).
+      InputError: an unknown group (the message lists the groups; named by ``param``).
     """
     out: list[str] = []
     for item in names or ():
         for part in str(item).split(","):
             if part.strip():
-                g = _alias(part, param="fix")
+                g = _alias(part, param=param)
                 if g not in out:
                     out.append(g)
     return tuple(out)
@@ -163,6 +164,8 @@ class Layout:
       free: (P,) bool, the scalars the solver moves.
       scale: (P,) solver scale of each scalar (its prior sigma, or the flat scale).
       prior: (P,) prior sigma (inf: flat).
+      base: (P,) deviations the solve starts from, and its priors are centred on (physical
+        units; None: the nominal, all zeros). A free entry is ``base + z * scale``.
     """
 
     shapes: dict[str, tuple[int, ...]]
@@ -171,6 +174,12 @@ class Layout:
     free: np.ndarray
     scale: np.ndarray
     prior: np.ndarray
+    base: np.ndarray | None = None
+
+    @property
+    def start(self) -> np.ndarray:
+        """(P,) the start deviations (:attr:`base`, zeros when None)."""
+        return np.zeros(len(self.names)) if self.base is None else np.asarray(self.base)
 
     @property
     def n_free(self) -> int:
@@ -181,11 +190,10 @@ class Layout:
         """Group -> deviation array from the (P,) full vector (physical units)."""
         return unflatten(self.shapes, full)
 
-    def full(self, z_free: jnp.ndarray, base: np.ndarray | None = None) -> jnp.ndarray:
-        """(P,) physical deviations from the free scaled unknowns (fixed ones from ``base``)."""
-        base = np.zeros(len(self.names)) if base is None else base
+    def full(self, z_free: jnp.ndarray) -> jnp.ndarray:
+        """(P,) physical deviations from the free scaled unknowns (``start + z * scale``)."""
         idx = np.flatnonzero(self.free)
-        return jnp.asarray(base).at[idx].set(z_free * self.scale[idx])
+        return jnp.asarray(self.start).at[idx].add(z_free * self.scale[idx])
 
 
 def group_shapes(n_cables: int, n_stations: int = 0) -> dict[str, tuple[int, ...]]:

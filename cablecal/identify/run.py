@@ -24,13 +24,16 @@ from cablecal.data.dataset import created_at
 from cablecal.data.registration import Transform, register, transform_to_dict
 from cablecal.errors import InputError
 from cablecal.identify.fitcv import choose_station_frame, identify_once, stations_report
+from cablecal.identify.params import GROUPS, parse_fix
 from cablecal.identify.report import diagnostics, parameter_table, robot_toml
 from cablecal.identify.solve import iteration_budget
 from cablecal.identify.workflow import (
     check_options,
+    compose_frames,
     rotvec,
     setup,
 )
+from cablecal.models.physics import load_physics
 from cablecal.models.sidecar import sidecar_of
 from cablecal.progress import ProgressFn
 from cablecal.sim.config import robot_from_dict
@@ -71,7 +74,7 @@ def _start_frame(rows: Any, frame: str) -> tuple[np.ndarray, np.ndarray]:
 def identify_robot(
     data: list[str | Path],
     *,
-    config: str | Path,
+    config: str | Path | None = None,
     out: str | Path,
     fix: tuple[str, ...] | list[str] = (),
     priors: list[str] | dict[str, float] | None = None,
@@ -83,14 +86,16 @@ def identify_robot(
     samples: int | None = None,
     station_frame: str = "auto",
     frames: str = "per-file",
+    init: str | Path | None = None,
+    free: tuple[str, ...] | list[str] = (),
     progress: ProgressFn | None = None,
 ) -> dict[str, Any]:
     """Identify a robot's physical parameters from (target, measured) datasets.
 
     Args:
       data: dataset CSVs (several payloads identify one robot jointly).
-      config: the nominal robot config (TOML or built-in name); priors are centred on it and
-        its IK made the commands.
+      config: the nominal robot config (TOML or built-in name; None: ``default``); priors are
+        centred on it and its IK made the commands. Not with ``init``.
       out: the identified robot config to write (``.toml``; sidecar ``<out>.json``).
       fix: parameter groups held at nominal (:data:`cablecal.identify.params.GROUPS`, short
         names such as ``anchor`` allowed).
@@ -109,6 +114,12 @@ def identify_robot(
         CV error; rigid without CV folds).
       frames: "per-file" (files without a ``station`` column: one frame per file) or
         "shared" (one frame for all rows); a ``station`` column decides when present.
+      init: an identified robot (``identify``'s TOML with its sidecar) to start from: its
+        nominal robot, deviations and frames; only the ``free`` groups are estimated again,
+        their priors centred on its values, the rest held (a new payload's few rows re-estimate
+        what depends on the payload, e.g. ``free=["ea"]``). The rows are read in its frames
+        (each row by its station's); ``frame`` among ``free`` fits a correction on top.
+      free: the groups to estimate again from ``init`` (short names allowed).
       progress: ``progress(done, total, info)`` over the fit and the folds.
 
     Returns:
@@ -129,9 +140,11 @@ def identify_robot(
     if out.suffix.lower() != ".toml":
         raise InputError(f"{out} must end in .toml (the sidecar is {out.name}.json)", param="out")
     check_options(loss, frame, folds, max_iterations, station_frame, frames)
+    init_phys, fix, frame = _init_options(init, free, config, fix, frame)
     robot, rows, layouts, start, warnings = setup(
-        config,
+        "default" if config is None else config,
         data,
+        init=init_phys,
         fix=fix,
         priors=priors,
         frame=frame,
@@ -152,6 +165,8 @@ def identify_robot(
             progress(1, 1, {"stage": "done"})
     layout = layouts[kind]
     fit, phys, full, fit_metrics, cv, held_out, cv_warnings = runs[kind]
+    if init_phys is not None:
+        phys = compose_frames(init_phys, phys)
     warnings += cv_warnings + note
     table = _parameters(robot, layout, fit, phys, full)
     warnings += diagnostics(layout, fit.normal, fit.data_jacobian)
@@ -187,6 +202,7 @@ def identify_robot(
             "seed": seed,
             "max_iterations": max_iterations or iteration_budget(layout.n_free),
             "samples": samples,
+            **({"init": str(init), "free": sorted(parse_fix(free, param="free"))} if init else {}),
         },
         config=config,
         out=out,
@@ -199,6 +215,26 @@ def identify_robot(
     return result
 
 
+def _init_options(init, free, config, fix, frame) -> tuple[Any, tuple[str, ...], str]:
+    """``(init physics or None, groups to hold, frame)``: with ``init`` every group but the
+    ``free`` ones (and the user's ``fix``) is held, and the frame is fitted only when freed."""
+    if init is None:
+        if free:
+            raise InputError("needs an identified robot to start from (init)", param="free")
+        return None, tuple(fix), frame
+    if config is not None:
+        raise InputError(
+            "the robot of an init is its own nominal robot; give init or config, not both",
+            param="config",
+        )
+    freed = parse_fix(free, param="free")
+    if not freed:
+        raise InputError("name the parameter groups to estimate again (free)", param="init")
+    phys, _ = load_physics(init)
+    held = tuple(g for g in GROUPS if g not in freed) + parse_fix(fix)
+    return phys, held, "fit" if "frame" in freed else "none"
+
+
 def _parameters(robot: Any, layout: Any, fit: Any, phys: Any, full: np.ndarray) -> list[dict]:
     """The parameter table: estimates (the frame as rotation vector + translation) and SEs."""
     idx = np.flatnonzero(layout.free)
@@ -208,7 +244,8 @@ def _parameters(robot: Any, layout: Any, fit: Any, phys: Any, full: np.ndarray) 
     report_full = full.copy()
     fr = [i for i, g in enumerate(layout.groups) if g == "frame"]
     report_full[fr] = np.concatenate([rotvec(phys.frame_rotation), phys.frame_translation_m])
-    if phys.stations:  # the default station's whole frame, the others' relative to it
+    if phys.stations and "station_frame" in layout.shapes:  # the default station's whole frame,
+        # the others' relative to it (an init's stations are its own, not parameters here)
         r0, t0, s0 = phys.stations[phys.default_station]
         for name, (rot, tr, sc) in phys.stations.items():
             at = [i for i, n in enumerate(layout.names) if n.startswith(f"station_frame[{name}].")]

@@ -168,7 +168,7 @@ def _mapped(sf: jax.Array, start: tuple, measured: jax.Array) -> jax.Array:
 @partial(jax.jit, static_argnames=("n_cables", "n_stations"))
 def station_residual(z, base, idx, scale, n_cables, n_stations, nom, rows, start):
     """(N, 3) robot-frame measured minus predicted (m), each row mapped by its station."""
-    full = base.at[idx].set(z * scale)
+    full = base.at[idx].add(z * scale)
     dev = unflatten(group_shapes(n_cables, n_stations), full)
     target, measured, lengths, payload = rows
     meas = _mapped(dev["station_frame"], start, measured)

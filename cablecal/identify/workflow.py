@@ -85,7 +85,7 @@ def load_nominal(config: str | Path) -> Robot:
 @partial(jax.jit, static_argnames=("n_cables",))
 def _residual(z, base, idx, scale, n_cables, nom, rows, frame0):
     """(N, 3) robot-frame measured minus predicted (m) for scaled free unknowns ``z``."""
-    full = base.at[idx].set(z * scale)
+    full = base.at[idx].add(z * scale)
     dev = unflatten(group_shapes(n_cables), full)
     target, measured, lengths, payload = rows
     meas = to_robot_frame(dev["frame"], frame0[0], frame0[1], measured)
@@ -158,10 +158,11 @@ def fit_rows(
         "pulley_radius_m": float(np.asarray(robot.pulley_radius_m)),
         "weight_n_per_m": float(np.asarray(robot.cable_weight_n_per_m)),
     }
+    start = layout.start
     lower = np.array(
         [
-            -nom_value[g] / s if g in LOWER_BOUNDED else -np.inf
-            for g, s in zip(groups, layout.scale[idx], strict=True)
+            -(nom_value[g] + b) / s if g in LOWER_BOUNDED else -np.inf
+            for g, s, b in zip(groups, layout.scale[idx], start[idx], strict=True)
         ]
     )
     prior = np.isfinite(layout.prior[idx]).astype(np.float64)
@@ -177,8 +178,8 @@ def fit_rows(
         progress=progress,
         strict=strict,
     )
-    full = np.zeros(len(layout.names))
-    full[idx] = fit.z * layout.scale[idx]
+    full = start.copy()
+    full[idx] += fit.z * layout.scale[idx]
     return fit, _physics(robot, _deviations(layout, full), frame0), full
 
 
@@ -188,7 +189,7 @@ def _programs(robot: Robot, rows: Rows, layout: Layout, frame0: Any) -> tuple:
     idx = np.flatnonzero(layout.free)
     n = robot.n_cables  # static; the rest are arguments of the stored programs
     rest = [
-        jnp.zeros(len(layout.names)),
+        jnp.asarray(layout.start),
         jnp.asarray(idx),
         jnp.asarray(layout.scale[idx]),
         Nominal.of(robot),
@@ -217,6 +218,28 @@ def _physics(robot: Robot, dev: dict[str, np.ndarray], frame0: Any) -> Physics:
         r_def, t_def, _ = table[frame0.default]
         return Physics(robot, dev, r_def, t_def, table, frame0.default)
     return Physics(robot, dev, rot @ frame0[0], rot @ frame0[1] + tau)
+
+
+def compose_frames(init: Physics, physics: Physics) -> Physics:
+    """``physics`` identified on rows that ``init``'s frames mapped into the robot frame, with
+    those frames put back in front of its own (a fitted correction, or the identity): the
+    physics of the rows as they were measured, station by station."""
+    rc, tc = np.asarray(physics.frame_rotation), np.asarray(physics.frame_translation_m)
+    rot = rc @ np.asarray(init.frame_rotation)
+    tr = rc @ np.asarray(init.frame_translation_m) + tc
+    if init.stations is None:
+        return dataclasses.replace(physics, frame_rotation=rot, frame_translation_m=tr)
+    table = {
+        k: (rc @ np.asarray(r), rc @ np.asarray(t) + tc, float(sc))
+        for k, (r, t, sc) in init.stations.items()
+    }
+    return dataclasses.replace(
+        physics,
+        frame_rotation=rot,
+        frame_translation_m=tr,
+        stations=table,
+        default_station=init.default_station,
+    )
 
 
 def residuals_on(
@@ -289,20 +312,30 @@ def setup(
     seed: int = 0,
     station_frame: str = "auto",
     frames: str = "per-file",
+    init: Physics | None = None,
 ) -> tuple[Robot, Rows, dict[str, Layout], StationStart | None, list[str]]:
     """Load the nominal robot and the rows (a seeded subset of ``samples`` rows when given);
     the rows' stations (:func:`cablecal.identify.stations.row_stations`, kept in
     ``rows.station``); build the layouts; refuse too few rows.
+
+    With ``init`` (an identified physics) the nominal robot is its robot, the measured points
+    are mapped into the robot frame by its frame (each row by its station's), and the layout
+    starts from its deviations (the priors of the free groups centred on them); ``config`` is
+    not read.
 
     Returns:
       ``(robot, rows, layouts, start, warnings)``: ``layouts`` maps "" (one frame) or the
       station frame kinds to try ("rigid", "similarity"; both for ``station_frame="auto"``) to
       layouts; ``start`` the stations and their start frames (None: one frame).
     """
-    robot = load_nominal(config)
+    robot = load_nominal(config) if init is None else init.robot
     if samples is not None and samples < 1:
         raise InputError(f"must be >= 1, got {samples}", param="samples")
     rows = load_rows(list(data), robot).subset(samples, seed)
+    if init is not None:
+        mapped = init.robot_frame_m(rows.measured_m, rows.station)
+        rows = dataclasses.replace(rows, measured_m=mapped, frame="robot", station=None)
+        frames = "shared"
     fixed = parse_fix(fix)
     if frame == "none":
         if rows.frame == "tracker":
@@ -322,6 +355,12 @@ def setup(
     prior = parse_priors(priors)
     if start is None:
         layouts = {"": make_layout(robot.n_cables, fixed, prior)}
+        if init is not None:
+            lay = layouts[""]
+            base = np.concatenate(
+                [np.asarray(init.deviations[g], np.float64).reshape(-1) for g in lay.shapes]
+            )
+            layouts[""] = dataclasses.replace(lay, base=base)
     else:
         kinds = ("rigid", "similarity") if station_frame == "auto" else (station_frame,)
         layouts = {
@@ -343,5 +382,8 @@ def setup(
     if any(
         np.any(np.asarray(v) != 0) for v in (e.anchor_offset_m, e.winch_scale, e.winch_homing_m)
     ):
-        warnings.append("config: its [errors] are ignored: identify starts from the nominal values")
+        if init is None:
+            warnings.append(
+                "config: its [errors] are ignored: identify starts from the nominal values"
+            )
     return robot, rows, layouts, start, warnings
