@@ -124,7 +124,12 @@ def identify_cmd(
             "weight_n_per_m 0.5.",
         ),
     ] = None,
-    loss: Annotated[Loss, typer.Option("--loss", help="l2, or huber (robust).")] = Loss.l2,
+    loss: Annotated[
+        Loss,
+        typer.Option(
+            "--loss", help="huber (robust to tracker outliers; the default) or l2 (least squares)."
+        ),
+    ] = Loss.huber,
     frame: Annotated[
         FrameMode,
         typer.Option("--frame", help="fit a rigid tracker->robot transform, or none."),

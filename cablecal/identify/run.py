@@ -78,7 +78,7 @@ def identify_robot(
     out: str | Path,
     fix: tuple[str, ...] | list[str] = (),
     priors: list[str] | dict[str, float] | None = None,
-    loss: str = "l2",
+    loss: str = "huber",
     frame: str = "fit",
     folds: int = 5,
     seed: int = 0,
@@ -100,7 +100,9 @@ def identify_robot(
       fix: parameter groups held at nominal (:data:`cablecal.identify.params.GROUPS`, short
         names such as ``anchor`` allowed).
       priors: ``NAME=SIGMA`` items (or a dict) overriding the default prior spreads.
-      loss: ``"l2"`` or ``"huber"`` (robust).
+      loss: ``"huber"`` (robust; the default: measured better on the paper's real data and on
+        simulated data with tracker outliers, equal on clean simulated data,
+        ``benchmarks/loss_bench.py``) or ``"l2"`` (least squares).
       frame: ``"fit"`` (a rigid tracker -> robot transform is fitted) or ``"none"`` (the data
         is in the robot frame).
       folds: k of the k-fold cross-validation (0: none).
