@@ -27,12 +27,8 @@ from cablecal.identify.fitcv import choose_station_frame, identify_once, station
 from cablecal.identify.params import GROUPS, parse_fix
 from cablecal.identify.report import diagnostics, parameter_table, robot_toml
 from cablecal.identify.solve import iteration_budget
-from cablecal.identify.workflow import (
-    check_options,
-    compose_frames,
-    rotvec,
-    setup,
-)
+from cablecal.identify.stations import compose_frames
+from cablecal.identify.workflow import check_options, rotvec, setup
 from cablecal.models.physics import load_physics
 from cablecal.models.sidecar import sidecar_of
 from cablecal.progress import ProgressFn

@@ -33,7 +33,7 @@ from cablecal.data.registration import register
 from cablecal.errors import InputError
 from cablecal.identify.params import group_shapes, unflatten
 from cablecal.models.frames import rotation_matrix
-from cablecal.models.physics import reached
+from cablecal.models.physics import Physics, reached
 
 __all__ = [
     "STATION_FRAMES",
@@ -45,6 +45,7 @@ __all__ = [
     "station_residual",
     "station_jacobian",
     "station_table",
+    "compose_frames",
 ]
 
 STATION_FRAMES = ("auto", "rigid", "similarity")
@@ -199,3 +200,25 @@ def station_table(
         tr = sd * rd @ (sk * rk @ start.translation0_m[k] + tk) + td
         out[name] = (rot, tr, sd * sk)
     return out
+
+
+def compose_frames(init: Physics, physics: Physics) -> Physics:
+    """``physics`` identified on rows that ``init``'s frames mapped into the robot frame, with
+    those frames put back in front of its own (a fitted correction, or the identity): the
+    physics of the rows as they were measured, station by station."""
+    rc, tc = np.asarray(physics.frame_rotation), np.asarray(physics.frame_translation_m)
+    rot = rc @ np.asarray(init.frame_rotation)
+    tr = rc @ np.asarray(init.frame_translation_m) + tc
+    if init.stations is None:
+        return dataclasses.replace(physics, frame_rotation=rot, frame_translation_m=tr)
+    table = {
+        k: (rc @ np.asarray(r), rc @ np.asarray(t) + tc, float(sc))
+        for k, (r, t, sc) in init.stations.items()
+    }
+    return dataclasses.replace(
+        physics,
+        frame_rotation=rot,
+        frame_translation_m=tr,
+        stations=table,
+        default_station=init.default_station,
+    )

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -111,6 +112,21 @@ def _deviations(layout: Layout, full: np.ndarray) -> dict[str, np.ndarray]:
     return {k: np.asarray(v, np.float64) for k, v in layout.unflatten(jnp.asarray(full)).items()}
 
 
+def _last_value(fn: Callable[[np.ndarray], np.ndarray]) -> Callable[[np.ndarray], np.ndarray]:
+    """``fn`` that returns its last result again for the same ``z`` (bytes equal): the solver
+    asks for the Jacobian at the end of each round, at the start of the next and at the end of
+    the solve, and for the residual there too, at one point (the result is not modified)."""
+    last: dict[str, Any] = {}
+
+    def call(z: np.ndarray) -> np.ndarray:
+        key = np.asarray(z, np.float64).tobytes()
+        if last.get("key") != key:
+            last["key"], last["value"] = key, fn(z)
+        return last["value"]
+
+    return call
+
+
 def fit_rows(
     robot: Robot,
     rows: Rows,
@@ -145,10 +161,12 @@ def fit_rows(
     residual, jacobian, key, rest = _programs(robot, rows, layout, frame0)
     keep = np.repeat(mask > 0, 3)
 
+    @_last_value
     def data_fn(z: np.ndarray) -> np.ndarray:
         r = np.asarray(stored_call(f"identify/residual/{key}", residual, jnp.asarray(z), *rest))
         return np.where(mask[:, None] > 0, r, 0.0)
 
+    @_last_value
     def jac_fn(z: np.ndarray) -> np.ndarray:
         j = np.asarray(stored_call(f"identify/jacobian/{key}", jacobian, jnp.asarray(z), *rest))
         return np.where(keep[:, None], j, 0.0)
@@ -218,28 +236,6 @@ def _physics(robot: Robot, dev: dict[str, np.ndarray], frame0: Any) -> Physics:
         r_def, t_def, _ = table[frame0.default]
         return Physics(robot, dev, r_def, t_def, table, frame0.default)
     return Physics(robot, dev, rot @ frame0[0], rot @ frame0[1] + tau)
-
-
-def compose_frames(init: Physics, physics: Physics) -> Physics:
-    """``physics`` identified on rows that ``init``'s frames mapped into the robot frame, with
-    those frames put back in front of its own (a fitted correction, or the identity): the
-    physics of the rows as they were measured, station by station."""
-    rc, tc = np.asarray(physics.frame_rotation), np.asarray(physics.frame_translation_m)
-    rot = rc @ np.asarray(init.frame_rotation)
-    tr = rc @ np.asarray(init.frame_translation_m) + tc
-    if init.stations is None:
-        return dataclasses.replace(physics, frame_rotation=rot, frame_translation_m=tr)
-    table = {
-        k: (rc @ np.asarray(r), rc @ np.asarray(t) + tc, float(sc))
-        for k, (r, t, sc) in init.stations.items()
-    }
-    return dataclasses.replace(
-        physics,
-        frame_rotation=rot,
-        frame_translation_m=tr,
-        stations=table,
-        default_station=init.default_station,
-    )
 
 
 def residuals_on(
