@@ -199,6 +199,8 @@ def test_cli_end_to_end(identified, data, runner):
     assert {"fit", "cv"} == set(rep["metrics"])
     assert {"raw", "linear", "physics"} <= set(rep["metrics"]["cv"])
     assert {"name", "estimate", "nominal", "se"} <= set(rep["parameters"][0])
+    # the default loss is Huber; the budget is 100 iterations (3 per free parameter beyond 33)
+    assert rep["options"]["loss"] == "huber" and rep["options"]["max_iterations"] == 100
     robot = load_robot(out)  # a normal robot config
     assert not np.any(np.asarray(robot.errors.winch_homing_m))
     assert float(robot.cable_weight_n_per_m) == pytest.approx(0.6)
