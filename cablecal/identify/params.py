@@ -190,11 +190,6 @@ class Layout:
         """Group -> deviation array from the (P,) full vector (physical units)."""
         return unflatten(self.shapes, full)
 
-    def full(self, z_free: jnp.ndarray) -> jnp.ndarray:
-        """(P,) physical deviations from the free scaled unknowns (``start + z * scale``)."""
-        idx = np.flatnonzero(self.free)
-        return jnp.asarray(self.start).at[idx].add(z_free * self.scale[idx])
-
 
 def group_shapes(n_cables: int, n_stations: int = 0) -> dict[str, tuple[int, ...]]:
     """Group -> shape of its deviation array, in the flat vector's order (:data:`GROUPS`, then

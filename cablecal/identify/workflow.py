@@ -375,11 +375,8 @@ def setup(
         )
     warnings = []
     e = robot.errors
-    if any(
+    if init is None and any(
         np.any(np.asarray(v) != 0) for v in (e.anchor_offset_m, e.winch_scale, e.winch_homing_m)
     ):
-        if init is None:
-            warnings.append(
-                "config: its [errors] are ignored: identify starts from the nominal values"
-            )
+        warnings.append("config: its [errors] are ignored: identify starts from the nominal values")
     return robot, rows, layouts, start, warnings
