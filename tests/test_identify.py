@@ -198,6 +198,9 @@ def test_cli_end_to_end(identified, data, runner):
         assert key in rep
     assert {"fit", "cv"} == set(rep["metrics"])
     assert {"raw", "linear", "physics"} <= set(rep["metrics"]["cv"])
+    # each fold's iterations (its own solve from the nominal start, as the fit's)
+    folds = rep["metrics"]["cv"]["fold_iterations"]
+    assert len(folds) == 2 and all(0 < k <= rep["options"]["max_iterations"] * 4 for k in folds)
     assert {"name", "estimate", "nominal", "se"} <= set(rep["parameters"][0])
     # the default loss is Huber; the budget is 100 iterations (3 per free parameter beyond 33)
     assert rep["options"]["loss"] == "huber" and rep["options"]["max_iterations"] == 100

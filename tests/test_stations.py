@@ -40,9 +40,9 @@ def campaign(nominal, tmp_path_factory):
     return with_st, bare
 
 
-def _run(runner, nominal_path, data, out, *extra):
+def _run(runner, nominal_path, data, out, *extra, folds=2):
     args = ["identify", str(data), "--config", str(nominal_path), "--out", str(out)]
-    args += ["--fix", FIX[0], "--fix", FIX[1], "--folds", "2", "--json", *extra]
+    args += ["--fix", FIX[0], "--fix", FIX[1], "--folds", str(folds), "--json", *extra]
     res = runner.invoke(app, args)
     assert res.exit_code == 0, res.output
     return json.loads(res.stdout)
@@ -62,7 +62,7 @@ def identified(nominal, campaign, tmp_path_factory):
     d = tmp_path_factory.mktemp("st-ident")
     runner = CliRunner()
     with_st = _run(runner, nominal, campaign[0], d / "st.toml")
-    without = _run(runner, nominal, campaign[1], d / "one.toml")
+    without = _run(runner, nominal, campaign[1], d / "one.toml", folds=0)
     return d / "st.toml", with_st, without
 
 
@@ -81,12 +81,13 @@ def test_station_frames_recover_the_planted_transform(identified):
     assert abs(scale / SCALE_B - 1) < 2e-3  # 0.2 %
     assert np.abs(tr - OFFSET_B).max() < 0.5e-3  # 0.5 mm
     assert np.abs(rot - np.eye(3)).max() < 1e-3
-    # the physics' CV error falls to the tracker noise (0.02 mm) with stations, not without
+    # the physics' CV error falls to the tracker noise (0.02 mm) with stations; one frame for
+    # both stations cannot fit even the rows it is fitted to
     cv_st = rep["metrics"]["cv"]["physics"]["mae_mm"]
-    cv_one = without["metrics"]["cv"]["physics"]["mae_mm"]
-    print(f"CV physics MAE: {cv_st:.4f} mm with stations, {cv_one:.3f} mm without")
+    fit_one = without["metrics"]["fit"]["physics"]["mae_mm"]
+    print(f"physics MAE: {cv_st:.4f} mm with stations (CV), {fit_one:.3f} mm without (fit)")
     assert cv_st < 0.05
-    assert cv_one > 1.0 and cv_one > 20 * cv_st
+    assert fit_one > 1.0 and fit_one > 20 * cv_st
     assert "stations" not in without  # data without stations: one frame, as before
 
 

@@ -101,10 +101,16 @@ def stations_report(start, kind, runs, phys, table) -> dict[str, Any]:
 
 
 def _cv(robot, rows, layout, frame0, *, folds, seed, loss, max_iterations, progress):
+    """k-fold CV of the physics. Each fold is solved from the layout's start, as the fit on all
+    rows is: the error of the procedure itself. (A fold started at that fit converged in a
+    fraction of the iterations, but on the paper's real 33 kg rows its CV physics MAE came out
+    3 % lower, 4.753 -> 4.615 mm: the start had seen the fold's held-out rows.) The CV block
+    lists each fold's iterations."""
     masks = make_folds(len(rows), folds, seed)
     res: dict[str, list[np.ndarray]] = {"raw": [], "linear": [], "physics": []}
     held_out = np.zeros((len(rows), 3))  # each row's physics residual from the fold without it
     unconverged = 0
+    iterations = []
     for f, val in enumerate(masks):
         train = (~val).astype(np.float64)
 
@@ -124,6 +130,7 @@ def _cv(robot, rows, layout, frame0, *, folds, seed, loss, max_iterations, progr
             strict=False,  # a fold only estimates the error: its last iterate is scored
         )
         unconverged += not fit.converged
+        iterations.append(int(fit.iterations))
         tr = train > 0
         meas = phys.robot_frame_m(rows.measured_m, rows.station)
         lin = fit_linear(meas[tr], rows.target_m[tr] - meas[tr])
@@ -133,6 +140,7 @@ def _cv(robot, rows, layout, frame0, *, folds, seed, loss, max_iterations, progr
         held_out[val] = res["physics"][-1]
     out: dict[str, Any] = {k: _pool(v) for k, v in res.items()}
     out["unconverged_folds"] = int(unconverged)
+    out["fold_iterations"] = iterations
     return out, held_out
 
 
