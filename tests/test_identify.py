@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -145,12 +146,24 @@ def test_commands_for_inverts_reached(nominal):
     assert np.abs(cmd - goal).max() > 1e-3  # the physics needs a correction here
 
 
-def test_recovers_known_parameters(nominal, data, tmp_path):
-    from cablecal.identify.run import identify_robot
+@pytest.fixture(scope="module")
+def identified(nominal, data, tmp_path_factory):
+    """``cablecal identify`` of both files with 2 CV folds: the robot TOML and the --json."""
+    from typer.testing import CliRunner
 
-    rep = identify_robot(
-        data, config=nominal, out=tmp_path / "r.toml", fix=FIX, frame="none", folds=0
-    )
+    out = tmp_path_factory.mktemp("ident") / "robot.toml"
+    args = ["identify", *map(str, data), "--config", str(nominal), "--out", str(out)]
+    args += ["--fix", FIX[0], "--fix", FIX[1], "--frame", "none", "--folds", "2", "--json"]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    return out, json.loads(res.stdout)
+
+
+def test_recovers_known_parameters(nominal, identified, tmp_path):
+    """The fit on all rows of the CLI run (its CV folds change nothing of it)."""
+    import shutil
+
+    toml, rep = identified
     est = {p["name"]: p for p in rep["parameters"]}
     robot = load_robot(nominal)
     for i in range(4):
@@ -171,25 +184,13 @@ def test_recovers_known_parameters(nominal, data, tmp_path):
     # a sidecar written before the winch curve existed loads as a robot without one
     from cablecal.models.physics import load_physics
 
+    shutil.copy(toml, tmp_path / "r.toml")
     side = tmp_path / "r.toml.json"
-    meta = json.loads(side.read_text())
+    meta = json.loads(Path(str(toml) + ".json").read_text())
     del meta["physics"]["deviations"]["winch_curve"]
     side.write_text(json.dumps(meta))
     old, _ = load_physics(tmp_path / "r.toml")
     assert not np.any(old.deviations["winch_curve"]) and old.deviations["winch_curve"].shape == (4,)
-
-
-@pytest.fixture(scope="module")
-def identified(nominal, data, tmp_path_factory):
-    """``cablecal identify`` of both files with 2 CV folds: the robot TOML and the --json."""
-    from typer.testing import CliRunner
-
-    out = tmp_path_factory.mktemp("ident") / "robot.toml"
-    args = ["identify", *map(str, data), "--config", str(nominal), "--out", str(out)]
-    args += ["--fix", FIX[0], "--fix", FIX[1], "--frame", "none", "--folds", "2", "--json"]
-    res = CliRunner().invoke(app, args)
-    assert res.exit_code == 0, res.output
-    return out, json.loads(res.stdout)
 
 
 def test_cli_end_to_end(identified, data, runner):
