@@ -76,7 +76,7 @@ def test_zero_weight_reproduces_straight_oracle(radius):
     rng = np.random.default_rng(0)
     with jax.enable_x64(True):
         for point, mass in zip(
-            rng.uniform([-3, -1.2, 0.3], [3, 1.2, 1.4], (6, 3)), [5, 17, 33] * 2, strict=True
+            rng.uniform([-3, -1.2, 0.3], [3, 1.2, 1.4], (6, 3)), [5.0, 17.0, 33.0] * 2, strict=True
         ):
             p, a, rest = _problem(point, rng.uniform(-1e-3, 2e-3, 4))
             ref = oracle.equilibrium(
@@ -142,8 +142,14 @@ def test_implicit_derivatives_match_finite_differences():
         th = jnp.array([1.0, 1.0, W])
         jac = jax.jacfwd(x_of)(th)
         eps = 1e-6
+
+        def x_at(t):  # concrete values, typed as the other checks pass them: their program
+            t = np.asarray(t)
+            ea, w = float(EA * t[1]), float(t[2])
+            return catenary_oracle.equilibrium(p, a, rest * t[0], ea, w, 17.0, 0.0)
+
         fd = jnp.stack(
-            [(x_of(th.at[i].add(eps)) - x_of(th.at[i].add(-eps))) / (2 * eps) for i in range(3)],
+            [(x_at(th.at[i].add(eps)) - x_at(th.at[i].add(-eps))) / (2 * eps) for i in range(3)],
             axis=1,
         )
         np.testing.assert_allclose(np.asarray(jac), np.asarray(fd), rtol=1e-5, atol=1e-9)
