@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -14,6 +13,7 @@ import pytest
 from cablecal.cli import app
 from cablecal.data.dataset import Dataset, make_meta, write_dataset
 from cablecal.models.physics import Nominal, reached
+from cablecal.models.sidecar import sidecar_of
 from cablecal.sim.config import load_robot
 
 N = 48  # rows per payload
@@ -185,8 +185,8 @@ def test_recovers_known_parameters(nominal, identified, tmp_path):
     from cablecal.models.physics import load_physics
 
     shutil.copy(toml, tmp_path / "r.toml")
-    side = tmp_path / "r.toml.json"
-    meta = json.loads(Path(str(toml) + ".json").read_text())
+    side = sidecar_of(tmp_path / "r.toml")
+    meta = json.loads(sidecar_of(toml).read_text())
     del meta["physics"]["deviations"]["winch_curve"]
     side.write_text(json.dumps(meta))
     old, _ = load_physics(tmp_path / "r.toml")

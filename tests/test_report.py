@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import json
 import re
-from pathlib import Path
 
 import pytest
 
 from cablecal.atomic import sha256_file
 from cablecal.cli import app
 from cablecal.deploy.export import model_hash
+from cablecal.models.sidecar import sidecar_of
 from cablecal.report.build import SECTIONS
 from cablecal.report.markup import fmt_mm
 
@@ -221,7 +221,7 @@ def test_identification_section_from_identify(art, tmp_path):
     rows = {(r["method"], r["by"]): r for r in summary["headline"]["rows"]}
     assert rows[("physics", "robot_17kg.toml")]["mae_mm"] == ev["physics"]["mae_mm"]
     page = out.read_text()
-    side = json.loads(Path(str(robot) + ".json").read_text())
+    side = json.loads(sidecar_of(robot).read_text())
     ident = _embedded(page)["identification"][0]
     assert [p["name"] for p in ident["parameters"]] == [p["name"] for p in side["parameters"]]
     assert ident["warnings"] == side["warnings"]

@@ -14,6 +14,7 @@ import tests.test_identify as _ti
 from cablecal.cli import app
 from cablecal.data.dataset import Dataset, make_meta, read_dataset, write_dataset
 from cablecal.models.physics import Physics
+from cablecal.models.sidecar import sidecar_of
 from cablecal.sim.config import load_robot
 from tests.test_identify import FIX, N, _one_line_error, _synthetic
 
@@ -95,7 +96,7 @@ def test_evaluate_and_the_prior_use_the_rows_stations(identified, campaign, runn
     from cablecal.learn.prior import prior_on_rows
 
     toml = identified[0]
-    side = json.loads(Path(str(toml) + ".json").read_text())
+    side = json.loads(sidecar_of(toml).read_text())
     assert set(side["physics"]["stations"]) == {"A", "B"}
     ev = runner.invoke(app, ["evaluate", str(toml), str(campaign[0]), "--json"])
     assert ev.exit_code == 0, ev.output
@@ -150,8 +151,8 @@ def test_init_re_estimates_only_the_free_groups(identified, new_payload, tmp_pat
         elif p["group"] != "station_frame":
             assert not p["free"] and p["estimate"] == before[p["name"]]["estimate"], p
     assert new["options"]["free"] == ["ea_rel"] and new["options"]["init"] == str(toml)
-    old_side = json.loads(Path(str(toml) + ".json").read_text())["physics"]["stations"]
-    new_side = json.loads(Path(str(out) + ".json").read_text())["physics"]["stations"]
+    old_side = json.loads(sidecar_of(toml).read_text())["physics"]["stations"]
+    new_side = json.loads(sidecar_of(out).read_text())["physics"]["stations"]
     assert new_side == old_side
     ev = runner.invoke(app, ["evaluate", str(out), str(new_payload), "--json"])
     assert ev.exit_code == 0, ev.output
