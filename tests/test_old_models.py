@@ -22,6 +22,7 @@ from cablecal.models.protocol import ErrorModel
 ROOT = Path(__file__).resolve().parents[1]
 FIX = ROOT / "tests" / "fixtures" / "models_0_1_0"
 EXPECTED = json.loads((FIX / "expected.json").read_text())
+F32_ATOL_M = 1e-8
 DATA = {
     "plain": ROOT / "datasets" / "example_17kg.csv",
     "physics": ROOT / "datasets" / "example_17kg.csv",
@@ -36,13 +37,16 @@ def test_old_model_predicts_as_it_did(name):
     assert isinstance(comp.model, ErrorModel)
     assert isinstance(comp.model, Sum if name == "physics" else Network)
     p, kg = np.asarray(want["position_m"]), want["payload_kg"]
-    np.testing.assert_allclose(comp.error_m(p, kg), want["error_m"], rtol=0, atol=1e-9)
+    # The networks run in float32: an output of ~30 mm carries ~4 nm per ulp, and the rounding
+    # of XLA's float32 sums changes with the CPU (an AMD EPYC without AVX-512 gave 1.7 nm off
+    # the fixture's figures). 10 nm (1e-5 mm) stays far below any figure the tool reports.
+    np.testing.assert_allclose(comp.error_m(p, kg), want["error_m"], rtol=0, atol=F32_ATOL_M)
     np.testing.assert_allclose(comp.linear_error_m(p, kg), want["linear_error_m"], atol=1e-12)
     spread = comp.error_spread_m(p, kg)
     if want["spread_m"] is None:  # one network (physics only)
         assert spread is None
     else:
-        np.testing.assert_allclose(spread, want["spread_m"], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(spread, want["spread_m"], rtol=0, atol=F32_ATOL_M)
 
 
 @pytest.mark.parametrize("name", ["plain", "aware", "physics"])
