@@ -58,7 +58,8 @@ def bench_mjx(robot, batch: int, payload: float, repeats: int) -> dict:
         np.float32(payload),
     )
     t0 = time.perf_counter()
-    compiled = fn.lower(*args).compile()
+    program = fn.lower(*args).compile()
+    compiled = lambda *a: program(*a, *fn.extra)  # noqa: E731  (budget, noise, predictor)
     compile_s = time.perf_counter() - t0
     _, ok, steps = jax.block_until_ready(compiled(*args))
     best = _time(compiled, *args, repeats=repeats)

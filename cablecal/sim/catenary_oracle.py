@@ -21,7 +21,7 @@ from cablecal.sim import oracle
 from cablecal.sim.catenary import as_floats, cable_force
 from cablecal.sim.oracle import GRAVITY_M_PER_S2
 
-__all__ = ["net_force", "newton_step", "equilibrium", "equilibrium_rest_jacobian"]
+__all__ = ["net_force", "newton_step", "equilibrium", "equilibrium_rest_jacobian", "rest_position"]
 
 _STRAIGHT_START = 10
 """Newton iterations of the straight-cable oracle that starts :func:`equilibrium`."""
@@ -219,6 +219,28 @@ def equilibrium(
     """
     x0, params = _params(x0_m, anchors_m, rest_m, ea_n, weight_n_per_m, mass_kg, radius_m)
     return _equilibrium(x0, params, iterations, cable_iterations)
+
+
+def rest_position(
+    x0_m: jax.Array,
+    anchors_m: jax.Array,
+    rest_m: jax.Array,
+    ea_n: jax.Array,
+    weight_n_per_m: jax.Array,
+    mass_kg: jax.Array,
+    radius_m: jax.Array | float,
+    *,
+    iterations: int | jax.Array,
+    cable_iterations: int = 8,
+) -> jax.Array:
+    """:func:`equilibrium`'s value (not differentiable) with a step budget that may be traced:
+    one compiled program serves every ``iterations``. Same arguments as :func:`equilibrium`.
+
+    Returns:
+      (3,) the attachment point at rest (m).
+    """
+    x0, params = _params(x0_m, anchors_m, rest_m, ea_n, weight_n_per_m, mass_kg, radius_m)
+    return _solve_x(x0, params, iterations, cable_iterations)
 
 
 def equilibrium_rest_jacobian(

@@ -55,16 +55,32 @@ def _solve(robot: Robot, world: World, rest: jax.Array, x0: jax.Array, iteration
     return jax.vmap(one)(x0, world.anchors_m, rest, world.ea_n, world.mass_kg)
 
 
-def predictor(robot: Robot, world: World, lengths_m: jax.Array, command_m: jax.Array):
+def predictor(
+    robot: Robot,
+    world: World,
+    lengths_m: jax.Array,
+    command_m: jax.Array,
+    iterations: int | jax.Array | None = None,
+):
     """(B, 3) catenary static predictor of the rest attachment point (the settle's start).
 
-    ``sim.predictor_iterations`` catenary Newton steps after a start at the straight elastic
-    cables' rest point; 0 starts the settle at the commanded attachment point.
+    ``iterations`` (default ``sim.predictor_iterations``) catenary Newton steps after a start
+    at the straight elastic cables' rest point; 0 starts the settle at the commanded
+    attachment point. A traced ``iterations`` gives one program for every count.
     """
     p = command_m + jnp.asarray(robot.attach_offset_m, command_m.dtype)
+    rest, _ = rest_lengths(world, lengths_m)
+    if iterations is not None:
+        r = jnp.asarray(robot.pulley_radius_m, p.dtype)
+        w = jnp.asarray(robot.cable_weight_n_per_m, p.dtype)
+
+        def one(x, a, L, ea, m):
+            return catenary_oracle.rest_position(x, a, L, ea, w, m, r, iterations=iterations)
+
+        x = jax.vmap(one)(p, world.anchors_m, rest, world.ea_n, world.mass_kg)
+        return jnp.where(jnp.asarray(iterations) == 0, p, x)
     if robot.sim.predictor_iterations == 0:
         return p
-    rest, _ = rest_lengths(world, lengths_m)
     return _solve(robot, world, rest, p, robot.sim.predictor_iterations)
 
 
@@ -76,6 +92,7 @@ def randomize(
     payload_kg: jax.Array,
     lengths_m: jax.Array,
     command_m: jax.Array,
+    predictor_iterations: int | jax.Array | None = None,
 ) -> tuple[Any, Any]:
     """Per-world MJX models for sagging cables (same contract as ``worlds.randomize``).
 
@@ -86,13 +103,15 @@ def randomize(
       payload_kg: () nominal payload (kg).
       lengths_m: (B, n) commanded cable lengths (m).
       command_m: (B, 3) commanded targets (m).
+      predictor_iterations: catenary Newton steps of the predictor (default
+        ``sim.predictor_iterations``; may be traced).
 
     Returns:
       ``(batched_model, in_axes)`` with the fields of ``BATCHED_FIELDS`` batched: the payload
       body at the catenary predictor, tendons without stiffness, the catenary's parameters.
     """
     world = draw_worlds(robot, keys, payload_kg)
-    x0 = predictor(robot, world, lengths_m, command_m)
+    x0 = predictor(robot, world, lengths_m, command_m, predictor_iterations)
     rest, _ = rest_lengths(world, lengths_m)
     n = robot.n_cables
     b = rest.shape[0]

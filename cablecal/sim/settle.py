@@ -7,11 +7,9 @@ MJX spatial tendons from an anchor site to the payload site with a dead-band spr
 The payload is a point mass on three slide joints (x, y, z) at the attachment point, with joint
 damping ``c = damping_per_sqrt_kg * sqrt(m)``; contacts and constraints are disabled.
 
-Pulleys (``frame.pulley_radius_m > 0``): the real cable leaves each swivelling pulley at the
-tangent exit point. The sim freezes that exit point (and the arc wrapped on the pulley) at the
-world's commanded pose: the tendon runs from the frozen exit point, and its rest length is the
-paid-out rest length minus the frozen arc. Over the few-mm settle this approximation stays in
-the micrometre range of the exact pulley law (checked against :mod:`cablecal.sim.oracle`).
+Pulleys (``frame.pulley_radius_m > 0``): the tendon runs from the cable's exit point frozen at
+the world's predicted pose (:func:`cablecal.sim.worlds.spans`; micrometres from the exact
+pulley law over the few-mm settle, checked against :mod:`cablecal.sim.oracle`).
 
 Settling starts at rest from a static predictor (``sim.predictor_iterations`` Newton steps of
 the oracle's energy, :mod:`cablecal.sim.oracle`) and runs ``check_every`` steps at a time inside a
@@ -23,14 +21,13 @@ size too (below the largest chunk), so the program holds a single copy of the st
 compile time of a separate all-worlds phase). Worlds are sharded over all ``jax.devices()``.
 
 On the CPU the settle factorises the 3x3 mass matrix with MJX's sparse (pure-JAX) LDL path
-instead of LAPACK (:func:`settle_model`). jaxlib 0.10's LAPACK kernels split a batch of more
-than ``ceil(200000 / cost)`` matrices (3x3 ``potrf`` / ``trsm``: cost 9, so > 22,223 worlds per
-device) into tasks on XLA:CPU's intra-op thread pool and block the calling pool thread until
-those tasks finish. Every ``mjx.step`` runs two independent batched Cholesky chains (forward
-acceleration, Euler's implicit damping) at the same time, one on each pool thread of a 2-core
-machine, and both then wait for tasks no free thread is left to run: a deadlock from 32,768
-worlds per chunk. The mass matrix is diagonal, so both paths give the same positions. On one
-device the traced settle program is kept on disk (:mod:`cablecal.programs`).
+instead of LAPACK (:func:`settle_model`): jaxlib 0.10 splits a batched LAPACK call of more than
+22,223 3x3 matrices into tasks on XLA:CPU's pool and blocks the calling pool thread, and the two
+concurrent Cholesky chains of every ``mjx.step`` deadlock a 2-core machine from 32,768 worlds a
+chunk. The mass matrix is diagonal, so both paths give the same positions. On one
+device the traced settle program is kept on disk (:mod:`cablecal.programs`); the step budget,
+the tracker noise and the predictor's steps are its arguments, so robots that differ only there
+share it (:func:`batch_fn`).
 """
 
 from __future__ import annotations
@@ -67,7 +64,7 @@ def settle(
     in_axes: Any,
     robot: Robot,
     *,
-    max_steps: int | None = None,
+    max_steps: int | jax.Array | None = None,
     first_steps: int | None = None,
     tail_fraction: float = 0.125,
     first_in_rounds: bool | None = None,
@@ -79,21 +76,16 @@ def settle(
     below ``sim.settle_speed_m_per_s`` and its instantaneous speed below 10x that. Settled
     worlds stop (``lax.while_loop``; under ``vmap`` finished worlds are frozen).
 
-    A vmapped while loop runs as long as its slowest world, so the settle runs in two phases:
-    every world for ``first_steps``, then only the stragglers, in rounds of ``tail_fraction``
-    of the worlds gathered into one batch, each round running its worlds to the budget. Each
-    world runs the same steps whatever the batching.
-
-    Compile time grows with every traced copy of the step (``benchmarks/RESULTS.md``): the
-    straggler rounds are one loop (one copy), and ``first_in_rounds`` runs the first phase in
-    the same loop, batch by batch (one copy in all), instead of over all worlds at once (a
-    second copy, which runs sagging cables ~30 % faster per world on the CPU).
+    The stragglers after ``first_steps`` run in rounds of ``tail_fraction`` of the worlds
+    (module docstring); each world runs the same steps whatever the batching. Every traced copy
+    of the step costs compile time: ``first_in_rounds`` keeps the first phase in that loop.
 
     Args:
       batched_model: per-world models from :func:`randomize`.
       in_axes: their ``in_axes``.
       robot: the robot (``sim`` settings).
-      max_steps: override of ``robot.sim.max_steps``.
+      max_steps: override of ``robot.sim.max_steps`` (may be a traced int32 scalar: one
+        compiled settle then serves every budget).
       first_steps: steps of the first phase (default ``check_every``: one settle test).
       tail_fraction: worlds per straggler round, as a fraction of all worlds (at least one).
       first_in_rounds: run the first phase in rounds of that size too (default: on the CPU
@@ -106,7 +98,8 @@ def settle(
     _, mjx = import_mjx()
     s = robot.sim
     budget = s.max_steps if max_steps is None else max_steps
-    first = min(budget, s.check_every if first_steps is None else first_steps)
+    first_cap = s.check_every if first_steps is None else first_steps
+    first = min(budget, first_cap) if isinstance(budget, int) else jnp.minimum(budget, first_cap)
     tol = s.settle_speed_m_per_s
     span_s = s.check_every * s.dt_s
     step = sag.stepper(mjx, robot)  # mjx.step, or the catenary force first (cable weight)
@@ -145,7 +138,7 @@ def settle(
         first_in_rounds = _first_in_rounds(b)
     n_first = -(-b // cap) if first_in_rounds else 0
     if not first_in_rounds:
-        state = run_all(batched_model, *state, jnp.int32(first))
+        state = run_all(batched_model, *state, jnp.asarray(first, jnp.int32))
     batched = [k for k in BATCHED_FIELDS if getattr(in_axes, k) == 0]
 
     def pending(c: tuple[jax.Array, Any]) -> jax.Array:
@@ -260,6 +253,12 @@ def wait_ready(arrays: tuple[jax.Array, ...], *, poll_s: float = POLL_S) -> None
         time.sleep(poll_s)
 
 
+def _program_robot(robot: Robot) -> Robot:
+    """``robot`` without the settings its settle program takes as arguments (the step budget,
+    the predictor's Newton steps): robots that differ only there share one program."""
+    return robot.replace(sim=dataclasses.replace(robot.sim, max_steps=1, predictor_iterations=0))
+
+
 def batch_fn(
     robot: Robot, chunk: int, *, noise: bool, randomize_worlds: bool, max_steps: int | None
 ) -> Callable[..., tuple[jax.Array, jax.Array, jax.Array]]:
@@ -268,28 +267,42 @@ def batch_fn(
     Worlds are sharded over all ``jax.devices()`` with ``jax.shard_map`` (each device runs its
     own early-stopping settle loop on :func:`settle_model`). Each world's key is
     ``fold_in(key, index)``, so a world's draws and noise do not depend on the chunking.
-    Returns ``(measured (C, 3), settled (C,), steps (C,))``. Compiled functions are cached per
-    configuration and chunk size.
+    Returns ``(measured (C, 3), settled (C,), steps (C,))``. The step budget, the tracker
+    noise (on or off) and the predictor's Newton steps are arguments of the compiled
+    program, not constants: robots and calls that differ only there share it. Compiled
+    functions are cached per configuration and chunk size (``f.lower(*a)`` lowers the
+    program; its compiled form takes ``(*a, *f.extra)``).
     """
     ndev = len(jax.devices())
+    shared = _program_robot(robot)
     cache_key = (
-        robot.config_hash,
-        repr(robot.sim),
+        shared.config_hash,
+        repr(shared.sim),
         repr(robot.randomization),
         chunk,
-        noise,
         randomize_worlds,
-        max_steps,
         ndev,
     )
-    if cache_key in _CACHE:
-        return _CACHE[cache_key]
+    budget = np.int32(robot.sim.max_steps if max_steps is None else max_steps)
+    extra = (budget, np.float32(1.0 if noise else 0.0), np.int32(robot.sim.predictor_iterations))
+    fn = _CACHE.get(cache_key)
+    if fn is None:
+        fn = _CACHE[cache_key] = _program(shared, chunk, randomize_worlds, ndev)
+    call = lambda *a: fn(*a, *extra)  # noqa: E731
+    call.lower = lambda *a: fn.lower(*a, *extra)  # type: ignore[attr-defined]
+    call.extra = extra  # type: ignore[attr-defined]
+    return call
+
+
+def _program(robot: Robot, chunk: int, randomize_worlds: bool, ndev: int) -> Any:
+    """The compiled ``f(key, index, command, payload, budget, noise_scale, predictor_steps)``
+    of :func:`batch_fn` for a robot of :func:`_program_robot`."""
     mjx_model = settle_model(robot)
     rounds = _first_in_rounds(chunk)
     nominal = robot if randomize_worlds else robot.replace(randomization=Randomization())
     off = jnp.asarray(robot.attach_offset_m, jnp.float32)
 
-    def local(key: jax.Array, index: jax.Array, command: jax.Array, payload: jax.Array):
+    def local(key, index, command, payload, budget, noise_scale, predictor_steps):
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(index)
         pair = jax.vmap(jax.random.split)(keys)
         model_b, in_axes = sag.world_models(
@@ -299,31 +312,30 @@ def batch_fn(
             payload_kg=payload,
             lengths_m=command_lengths(robot, command),
             command_m=command,
+            predictor_iterations=predictor_steps,
         )
-        x, ok, steps = settle(model_b, in_axes, robot, max_steps=max_steps, first_in_rounds=rounds)
+        x, ok, steps = settle(model_b, in_axes, robot, max_steps=budget, first_in_rounds=rounds)
         measured = x - off
-        if noise:
-            dist = jnp.linalg.norm(measured - jnp.asarray(robot.tracker_m, jnp.float32), axis=-1)
-            sigma = jnp.float32(robot.noise_base_m) + jnp.float32(robot.noise_per_m) * dist
-            z = jax.vmap(lambda k: jax.random.normal(k, (3,)))(pair[:, 1])
-            measured = measured + sigma[:, None] * z
-        return measured, ok, steps
+        dist = jnp.linalg.norm(measured - jnp.asarray(robot.tracker_m, jnp.float32), axis=-1)
+        sigma = jnp.float32(robot.noise_base_m) + jnp.float32(robot.noise_per_m) * dist
+        z = jax.vmap(lambda k: jax.random.normal(k, (3,)))(pair[:, 1])
+        return measured + (noise_scale * sigma)[:, None] * z, ok, steps
 
     mesh = Mesh(np.asarray(jax.devices()), ("w",))
     fn = jax.jit(
         jax.shard_map(
             local,
             mesh=mesh,
-            in_specs=(P(), P("w"), P("w"), P()),
+            in_specs=(P(), P("w"), P("w"), P(), P(), P(), P()),
             out_specs=(P("w"), P("w"), P("w")),
             check_vma=False,
         )
     )
     if ndev == 1:  # one device: the traced program is kept on disk (cablecal.programs)
-        name = f"settle/{value_digest(robot)}/{chunk}/{noise}/{randomize_worlds}/{max_steps}"
+        name = f"settle/{value_digest(robot)}/{chunk}/{randomize_worlds}"
         jitted = fn
         fn = lambda *a: stored_call(name, jitted, *a)  # noqa: E731
-    _CACHE[cache_key] = fn
+        fn.lower = jitted.lower  # type: ignore[attr-defined]
     return fn
 
 

@@ -182,12 +182,20 @@ def rest_lengths(world: World, lengths_m: jax.Array) -> tuple[jax.Array, jax.Arr
     return rest, world.ea_n[:, None] / rest
 
 
-def predictor(robot: Robot, world: World, lengths_m: jax.Array, command_m: jax.Array):
+def predictor(
+    robot: Robot,
+    world: World,
+    lengths_m: jax.Array,
+    command_m: jax.Array,
+    iterations: int | jax.Array | None = None,
+):
     """(B, 3) static predictor of the rest attachment point: the settle's initial state.
 
-    ``sim.predictor_iterations`` Newton steps of the oracle's energy (exact pulley law when
-    the radius is > 0) from the commanded attachment point.
+    ``iterations`` (default ``sim.predictor_iterations``; a traced count is fine, so one
+    compiled settle serves every count) Newton steps of the oracle's energy (exact pulley law
+    when the radius is > 0) from the commanded attachment point.
     """
+    count = robot.sim.predictor_iterations if iterations is None else iterations
     p = command_m + jnp.asarray(robot.attach_offset_m, command_m.dtype)
     rest, k = rest_lengths(world, lengths_m)
     r = float(np.asarray(robot.pulley_radius_m))
@@ -196,7 +204,7 @@ def predictor(robot: Robot, world: World, lengths_m: jax.Array, command_m: jax.A
         def step(_: int, xx: jax.Array) -> jax.Array:
             return newton_step(xx, a, L, kk, m, radius_m=r, pulley=r > 0.0, line_search=4)
 
-        return jax.lax.fori_loop(0, robot.sim.predictor_iterations, step, x)
+        return jax.lax.fori_loop(0, count, step, x)
 
     return jax.vmap(one)(p, world.anchors_m, rest, k, world.mass_kg)
 
@@ -235,6 +243,7 @@ def randomize(
     payload_kg: jax.Array,
     lengths_m: jax.Array,
     command_m: jax.Array,
+    predictor_iterations: int | jax.Array | None = None,
 ) -> tuple[Any, Any]:
     """Per-world MJX models (domain randomisation, in the manner of mujoco_playground).
 
@@ -251,6 +260,8 @@ def randomize(
       payload_kg: () nominal payload (kg).
       lengths_m: (B, n) commanded cable lengths (m).
       command_m: (B, 3) commanded targets (m).
+      predictor_iterations: Newton steps of the static predictor (default
+        ``sim.predictor_iterations``; may be traced).
 
     Straight cables only: with cable weight (``robot.has_sag``) the worlds come from
     :func:`cablecal.sim.sag.randomize` (catenary force per step, catenary predictor);
@@ -263,7 +274,7 @@ def randomize(
     if robot.has_sag:
         raise ValueError("a robot with cable weight needs cablecal.sim.sag.randomize")
     world = draw_worlds(robot, keys, payload_kg)
-    x0 = predictor(robot, world, lengths_m, command_m)
+    x0 = predictor(robot, world, lengths_m, command_m, predictor_iterations)
     return _apply_spans(mjx_model, spans(robot, world, lengths_m, x0), robot, x0)
 
 
