@@ -160,16 +160,20 @@ def fit_rows(
     idx = np.flatnonzero(layout.free)
     residual, jacobian, key, rest = _programs(robot, rows, layout, frame0)
     keep = np.repeat(mask > 0, 3)
+    n_rows, n_free, n_pad = len(rows), len(idx), int(rest[1].shape[0]) - len(idx)
+
+    def padded(z: np.ndarray) -> jax.Array:
+        return jnp.asarray(np.concatenate([np.asarray(z, np.float64), np.zeros(n_pad)]))
 
     @_last_value
     def data_fn(z: np.ndarray) -> np.ndarray:
-        r = np.asarray(stored_call(f"identify/residual/{key}", residual, jnp.asarray(z), *rest))
-        return np.where(mask[:, None] > 0, r, 0.0)
+        r = stored_call(f"identify/residual/{key}", residual, padded(z), *rest)
+        return np.where(mask[:, None] > 0, np.asarray(r)[:n_rows], 0.0)
 
     @_last_value
     def jac_fn(z: np.ndarray) -> np.ndarray:
-        j = np.asarray(stored_call(f"identify/jacobian/{key}", jacobian, jnp.asarray(z), *rest))
-        return np.where(keep[:, None], j, 0.0)
+        j = stored_call(f"identify/jacobian/{key}", jacobian, padded(z), *rest)
+        return np.where(keep[:, None], np.asarray(j)[: 3 * n_rows, :n_free], 0.0)
 
     groups = np.asarray(layout.groups)[idx]
     nom_value = {
@@ -201,18 +205,37 @@ def fit_rows(
     return fit, _physics(robot, _deviations(layout, full), frame0), full
 
 
+FREE_BUCKET = 8
+"""The free unknowns of an identify program are padded to a multiple of this (unknowns of
+scale 0 whose index lies past the parameter vector: their updates are dropped, their Jacobian
+columns cut off), so layouts that free a few groups more or fewer share one compiled program."""
+ROW_BUCKET = 32
+"""Rows are padded to a multiple of this (copies of the first row, cut off again), so row
+counts close to each other share the program; at most 31 extra rows."""
+
+
+def _pad_rows(a: np.ndarray, n: int) -> jax.Array:
+    a = np.asarray(a)
+    return jnp.asarray(np.concatenate([a, np.repeat(a[:1], n - len(a), axis=0)]))
+
+
 def _programs(robot: Robot, rows: Rows, layout: Layout, frame0: Any) -> tuple:
-    """``(residual, jacobian, key, rest)``: the residual and Jacobian of the rows as functions
-    of ``(z, *rest)``, and the name of their stored programs (one frame, or one per station)."""
+    """``(residual, jacobian, key, rest)``: the residual and Jacobian of the padded rows as
+    functions of ``(z, *rest)`` (``z`` padded to ``len(rest[1])`` unknowns), and the name of
+    their stored programs (one frame, or one per station). Padding: :data:`FREE_BUCKET`,
+    :data:`ROW_BUCKET`."""
     idx = np.flatnonzero(layout.free)
+    n_free = -(-max(len(idx), 1) // FREE_BUCKET) * FREE_BUCKET
+    beyond = np.full(n_free - len(idx), len(layout.start))  # out of bounds: dropped
+    n_rows = -(-len(rows) // ROW_BUCKET) * ROW_BUCKET
     n = robot.n_cables  # static; the rest are arguments of the stored programs
     rest = [
         jnp.asarray(layout.start),
-        jnp.asarray(idx),
-        jnp.asarray(layout.scale[idx]),
+        jnp.asarray(np.concatenate([idx, beyond])),
+        jnp.asarray(np.concatenate([layout.scale[idx], np.zeros(len(beyond))])),
         Nominal.of(robot),
         tuple(
-            jnp.asarray(a)
+            _pad_rows(a, n_rows)
             for a in (rows.target_m, rows.measured_m, rows.lengths_m, rows.payload_kg)
         ),
     ]
@@ -220,7 +243,9 @@ def _programs(robot: Robot, rows: Rows, layout: Layout, frame0: Any) -> tuple:
         s = len(frame0.labels)
         residual = lambda zz, *a: station_residual(zz, *a[:3], n, s, *a[3:])  # noqa: E731
         jacobian = lambda zz, *a: station_jacobian(zz, *a[:3], n, s, *a[3:])  # noqa: E731
-        return residual, jacobian, f"stations/{n}/{s}", (*rest, frame0.arrays())
+        index, *frames = frame0.arrays()
+        start = (_pad_rows(index, n_rows), *frames)
+        return residual, jacobian, f"stations/{n}/{s}", (*rest, start)
     residual = lambda zz, *a: _residual(zz, *a[:3], n, *a[3:])  # noqa: E731
     jacobian = lambda zz, *a: _jacobian(zz, *a[:3], n, *a[3:])  # noqa: E731
     return residual, jacobian, str(n), (*rest, (jnp.asarray(frame0[0]), jnp.asarray(frame0[1])))
