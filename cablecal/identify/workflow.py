@@ -47,13 +47,7 @@ from cablecal.identify.stations import (
     station_table,
 )
 from cablecal.metrics import error_metrics
-from cablecal.models.physics import (
-    Nominal,
-    Physics,
-    reached,
-    rotation_matrix,
-    to_robot_frame,
-)
+from cablecal.models.physics import Nominal, Physics, reached, rotation_matrix, to_robot_frame
 from cablecal.models.prior import PhysicsPrior
 from cablecal.programs import stored_call
 from cablecal.progress import ProgressFn
@@ -206,12 +200,10 @@ def fit_rows(
 
 
 FREE_BUCKET = 8
-"""The free unknowns of an identify program are padded to a multiple of this (unknowns of
-scale 0 whose index lies past the parameter vector: their updates are dropped, their Jacobian
-columns cut off), so layouts that free a few groups more or fewer share one compiled program."""
+"""Free unknowns are padded to a multiple of this (scale 0, index past the parameter vector:
+updates dropped, Jacobian columns cut off): nearby layouts share one compiled program."""
 ROW_BUCKET = 32
-"""Rows are padded to a multiple of this (copies of the first row, cut off again), so row
-counts close to each other share the program; at most 31 extra rows."""
+"""Rows are padded to a multiple of this (copies of the first row, cut off again)."""
 
 
 def _pad_rows(a: np.ndarray, n: int) -> jax.Array:

@@ -254,8 +254,7 @@ def wait_ready(arrays: tuple[jax.Array, ...], *, poll_s: float = POLL_S) -> None
 
 
 def _program_robot(robot: Robot) -> Robot:
-    """``robot`` without the settings its settle program takes as arguments (the step budget,
-    the predictor's Newton steps): robots that differ only there share one program."""
+    """``robot`` without the settings its settle program takes as arguments."""
     return robot.replace(sim=dataclasses.replace(robot.sim, max_steps=1, predictor_iterations=0))
 
 
@@ -267,22 +266,14 @@ def batch_fn(
     Worlds are sharded over all ``jax.devices()`` with ``jax.shard_map`` (each device runs its
     own early-stopping settle loop on :func:`settle_model`). Each world's key is
     ``fold_in(key, index)``, so a world's draws and noise do not depend on the chunking.
-    Returns ``(measured (C, 3), settled (C,), steps (C,))``. The step budget, the tracker
-    noise (on or off) and the predictor's Newton steps are arguments of the compiled
-    program, not constants: robots and calls that differ only there share it. Compiled
-    functions are cached per configuration and chunk size (``f.lower(*a)`` lowers the
-    program; its compiled form takes ``(*a, *f.extra)``).
+    Returns ``(measured (C, 3), settled (C,), steps (C,))``. The step budget, the noise (on or
+    off) and the predictor's steps are arguments of the program (module docstring), cached per
+    configuration and chunk size; ``f.lower(*a)`` lowers it, compiled it takes ``(*a, *f.extra)``.
     """
     ndev = len(jax.devices())
     shared = _program_robot(robot)
-    cache_key = (
-        shared.config_hash,
-        repr(shared.sim),
-        repr(robot.randomization),
-        chunk,
-        randomize_worlds,
-        ndev,
-    )
+    cache_key = (shared.config_hash, repr(shared.sim), repr(robot.randomization), chunk)
+    cache_key += (randomize_worlds, ndev)
     budget = np.int32(robot.sim.max_steps if max_steps is None else max_steps)
     extra = (budget, np.float32(1.0 if noise else 0.0), np.int32(robot.sim.predictor_iterations))
     fn = _CACHE.get(cache_key)
@@ -322,15 +313,8 @@ def _program(robot: Robot, chunk: int, randomize_worlds: bool, ndev: int) -> Any
         return measured + (noise_scale * sigma)[:, None] * z, ok, steps
 
     mesh = Mesh(np.asarray(jax.devices()), ("w",))
-    fn = jax.jit(
-        jax.shard_map(
-            local,
-            mesh=mesh,
-            in_specs=(P(), P("w"), P("w"), P(), P(), P(), P()),
-            out_specs=(P("w"), P("w"), P("w")),
-            check_vma=False,
-        )
-    )
+    specs = {"in_specs": (P(), P("w"), P("w"), P(), P(), P(), P()), "check_vma": False}
+    fn = jax.jit(jax.shard_map(local, mesh=mesh, out_specs=(P("w"),) * 3, **specs))
     if ndev == 1:  # one device: the traced program is kept on disk (cablecal.programs)
         name = f"settle/{value_digest(robot)}/{chunk}/{randomize_worlds}"
         jitted = fn
