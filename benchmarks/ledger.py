@@ -210,6 +210,23 @@ def _git_head(tool: Path) -> str | None:
     return r.stdout.decode().strip() or None
 
 
+def cpu_fingerprint() -> str:
+    """The CPU model and its widest vector extension (``/proc/cpuinfo``): XLA's float32
+    kernels round differently on AVX-512 and AVX2 machines, and the ledger's chaotic cases
+    move with that rounding (RESULTS: the same code, real 17 -> 33 kg n=20, 1.422 and 1.528
+    mm on two CPUs)."""
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.processor() or platform.machine()
+    fields = dict(
+        (k.strip(), v.strip()) for k, _, v in (ln.partition(":") for ln in info.splitlines()) if v
+    )
+    flags = set(fields.get("flags", "").split())
+    isa = next((f for f in ("avx512f", "avx2", "avx", "sse4_2") if f in flags), "base")
+    return f"{fields.get('model name', platform.machine())}, {isa}"
+
+
 def _document(args, results: dict, t0: float) -> dict:
     return {
         "tool": str(args.tool),
@@ -217,6 +234,7 @@ def _document(args, results: dict, t0: float) -> dict:
         "quick": args.quick,
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.python_version()}",
+        "cpu": cpu_fingerprint(),
         "wall_s": round(time.perf_counter() - t0, 1),
         "metric": "per-axis MAE on held-out rows, mm (evaluate --json: model.mae_mm)",
         "cases": results,

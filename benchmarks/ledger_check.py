@@ -9,6 +9,13 @@ as improvements (a reason to commit a new baseline with the change that made the
   python benchmarks/ledger_check.py                # run the full ledger, then compare
   python benchmarks/ledger_check.py --run benchmarks/ledger.json   # compare an existing run
   python benchmarks/ledger_check.py --run X.json --baseline benchmarks/ledger_1f01581.json
+  python benchmarks/ledger_check.py --quick --ref /tmp/parent   # baseline: that tree, here
+
+The figures depend on the CPU as well as on the code: XLA rounds float32 differently on
+AVX-512 and AVX2 machines, and the chaotic cases move with it (the same code gave real 17 -> 33
+kg n=20 1.422 mm on the baseline's CPU and 1.528 on another). Each run records its CPU; on a
+CPU other than the baseline's the check says so, and ``--ref DIR`` (the parent commit in a git
+worktree) runs the same cases with that tree on this machine and compares against them.
 """
 
 from __future__ import annotations
@@ -65,19 +72,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--run", type=Path, default=None, help="compare this ledger JSON (no run)")
     ap.add_argument("--baseline", type=Path, default=BASELINE)
     ap.add_argument("--tool", type=Path, default=None, help="source tree to run (ledger --tool)")
+    ap.add_argument(
+        "--ref", type=Path, default=None, help="run this source tree too; it is the baseline"
+    )
     args = ap.parse_args(argv)
-    run_path = args.run
+    run_path, base_path = args.run, args.baseline
+    kind = "quick" if args.quick else "full"
     if run_path is None:
-        sys.path.insert(0, str(ROOT / "benchmarks"))
-        import ledger
-
-        run_path = (
-            ROOT / "benchmarks" / "out" / f"ledger_check_{'quick' if args.quick else 'full'}.json"
-        )
-        extra = ["--tool", str(args.tool)] if args.tool else []
-        ledger.main([*(["--quick"] if args.quick else []), "--out", str(run_path), *extra])
+        run_path = ROOT / "benchmarks" / "out" / f"ledger_check_{kind}.json"
+        _run_ledger(args.quick, run_path, args.tool)
+    if args.ref is not None:
+        base_path = run_path.with_name(f"{run_path.stem}_ref.json")
+        _run_ledger(args.quick, base_path, args.ref)
     run = json.loads(run_path.read_text())
-    base = json.loads(args.baseline.read_text())
+    base = json.loads(base_path.read_text())
+    if run.get("cpu") != base.get("cpu"):
+        print(
+            f"note: baseline CPU {base.get('cpu', 'not recorded')}, this run's "
+            f"{run.get('cpu', 'not recorded')}; float32 rounding differs between CPUs and moves "
+            "the chaotic cases: compare with --ref (the parent tree) on one machine"
+        )
     rows, ok = compare(run, base)
     print(f"\n{'case':44s} {'baseline':>9s} {'run':>9s} {'diff':>8s} {'band':>7s}  verdict")
     for r in rows:
@@ -88,8 +102,16 @@ def main(argv: list[str] | None = None) -> int:
             )
         else:
             print(f"{r['case']:44s} {'':>36s}  {r['verdict']} {r.get('why', '')}")
-    print(f"\n{'PASS' if ok else 'FAIL'}: {run_path} against {args.baseline}")
+    print(f"\n{'PASS' if ok else 'FAIL'}: {run_path} against {base_path}")
     return 0 if ok else 1
+
+
+def _run_ledger(quick: bool, out: Path, tool: Path | None) -> None:
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import ledger
+
+    extra = ["--tool", str(tool)] if tool else []
+    ledger.main([*(["--quick"] if quick else []), "--out", str(out), *extra])
 
 
 if __name__ == "__main__":

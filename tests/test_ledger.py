@@ -63,3 +63,29 @@ def test_committed_baseline_covers_every_case():
     assert len(set(names)) == len(names)
     assert set(doc["cases"]) == set(names)
     assert any(c.quick for c in CASES) and all(len(c.seeds) >= 2 for c in CASES)
+
+
+def test_another_cpu_is_named_and_ref_runs_the_baseline_here(tmp_path, capsys, monkeypatch):
+    """A run on a CPU other than the baseline's says so; ``--ref DIR`` runs that tree on this
+    machine and compares against it (the committed baseline is not read)."""
+    base, run = tmp_path / "base.json", tmp_path / "run.json"
+    base.write_text(json.dumps(dict(_doc(a={"mean_mm": 1.0, "band_mm": 0.05}), cpu="X, avx512f")))
+    run.write_text(json.dumps(dict(_doc(a={"mean_mm": 1.2, "band_mm": 0.05}), cpu="Y, avx2")))
+    assert ledger_check.main(["--run", str(run), "--baseline", str(base)]) == 1
+    assert "baseline CPU X, avx512f, this run's Y, avx2" in capsys.readouterr().out
+    calls = []
+
+    def fake_ledger(argv):  # the reference tree, run here: same CPU, same figure
+        out = Path(argv[argv.index("--out") + 1])
+        calls.append(argv)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(dict(_doc(a={"mean_mm": 1.2, "band_mm": 0.05}), cpu="Y, avx2")))
+        return 0
+
+    monkeypatch.setattr(ledger, "main", fake_ledger)
+    assert ledger_check.main(["--run", str(run), "--ref", str(tmp_path / "parent")]) == 0
+    out = capsys.readouterr().out
+    assert "note:" not in out and "PASS" in out
+    assert calls == [["--out", calls[0][1], "--tool", str(tmp_path / "parent")]]
+    assert calls[0][1] == str(tmp_path / "run_ref.json")  # beside the run, not in the repo
+    assert ledger.cpu_fingerprint()  # this machine's, as every run records it
