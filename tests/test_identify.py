@@ -112,9 +112,13 @@ def test_weight_derivative_at_zero_weight_sees_slack_cables(default_config):
         def at(w):
             return _reached(robot, {**dev, "weight_n_per_m": w}, t, 33.0, lengths)
 
-        jac = np.asarray(jax.jacfwd(at)(jnp.float64(0.0)))
+        def value_and_slope(w):  # one compiled program for the derivative and the values
+            x, dx = jax.jvp(at, (jnp.float64(w),), (jnp.float64(1.0),))
+            return np.asarray(x), np.asarray(dx)
+
+        jac = value_and_slope(0.0)[1]
         h = 1e-3  # a slack cable pulls in proportion to a small weight: the slope from 0 on
-        fd = (np.asarray(at(jnp.float64(2 * h))) - np.asarray(at(jnp.float64(h)))) / h
+        fd = (value_and_slope(2 * h)[0] - value_and_slope(h)[0]) / h
     assert np.abs(fd).max() > 1e-4  # the slack cable's pull moves the payload (m per N/m)
     np.testing.assert_allclose(jac, fd, rtol=0.05, atol=1e-6)
 
