@@ -45,12 +45,21 @@ ORACLE_ITERATIONS = 12
 """Catenary Newton steps of :func:`oracle_positions` (after the straight-cable start)."""
 
 
-def _solve(robot: Robot, world: World, rest: jax.Array, x0: jax.Array, iterations: int):
+def _solve(
+    robot: Robot,
+    world: World,
+    rest: jax.Array,
+    x0: jax.Array,
+    iterations: int | jax.Array,
+    solver: Callable[..., jax.Array] = catenary_oracle.equilibrium,
+):
+    """(B, 3) catenary rest points of the worlds by ``solver``: ``catenary_oracle.equilibrium``,
+    or ``catenary_oracle.rest_position`` for a traced ``iterations``."""
     r = jnp.asarray(robot.pulley_radius_m, x0.dtype)
     w = jnp.asarray(robot.cable_weight_n_per_m, x0.dtype)
 
     def one(x: jax.Array, a: jax.Array, L: jax.Array, ea: jax.Array, m: jax.Array) -> jax.Array:
-        return catenary_oracle.equilibrium(x, a, L, ea, w, m, r, iterations=iterations)
+        return solver(x, a, L, ea, w, m, r, iterations=iterations)
 
     return jax.vmap(one)(x0, world.anchors_m, rest, world.ea_n, world.mass_kg)
 
@@ -71,13 +80,7 @@ def predictor(
     p = command_m + jnp.asarray(robot.attach_offset_m, command_m.dtype)
     rest, _ = rest_lengths(world, lengths_m)
     if iterations is not None:
-        r = jnp.asarray(robot.pulley_radius_m, p.dtype)
-        w = jnp.asarray(robot.cable_weight_n_per_m, p.dtype)
-
-        def one(x, a, L, ea, m):
-            return catenary_oracle.rest_position(x, a, L, ea, w, m, r, iterations=iterations)
-
-        x = jax.vmap(one)(p, world.anchors_m, rest, world.ea_n, world.mass_kg)
+        x = _solve(robot, world, rest, p, iterations, catenary_oracle.rest_position)
         return jnp.where(jnp.asarray(iterations) == 0, p, x)
     if robot.sim.predictor_iterations == 0:
         return p
