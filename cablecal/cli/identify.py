@@ -87,6 +87,14 @@ def _render(r: dict[str, Any]) -> None:
             ["station", "rows", "tx mm", "ty mm", "tz mm", "rotation mrad", "scale - 1 (ppm)"],
             srows,
         )
+    reg = r.get("regions")
+    if reg:
+        cv = reg["cv_physics_mae_mm"]
+        out_console.print(
+            f"regions ({reg['mode']}): {'kept' if reg['kept'] else 'not kept'}; planes "
+            f"{reg['plane']['equation']}; CV physics MAE {cv['one_frame']} mm with one frame, "
+            f"{cv['regions']} mm with {len(reg['plane']['labels'])} regions"
+        )
     fixed = ", ".join(r["options"]["fix"]) or "none"
     out_console.print(f"fixed groups: {fixed}")
     out_console.print(f"wrote {r['out']} and {r['sidecar']}")
@@ -184,6 +192,15 @@ def identify_cmd(
             "are held at the init's values).",
         ),
     ] = None,
+    regions: Annotated[
+        str,
+        typer.Option(
+            "--regions",
+            help="Split the workspace by vertical planes, one tracker frame per side under one "
+            "physics: auto (search one plane, kept only where CV is better), N (2-4 regions, "
+            "parallel planes) or none.",
+        ),
+    ] = "none",
     as_json: JsonOpt = False,
 ) -> None:
     """Identify anchors, winch scale/homing/curve, EA, offsets, pulleys, sag and the tracker frame.
@@ -213,6 +230,7 @@ def identify_cmd(
             frames=frames,
             init=init,
             free=free or (),
+            regions=regions,
             progress=progress,
         )
     for w in result["warnings"]:

@@ -25,10 +25,12 @@ import numpy as np
 from cablecal import __version__
 from cablecal.atomic import sha256_file
 from cablecal.data.dataset import created_at
-from cablecal.deploy.table import TABLE_FORMATS, Table, grid_targets, interpolate, write_table
+from cablecal.deploy.gridcheck import interpolation_error, refine, regions_of, suggest_grid
+from cablecal.deploy.table import TABLE_FORMATS, Table, grid_targets, write_table
 from cablecal.errors import InputError
 from cablecal.learn.payload import extrapolation_kg, payload_check, trained_payloads
 from cablecal.models.modeldir import load_compensator
+from cablecal.models.regions import straddling_cells, straddling_points
 from cablecal.progress import ProgressFn
 from cablecal.sim.config import load_robot
 from cablecal.sim.robot import Robot, command_lengths
@@ -102,57 +104,13 @@ def build_table(
         far = [extrapolation_kg(trained_payloads(comp.meta) or [], v) > 0 for v in kg]
         extra = extrapolated(comp.meta, targets) | np.asarray(far)
     cables = np.asarray(command_lengths(robot, command), dtype=np.float64)
-    return Table(
-        lo, hi, tuple(shape), targets, command, cables, extra, dict(meta or {}), payloads_kg
-    )
-
-
-def interpolation_error(
-    comp: Any, table: Table, *, points: int = 2000, seed: int = 0, tolerance_mm: float = 0.1
-) -> dict[str, Any]:
-    """|interpolated table - model command| at random off-grid points of the table's box
-    (and, 4-D, at random payloads between the first and last grid payloads).
-
-    Args:
-      comp: the compensator.
-      table: the table.
-      points: number of random check points.
-      seed: their seed.
-      tolerance_mm: for the fraction of points above it.
-
-    Returns:
-      ``mean_mm``, ``p99_mm``, ``max_mm``, ``above_tolerance`` (fraction) and ``worst_m``
-      (the check point with the largest error; ``worst_payload_kg`` for a 4-D table).
-    """
-    rng = np.random.default_rng(seed)
-    p = rng.uniform(table.lo_m, table.hi_m, size=(points, 3))
-    if table.payloads_kg is None:
-        interp, model = interpolate(table, p), comp.command_m(p)
-    else:
-        kg = rng.uniform(table.payloads_kg[0], table.payloads_kg[-1], size=points)
-        interp, model = interpolate(table, p, kg), comp.command_m(p, kg)
-    err = np.linalg.norm(interp - np.asarray(model), axis=1) * 1e3
-    out = {
-        "mean_mm": float(err.mean()),
-        "p99_mm": float(np.percentile(err, 99)),
-        "max_mm": float(err.max()),
-        "above_tolerance": float(np.mean(err > tolerance_mm)),
-        "worst_m": p[int(np.argmax(err))].tolist(),
-    }
-    if table.payloads_kg is not None:
-        out["worst_payload_kg"] = float(kg[int(np.argmax(err))])
-    return out
-
-
-def suggest_grid(shape, max_mm: float, tolerance_mm: float) -> tuple[int, int, int]:
-    """Grid that should meet the tolerance (trilinear error falls with the spacing squared)."""
-    factor = math.sqrt(max(max_mm, 1e-12) / tolerance_mm) * 1.15
-    return tuple(max(n, int(math.ceil((n - 1) * factor)) + 1) for n in shape)
-
-
-def refine(shape) -> tuple[int, int, int]:
-    """Halve the grid spacing: n -> 2n - 1 points per axis (old points stay grid points)."""
-    return tuple(2 * n - 1 for n in shape)
+    regions, boundary = regions_of(comp), None
+    meta = dict(meta or {})
+    if regions is not None:
+        boundary, _ = straddling_points(regions, lo, hi, shape)
+        boundary = np.tile(boundary, 1 if payloads_kg is None else len(payloads_kg))
+        meta["regions"] = regions.to_dict()
+    return Table(lo, hi, tuple(shape), targets, command, cables, extra, meta, payloads_kg, boundary)
 
 
 def _check_args(fmt: str, tolerance_mm: float, grid: tuple[int, int, int] | None) -> None:
@@ -370,6 +328,16 @@ def export_table(
             f"{n_extra} of {len(table.target_m)} grid points lie outside the model's "
             f"training box{'' if kg is None else ' or payloads'} (extrapolated)"
         )
+    n_cells = 0
+    if table.region_boundary is not None:
+        regions = regions_of(comp)
+        n_cells = int(straddling_cells(regions, table.lo_m, table.hi_m, shape).sum())
+        if n_cells:
+            warnings.append(
+                f"{n_cells} grid cells straddle a region boundary of the physics "
+                f"({regions.equation()}): interpolation there blends two regions' corrections "
+                "(their corners are flagged in the JSON table's region_boundary)"
+            )
     path = write_table(table, out, fmt)
     return {
         **preport,
@@ -385,6 +353,7 @@ def export_table(
         "tolerance_mm": tolerance_mm,
         "within_tolerance": within,
         "extrapolated": n_extra,
+        "region_boundary_cells": n_cells,
         "max_correction_mm": float(
             np.linalg.norm(table.command_m - table.target_m, axis=1).max() * 1e3
         ),

@@ -65,6 +65,9 @@ class Table:
         4-D, beyond its trained payloads).
       meta: grid metadata (units, model hash, created_at, ...).
       payloads_kg: (P,) increasing payloads of a 4-D table (kg), or None (3-D).
+      region_boundary: (N,) True at the corners of cells that straddle a region boundary of
+        the model's physics (:mod:`cablecal.models.regions`; interpolation there blends two
+        regions' frames), or None (no regions).
     """
 
     lo_m: np.ndarray
@@ -76,6 +79,7 @@ class Table:
     extrapolated: np.ndarray
     meta: dict[str, Any] = dataclasses.field(default_factory=dict)
     payloads_kg: np.ndarray | None = None
+    region_boundary: np.ndarray | None = None
 
     @property
     def columns(self) -> list[str]:
@@ -212,6 +216,8 @@ def table_to_text(t: Table, fmt: str) -> str:
         }
         if four:
             doc["payloads_kg"] = [float(v) for v in t.payloads_kg]
+        if t.region_boundary is not None:
+            doc["region_boundary"] = t.region_boundary.astype(int).tolist()
         return json.dumps(doc, indent=1) + "\n"
     if fmt == "c":
         return c_header(t)
@@ -238,7 +244,7 @@ def read_table(path: str | Path) -> Table:
         if text.lstrip().startswith("{"):
             doc = json.loads(text)
             vals = np.asarray(doc["rows"], dtype=np.float64)
-            meta = {k: doc[k] for k in doc if k not in ("rows", "extrapolated")}
+            meta = {k: doc[k] for k in doc if k not in ("rows", "extrapolated", "region_boundary")}
             four = "payload_kg" in doc.get("columns", [])
         else:
             header = text.splitlines()[0].split(",")

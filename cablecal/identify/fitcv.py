@@ -22,10 +22,16 @@ __all__ = ["HELD_OUT_MAX_ROWS", "identify_once", "choose_station_frame", "statio
 
 
 def identify_once(
-    robot, rows, layout, frame0, *, kind, folds, seed, loss, max_iterations, progress
+    robot, rows, layout, frame0, *, kind, folds, seed, loss, max_iterations, progress, warm=None
 ):
     """One identification of the rows with ``layout``: the fit on all rows, its metrics, and
-    the k-fold CV. Returns ``(fit, physics, full, fit_metrics, cv, held_out, warnings)``."""
+    the k-fold CV. Returns ``(fit, physics, full, fit_metrics, cv, held_out, warnings,
+    fold_full)`` (``fold_full``: each fold's (P,) deviations).
+
+    ``warm``: ``(layout, full, fold_full)`` of another identification of the same rows and
+    folds; each solve starts at its counterpart's values of the parameters both layouts share
+    (the single ``frame`` group excepted), the rest at the start. A fold's start saw only that
+    fold's training rows, so its CV stays the procedure's own."""
     stage = f"fit ({kind} station frames)" if kind else "fit"
     max_iterations = max_iterations or iteration_budget(layout.n_free)
 
@@ -42,17 +48,34 @@ def identify_once(
         loss=loss,
         max_iterations=max_iterations,
         progress=main_part,
+        z0=None if warm is None else warm_start(layout, warm[0], warm[1]),
     )
     meas = phys.robot_frame_m(rows.measured_m, rows.station)
     lin = fit_linear(meas, rows.target_m - meas)
     fit_metrics = metrics_on(phys, rows, np.ones(len(rows), bool), lin)
     notes = [] if fit.note is None else [fit.note]
     if not folds:
-        return fit, phys, full, fit_metrics, None, None, notes
+        return fit, phys, full, fit_metrics, None, None, notes, []
     how = {"folds": folds, "seed": seed, "loss": loss, "max_iterations": max_iterations}
-    cv, resid = _cv(robot, rows, layout, frame0, progress=progress, **how)
+    starts = None
+    if warm is not None:
+        starts = [warm_start(layout, warm[0], f) for f in warm[2]]
+    cv, resid, fold_full = _cv(robot, rows, layout, frame0, progress=progress, starts=starts, **how)
     warn = notes + _cv_warnings(cv, folds, max_iterations)
-    return fit, phys, full, fit_metrics, cv, _held_out_table(rows, resid), warn
+    return fit, phys, full, fit_metrics, cv, _held_out_table(rows, resid), warn, fold_full
+
+
+def warm_start(layout, other, full: np.ndarray) -> np.ndarray:
+    """The scaled free unknowns of ``layout`` at the values that ``full`` (the (P',) deviations
+    of layout ``other``) gives the parameters of the same name, but the single ``frame``
+    group; 0 (the layout's start) for the rest."""
+    at = {n: i for i, n in enumerate(other.names) if other.groups[i] != "frame"}
+    idx = np.flatnonzero(layout.free)
+    z = np.zeros(len(idx))
+    for j, i in enumerate(idx):
+        if layout.names[i] in at:
+            z[j] = (full[at[layout.names[i]]] - layout.start[i]) / layout.scale[i]
+    return z
 
 
 def choose_station_frame(runs: dict[str, tuple], folds: int) -> tuple[str, list[str]]:
@@ -100,7 +123,7 @@ def stations_report(start, kind, runs, phys, table) -> dict[str, Any]:
     }
 
 
-def _cv(robot, rows, layout, frame0, *, folds, seed, loss, max_iterations, progress):
+def _cv(robot, rows, layout, frame0, *, folds, seed, loss, max_iterations, progress, starts):
     """k-fold CV of the physics. Each fold is solved from the layout's start, as the fit on all
     rows is: the error of the procedure itself. (A fold started at that fit converged in a
     fraction of the iterations, but on the paper's real 33 kg rows its CV physics MAE came out
@@ -109,6 +132,7 @@ def _cv(robot, rows, layout, frame0, *, folds, seed, loss, max_iterations, progr
     masks = make_folds(len(rows), folds, seed)
     res: dict[str, list[np.ndarray]] = {"raw": [], "linear": [], "physics": []}
     held_out = np.zeros((len(rows), 3))  # each row's physics residual from the fold without it
+    fold_full = []
     unconverged = 0
     iterations = []
     for f, val in enumerate(masks):
@@ -118,7 +142,7 @@ def _cv(robot, rows, layout, frame0, *, folds, seed, loss, max_iterations, progr
             if progress is not None:
                 progress(f + 1, folds + 1, {"stage": f"fold {f + 1}/{folds}", **info})
 
-        fit, phys, _ = fit_rows(
+        fit, phys, full = fit_rows(
             robot,
             rows,
             layout,
@@ -128,7 +152,9 @@ def _cv(robot, rows, layout, frame0, *, folds, seed, loss, max_iterations, progr
             max_iterations=max_iterations,
             progress=part,
             strict=False,  # a fold only estimates the error: its last iterate is scored
+            z0=None if starts is None else starts[f],
         )
+        fold_full.append(full)
         unconverged += not fit.converged
         iterations.append(int(fit.iterations))
         tr = train > 0
@@ -141,7 +167,7 @@ def _cv(robot, rows, layout, frame0, *, folds, seed, loss, max_iterations, progr
     out: dict[str, Any] = {k: _pool(v) for k, v in res.items()}
     out["unconverged_folds"] = int(unconverged)
     out["fold_iterations"] = iterations
-    return out, held_out
+    return out, held_out, fold_full
 
 
 HELD_OUT_MAX_ROWS = 4000

@@ -11,6 +11,7 @@ key, and the tracker -> robot frame) that ``cablecal evaluate ROBOT.toml`` uses.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from pathlib import Path
@@ -24,7 +25,8 @@ from cablecal.data.dataset import created_at
 from cablecal.data.registration import Transform, register, transform_to_dict
 from cablecal.errors import InputError
 from cablecal.identify.fitcv import choose_station_frame, identify_once, stations_report
-from cablecal.identify.params import GROUPS, parse_fix
+from cablecal.identify.params import GROUPS, parse_fix, parse_priors
+from cablecal.identify.regions import check_regions, identify_regions, parse_regions
 from cablecal.identify.report import diagnostics, parameter_table, robot_toml
 from cablecal.identify.solve import iteration_budget
 from cablecal.identify.stations import compose_frames
@@ -84,6 +86,7 @@ def identify_robot(
     frames: str = "per-file",
     init: str | Path | None = None,
     free: tuple[str, ...] | list[str] = (),
+    regions: str | int | None = "none",
     progress: ProgressFn | None = None,
 ) -> dict[str, Any]:
     """Identify a robot's physical parameters from (target, measured) datasets.
@@ -118,6 +121,10 @@ def identify_robot(
         what depends on the payload, e.g. ``free=["ea"]``). The rows are read in its frames
         (each row by its station's); ``frame`` among ``free`` fits a correction on top.
       free: the groups to estimate again from ``init`` (short names allowed).
+      regions: "none" (one frame), "auto" (search a split of the workspace by a vertical
+        plane, one frame per side under the shared physics, kept only where the CV is better)
+        or a number of regions 2-4 (parallel planes, kept): :mod:`cablecal.identify.regions`.
+        Rows of one frame only (one file, or ``frames="shared"``), at least 10 per region.
       progress: ``progress(done, total, info)`` over the fit and the folds.
 
     Returns:
@@ -126,7 +133,8 @@ def identify_robot(
       ``physics``, each :func:`cablecal.metrics.error_metrics`), ``frame`` (the tracker ->
       robot transform), ``warnings``, ``sigma_mm``, ``iterations``, ``data``, ``options``,
       ``physics``, ``out``, ``sidecar``; with stations ``stations`` (their frames, rows, the
-      frame kind chosen and the CV of each kind tried).
+      frame kind chosen and the CV of each kind tried); with ``regions`` the ``regions`` block
+      (the planes, rows per region, CV with one frame and with the regions, kept or not).
 
     Raises:
       InputError: bad options, unreadable data, targets outside the nominal workspace, too few
@@ -138,7 +146,8 @@ def identify_robot(
     if out.suffix.lower() != ".toml":
         raise InputError(f"{out} must end in .toml (the sidecar is {out.name}.json)", param="out")
     check_options(loss, frame, folds, max_iterations, station_frame, frames)
-    init_phys, fix, frame = _init_options(init, free, config, fix, frame)
+    mode = parse_regions(regions)
+    init_phys, fix, frame = _init_options(init, free, config, fix, frame, regions)
     robot, rows, layouts, start, warnings = setup(
         "default" if config is None else config,
         data,
@@ -151,20 +160,20 @@ def identify_robot(
         station_frame=station_frame,
         frames=frames,
     )
+    if mode is not None:
+        check_regions(mode, len(rows), stations=start is not None, frame=frame, folds=folds)
     how = {"folds": folds, "seed": seed, "loss": loss, "max_iterations": max_iterations}
-    with jax.enable_x64(True):
-        frame0 = _start_frame(rows, frame) if start is None else start
-        runs = {
-            kind: identify_once(robot, rows, lay, frame0, kind=kind, progress=progress, **how)
-            for kind, lay in layouts.items()
-        }
-        kind, note = choose_station_frame(runs, folds)
-        if progress is not None:
-            progress(1, 1, {"stage": "done"})
+    reg = {"station_frame": station_frame}
+    if mode is not None:
+        reg |= {"mode": mode, "fixed": parse_fix(fix), "prior": parse_priors(priors)}
+    solved = _solve_all(robot, rows, layouts, start, frame, how, reg, progress)
+    rows, start, layouts, runs, kind, note, split = solved
     layout = layouts[kind]
-    fit, phys, full, fit_metrics, cv, held_out, cv_warnings = runs[kind]
+    fit, phys, full, fit_metrics, cv, held_out, cv_warnings, _ = runs[kind]
     if init_phys is not None:
         phys = compose_frames(init_phys, phys)
+    if split is not None and split.kept:
+        phys = dataclasses.replace(phys, regions=split.regions)
     warnings += cv_warnings + note
     table = _parameters(robot, layout, fit, phys, full)
     warnings += diagnostics(layout, fit.normal, fit.data_jacobian)
@@ -172,20 +181,12 @@ def identify_robot(
     header = _header(rows, phys)
     text = robot_toml(cfg, header)
     identified = robot_from_dict(tomllib.loads(text), source=str(out))
-    tr = Transform(
-        phys.frame_rotation,
-        phys.frame_translation_m,
-        1.0,
-        "rigid" if frame == "fit" else "identity",
-        n_points=len(rows),
-    )
     result = _report(
         robot,
         identified,
         rows,
         layout,
         table,
-        tr=tr,
         fit=fit,
         phys=phys,
         warnings=warnings,
@@ -200,6 +201,7 @@ def identify_robot(
             "seed": seed,
             "max_iterations": max_iterations or iteration_budget(layout.n_free),
             "samples": samples,
+            "regions": "none" if mode is None else str(mode),
             **({"init": str(init), "free": sorted(parse_fix(free, param="free"))} if init else {}),
         },
         config=config,
@@ -207,19 +209,52 @@ def identify_robot(
     )
     if start is not None:
         result["stations"] = stations_report(start, kind, runs, phys, table)
+    if split is not None:  # with the frames of the sides and their SEs where it is kept
+        frames = {"frames": result["stations"]["frames"]} if split.kept else {}
+        result["regions"] = {**split.report, **frames}
     atomic_write_text(out, text)
     side = result if held_out is None else {**result, "cv_residuals": held_out}
     atomic_write_json(sidecar_of(out), side)
     return result
 
 
-def _init_options(init, free, config, fix, frame) -> tuple[Any, tuple[str, ...], str]:
+def _solve_all(robot, rows, layouts, start, frame, how, regions, progress) -> tuple:
+    """Every identification: one per layout (station frame kind), then with ``regions`` (the
+    options of :func:`cablecal.identify.regions.identify_regions`, with ``mode``) the split.
+
+    Returns:
+      ``(rows, start, layouts, runs, kind, note, split)``: the chosen identification's rows,
+      stations, layouts and runs (the split's where it is kept), the frame kind chosen, its
+      notes, and the :class:`~cablecal.identify.regions.RegionSplit` or None.
+    """
+    split = None
+    with jax.enable_x64(True):
+        frame0 = _start_frame(rows, frame) if start is None else start
+        runs = {
+            kind: identify_once(robot, rows, lay, frame0, kind=kind, progress=progress, **how)
+            for kind, lay in layouts.items()
+        }
+        kind, note = choose_station_frame(runs, how["folds"])
+        if "mode" in regions:
+            one = (runs[kind], layouts[kind])
+            split = identify_regions(robot, rows, *one, how=how, progress=progress, **regions)
+            if split.kept:
+                rows, start, layouts, runs = split.rows, split.start, split.layouts, split.runs
+                kind = split.kind
+        if progress is not None:
+            progress(1, 1, {"stage": "done"})
+    return rows, start, layouts, runs, kind, note, split
+
+
+def _init_options(init, free, config, fix, frame, regions) -> tuple[Any, tuple[str, ...], str]:
     """``(init physics or None, groups to hold, frame)``: with ``init`` every group but the
     ``free`` ones (and the user's ``fix``) is held, and the frame is fitted only when freed."""
     if init is None:
         if free:
             raise InputError("needs an identified robot to start from (init)", param="free")
         return None, tuple(fix), frame
+    if parse_regions(regions) is not None:
+        raise InputError("an init keeps its own frames; regions are not searched", param="regions")
     if config is not None:
         raise InputError(
             "the robot of an init is its own nominal robot; give init or config, not both",
@@ -260,7 +295,6 @@ def _report(
     layout: Any,
     table: list[dict[str, Any]],
     *,
-    tr: Transform,
     fit: Any,
     phys: Any,
     warnings: list[str],
@@ -271,6 +305,8 @@ def _report(
     out: Path,
 ) -> dict[str, Any]:
     """The identification's report (the sidecar's content), JSON-ready."""
+    how = "rigid" if options["frame"] == "fit" else "identity"
+    tr = Transform(phys.frame_rotation, phys.frame_translation_m, 1.0, how, n_points=len(rows))
     result: dict[str, Any] = {
         "kind": "cablecal.identified_robot",
         "created_at": created_at(),

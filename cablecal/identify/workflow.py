@@ -68,11 +68,8 @@ def load_nominal(config: str | Path) -> Robot:
     """
     p = resolve_config(config)
     if p.is_dir():
-        what = (
-            "a model directory (from 'cablecal fit')"
-            if (p / "model.json").exists()
-            else ("a directory")
-        )
+        model = (p / "model.json").exists()
+        what = "a model directory (from 'cablecal fit')" if model else "a directory"
         raise ConfigError(f"{p} is {what}; identify needs a robot config TOML", param="config")
     return load_robot(p)
 
@@ -132,9 +129,11 @@ def fit_rows(
     max_iterations: int | None,
     progress: ProgressFn | None = None,
     strict: bool = True,
+    z0: np.ndarray | None = None,
 ) -> tuple[FitResult, Physics, np.ndarray]:
     """Fit the free parameters to the rows where ``mask`` is 1 (``strict``: as
-    :func:`cablecal.identify.solve.solve`).
+    :func:`cablecal.identify.solve.solve`) from the layout's start, or from the scaled free
+    unknowns ``z0`` (the priors stay centred on the layout's start).
 
     Args:
       robot: the nominal robot.
@@ -185,7 +184,7 @@ def fit_rows(
     fit = solve(
         data_fn,
         jac_fn,
-        np.zeros(len(idx)),
+        np.zeros(len(idx)) if z0 is None else np.asarray(z0, np.float64),
         mask=mask.astype(np.float64),
         prior=prior,
         lower=lower,

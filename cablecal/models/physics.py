@@ -37,6 +37,7 @@ from cablecal.models.frames import (
     stations_to_dict,
     to_robot_frame,
 )
+from cablecal.models.regions import Regions
 from cablecal.models.sidecar import read_sidecar, sidecar_of
 from cablecal.programs import stored_call
 from cablecal.sim.catenary_oracle import equilibrium, equilibrium_rest_jacobian
@@ -108,6 +109,8 @@ class Physics:
       default_station: the station whose frame rows without a station use (the one with the
         most rows; its rotation and translation are also ``frame_rotation`` and
         ``frame_translation_m``), or None.
+      regions: the planes that give rows without a station label theirs (each region's frame
+        is the station of its label, :class:`cablecal.models.regions.Regions`), or None.
     """
 
     robot: Robot
@@ -116,14 +119,15 @@ class Physics:
     frame_translation_m: np.ndarray
     stations: dict[str, tuple[np.ndarray, np.ndarray, float]] | None = None
     default_station: str | None = None
+    regions: Regions | None = None
 
     def robot_frame_m(self, position_m: np.ndarray, station: Any = None) -> np.ndarray:
         """(N, 3) data-frame positions in the robot frame (m), each by its station's frame.
 
         Args:
           position_m: (N, 3) positions (m).
-          station: (N,) station labels, or None: the default frame (the default station's
-            when there is a station table).
+          station: (N,) station labels, or None: each point's region's frame (with
+            ``regions``), else the default frame (the default station's, with stations).
 
         Raises:
           InputError: a label the physics has no frame for.
@@ -131,23 +135,20 @@ class Physics:
         p = np.asarray(position_m, np.float64).reshape(-1, 3)
         if self.stations is None:
             return p @ np.asarray(self.frame_rotation).T + self.frame_translation_m
+        if station is None and self.regions is not None:
+            station = self.regions.label_of(p)
         return map_by_station(p, station, self.stations, self.default_station)
 
     @classmethod
     def of_config(cls, robot: Robot) -> Physics:
         """The physics a robot config describes: nominal + its ``[errors]``, robot frame."""
-        e = robot.errors
-        n = robot.n_cables
+        e, n, zero = robot.errors, robot.n_cables, np.float64(0.0)
         dev = {
             "anchor_m": np.asarray(e.anchor_offset_m, np.float64).reshape(n, 3),
             "winch_scale": np.asarray(e.winch_scale, np.float64),
             "winch_homing_m": np.asarray(e.winch_homing_m, np.float64),
-            "winch_curve": np.zeros(n),
-            "ea_rel": np.float64(0.0),
-            "attach_offset_m": np.zeros(3),
-            "pulley_radius_m": np.float64(0.0),
-            "weight_n_per_m": np.float64(0.0),
-            "frame": np.zeros(6),
+            **{"winch_curve": np.zeros(n), "ea_rel": zero, "attach_offset_m": np.zeros(3)},
+            **{"pulley_radius_m": zero, "weight_n_per_m": zero, "frame": np.zeros(6)},
         }
         return cls(robot, dev, np.eye(3), np.zeros(3))
 
@@ -168,6 +169,8 @@ class Physics:
         if self.stations is not None:
             out["stations"] = stations_to_dict(self.stations)
             out["default_station"] = self.default_station
+        if self.regions is not None:
+            out["regions"] = self.regions.to_dict()
         return out
 
     @classmethod
@@ -178,14 +181,9 @@ class Physics:
         dev.setdefault("winch_curve", np.zeros(robot.n_cables))  # sidecars before the group
         fr = d["frame"]
         stations = stations_from_dict(d.get("stations"))  # None: one frame (older sidecars)
-        return cls(
-            robot,
-            dev,
-            np.asarray(fr["rotation"]),
-            np.asarray(fr["translation_m"]),
-            stations,
-            d.get("default_station"),
-        )
+        rot, tr = np.asarray(fr["rotation"]), np.asarray(fr["translation_m"])
+        regions = Regions.from_dict(d.get("regions"))
+        return cls(robot, dev, rot, tr, stations, d.get("default_station"), regions)
 
 
 WEIGHT_FLOOR_N_PER_M = 1e-4

@@ -1,0 +1,82 @@
+"""The checks of an exported grid: its interpolation error against the model, the grid that
+should meet a tolerance, and the cells a region boundary of the model's physics crosses."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from cablecal.deploy.table import Table, interpolate
+from cablecal.models.regions import Regions, in_straddling_cell
+
+__all__ = ["interpolation_error", "suggest_grid", "refine", "regions_of"]
+
+
+def regions_of(comp: Any) -> Regions | None:
+    """The regions of a compensator's physics prior (None: no prior, no regions, or a prior
+    whose frames the model's data did not use)."""
+    prior = getattr(getattr(comp, "comp", comp), "prior", None)
+    if prior is None or not prior.use_frame:
+        return None
+    return prior.physics.regions
+
+
+def interpolation_error(
+    comp: Any, table: Table, *, points: int = 2000, seed: int = 0, tolerance_mm: float = 0.1
+) -> dict[str, Any]:
+    """|interpolated table - model command| at random off-grid points of the table's box
+    (and, 4-D, at random payloads between the first and last grid payloads); points inside a
+    cell that straddles a region boundary of the model's physics are left out (counted in
+    ``region_boundary_points``).
+
+    Args:
+      comp: the compensator.
+      table: the table.
+      points: number of random check points.
+      seed: their seed.
+      tolerance_mm: for the fraction of points above it.
+
+    Returns:
+      ``mean_mm``, ``p99_mm``, ``max_mm``, ``above_tolerance`` (fraction) and ``worst_m``
+      (the check point with the largest error; ``worst_payload_kg`` for a 4-D table).
+    """
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(table.lo_m, table.hi_m, size=(points, 3))
+    regions = regions_of(comp)
+    skip = np.zeros(points, bool)
+    if regions is not None:  # the table cannot follow a region boundary inside a cell
+        skip = in_straddling_cell(regions, table.lo_m, table.hi_m, table.shape, p)
+        if skip.all():
+            skip[:] = False
+    if table.payloads_kg is None:
+        interp, model = interpolate(table, p), comp.command_m(p)
+    else:
+        kg = rng.uniform(table.payloads_kg[0], table.payloads_kg[-1], size=points)
+        interp, model = interpolate(table, p, kg), comp.command_m(p, kg)
+    err = np.linalg.norm(interp - np.asarray(model), axis=1) * 1e3
+    keep = np.flatnonzero(~skip)
+    worst = keep[int(np.argmax(err[keep]))]
+    out = {
+        "mean_mm": float(err[keep].mean()),
+        "p99_mm": float(np.percentile(err[keep], 99)),
+        "max_mm": float(err[worst]),
+        "above_tolerance": float(np.mean(err[keep] > tolerance_mm)),
+        "worst_m": p[worst].tolist(),
+        "region_boundary_points": int(skip.sum()),
+    }
+    if table.payloads_kg is not None:
+        out["worst_payload_kg"] = float(kg[worst])
+    return out
+
+
+def suggest_grid(shape, max_mm: float, tolerance_mm: float) -> tuple[int, int, int]:
+    """Grid that should meet the tolerance (trilinear error falls with the spacing squared)."""
+    factor = math.sqrt(max(max_mm, 1e-12) / tolerance_mm) * 1.15
+    return tuple(max(n, int(math.ceil((n - 1) * factor)) + 1) for n in shape)
+
+
+def refine(shape) -> tuple[int, int, int]:
+    """Halve the grid spacing: n -> 2n - 1 points per axis (old points stay grid points)."""
+    return tuple(2 * n - 1 for n in shape)
