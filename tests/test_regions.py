@@ -129,6 +129,21 @@ def test_evaluate_and_export_read_each_side_in_its_frame(planted, campaigns, run
     assert np.ptp(off[:, 2]) > 0.015  # the 24 mm step shows between the sides
 
 
+def test_init_keeps_the_regions(planted, campaigns, tmp_path, runner):
+    """identify --init of a robot with regions re-estimates EA on 20 rows read in their
+    regions' frames, and the written physics keeps the regions."""
+    toml, _ = planted
+    out = tmp_path / "r20.toml"
+    args = ["identify", str(campaigns[0]), "--init", str(toml), "--free", "ea", "--out", str(out)]
+    res = runner.invoke(app, [*args, "--samples", "20", "--folds", "0", "--json"])
+    assert res.exit_code == 0, res.output
+    old = json.loads(sidecar_of(toml).read_text())["physics"]
+    new = json.loads(sidecar_of(out).read_text())["physics"]
+    assert new["regions"] == old["regions"] and new["stations"] == old["stations"]
+    ev = runner.invoke(app, ["evaluate", str(out), str(campaigns[0]), "--json"])
+    assert json.loads(ev.stdout)["physics"]["mae_mm"] < 0.05
+
+
 def test_a_robot_without_a_step_keeps_one_frame(nominal, campaigns, tmp_path, runner):
     rep = _identify(runner, nominal, campaigns[1], tmp_path / "r.toml", "--regions", "auto")
     reg = rep["regions"]

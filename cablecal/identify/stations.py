@@ -221,4 +221,5 @@ def compose_frames(init: Physics, physics: Physics) -> Physics:
         frame_translation_m=tr,
         stations=table,
         default_station=init.default_station,
+        regions=init.regions,  # rows without a station keep their region's frame
     )
