@@ -85,6 +85,7 @@ HEAVY_FIRST = (  # worker seconds by file, `make test` of ec1c689 on 2 cores at 
     "test_simulate_cli.py",  # 173
     "test_sim.py",  # 167
     "test_report.py",  # 154
+    "test_regions.py",  # ~150 (alone, 2026-12-22)
     "test_payload.py",  # 123
     "test_train.py",  # 62
     "test_sim_chunks.py",  # 60
