@@ -92,8 +92,8 @@ def _render(r: dict[str, Any]) -> None:
         cv = reg["cv_physics_mae_mm"]
         out_console.print(
             f"regions ({reg['mode']}): {'kept' if reg['kept'] else 'not kept'}; planes "
-            f"{reg['plane']['equation']}; CV physics MAE {cv['one_frame']} mm with one frame, "
-            f"{cv['regions']} mm with {len(reg['plane']['labels'])} regions"
+            f"{reg['plane']['equation']}; CV physics MAE {cv['one_frame']:.3f} mm with one "
+            f"frame, {cv['regions']:.3f} mm with {len(reg['plane']['labels'])} regions"
         )
     fixed = ", ".join(r["options"]["fix"]) or "none"
     out_console.print(f"fixed groups: {fixed}")
