@@ -144,6 +144,25 @@ def test_init_keeps_the_regions(planted, campaigns, tmp_path, runner):
     assert json.loads(ev.stdout)["physics"]["mae_mm"] < 0.05
 
 
+def test_a_fixed_count_is_kept_and_printed(nominal, campaigns, tmp_path, runner):
+    """``--regions 2`` keeps the split without CV; the table output names it."""
+    args = [
+        "identify",
+        str(campaigns[0]),
+        "--config",
+        str(nominal),
+        "--out",
+        str(tmp_path / "r.toml"),
+    ]
+    args += ["--fix", FIX[0], "--fix", FIX[1], "--folds", "0", "--regions", "2"]
+    res = runner.invoke(app, [*args, "--station-frame", "rigid"])  # the fixture's programs
+    assert res.exit_code == 0, res.output
+    assert "regions (2): kept" in res.stdout and "CV physics MAE - mm" in res.stdout
+    side = json.loads(sidecar_of(tmp_path / "r.toml").read_text())
+    assert side["regions"]["station_frame_by"] == "given"
+    assert side["physics"]["regions"]["labels"] == ["region1", "region2"]
+
+
 def test_a_robot_without_a_step_keeps_one_frame(nominal, campaigns, tmp_path, runner):
     rep = _identify(runner, nominal, campaigns[1], tmp_path / "r.toml", "--regions", "auto")
     reg = rep["regions"]

@@ -89,11 +89,11 @@ def _render(r: dict[str, Any]) -> None:
         )
     reg = r.get("regions")
     if reg:
-        cv = reg["cv_physics_mae_mm"]
+        cv = {k: "-" if v is None else f"{v:.3f}" for k, v in reg["cv_physics_mae_mm"].items()}
         out_console.print(
             f"regions ({reg['mode']}): {'kept' if reg['kept'] else 'not kept'}; planes "
-            f"{reg['plane']['equation']}; CV physics MAE {cv['one_frame']:.3f} mm with one "
-            f"frame, {cv['regions']:.3f} mm with {len(reg['plane']['labels'])} regions"
+            f"{reg['plane']['equation']}; CV physics MAE {cv['one_frame']} mm with one "
+            f"frame, {cv['regions']} mm with {len(reg['plane']['labels'])} regions"
         )
     fixed = ", ".join(r["options"]["fix"]) or "none"
     out_console.print(f"fixed groups: {fixed}")
