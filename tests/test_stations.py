@@ -161,6 +161,26 @@ def test_init_re_estimates_only_the_free_groups(identified, new_payload, tmp_pat
     assert ev0["physics"]["mae_mm"] > 5 * json.loads(ev.stdout)["physics"]["mae_mm"]
 
 
+def test_free_auto_picks_the_group_that_changed(identified, new_payload, tmp_path, runner):
+    """--free auto on the new payload's rows (only EA changed): each candidate set is
+    identified with 2-fold CV, EA alone wins (the frame alone cannot follow a stiffer cable),
+    and the written robot is the EA-only identification."""
+    toml, _, _ = identified
+    out = tmp_path / "auto.toml"
+    args = ["identify", str(new_payload), "--init", str(toml), "--free", "auto", "--out", str(out)]
+    res = runner.invoke(app, [*args, "--folds", "2", "--json"])
+    assert res.exit_code == 0, res.output
+    rep = json.loads(res.stdout)
+    auto = rep["free_auto"]
+    cv = auto["cv_physics_mae_mm"]
+    print(f"free auto: {auto}")
+    assert set(cv) == {"ea_rel", "frame", "ea_rel,frame"} and not auto["failed"]
+    assert auto["chosen"] == "ea_rel" and rep["options"]["free"] == ["ea_rel"]
+    assert cv["ea_rel"] < 0.05 < 5 * 0.05 < cv["frame"]  # the tracker noise vs EA's miss
+    assert json.loads(sidecar_of(out).read_text())["free_auto"] == auto
+    assert rep["metrics"]["cv"]["physics"]["mae_mm"] == cv["ea_rel"]
+
+
 def test_init_refusals(identified, new_payload, nominal, tmp_path, runner):
     toml = str(identified[0])
     out = str(tmp_path / "r.toml")
@@ -170,6 +190,8 @@ def test_init_refusals(identified, new_payload, nominal, tmp_path, runner):
         ([*base, "--init", toml], "--init: name the parameter groups"),
         ([*base, "--init", toml, "--free", "ea", "--config", str(nominal)], "--config: the robot"),
         ([*base, "--init", toml, "--free", "stiffness"], "--free: unknown"),
+        ([*base, "--init", toml, "--free", "auto"], "--free: auto chooses by CV: needs folds"),
+        ([*base, "--init", toml, "--free", "auto,ea"], "--free: auto chooses the groups itself"),
     ]
     before = sorted(tmp_path.iterdir())
     for args, needle in cases:

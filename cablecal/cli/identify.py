@@ -95,6 +95,10 @@ def _render(r: dict[str, Any]) -> None:
             f"{reg['plane']['equation']}; CV physics MAE {cv['one_frame']} mm with one "
             f"frame, {cv['regions']} mm with {len(reg['plane']['labels'])} regions"
         )
+    auto = r.get("free_auto")
+    if auto:
+        cv = ", ".join(f"{k} {v:.3f} mm" for k, v in auto["cv_physics_mae_mm"].items())
+        out_console.print(f"free auto: {auto['chosen']} (CV physics MAE {cv})")
     fixed = ", ".join(r["options"]["fix"]) or "none"
     out_console.print(f"fixed groups: {fixed}")
     out_console.print(f"wrote {r['out']} and {r['sidecar']}")
@@ -189,7 +193,7 @@ def identify_cmd(
         typer.Option(
             "--free",
             help="With --init: the groups to estimate again (comma list or repeated; the rest "
-            "are held at the init's values).",
+            "are held at the init's values), or auto: ea, frame or both, the lowest CV.",
         ),
     ] = None,
     regions: Annotated[

@@ -12,6 +12,7 @@ key, and the tracker -> robot frame) that ``cablecal evaluate ROBOT.toml`` uses.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 from pathlib import Path
@@ -26,6 +27,7 @@ from cablecal.data.registration import Transform, register, transform_to_dict
 from cablecal.errors import InputError
 from cablecal.identify.fitcv import choose_station_frame, identify_once, stations_report
 from cablecal.identify.params import GROUPS, parse_fix, parse_priors
+from cablecal.identify.refit import choose_free, free_is_auto
 from cablecal.identify.regions import check_regions, identify_regions, parse_regions
 from cablecal.identify.report import diagnostics, parameter_table, robot_toml
 from cablecal.identify.solve import iteration_budget
@@ -120,7 +122,10 @@ def identify_robot(
         their priors centred on its values, the rest held (a new payload's few rows re-estimate
         what depends on the payload, e.g. ``free=["ea"]``). The rows are read in its frames
         (each row by its station's); ``frame`` among ``free`` fits a correction on top.
-      free: the groups to estimate again from ``init`` (short names allowed).
+      free: the groups to estimate again from ``init`` (short names allowed), or ``auto``:
+        each set of :data:`cablecal.identify.refit.FREE_CANDIDATES` (EA, the frame, both) is
+        identified and the one of the lowest CV physics error kept (needs folds >= 2; the
+        report's ``free_auto`` holds each candidate's CV).
       regions: "none" (one frame), "auto" (search a split of the workspace by a vertical
         plane, one frame per side under the shared physics, kept only where the CV is better)
         or a number of regions 2-4 (parallel planes, kept): :mod:`cablecal.identify.regions`.
@@ -146,6 +151,12 @@ def identify_robot(
     if out.suffix.lower() != ".toml":
         raise InputError(f"{out} must end in .toml (the sidecar is {out.name}.json)", param="out")
     check_options(loss, frame, folds, max_iterations, station_frame, frames)
+    if free_is_auto(free):
+        bound = dict(config=config, fix=fix, priors=priors, loss=loss, frame=frame, folds=folds)
+        bound |= dict(seed=seed, max_iterations=max_iterations, samples=samples, init=init)
+        bound |= dict(station_frame=station_frame, frames=frames, regions=regions)
+        each = functools.partial(identify_robot, data, progress=progress, **bound)
+        return choose_free(each, out=out, folds=folds, init=init)
     mode = parse_regions(regions)
     init_phys, fix, frame = _init_options(init, free, config, fix, frame, regions)
     robot, rows, layouts, start, warnings = setup(

@@ -1,0 +1,87 @@
+"""Which groups a new payload's rows re-estimate: ``identify --init ROBOT --free auto``.
+
+A robot identified on one payload keeps its geometry, winches and frames on another; what the
+new payload's few rows can move is its cable stretch (``ea_rel``), the tracker frame of the new
+campaign (``frame``), or both. ``--free auto`` identifies each candidate set from the init with
+the same options and keeps the one of the lowest k-fold CV physics error (ties: the smaller
+set), so the choice is the identification's own held-out score, never its fit.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from cablecal.atomic import atomic_write_json
+from cablecal.errors import InputError, NumericalError
+from cablecal.models.sidecar import sidecar_of
+
+__all__ = ["FREE_CANDIDATES", "choose_free", "free_is_auto"]
+
+FREE_CANDIDATES: tuple[tuple[str, ...], ...] = (("ea_rel",), ("frame",), ("ea_rel", "frame"))
+
+
+def free_is_auto(free: tuple[str, ...] | list[str] | str | None) -> bool:
+    """True where ``free`` is ``auto`` (alone: ``auto`` with named groups is refused).
+
+    Raises:
+      InputError: ``auto`` among named groups (``param="free"``).
+    """
+    given = [free] if isinstance(free, str) else list(free or ())
+    items = [p.strip() for f in given for p in str(f).split(",") if p.strip()]
+    if "auto" not in items:
+        return False
+    if len(items) > 1:
+        raise InputError("auto chooses the groups itself; give auto alone", param="free")
+    return True
+
+
+def choose_free(
+    identify: Callable[..., dict[str, Any]], *, out: str | Path, folds: int, init: Any
+) -> dict[str, Any]:
+    """Identify every set of :data:`FREE_CANDIDATES` and keep the lowest CV physics error.
+
+    Args:
+      identify: ``identify(free=GROUPS, out=PATH) -> report``, the identification with every
+        other option bound (:func:`cablecal.identify.run.identify_robot`).
+      out: the identified robot config to write for the chosen set.
+      folds: the CV folds of the identifications (the choice needs at least 2).
+      init: the identified robot the candidates start from (None is refused).
+
+    Returns:
+      The chosen identification's report with ``free_auto``: ``chosen`` (the groups, comma
+      separated), ``cv_physics_mae_mm`` (per candidate, mm) and ``failed`` (candidates whose
+      solve failed, with the reason); also written to the sidecar.
+
+    Raises:
+      InputError: no init, or fewer than 2 folds.
+      NumericalError: no candidate could be identified.
+    """
+    if init is None:
+        raise InputError("needs an identified robot to start from (init)", param="free")
+    if folds < 2:
+        raise InputError(f"auto chooses by CV: needs folds >= 2 (got {folds})", param="free")
+    scores: dict[str, float] = {}
+    failed: dict[str, str] = {}
+    with tempfile.TemporaryDirectory(prefix="cablecal-free-") as tmp:
+        for k, groups in enumerate(FREE_CANDIDATES):
+            name = ",".join(groups)
+            try:
+                rep = identify(free=list(groups), out=Path(tmp) / f"candidate{k}.toml")
+            except NumericalError as exc:
+                failed[name] = str(exc)
+                continue
+            scores[name] = float(rep["metrics"]["cv"]["physics"]["mae_mm"])
+    if not scores:
+        raise NumericalError(f"no set of free groups could be identified: {failed}")
+    best = min(scores, key=lambda name: (scores[name], name.count(",")))
+    result = identify(free=best.split(","), out=out)
+    result["free_auto"] = {"chosen": best, "cv_physics_mae_mm": scores, "failed": failed}
+    side_path = sidecar_of(Path(out))
+    side = json.loads(side_path.read_text())
+    side["free_auto"] = result["free_auto"]
+    atomic_write_json(side_path, side)
+    return result
