@@ -7,7 +7,9 @@ imported with cablecal's ``paper-real`` preset in the tracker frame as recorded 
 
   A. new robot, no other payload: ``identify`` on 20 rows of 33 kg (``--samples 20 --seed s``,
      tracker frame fitted, 5-fold CV) and ``fit --physics`` on the same 20 rows; beside
-     ``fit`` from scratch on them, and the physics alone.
+     ``fit`` from scratch on them, and the physics alone. ``--n 20 30 50 100`` repeats it at
+     each size, ``--regions none auto`` with each ``identify --regions`` mode (a mode that
+     refuses so few rows is reported as refused).
   B. 17 -> 33 kg: ``identify`` on all 1,185 rows of 17 kg, ``fit --physics`` on them (the
      source), then ``fit --init SOURCE --physics ROBOT17`` on 20 rows of 33 kg; beside today's
      ``fit --init`` from a plain 17 kg model. Also the 17 kg physics alone on the 33 kg test
@@ -16,7 +18,8 @@ imported with cablecal's ``paper-real`` preset in the tracker frame as recorded 
   J. (``--only J``) one robot identified on both payloads (all 1,185 rows of 17 kg and the
      711-row 33 kg pool): its physics on the 33 kg test rows and on the 17 kg rows, EA.
 
-  python benchmarks/physics_prior_bench.py [--seeds 3] [--out benchmarks/out/physics_prior.json]
+  python benchmarks/physics_prior_bench.py [--seeds 3] [--n 20 ...] [--regions none ...]
+      [--out benchmarks/out/physics_prior.json]
 """
 
 from __future__ import annotations
@@ -57,7 +60,8 @@ def test_mae(model: Path, test: Path) -> dict[str, float]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--n", type=int, default=20)
+    ap.add_argument("--n", type=int, nargs="+", default=[20], help="rows (B: the first)")
+    ap.add_argument("--regions", nargs="+", default=["none"], help="A: identify --regions modes")
     ap.add_argument("--max-iterations", type=int, default=100, help="identify's LM iterations")
     ap.add_argument("--only", choices=("A", "B", "J"), default=None, help="run one experiment")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "physics_prior.json"))
@@ -68,7 +72,7 @@ def main() -> int:
     from cablecal.data.dataset import read_dataset, write_dataset
     from cablecal.data.importing import ImportOptions, read_external
     from cablecal.deploy.evaluate import evaluate_robot
-    from cablecal.errors import NumericalError
+    from cablecal.errors import InputError, NumericalError
     from cablecal.identify.run import identify_robot
     from cablecal.learn.fit import fit_model
 
@@ -96,28 +100,33 @@ def main() -> int:
                 write_dataset(files[17], ds, ds.meta)
         pool, test = files["pool"], files["test"]
         log("imported")
-        for s in range(args.seeds if args.only in (None, "A") else 0):  # A: new robot, 20 rows
-            robot = tmp / f"robot33_s{s}.toml"
+        seeds_a = range(args.seeds if args.only in (None, "A") else 0)
+        for n, mode, s in ((n, m, s) for n in args.n for m in args.regions for s in seeds_a):
+            robot = tmp / f"robot33_n{n}_{mode}_s{s}.toml"
+            key = {"n": n, "regions": mode, "seed": s}
             try:
                 rep = identify_robot(
-                    [pool], config="default", out=robot, samples=args.n, seed=s, folds=5
+                    [pool], config="default", out=robot, samples=n, seed=s, folds=5, regions=mode
                 )
-            except NumericalError as exc:
-                res["A"].append({"seed": s, "identify_failed": str(exc)})
-                log(f"A seed {s}: {exc}")
+            except (NumericalError, InputError) as exc:
+                res["A"].append({**key, "identify_failed": str(exc)})
+                log(f"A n={n} {mode} seed {s}: {exc}")
                 continue
-            fit_model_path = tmp / f"m33p_s{s}"
-
+            fit_model_path = tmp / f"m33p_n{n}_{mode}_s{s}"
             data = read_dataset(pool)
-            r = fit_model(data, out_dir=fit_model_path, samples=args.n, seed=s, physics=str(robot))
+            r = fit_model(data, out_dir=fit_model_path, samples=n, seed=s, physics=str(robot))
             phys = test_mae(fit_model_path, test)
-            fit_model(data, out_dir=tmp / f"m33s_s{s}", samples=args.n, seed=s)
-            scratch = test_mae(tmp / f"m33s_s{s}", test)
+            scratch_path = tmp / f"m33s_n{n}_s{s}"
+            if not (scratch_path / "model.json").is_file():
+                fit_model(data, out_dir=scratch_path, samples=n, seed=s)
+            scratch = test_mae(scratch_path, test)
+            reg = rep.get("regions") or {}
             row = {
-                "seed": s,
+                **key,
                 "identify_cv_physics_mm": (rep["metrics"]["cv"] or {})
                 .get("physics", {})
                 .get("mae_mm"),
+                "regions_kept": reg.get("kept"),
                 "physics_only": phys.get("physics"),
                 "physics_fit": phys["model"],
                 "strategy": r["strategy"],
@@ -126,7 +135,7 @@ def main() -> int:
                 "raw": scratch["raw"],
             }
             res["A"].append(row)
-            log(f"A seed {s}: {row}")
+            log(f"A: {row}")
         if args.only in (None, "B"):  # B: 17 -> 33 kg
             robot17 = tmp / "robot17.toml"
             rep17 = identify_robot(
@@ -152,12 +161,14 @@ def main() -> int:
                     data33,
                     out_dir=tmp / f"t_p{s}",
                     init=tmp / "m17p",
-                    samples=args.n,
+                    samples=args.n[0],
                     seed=s,
                     physics=str(robot17),
                 )
                 with_phys = test_mae(tmp / f"t_p{s}", test)
-                fit_model(data33, out_dir=tmp / f"t_{s}", init=tmp / "m17", samples=args.n, seed=s)
+                fit_model(
+                    data33, out_dir=tmp / f"t_{s}", init=tmp / "m17", samples=args.n[0], seed=s
+                )
                 plain = test_mae(tmp / f"t_{s}", test)
                 row = {
                     "seed": s,
@@ -180,18 +191,21 @@ def main() -> int:
             res["J"].append(row)
             log(f"J: {row}")
     print()
-    print(f"per-axis MAE on 474 held-out real 33 kg rows, mm, n = {args.n}, {args.seeds} seeds")
-    print("| experiment | method | mean | per seed |")
-    print("|---|---|---:|---|")
-    for key, names in (
-        ("A", ("physics_fit", "physics_only", "scratch", "linear")),
-        ("B", ("physics_transfer", "physics17_only", "transfer")),
-    ):
-        for name in names:
-            vals = [r[name] for r in res[key] if r.get(name) is not None]
+    print(f"per-axis MAE on 474 held-out real 33 kg rows, mm, {args.seeds} seeds")
+    print("| experiment | rows | regions | method | mean | per seed |")
+    print("|---|---:|---|---|---:|---|")
+    groups = [("A", n, m) for n in args.n for m in args.regions] + [("B", args.n[0], "none")]
+    names = {"A": ("physics_fit", "physics_only", "scratch", "linear")}
+    names["B"] = ("physics_transfer", "physics17_only", "transfer")
+    for key, n, mode in groups:
+        rows = [r for r in res[key] if key == "B" or (r["n"], r["regions"]) == (n, mode)]
+        for name in names[key]:
+            vals = [r[name] for r in rows if r.get(name) is not None]
             if vals:
                 each = ", ".join(f"{v:.2f}" for v in vals)
-                print(f"| {key} | {name} | {np.mean(vals):.3f} | {each} |")
+                print(f"| {key} | {n} | {mode} | {name} | {np.mean(vals):.3f} | {each} |")
+        if key == "A" and any("identify_failed" in r for r in rows):
+            print(f"| {key} | {n} | {mode} | identify refused | - | {len(rows)} seeds |")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=2) + "\n")
