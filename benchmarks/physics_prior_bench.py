@@ -127,7 +127,7 @@ def main() -> int:
                 .get("physics", {})
                 .get("mae_mm"),
                 "regions_kept": reg.get("kept"),
-                "physics_only": phys.get("physics"),
+                "physics_only": evaluate_robot(robot, test)["physics"]["mae_mm"],
                 "physics_fit": phys["model"],
                 "strategy": r["strategy"],
                 "scratch": scratch["model"],
