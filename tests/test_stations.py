@@ -135,15 +135,20 @@ def new_payload(nominal, tmp_path_factory):
     return write_dataset(path, Dataset(ds.target_m, meas, ds.payload_kg, station=st), make_meta())
 
 
+def _from_init(runner, data, init, out, free: str, folds: int) -> dict:
+    """``identify DATA --init INIT --free FREE --folds FOLDS --json``'s report."""
+    args = ["identify", str(data), "--init", str(init), "--free", free, "--out", str(out)]
+    res = runner.invoke(app, [*args, "--folds", str(folds), "--json"])
+    assert res.exit_code == 0, res.output
+    return json.loads(res.stdout)
+
+
 def test_init_re_estimates_only_the_free_groups(identified, new_payload, tmp_path, runner):
     """identify --init ROBOT --free ea on 20 rows of a new payload, read at a known station:
     EA comes back, every other parameter and every station frame is the init's."""
     toml, rep, _ = identified
     out = tmp_path / "r20.toml"
-    args = ["identify", str(new_payload), "--init", str(toml), "--free", "ea", "--out", str(out)]
-    res = runner.invoke(app, [*args, "--folds", "0", "--json"])
-    assert res.exit_code == 0, res.output
-    new = json.loads(res.stdout)
+    new = _from_init(runner, new_payload, toml, out, "ea", folds=0)
     before = {p["name"]: p for p in rep["parameters"]}
     for p in new["parameters"]:
         if p["name"] == "ea_n":
@@ -167,10 +172,7 @@ def test_free_auto_picks_the_group_that_changed(identified, new_payload, tmp_pat
     and the written robot is the EA-only identification."""
     toml, _, _ = identified
     out = tmp_path / "auto.toml"
-    args = ["identify", str(new_payload), "--init", str(toml), "--free", "auto", "--out", str(out)]
-    res = runner.invoke(app, [*args, "--folds", "2", "--json"])
-    assert res.exit_code == 0, res.output
-    rep = json.loads(res.stdout)
+    rep = _from_init(runner, new_payload, toml, out, "auto", folds=2)
     auto = rep["free_auto"]
     cv = auto["cv_physics_mae_mm"]
     print(f"free auto: {auto}")
