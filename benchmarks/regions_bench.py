@@ -7,7 +7,7 @@ identified physics alone on the held-out 40 % (``evaluate``'s ``physics`` MAE, m
 table and writes ``benchmarks/out/regions_bench.json``: per case the plane, the CV with one frame
 and with the regions, whether the split was kept, test MAE of both and wall times.
 
-    python benchmarks/regions_bench.py [--kg 33 17] [--splits 3]
+    python benchmarks/regions_bench.py [--kg 33 17] [--splits 3 | --split 2 ...]
 """
 
 from __future__ import annotations
@@ -72,13 +72,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--kg", type=int, nargs="+", default=[33, 17])
     ap.add_argument("--splits", type=int, default=3)
+    ap.add_argument("--split", type=int, nargs="+", default=None, help="these split seeds only")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "regions_bench.json"))
     args = ap.parse_args()
     res = {}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         for kg in args.kg:
-            for split in range(args.splits):
+            for split in args.split if args.split is not None else range(args.splits):
                 files = split_files(kg, split, work)
                 if files is None:
                     print(f"no {SEED_DATA}/real_{kg}kg.csv: skipped")
