@@ -181,6 +181,9 @@ def test_free_auto_picks_the_group_that_changed(identified, new_payload, tmp_pat
     assert cv["ea_rel"] < 0.05 < 5 * 0.05 < cv["frame"]  # the tracker noise vs EA's miss
     assert json.loads(sidecar_of(out).read_text())["free_auto"] == auto
     assert rep["metrics"]["cv"]["physics"]["mae_mm"] == cv["ea_rel"]
+    ev = runner.invoke(app, ["evaluate", str(out), str(new_payload), "--json"])
+    assert ev.exit_code == 0, ev.output  # the chosen candidate's files, moved to OUT, load
+    assert json.loads(ev.stdout)["physics"]["mae_mm"] < 0.05
 
 
 def test_init_refusals(identified, new_payload, nominal, tmp_path, runner):

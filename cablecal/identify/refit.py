@@ -15,7 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from cablecal.atomic import atomic_write_json
+from cablecal.atomic import atomic_write_json, atomic_write_text
 from cablecal.errors import InputError, NumericalError
 from cablecal.models.sidecar import sidecar_of
 
@@ -52,9 +52,10 @@ def choose_free(
       init: the identified robot the candidates start from (None is refused).
 
     Returns:
-      The chosen identification's report with ``free_auto``: ``chosen`` (the groups, comma
-      separated), ``cv_physics_mae_mm`` (per candidate, mm) and ``failed`` (candidates whose
-      solve failed, with the reason); also written to the sidecar.
+      The chosen identification's report (its robot and sidecar written to ``out``, not
+      identified again) with ``free_auto``: ``chosen`` (the groups, comma separated),
+      ``cv_physics_mae_mm`` (per candidate, mm) and ``failed`` (candidates whose solve failed,
+      with the reason); also in the sidecar.
 
     Raises:
       InputError: no init, or fewer than 2 folds.
@@ -66,22 +67,25 @@ def choose_free(
         raise InputError(f"auto chooses by CV: needs folds >= 2 (got {folds})", param="free")
     scores: dict[str, float] = {}
     failed: dict[str, str] = {}
+    reports: dict[str, tuple[dict[str, Any], Path]] = {}
     with tempfile.TemporaryDirectory(prefix="cablecal-free-") as tmp:
         for k, groups in enumerate(FREE_CANDIDATES):
             name = ",".join(groups)
+            path = Path(tmp) / f"candidate{k}.toml"
             try:
-                rep = identify(free=list(groups), out=Path(tmp) / f"candidate{k}.toml")
+                reports[name] = (identify(free=list(groups), out=path), path)
             except NumericalError as exc:
                 failed[name] = str(exc)
                 continue
-            scores[name] = float(rep["metrics"]["cv"]["physics"]["mae_mm"])
-    if not scores:
-        raise NumericalError(f"no set of free groups could be identified: {failed}")
-    best = min(scores, key=lambda name: (scores[name], name.count(",")))
-    result = identify(free=best.split(","), out=out)
-    result["free_auto"] = {"chosen": best, "cv_physics_mae_mm": scores, "failed": failed}
-    side_path = sidecar_of(Path(out))
-    side = json.loads(side_path.read_text())
-    side["free_auto"] = result["free_auto"]
-    atomic_write_json(side_path, side)
-    return result
+            scores[name] = float(reports[name][0]["metrics"]["cv"]["physics"]["mae_mm"])
+        if not scores:
+            raise NumericalError(f"no set of free groups could be identified: {failed}")
+        best = min(scores, key=lambda name: (scores[name], name.count(",")))
+        result, path = reports[best]  # its files move to ``out``: the report names them
+        out = Path(out)
+        moved = {"out": str(out), "sidecar": str(sidecar_of(out))}
+        auto = {"chosen": best, "cv_physics_mae_mm": scores, "failed": failed}
+        side = {**json.loads(sidecar_of(path).read_text()), **moved, "free_auto": auto}
+        atomic_write_text(out, path.read_text())
+        atomic_write_json(sidecar_of(out), side)
+    return {**result, **moved, "free_auto": auto}
