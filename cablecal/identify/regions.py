@@ -159,7 +159,7 @@ def _score_mm(
     return total / (3 * n) * 1e3
 
 
-def _offsets(s: np.ndarray, count: int, how_many: int | None) -> np.ndarray:
+def _offsets(s: np.ndarray, how_many: int | None) -> np.ndarray:
     """Candidate offsets along a heading: midpoints between consecutive projections ``s``
     that leave :data:`MIN_REGION_ROWS` on either side (every one, or ``how_many`` spread)."""
     srt = np.sort(s)
@@ -178,7 +178,7 @@ def _best_offsets(angle, x, count, q, p, masks, how_many, start=None):
     offsets, candidates scored)``."""
     n = np.array([math.cos(angle), math.sin(angle), 0.0])
     s = x @ n
-    every = _offsets(s, count, how_many)
+    every = _offsets(s, how_many)
     if len(every) == 0:
         return math.inf, None, 0
     if start is None:

@@ -158,7 +158,7 @@ def identify_robot(
         each = functools.partial(identify_robot, data, progress=progress, **bound)
         return choose_free(each, out=out, folds=folds, init=init)
     mode = parse_regions(regions)
-    init_phys, fix, frame = _init_options(init, free, config, fix, frame, regions)
+    init_phys, fix, frame = _init_options(init, free, config, fix, frame, mode)
     robot, rows, layouts, start, warnings = setup(
         "default" if config is None else config,
         data,
@@ -257,14 +257,14 @@ def _solve_all(robot, rows, layouts, start, frame, how, regions, progress) -> tu
     return rows, start, layouts, runs, kind, note, split
 
 
-def _init_options(init, free, config, fix, frame, regions) -> tuple[Any, tuple[str, ...], str]:
+def _init_options(init, free, config, fix, frame, mode) -> tuple[Any, tuple[str, ...], str]:
     """``(init physics or None, groups to hold, frame)``: with ``init`` every group but the
     ``free`` ones (and the user's ``fix``) is held, and the frame is fitted only when freed."""
     if init is None:
         if free:
             raise InputError("needs an identified robot to start from (init)", param="free")
         return None, tuple(fix), frame
-    if parse_regions(regions) is not None:
+    if mode is not None:  # parse_regions' value
         raise InputError("an init keeps its own frames; regions are not searched", param="regions")
     if config is not None:
         raise InputError(
