@@ -23,7 +23,6 @@ vectors.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import functools
 import threading
 from collections.abc import Callable
@@ -134,7 +133,7 @@ def _make_fns(graphdef, unravel, spec: LoopSpec, n_rows: int) -> tuple[Callable,
 
     def chunk_all(k0, k_end, z, st, key, a, m, x, y, w, lam):
         if tx is None:  # L-BFGS: the group's iterations, shorter trials only when needed
-            return _lbfgs_chunk(obj, spec.chunk, k0, k_end, z, st, key, (a, m, x, y, w, lam))
+            return _lbfgs_chunk(obj, k0, k_end, z, st, key, (a, m, x, y, w, lam))
         return jax.vmap(chunk_one, in_axes=(0, 0, 0, None, None, 0, 0, 0, 0, 0, 0))(
             z, st, key, k0, k_end, a, m, x, y, w, lam
         )
@@ -142,9 +141,16 @@ def _make_fns(graphdef, unravel, spec: LoopSpec, n_rows: int) -> tuple[Callable,
     return jax.jit(jax.vmap(init_one)), jax.jit(chunk_all)
 
 
-def _lbfgs_chunk(obj, chunk: int, k0, k_end, z, st, key, data):
-    """``chunk`` L-BFGS iterations of a group (:func:`lbfgs.step_group`); steps past
-    ``k_end`` (a partial last chunk) change nothing."""
+def lbfgs_key(spec: LoopSpec) -> LoopSpec:
+    """The fields of an L-BFGS ``spec`` its compiled programs depend on (loss, memory); the
+    others at fixed values, so that loops of any length and chunk share one program."""
+    return LoopSpec(optimizer="lbfgs", loss=spec.loss, steps=0, chunk=0, memory=spec.memory)
+
+
+def _lbfgs_chunk(obj, k0, k_end, z, st, key, data):
+    """L-BFGS iterations ``k0`` to ``k_end - 1`` of a group (:func:`lbfgs.step_group`). The
+    bounds are arguments (the caller passes the end of the chunk, or of a shorter budget), so
+    one program serves every chunk length and budget."""
 
     def fun(q, a, m, x, y, w, lam):
         return obj(True, q, a, m, x, y, w, lam, w)
@@ -152,9 +158,9 @@ def _lbfgs_chunk(obj, chunk: int, k0, k_end, z, st, key, data):
     def body(k, c):
         return lbfgs.step_group(fun, *c, k, data)
 
-    # dynamic bounds (a while loop): a partial last chunk needs neither its own program nor
-    # a branch per iteration
-    z, st = jax.lax.fori_loop(k0, jnp.minimum(k0 + chunk, k_end), body, (z, st))
+    # dynamic bounds (a while loop): neither a chunk length nor a partial last chunk needs its
+    # own program or a branch per iteration
+    z, st = jax.lax.fori_loop(k0, k_end, body, (z, st))
     return z, st, key, st.value
 
 
@@ -225,7 +231,8 @@ def run_loop(
         np.minimum(np.full(m, spec.steps) if budget is None else np.asarray(budget), spec.steps),
         mp,
     )
-    key_spec = dataclasses.replace(spec, steps=0) if spec.optimizer == "lbfgs" else spec
+    # an L-BFGS program depends on the loss and the memory only: its bounds are arguments
+    key_spec = lbfgs_key(spec) if spec.optimizer == "lbfgs" else spec
     fns = (*_make_fns(graphdef, unravel, key_spec, n_pad), graphdef, unravel)
     n_groups = mp // group
     lock = threading.Lock()
@@ -352,7 +359,10 @@ def _train_chunks(fns, g, spec: LoopSpec, patience: int, stop, report, beaten):
             report(spec.steps, info)
             break
         with _FIRST_CALLS if c == 0 else contextlib.nullcontext():
-            k0, k_end = jnp.int32(c * spec.chunk), jnp.int32(g_steps)
+            # the chunk's end, or the group's budget inside it (Adam's epochs past it, and
+            # L-BFGS's iterations, are not run)
+            k0 = jnp.int32(c * spec.chunk)
+            k_end = jnp.int32(min((c + 1) * spec.chunk, g_steps))
             z, st, key, loss = chunk_fn(k0, k_end, z, st, key, *args)
         losses.append(np.asarray(loss))
         info = {"loss": finite_mean(losses[-1])}
