@@ -16,7 +16,10 @@ its own station frame (:mod:`cablecal.identify.stations`) under one shared physi
 3. The best split is identified jointly (shared physics, one frame per side, rigid or
    similarity as given, or for ``auto`` the kind of the lower step-2 score) with the
    identification's own k-fold CV. ``auto`` keeps it only when its CV beats the one-frame
-   CV by more than its noise (:func:`keep_split`); a given count keeps it.
+   CV by more than its noise (:func:`keep_split`); a given count keeps it. Each side's frame
+   starts at the rigid registration of its measured points onto the one-frame physics'
+   predicted points ``p`` (on the real 33 kg file this start reached a lower minimum than the
+   registration onto the targets: held-out 3.08 -> 2.92 and 2.91 -> 2.76 mm on two splits).
 
 A point's side is read from its position in the data's frame (the measured point of a row, the
 position ``error_m`` is asked at), so the rows, ``evaluate`` and ``export`` agree.
@@ -329,7 +332,9 @@ def identify_regions(
     info["seconds"] = round(time.perf_counter() - t0, 3)
     labels = regions.label_of(rows.measured_m)
     split_rows = dataclasses.replace(rows, station=labels)
-    start = station_start(split_rows, labels, "regions", station_frame, True)
+    # each side's start frame registers it onto the one-frame physics' predictions: the
+    # per-side frames the search scored, not the raw registration onto the targets
+    start = station_start(split_rows, labels, "regions", station_frame, True, reference_m=p)
     kind = station_frame
     if kind == "auto":  # by the search's CV: one joint identification instead of two
         kind = min(info["proxy_frame_mm"], key=info["proxy_frame_mm"].get)

@@ -105,9 +105,19 @@ def row_stations(rows: Any, frames: str) -> tuple[np.ndarray | None, str]:
 
 
 def station_start(
-    rows: Any, labels: np.ndarray, source: str, mode: str, fit_frame: bool
+    rows: Any,
+    labels: np.ndarray,
+    source: str,
+    mode: str,
+    fit_frame: bool,
+    reference_m: np.ndarray | None = None,
 ) -> StationStart | None:
     """The stations of ``labels`` and their start frames, or None for fewer than two.
+
+    Each station's start frame is the rigid registration of its measured points onto
+    ``reference_m`` (N, 3; robot frame, m): the rows' targets by default, or the points an
+    identified physics predicts for their commands (a frame that the physics' errors do not
+    pull off).
 
     Raises:
       InputError: a station with fewer rows than its frame needs (:data:`MIN_STATION_ROWS`),
@@ -137,7 +147,8 @@ def station_start(
     rot, tr = [], []
     for k in range(len(names)):
         sel = index == k
-        t = register(rows.target_m[sel], rows.measured_m[sel], mode="rigid")
+        ref = rows.target_m if reference_m is None else reference_m
+        t = register(ref[sel], rows.measured_m[sel], mode="rigid")
         rot.append(np.asarray(t.rotation))
         tr.append(np.asarray(t.translation_m))
     return StationStart(
