@@ -187,6 +187,30 @@ def test_search_recovers_a_planted_similarity():
     assert abs(s[0] - 0.98) < 1e-4 and np.abs(t[0] - SHIFT_M).max() < 1e-4
 
 
+def test_side_frames_start_at_the_registration_onto_the_predicted_points():
+    """Each side's start frame registers its measured points onto the reference points given
+    (the one-frame physics' predictions), not onto the targets: with the points the robot
+    reached as the reference, the far side's start is its planted frame."""
+    from types import SimpleNamespace
+
+    from cablecal.identify.stations import station_start
+
+    rng = np.random.default_rng(6)
+    reached = rng.uniform([-3.2, -1.3, 0.1], [3.2, 1.3, 1.1], (80, 3))
+    target = reached + rng.normal(0, 0.02, reached.shape)  # the robot misses by ~20 mm
+    far = _far_side(reached)
+    measured = reached.copy()
+    measured[far] -= SHIFT_M  # robot = measured + SHIFT_M on the far side
+    rows = SimpleNamespace(target_m=target, measured_m=measured)
+    labels = np.where(far, "region2", "region1")
+    got = station_start(rows, labels, "regions", "rigid", True, reference_m=reached)
+    raw = station_start(rows, labels, "regions", "rigid", True)
+    k = got.labels.index("region2")
+    np.testing.assert_allclose(got.rotation0[k], np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(got.translation0_m[k], SHIFT_M, atol=1e-12)
+    assert np.abs(raw.translation0_m[k] - SHIFT_M).max() > 1e-3  # the targets' misses pull it
+
+
 def test_regions_and_straddling_cells():
     r = Regions.vertical(0.0, [0.25])
     assert r.label_of(np.array([[0.0, 0, 0], [0.3, 0, 0]])).tolist() == ["region1", "region2"]
