@@ -209,6 +209,13 @@ def test_side_frames_start_at_the_registration_onto_the_predicted_points():
     np.testing.assert_allclose(got.rotation0[k], np.eye(3), atol=1e-12)
     np.testing.assert_allclose(got.translation0_m[k], SHIFT_M, atol=1e-12)
     assert np.abs(raw.translation0_m[k] - SHIFT_M).max() > 1e-3  # the targets' misses pull it
+    # a CV fold's start sees only its training rows (``use``): rows moved by 1 m elsewhere
+    # leave it where it was
+    moved = SimpleNamespace(target_m=target, measured_m=measured + (np.arange(80) < 10)[:, None])
+    use = np.arange(80) >= 10
+    fold = station_start(moved, labels, "regions", "rigid", True, reference_m=reached, use=use)
+    np.testing.assert_allclose(fold.translation0_m[k], SHIFT_M, atol=1e-12)
+    np.testing.assert_allclose(fold.rotation0, got.rotation0, atol=1e-12)
 
 
 def test_regions_and_straddling_cells():

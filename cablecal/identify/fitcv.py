@@ -22,11 +22,24 @@ __all__ = ["HELD_OUT_MAX_ROWS", "identify_once", "choose_station_frame", "statio
 
 
 def identify_once(
-    robot, rows, layout, frame0, *, kind, folds, seed, loss, max_iterations, progress, warm=None
+    robot,
+    rows,
+    layout,
+    frame0,
+    *,
+    kind,
+    folds,
+    seed,
+    loss,
+    max_iterations,
+    progress,
+    warm=None,
+    fold_frames=None,
 ):
     """One identification of the rows with ``layout``: the fit on all rows, its metrics, and
     the k-fold CV. Returns ``(fit, physics, full, fit_metrics, cv, held_out, warnings,
-    fold_full)`` (``fold_full``: each fold's (P,) deviations).
+    fold_full, fold_physics)`` (each fold's (P,) deviations and its identified physics).
+    ``fold_frames``: each fold's start frames (``frame0`` of its solve; default ``frame0``).
 
     ``warm``: ``(layout, full, fold_full)`` of another identification of the same rows and
     folds; each solve starts at its counterpart's values of the parameters both layouts share
@@ -55,14 +68,18 @@ def identify_once(
     fit_metrics = metrics_on(phys, rows, np.ones(len(rows), bool), lin)
     notes = [] if fit.note is None else [fit.note]
     if not folds:
-        return fit, phys, full, fit_metrics, None, None, notes, []
+        return fit, phys, full, fit_metrics, None, None, notes, [], []
     how = {"folds": folds, "seed": seed, "loss": loss, "max_iterations": max_iterations}
     starts = None
     if warm is not None:
         starts = [warm_start(layout, warm[0], f) for f in warm[2]]
-    cv, resid, fold_full = _cv(robot, rows, layout, frame0, progress=progress, starts=starts, **how)
+    frames = [frame0] * folds if fold_frames is None else fold_frames
+    cv, resid, fold_full, fold_phys = _cv(
+        robot, rows, layout, frames, progress=progress, starts=starts, **how
+    )
     warn = notes + _cv_warnings(cv, folds, max_iterations)
-    return fit, phys, full, fit_metrics, cv, _held_out_table(rows, resid), warn, fold_full
+    held = _held_out_table(rows, resid)
+    return fit, phys, full, fit_metrics, cv, held, warn, fold_full, fold_phys
 
 
 def warm_start(layout, other, full: np.ndarray) -> np.ndarray:
@@ -123,16 +140,16 @@ def stations_report(start, kind, runs, phys, table) -> dict[str, Any]:
     }
 
 
-def _cv(robot, rows, layout, frame0, *, folds, seed, loss, max_iterations, progress, starts):
+def _cv(robot, rows, layout, frames, *, folds, seed, loss, max_iterations, progress, starts):
     """k-fold CV of the physics. Each fold is solved from the layout's start, as the fit on all
     rows is: the error of the procedure itself. (A fold started at that fit converged in a
     fraction of the iterations, but on the paper's real 33 kg rows its CV physics MAE came out
     3 % lower, 4.753 -> 4.615 mm: the start had seen the fold's held-out rows.) The CV block
-    lists each fold's iterations."""
+    lists each fold's iterations. ``frames``: each fold's start frames."""
     masks = make_folds(len(rows), folds, seed)
     res: dict[str, list[np.ndarray]] = {"raw": [], "linear": [], "physics": []}
     held_out = np.zeros((len(rows), 3))  # each row's physics residual from the fold without it
-    fold_full = []
+    fold_full, fold_phys = [], []
     unconverged = 0
     iterations = []
     for f, val in enumerate(masks):
@@ -146,7 +163,7 @@ def _cv(robot, rows, layout, frame0, *, folds, seed, loss, max_iterations, progr
             robot,
             rows,
             layout,
-            frame0,
+            frames[f],
             train,
             loss=loss,
             max_iterations=max_iterations,
@@ -155,6 +172,7 @@ def _cv(robot, rows, layout, frame0, *, folds, seed, loss, max_iterations, progr
             z0=None if starts is None else starts[f],
         )
         fold_full.append(full)
+        fold_phys.append(phys)
         unconverged += not fit.converged
         iterations.append(int(fit.iterations))
         tr = train > 0
@@ -167,7 +185,7 @@ def _cv(robot, rows, layout, frame0, *, folds, seed, loss, max_iterations, progr
     out: dict[str, Any] = {k: _pool(v) for k, v in res.items()}
     out["unconverged_folds"] = int(unconverged)
     out["fold_iterations"] = iterations
-    return out, held_out, fold_full
+    return out, held_out, fold_full, fold_phys
 
 
 HELD_OUT_MAX_ROWS = 4000

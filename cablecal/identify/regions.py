@@ -19,7 +19,8 @@ its own station frame (:mod:`cablecal.identify.stations`) under one shared physi
    CV by more than its noise (:func:`keep_split`); a given count keeps it. Each side's frame
    starts at the rigid registration of its measured points onto the one-frame physics'
    predicted points ``p`` (on the real 33 kg file this start reached a lower minimum than the
-   registration onto the targets: held-out 3.08 -> 2.92 and 2.91 -> 2.76 mm on two splits).
+   registration onto the targets); a CV fold's start registers its training rows onto its
+   own one-frame fold's predictions, so that no start has seen the fold's held-out rows.
 
 A point's side is read from its position in the data's frame (the measured point of a row, the
 position ``error_m`` is asked at), so the rows, ``evaluate`` and ``export`` agree.
@@ -342,9 +343,32 @@ def identify_regions(
         robot.n_cables, fixed, prior, start.labels, kind == "similarity", start.default
     )
     warm = (one_layout, one_run[2], one_run[7])  # each solve from its one-frame counterpart
+    fold_frames = None
+    if how["folds"]:  # each fold's frames from its own one-frame physics and training rows
+        masks = make_folds(len(rows), how["folds"], how["seed"])  # identify_once's folds
+        fold_frames = [
+            station_start(
+                split_rows,
+                labels,
+                "regions",
+                station_frame,
+                True,
+                reference_m=predicted_points(phys, rows)[1],
+                use=~val,
+            )
+            for phys, val in zip(one_run[8], masks, strict=True)
+        ]
     runs = {
         kind: identify_once(
-            robot, split_rows, lay, start, kind=kind, progress=progress, warm=warm, **how
+            robot,
+            split_rows,
+            lay,
+            start,
+            kind=kind,
+            progress=progress,
+            warm=warm,
+            fold_frames=fold_frames,
+            **how,
         )
     }
     cv_one, cv_split = one_run[4], runs[kind][4]

@@ -180,7 +180,7 @@ def identify_robot(
     solved = _solve_all(robot, rows, layouts, start, frame, how, reg, progress)
     rows, start, layouts, runs, kind, note, split = solved
     layout = layouts[kind]
-    fit, phys, full, fit_metrics, cv, held_out, cv_warnings, _ = runs[kind]
+    fit, phys, full, fit_metrics, cv, held_out, cv_warnings = runs[kind][:7]
     if init_phys is not None:
         phys = compose_frames(init_phys, phys)
     if split is not None and split.kept:

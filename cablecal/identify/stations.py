@@ -111,13 +111,15 @@ def station_start(
     mode: str,
     fit_frame: bool,
     reference_m: np.ndarray | None = None,
+    use: np.ndarray | None = None,
 ) -> StationStart | None:
     """The stations of ``labels`` and their start frames, or None for fewer than two.
 
     Each station's start frame is the rigid registration of its measured points onto
     ``reference_m`` (N, 3; robot frame, m): the rows' targets by default, or the points an
     identified physics predicts for their commands (a frame that the physics' errors do not
-    pull off).
+    pull off). ``use``: (N,) the rows the registrations see (default all; a station with fewer
+    than 4 of them is registered on all its rows).
 
     Raises:
       InputError: a station with fewer rows than its frame needs (:data:`MIN_STATION_ROWS`),
@@ -147,6 +149,8 @@ def station_start(
     rot, tr = [], []
     for k in range(len(names)):
         sel = index == k
+        if use is not None and np.sum(sel & use) >= 4:
+            sel = sel & use
         ref = rows.target_m if reference_m is None else reference_m
         t = register(ref[sel], rows.measured_m[sel], mode="rigid")
         rot.append(np.asarray(t.rotation))
