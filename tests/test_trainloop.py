@@ -125,6 +125,22 @@ def test_partial_last_chunk_stops_at_the_budget():
         assert not np.allclose(partial, longer, rtol=1e-4, atol=1e-5)
 
 
+def test_lbfgs_loops_of_every_chunk_and_budget_share_one_program():
+    """The L-BFGS program holds neither the chunk length nor the budget: loops of other
+    lengths reuse the programs of the first (one trace, one compilation)."""
+    p0, a, mk, x, y, w, lam = _problem(2)
+    gd = graphdef_of(CFG)
+    problem = tl.Problem(p0, a, mk, x, y, w, lam)
+    assert tl.lbfgs_key(tl.LoopSpec(steps=30, chunk=20)) == tl.lbfgs_key(tl.LoopSpec(chunk=7))
+    assert tl.lbfgs_key(tl.LoopSpec(loss="l1")) != tl.lbfgs_key(tl.LoopSpec())
+    tl.run_loop(gd, problem, tl.LoopSpec(steps=30, chunk=20), group=2)
+    before = tl._make_fns.cache_info()
+    for s, c in ((40, 40), (25, 10), (7, 50)):
+        tl.run_loop(gd, problem, tl.LoopSpec(steps=s, chunk=c), group=2)
+    after = tl._make_fns.cache_info()
+    assert after.misses == before.misses and after.hits == before.hits + 3
+
+
 def test_error_in_one_worker_stops_the_others():
     p0, a, mk, x, y, w, lam = _problem(8)
     gd = graphdef_of(CFG)
