@@ -39,7 +39,8 @@ def identify_once(
     """One identification of the rows with ``layout``: the fit on all rows, its metrics, and
     the k-fold CV. Returns ``(fit, physics, full, fit_metrics, cv, held_out, warnings,
     fold_full, fold_physics)`` (each fold's (P,) deviations and its identified physics).
-    ``fold_frames``: each fold's start frames (``frame0`` of its solve; default ``frame0``).
+    ``fold_frames``: ``fold_frames(f, train)`` the start frames of fold ``f``'s solve from its
+    (N,) training-row mask (default: ``frame0`` for every fold).
 
     ``warm``: ``(layout, full, fold_full)`` of another identification of the same rows and
     folds; each solve starts at its counterpart's values of the parameters both layouts share
@@ -73,7 +74,7 @@ def identify_once(
     starts = None
     if warm is not None:
         starts = [warm_start(layout, warm[0], f) for f in warm[2]]
-    frames = [frame0] * folds if fold_frames is None else fold_frames
+    frames = (lambda f, train: frame0) if fold_frames is None else fold_frames
     cv, resid, fold_full, fold_phys = _cv(
         robot, rows, layout, frames, progress=progress, starts=starts, **how
     )
@@ -145,7 +146,7 @@ def _cv(robot, rows, layout, frames, *, folds, seed, loss, max_iterations, progr
     rows is: the error of the procedure itself. (A fold started at that fit converged in a
     fraction of the iterations, but on the paper's real 33 kg rows its CV physics MAE came out
     3 % lower, 4.753 -> 4.615 mm: the start had seen the fold's held-out rows.) The CV block
-    lists each fold's iterations. ``frames``: each fold's start frames."""
+    lists each fold's iterations. ``frames(f, train)``: fold ``f``'s start frames."""
     masks = make_folds(len(rows), folds, seed)
     res: dict[str, list[np.ndarray]] = {"raw": [], "linear": [], "physics": []}
     held_out = np.zeros((len(rows), 3))  # each row's physics residual from the fold without it
@@ -163,7 +164,7 @@ def _cv(robot, rows, layout, frames, *, folds, seed, loss, max_iterations, progr
             robot,
             rows,
             layout,
-            frames[f],
+            frames(f, ~val),
             train,
             loss=loss,
             max_iterations=max_iterations,

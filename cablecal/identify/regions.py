@@ -343,21 +343,15 @@ def identify_regions(
         robot.n_cables, fixed, prior, start.labels, kind == "similarity", start.default
     )
     warm = (one_layout, one_run[2], one_run[7])  # each solve from its one-frame counterpart
-    fold_frames = None
-    if how["folds"]:  # each fold's frames from its own one-frame physics and training rows
-        masks = make_folds(len(rows), how["folds"], how["seed"])  # identify_once's folds
-        fold_frames = [
-            station_start(
-                split_rows,
-                labels,
-                "regions",
-                station_frame,
-                True,
-                reference_m=predicted_points(phys, rows)[1],
-                use=~val,
-            )
-            for phys, val in zip(one_run[8], masks, strict=True)
-        ]
+
+    def fold_frames(f: int, train: np.ndarray) -> StationStart:
+        """Fold ``f``'s side frames: its training rows registered onto its own one-frame
+        fold's predictions (no start sees the fold's held-out rows)."""
+        pred = predicted_points(one_run[8][f], rows)[1]
+        return station_start(
+            split_rows, labels, "regions", station_frame, True, reference_m=pred, use=train
+        )
+
     runs = {
         kind: identify_once(
             robot,

@@ -146,12 +146,12 @@ def station_start(
         if source == "column":
             raise InputError(msg, param="station_frame")
         raise InputError(msg, param="frames")
+    ref = rows.target_m if reference_m is None else reference_m
     rot, tr = [], []
     for k in range(len(names)):
         sel = index == k
         if use is not None and np.sum(sel & use) >= 4:
             sel = sel & use
-        ref = rows.target_m if reference_m is None else reference_m
         t = register(ref[sel], rows.measured_m[sel], mode="rigid")
         rot.append(np.asarray(t.rotation))
         tr.append(np.asarray(t.translation_m))
