@@ -202,7 +202,13 @@ def test_the_option_lists_name_what_the_code_has():
     assert all(STRATEGY_TABLE[s].warm for s in WARM_STRATEGIES)
 
 
-KERNELS = {"_objective", "chunk_one", "chunk_all", "station_residual", "station_jacobian"}
+KERNELS = {
+    "_objective",
+    "chunk_one",
+    "chunk_all",
+    "station_residual",
+    "station_residual_and_jacobian",
+}
 """Jitted kernels whose arrays are positional because ``jax.vmap``'s ``in_axes`` and
 ``jax.jacfwd``'s ``argnums`` name them by position (cablecal/learn/trainloop.py,
 cablecal/identify/stations.py)."""

@@ -43,7 +43,8 @@ __all__ = [
     "row_stations",
     "station_start",
     "station_residual",
-    "station_jacobian",
+    "station_residual_and_jacobian",
+    "residual_and_jacobian",
     "station_table",
     "compose_frames",
 ]
@@ -191,11 +192,18 @@ def station_residual(z, base, idx, scale, n_cables, n_stations, nom, rows, start
     return meas - reached(nom, dev, target, lengths, payload)
 
 
+def residual_and_jacobian(residual, z, *args):
+    """``(r, J)``: ``residual(z, *args)`` (N, 3) and its (3N, P) Jacobian in ``z`` from one
+    forward-mode pass (``r`` is the pass's primal: one equilibrium solve for both)."""
+    j, r = jax.jacfwd(lambda zz: (residual(zz, *args),) * 2, has_aux=True)(z)
+    return r, j.reshape(-1, z.shape[0])
+
+
 @partial(jax.jit, static_argnames=("n_cables", "n_stations"))
-def station_jacobian(z, base, idx, scale, n_cables, n_stations, nom, rows, start):
-    """The (3N, P) Jacobian of :func:`station_residual` in ``z``."""
-    j = jax.jacfwd(station_residual)(z, base, idx, scale, n_cables, n_stations, nom, rows, start)
-    return j.reshape(-1, z.shape[0])
+def station_residual_and_jacobian(z, base, idx, scale, n_cables, n_stations, nom, rows, start):
+    """:func:`station_residual` and its Jacobian (:func:`residual_and_jacobian`)."""
+    args = (base, idx, scale, n_cables, n_stations, nom, rows, start)
+    return residual_and_jacobian(station_residual, z, *args)
 
 
 def station_table(

@@ -40,9 +40,9 @@ from cablecal.identify.stations import (
     FRAME_SHARING,
     STATION_FRAMES,
     StationStart,
+    residual_and_jacobian,
     row_stations,
-    station_jacobian,
-    station_residual,
+    station_residual_and_jacobian,
     station_start,
     station_table,
 )
@@ -85,9 +85,9 @@ def _residual(z, base, idx, scale, n_cables, nom, rows, frame0):
 
 
 @partial(jax.jit, static_argnames=("n_cables",))
-def _jacobian(z, base, idx, scale, n_cables, nom, rows, frame0):
-    j = jax.jacfwd(_residual)(z, base, idx, scale, n_cables, nom, rows, frame0)
-    return j.reshape(-1, z.shape[0])
+def _residual_and_jacobian(z, base, idx, scale, n_cables, nom, rows, frame0):
+    """:func:`_residual` and its Jacobian (``stations.residual_and_jacobian``)."""
+    return residual_and_jacobian(_residual, z, base, idx, scale, n_cables, nom, rows, frame0)
 
 
 def rotvec(rotation: np.ndarray) -> np.ndarray:
@@ -103,13 +103,12 @@ def _deviations(layout: Layout, full: np.ndarray) -> dict[str, np.ndarray]:
     return {k: np.asarray(v, np.float64) for k, v in layout.unflatten(jnp.asarray(full)).items()}
 
 
-def _last_value(fn: Callable[[np.ndarray], np.ndarray]) -> Callable[[np.ndarray], np.ndarray]:
+def _last_value(fn: Callable[[np.ndarray], Any]) -> Callable[[np.ndarray], Any]:
     """``fn`` that returns its last result again for the same ``z`` (bytes equal): the solver
-    asks for the Jacobian at the end of each round, at the start of the next and at the end of
-    the solve, and for the residual there too, at one point (the result is not modified)."""
+    asks for the Jacobian at each accepted trial point (the result is not modified)."""
     last: dict[str, Any] = {}
 
-    def call(z: np.ndarray) -> np.ndarray:
+    def call(z: np.ndarray) -> Any:
         key = np.asarray(z, np.float64).tobytes()
         if last.get("key") != key:
             last["key"], last["value"] = key, fn(z)
@@ -151,22 +150,26 @@ def fit_rows(
       its transform; with stations, its station table) and the (P,) deviations.
     """
     idx = np.flatnonzero(layout.free)
-    residual, jacobian, key, rest = _programs(robot, rows, layout, frame0)
+    both, key, rest = _programs(robot, rows, layout, frame0)
     keep = np.repeat(mask > 0, 3)
     n_rows, n_free, n_pad = len(rows), len(idx), int(rest[1].shape[0]) - len(idx)
 
     def padded(z: np.ndarray) -> jax.Array:
         return jnp.asarray(np.concatenate([np.asarray(z, np.float64), np.zeros(n_pad)]))
 
+    # each point tried gets its residual and Jacobian from one program (about a tenth dearer
+    # than the residual alone): an accepted trial needs no second solve for its Jacobian
     @_last_value
-    def data_fn(z: np.ndarray) -> np.ndarray:
-        r = stored_call(f"identify/residual/{key}", residual, padded(z), *rest)
-        return np.where(mask[:, None] > 0, np.asarray(r)[:n_rows], 0.0)
+    def both_fn(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r, j = stored_call(f"identify/residual_and_jacobian/{key}", both, padded(z), *rest)
+        r = np.where(mask[:, None] > 0, np.asarray(r)[:n_rows], 0.0)
+        return r, np.where(keep[:, None], np.asarray(j)[: 3 * n_rows, :n_free], 0.0)
 
-    @_last_value
+    def data_fn(z: np.ndarray) -> np.ndarray:
+        return both_fn(z)[0]
+
     def jac_fn(z: np.ndarray) -> np.ndarray:
-        j = stored_call(f"identify/jacobian/{key}", jacobian, padded(z), *rest)
-        return np.where(keep[:, None], np.asarray(j)[: 3 * n_rows, :n_free], 0.0)
+        return both_fn(z)[1]
 
     groups = np.asarray(layout.groups)[idx]
     nom_value = {
@@ -211,10 +214,9 @@ def _pad_rows(a: np.ndarray, n: int) -> jax.Array:
 
 
 def _programs(robot: Robot, rows: Rows, layout: Layout, frame0: Any) -> tuple:
-    """``(residual, jacobian, key, rest)``: the residual and Jacobian of the padded rows as
-    functions of ``(z, *rest)`` (``z`` padded to ``len(rest[1])`` unknowns), and the name of
-    their stored programs (one frame, or one per station). Padding: :data:`FREE_BUCKET`,
-    :data:`ROW_BUCKET`."""
+    """``(both, key, rest)``: the residual of the padded rows and its Jacobian, one function
+    of ``(z, *rest)`` (``z`` padded to ``len(rest[1])`` unknowns), and the name of its stored
+    program (one frame, or one per station). Padding: :data:`FREE_BUCKET`, :data:`ROW_BUCKET`."""
     idx = np.flatnonzero(layout.free)
     n_free = -(-max(len(idx), 1) // FREE_BUCKET) * FREE_BUCKET
     beyond = np.full(n_free - len(idx), len(layout.start))  # out of bounds: dropped
@@ -232,14 +234,12 @@ def _programs(robot: Robot, rows: Rows, layout: Layout, frame0: Any) -> tuple:
     ]
     if isinstance(frame0, StationStart):
         s = len(frame0.labels)
-        residual = lambda zz, *a: station_residual(zz, *a[:3], n, s, *a[3:])  # noqa: E731
-        jacobian = lambda zz, *a: station_jacobian(zz, *a[:3], n, s, *a[3:])  # noqa: E731
+        both = lambda zz, *a: station_residual_and_jacobian(zz, *a[:3], n, s, *a[3:])  # noqa: E731
         index, *frames = frame0.arrays()
         start = (_pad_rows(index, n_rows), *frames)
-        return residual, jacobian, f"stations/{n}/{s}", (*rest, start)
-    residual = lambda zz, *a: _residual(zz, *a[:3], n, *a[3:])  # noqa: E731
-    jacobian = lambda zz, *a: _jacobian(zz, *a[:3], n, *a[3:])  # noqa: E731
-    return residual, jacobian, str(n), (*rest, (jnp.asarray(frame0[0]), jnp.asarray(frame0[1])))
+        return both, f"stations/{n}/{s}", (*rest, start)
+    both = lambda zz, *a: _residual_and_jacobian(zz, *a[:3], n, *a[3:])  # noqa: E731
+    return both, str(n), (*rest, (jnp.asarray(frame0[0]), jnp.asarray(frame0[1])))
 
 
 def _physics(robot: Robot, dev: dict[str, np.ndarray], frame0: Any) -> Physics:
