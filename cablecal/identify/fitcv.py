@@ -8,7 +8,7 @@ validates its residual candidates on).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -18,7 +18,38 @@ from cablecal.metrics import error_metrics
 from cablecal.models.folds import make_folds
 from cablecal.models.linear import fit_linear
 
-__all__ = ["HELD_OUT_MAX_ROWS", "identify_once", "choose_station_frame", "stations_report"]
+__all__ = [
+    "HELD_OUT_MAX_ROWS",
+    "IdentifyRun",
+    "identify_once",
+    "choose_station_frame",
+    "stations_report",
+]
+
+
+class IdentifyRun(NamedTuple):
+    """One identification of the rows (:func:`identify_once`).
+
+    Attributes:
+      fit: the solver's result on all rows (:class:`cablecal.identify.solve.FitResult`).
+      physics: the identified physics.  full: its (P,) deviations.
+      fit_metrics: raw / linear / physics errors on the fitted rows.
+      cv: the k-fold CV block (None without folds).
+      held_out: the sidecar's ``cv_residuals`` table (None without folds or over
+        :data:`HELD_OUT_MAX_ROWS` rows).
+      warnings: the solve's and the folds' notes.
+      fold_full: each fold's (P,) deviations.  fold_physics: each fold's physics.
+    """
+
+    fit: Any
+    physics: Any
+    full: np.ndarray
+    fit_metrics: dict[str, Any]
+    cv: dict[str, Any] | None
+    held_out: dict[str, Any] | None
+    warnings: list[str]
+    fold_full: list[np.ndarray]
+    fold_physics: list[Any]
 
 
 def identify_once(
@@ -37,10 +68,9 @@ def identify_once(
     fold_frames=None,
 ):
     """One identification of the rows with ``layout``: the fit on all rows, its metrics, and
-    the k-fold CV. Returns ``(fit, physics, full, fit_metrics, cv, held_out, warnings,
-    fold_full, fold_physics)`` (each fold's (P,) deviations and its identified physics).
-    ``fold_frames``: ``fold_frames(f, train)`` the start frames of fold ``f``'s solve from its
-    (N,) training-row mask (default: ``frame0`` for every fold).
+    the k-fold CV, as an :class:`IdentifyRun`. ``fold_frames``: ``fold_frames(f, train)`` the
+    start frames of fold ``f``'s solve from its (N,) training-row mask (default: ``frame0``
+    for every fold).
 
     ``warm``: ``(layout, full, fold_full)`` of another identification of the same rows and
     folds; each solve starts at its counterpart's values of the parameters both layouts share
@@ -69,7 +99,7 @@ def identify_once(
     fit_metrics = metrics_on(phys, rows, np.ones(len(rows), bool), lin)
     notes = [] if fit.note is None else [fit.note]
     if not folds:
-        return fit, phys, full, fit_metrics, None, None, notes, [], []
+        return IdentifyRun(fit, phys, full, fit_metrics, None, None, notes, [], [])
     how = {"folds": folds, "seed": seed, "loss": loss, "max_iterations": max_iterations}
     starts = None
     if warm is not None:
@@ -80,7 +110,7 @@ def identify_once(
     )
     warn = notes + _cv_warnings(cv, folds, max_iterations)
     held = _held_out_table(rows, resid)
-    return fit, phys, full, fit_metrics, cv, held, warn, fold_full, fold_phys
+    return IdentifyRun(fit, phys, full, fit_metrics, cv, held, warn, fold_full, fold_phys)
 
 
 def warm_start(layout, other, full: np.ndarray) -> np.ndarray:
@@ -96,14 +126,14 @@ def warm_start(layout, other, full: np.ndarray) -> np.ndarray:
     return z
 
 
-def choose_station_frame(runs: dict[str, tuple], folds: int) -> tuple[str, list[str]]:
+def choose_station_frame(runs: dict[str, IdentifyRun], folds: int) -> tuple[str, list[str]]:
     """The station frame kind of the lowest CV physics MAE (the only one when one was run;
     rigid without CV), and a note when the choice could not be made by CV."""
     if len(runs) == 1:
         return next(iter(runs)), []
     if not folds:
         return "rigid", ["station_frame auto without CV folds: rigid station frames kept"]
-    return min(runs, key=lambda k: runs[k][4]["physics"]["mae_mm"]), []
+    return min(runs, key=lambda k: runs[k].cv["physics"]["mae_mm"]), []
 
 
 def stations_report(start, kind, runs, phys, table) -> dict[str, Any]:
@@ -131,7 +161,7 @@ def stations_report(start, kind, runs, phys, table) -> dict[str, Any]:
             "se": {key: se[f"station_frame[{name}].{key}"] for key in ("tx", "ty", "tz", "s")},
             "relative_to_default": rel,
         }
-    cv = {k: (None if r[4] is None else r[4]["physics"]["mae_mm"]) for k, r in runs.items()}
+    cv = {k: (None if r.cv is None else r.cv["physics"]["mae_mm"]) for k, r in runs.items()}
     return {
         "source": start.source,
         "station_frame": kind,

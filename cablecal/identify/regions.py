@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from cablecal.errors import InputError
-from cablecal.identify.fitcv import identify_once
+from cablecal.identify.fitcv import IdentifyRun, identify_once
 from cablecal.identify.params import make_layout
 from cablecal.identify.stations import StationStart, station_start
 from cablecal.models.folds import make_folds
@@ -307,7 +307,7 @@ class RegionSplit:
     rows: Any
     start: StationStart
     layouts: dict[str, Any]
-    runs: dict[str, tuple]
+    runs: dict[str, IdentifyRun]
     kind: str
     kept: bool
     report: dict[str, Any]
@@ -317,7 +317,7 @@ def identify_regions(
     robot, rows, one_run, one_layout, mode, *, fixed, prior, station_frame, how, progress
 ):
     """Search the planes, identify the split jointly and decide whether to keep it (module
-    docstring). ``one_run`` is the one-frame identification (``identify_once``'s tuple) with
+    docstring). ``one_run`` is the one-frame identification (an :class:`IdentifyRun`) with
     layout ``one_layout``, ``how`` its folds, seed, loss and iteration budget. Each solve of
     the split starts at its one-frame counterpart's physics (the same rows and folds). With
     ``station_frame`` "auto" the frame kind is the one of the lower search score (the final
@@ -328,7 +328,7 @@ def identify_regions(
     """
     count = 2 if mode == "auto" else int(mode)
     t0 = time.perf_counter()
-    q, p = predicted_points(one_run[1], rows)
+    q, p = predicted_points(one_run.physics, rows)
     regions, info = search_planes(q, p, rows.measured_m, count, how["seed"])
     info["seconds"] = round(time.perf_counter() - t0, 3)
     labels = regions.label_of(rows.measured_m)
@@ -342,12 +342,13 @@ def identify_regions(
     lay = make_layout(
         robot.n_cables, fixed, prior, start.labels, kind == "similarity", start.default
     )
-    warm = (one_layout, one_run[2], one_run[7])  # each solve from its one-frame counterpart
+    # each solve from its one-frame counterpart
+    warm = (one_layout, one_run.full, one_run.fold_full)
 
     def fold_frames(f: int, train: np.ndarray) -> StationStart:
         """Fold ``f``'s side frames: its training rows registered onto its own one-frame
         fold's predictions (no start sees the fold's held-out rows)."""
-        pred = predicted_points(one_run[8][f], rows)[1]
+        pred = predicted_points(one_run.fold_physics[f], rows)[1]
         return station_start(
             split_rows, labels, "regions", station_frame, True, reference_m=pred, use=train
         )
@@ -365,12 +366,12 @@ def identify_regions(
             **how,
         )
     }
-    cv_one, cv_split = one_run[4], runs[kind][4]
+    cv_one, cv_split = one_run.cv, runs[kind].cv
     paired: dict[str, float] = {}
     if mode != "auto":
         kept = True
-    elif one_run[5] is not None and runs[kind][5] is not None:
-        kept, paired = keep_split(one_run[5]["residual_m"], runs[kind][5]["residual_m"])
+    elif one_run.held_out is not None and runs[kind].held_out is not None:
+        kept, paired = keep_split(one_run.held_out["residual_m"], runs[kind].held_out["residual_m"])
     else:  # too many rows to keep the held-out residuals: the pooled MAE, 2 % better
         kept = cv_split["physics"]["mae_mm"] < 0.98 * cv_one["physics"]["mae_mm"]
     mae = lambda cv: None if cv is None else cv["physics"]["mae_mm"]  # noqa: E731

@@ -179,13 +179,13 @@ def identify_robot(
         reg |= {"mode": mode, "fixed": parse_fix(fix), "prior": parse_priors(priors)}
     solved = _solve_all(robot, rows, layouts, start, frame, how, reg, progress)
     rows, start, layouts, runs, kind, note, split = solved
-    layout = layouts[kind]
-    fit, phys, full, fit_metrics, cv, held_out, cv_warnings = runs[kind][:7]
+    layout, run = layouts[kind], runs[kind]  # run: an IdentifyRun
+    fit, phys, full = run.fit, run.physics, run.full
     if init_phys is not None:
         phys = compose_frames(init_phys, phys)
     if split is not None and split.kept:
         phys = dataclasses.replace(phys, regions=split.regions)
-    warnings += cv_warnings + note
+    warnings += run.warnings + note
     table = _parameters(robot, layout, fit, phys, full)
     warnings += diagnostics(layout, fit.normal, fit.data_jacobian)
     cfg = _identified_config(robot, phys)
@@ -202,7 +202,7 @@ def identify_robot(
         phys=phys,
         warnings=warnings,
         text=text,
-        metrics={"fit": fit_metrics, "cv": cv},
+        metrics={"fit": run.fit_metrics, "cv": run.cv},
         options={
             "loss": loss,
             "frame": frame,
@@ -224,7 +224,7 @@ def identify_robot(
         frames = {"frames": result["stations"]["frames"]} if split.kept else {}
         result["regions"] = {**split.report, **frames}
     atomic_write_text(out, text)
-    side = result if held_out is None else {**result, "cv_residuals": held_out}
+    side = result if run.held_out is None else {**result, "cv_residuals": run.held_out}
     atomic_write_json(sidecar_of(out), side)
     return result
 
