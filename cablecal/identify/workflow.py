@@ -105,7 +105,9 @@ def _deviations(layout: Layout, full: np.ndarray) -> dict[str, np.ndarray]:
 
 def _last_value(fn: Callable[[np.ndarray], Any]) -> Callable[[np.ndarray], Any]:
     """``fn`` that returns its last result again for the same ``z`` (bytes equal): the solver
-    asks for the Jacobian at each accepted trial point (the result is not modified)."""
+    asks for the residual at a trial point, then for the Jacobian there once the trial is
+    accepted, and for both again at the start of a round and at the end of the solve (the
+    result is not modified)."""
     last: dict[str, Any] = {}
 
     def call(z: np.ndarray) -> Any:
