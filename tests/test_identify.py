@@ -487,6 +487,39 @@ def test_solver_ends_a_creeping_solve_and_refuses_only_a_falling_one():
         _creeping(10)
 
 
+def test_solver_noise_level_follows_the_residuals():
+    """sigma starts at the start's residual RMS (100x the noise here) and follows the residuals
+    of the accepted steps: the solve ends at the data's noise level, at the same estimates, in
+    fewer iterations than holding sigma for a round per re-estimation took (l2 7, Huber 18)."""
+    from cablecal.identify.solve import solve
+
+    rng = np.random.default_rng(1)
+    n, p = 300, 6
+    x = rng.normal(size=(n, p))
+    z_true = rng.normal(size=p)
+
+    def model(z):  # (n,) m: a smooth nonlinear map, 1 cm per unit of z
+        u = x @ z
+        return 1e-2 * (u + 0.3 * np.sin(u))
+
+    b = model(z_true) + rng.normal(0, 1e-4, n)  # 0.1 mm noise on the first coordinate
+
+    def data_fn(z):
+        return np.stack([b - model(z), np.zeros(n), np.zeros(n)], axis=1)
+
+    def jac_fn(z):
+        j = np.zeros((3 * n, p))
+        j[::3] = -1e-2 * (1 + 0.3 * np.cos(x @ z))[:, None] * x
+        return j
+
+    kw = {"mask": np.ones(n), "prior": np.ones(p), "lower": np.full(p, -np.inf)}
+    for loss, most in (("l2", 5), ("huber", 13)):
+        fit = solve(data_fn, jac_fn, np.zeros(p), loss=loss, **kw)
+        assert fit.converged and fit.iterations <= most, (loss, fit.iterations)
+        assert np.abs(fit.z - z_true).max() < 2e-3  # 0.02 mm of the 1 cm scale
+    assert fit.sigma_m == pytest.approx(1e-4 / np.sqrt(3), rel=0.5)  # Huber: of the inliers
+
+
 def test_iteration_budget_grows_with_the_unknowns():
     from cablecal.identify.solve import iteration_budget
 

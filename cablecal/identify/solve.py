@@ -6,8 +6,12 @@ The objective in scaled unknowns ``z`` (:mod:`cablecal.identify.params`) is
 
 with ``r`` the data residuals (m, 3 per row), ``w`` the robust weights (1 for least squares;
 Huber: ``min(1, k sigma / |r_i|)`` with k = 1.345, refreshed every iteration, IRLS) and
-``sigma`` the data's noise level, re-estimated from the residuals until it settles (so the priors
-weigh against the data as they should), starting from the RMS of the start's residuals. Steps
+``sigma`` the data's noise level (so the priors weigh against the data as they should), starting
+from the RMS of the start's residuals and re-estimated from the residuals after every accepted
+step while the estimate moves by :data:`SIGMA_SETTLED` or more, then held for the rest of the
+round; a round that ends with the estimate moved by that much again starts another. (Holding
+sigma for a whole round, then re-estimating it, took 3-4 rounds of 3-10 iterations each:
+34 -> 18 iterations on the paper's real 33 kg rows, ``benchmarks/RESULTS.md``.) Steps
 solve ``(A + lambda diag A) dz = -g`` with ``A = J^T W J + P`` (Marquardt); bounds (radius,
 weight >= 0) are kept by projection, and an unknown at its bound that the gradient pushes further
 down is held out of the step (the others' step is solved without it). A round ends when a step
@@ -116,14 +120,22 @@ def _round(
     max_iterations: int,
     progress: ProgressFn | None,
     done: int,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, int, bool, float]:
+    follow: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, int, bool, float, float]:
     lam = 1e-3
     r = data_fn(z)
     converged = False
     it = 0
-    history: list[float] = []  # the cost before each accepted step
+    m_eff = 3.0 * float(mask.sum())
+    history: list[float] = []  # the cost before each accepted step (at the sigma in use)
     for it in range(1, max_iterations + 1):
         w = _weights(r, sigma, loss) * mask[:, None]
+        if follow and it > 1:  # sigma follows each accepted step's residuals till it settles
+            sw = np.sqrt(w).reshape(-1) / sigma
+            new = _noise_level(r, w, sw[:, None] * jac_fn(z), prior, m_eff)
+            if abs(new / sigma - 1.0) >= SIGMA_SETTLED:
+                sigma, history = new, []  # costs at another sigma do not compare
+                w = _weights(r, sigma, loss) * mask[:, None]
         sw = np.sqrt(w).reshape(-1) / sigma
         cost = float(np.sum((sw * r.reshape(-1)) ** 2) + np.sum(prior * z * z))
         jw = sw[:, None] * jac_fn(z)
@@ -176,7 +188,20 @@ def _round(
     a = jw.T @ jw + np.diag(prior)
     cost = float(np.sum((sw * r.reshape(-1)) ** 2) + np.sum(prior * z * z))
     fall = history[-STALL_WINDOW] - cost if len(history) >= STALL_WINDOW else np.inf
-    return z, r, w, jw, cost, it, converged and bool(np.all(np.isfinite(a))), float(fall)
+    ok = converged and bool(np.all(np.isfinite(a)))
+    return z, r, w, jw, cost, it, ok, float(fall), sigma
+
+
+SIGMA_SETTLED = 0.05
+"""The noise level has settled once a re-estimate moves it by less than this fraction."""
+
+
+def _noise_level(r: np.ndarray, w: np.ndarray, jw: np.ndarray, prior: np.ndarray, m_eff: float):
+    """The data noise level (m) from the weighted residuals ``r`` (N, 3) over the degrees of
+    freedom the fit leaves (the residual count less the trace of the hat matrix)."""
+    a = jw.T @ jw + np.diag(prior)
+    dof = max(m_eff - float(np.trace(np.linalg.solve(a, jw.T @ jw))), 1.0)
+    return max(float(np.sqrt(np.sum(w * r * r) / dof)), 1e-9)
 
 
 def solve(
@@ -207,7 +232,8 @@ def solve(
       sigma0_m: first guess of the data noise (m); None: the RMS of the start's residuals
         (rows in the fit, per coordinate).
       max_iterations: LM iterations per round (None: :func:`iteration_budget`).
-      rounds: most re-estimations of sigma.
+      rounds: most rounds of the noise level's re-estimation (1: sigma is held at its start
+        throughout and re-estimated once at the end).
       progress: ``progress(done, total, info)`` after each iteration.
       strict: refuse a solve that does not converge; False: return the last iterate with
         ``converged=False`` (cross-validation folds, which only estimate the error).
@@ -233,7 +259,7 @@ def solve(
     m_eff = 3.0 * float(mask.sum())
     # The first round weighs the priors against the start's residuals: a noise level below the
     # misfit left after the fit would make it a nearly unregularised solve that wanders along
-    # the directions only the priors determine; the rounds then lower sigma to the noise.
+    # the directions only the priors determine; sigma then follows the residuals down.
     sigma = (
         float(sigma0_m)
         if sigma0_m is not None
@@ -243,7 +269,7 @@ def solve(
     total_it = 0
     note = None
     for _ in range(rounds):
-        z, r, w, jw, cost, it, converged, fall = _round(
+        z, r, w, jw, cost, it, converged, fall, sigma = _round(
             data_fn,
             jac_fn,
             z,
@@ -255,6 +281,7 @@ def solve(
             max_iterations=max_iterations,
             progress=progress,
             done=total_it,
+            follow=rounds > 1,
         )
         total_it += it
         if not converged and not strict:
@@ -275,11 +302,8 @@ def solve(
                 f"identify: the solve did not converge {why} (cost {cost:.4g}); fix poorly "
                 "determined parameter groups or check the data"
             )
-        a = jw.T @ jw + np.diag(prior)
-        dof = max(m_eff - float(np.trace(np.linalg.solve(a, jw.T @ jw))), 1.0)
-        new = float(np.sqrt(np.sum(w * r * r) / dof))
-        new = max(new, 1e-9)
-        if note is not None or abs(new / sigma - 1.0) < 0.05:
+        new = _noise_level(r, w, jw, prior, m_eff)
+        if note is not None or abs(new / sigma - 1.0) < SIGMA_SETTLED:
             sigma = new
             break
         sigma = new
