@@ -520,6 +520,19 @@ def test_solver_noise_level_follows_the_residuals():
     assert fit.sigma_m == pytest.approx(1e-4 / np.sqrt(3), rel=0.5)  # Huber: of the inliers
 
 
+def test_solver_ends_when_the_robust_weights_cycle():
+    """A Huber solve's cost (reweighted at each iteration's start) that rose and found no new
+    low over the last three accepted steps has converged; a falling cost, or a rise followed
+    by a new low, goes on (least squares' cost only falls)."""
+    from cablecal.identify.solve import _cycling
+
+    assert _cycling([2348.2, 2347.8, 2347.17, 2347.29, 2347.19, 2347.26])
+    assert not _cycling([2348.2, 2347.8, 2347.5, 2347.3, 2347.1, 2346.9])  # still falling
+    assert not _cycling([2348.2, 2347.8, 2347.5, 2347.6, 2347.2, 2347.1])  # a new low
+    assert not _cycling([2348.2, 2348.3, 2348.25])  # too few steps to tell
+    assert _cycling([10.0, 9.0, 8.999, 9.5, 9.2, 8.995])  # 8.995: less than 0.01 below 8.999
+
+
 def test_iteration_budget_grows_with_the_unknowns():
     from cablecal.identify.solve import iteration_budget
 

@@ -56,6 +56,25 @@ BUDGET_FALL_CHI2 = 1.0
 of their standard errors per window); a faster fall there is refused as not converged."""
 
 
+CYCLE_WINDOW = 3
+"""Accepted iterations over which :func:`_cycling` looks for a new low of the cost."""
+
+
+def _cycling(history: list[float]) -> bool:
+    """Whether the robust weights have started to cycle: the cost before each of the last
+    :data:`CYCLE_WINDOW` accepted steps (each with the weights refreshed at its start) rose at
+    least once and came no lower than :data:`STALL_CHI2` below the lowest before them. Each step
+    lowers the reweighted cost; the refreshed weights of residuals that cross the Huber
+    threshold back and forth then raise it again. (On the paper's real 33 kg rows a solve went
+    on like that for its last ~10 iterations, 2347.2-2347.5, until the creeping test ended it.)
+    Least squares has no such rise: its cost falls at every accepted step."""
+    if len(history) <= CYCLE_WINDOW:
+        return False
+    last, before = history[-CYCLE_WINDOW - 1 :], history[:-CYCLE_WINDOW]
+    rose = any(b > a for a, b in zip(last[:-1], last[1:], strict=False))
+    return rose and min(last[1:]) >= min(before) - STALL_CHI2
+
+
 def iteration_budget(n_free: int) -> int:
     """Levenberg-Marquardt iterations per round for ``n_free`` unknowns: 100, or 3 per unknown
     where there are more (one frame per station adds 7)."""
@@ -181,6 +200,9 @@ def _round(
             break
         if len(history) >= STALL_WINDOW and history[-STALL_WINDOW] - cn < STALL_CHI2:
             converged = True  # creeping: the last steps together moved chi^2 by < 0.01
+            break
+        if _cycling(history):
+            converged = True
             break
     w = _weights(r, sigma, loss) * mask[:, None]
     sw = np.sqrt(w).reshape(-1) / sigma
