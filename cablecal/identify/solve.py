@@ -16,7 +16,8 @@ solve ``(A + lambda diag A) dz = -g`` with ``A = J^T W J + P`` (Marquardt); boun
 weight >= 0) are kept by projection, and an unknown at its bound that the gradient pushes further
 down is held out of the step (the others' step is solved without it). A round ends when a step
 lowers the cost, and the model predicted it to lower it, by at most :data:`FTOL` of the cost
-(MINPACK's ``ftol`` test). The data residuals and their Jacobian are computed by the caller's
+(MINPACK's ``ftol`` test), when the cost creeps (:data:`STALL_CHI2`) or when the robust
+weights cycle (:func:`_cycling`). The data residuals and their Jacobian are computed by the caller's
 jitted JAX functions (float64); the small dense algebra is NumPy.
 """
 
