@@ -10,12 +10,19 @@ as improvements (a reason to commit a new baseline with the change that made the
   python benchmarks/ledger_check.py --run benchmarks/ledger.json   # compare an existing run
   python benchmarks/ledger_check.py --run X.json --baseline benchmarks/ledger_1f01581.json
   python benchmarks/ledger_check.py --quick --ref /tmp/parent   # baseline: that tree, here
+  python benchmarks/ledger_check.py --quick --ref /tmp/parent --record-cpu   # keep it for this CPU
 
 The figures depend on the CPU as well as on the code: XLA rounds float32 differently on
 AVX-512 and AVX2 machines, and the chaotic cases move with it (the same code gave real 17 -> 33
 kg n=20 1.422 mm on the baseline's CPU and 1.528 on another). Each run records its CPU; on a
 CPU other than the baseline's the check says so, and ``--ref DIR`` (the parent commit in a git
 worktree) runs the same cases with that tree on this machine and compares against them.
+
+A CPU can have a baseline of its own (``benchmarks/ledger_baseline_cpu/<cpu>.json``, committed):
+its cases replace the default baseline's for runs on that CPU, the rest still come from the
+default one (and the note names them). ``--record-cpu`` writes the compared baseline's cases
+(those of ``--ref`` where given, else the run's) into this CPU's file: record it from the code
+the default baseline was made with, or from the parent of a change, never from the change.
 """
 
 from __future__ import annotations
@@ -27,6 +34,33 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 BASELINE = ROOT / "benchmarks" / "ledger_baseline.json"
+CPU_BASELINES = ROOT / "benchmarks" / "ledger_baseline_cpu"
+
+
+def cpu_slug(cpu: str) -> str:
+    """A file name for a CPU fingerprint (``"AMD EPYC, avx2"`` -> ``"amd-epyc-avx2"``)."""
+    return "-".join("".join(c if c.isalnum() else " " for c in cpu.lower()).split()) or "unknown"
+
+
+def with_cpu_baseline(base: dict, cpu: str | None, folder: Path) -> tuple[dict, list[str]]:
+    """The baseline for a run on ``cpu``: ``base`` with the cases of that CPU's own baseline
+    (``folder/<cpu_slug>.json``) in place of its own, and the names of the cases taken from it.
+
+    Args:
+      base: the default baseline document.
+      cpu: the run's CPU fingerprint (None: not recorded).
+      folder: the folder of the per-CPU baselines.
+
+    Returns:
+      ``(baseline, names)``: the merged document (``cpu`` set per case source in
+      ``case_cpu``) and the cases that came from the CPU's file ([] where it has none).
+    """
+    path = folder / f"{cpu_slug(cpu)}.json" if cpu else None
+    if path is None or not path.is_file():
+        return base, []
+    own = json.loads(path.read_text())["cases"]
+    merged = dict(base, cases={**base["cases"], **own})
+    return merged, sorted(own)
 
 
 def compare(run: dict, base: dict) -> tuple[list[dict], bool]:
@@ -75,6 +109,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--ref", type=Path, default=None, help="run this source tree too; it is the baseline"
     )
+    ap.add_argument(
+        "--record-cpu",
+        action="store_true",
+        help="write the compared baseline's cases (--ref's, else the run's) as this CPU's",
+    )
+    ap.add_argument("--cpu-baselines", type=Path, default=CPU_BASELINES, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     run_path, base_path = args.run, args.baseline
     kind = "quick" if args.quick else "full"
@@ -86,11 +126,21 @@ def main(argv: list[str] | None = None) -> int:
         _run_ledger(args.quick, base_path, args.ref)
     run = json.loads(run_path.read_text())
     base = json.loads(base_path.read_text())
-    if run.get("cpu") != base.get("cpu"):
+    if args.record_cpu:
+        _record_cpu(base if args.ref is not None else run, args.cpu_baselines)
+    own: list[str] = []
+    if args.ref is None and args.baseline == BASELINE:
+        base, own = with_cpu_baseline(base, run.get("cpu"), args.cpu_baselines)
+    if own:
+        mine = args.cpu_baselines / f"{cpu_slug(run['cpu'])}.json"
+        print(f"baseline of this CPU ({run['cpu']}) for {len(own)} cases: {mine}")
+    other = [n for n in run["cases"] if n not in own and n in base["cases"]]
+    if other and run.get("cpu") != base.get("cpu"):
         print(
             f"note: baseline CPU {base.get('cpu', 'not recorded')}, this run's "
-            f"{run.get('cpu', 'not recorded')}; float32 rounding differs between CPUs and moves "
-            "the chaotic cases: compare with --ref (the parent tree) on one machine"
+            f"{run.get('cpu', 'not recorded')} ({len(other)} of the run's cases); float32 "
+            "rounding differs between CPUs and moves the chaotic cases: compare with --ref (the "
+            "parent tree) on one machine, or record this CPU's baseline (--record-cpu)"
         )
     rows, ok = compare(run, base)
     print(f"\n{'case':44s} {'baseline':>9s} {'run':>9s} {'diff':>8s} {'band':>7s}  verdict")
@@ -104,6 +154,21 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{r['case']:44s} {'':>36s}  {r['verdict']} {r.get('why', '')}")
     print(f"\n{'PASS' if ok else 'FAIL'}: {run_path} against {base_path}")
     return 0 if ok else 1
+
+
+def _record_cpu(doc: dict, folder: Path) -> Path:
+    """Merge ``doc``'s cases that ran (status ok) into its CPU's baseline file; returns it."""
+    cpu = doc.get("cpu")
+    if not cpu:
+        raise SystemExit("ledger_check: the run records no CPU; run it again with ledger.py")
+    path = folder / f"{cpu_slug(cpu)}.json"
+    old = json.loads(path.read_text())["cases"] if path.is_file() else {}
+    cases = {**old, **{k: v for k, v in doc["cases"].items() if v.get("status") == "ok"}}
+    keep = {k: doc.get(k) for k in ("cpu", "machine", "commit", "date", "metric")}
+    folder.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(dict(keep, cases=dict(sorted(cases.items()))), indent=1) + "\n")
+    print(f"recorded {len(cases)} cases as the baseline of {cpu}: {path}")
+    return path
 
 
 def _run_ledger(quick: bool, out: Path, tool: Path | None) -> None:

@@ -89,3 +89,28 @@ def test_another_cpu_is_named_and_ref_runs_the_baseline_here(tmp_path, capsys, m
     assert calls == [["--out", calls[0][1], "--tool", str(tmp_path / "parent")]]
     assert calls[0][1] == str(tmp_path / "run_ref.json")  # beside the run, not in the repo
     assert ledger.cpu_fingerprint()  # this machine's, as every run records it
+
+
+def test_a_cpu_baseline_replaces_the_default_for_its_cases(tmp_path, capsys, monkeypatch):
+    """A CPU's own baseline (recorded with ``--record-cpu``) is what runs on that CPU are
+    compared with; cases it lacks still come from the default baseline, and the note names
+    only those. ``--record-cpu`` with ``--ref`` records the reference tree's run."""
+    base, run, cpus = tmp_path / "base.json", tmp_path / "run.json", tmp_path / "cpus"
+    cases = {"a": {"mean_mm": 1.0, "band_mm": 0.05}, "b": {"mean_mm": 2.0, "band_mm": 0.1}}
+    base.write_text(json.dumps(dict(_doc(**cases), cpu="X, avx512f")))
+    monkeypatch.setattr(ledger_check, "BASELINE", base)
+    here = {"a": {"mean_mm": 1.2, "band_mm": 0.05}, "b": {"mean_mm": 2.0, "band_mm": 0.1}}
+    run.write_text(json.dumps(dict(_doc(**here), cpu="Y, avx2")))
+    args = ["--run", str(run), "--cpu-baselines", str(cpus)]
+    assert ledger_check.main(args) == 1  # a: 1.2 against X's 1.0
+    assert "this run's Y, avx2 (2 of the run's cases)" in capsys.readouterr().out
+    assert ledger_check.main([*args, "--record-cpu"]) == 0
+    assert json.loads((cpus / "y-avx2.json").read_text())["cases"]["a"]["mean_mm"] == 1.2
+    capsys.readouterr()
+    later = {"a": {"mean_mm": 1.24, "band_mm": 0.05}, "c": {"mean_mm": 3.0, "band_mm": 0.1}}
+    base.write_text(json.dumps(dict(_doc(**cases, c={"mean_mm": 3.0, "band_mm": 0.1}), cpu="X")))
+    run.write_text(json.dumps(dict(_doc(**later), cpu="Y, avx2")))
+    assert ledger_check.main(args) == 0  # a within Y's band; c from the default baseline
+    out = capsys.readouterr().out
+    assert "baseline of this CPU (Y, avx2) for 2 cases" in out and "(1 of the run's cases)" in out
+    assert ledger_check.cpu_slug("AMD EPYC 7B13, avx2") == "amd-epyc-7b13-avx2"
