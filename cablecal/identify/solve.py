@@ -57,6 +57,10 @@ BUDGET_FALL_CHI2 = 1.0
 of their standard errors per window); a faster fall there is refused as not converged."""
 
 
+SIGMA_SETTLED = 0.05
+"""The noise level has settled once a re-estimate moves it by less than this fraction."""
+
+
 CYCLE_WINDOW = 3
 """Accepted iterations over which :func:`_cycling` looks for a new low of the cost."""
 
@@ -150,15 +154,16 @@ def _round(
     history: list[float] = []  # the cost before each accepted step (at the sigma in use)
     for it in range(1, max_iterations + 1):
         w = _weights(r, sigma, loss) * mask[:, None]
+        sw = np.sqrt(w).reshape(-1) / sigma
+        jw = sw[:, None] * jac_fn(z)
         if follow and it > 1:  # sigma follows each accepted step's residuals till it settles
-            sw = np.sqrt(w).reshape(-1) / sigma
-            new = _noise_level(r, w, sw[:, None] * jac_fn(z), prior, m_eff)
+            new = _noise_level(r, w, jw, prior, m_eff)
             if abs(new / sigma - 1.0) >= SIGMA_SETTLED:
                 sigma, history = new, []  # costs at another sigma do not compare
                 w = _weights(r, sigma, loss) * mask[:, None]
-        sw = np.sqrt(w).reshape(-1) / sigma
+                sw = np.sqrt(w).reshape(-1) / sigma
+                jw = sw[:, None] * jac_fn(z)
         cost = float(np.sum((sw * r.reshape(-1)) ** 2) + np.sum(prior * z * z))
-        jw = sw[:, None] * jac_fn(z)
         a = jw.T @ jw + np.diag(prior)
         g = jw.T @ (sw * r.reshape(-1)) + prior * z
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(g))):
@@ -213,10 +218,6 @@ def _round(
     fall = history[-STALL_WINDOW] - cost if len(history) >= STALL_WINDOW else np.inf
     ok = converged and bool(np.all(np.isfinite(a)))
     return z, r, w, jw, cost, it, ok, float(fall), sigma
-
-
-SIGMA_SETTLED = 0.05
-"""The noise level has settled once a re-estimate moves it by less than this fraction."""
 
 
 def _noise_level(r: np.ndarray, w: np.ndarray, jw: np.ndarray, prior: np.ndarray, m_eff: float):
