@@ -42,9 +42,14 @@ def cpu_slug(cpu: str) -> str:
     return "-".join("".join(c if c.isalnum() else " " for c in cpu.lower()).split()) or "unknown"
 
 
+def cpu_baseline_path(folder: Path, cpu: str) -> Path:
+    """The file of ``cpu``'s own baseline in ``folder``."""
+    return folder / f"{cpu_slug(cpu)}.json"
+
+
 def with_cpu_baseline(base: dict, cpu: str | None, folder: Path) -> tuple[dict, list[str]]:
     """The baseline for a run on ``cpu``: ``base`` with the cases of that CPU's own baseline
-    (``folder/<cpu_slug>.json``) in place of its own, and the names of the cases taken from it.
+    (:func:`cpu_baseline_path`) in place of its own, and the names of the cases taken from it.
 
     Args:
       base: the default baseline document.
@@ -52,10 +57,11 @@ def with_cpu_baseline(base: dict, cpu: str | None, folder: Path) -> tuple[dict, 
       folder: the folder of the per-CPU baselines.
 
     Returns:
-      ``(baseline, names)``: the merged document (``cpu`` set per case source in
-      ``case_cpu``) and the cases that came from the CPU's file ([] where it has none).
+      ``(baseline, names)``: the merged document (its other fields, ``cpu`` among them, are
+      the default baseline's) and the cases that came from the CPU's file ([] where it has
+      none).
     """
-    path = folder / f"{cpu_slug(cpu)}.json" if cpu else None
+    path = cpu_baseline_path(folder, cpu) if cpu else None
     if path is None or not path.is_file():
         return base, []
     own = json.loads(path.read_text())["cases"]
@@ -132,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.ref is None and args.baseline == BASELINE:
         base, own = with_cpu_baseline(base, run.get("cpu"), args.cpu_baselines)
     if own:
-        mine = args.cpu_baselines / f"{cpu_slug(run['cpu'])}.json"
+        mine = cpu_baseline_path(args.cpu_baselines, run["cpu"])
         print(f"baseline of this CPU ({run['cpu']}) for {len(own)} cases: {mine}")
     other = [n for n in run["cases"] if n not in own and n in base["cases"]]
     if other and run.get("cpu") != base.get("cpu"):
@@ -161,7 +167,7 @@ def _record_cpu(doc: dict, folder: Path) -> Path:
     cpu = doc.get("cpu")
     if not cpu:
         raise SystemExit("ledger_check: the run records no CPU; run it again with ledger.py")
-    path = folder / f"{cpu_slug(cpu)}.json"
+    path = cpu_baseline_path(folder, cpu)
     old = json.loads(path.read_text())["cases"] if path.is_file() else {}
     cases = {**old, **{k: v for k, v in doc["cases"].items() if v.get("status") == "ok"}}
     keep = {k: doc.get(k) for k in ("cpu", "machine", "commit", "date", "metric")}

@@ -114,3 +114,14 @@ def test_a_cpu_baseline_replaces_the_default_for_its_cases(tmp_path, capsys, mon
     out = capsys.readouterr().out
     assert "baseline of this CPU (Y, avx2) for 2 cases" in out and "(1 of the run's cases)" in out
     assert ledger_check.cpu_slug("AMD EPYC 7B13, avx2") == "amd-epyc-7b13-avx2"
+
+    def parent_here(argv):  # the reference tree's run on this CPU: a at 1.1
+        out = Path(argv[argv.index("--out") + 1])
+        out.write_text(json.dumps(dict(_doc(a={"mean_mm": 1.1, "band_mm": 0.05}), cpu="Y, avx2")))
+        return 0
+
+    monkeypatch.setattr(ledger, "main", parent_here)
+    ref = [*args, "--ref", str(tmp_path / "parent"), "--record-cpu"]
+    assert ledger_check.main(ref) == 1  # the run's a (1.24) against the parent's 1.1
+    mine = json.loads((cpus / "y-avx2.json").read_text())["cases"]
+    assert mine["a"]["mean_mm"] == 1.1 and mine["b"]["mean_mm"] == 2.0  # merged, not replaced
