@@ -29,10 +29,10 @@ def test_batched_cv_picks_what_each_candidate_alone_picks(source):
     x, e = ds.measured_m, ds.error_m
     s = Setup.make(x, e, source, FitOptions(seed=1, hidden=SMALL["hidden"]))
     loops = [STRATEGY_TABLE["full"], STRATEGY_TABLE["scratch"]]
-    together, scores_t, _ = cv_loops(loops, s, None)
+    together, scores_t, *_ = cv_loops(loops, s, None)
     alone, scores_a = {}, {}
     for st in loops:
-        b, sc, _ = cv_loops([st], s, None)
+        b, sc, *_ = cv_loops([st], s, None)
         alone.update(b)
         scores_a.update(sc)
     assert {k: v[1]["l2"] for k, v in together.items()} == {k: v[1]["l2"] for k, v in alone.items()}
@@ -102,9 +102,9 @@ def test_validation_errors_score_held_out_rows_only(source):
     np.testing.assert_array_equal(yv[train], y[train])
     assert np.all(yv[s.folds] != y[s.folds])
     same = dataclasses.replace(s, e_val_m=e.copy())
-    _, base, _ = cv_loops([st], s, None)
-    _, moved, _ = cv_loops([st], worse, None)
-    _, equal, _ = cv_loops([st], same, None)
+    _, base, *_ = cv_loops([st], s, None)
+    _, moved, *_ = cv_loops([st], worse, None)
+    _, equal, *_ = cv_loops([st], same, None)
     assert equal == base
     assert all(moved[k] > base[k] + 2.0 for k in base)  # mm: shifted by 5 mm per axis
     head = STRATEGY_TABLE["head"]

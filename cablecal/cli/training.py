@@ -164,6 +164,8 @@ def fit_cmd(
                 ]
             )
         kinds = ""
+        if r.get("kernel_weight"):
+            kinds = f" blended with a kernel field (share {r['kernel_weight']:g})"
         if r["payload_aware"]:
             kinds = f", payload-aware ({', '.join(f'{v:g}' for v in r['payloads_kg'])} kg)"
         table(

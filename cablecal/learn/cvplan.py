@@ -41,15 +41,17 @@ def _oof(v: np.ndarray, fold_weight: np.ndarray) -> np.ndarray:
 
 def cv_loops(
     loops: list[Strategy], s: Setup, progress: ProgressFn | None
-) -> tuple[dict[str, tuple[float, dict[str, Any]]], dict[str, float], dict[str, Any]]:
+) -> tuple[dict[str, tuple[float, dict[str, Any]]], dict[str, float], dict[str, Any], dict]:
     """Score every iterative candidate x L2 strength x fold in one training run.
 
     Returns:
-      (best, scores, history): best[name] = (OOF MAE mm, {"l2", "steps"}); every score by
-      :func:`score_name`; per-candidate OOF curves (L, C + 1) for ``history.json``.
+      (best, scores, history, fold_params): best[name] = (OOF MAE mm, {"l2", "steps"}); every
+      score by :func:`score_name`; per-candidate OOF curves (L, C + 1) for ``history.json``;
+      fold_params[name]: the (k, ...) stacked weights of the candidate's CV networks at its
+      chosen L2 as they ended (fold j's network held out fold j's rows).
     """
     if not loops:
-        return {}, {}, {}
+        return {}, {}, {}, {}
     o, fm = s.options, s.folds
     k = fm.shape[0]
     steps = s.loop_steps(loops)
@@ -70,7 +72,7 @@ def cv_loops(
         budgets.append(np.full(m, s.cv_steps(st)))
         family.append(np.full(m, i))
     nm = sum(sizes) * k
-    _, hist = run_loop(
+    params, hist = run_loop(
         s.graphdef,
         Problem(
             stack_states(p0),
@@ -95,10 +97,11 @@ def cv_loops(
     )
     v = hist["val_mae_mm"]
     assert v.shape[1] == nm
-    best, scores, curves, col = {}, {}, {}, 0
+    best, scores, curves, fold_params, col = {}, {}, {}, {}, 0
     for st, size in zip(loops, sizes, strict=True):
         grid = (o.l2,) if o.l2 is not None else st.grid
         oof = _oof(v[:, col : col + size * k], s.fold_weight)
+        first = col
         col += size * k
         own = s.cv_steps(st) // spec.chunk
         oof[:, own + 1 :] = np.inf  # a candidate is judged within its own budget
@@ -117,8 +120,10 @@ def cv_loops(
         if o.epochs is not None:
             at = int(o.epochs)
         best[st.name] = (mm, {"l2": lm, "steps": int(at)})
+        lo = first + list(map(float, grid)).index(lm) * k
+        fold_params[st.name] = jax.tree.map(lambda a, lo=lo: np.asarray(a)[lo : lo + k], params)
         curves[st.name] = {"l2": list(grid), "oof_mae_mm": oof.tolist(), "chunk": spec.chunk}
-    return best, scores, curves
+    return best, scores, curves, fold_params
 
 
 def _rows(v: SourceView, mask: np.ndarray) -> SourceView:

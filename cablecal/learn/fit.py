@@ -116,7 +116,10 @@ class Trained:
         directory would be: its network, on the prior when the candidate stands on it."""
         fm = self.result.model if label is None else self.result.others[label]
         prior = self.prior if fm.candidate.on_prior else None
-        return Compensator(self.meta, fm.network, self.linear, prior)
+        blend = self.result.blend if label is None or fm is self.result.model else None
+        if blend is None:
+            return Compensator(self.meta, fm.network, self.linear, prior)
+        return Compensator(self.meta, fm.network, self.linear, prior, blend.kernel, blend.weight)
 
 
 def _options(options: FitOptions | None, option_values: dict[str, Any]) -> FitOptions:
@@ -227,7 +230,8 @@ def fit_model(
 
     Returns:
       The report: rows, strategy, cv scores, metrics (train / val: raw, linear, model), paths,
-      payload_aware, payloads_kg, warnings.
+      payload_aware, payloads_kg, kernel_weight (the kernel field's share of a blended
+      few-row fit, else 0), warnings.
 
     Raises:
       InputError: bad options or source model.  NumericalError: the fit diverged.
@@ -250,6 +254,7 @@ def fit_model(
         "payload_aware": t.payload_aware,
         "payloads_kg": meta["payloads_kg"],
         "physics": (meta.get("physics") or {}).get("path"),
+        "kernel_weight": 0.0 if t.result.blend is None else t.result.blend.weight,
         "warnings": t.warnings,
     }
 
@@ -315,4 +320,5 @@ def _meta(data, rows, result, lin, init, src, o: FitOptions, x_in) -> dict[str, 
         "cpu_threads": available_cpus(),
         "train_lo_m": [float(v) for v in x_m.min(axis=0)],
         "train_hi_m": [float(v) for v in x_m.max(axis=0)],
+        "kernel_blend": None if result.blend is None else result.blend.to_dict(),
     }

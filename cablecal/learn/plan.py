@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from cablecal.errors import NumericalError
+from cablecal.learn.blend import KernelBlend, choose_blend, eligible
 from cablecal.learn.cvplan import cv_closed, cv_loops, defaults_without_cv, linear_cv
 from cablecal.learn.members import FittedModel, fit_members
 from cablecal.learn.options import FitOptions
@@ -74,6 +75,8 @@ class FitResult:
       history: {"cv": per-candidate OOF curves, "final": the final loop's losses}.
       others: every candidate fitted on all rows that was asked for (``also``), and the chosen.
       on_prior: the model stands on the physics prior (its network fits the residual).
+      blend: the kernel field blended with the chosen network (:mod:`cablecal.learn.blend`),
+        or None.
     """
 
     model: FittedModel
@@ -83,6 +86,7 @@ class FitResult:
     history: dict[str, Any]
     others: Mapping[str, FittedModel]
     on_prior: bool = False
+    blend: KernelBlend | None = None
 
 
 class _Progress:
@@ -103,13 +107,14 @@ class _Progress:
         return cb
 
 
-def _score(cands, s: Setup, prog: _Progress, loops, on_prior: bool) -> tuple[dict, dict, dict]:
-    """(best, scores, cv curves) of the candidates on the CV folds of ``s`` (defaults
-    without CV), keyed by :class:`Candidate` (best) and by label (scores, curves)."""
+def _score(cands, s: Setup, prog: _Progress, loops, on_prior: bool) -> tuple[dict, ...]:
+    """(best, scores, cv curves, CV networks) of the candidates on the CV folds of ``s``
+    (defaults without CV), keyed by :class:`Candidate` (best, networks) and by label (scores,
+    curves); the CV networks of each iterative candidate at its chosen L2 (``cv_loops``)."""
     if s.folds is None:
-        best, scores, curves = defaults_without_cv(cands, s), {}, {}
+        best, scores, curves, folds = defaults_without_cv(cands, s), {}, {}, {}
     else:
-        best, scores, curves = cv_loops(loops, s, prog.phase(s.loop_steps(loops)))
+        best, scores, curves, folds = cv_loops(loops, s, prog.phase(s.loop_steps(loops)))
         for c in cands:
             if c.closed_form:
                 best[c.name], sc = cv_closed(c, s)
@@ -122,6 +127,7 @@ def _score(cands, s: Setup, prog: _Progress, loops, on_prior: bool) -> tuple[dic
         {Candidate(k, on_prior): v for k, v in best.items()},
         {label(k): v for k, v in scores.items()},
         {label(k): v for k, v in curves.items()},
+        {Candidate(k, on_prior): v for k, v in folds.items()},
     )
 
 
@@ -192,14 +198,14 @@ def run_fit(
     loops = [c for c in cands if not c.closed_form]
     runs = 1 if prior_m is None else 2
     prog = _Progress(progress, runs * s.loop_steps(loops) + s.final_steps(cands[0]))
-    best, scores, curves = _score(cands, s, prog, loops, on_prior=False)
+    best, scores, curves, fold_nets = _score(cands, s, prog, loops, on_prior=False)
     history: dict[str, Any] = {"cv": curves}
     setups = {c: s for c in best}
     if prior_m is not None:
         sr = Setup.make(x_m, e_m - prior_m, src, options)
         if prior_val_m is not None:
             sr = dataclasses.replace(sr, e_val_m=np.asarray(prior_val_m, np.float64))
-        b2, sc2, cu2 = _score(cands, sr, prog, loops, on_prior=True)
+        b2, sc2, cu2, _ = _score(cands, sr, prog, loops, on_prior=True)
         scores.update(sc2)
         history["cv"].update(cu2)
         setups.update({c: sr for c in b2})
@@ -224,6 +230,13 @@ def run_fit(
     others = {c.label: fit(c, None) for c in best if c.label in also and c != chosen}
     others[chosen.label] = model
     train_pred = model.error_m(x_m) + (prior_m if chosen.on_prior else 0.0)
+    blend = None
+    st_chosen = None if chosen.strategy is None else STRATEGY_TABLE[chosen.strategy]
+    if st_chosen is not None and chosen in fold_nets:
+        if eligible(s, st_chosen, chosen.on_prior):
+            blend = choose_blend(s, st_chosen, fold_nets[chosen])
+    if blend is not None:
+        train_pred = train_pred + blend.weight * (blend.kernel.error_m(x_m) - train_pred)
     if not np.all(np.isfinite(train_pred)):
         raise NumericalError("fit diverged (NaN/inf weights); nothing was written")
     history["final"] = model.history
@@ -238,7 +251,7 @@ def run_fit(
         payload_folds_kg=list(s.payload_folds_kg),
     )
     lin = linear_cv(s) if s.folds is not None else None
-    return FitResult(model, cv, train_pred, lin, history, others, chosen.on_prior)
+    return FitResult(model, cv, train_pred, lin, history, others, chosen.on_prior, blend)
 
 
 def better_of(a: FitResult, b: FitResult, prefix: str) -> tuple[FitResult, bool]:

@@ -32,9 +32,10 @@ from cablecal.atomic import (
     sha256_bytes,
 )
 from cablecal.errors import InputError
-from cablecal.models.compose import Sum
+from cablecal.models.compose import Blend, Sum
 from cablecal.models.ensemble import Network
 from cablecal.models.inputs import inputs_of
+from cablecal.models.kernel import KernelField
 from cablecal.models.linear import LinearBaseline
 from cablecal.models.mlp import ModelConfig, abstract_of, graphdef_of, n_post
 from cablecal.models.prior import PhysicsPrior
@@ -109,17 +110,24 @@ class Compensator:
       network: the network ensemble (:class:`cablecal.models.ensemble.Network`).
       linear: the affine baseline fitted on the same rows.
       prior: the physics prior the network stands on (:mod:`cablecal.models.prior`), or None.
+      kernel, kernel_weight: a kernel field blended with the network (a few-row fit,
+        :mod:`cablecal.learn.blend`; model.json ``kernel_blend``) and its share, or None.
+        A warm start from the model reads its network alone.
     """
 
     meta: dict[str, Any]
     network: Network
     linear: LinearBaseline
     prior: PhysicsPrior | None = None
+    kernel: KernelField | None = None
+    kernel_weight: float = 0.0
 
     @property
     def model(self) -> ErrorModel:
-        """The error model: the network, on the physics prior when there is one."""
-        return self.network if self.prior is None else Sum(self.prior, self.network)
+        """The error model: the network, on the physics prior when there is one, blended
+        with the kernel field when there is one."""
+        base = self.network if self.prior is None else Sum(self.prior, self.network)
+        return base if self.kernel is None else Blend(base, self.kernel, self.kernel_weight)
 
     # the network's fields, read by the warm start and the table export
     config = property(lambda self: self.network.config)
@@ -295,8 +303,17 @@ def load_compensator(model_dir: str | os.PathLike[str]) -> Compensator:
             prior = PhysicsPrior.from_dict(meta["physics"])
         except Exception as exc:  # noqa: BLE001  (any malformed entry: one message)
             raise InputError(f"{mj}: bad 'physics' entry: {exc}") from None
+    kernel, share = None, 0.0
+    if meta.get("kernel_blend"):
+        try:
+            kernel = KernelField.from_dict(meta["kernel_blend"]["kernel"])
+            share = float(meta["kernel_blend"]["weight"])
+            if not 0.0 < share <= 1.0:
+                raise ValueError(f"weight {share} outside (0, 1]")
+        except Exception as exc:  # noqa: BLE001  (any malformed entry: one message)
+            raise InputError(f"{mj}: bad 'kernel_blend' entry: {exc}") from None
     network = Network(cfg, graphdef, params, post, in_sc, out_sc)
-    return Compensator(meta, network, lin, prior)
+    return Compensator(meta, network, lin, prior, kernel, share)
 
 
 def save_model_dir(
