@@ -5,8 +5,10 @@ Measured with library calls on top of CLI fits (the ledger's data, names and see
 say which ideas are worth building into ``fit``.
 
 ``new``: cold fits of few rows (``fit --samples N --seed S``, default flags) beside a kernel
-ridge regression on the same rows (RBF + a small linear kernel on standardised positions, length
-scale and ridge chosen by exact leave-one-out) and the plain average of the two models.
+ridge regression on the same rows (:mod:`cablecal.models.kernel`: RBF + a small linear kernel
+on standardised positions, length scale and ridge chosen by exact leave-one-out) and the plain
+average of the two models; ``fit``: the fitted model as it is (``fit`` blends the two itself on
+up to 50 rows when its CV says so; a model fitted before that is the network alone).
 
 ``transfer``: the paper's real 17 -> 33 kg at 20 rows (the ledger case ``real 17->33kg warm
 n=20``): the default warm start, each transfer strategy forced (``--transfer head / full /
@@ -37,11 +39,9 @@ from ledger import SEED_DATA, Runner  # noqa: E402
 
 from cablecal.data.dataset import read_dataset  # noqa: E402
 from cablecal.learn.fit import select_rows  # noqa: E402
+from cablecal.models.kernel import fit_kernel  # noqa: E402
 from cablecal.models.modeldir import load_compensator  # noqa: E402
 
-ELLS = (0.3, 0.5, 0.7, 1.0, 1.5, 2.0, 3.0)
-LAMS = (1e-3, 1e-2, 0.1, 0.3, 1.0)
-LINEAR_WEIGHT = 0.1
 NEW_CASES = (  # (robot, payload kg, rows, seeds); "real": the real 33 kg splits (split = seed)
     ("default", 33.0, 10, (0, 1, 2)),
     ("default", 33.0, 20, (0, 1, 2)),
@@ -57,29 +57,10 @@ def mae_mm(r: np.ndarray) -> float:
     return float(np.abs(r).mean() * 1e3)
 
 
-def _kernel(a: np.ndarray, b: np.ndarray, ell: float) -> np.ndarray:
-    rbf = np.exp(-0.5 * (((a[:, None] - b[None]) / ell) ** 2).sum(-1))
-    fa, fb = np.c_[np.ones(len(a)), a], np.c_[np.ones(len(b)), b]
-    return rbf + LINEAR_WEIGHT * fa @ fb.T
-
-
 def kernel_ridge(p: np.ndarray, y: np.ndarray):
-    """A predictor (M, 3) -> (M, 3) fitted on (N, 3) positions p and targets y; (ell, ridge) by
-    exact leave-one-out (the hat matrix of a linear smoother)."""
-    c, s = p.mean(0), p.std(0) + 1e-12
-    ps, mu = (p - c) / s, y.mean(0)
-    best = None
-    for ell in ELLS:
-        k = _kernel(ps, ps, ell)
-        for lam in LAMS:
-            h = k @ np.linalg.inv(k + lam * np.eye(len(p)))
-            loo = (y - mu - h @ (y - mu)) / (1.0 - np.diag(h))[:, None]
-            score = float(np.abs(loo).mean())
-            if best is None or score < best[0]:
-                best = (score, ell, lam)
-    _, ell, lam = best
-    alpha = np.linalg.solve(_kernel(ps, ps, ell) + lam * np.eye(len(p)), y - mu)
-    return lambda q: mu + _kernel((q - c) / s, ps, ell) @ alpha
+    """A predictor (M, 3) -> (M, 3): ``fit`` 's kernel ridge field (:mod:`cablecal.models.kernel`)
+    on (N, 3) positions p and targets y."""
+    return fit_kernel(p, y).error_m
 
 
 def _poly(p: np.ndarray, deg: int, c: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -123,7 +104,7 @@ def probe_new(runner: Runner, log) -> dict:
     for robot, kg, n, seeds in NEW_CASES:
         if robot == "real" and not SEED_DATA.is_dir():
             continue
-        rows = {"scratch": [], "kernel": [], "average": []}
+        rows = {"network": [], "kernel": [], "average": [], "fit": []}
         for seed in seeds:
             if robot == "real":
                 pool, test = runner.real(int(kg), seed)
@@ -134,9 +115,11 @@ def probe_new(runner: Runner, log) -> dict:
             model = runner.fit(name, [pool], "--samples", n, "--seed", seed)
             tr, te = read_dataset(pool), read_dataset(test)
             idx = select_rows(len(tr), n, seed)
-            net = load_compensator(model).model.error_m(te.measured_m)
+            comp = load_compensator(model)
+            net = comp.network.error_m(te.measured_m)
             kr = kernel_ridge(tr.measured_m[idx], tr.error_m[idx])(te.measured_m)
-            rows["scratch"].append(mae_mm(te.error_m - net))
+            rows["network"].append(mae_mm(te.error_m - net))
+            rows["fit"].append(mae_mm(te.error_m - comp.error_m(te.measured_m)))
             rows["kernel"].append(mae_mm(te.error_m - kr))
             rows["average"].append(mae_mm(te.error_m - 0.5 * (net + kr)))
         key = f"{robot} {kg:g}kg n={n}"
