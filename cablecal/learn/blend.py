@@ -5,9 +5,10 @@ different errors, and their average beats the network alone on most of the few-s
 measured (benchmarks/RESULTS.md, "Few-shot cases"). A cold fit whose network does not stand on
 a physics prior, on positions only, with at most :data:`BLEND_MAX_ROWS` rows, all of them in
 its CV, scores the blend ``(1 - w) network + w kernel`` for every ``w`` of
-:data:`BLEND_WEIGHTS` on the fit's own folds: the network's held-out predictions come from the CV networks of the chosen L2 (as they
-ended: fold j's network never saw fold j), the kernel's from a kernel fitted on each fold's
-training rows (its length scale and ridge chosen inside the fold). The weight with the lowest
+:data:`BLEND_WEIGHTS` on the fit's own folds: the network's held-out predictions come from the
+CV networks of the chosen L2 (as they ended: fold j's network never saw fold j), the kernel's
+from a kernel fitted on each fold's training rows (its length scale and ridge chosen inside
+the fold). The weight with the lowest
 fold-weighted MAE is kept; ``w = 0`` (the network alone) wins ties.
 
 Both held-out sets favour the kernel a little (one CV network per fold against the final
