@@ -75,6 +75,11 @@ def test_few_rows_blend_by_cv_and_evaluate_reads_it(runner, tmp_path):
     assert ev.exit_code == 0, ev.output
     assert json.loads(ev.stdout)["model"]["mae_mm"] == pytest.approx(both, rel=1e-6)
     assert both < net  # on this field the kernel helps on held-out rows too
+    from cablecal.report.provenance import _model
+    from cablecal.report.sources import ModelInput
+
+    shown = _model(ModelInput(out, comp, "h", "t"), "m")["kernel_blend"]
+    assert shown == {"weight": blend["weight"], "cv_mm": blend["cv_mm"]}  # the report's view
     table = tmp_path / "table.csv"
     ex = runner.invoke(app, ["export", str(out), "--out", str(table), "--grid", "3,3,2"])
     assert ex.exit_code == 0, ex.output

@@ -54,6 +54,9 @@ def _model(m: ModelInput, label: str) -> dict[str, Any]:
         "physics_prior": None
         if not physics
         else {k: physics.get(k) for k in ("path", "toml_sha256", "use_frame") if k in physics},
+        "kernel_blend": None  # the share and its CV scores; the field itself is data
+        if not meta.get("kernel_blend")
+        else {k: meta["kernel_blend"].get(k) for k in ("weight", "cv_mm")},
         "cv": {
             "method": cv.get("method"),
             "folds": cv.get("folds"),
