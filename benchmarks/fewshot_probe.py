@@ -39,6 +39,7 @@ from ledger import SEED_DATA, Runner  # noqa: E402
 
 from cablecal.data.dataset import read_dataset  # noqa: E402
 from cablecal.learn.fit import select_rows  # noqa: E402
+from cablecal.metrics import error_metrics  # noqa: E402
 from cablecal.models.kernel import fit_kernel  # noqa: E402
 from cablecal.models.modeldir import load_compensator  # noqa: E402
 
@@ -53,8 +54,9 @@ NEW_CASES = (  # (robot, payload kg, rows, seeds); "real": the real 33 kg splits
 )
 
 
-def mae_mm(r: np.ndarray) -> float:
-    return float(np.abs(r).mean() * 1e3)
+def mae_mm(residual_m: np.ndarray) -> float:
+    """Per-axis MAE (mm), as ``evaluate`` reports it."""
+    return error_metrics(residual_m)["mae_mm"]
 
 
 def kernel_ridge(p: np.ndarray, y: np.ndarray):

@@ -165,9 +165,9 @@ def fit_cmd(
             )
         kinds = ""
         if r.get("kernel_weight"):
-            kinds = f" blended with a kernel field (share {r['kernel_weight']:g})"
+            kinds += f" blended with a kernel field (share {r['kernel_weight']:g})"
         if r["payload_aware"]:
-            kinds = f", payload-aware ({', '.join(f'{v:g}' for v in r['payloads_kg'])} kg)"
+            kinds += f", payload-aware ({', '.join(f'{v:g}' for v in r['payloads_kg'])} kg)"
         table(
             f"fit {r['out']}: {r['rows_train']} of {r['rows']} rows, strategy "
             f"{r['strategy']}{kinds}, ensemble of {r['ensemble']} (per-axis MAE, mm; val: CV of "

@@ -8,8 +8,8 @@ its CV, scores the blend ``(1 - w) network + w kernel`` for every ``w`` of
 :data:`BLEND_WEIGHTS` on the fit's own folds: the network's held-out predictions come from the
 CV networks of the chosen L2 (as they ended: fold j's network never saw fold j), the kernel's
 from a kernel fitted on each fold's training rows (its length scale and ridge chosen inside
-the fold). The weight with the lowest
-fold-weighted MAE is kept; ``w = 0`` (the network alone) wins ties.
+the fold). The weight with the lowest fold-weighted MAE is kept; ``w = 0`` (the network
+alone) wins ties.
 
 Both held-out sets favour the kernel a little (one CV network per fold against the final
 ensemble of several), so the weights stop at 0.5.
@@ -95,9 +95,7 @@ def choose_blend(s: Setup, strategy: Strategy, fold_params: Any) -> KernelBlend 
     net = Network(s.config, s.graphdef, fold_params, post, sx, se)
     per_fold = net.members_error_m(x)  # (k, N, 3)
     net_oof, ker_oof = np.zeros_like(e), np.zeros_like(e)
-    for j, val in enumerate(s.folds):
-        if not val.any() or val.all():
-            continue
+    for j, val in enumerate(s.folds):  # row folds only (eligible): each holds out some rows
         net_oof[val] = per_fold[j][val]
         ker_oof[val] = fit_kernel(x[~val], e[~val]).error_m(x[val])
     scores = {}

@@ -116,10 +116,9 @@ class Trained:
         directory would be: its network, on the prior when the candidate stands on it."""
         fm = self.result.model if label is None else self.result.others[label]
         prior = self.prior if fm.candidate.on_prior else None
-        blend = self.result.blend if label is None or fm is self.result.model else None
-        if blend is None:
-            return Compensator(self.meta, fm.network, self.linear, prior)
-        return Compensator(self.meta, fm.network, self.linear, prior, blend.kernel, blend.weight)
+        blend = self.result.blend if fm is self.result.model else None
+        kernel, share = (None, 0.0) if blend is None else (blend.kernel, blend.weight)
+        return Compensator(self.meta, fm.network, self.linear, prior, kernel, share)
 
 
 def _options(options: FitOptions | None, option_values: dict[str, Any]) -> FitOptions:

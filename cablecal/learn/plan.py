@@ -230,11 +230,9 @@ def run_fit(
     others = {c.label: fit(c, None) for c in best if c.label in also and c != chosen}
     others[chosen.label] = model
     train_pred = model.error_m(x_m) + (prior_m if chosen.on_prior else 0.0)
-    blend = None
-    st_chosen = None if chosen.strategy is None else STRATEGY_TABLE[chosen.strategy]
-    if st_chosen is not None and chosen in fold_nets:
-        if eligible(s, st_chosen, chosen.on_prior):
-            blend = choose_blend(s, st_chosen, fold_nets[chosen])
+    blend = None  # fold_nets holds the iterative candidates of the run without the prior
+    if chosen in fold_nets and eligible(s, STRATEGY_TABLE[chosen.strategy], chosen.on_prior):
+        blend = choose_blend(s, STRATEGY_TABLE[chosen.strategy], fold_nets[chosen])
     if blend is not None:
         train_pred = train_pred + blend.weight * (blend.kernel.error_m(x_m) - train_pred)
     if not np.all(np.isfinite(train_pred)):
