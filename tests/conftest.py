@@ -79,24 +79,28 @@ def payload_field(n: int, mass: float, seed: int):
 # usual order): the short files fill the gaps at the end. Within a file the order is unchanged.
 # Files that compile the same program (simulate's settle: test_simulate_cli and test_workflow)
 # sit apart, so that the second finds the first's program in the run's compile cache.
-HEAVY_FIRST = (  # worker seconds by file, `make test` of ec1c689 on 2 cores at load ~4-5
-    "test_identify.py",  # 310
-    "test_catenary.py",  # 230
-    "test_simulate_cli.py",  # 173
-    "test_sim.py",  # 167
-    "test_report.py",  # 154
-    "test_regions.py",  # ~150 (alone, 2026-12-22)
-    "test_payload.py",  # 123
-    "test_train.py",  # 62
-    "test_sim_chunks.py",  # 60
-    "test_reliability.py",  # 50
-    "test_curve.py",  # 48
-    "test_trainloop.py",  # 37
-    "test_workflow.py",  # 32
-    "test_nearest.py",  # 32
-    "test_fit_cli.py",  # 31
-    "test_threads.py",  # 25
-    "test_install.py",  # 17
+HEAVY_FIRST = (  # worker seconds by file, `make test` of 0d8fd8a on 2 cores (2026-12-23)
+    # simulate's default settle (2,048 worlds, ~30 s to compile) first: test_sim, test_workflow
+    # and test_payload's verify load it from the run's cache once it is there; with test_sim
+    # next to it in the queue, the two workers compiled it side by side
+    "test_simulate_cli.py",  # 32 (58 when it compiles the settle)
+    "test_payload.py",  # 135
+    "test_identify.py",  # 120
+    "test_catenary.py",  # 113
+    "test_regions.py",  # 109
+    "test_sim.py",  # 108
+    "test_train.py",  # 58
+    "test_sim_chunks.py",  # 52
+    "test_curve.py",  # 47
+    "test_reliability.py",  # 46
+    "test_report.py",  # 34
+    "test_stations.py",  # 28
+    "test_trainloop.py",  # 24
+    "test_workflow.py",  # 23
+    "test_threads.py",  # 23
+    "test_nearest.py",  # 23
+    "test_fit_cli.py",  # 19
+    "test_install.py",  # 11
 )
 
 
