@@ -136,6 +136,22 @@ def real_warm(n: int) -> Callable:
     return run
 
 
+def real_physics(kg: int, n: int) -> Callable:
+    """A new robot from n rows of a real training split (split = seed), as the README's
+    workflow runs it: ``identify`` with its default flags (5-fold CV, tracker frame fitted),
+    then ``fit --physics`` on the same rows."""
+
+    def run(r, split: int) -> float:
+        train, test = r.real(kg, split)
+        name = f"real_{kg}kg_split{split}_physics_n{n}"
+        flags = ("--samples", n, "--seed", split)
+        toml = r.identify(name, train, "default", *flags)
+        model = r.fit(name, [train], "--physics", toml, *flags)
+        return r.mae(model, test)
+
+    return run
+
+
 AWARE, PHYS = ("files",), ("physics", "identify")
 CASES: tuple[Case, ...] = (
     # the default robot
@@ -175,4 +191,5 @@ CASES: tuple[Case, ...] = (
     Case("real 33kg n=711", real_full(33), real=True, quick=True),
     Case("real 33kg scratch n=50", real_scratch(33, 50), real=True),
     Case("real 17->33kg warm n=20", real_warm(20), seeds=(0, 1, 2, 3, 4), real=True, quick=True),
+    Case("real 33kg physics n=30", real_physics(33, 30), real=True, needs=PHYS),
 )

@@ -353,8 +353,12 @@ def test_fit_on_the_identified_physics(ident_model):
     assert rep["strategy"].startswith("physics")
     assert ev["model"]["mae_mm"] < 0.06 and ev["physics"]["mae_mm"] < 0.06
     assert ev["model"]["mae_mm"] < ev["linear"]["mae_mm"] / 10
-    val = json.loads((out / "model.json").read_text())["metrics"]["val"]
-    assert val["physics_held_out_rows"] == 24
+    meta = json.loads((out / "model.json").read_text())
+    assert meta["metrics"]["val"]["physics_held_out_rows"] == 24
+    # the prior's candidate beat the plain network by many standard errors of the CV gain
+    gate = meta["cv"]["prior_gate"]
+    assert gate["prior"] == rep["strategy"] and gate["kept_prior"]
+    assert gate["gain_mm"] > 3 * gate["se_mm"] > 0
 
 
 def test_fit_on_the_nominal_physics_needs_the_network(nominal, data, tmp_path, runner):

@@ -122,7 +122,13 @@ def cv_loops(
         best[st.name] = (mm, {"l2": lm, "steps": int(at)})
         lo = first + list(map(float, grid)).index(lm) * k
         fold_params[st.name] = jax.tree.map(lambda a, lo=lo: np.asarray(a)[lo : lo + k], params)
-        curves[st.name] = {"l2": list(grid), "oof_mae_mm": oof.tolist(), "chunk": spec.chunk}
+        per_fold = v[res[lm][1] // spec.chunk, lo : lo + k]  # the chosen L2 at its best chunk
+        curves[st.name] = {
+            "l2": list(grid),
+            "oof_mae_mm": oof.tolist(),
+            "chunk": spec.chunk,
+            "fold_mae_mm": np.where(np.isfinite(per_fold), per_fold, np.inf).tolist(),
+        }
     return best, scores, curves, fold_params
 
 
@@ -130,26 +136,33 @@ def _rows(v: SourceView, mask: np.ndarray) -> SourceView:
     return SourceView(v.xn[mask], v.fn[mask], v.h[mask], v.b0)
 
 
-def cv_closed(st: Strategy, s: Setup) -> tuple[tuple[float, dict[str, Any]], dict[str, float]]:
+def cv_closed(
+    st: Strategy, s: Setup
+) -> tuple[tuple[float, dict[str, Any]], dict[str, float], list[float]]:
     """Out-of-fold MAE (mm) of a closed-form candidate for every value of its grid.
 
     Returns:
-      ((best MAE mm, {hyper: value}), scores by :func:`score_name`).
+      ((best MAE mm, {hyper: value}), scores by :func:`score_name`, the best value's MAE (mm)
+      on each fold).
     """
     view = s.source_view(0, s.idx)
     yn = s.warm[1].transform(s.e_m[s.idx])
     yv = s.warm[1].transform(s.validation_m[s.idx])
     std = s.warm[1].std
     scores: dict[str, float] = {}
+    per_fold: dict[str, list[float]] = {}
     for value in st.grid:
-        total = 0.0
+        total, per_fold[score_name(st, value)] = 0.0, []
         for va, fw in zip(s.folds, s.fold_weight, strict=True):
             coef = st.solve(_rows(view, ~va), yn[~va], value, None)
             err = st.predict(_rows(view, va), coef) - yv[va]
-            total += fw * float((np.abs(err) * std).mean())
+            mae = float((np.abs(err) * std).mean())
+            total += fw * mae
+            per_fold[score_name(st, value)].append(mae * 1e3)
         scores[score_name(st, value)] = total * 1e3
     value = min(st.grid, key=lambda q: scores[score_name(st, q)])
-    return (scores[score_name(st, value)], {st.hyper: float(value)} if st.hyper else {}), scores
+    hyper = {st.hyper: float(value)} if st.hyper else {}
+    return (scores[score_name(st, value)], hyper), scores, per_fold[score_name(st, value)]
 
 
 def defaults_without_cv(

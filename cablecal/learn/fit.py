@@ -35,6 +35,7 @@ from cablecal.learn.fitchecks import (
     payload_aware,
     row_payloads_of,
 )
+from cablecal.learn.gate import PriorGate
 from cablecal.learn.nearest import single_payload
 from cablecal.learn.options import FitOptions
 from cablecal.learn.payload import distinct_payloads, extrapolation_kg
@@ -200,6 +201,9 @@ def train_model(
         if result.on_prior:
             meta["physics"] = on_rows.prior.to_dict()
     warnings = list(data.meta.get("warnings") or []) + notes
+    if result.cv.prior_gate is not None:  # the prior's candidate lost to the plain network
+        note = PriorGate(**result.cv.prior_gate).note()
+        warnings += [] if note is None else [note]
     far = extrapolation_kg(meta["source_payloads_kg"] or [], kg) if kg is not None else 0.0
     if far > 0:
         warnings.append(f"the new rows lie up to {far:g} kg outside the source's payloads")

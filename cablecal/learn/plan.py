@@ -23,6 +23,7 @@ import numpy as np
 from cablecal.errors import NumericalError
 from cablecal.learn.blend import KernelBlend, choose_blend, eligible
 from cablecal.learn.cvplan import cv_closed, cv_loops, defaults_without_cv, linear_cv
+from cablecal.learn.gate import gate_prior
 from cablecal.learn.members import FittedModel, fit_members
 from cablecal.learn.options import FitOptions
 from cablecal.learn.setup import Setup
@@ -48,6 +49,8 @@ class CvReport:
       candidates_mm: the best score of every candidate.  chosen: the chosen strategy.
       best_mm: its score (None without CV).
       payload_folds_kg: payloads held out as whole folds (payload-aware fits of >= 4 payloads).
+      prior_gate: with a physics prior, the best candidate on it against the best plain one
+        (:class:`cablecal.learn.gate.PriorGate` as a dict), or None.
     """
 
     method: str | None
@@ -58,6 +61,7 @@ class CvReport:
     chosen: str
     best_mm: float | None
     payload_folds_kg: list[float] = dataclasses.field(default_factory=list)
+    prior_gate: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -108,16 +112,19 @@ class _Progress:
 
 
 def _score(cands, s: Setup, prog: _Progress, loops, on_prior: bool) -> tuple[dict, ...]:
-    """(best, scores, cv curves, CV networks) of the candidates on the CV folds of ``s``
-    (defaults without CV), keyed by :class:`Candidate` (best, networks) and by label (scores,
-    curves); the CV networks of each iterative candidate at its chosen L2 (``cv_loops``)."""
+    """(best, scores, cv curves, CV networks, per-fold scores) of the candidates on the CV
+    folds of ``s`` (defaults without CV), keyed by :class:`Candidate` (best, networks, per-fold
+    scores) and by label (scores, curves); the CV networks of each iterative candidate at its
+    chosen L2 (``cv_loops``); the best setting's MAE (mm) on every fold."""
+    per_fold: dict[str, list[float]] = {}
     if s.folds is None:
         best, scores, curves, folds = defaults_without_cv(cands, s), {}, {}, {}
     else:
         best, scores, curves, folds = cv_loops(loops, s, prog.phase(s.loop_steps(loops)))
+        per_fold = {k: v["fold_mae_mm"] for k, v in curves.items()}
         for c in cands:
             if c.closed_form:
-                best[c.name], sc = cv_closed(c, s)
+                best[c.name], sc, per_fold[c.name] = cv_closed(c, s)
                 scores.update(sc)
 
     def label(k: str) -> str:
@@ -128,6 +135,7 @@ def _score(cands, s: Setup, prog: _Progress, loops, on_prior: bool) -> tuple[dic
         {label(k): v for k, v in scores.items()},
         {label(k): v for k, v in curves.items()},
         {Candidate(k, on_prior): v for k, v in folds.items()},
+        {Candidate(k, on_prior): v for k, v in per_fold.items()},
     )
 
 
@@ -141,6 +149,12 @@ def _physics_only_mm(s: Setup, cv_mm: float | None) -> float:
     r = s.validation_m[s.idx]
     pairs = zip(s.folds, s.fold_weight, strict=True)
     return float(sum(fw * np.abs(r[va]).mean() for va, fw in pairs)) * 1e3
+
+
+def _physics_only_folds(s: Setup) -> list[float]:
+    """What the physics leaves on each CV fold of the residual setup ``s`` (MAE, mm)."""
+    r = s.validation_m[s.idx]
+    return [float(np.abs(r[va]).mean()) * 1e3 for va in s.folds]
 
 
 def _physics_only_model(s: Setup) -> FittedModel:
@@ -198,26 +212,33 @@ def run_fit(
     loops = [c for c in cands if not c.closed_form]
     runs = 1 if prior_m is None else 2
     prog = _Progress(progress, runs * s.loop_steps(loops) + s.final_steps(cands[0]))
-    best, scores, curves, fold_nets = _score(cands, s, prog, loops, on_prior=False)
+    best, scores, curves, fold_nets, per_fold = _score(cands, s, prog, loops, on_prior=False)
     history: dict[str, Any] = {"cv": curves}
     setups = {c: s for c in best}
     if prior_m is not None:
         sr = Setup.make(x_m, e_m - prior_m, src, options)
         if prior_val_m is not None:
             sr = dataclasses.replace(sr, e_val_m=np.asarray(prior_val_m, np.float64))
-        b2, sc2, cu2, _ = _score(cands, sr, prog, loops, on_prior=True)
+        b2, sc2, cu2, _, pf2 = _score(cands, sr, prog, loops, on_prior=True)
         scores.update(sc2)
         history["cv"].update(cu2)
         setups.update({c: sr for c in b2})
         if s.folds is not None:
             best.update(b2)
+            per_fold.update(pf2)
             alone = Candidate(None, on_prior=True)
             best[alone] = (_physics_only_mm(sr, prior_cv_mm), {})
+            per_fold[alone] = _physics_only_folds(sr)
             scores[alone.label] = best[alone][0]
             setups[alone] = sr
         else:  # too few rows to choose: the physics with the safest residual
             best = b2
     chosen = min(best, key=lambda c: best[c][0] if np.isfinite(best[c][0]) else np.inf)
+    gate = None  # a candidate on the prior must beat the plain network beyond the CV's noise
+    if prior_m is not None and s.folds is not None:
+        chosen, gate = gate_prior(
+            chosen, {c: v[0] for c, v in best.items()}, per_fold, s.fold_weight
+        )
 
     def fit(c: Candidate, prog_fn: ProgressFn | None) -> FittedModel:
         if c.strategy is None:
@@ -247,6 +268,7 @@ def run_fit(
         chosen=chosen.label,
         best_mm=best[chosen][0] if s.folds is not None else None,
         payload_folds_kg=list(s.payload_folds_kg),
+        prior_gate=None if gate is None else gate.to_dict(),
     )
     lin = linear_cv(s) if s.folds is not None else None
     return FitResult(model, cv, train_pred, lin, history, others, chosen.on_prior, blend)

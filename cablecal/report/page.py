@@ -122,6 +122,14 @@ def _provenance(p: dict[str, Any]) -> str:
             f"<p>CV {html.escape(str(cv['method']))}: chose <b>{html.escape(str(cv['chosen']))}"
             f"</b> ({fmt_mm(cv['best_mm'])} mm MAE). Every candidate's score:</p>"
         )
+        gate = cv.get("prior_gate")
+        if gate:  # fit --physics: the prior's best candidate against the best plain one
+            verdict = "kept" if gate["kept_prior"] else f"within it, so {gate['plain']} was kept"
+            out.append(
+                f"<p>On the physics prior, {html.escape(gate['prior'])} scored "
+                f"{fmt_mm(gate['gain_mm'])} mm better than {html.escape(gate['plain'])} "
+                f"(standard error {fmt_mm(gate['se_mm'])} mm): {html.escape(verdict)}.</p>"
+            )
         scores = sorted(cv["scores_mm"].items(), key=lambda kv: kv[1])
         out.append(
             table(["candidate", "CV MAE (mm)"], [[html.escape(k), fmt_mm(v)] for k, v in scores])

@@ -64,6 +64,7 @@ def _model(m: ModelInput, label: str) -> dict[str, Any]:
             "best_mm": cv.get("best_mm"),
             "candidates_mm": cv.get("candidates_mm") or {},
             "scores_mm": cv.get("scores_mm") or {},
+            "prior_gate": cv.get("prior_gate"),  # with --physics: the prior against the plain
         },
     }
 
