@@ -9,7 +9,8 @@ Data: the paper's simulated files (robot frame; not shipped, read from ../shared
 the train pool is 20 % of Mass2 and the test set the other 80 %; the warm start's source is a
 default fit on 20 % of Mass1. Every timing is the wall time of a fresh process (Python and JAX
 start included), run back to back on one machine: ``cablecal fit DATA --samples N`` with the
-persistent compile cache off ("cold") and with a cache filled by an earlier run ("warm").
+persistent compile cache off ("cold") and with a cache filled by an earlier run ("warm"). The table's ``cold x`` and ``warm x`` are those wall times over
+scikit-learn's (the speed goals, <= 0.3x at 20 rows and <= 0.1x at 1,200, read ``warm x``).
 
   python benchmarks/fit_sizes.py                       # n = 20 (scratch, auto), 1200, 2000
   python benchmarks/fit_sizes.py --sizes 20 --seeds 5  # accuracy over more seeds
@@ -178,8 +179,8 @@ def main() -> int:
                     rows.append(r)
                     print(json.dumps(r), file=sys.stderr, flush=True)
     print(
-        f"{'case':<22}{'seeds':>6}{'cold s':>9}{'warm s':>9}{'sklearn s':>11}{'ratio':>7}"
-        f"{'MAE mm':>9}{'sk MAE':>9}"
+        f"{'case':<22}{'seeds':>6}{'cold s':>9}{'warm s':>9}{'sklearn s':>11}{'cold x':>8}"
+        f"{'warm x':>8}{'MAE mm':>9}{'sk MAE':>9}"
     )
     for n in sorted({r["n"] for r in rows}):
         ref = [r["sklearn_s"] for r in rows if r["n"] == n and "sklearn_s" in r]
@@ -194,7 +195,8 @@ def main() -> int:
             sks = float(np.mean(sk or ref))  # a warm start is compared with the scratch reference
             label = f"n={n} {'auto --init' if warm else 'scratch'}"
             print(
-                f"{label:<22}{len(rs):>6}{cold:>9.1f}{wt:>9.1f}{sks:>11.1f}{cold / sks:>7.2f}"
+                f"{label:<22}{len(rs):>6}{cold:>9.1f}{wt:>9.1f}{sks:>11.1f}{cold / sks:>8.2f}"
+                f"{wt / sks:>8.2f}"
                 f"{np.mean([r['cablecal_test_mae_mm'] for r in rs]):>9.3f}"
                 f"{np.mean(skm) if skm else float('nan'):>9.3f}"
             )
