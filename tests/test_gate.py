@@ -25,7 +25,7 @@ def test_paired_gain_is_the_mean_difference_and_its_standard_error():
     d = plain - prior
     assert gain == pytest.approx(d.mean())
     assert se == pytest.approx(d.std(ddof=1) / math.sqrt(10))
-    # folds of weight 0 (payload folds) do not count; a single fold has no standard error
+    # folds of weight 0 do not count; a single fold has no standard error
     w = np.array([0.5, 0.5, 0.0])
     g2, se2 = paired_gain([3.0, 5.0, 99.0], [2.0, 2.0, 0.0], w)
     assert g2 == pytest.approx(2.0) and se2 == pytest.approx(1.0)
@@ -58,6 +58,27 @@ def test_a_consistent_gain_keeps_the_prior_and_a_plain_choice_is_not_gated():
     assert gate_prior(PLAIN, scores, folds, w) == (PLAIN, None)
     # no plain candidate with per-fold scores: nothing to compare
     assert gate_prior(ON_PRIOR, {ON_PRIOR: 1.0}, {ON_PRIOR: on_prior}, w) == (ON_PRIOR, None)
+
+
+def test_the_next_candidate_on_the_prior_may_clear_the_gate():
+    """The physics alone leads within the noise (scored by its identification's own CV), the
+    network on its residual leads on every fold: the residual network is kept; the gain is
+    the difference of the scores the choice read."""
+    w = np.full(5, 0.2)
+    plain = np.array([6.0, 5.0, 7.0, 6.5, 5.5])
+    alone = plain - np.array([3.0, -2.0, 2.5, -1.5, 0.5])  # 0.5 ahead on average, scattered
+    on_prior = plain - 0.4 + np.array([0.05, -0.05, 0.0, 0.02, -0.02])
+    scores = {PLAIN: float(w @ plain), ALONE: float(w @ alone) - 0.1, ON_PRIOR: float(w @ on_prior)}
+    folds = {PLAIN: plain, ALONE: alone, ON_PRIOR: on_prior}
+    chosen, gate = gate_prior(ALONE, scores, folds, w)
+    assert chosen == ON_PRIOR and gate.kept_prior and gate.prior == "physics+scratch"
+    assert gate.gain_mm == pytest.approx(scores[PLAIN] - scores[ON_PRIOR])
+    # neither clears it: the plain candidate, and the report names the best on the prior
+    folds[ON_PRIOR] = plain - np.array([1.0, -0.5, 0.9, -0.6, 0.2])
+    scores[ON_PRIOR] = float(w @ folds[ON_PRIOR])
+    chosen, gate = gate_prior(ALONE, scores, folds, w)
+    assert chosen == PLAIN and not gate.kept_prior and gate.prior == "physics"
+    assert gate.gain_mm == pytest.approx(scores[PLAIN] - scores[ALONE])
 
 
 def test_the_report_says_what_the_gate_kept():

@@ -201,7 +201,7 @@ def train_model(
         if result.on_prior:
             meta["physics"] = on_rows.prior.to_dict()
     warnings = list(data.meta.get("warnings") or []) + notes
-    if result.cv.prior_gate is not None:  # the prior's candidate lost to the plain network
+    if result.cv.prior_gate is not None:  # a warning where the plain candidate was kept
         note = PriorGate(**result.cv.prior_gate).note()
         warnings += [] if note is None else [note]
     far = extrapolation_kg(meta["source_payloads_kg"] or [], kg) if kg is not None else 0.0

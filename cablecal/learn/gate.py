@@ -8,10 +8,11 @@ a noisy estimate of its own, shared by every candidate on the prior, so the smal
 there may be the luck of those rows. Measured (benchmarks/RESULTS.md, "The physics earns its
 place"): on the paper's real 33 kg data, 30 rows, seed 1, ``identify``'s 5-fold CV gave the
 physics alone 5.94 mm against 6.17 for the plain network; on the 474 test rows they left 9.26
-and 5.94 mm. The gain is compared with its standard error over the fit's own folds (paired:
-the same rows held out), and within one standard error the plain candidate is kept. Where the
-physics is right (robots of the tool's own model class) its gain is many standard errors and
-nothing changes.
+and 5.94 mm. The gain (the difference of the two CV scores) is compared with its standard
+error over the fit's own folds (paired: the same rows held out); the best candidate on the
+prior that clears one standard error is kept, else the best plain candidate (a network or a
+closed-form warm start). Where the physics is right (robots of the tool's own model class) its
+gain is many standard errors and nothing changes.
 """
 
 from __future__ import annotations
@@ -33,12 +34,13 @@ GATE_SE = 1.0
 
 @dataclasses.dataclass(frozen=True)
 class PriorGate:
-    """The comparison of the best candidate on the prior with the best plain one.
+    """The comparison of a candidate on the prior with the best plain one.
 
     Attributes:
-      prior: the label of the best candidate on the prior.  plain: the best plain one.
-      gain_mm: the plain candidate's fold-weighted CV MAE minus the prior's (mm; > 0: the prior
-        scores better).  se_mm: the standard error of that gain over the folds (mm).
+      prior: the label of the candidate on the prior (the one kept, else the best-scoring).
+      plain: the best plain one.
+      gain_mm: the plain candidate's CV score minus the prior's (mm; > 0: the prior scores
+        better).  se_mm: the standard error of that gain from the paired per-fold differences.
       kept_prior: whether the candidate on the prior was kept (``gain_mm > GATE_SE * se_mm``).
     """
 
@@ -84,8 +86,13 @@ def gate_prior(
     per_fold_mm: Mapping[Candidate, Sequence[float]],
     fold_weight: np.ndarray,
 ) -> tuple[Candidate, PriorGate | None]:
-    """The candidate to fit: ``chosen``, or the best plain candidate where ``chosen`` stands
-    on the prior and its CV gain is within :data:`GATE_SE` standard errors (module docstring).
+    """The candidate to fit: ``chosen`` where it is plain; else the best-scoring candidate on
+    the prior whose CV gain over the best plain candidate exceeds :data:`GATE_SE` standard
+    errors, or that plain candidate where none does (module docstring).
+
+    The gain is the difference of the two CV scores (as the choice reads them: the physics
+    alone may be scored by its identification's own CV); its standard error comes from the
+    paired per-fold differences.
 
     Args:
       chosen: the candidate of the lowest CV score.
@@ -94,20 +101,28 @@ def gate_prior(
       fold_weight: (k,) the folds' weights in the CV score.
 
     Returns:
-      (candidate, the comparison), the comparison None where there was none to make (a plain
-      choice, no plain candidate, or no per-fold scores).
+      (candidate, the comparison of the candidate on the prior that was kept, else of the best
+      one), the comparison None where there was none to make (a plain choice, no plain
+      candidate, or no per-fold scores).
     """
     if not chosen.on_prior or chosen not in per_fold_mm:
         return chosen, None
-    plain = [
-        c for c in scores_mm if not c.on_prior and c in per_fold_mm and np.isfinite(scores_mm[c])
-    ]
+    finite = [c for c in scores_mm if c in per_fold_mm and np.isfinite(scores_mm[c])]
+    plain = [c for c in finite if not c.on_prior]
     if not plain:
         return chosen, None
     alt = min(plain, key=lambda c: scores_mm[c])
-    gain, se = paired_gain(per_fold_mm[alt], per_fold_mm[chosen], fold_weight)
-    if not (np.isfinite(gain) and np.isfinite(se)):
+    first = None
+    for c in sorted((c for c in finite if c.on_prior), key=lambda c: scores_mm[c]):
+        _, se = paired_gain(per_fold_mm[alt], per_fold_mm[c], fold_weight)
+        if not np.isfinite(se):
+            continue
+        gain = float(scores_mm[alt] - scores_mm[c])
+        keep = gain > GATE_SE * se
+        report = PriorGate(c.label, alt.label, gain, se, keep)
+        if keep:
+            return c, report
+        first = first or report
+    if first is None:  # no comparison could be made
         return chosen, None
-    keep = gain > GATE_SE * se
-    report = PriorGate(chosen.label, alt.label, gain, se, keep)
-    return (chosen if keep else alt), report
+    return alt, first
