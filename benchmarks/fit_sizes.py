@@ -9,8 +9,9 @@ Data: the paper's simulated files (robot frame; not shipped, read from ../shared
 the train pool is 20 % of Mass2 and the test set the other 80 %; the warm start's source is a
 default fit on 20 % of Mass1. Every timing is the wall time of a fresh process (Python and JAX
 start included), run back to back on one machine: ``cablecal fit DATA --samples N`` with the
-persistent compile cache off ("cold") and with a cache filled by an earlier run ("warm"). The table's ``cold x`` and ``warm x`` are those wall times over
-scikit-learn's (the speed goals, <= 0.3x at 20 rows and <= 0.1x at 1,200, read ``warm x``).
+persistent compile cache off ("cold") and with a cache filled by an earlier run ("warm"). The
+table's ``cold x`` and ``warm x`` are those wall times over scikit-learn's (the speed goals,
+<= 0.3x at 20 rows and <= 0.1x at 1,200, read ``warm x``).
 
   python benchmarks/fit_sizes.py                       # n = 20 (scratch, auto), 1200, 2000
   python benchmarks/fit_sizes.py --sizes 20 --seeds 5  # accuracy over more seeds
