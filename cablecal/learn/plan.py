@@ -146,15 +146,14 @@ def _physics_only_mm(s: Setup, cv_mm: float | None) -> float:
         return float("nan")
     if cv_mm is not None:
         return float(cv_mm)
-    r = s.validation_m[s.idx]
-    pairs = zip(s.folds, s.fold_weight, strict=True)
-    return float(sum(fw * np.abs(r[va]).mean() for va, fw in pairs)) * 1e3
+    pairs = zip(_physics_fold_mae_m(s), s.fold_weight, strict=True)
+    return float(sum(fw * mae for mae, fw in pairs)) * 1e3
 
 
-def _physics_only_folds(s: Setup) -> list[float]:
-    """What the physics leaves on each CV fold of the residual setup ``s`` (MAE, mm)."""
+def _physics_fold_mae_m(s: Setup) -> list[float]:
+    """What the physics leaves on each CV fold of the residual setup ``s`` (MAE, m)."""
     r = s.validation_m[s.idx]
-    return [float(np.abs(r[va]).mean()) * 1e3 for va in s.folds]
+    return [float(np.abs(r[va]).mean()) for va in s.folds]
 
 
 def _physics_only_model(s: Setup) -> FittedModel:
@@ -228,13 +227,13 @@ def run_fit(
             per_fold.update(pf2)
             alone = Candidate(None, on_prior=True)
             best[alone] = (_physics_only_mm(sr, prior_cv_mm), {})
-            per_fold[alone] = _physics_only_folds(sr)
+            per_fold[alone] = [mae * 1e3 for mae in _physics_fold_mae_m(sr)]
             scores[alone.label] = best[alone][0]
             setups[alone] = sr
         else:  # too few rows to choose: the physics with the safest residual
             best = b2
     chosen = min(best, key=lambda c: best[c][0] if np.isfinite(best[c][0]) else np.inf)
-    gate = None  # a candidate on the prior must beat the plain network beyond the CV's noise
+    gate = None  # a candidate on the prior must beat the best plain one beyond the CV's noise
     if prior_m is not None and s.folds is not None:
         chosen, gate = gate_prior(
             chosen, {c: v[0] for c, v in best.items()}, per_fold, s.fold_weight
