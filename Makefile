@@ -10,7 +10,7 @@ export PYTHONUNBUFFERED := 1
 # pytest-xdist processes of `make test` (each takes one test file at a time)
 TEST_WORKERS ?= 2
 
-.PHONY: install demo test bench ledger ledger-check lint clean
+.PHONY: install demo test test-slow bench ledger ledger-check lint clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -60,7 +60,11 @@ demo: $(STAMP)
 	@echo "report: $(DEMO)/report.html"
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=20
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=20 -m "not slow"
+
+## test-slow: the long runs `make test` leaves out (the 32,768-world settle chunk)
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -q -m slow
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/simulate_bench.py --quick

@@ -1,10 +1,12 @@
 """The largest settle chunk: 32,768 worlds in one compiled call finish (no deadlock), and
-SIGTERM while ``simulate`` waits on such a chunk exits at once.
+SIGTERM while ``simulate`` waits on a settle chunk exits at once.
 
-Both run the same program in a subprocess (the default robot, 32,768 worlds, tracker noise):
-the first compiles it and keeps it in the run's compile cache and stored programs
-(``tests/conftest.py``), the second loads it there instead of compiling it again (~30 s on 2
-cores). They stay in one file, so one worker runs them one after the other.
+The 32,768-world run compiles a program of its own (~30 s on 2 cores) and settles 32,768
+worlds: it is marked ``slow`` and left out of ``make test`` (``make test-slow`` runs it), which
+keeps ``tests/test_sim.py::test_cpu_settle_step_makes_no_lapack_cholesky_calls``, the check of
+the deadlock's cause (batched LAPACK calls in the CPU settle). The SIGTERM check runs
+``simulate`` on the default robot's 2,048-world chunks, the program ``test_simulate_cli``
+compiles first in the run (``tests/conftest.py``), from the run's compile cache.
 """
 
 from __future__ import annotations
@@ -86,15 +88,15 @@ def test_one_chunk_of_32k_worlds_does_not_deadlock(tmp_path):
     assert got["cpus"] >= min(2, here)  # the default pool: every core (2 threads or more)
 
 
-# `cablecal simulate` with chunks of 32,768 worlds (the CLI's own chunk on the CPU is 16,384):
-# the program of the test above, from the cache
+# `cablecal simulate` in chunks of 2,048 worlds (the CLI's own chunk on the CPU is 16,384): the
+# default settle program, which the run's first file compiles
+CHUNK = 2048
 SIMULATE = (
-    f"from cablecal.sim import settle; settle.CPU_MAX_CHUNK = {WORLDS}; "
+    f"from cablecal.sim import settle; settle.CPU_MAX_CHUNK = {CHUNK}; "
     "from cablecal.cli import main; main()"
 )
 
 
-@pytest.mark.slow
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
 @pytest.mark.skipif(available_cpus() < 2, reason="spots the device call by XLA's pool threads")
@@ -102,7 +104,7 @@ def test_sigterm_during_simulate_device_call(tmp_path):
     """SIGTERM while ``simulate`` runs a settle chunk: exit 143 within 2 s, no output."""
     out = tmp_path / "d"
     cmd = [sys.executable, "-c", SIMULATE, "simulate", "--config", CONFIG]
-    cmd += ["--payload", "33", "--samples", str(4 * WORLDS), "--seed", "5", "--out", str(out)]
+    cmd += ["--payload", "33", "--samples", str(16 * CHUNK), "--seed", "5", "--out", str(out)]
     proc = subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env(), cwd=tmp_path
     )
