@@ -90,7 +90,6 @@ HEAVY_FIRST = (  # worker seconds by file, `make test` of 0d8fd8a on 2 cores (20
     "test_regions.py",  # 109
     "test_sim.py",  # 108
     "test_train.py",  # 58
-    "test_sim_chunks.py",  # 52
     "test_curve.py",  # 47
     "test_reliability.py",  # 46
     "test_report.py",  # 34
@@ -100,6 +99,7 @@ HEAVY_FIRST = (  # worker seconds by file, `make test` of 0d8fd8a on 2 cores (20
     "test_threads.py",  # 23
     "test_nearest.py",  # 23
     "test_fit_cli.py",  # 19
+    "test_sim_chunks.py",  # 8 (its SIGTERM check loads the default settle from the cache)
     "test_install.py",  # 11
 )
 
