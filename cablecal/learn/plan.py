@@ -139,14 +139,15 @@ def _score(cands, s: Setup, prog: _Progress, loops, on_prior: bool) -> tuple[dic
     )
 
 
-def _physics_only_mm(s: Setup, cv_mm: float | None) -> float:
+def _physics_only_mm(s: Setup, cv_mm: float | None, fold_mae_m: list[float]) -> float:
     """The score of "physics only" on the CV rows of the residual setup ``s`` (mm): the fold-
-    weighted MAE of what the physics leaves, or the identification's own CV score."""
+    weighted MAE of what the physics leaves (``fold_mae_m``, :func:`_physics_fold_mae_m`), or
+    the identification's own CV score."""
     if s.folds is None:
         return float("nan")
     if cv_mm is not None:
         return float(cv_mm)
-    pairs = zip(_physics_fold_mae_m(s), s.fold_weight, strict=True)
+    pairs = zip(fold_mae_m, s.fold_weight, strict=True)
     return float(sum(fw * mae for mae, fw in pairs)) * 1e3
 
 
@@ -226,8 +227,9 @@ def run_fit(
             best.update(b2)
             per_fold.update(pf2)
             alone = Candidate(None, on_prior=True)
-            best[alone] = (_physics_only_mm(sr, prior_cv_mm), {})
-            per_fold[alone] = [mae * 1e3 for mae in _physics_fold_mae_m(sr)]
+            fold_mae_m = _physics_fold_mae_m(sr)
+            best[alone] = (_physics_only_mm(sr, prior_cv_mm, fold_mae_m), {})
+            per_fold[alone] = [mae * 1e3 for mae in fold_mae_m]
             scores[alone.label] = best[alone][0]
             setups[alone] = sr
         else:  # too few rows to choose: the physics with the safest residual
