@@ -132,6 +132,35 @@ def test_equilibrium_balances_forces_and_sags_in_float32():
     assert np.all(np.linalg.norm(np.asarray(f), axis=1) < 1e-3 * np.asarray(mass) * 9.81)
 
 
+def test_a_step_at_the_rounding_floor_skips_the_line_search():
+    """A Newton step no longer than ``full_step_m`` is taken whole; a longer one, or any step
+    with ``full_step_m`` 0, keeps the line search. The step is made to fail the line search's
+    test at full length: its force (a stand-in for the rounding noise of one at equilibrium)
+    points away from the rest point, so the true force at ``x + d`` pushes back along ``d``."""
+    p, a, rest = _problem([0.5, 0.2, 1.0], [1e-3] * 4)
+    with jax.enable_x64(True):
+        x_eq = catenary_oracle.equilibrium(p, a, rest, EA, W, 17.0, 0.0)
+        _, params = catenary_oracle._params(x_eq, a, rest, EA, W, 17.0, 0.0)
+        _, k = catenary_oracle._stiffness(x_eq, params, 8)
+        ridge = 1e-6 * jnp.trace(k) / 3.0 + 1e-3
+        u = jnp.array([0.6, -0.48, 0.64])
+        for size_m, whole in ((1e-11, True), (1e-6, False)):
+            d = size_m * u
+            state = (jnp.dot(k + ridge * jnp.eye(3), d), k)  # the step d is this force's
+            step = {
+                full: (
+                    catenary_oracle.newton_step(x_eq, params, state=state, full_step_m=full)[0]
+                    - x_eq
+                )
+                / d
+                for full in (0.0, catenary_oracle.FULL_STEP_M)
+            }
+            assert np.all(step[0.0] < 0.75)  # shortened by the line search (t = 1/2 or 1/4)
+            np.testing.assert_allclose(
+                step[catenary_oracle.FULL_STEP_M], 1.0 if whole else step[0.0], rtol=1e-3
+            )
+
+
 def test_implicit_derivatives_match_finite_differences():
     p, a, rest = _problem([0.5, 0.2, 1.0], [1e-3] * 4)
     with jax.enable_x64(True):

@@ -31,6 +31,13 @@ point is then converged to rounding (steps shrink quadratically), and a row whos
 all taut needs 2-3 iterations instead of the budget."""
 STEP_TOL_M_F32 = 1e-7
 """The same in float32 (m)."""
+FULL_STEP_M = 1e-10
+"""A Newton step no longer than this (m, float64) is taken whole, without the line search. Such
+a step comes from a force at its rounding floor (about 1e-11 N against cable forces of hundreds
+of newtons), where the line search's test compares rounding noise: on 1,200 rows of a sagging
+robot, half the rows failed it on every trial from the fourth iteration on, and the batch ran
+all 8 trials (8 force-and-stiffness evaluations) per iteration while one row did. float32 (the
+settle's predictor) keeps the line search throughout, so the simulated data stay as they were."""
 
 
 def _forces(x_m: jax.Array, params: tuple[jax.Array, ...], iterations: int) -> jax.Array:
@@ -99,6 +106,7 @@ def newton_step(
     line_search: int = 8,
     max_step_m: float = 0.25,
     state: tuple[jax.Array, jax.Array] | None = None,
+    full_step_m: float = 0.0,
 ) -> tuple[jax.Array, tuple[jax.Array, jax.Array]]:
     """One damped Newton step towards force balance (the catenary static predictor).
 
@@ -106,8 +114,9 @@ def newton_step(
     largest of 1, 1/2, ... (tried in turn) at which the potential's directional derivative
     ``-F(x + t d) . d`` has not climbed above half its size at the start (``F(x) . d``): no
     overshoot past the minimum along ``d``, and full steps near the solution (where it is ~0).
-    Steps are at most ``max_step_m`` long. Each trial point's force comes with its stiffness,
-    so the accepted one starts the next step.
+    Steps are at most ``max_step_m`` long; a step no longer than ``full_step_m`` (every
+    component, m) is taken whole. Each trial point's force comes with its stiffness, so the
+    accepted one starts the next step.
 
     Args:
       x_m: (3,) start point (m).
@@ -117,6 +126,8 @@ def newton_step(
       line_search: most step lengths tried.
       max_step_m: trust-region radius (m).
       state: ``(F, K)`` at ``x_m`` from the previous step (None: computed here).
+      full_step_m: steps up to this long skip the line search (0: none does; a zero step
+        passes the test anyway).
 
     Returns:
       ``(x, (F, K))``: the new point (m) with its force and stiffness.
@@ -126,6 +137,7 @@ def newton_step(
     d = jnp.linalg.solve(k + ridge * jnp.eye(3, dtype=k.dtype), f)
     d = d * jnp.minimum(1.0, max_step_m / (jnp.linalg.norm(d) + 1e-30))
     descent = jnp.dot(f, d)  # = -(directional derivative of the potential) at t = 0, >= 0
+    whole = jnp.max(jnp.abs(d)) <= full_step_m  # at the rounding floor: no test to make
 
     def cond(c: tuple) -> jax.Array:
         return (~c[0]) & (c[4] < line_search)
@@ -133,7 +145,7 @@ def newton_step(
     def body(c: tuple) -> tuple:
         t = 0.5 * c[3]  # 1, 1/2, 1/4, ...: one traced copy of the force and stiffness
         ft, kt = _stiffness(x_m + t * d, params, iterations)
-        return -jnp.dot(ft, d) <= 0.5 * descent, ft, kt, t, c[4] + 1
+        return (-jnp.dot(ft, d) <= 0.5 * descent) | whole, ft, kt, t, c[4] + 1
 
     two = jnp.full((), 2.0, x_m.dtype)
     init = (jnp.zeros((), bool), f, k, two, jnp.int32(0))
@@ -150,14 +162,15 @@ def _solve_x(x0, params, iterations, cable_iterations):
     # A zero first step (F = 0, K = I) only evaluates F and K at the start: one traced copy.
     state = (jnp.zeros(3, x0.dtype), jnp.eye(3, dtype=x0.dtype))
 
-    tol = STEP_TOL_M if x0.dtype == jnp.float64 else STEP_TOL_M_F32
+    f64 = x0.dtype == jnp.float64
+    tol, whole = (STEP_TOL_M, FULL_STEP_M) if f64 else (STEP_TOL_M_F32, 0.0)
 
     def going(c: tuple) -> jax.Array:  # the first step only evaluates the start
         return (c[0] <= iterations) & ((c[0] < 2) | (c[3] > tol))
 
     def body(c: tuple) -> tuple:
         k, x, st, _ = c
-        xn, st = newton_step(x, params, iterations=cable_iterations, state=st)
+        xn, st = newton_step(x, params, iterations=cable_iterations, state=st, full_step_m=whole)
         return k + 1, xn, st, jnp.max(jnp.abs(xn - x))
 
     start = (jnp.int32(0), x0, state, jnp.asarray(jnp.inf, x0.dtype))
