@@ -142,11 +142,10 @@ def test_a_step_at_the_rounding_floor_skips_the_line_search():
         x_eq = catenary_oracle.equilibrium(p, a, rest, EA, W, 17.0, 0.0)
         _, params = catenary_oracle._params(x_eq, a, rest, EA, W, 17.0, 0.0)
         _, k = catenary_oracle._stiffness(x_eq, params, 8)
-        ridge = 1e-6 * jnp.trace(k) / 3.0 + 1e-3
         u = jnp.array([0.6, -0.48, 0.64])
         for size_m, whole in ((1e-11, True), (1e-6, False)):
             d = size_m * u
-            state = (jnp.dot(k + ridge * jnp.eye(3), d), k)  # the step d is this force's
+            state = (k @ d, k)  # the step is d (to ~1e-6 relative: the solver's tiny ridge)
             step = {
                 full: (
                     catenary_oracle.newton_step(x_eq, params, state=state, full_step_m=full)[0]

@@ -163,14 +163,16 @@ def _solve_x(x0, params, iterations, cable_iterations):
     state = (jnp.zeros(3, x0.dtype), jnp.eye(3, dtype=x0.dtype))
 
     f64 = x0.dtype == jnp.float64
-    tol, whole = (STEP_TOL_M, FULL_STEP_M) if f64 else (STEP_TOL_M_F32, 0.0)
+    tol, full_step_m = (STEP_TOL_M, FULL_STEP_M) if f64 else (STEP_TOL_M_F32, 0.0)
 
     def going(c: tuple) -> jax.Array:  # the first step only evaluates the start
         return (c[0] <= iterations) & ((c[0] < 2) | (c[3] > tol))
 
     def body(c: tuple) -> tuple:
         k, x, st, _ = c
-        xn, st = newton_step(x, params, iterations=cable_iterations, state=st, full_step_m=whole)
+        xn, st = newton_step(
+            x, params, iterations=cable_iterations, state=st, full_step_m=full_step_m
+        )
         return k + 1, xn, st, jnp.max(jnp.abs(xn - x))
 
     start = (jnp.int32(0), x0, state, jnp.asarray(jnp.inf, x0.dtype))
