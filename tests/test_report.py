@@ -2,19 +2,30 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
+import shutil
 
+import numpy as np
 import pytest
 
 from cablecal.atomic import sha256_file
 from cablecal.cli import app
+from cablecal.data.dataset import read_dataset, write_dataset
 from cablecal.deploy.export import model_hash
+from cablecal.models.physics import Physics
 from cablecal.models.sidecar import sidecar_of
 from cablecal.report.build import SECTIONS
+from cablecal.report.coverage import coverage_views
 from cablecal.report.markup import fmt_mm
+from cablecal.report.plots import VIEWS
+from cablecal.report.sources import load_sources
+from cablecal.sim.config import load_robot
 
-from .report_artefacts import cli, other_artefacts
+from .report_artefacts import EXAMPLE, ROOT, cli, other_artefacts
+
+DEFAULT_TOML = ROOT / "configs" / "default.toml"
 
 
 @pytest.fixture(scope="module")
@@ -239,3 +250,84 @@ def test_coverage_shows_what_the_import_found(art, tmp_path):
     assert cov["imported"] is True and cov["registration"] == "rigid"
     assert cov["registration_residual_mm"] == rep["residual_mm"]
     assert cov["outliers"] == rep["outliers"]
+    assert cov["measured_drawn"] == "the import's registration (rigid)"
+
+
+TRACKER_DZ_M = 0.5
+"""The tracker frame of the paper's real data sits about this far above the robot's (z)."""
+
+
+def _tracker_file(tmp_path, rows: int = 12):
+    """A file as ``import --layout paper-real`` keeps it without a registration: the targets
+    in the robot frame, the measured positions in a tracker frame 0.5 m above it."""
+    ds = read_dataset(EXAMPLE).subset(np.arange(rows))
+    shifted = dataclasses.replace(ds, measured_m=ds.measured_m + [0.0, 0.0, TRACKER_DZ_M])
+    meta = {**ds.meta, "kind": "imported", "frame": "tracker", "register": "none"}
+    return write_dataset(tmp_path / "tracker_17kg.csv", shifted, meta), ds
+
+
+def _drawn(sources) -> tuple[list[list[np.ndarray]], str, list, tuple]:
+    """The points every view of the coverage figure holds (per view, per scatter), its caption,
+    how each file's measured positions were mapped, and the workspace box."""
+    fig, caption, how = coverage_views(sources)
+    views = [[c.get_offsets().data.copy() for c in ax.collections] for ax in fig.axes]
+    fig.clf()
+    robot = load_robot(DEFAULT_TOML)
+    return views, caption, how, (np.asarray(robot.workspace_lo_m), np.asarray(robot.workspace_hi_m))
+
+
+def _inside(points: np.ndarray, lo, hi, i: int, j: int) -> bool:
+    return bool(
+        np.all(points >= np.array([lo[i], lo[j]]) - 1e-9)
+        and np.all(points <= np.array([hi[i], hi[j]]) + 1e-9)
+    )
+
+
+@pytest.mark.fast
+def test_coverage_of_tracker_frame_data_draws_the_targets(tmp_path):
+    """Measured positions in a tracker frame 0.5 m up, no registration known: the views draw
+    the targets alone, inside the workspace box, and the caption says so."""
+    path, ds = _tracker_file(tmp_path)
+    sources = load_sources([DEFAULT_TOML], data=[path], test=[], table=None, verify=None)
+    views, caption, how, (lo, hi) = _drawn(sources)
+    assert how == [None]
+    for (_, _, i, j), scatters in zip(VIEWS, views, strict=True):
+        assert len(scatters) == 1  # the targets; no measured scatter
+        assert len(scatters[0]) == len(ds) and _inside(scatters[0], lo, hi, i, j)
+        np.testing.assert_allclose(scatters[0], ds.target_m[:, [i, j]])
+    assert caption.startswith("Drawn in the robot frame: the targets of every file")
+    assert "targets alone for tracker_17kg.csv (tracker frame, no registration known)" in caption
+    # as drawn before, the measured points left the box by the tracker's offset
+    assert not _inside((ds.measured_m + [0, 0, TRACKER_DZ_M])[:, [0, 2]], lo, hi, 0, 2)
+
+
+@pytest.mark.fast
+def test_coverage_maps_measured_by_the_identified_tracker_frame(tmp_path):
+    """An identify sidecar with a tracker frame (0.5 m down) given to the report: the measured
+    positions are drawn, mapped by it, beside the targets."""
+    path, ds = _tracker_file(tmp_path)
+    robot_toml = tmp_path / "robot_17kg.toml"
+    shutil.copy(DEFAULT_TOML, robot_toml)
+    physics = Physics.of_config(load_robot(DEFAULT_TOML))
+    physics = dataclasses.replace(physics, frame_translation_m=np.array([0, 0, -TRACKER_DZ_M]))
+    side = {"data_frame": "tracker", "physics": physics.to_dict(), "data": []}
+    sidecar_of(robot_toml).write_text(json.dumps(side))
+    sources = load_sources([robot_toml], data=[path], test=[], table=None, verify=None)
+    views, caption, how, (lo, hi) = _drawn(sources)
+    assert how == ["the identified tracker frame of robot_17kg.toml"]
+    for (_, _, i, j), (targets, measured) in zip(VIEWS, views, strict=True):
+        assert _inside(targets, lo, hi, i, j)
+        np.testing.assert_allclose(measured, ds.measured_m[:, [i, j]], atol=1e-12)
+    assert "the measured positions (crosses) of tracker_17kg.csv (the identified" in caption
+
+
+@pytest.mark.fast
+def test_report_caption_says_what_coverage_drew(tmp_path):
+    path, _ = _tracker_file(tmp_path)
+    out = tmp_path / "r.html"
+    cli("report", "--data", path, "--out", out)
+    page = out.read_text()
+    cov = _embedded(page)["coverage"]
+    assert cov["files"][0]["frame"] == "tracker" and cov["files"][0]["measured_drawn"] is None
+    assert "the targets of every file" in cov["caption"] and "targets alone" in cov["caption"]
+    assert "Drawn in the robot frame: the targets" in page

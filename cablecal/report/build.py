@@ -18,8 +18,9 @@ from cablecal.errors import InputError
 from cablecal.metrics import METRIC_KEYS
 from cablecal.progress import ProgressFn
 from cablecal.report.accuracy import accuracy_section, identification_section
+from cablecal.report.coverage import coverage_section
 from cablecal.report.page import render_page
-from cablecal.report.provenance import coverage_section, provenance_section
+from cablecal.report.provenance import provenance_section
 from cablecal.report.sources import Sources, check_out, load_sources
 from cablecal.report.trust import table_section, trust_section, verify_section
 

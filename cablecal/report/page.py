@@ -196,8 +196,9 @@ def _coverage(c: dict[str, Any], figs: dict[str, str]) -> str:
         "registration residual (mm)",
     ]
     box = c.get("box_m")
-    note = "" if box is None else f"<p class='note'>Dashed: the box {esc(box)} m.</p>"
-    return table(cols, rows, text=2) + note + img(figs.get("coverage"), "coverage")
+    note = f"<p class='note'>{html.escape(c.get('caption') or '')}"
+    note += "" if box is None else f" Dashed: the box {esc(box)} m."
+    return table(cols, rows, text=2) + note + "</p>" + img(figs.get("coverage"), "coverage")
 
 
 def _accuracy(a: dict[str, Any], figs: dict[str, str]) -> str:

@@ -1,8 +1,9 @@
 """The report's figures: matplotlib (Agg) drawn into PNG data URIs that the page embeds inline.
 
 Every function takes arrays in metres, draws one figure and returns ``data:image/png;base64,...``
-(no file, no network: the page opens offline). Errors are shown in mm. Large inputs are thinned
-to :data:`MAX_POINTS` points per panel so the page stays small.
+(no file, no network: the page opens offline); :func:`coverage_plot` returns the figure itself,
+so what it drew can be read back (:func:`png_uri` makes the URI). Errors are shown in mm. Large
+inputs are thinned to :data:`MAX_POINTS` points per panel so the page stays small.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ __all__ = [
     "png_uri",
     "file_uri",
     "z_layers",
-    "coverage_figure",
+    "coverage_plot",
     "error_layers_figure",
     "histogram_figure",
     "field_layers_figure",
@@ -108,25 +109,36 @@ def _box_outline(ax: Any, lo_m: Sequence[float], hi_m: Sequence[float], i: int, 
     ax.plot(xs, ys, color="0.4", lw=1, ls="--")
 
 
-def coverage_figure(
-    sets: list[tuple[str, np.ndarray]], box_m: tuple[Sequence[float], Sequence[float]] | None
-) -> str:
-    """The measured points of every file in three orthogonal views (top, front, side).
+def coverage_plot(
+    sets: list[tuple[str, np.ndarray, str, int]],
+    box_m: tuple[Sequence[float], Sequence[float]] | None,
+) -> Any:
+    """Point sets in three orthogonal views (top, front, side), as a matplotlib figure.
 
     Args:
-      sets: ``(label, (N, 3) measured positions in m)`` per file.
+      sets: ``(label, (N, 3) positions in m, kind, colour index)`` per set; kind "target"
+        draws dots, "measured" crosses (a file's sets share its colour).
       box_m: ``(lo, hi)`` workspace corners (m) drawn as a dashed outline, or None.
 
     Returns:
-      PNG data URI.
+      The figure (one scatter collection per set and view, in the order given).
     """
     plt = _pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     fig.subplots_adjust(left=0.05, right=0.99, bottom=0.13, top=0.92, wspace=0.25)
     for ax, (hl, vl, i, j) in zip(axes, VIEWS, strict=True):
-        for label, pts in sets:
+        for label, pts, kind, colour in sets:
             k = _thin(len(pts))
-            ax.scatter(pts[k, i], pts[k, j], s=4, alpha=0.6, label=label)
+            marker, size = ("x", 10) if kind == "measured" else ("o", 4)
+            ax.scatter(
+                pts[k, i],
+                pts[k, j],
+                s=size,
+                alpha=0.6,
+                marker=marker,
+                color=f"C{colour % 10}",
+                label=label,
+            )
         if box_m is not None:
             _box_outline(ax, box_m[0], box_m[1], i, j)
         ax.set_xlabel(f"{hl} (m)")
@@ -134,7 +146,7 @@ def coverage_figure(
         ax.set_title(f"{hl}-{vl} view")
         ax.set_aspect("equal", adjustable="datalim")
     axes[0].legend(loc="upper right", fontsize=8, markerscale=3)
-    return png_uri(fig)
+    return fig
 
 
 def error_layers_figure(

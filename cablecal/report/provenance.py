@@ -1,6 +1,6 @@
 """What a report was made from: provenance (versions, configs, hashes, dates, the fit's options
-and CV choice) and the data's coverage (points over the workspace, payloads, outliers, the
-tracker registration residual).
+and CV choice), and the workspace box the figures draw (the data's coverage is
+:mod:`cablecal.report.coverage`).
 
 Hashes are SHA-256: of each file's bytes (datasets, TOML, table, verify JSON) and, for a model
 directory, :func:`cablecal.deploy.export.model_hash` (the one an exported JSON table records).
@@ -16,12 +16,10 @@ import numpy as np
 
 from cablecal import __version__
 from cablecal.data.dataset import Dataset, created_at
-from cablecal.data.payloads import row_payloads
-from cablecal.report import plots
 from cablecal.report.accuracy import labels
 from cablecal.report.sources import ModelInput, RobotInput, Sources
 
-__all__ = ["provenance_section", "coverage_section", "workspace_box"]
+__all__ = ["provenance_section", "workspace_box"]
 
 _MODEL_KEYS = tuple(
     (
@@ -182,50 +180,3 @@ def workspace_box(sources: Sources) -> tuple[list[float], list[float]] | None:
             pad = 0.1 * (hi - lo)
             return (lo - pad).tolist(), (hi + pad).tolist()
     return None
-
-
-def _file_coverage(ds: Dataset, role: str) -> dict[str, Any]:
-    kg = row_payloads(ds)
-    per: dict[str, int] = {}
-    if kg is not None:
-        values, counts = np.unique(np.round(kg, 6), return_counts=True)
-        per = {f"{v:g}": int(c) for v, c in zip(values, counts, strict=True)}
-    meta = ds.meta
-    return {
-        "path": ds.source,
-        "role": role,
-        "rows": len(ds),
-        "rows_per_payload_kg": per,
-        "lo_m": ds.measured_m.min(axis=0).tolist(),
-        "hi_m": ds.measured_m.max(axis=0).tolist(),
-        "imported": "outliers" in meta or "register" in meta,
-        "outliers": list(meta.get("outliers") or []),
-        "dropped": list(meta.get("dropped") or []),
-        "outlier_rule": meta.get("outlier_rule"),
-        "registration": meta.get("register"),
-        "registration_residual_mm": meta.get("residual_mm"),
-    }
-
-
-def coverage_section(sources: Sources) -> tuple[dict[str, Any] | None, dict[str, str]]:
-    """Where the measured points lie, their payloads, and what the import found.
-
-    Args:
-      sources: the inputs.
-
-    Returns:
-      ``(section, figures)``; the section (None without datasets) lists per file its rows,
-      rows per payload (kg), bounding box (m), outliers flagged and dropped on import (source
-      line numbers) and the tracker registration's residual (mm: mean, max, rms as the import
-      recorded them); ``figures["coverage"]`` shows the points in three orthogonal views.
-    """
-    files = [("data", d) for d in sources.data] + [("test", d) for d in sources.test]
-    if not files:
-        return None, {}
-    box = workspace_box(sources)
-    sets = [(f"{role}: {d.source.rsplit('/', 1)[-1]}", d.measured_m) for role, d in files]
-    section = {
-        "files": [_file_coverage(d, role) for role, d in files],
-        "box_m": box,
-    }
-    return section, {"coverage": plots.coverage_figure(sets, box)}
