@@ -73,7 +73,7 @@ def test_builtin_default_robot_matches_configs_folder(default_config):
 
 
 def test_unknown_builtin_name_lists_the_builtins():
-    with pytest.raises(ConfigError, match="built-in robots: default"):
+    with pytest.raises(ConfigError, match="built-in robots: .*default"):
         load_robot("no-such-robot")
 
 

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from cablecal.errors import ConfigError
+from cablecal.sim.platform_config import PLATFORM_KEYS, parse_platform
 from cablecal.sim.robot import Randomization, Robot, RobotErrors, SimSettings
 
 __all__ = ["load_robot", "robot_from_dict", "builtin_robots", "resolve_config", "BUILTIN_DIR"]
@@ -63,7 +64,10 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
     },
     "randomize": {k: ("nonneg", v) for k, v in _RAND.items()},
     "sim": {k: (_SIM_KINDS[k], v) for k, v in _SIM.items()},
+    "platform": PLATFORM_KEYS,
 }
+_OPTIONAL_SECTIONS = ("platform",)
+"""Sections parsed only where the file has them (a point-mass config keeps its canonical form)."""
 
 
 def _is_num(v: Any) -> bool:
@@ -135,6 +139,8 @@ def _parse_sections(cfg: dict[str, Any], source: str) -> dict[str, dict[str, Any
         if section not in _SCHEMA and section not in _SCHEMA[""]:
             raise ConfigError(f"{source}: unknown section '{section}'")
     for section, keys in _SCHEMA.items():
+        if section in _OPTIONAL_SECTIONS and section not in cfg:
+            continue
         table = cfg if section == "" else cfg.get(section, {})
         if not isinstance(table, dict):
             raise ConfigError(f"{source}: '{section}' must be a table")
@@ -206,6 +212,7 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
             raise ConfigError(f"{source}: key 'errors.{k}' must have shape {shape}, got {v.shape}")
         errs[k] = v
     meas = parsed["measurement"]
+    platform = parse_platform(parsed["platform"], n, source) if "platform" in parsed else None
     canonical = {s: v for s, v in parsed.items() if s}
     if parsed["cable"]["weight_n_per_m"] == 0.0:  # straight cables: same canonical form as before
         canonical["cable"] = {k: v for k, v in parsed["cable"].items() if k != "weight_n_per_m"}
@@ -222,6 +229,7 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
         tracker_m=np.asarray(meas["tracker_m"]),
         errors=RobotErrors(**errs),
         cable_weight_n_per_m=np.float64(parsed["cable"]["weight_n_per_m"]),
+        platform=platform,
         randomization=Randomization(**parsed["randomize"]),
         sim=SimSettings(**parsed["sim"]),
         controller_pulley=parsed["controller"]["pulley_model"],

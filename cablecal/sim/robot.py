@@ -22,6 +22,7 @@ import numpy as np
 from flax import struct
 
 from cablecal.atomic import sha256_bytes
+from cablecal.sim.platform import Platform, attachment_points_m, commanded_pose
 
 __all__ = [
     "Robot",
@@ -112,6 +113,8 @@ class Robot:
       errors: the true robot's deviations from nominal.
       cable_weight_n_per_m: () cable weight per unstretched metre (N/m); 0 = straight cables,
         > 0 = elastic catenaries (:mod:`cablecal.sim.catenary`).
+      platform: the rigid platform (:mod:`cablecal.sim.platform`), or None: the point mass, whose
+        cables all end at ``target + attach_offset_m``.
       randomization: per-world spreads for ``simulate``'s domain randomisation.
       sim: numerical settings of the settle simulation.
       controller_pulley: whether the controller's IK models the pulleys (False: it commands
@@ -132,6 +135,7 @@ class Robot:
     tracker_m: jax.Array
     errors: RobotErrors
     cable_weight_n_per_m: jax.Array = 0.0
+    platform: Platform | None = None
     randomization: Randomization = struct.field(pytree_node=False, default=Randomization())
     sim: SimSettings = struct.field(pytree_node=False, default=SimSettings())
     controller_pulley: bool = struct.field(pytree_node=False, default=False)
@@ -200,9 +204,12 @@ def pulley_geometry(
 def command_lengths(robot: Robot, command_m: jax.Array) -> jax.Array:
     """(..., n) cable lengths the controller sends for command positions (nominal robot).
 
-    Uses the pulley geometry only when the config's ``controller.pulley_model`` is true.
+    Uses the pulley geometry only when the config's ``controller.pulley_model`` is true; on a
+    platform robot, the attachment points and the commanded orientation only where the
+    platform's ``controller_attachments`` is true (else the point-mass lengths).
     """
-    return ik(robot, command_m, pulley=robot.controller_pulley)
+    platform = robot.platform is not None and robot.platform.controller_attachments
+    return ik(robot, command_m, pulley=robot.controller_pulley, platform=platform)
 
 
 def ik(
@@ -211,8 +218,15 @@ def ik(
     *,
     pulley: bool = True,
     anchors_m: jax.Array | None = None,
+    platform: bool = True,
+    rotvec_rad: jax.Array | None = None,
 ) -> jax.Array:
     """Inverse kinematics: cable lengths that put the target point at ``target_m``.
+
+    On a platform robot (and ``platform`` true) the cables end at the attachment points
+    ``r + R b_i`` of the pose that puts the tool point at the target with the commanded
+    orientation (:func:`cablecal.sim.platform.commanded_pose`); else at
+    ``target + attach_offset_m``.
 
     Pure and jit-able; vectorised over leading axes.
 
@@ -221,6 +235,8 @@ def ik(
       target_m: (..., 3) target points, robot frame (m).
       pulley: include the pulley exit geometry (no effect when the radius is 0).
       anchors_m: (n, 3) anchors to use instead of the nominal ones (e.g. the true robot's).
+      platform: use the platform's attachment points where the robot has a platform.
+      rotvec_rad: (..., 3) commanded orientations (rad); None: the platform's own.
 
     Returns:
       (..., n) cable lengths (m).
@@ -230,7 +246,11 @@ def ik(
       (4,)
     """
     a = robot.anchors_m if anchors_m is None else anchors_m
-    p = jnp.asarray(target_m)[..., None, :] + robot.attach_offset_m
+    if platform and robot.platform is not None:
+        r, rot = commanded_pose(robot.platform, target_m, rotvec_rad)
+        p = attachment_points_m(r, rot, jnp.asarray(robot.platform.attachments_m, r.dtype))
+    else:
+        p = jnp.asarray(target_m)[..., None, :] + robot.attach_offset_m
     if not pulley:
         return jnp.linalg.norm(p - a, axis=-1)
     return pulley_geometry(a, p, robot.pulley_radius_m)[0]
