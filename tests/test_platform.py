@@ -195,3 +195,41 @@ def test_a_platform_collapsed_to_a_point_is_the_point_mass():
     s = platform_statics(anchors, rest, 6e4, np.zeros((4, 3)), np.zeros(3), 17.0, 0.02)
     r, _ = equilibrium(jnp.asarray(target), jnp.eye(3), s, pulley=True, iterations=30)
     assert np.abs(np.asarray(r) - np.asarray(x)).max() < 1e-10
+
+
+# ----------------------------------------------------------------------------- measured pose
+
+
+@pytest.mark.fast
+def test_rigid_fit_recovers_the_pose_and_the_tool_point():
+    from cablecal.data.pose import pose_from_reflectors
+
+    robot = load_robot("platform4")
+    refl = np.asarray(robot.platform.reflectors_m)
+    tool = np.array([0.01, -0.02, -0.15])
+    rng = np.random.default_rng(5)
+    w = rng.normal(size=(20, 3)) * 0.5
+    rot = np.asarray(exp_rotvec(jnp.asarray(w)))
+    r = rng.uniform(-1, 1, (20, 3))
+    measured = r[:, None, :] + np.einsum("nij,kj->nki", rot, refl)
+    tool_m, rot_fit, rms = pose_from_reflectors(refl, measured, tool)
+    assert np.allclose(rot_fit, rot, atol=1e-12) and np.all(rms < 1e-12)
+    assert np.allclose(tool_m, r + rot @ tool, atol=1e-12)
+    noisy = measured + rng.normal(size=measured.shape) * 20e-6
+    _, rot_n, rms_n = pose_from_reflectors(refl, noisy, tool)
+    angle = np.linalg.norm(
+        np.asarray(orientation_error_rad(jnp.asarray(rot_n), jnp.asarray(rot))), axis=1
+    )
+    assert np.all(rms_n > 5e-6) and np.mean(angle) < 2e-4  # 20 um on a 0.4 m set: ~0.1 mrad
+
+
+@pytest.mark.fast
+def test_rigid_fit_refuses_too_few_or_collinear_reflectors():
+    from cablecal.data.pose import rigid_fit
+    from cablecal.errors import InputError
+
+    line = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.3, 0, 0]])
+    with pytest.raises(InputError, match="collinear"):
+        rigid_fit(line, line[None])
+    with pytest.raises(InputError, match="at least 3"):
+        rigid_fit(line[:2], line[None, :2])
