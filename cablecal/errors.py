@@ -10,7 +10,7 @@ that parameter (``--samples: must be >= 1, got 0``), prints it in red on stderr 
 
 from __future__ import annotations
 
-__all__ = ["CablecalError", "InputError", "ConfigError", "NumericalError"]
+__all__ = ["CablecalError", "InputError", "NotADatasetError", "ConfigError", "NumericalError"]
 
 
 class CablecalError(Exception):
@@ -34,6 +34,21 @@ class CablecalError(Exception):
 
 class InputError(CablecalError):
     """A data file, model directory or argument is missing, malformed or inconsistent."""
+
+
+class NotADatasetError(InputError):
+    """A file given as a dataset is another table (a raw export that ``import`` converts).
+
+    Args:
+      found: what the file is, naming it (``"euro.csv:1: not a cablecal dataset: ..."``).
+      path: the file, as given; the CLI spells the command that converts it
+        (``cablecal import PATH --out DATASET.csv``), the message names the import workflow.
+    """
+
+    def __init__(self, found: str, *, path: str) -> None:
+        super().__init__(f"{found}; convert it with cablecal import (cablecal.import_file)")
+        self.found = found
+        self.path = path
 
 
 class ConfigError(CablecalError):

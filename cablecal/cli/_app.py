@@ -23,6 +23,7 @@ import contextlib
 import functools
 import json
 import os
+import shlex
 import signal
 import sys
 import threading
@@ -41,7 +42,7 @@ from cablecal import __version__
 from cablecal.atomic import discard_temporaries, json_default
 from cablecal.compat import check_versions
 from cablecal.deploy.table import TABLE_FORMATS
-from cablecal.errors import CablecalError
+from cablecal.errors import CablecalError, NotADatasetError
 from cablecal.jaxcache import enable_compile_cache
 from cablecal.learn.options import TRANSFERS
 from cablecal.precision import use_full_precision
@@ -96,6 +97,9 @@ def _click_command(callback: Callable[..., Any]) -> Any:
 def error_line(exc: CablecalError, cmd: Any = None) -> str:
     """The message of a library error, prefixed by the spelling of its parameter in the Click
     command ``cmd`` (None: the app's own options) when it has one (:mod:`.flags`)."""
+    if isinstance(exc, NotADatasetError):  # the command that converts it, with its flags
+        src = shlex.quote(exc.path)
+        return f"{exc.found}; convert it with: cablecal import {src} --out DATASET.csv"
     if exc.param is None:
         return exc.message
     flag = spelling(exc.param, typer.main.get_command(app) if cmd is None else cmd)

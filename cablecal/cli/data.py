@@ -7,6 +7,7 @@ from typing import Annotated, Any
 
 import typer
 
+from cablecal.data.decimalmark import DECIMALS
 from cablecal.data.registration import MODES
 from cablecal.data.textread import LAYOUTS, UNITS
 
@@ -107,6 +108,7 @@ def simulate_cmd(
 ImportLayout = choices("ImportLayout", list(LAYOUTS))
 ImportUnits = choices("ImportUnits", UNITS)
 RegisterMode = choices("RegisterMode", MODES)
+DecimalMark = choices("DecimalMark", DECIMALS)
 
 
 def _render_import(r: dict[str, Any]) -> None:
@@ -138,7 +140,7 @@ def _render_import(r: dict[str, Any]) -> None:
 @app.command("import")
 @command
 def import_cmd(
-    src: Annotated[Path, typer.Argument(help="External file (CSV / text) to convert.")],
+    src: Annotated[Path, typer.Argument(help="External file (CSV / text / .xlsx) to convert.")],
     out: Annotated[Path, typer.Option("--out", help="Dataset CSV to write (+ sidecar).")],
     columns: Annotated[
         str | None,
@@ -159,6 +161,21 @@ def import_cmd(
     delimiter: Annotated[
         str | None,
         typer.Option("--delimiter", help="',', ';', tab or space (default: detect)."),
+    ] = None,
+    decimal: Annotated[
+        DecimalMark | None,
+        typer.Option(
+            "--decimal",
+            help="Decimal mark of a text file: '.' or ',' (default: detect; a ',' only where "
+            "the delimiter is not ','). Thousands separators are refused.",
+        ),
+    ] = None,
+    sheet: Annotated[
+        str | None,
+        typer.Option(
+            "--sheet",
+            help="Sheet of an .xlsx file: its name or 1-based position (default: the first).",
+        ),
     ] = None,
     layout: Annotated[
         ImportLayout | None,
@@ -202,7 +219,8 @@ def import_cmd(
     ] = False,
     as_json: JsonOpt = False,
 ) -> None:
-    """Convert an external file (laser tracker export, the paper's data) into a dataset.
+    """Convert an external file (laser tracker export, spreadsheet, the paper's data) into a
+    dataset.
 
     Example: cablecal import real_33kg.csv --layout paper-real --register rigid
     --save-transform T33.json --payload-kg 33 --out datasets/real/real_33kg.csv
@@ -215,6 +233,8 @@ def import_cmd(
         units=None if units is None else units.value,
         header=header,
         delimiter=delimiter,
+        decimal=None if decimal is None else decimal.value,
+        sheet=sheet,
         paired=paired,
         payload_kg=payload_kg,
         station=station,

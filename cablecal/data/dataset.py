@@ -11,11 +11,13 @@ Sign convention: ``error = target - measured`` (m; reported in mm). A robot that
 its target has a positive z error.
 
 Sidecar: ``<name>.json`` beside ``<name>.csv`` with provenance (robot config, payload, seed,
-sampler, cablecal version, created_at, units, frame). Files without a sidecar are accepted.
+sampler, cablecal version, created_at, units, frame) and its ``format_version``
+(:mod:`cablecal.formats`: a newer one is refused). Files without a sidecar are accepted.
 """
 
 from __future__ import annotations
 
+import codecs
 import csv
 import dataclasses
 import difflib
@@ -31,8 +33,15 @@ import numpy as np
 
 from cablecal import __version__
 from cablecal.atomic import atomic_write_json, atomic_write_text, sha256_bytes
-from cablecal.data.textcells import check_positive, largest_abs, numeric_rows, read_text
-from cablecal.errors import InputError
+from cablecal.data.textcells import (
+    check_positive,
+    largest_abs,
+    looks_numeric,
+    numeric_rows,
+    read_text,
+)
+from cablecal.errors import InputError, NotADatasetError
+from cablecal.formats import check_format_version, stamp
 
 __all__ = [
     "Dataset",
@@ -175,30 +184,65 @@ def write_dataset(path: str | os.PathLike[str], ds: Dataset, meta: dict[str, Any
     Args:
       path: destination ``.csv``.
       ds: the dataset; refused if it holds NaN/inf.
-      meta: sidecar content (defaults to ``ds.meta``); the CSV hash is added as ``sha256``.
+      meta: sidecar content (defaults to ``ds.meta``); the CSV hash is added as ``sha256``,
+        the row count as ``rows``, and ``cablecal_version`` and ``format_version``
+        (:mod:`cablecal.formats`).
     """
     for name, arr in (("target", ds.target_m), ("measured", ds.measured_m)):
         if not np.all(np.isfinite(arr)):
             raise InputError(f"{path}: refusing to write non-finite {name} values")
     text = dataset_to_csv(ds)
     m = dict(ds.meta if meta is None else meta)
-    m["rows"] = len(ds)
-    m["sha256"] = sha256_bytes(text.encode())
+    m.update(stamp("dataset"), rows=len(ds), sha256=sha256_bytes(text.encode()))
     out = atomic_write_text(path, text)
     atomic_write_json(sidecar_path(path), m)
     return out
 
 
-def _wanted_columns(src: str, header: list[str]) -> list[str]:
-    """The columns read, in order: the six coordinates, payload_kg if any, cable_1..cable_n."""
+_SEPARATORS = {";": "';'", "\t": "tab", "|": "'|'"}
+WORKBOOK_SUFFIXES = (".xlsx", ".xlsm")
+"""Spreadsheet workbooks: never a dataset, read by the import workflow."""
+
+
+def _not_a_dataset(
+    src: str, raw: bytes, first: str, header: list[str], col: str
+) -> NotADatasetError:
+    """What a file without the dataset's columns is (its BOM, delimiter, header), as the error
+    that points to the import workflow."""
+    found = ["a UTF-8 BOM"] if raw.startswith(codecs.BOM_UTF8) else []
+    sep = next((s for s in _SEPARATORS if first.count(s) > first.count(",")), None)
+    cells, joiner = header, ","
+    if sep is not None:
+        found.insert(0, f"{_SEPARATORS[sep]}-separated")
+        cells, joiner = [c.strip() for c in first.split(sep)], "," if sep == "\t" else sep
+    elif len(header) == 1 and len(first.split()) > 1:
+        found.insert(0, "space-separated")
+        cells, joiner = first.split(), " "
+    shown = joiner.join(cells)
+    shown = shown if len(shown) <= 80 else shown[:77] + "..."
+    names = {c.lower() for c in cells}
+    if cells and all(looks_numeric(c) for c in cells):
+        found.append(f"line 1 is numbers ({shown}), no header")
+    elif set(TARGET_COLUMNS + MEASURED_COLUMNS) <= names:
+        found.append(f"header {shown}")
+    else:
+        hint = difflib.get_close_matches(col, cells, n=1)
+        extra = f", did you mean '{hint[0]}'?" if hint else ""
+        found.append(f"header {shown} (missing required column '{col}'{extra})")
+    return NotADatasetError(
+        f"{src}:1: not a cablecal dataset ({', '.join(found)}; a dataset is comma-separated, "
+        "with target_x,y,z and measured_x,y,z columns in metres)",
+        path=src,
+    )
+
+
+def _wanted_columns(src: str, header: list[str], raw: bytes, first: str) -> list[str]:
+    """The columns read, in order: the six coordinates, payload_kg if any, cable_1..cable_n;
+    ``raw`` (the file's bytes) and ``first`` (its first line) say what a file without them is."""
     required = [*TARGET_COLUMNS, *MEASURED_COLUMNS]
     for col in required:
         if col not in header:
-            hint = difflib.get_close_matches(col, header, n=1)
-            extra = f" (did you mean '{hint[0]}'?)" if hint else ""
-            raise InputError(
-                f"{src}:1: missing required column '{col}'{extra}; header is {','.join(header)}"
-            )
+            raise _not_a_dataset(src, raw, first, header, col)
     cable_cols = []
     while f"cable_{len(cable_cols) + 1}" in header:
         cable_cols.append(f"cable_{len(cable_cols) + 1}")
@@ -216,6 +260,7 @@ def _read_sidecar(side: Path) -> dict[str, Any]:
         raise InputError(f"{side}: sidecar must be a JSON object")
     if meta.get("units", "m") != "m":
         raise InputError(f"{side}: units are {meta['units']!r}; datasets must be in metres")
+    check_format_version(meta, "dataset", str(side))
     return meta
 
 
@@ -231,10 +276,14 @@ def read_dataset(path: str | os.PathLike[str], *, check_units: bool = True) -> D
 
     Raises:
       InputError: naming file, line and column: missing file, directory, empty file, header
-        only, missing column (with a suggestion), non-numeric cell, NaN/inf, wrong units.
+        only, non-numeric cell, NaN/inf, wrong units.
+      NotADatasetError: a file without the dataset's columns (another delimiter, a header of
+        other names, no header, a workbook), saying what it is.
     """
     p = Path(path)
     src = str(p)
+    if p.suffix.lower() in WORKBOOK_SUFFIXES and p.is_file():
+        raise NotADatasetError(f"{src}: not a cablecal dataset (a spreadsheet workbook)", path=src)
     raw, text = read_text(p, what="a CSV file")
     if not text.strip():
         raise InputError(f"{src}: empty file")
@@ -243,7 +292,7 @@ def read_dataset(path: str | os.PathLike[str], *, check_units: bool = True) -> D
     except csv.Error as exc:
         raise InputError(f"{src}: not a readable CSV: {exc}") from None
     header = [h.strip() for h in rows[0]]
-    wanted = _wanted_columns(src, header)
+    wanted = _wanted_columns(src, header, raw, text.splitlines()[0])
     data = [(i, row) for i, row in enumerate(rows[1:], start=2) if any(c.strip() for c in row)]
     if not data:
         raise InputError(f"{src}: header only, no data rows")

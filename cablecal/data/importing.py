@@ -1,12 +1,13 @@
 """``cablecal import``: external files into cablecal datasets, with frame registration.
 
-The workflow on top of :mod:`cablecal.data.textread` (reading delimited text, presets, units) and
-:mod:`cablecal.data.registration` (tracker -> robot transforms), in steps that
-:func:`read_external` and :func:`import_file` share: read (map columns, convert units, join a
-paired file) -> frame (robot axes, payload) -> register (fit or apply a transform) -> outliers
-(flag, and drop on request) -> report (repeated targets and outliers by line, sidecar). The
-options are one :class:`ImportOptions`. Line numbers in reports are 1-based lines of the source
-file (for paired files, of ``src``).
+The workflow on top of :mod:`cablecal.data.textread` (reading delimited text or a workbook's
+sheet, presets, units, the decimal mark) and :mod:`cablecal.data.registration` (tracker -> robot
+transforms), in steps that :func:`read_external` and :func:`import_file` share: read (map
+columns, convert units, join a paired file) -> frame (robot axes, payload) -> register (fit or
+apply a transform) -> outliers (flag, and drop on request) -> report (repeated targets and
+outliers by line, sidecar). The options are one :class:`ImportOptions`. Line numbers in reports
+are 1-based lines of the source file (for paired files, of ``src``; for a workbook, its sheet's
+row numbers).
 """
 
 from __future__ import annotations
@@ -94,14 +95,15 @@ def _read(src: str | os.PathLike[str], o: ImportOptions) -> _Source:
         columns = columns or list(lay.columns)
         header = lay.header if header is None else header
     elif o.paired is not None and columns is None:
-        columns = paired_columns(src, list(TARGET_COLUMNS), o.delimiter)
+        columns = paired_columns(src, list(TARGET_COLUMNS), o.delimiter, o.sheet)
+    how = {"delimiter": o.delimiter, "decimal": o.decimal, "sheet": o.sheet}
     tab = read_text_table(
         src,
         columns=columns,
         units=units,
         header=header,
-        delimiter=o.delimiter,
         expect_header=lay.expect_header if lay and columns == list(lay.columns) else (),
+        **how,
     )
     cols = dict(tab.columns)
     ptab = None
@@ -114,10 +116,10 @@ def _read(src: str | os.PathLike[str], o: ImportOptions) -> _Source:
             )
         ptab = read_text_table(
             o.paired,
-            columns=paired_columns(o.paired, missing, o.delimiter),
+            columns=paired_columns(o.paired, missing, o.delimiter, o.sheet),
             units=units,
             header=header,
-            delimiter=o.delimiter,
+            **how,
         )
         if len(ptab.lines) != len(tab.lines):
             raise InputError(
@@ -202,6 +204,8 @@ def _report(
         "rows_in": len(before.lines),
         "rows_out": len(rows.lines),
         "units": source.units,
+        "decimal": source.table.decimal,
+        "sheet": source.table.sheet,
         "layout": o.layout or "generic",
         "register": fit.mode,
         "transform": transform_to_dict(fit.T) if fit.T is not None else None,
@@ -256,6 +260,8 @@ def _sidecar(source: _Source, fit: _Fit, report: dict[str, Any], o: ImportOption
         source_units=source.units,
         source_frame=lay.frame if lay else ("tracker" if fit.T is not None else "robot"),
         delimiter=tab.delimiter,
+        decimal=tab.decimal,
+        **({"sheet": tab.sheet} if tab.sheet is not None else {}),
         header=tab.header,
         column_map=list(tab.column_map),
         paired_column_map=list(ptab.column_map) if ptab else None,
@@ -356,10 +362,10 @@ def import_file(
       progress: called after each of :data:`PHASES` as ``progress(done, total, {"phase": ..})``.
 
     Returns:
-      The report: source, paired, rows_in, rows_out, units, layout, register, transform (dict
-      or None), residual_mm and raw_error_mm (mean, max, rms, mae_axis), repeated_targets
-      (groups of line numbers), outliers, dropped (line numbers), warnings, out, sidecar,
-      transform_out.
+      The report: source, paired, rows_in, rows_out, units, decimal (the mark read), sheet
+      (of a workbook, else None), layout, register, transform (dict or None), residual_mm and
+      raw_error_mm (mean, max, rms, mae_axis), repeated_targets (groups of line numbers),
+      outliers, dropped (line numbers), warnings, out, sidecar, transform_out.
 
     Raises:
       InputError: any bad input, naming the file and line, or the option in ``param``;

@@ -13,6 +13,7 @@ import os
 import re
 
 from cablecal.data.dataset import STATION_PATTERN
+from cablecal.data.decimalmark import DECIMALS
 from cablecal.data.registration import MODES, Transform
 from cablecal.data.textread import LAYOUTS, OUTLIER_K, Layout
 from cablecal.errors import InputError
@@ -32,6 +33,10 @@ class ImportOptions:
       units: "m" or "mm"; default: the layout's, else "m".
       header: first row is a header (None: auto-detect; layouts fix it).
       delimiter: ",", ";", "tab", "space"; None: auto-detect.
+      decimal: the decimal mark of a text file, "." or ","; None: detect (a decimal comma
+        only where the delimiter is not ","; :mod:`cablecal.data.decimalmark`).
+      sheet: the sheet of an ``.xlsx`` workbook, by name or 1-based position; None: the
+        first.
       paired: a second file, row by row, holding the coordinates the source lacks (measured,
         when the source holds targets).
       payload_kg: payload of every row (kg), stored as a column.
@@ -51,6 +56,8 @@ class ImportOptions:
     units: str | None = None
     header: bool | None = None
     delimiter: str | None = None
+    decimal: str | None = None
+    sheet: str | None = None
     paired: PathLike | None = None
     payload_kg: float | None = None
     station: str | None = None
@@ -83,6 +90,8 @@ class ImportOptions:
             raise InputError(
                 f"unknown {self.register!r}; choose one of {', '.join(MODES)}", param="register"
             )
+        if self.decimal is not None and self.decimal not in DECIMALS:
+            raise InputError(f"unknown {self.decimal!r}; choose . or ,", param="decimal")
         if self.layout and self.paired is not None:
             raise InputError(f"cannot be combined with layout {self.layout}", param="paired")
         if self.transform is not None and self.register not in (None, "none"):

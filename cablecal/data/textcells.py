@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -17,7 +18,15 @@ import numpy as np
 
 from cablecal.errors import InputError
 
-__all__ = ["read_text", "parse_number", "numeric_rows", "largest_abs", "check_positive"]
+__all__ = [
+    "read_text",
+    "looks_numeric",
+    "parse_number",
+    "numeric_rows",
+    "largest_abs",
+    "check_positive",
+]
+_NUMBER_LIKE = re.compile(r"[+-]?(\d[\d.,]*|[.,]\d+)([eE][+-]?\d+)?")
 
 
 def read_text(path: str | os.PathLike[str], *, what: str) -> tuple[bytes, str]:
@@ -42,6 +51,19 @@ def read_text(path: str | os.PathLike[str], *, what: str) -> tuple[bytes, str]:
         return raw, raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise InputError(f"{src}: not UTF-8 text (byte {exc.start})") from None
+
+
+def looks_numeric(cell: str) -> bool:
+    """Whether ``cell`` is a number, or one written with a decimal comma or thousands
+    separators (``0,82``, ``1.234,5``): a row of such cells is data, not a header."""
+    c = cell.strip()
+    if _NUMBER_LIKE.fullmatch(c):
+        return True
+    try:
+        float(c)
+    except ValueError:
+        return False
+    return True
 
 
 def parse_number(src: str, line: int, column: str, cell: str) -> float:

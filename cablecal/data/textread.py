@@ -1,9 +1,12 @@
 """Reading external measurement files (laser tracker exports, other CSVs, the paper's data).
 
 :func:`read_text_table` reads delimited text (comma, semicolon, tab or whitespace; auto-detected)
-into a :class:`TextTable`: it maps the source columns onto the dataset columns and converts units
-(mm -> m). Nothing is silently changed: NaN or non-numeric cells and values in the wrong units are
-refused with ``file:line`` (cells are parsed by :mod:`cablecal.data.textcells`, as for datasets).
+or a sheet of an ``.xlsx`` workbook (:mod:`cablecal.data.textgrid`) into a :class:`TextTable`: it
+maps the source columns onto the dataset columns, reads a decimal comma
+(:mod:`cablecal.data.decimalmark`) and converts units (mm -> m). Nothing is silently changed:
+NaN or non-numeric cells, thousands separators, merged or empty cells of a workbook and values in
+the wrong units are refused with ``file:line`` or the cell (cells are parsed by
+:mod:`cablecal.data.textcells`, as for datasets).
 :func:`mad_outliers` is the outlier rule of the import reports.
 
 Presets (:data:`LAYOUTS`, the ``layout`` of an import):
@@ -30,7 +33,9 @@ import numpy as np
 
 from cablecal.atomic import sha256_bytes
 from cablecal.data.dataset import MAX_ABS_M, MEASURED_COLUMNS, TARGET_COLUMNS, check_stations
-from cablecal.data.textcells import check_positive, largest_abs, numeric_rows, read_text
+from cablecal.data.decimalmark import decimal_mark, to_point
+from cablecal.data.textcells import check_positive, largest_abs, looks_numeric, numeric_rows
+from cablecal.data.textgrid import DELIMITERS, Cells, header_names, read_cells
 from cablecal.errors import InputError
 
 __all__ = [
@@ -47,7 +52,6 @@ __all__ = [
 
 REQUIRED = (*MEASURED_COLUMNS, *TARGET_COLUMNS)
 SKIP = ("skip", "")
-DELIMITERS = {"comma": ",", "semicolon": ";", "tab": "\t", "space": " "}
 MIN_MM_MAX_M = 0.02
 """With units "mm", a file whose largest |coordinate| is below this (m) is taken for metres."""
 OUTLIER_K = 5.0
@@ -90,74 +94,35 @@ class TextTable:
       sha256: hash of its bytes.
       columns: {dataset column: (N,) values (m; payload_kg in kg; station: labels)}.
       lines: (N,) 1-based source line of each data row.
-      delimiter: the delimiter name used ("comma", "semicolon", "tab", "space").
+      delimiter: the delimiter name used ("comma", "semicolon", "tab", "space"); None for
+        a workbook.
       header: whether the first row was a header.
       column_map: the name given to each source column ("skip" for ignored ones).
+      decimal: the decimal mark read ("." or ","; "." for a workbook).
+      sheet: the sheet read of a workbook, else None.
     """
 
     src: str
     sha256: str
     columns: dict[str, np.ndarray]
     lines: np.ndarray
-    delimiter: str
+    delimiter: str | None
     header: bool
     column_map: tuple[str, ...]
-
-
-def _is_float(cell: str) -> bool:
-    try:
-        float(cell)
-    except ValueError:
-        return False
-    return True
-
-
-def _delimiter(first: str, given: str | None) -> str:
-    if given is not None:
-        name = {",": "comma", ";": "semicolon", "\t": "tab", " ": "space", "\\t": "tab"}.get(
-            given, given
-        )
-        if name not in DELIMITERS:
-            raise InputError(
-                f"unknown {given!r}; use one of , ; tab space (or comma, semicolon)",
-                param="delimiter",
-            )
-        return name
-    for name in ("tab", "semicolon", "comma"):
-        if DELIMITERS[name] in first:
-            return name
-    return "space"
-
-
-def _split(line: str, delim: str) -> list[str]:
-    if delim == "space":
-        return line.split()
-    return [c.strip() for c in line.split(DELIMITERS[delim])]
-
-
-def header_names(src: str | os.PathLike[str], delimiter: str | None = None) -> list[str] | None:
-    """The lower-case cells of a file's header row (first non-comment line), or None when that
-    row holds a number (no header) or the file cannot be read (its reader says why)."""
-    try:
-        _, text = read_text(src, what="a text file")
-    except InputError:
-        return None
-    first = next(
-        (ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")), None
-    )
-    if first is None:
-        return None
-    cells = _split(first, _delimiter(first, delimiter))
-    return None if any(_is_float(c) for c in cells) else [c.lower() for c in cells]
+    decimal: str = "."
+    sheet: str | None = None
 
 
 def paired_columns(
-    paired: str | os.PathLike[str], missing: list[str], delimiter: str | None
+    paired: str | os.PathLike[str],
+    missing: list[str],
+    delimiter: str | None,
+    sheet: str | None = None,
 ) -> list[str]:
     """The column map of a file of a paired import: the ``missing`` coordinates in order, or,
     when its header has a ``station`` column, its header's names (the coordinates and the
     station)."""
-    names = header_names(paired, delimiter)
+    names = header_names(paired, delimiter, sheet)
     if not names or "station" not in names:
         return missing
     return [n if n in (*missing, "station") else "skip" for n in names]
@@ -225,6 +190,33 @@ def _column_names(
     return names
 
 
+def _numbers(
+    src: str,
+    grid: Cells,
+    data: list[tuple[int, list[str]]],
+    used: list[tuple[int, str]],
+    *,
+    width: int,
+    decimal: str | None,
+) -> tuple[np.ndarray, str]:
+    """The (rows, used columns) numbers of ``data`` and the decimal mark they were read with."""
+    labels = [(j, f"{j + 1} ({n})") for j, n in used]
+    if grid.sheet is not None:  # numbers as stored; the sheet refused its odd cells
+        note = f" (sheet {grid.sheet.name!r})"
+        return numeric_rows(src, data, labels, width=width, note=note), "."
+    assert grid.delimiter is not None
+    cells = ((line, label, c[j]) for line, c in data for j, label in labels if j < len(c))
+    mark = decimal_mark(src, cells, delimiter=grid.delimiter, given=decimal)
+    if mark != ".":
+        picked = {j for j, _ in used}
+        data = [
+            (line, [to_point(x, mark) if j in picked else x for j, x in enumerate(c)])
+            for line, c in data
+        ]
+    note = f" ({grid.delimiter} separated)"
+    return numeric_rows(src, data, labels, width=width, note=note), mark
+
+
 def read_text_table(
     src: str | os.PathLike[str],
     *,
@@ -233,11 +225,14 @@ def read_text_table(
     header: bool | None = None,
     delimiter: str | None = None,
     expect_header: tuple[str, ...] = (),
+    decimal: str | None = None,
+    sheet: str | None = None,
 ) -> TextTable:
-    """Read one delimited text file into metres (blank lines and ``#`` comments skipped).
+    """Read one delimited text file, or one sheet of an ``.xlsx`` workbook, into metres (blank
+    lines and ``#`` comments skipped).
 
     Args:
-      src: the file.
+      src: the file (a workbook by its suffix, ``.xlsx`` or ``.xlsm``).
       columns: dataset name of each source column, in order ("skip" or "" to ignore one).
         Default: the header's own names (unknown names ignored).
       units: "m" or "mm" (coordinates and cable lengths; payload_kg is always kg).
@@ -245,44 +240,39 @@ def read_text_table(
         row is a number.
       delimiter: ",", ";", "tab", "space" (or names comma/semicolon); None: auto-detect.
       expect_header: refuse a header other than this one (presets).
+      decimal: the decimal mark of a text file, "." or ","; None: detect
+        (:mod:`cablecal.data.decimalmark`).
+      sheet: a workbook's sheet, by name or 1-based position; None: the first.
 
     Returns:
       The table.
 
     Raises:
-      InputError: naming file (and line, column): missing file, directory, empty, binary,
-        unknown column, ragged row, non-numeric cell, NaN/inf, wrong units. Bad arguments
-        are named in ``param`` (``units``, ``delimiter``, ``columns``).
+      InputError: naming file (and line, column, or a workbook's cell): missing file,
+        directory, empty, binary, unknown column, ragged row, non-numeric cell, NaN/inf,
+        wrong units, thousands separators, merged or empty cells. Bad arguments are named in
+        ``param`` (``units``, ``delimiter``, ``columns``, ``decimal``, ``sheet``).
     """
     s = str(src)
     if units not in UNITS:
         raise InputError(f"expected m or mm, got {units!r}", param="units")
-    raw, text = read_text(src, what="a text file")
-    rows = [(i, ln) for i, ln in enumerate(text.splitlines(), start=1) if ln.strip()]
-    rows = [(i, ln) for i, ln in rows if not ln.lstrip().startswith("#")]
-    if not rows:
-        raise InputError(f"{s}: empty file")
-    delim = _delimiter(rows[0][1], delimiter)
-    first = _split(rows[0][1], delim)
-    has_header = not any(_is_float(c) for c in first) if header is None else header
+    grid = read_cells(src, delimiter, decimal, sheet)
+    first_line, first = grid.rows[0]
+    has_header = not any(looks_numeric(c) for c in first) if header is None else header
     if expect_header and has_header and [c.lower() for c in first] != list(expect_header):
         raise InputError(
-            f"{s}:{rows[0][0]}: header is {','.join(first)}; this layout expects "
+            f"{s}:{first_line}: header is {','.join(first)}; this layout expects "
             f"{','.join(expect_header)}"
         )
-    names = _column_names(s, rows[0][0], first, has_header, columns)
-    data = rows[1:] if has_header else rows
+    names = _column_names(s, first_line, first, has_header, columns)
+    data = grid.rows[1:] if has_header else grid.rows
     if not data:
         raise InputError(f"{s}: header only, no data rows")
     used = [(j, n) for j, n in enumerate(names) if n not in (*SKIP, "station")]
-    cells = [(line, _split(ln, delim)) for line, ln in data]
-    values = numeric_rows(
-        s,
-        cells,
-        [(j, f"{j + 1} ({n})") for j, n in used],
-        width=len(names),
-        note=f" ({delim} separated)",
-    )
+    if grid.sheet is not None:
+        station = [names.index("station")] if "station" in names else []
+        grid.sheet.check(first_line if has_header else None, [j for j, _ in used], station)
+    values, mark = _numbers(s, grid, data, used, width=len(names), decimal=decimal)
     lines = np.array([i for i, _ in data], dtype=np.int64)
     factor = 1e-3 if units == "mm" else 1.0
     cols: dict[str, np.ndarray] = {}
@@ -291,9 +281,18 @@ def read_text_table(
     _check_units(s, cols, lines, units)
     if "station" in names:  # labels, not numbers: kept as text
         j = names.index("station")
-        cols["station"] = check_stations(s, [c[j] for _, c in cells], lines)
+        cols["station"] = check_stations(s, [c[j] for _, c in data], lines)
+    column_map = tuple(n or "skip" for n in names)
     return TextTable(
-        s, sha256_bytes(raw), cols, lines, delim, has_header, tuple(n or "skip" for n in names)
+        s,
+        sha256_bytes(grid.raw),
+        cols,
+        lines,
+        grid.delimiter,
+        has_header,
+        column_map,
+        mark,
+        grid.sheet.name if grid.sheet is not None else None,
     )
 
 
