@@ -20,7 +20,8 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
+"""The release (semantic versioning); pyproject.toml reads it, CHANGELOG.md says what changed."""
 
 _WORKFLOW = {
     "load_robot": "cablecal.sim.config",

@@ -10,8 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from cablecal import __version__
 from cablecal.cli import app
 from cablecal.data.dataset import Dataset, make_meta, write_dataset
+from cablecal.formats import FORMAT_VERSIONS
 from cablecal.models.physics import Nominal, reached
 from cablecal.models.sidecar import sidecar_of
 from cablecal.sim.config import load_robot
@@ -215,6 +217,8 @@ def test_cli_end_to_end(identified, data, runner):
     side = json.loads(out.with_name("robot.toml.json").read_text())
     for key in ("data", "parameters", "metrics", "physics", "options", "config_hash"):
         assert key in side
+    assert side["cablecal_version"] == __version__  # and the format it is (cablecal.formats)
+    assert side["format_version"] == rep["format_version"] == FORMAT_VERSIONS["identify"]
     assert side["data"][0]["sha256"] and side["data"][0]["commands"] == "nominal_ik"
     # the sidecar keeps every row's residual from the CV fold that did not fit it
     held = np.asarray(side["cv_residuals"]["residual_m"])

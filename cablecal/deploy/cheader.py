@@ -4,7 +4,8 @@ A 3-D table (one payload) gets ``cablecal_command(p, command)`` (trilinear, :dat
 a 4-D table (a payload axis, ``CABLECAL_NP`` payloads in ``cablecal_payloads_kg``) gets
 ``cablecal_command4(p, payload_kg, command)`` (quadrilinear, :data:`C_INTERP4`). Both clamp to
 the grid and match :func:`cablecal.deploy.table.interpolate` (the README holds both, and a test
-compiles them with ``cc``).
+compiles them with ``cc``). ``CABLECAL_VERSION`` (the cablecal that wrote it, a string) and
+``CABLECAL_FORMAT_VERSION`` (:mod:`cablecal.formats`) let a controller check what it includes.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from __future__ import annotations
 import io
 import json
 from typing import Any
+
+from cablecal.formats import stamp
 
 __all__ = ["C_INTERP", "C_INTERP4", "c_header"]
 
@@ -90,6 +93,9 @@ def c_header(t: Any) -> str:
         buf.write(f" * {k}: {json.dumps(t.meta[k])}\n")
     buf.write(f" * columns: {','.join(t.columns)}\n * rows: {order} */\n")
     buf.write("#ifndef CABLECAL_TABLE_H\n#define CABLECAL_TABLE_H\n")
+    version = stamp("table")
+    buf.write(f"#define CABLECAL_VERSION {json.dumps(version['cablecal_version'])}\n")
+    buf.write(f"#define CABLECAL_FORMAT_VERSION {version['format_version']}\n")
     buf.write(f"#define CABLECAL_NX {nx}\n#define CABLECAL_NY {ny}\n#define CABLECAL_NZ {nz}\n")
     if four:
         buf.write(f"#define CABLECAL_NP {len(t.payloads_kg)}\n")

@@ -9,6 +9,12 @@ A 4-D table (payload-aware model) repeats that grid for each of its increasing p
 x fastest, then y, z, payload (row ``i + nx * ny * nz * ip``), columns
 ``target_x,target_y,target_z,payload_kg,command_x,...``; between grid payloads the command is
 interpolated linearly (:func:`quadrilinear`, ``cablecal_command4`` in C).
+
+Versions (:mod:`cablecal.formats`): the JSON table holds ``cablecal_version`` and
+``format_version``, the C header ``CABLECAL_VERSION`` and ``CABLECAL_FORMAT_VERSION``; a CSV
+table keeps its bare columns for the controller and gets them (with the grid, the CSV's
+``sha256`` and the export's provenance) in the sidecar ``<table>.json`` (:func:`table_sidecar`:
+``table.csv.json``). A newer format is refused on reading; a table without them is format 1.
 """
 
 from __future__ import annotations
@@ -22,9 +28,10 @@ from typing import Any
 
 import numpy as np
 
-from cablecal.atomic import atomic_write_text
+from cablecal.atomic import atomic_write_json, atomic_write_text, read_json, sha256_bytes
 from cablecal.deploy.cheader import C_INTERP, C_INTERP4, c_header
 from cablecal.errors import InputError
+from cablecal.formats import check_format_version, stamp
 
 __all__ = [
     "POSITION_COLUMNS",
@@ -36,6 +43,7 @@ __all__ = [
     "interpolate",
     "table_to_text",
     "write_table",
+    "table_sidecar",
     "read_table",
     "C_INTERP",
     "C_INTERP4",
@@ -205,6 +213,7 @@ def table_to_text(t: Table, fmt: str) -> str:
     if fmt == "json":
         doc = {
             **t.meta,
+            **stamp("table"),
             "lo_m": t.lo_m.tolist(),
             "hi_m": t.hi_m.tolist(),
             "shape": list(t.shape),
@@ -224,9 +233,29 @@ def table_to_text(t: Table, fmt: str) -> str:
     raise InputError(f"unknown table format {fmt!r} ({', '.join(TABLE_FORMATS)})")
 
 
+def table_sidecar(path: str | Path) -> Path:
+    """The sidecar of a CSV table ``table.csv`` is ``table.csv.json``."""
+    return Path(str(path) + ".json")
+
+
 def write_table(t: Table, path: str | Path, fmt: str) -> Path:
-    """Write the table atomically in ``fmt``."""
-    return atomic_write_text(path, table_to_text(t, fmt))
+    """Write the table atomically in ``fmt`` (a CSV table, then its sidecar)."""
+    text = table_to_text(t, fmt)
+    out = atomic_write_text(path, text)
+    if fmt == "csv":
+        side = {
+            "kind": "cablecal.table",
+            **t.meta,
+            **stamp("table"),
+            "table_file": Path(path).name,
+            "sha256": sha256_bytes(text.encode()),
+            "shape": list(t.shape),
+            "columns": t.columns,
+        }
+        if t.payloads_kg is not None:
+            side["payloads_kg"] = [float(v) for v in t.payloads_kg]
+        atomic_write_json(table_sidecar(path), side)
+    return out
 
 
 def read_table(path: str | Path) -> Table:
@@ -234,7 +263,8 @@ def read_table(path: str | Path) -> Table:
 
     Raises:
       InputError: missing/unreadable file, wrong columns, not a regular x-fastest grid (or,
-        4-D, payload slices that are not in increasing order over the same grid).
+        4-D, payload slices that are not in increasing order over the same grid), a format
+        newer than this cablecal reads (the JSON's or the CSV sidecar's ``format_version``).
     """
     p = Path(path)
     if not p.is_file():
@@ -243,10 +273,12 @@ def read_table(path: str | Path) -> Table:
     try:
         if text.lstrip().startswith("{"):
             doc = json.loads(text)
+            check_format_version(doc, "table", str(p))
             vals = np.asarray(doc["rows"], dtype=np.float64)
             meta = {k: doc[k] for k in doc if k not in ("rows", "extrapolated", "region_boundary")}
             four = "payload_kg" in doc.get("columns", [])
         else:
+            _check_sidecar(p)
             header = text.splitlines()[0].split(",")
             four = header[3:4] == ["payload_kg"]
             cols = header[:3] + header[4:7] if four else header[:6]
@@ -273,6 +305,16 @@ def read_table(path: str | Path) -> Table:
         raise InputError(f"{p}: rows are not in x-fastest grid order")
     extra = np.zeros(len(vals), bool)
     return Table(lo, hi, shape, vals[:, :3], vals[:, 3:6], vals[:, 6:], extra, meta, payloads)
+
+
+def _check_sidecar(p: Path) -> None:
+    """A CSV table's sidecar, when it has one, is of a format this cablecal reads."""
+    side = table_sidecar(p)
+    if side.is_file():
+        doc = read_json(side, what="table sidecar")
+        if not isinstance(doc, dict):
+            raise InputError(f"{side}: not a table sidecar (a JSON object)")
+        check_format_version(doc, "table", str(side))
 
 
 def _payload_axis(p: Path, kg: np.ndarray) -> tuple[np.ndarray, int]:

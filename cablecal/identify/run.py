@@ -25,6 +25,7 @@ from cablecal.atomic import atomic_write_json, atomic_write_text, sha256_bytes
 from cablecal.data.dataset import created_at
 from cablecal.data.registration import Transform, register, transform_to_dict
 from cablecal.errors import InputError
+from cablecal.formats import stamp
 from cablecal.identify.fitcv import choose_station_frame, identify_once, stations_report
 from cablecal.identify.params import GROUPS, parse_fix, parse_priors
 from cablecal.identify.refit import choose_free, free_is_auto
@@ -320,6 +321,7 @@ def _report(
     tr = Transform(phys.frame_rotation, phys.frame_translation_m, 1.0, how, n_points=len(rows))
     result: dict[str, Any] = {
         "kind": "cablecal.identified_robot",
+        **stamp("identify"),
         "created_at": created_at(),
         "config": str(config),
         "config_hash": robot.config_hash,

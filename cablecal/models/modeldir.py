@@ -7,7 +7,10 @@ Layout of ``models/m33/``::
                      "post": (K, 7, 3)}  (K = ensemble size; float32)
     history.json     training history (loss per chunk of iterations, CV scores)
 
-Everything is in metres, robot frame. ``model.json["weights_sha256"]`` is checked on load, so a
+``model.json`` records ``format`` (``cablecal-model/N``), ``format_version`` (N) and
+``cablecal_version`` (:mod:`cablecal.formats`): a newer format is refused, one of 0.1.0
+(``cablecal-model/1``, no ``format_version``) loads. Everything is in metres, robot frame.
+``model.json["weights_sha256"]`` is checked on load, so a
 truncated or edited weights file is refused. A payload-aware model (``model.json
 ["payload_aware"]``, 4 inputs) needs a payload (kg) beside every position it is asked about.
 """
@@ -32,6 +35,7 @@ from cablecal.atomic import (
     sha256_bytes,
 )
 from cablecal.errors import InputError
+from cablecal.formats import FORMAT_VERSIONS, check_format_version, stamp
 from cablecal.models.compose import Blend, Sum
 from cablecal.models.ensemble import Network
 from cablecal.models.inputs import inputs_of
@@ -54,7 +58,9 @@ __all__ = [
     "flat_to_params",
 ]
 
-FORMAT = "cablecal-model/1"
+FORMAT = f"cablecal-model/{FORMAT_VERSIONS['model']}"
+"""model.json's ``format``: the kind, and the format version written (``format_version`` too)."""
+FORMAT_PREFIX = "cablecal-model/"
 WEIGHTS = "weights.msgpack"
 
 
@@ -250,8 +256,11 @@ def read_model_json(model_dir: str | os.PathLike[str]) -> dict[str, Any]:
     if not mj.is_file():
         raise InputError(f"{mj}: missing; {d} is not a cablecal model directory")
     meta = read_json(mj, what="model.json")
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise InputError(f"{mj}: not a {FORMAT} model.json (key 'format')")
+    tag = meta.get("format") if isinstance(meta, dict) else None
+    number = tag[len(FORMAT_PREFIX) :] if isinstance(tag, str) else ""
+    if not (isinstance(tag, str) and tag.startswith(FORMAT_PREFIX) and number.isdigit()):
+        raise InputError(f"{mj}: not a cablecal model.json (key 'format': {FORMAT_PREFIX}N)")
+    check_format_version(meta, "model", str(mj), default=int(number))
     return meta
 
 
@@ -327,7 +336,8 @@ def save_model_dir(
 
     Args:
       out_dir: destination directory.
-      meta: model.json content without ``format``/``weights_sha256`` (added here).
+      meta: model.json content without ``format``, ``format_version``, ``cablecal_version``
+        and ``weights_sha256`` (added here).
       params: stacked network weights (K, ...) as an nnx.State.
       post: (K, P, 3) post-correction.
       history: training history (JSON-ready).
@@ -338,6 +348,7 @@ def save_model_dir(
     blob = {"params": params_to_flat(params), "post": np.asarray(post, dtype=np.float32)}
     raw = serialization.msgpack_serialize(blob)
     full = dict(meta, format=FORMAT, weights_sha256=sha256_bytes(raw), weights_file=WEIGHTS)
+    full.update(stamp("model"))
     with atomic_directory(out_dir) as tmp:
         (tmp / WEIGHTS).write_bytes(raw)
         (tmp / "model.json").write_text(

@@ -5,7 +5,8 @@
 (:mod:`cablecal.models.prior`), the fit (held-out residuals) and the report read it. Its keys:
 ``physics`` (the complete identified model), ``data_frame``, ``data`` (file hashes),
 ``metrics`` (fit and CV), ``cv_residuals`` (each row's residual from the fold that held it
-out), ``parameters``, ``warnings`` and the options.
+out), ``parameters``, ``warnings``, the options, and ``cablecal_version`` and
+``format_version`` (:mod:`cablecal.formats`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from cablecal.errors import ConfigError
+from cablecal.formats import check_format_version
 
 __all__ = ["sidecar_of", "read_sidecar"]
 
@@ -29,6 +31,8 @@ def read_sidecar(robot_path: str | Path) -> dict[str, Any] | None:
 
     Raises:
       ConfigError: the sidecar is not a JSON object.
+      InputError: its ``format_version`` is newer than this cablecal reads (one without one is
+        format 1, :mod:`cablecal.formats`).
     """
     side = sidecar_of(robot_path)
     if not side.is_file():
@@ -39,4 +43,5 @@ def read_sidecar(robot_path: str | Path) -> dict[str, Any] | None:
         raise ConfigError(f"{side}: not an identify sidecar: {exc}") from None
     if not isinstance(meta, dict):
         raise ConfigError(f"{side}: not an identify sidecar (not a JSON object)")
+    check_format_version(meta, "identify", str(side))
     return meta

@@ -24,6 +24,7 @@ from cablecal.data.payloads import row_payloads
 from cablecal.deploy.export import model_hash
 from cablecal.deploy.table import Table, read_table
 from cablecal.errors import InputError
+from cablecal.formats import check_format_version
 from cablecal.models.modeldir import load_compensator
 from cablecal.models.sidecar import sidecar_of
 from cablecal.sim.config import load_robot
@@ -154,6 +155,8 @@ def _load_robot(path: Path) -> RobotInput:
     sidecar = read_json(side, what="identify sidecar") if side.is_file() else None
     if sidecar is not None and not isinstance(sidecar, dict):
         raise InputError(f"{side}: not an identify sidecar (a JSON object)")
+    if sidecar is not None:
+        check_format_version(sidecar, "identify", str(side))
     return RobotInput(path, sha256_file(path), load_robot(path), sidecar)
 
 
