@@ -10,7 +10,7 @@ export PYTHONUNBUFFERED := 1
 # pytest-xdist processes of `make test` (each takes one test file at a time)
 TEST_WORKERS ?= 2
 
-.PHONY: install demo test test-slow bench ledger ledger-check lint clean
+.PHONY: install demo test test-fast test-slow bench ledger ledger-check lint clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -59,12 +59,18 @@ demo: $(STAMP)
 	    --out $(DEMO)/report.html
 	@echo "report: $(DEMO)/report.html"
 
+## test: every test but those marked slow (what .ci/run runs); test-fast: the inner loop, the
+## tests marked fast (unit tests, the CLI contract and refusals, small physics; <= 90 s on 2
+## cores with a cold compile cache). Each run ends with its ten slowest tests and the total.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=20 -m "not slow"
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=10 -m "not slow"
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=10 -m "fast and not slow"
 
 ## test-slow: the long runs `make test` leaves out (the 32,768-world settle chunk)
 test-slow: $(STAMP)
-	$(BIN)/python -m pytest -q -m slow
+	$(BIN)/python -m pytest -q --durations=10 -m slow
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/simulate_bench.py --quick
