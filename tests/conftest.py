@@ -110,6 +110,16 @@ def pytest_configure(config):
         config.option.loadscopereorder = False
 
 
+def pytest_collection_finish(session):
+    import jax
+
+    if jax.config.jax_enable_x64:  # every float32 program of the run would be traced in float64
+        raise pytest.UsageError(
+            "a test module turned on float64 for the whole run (jax_enable_x64) when imported; "
+            "use `with jax.enable_x64(True):` inside the test or an autouse fixture"
+        )
+
+
 def pytest_collection_modifyitems(session, config, items):
     rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(HEAVY_FIRST)))  # stable

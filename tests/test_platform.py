@@ -28,7 +28,12 @@ from cablecal.sim.config import load_robot, robot_from_dict
 from . import platform_reference as ref
 from .conftest import ROOT
 
-jax.config.update("jax_enable_x64", True)
+
+@pytest.fixture(autouse=True)
+def _float64():
+    """float64 for this file's tests only (the float32 programs of other files stay float32)."""
+    with jax.enable_x64(True):
+        yield
 
 
 def _rotvecs(n: int, seed: int, scale: float = 1.0) -> np.ndarray:
