@@ -7,6 +7,8 @@ import sys
 import textwrap
 from pathlib import Path
 
+import pytest
+
 from cablecal.atomic import atomic_directory, recover_directory
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,6 +46,7 @@ def _die_inside_replace(dest: Path, *, exchange: bool) -> int:
     return subprocess.run([sys.executable, "-c", code], env=env, timeout=120).returncode
 
 
+@pytest.mark.fast
 def test_killed_after_the_exchange_leaves_the_new_directory(tmp_path):
     dest = tmp_path / "m"
     _make(dest, "old")
@@ -54,6 +57,7 @@ def test_killed_after_the_exchange_leaves_the_new_directory(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["m"]
 
 
+@pytest.mark.fast
 def test_killed_between_the_two_renames_is_recovered(tmp_path):
     from cablecal.models.modeldir import read_model_json
 
@@ -67,6 +71,7 @@ def test_killed_between_the_two_renames_is_recovered(tmp_path):
     assert (dest / "model.json").read_text() == "newer"
 
 
+@pytest.mark.fast
 def test_failure_while_filling_keeps_the_old_directory(tmp_path):
     dest = tmp_path / "m"
     _make(dest, "old")

@@ -28,6 +28,7 @@ def _rows(n: int, seed: int) -> Dataset:
     return Dataset(meas + err + rng.normal(0.0, 2e-4, err.shape), meas)
 
 
+@pytest.mark.fast
 def test_kernel_leave_one_out_is_exact():
     rng = np.random.default_rng(0)
     q, y = rng.normal(size=(12, 3)), rng.normal(size=(12, 3))
@@ -40,6 +41,7 @@ def test_kernel_leave_one_out_is_exact():
     assert loo_mae(k, y, 0.1) == pytest.approx(np.mean(brute), rel=1e-9)
 
 
+@pytest.mark.fast
 def test_kernel_field_fits_and_round_trips():
     ds = _rows(40, 1)
     field = fit_kernel(ds.measured_m, ds.error_m)

@@ -209,6 +209,7 @@ def sag_robot(tmp_path_factory, default_config):
     return load_robot(path)
 
 
+@pytest.mark.fast
 def test_weight_key_loads_and_default_keeps_config_hash(robot, sag_robot, tmp_path, default_config):
     assert not robot.has_sag and sag_robot.has_sag
     assert float(sag_robot.cable_weight_n_per_m) == W

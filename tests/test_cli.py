@@ -13,17 +13,20 @@ from cablecal.cli import app
 COMMANDS = ["simulate", "fit", "evaluate", "export", "verify", "curve", "import"]
 
 
+@pytest.mark.fast
 def test_version(runner):
     res = runner.invoke(app, ["--version"])
     assert res.exit_code == 0
     assert __version__ in res.stdout
 
 
+@pytest.mark.fast
 def test_no_args_shows_help(runner):
     res = runner.invoke(app, [])
     assert "simulate" in res.output and "fit" in res.output
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize("cmd", COMMANDS)
 def test_every_command_has_help_with_an_example(runner, cmd):
     res = runner.invoke(app, [cmd, "--help"])
@@ -32,11 +35,13 @@ def test_every_command_has_help_with_an_example(runner, cmd):
     assert f"cablecal {cmd}" in res.stdout
 
 
+@pytest.mark.fast
 def test_unknown_command_is_usage_error(runner):
     res = runner.invoke(app, ["frobnicate"])
     assert res.exit_code == 2
 
 
+@pytest.mark.fast
 def test_unknown_option_is_usage_error(runner):
     res = runner.invoke(app, ["evaluate", "--no-such-flag"])
     assert res.exit_code == 2
@@ -74,6 +79,7 @@ def test_console_script_exit_code_and_stderr(tmp_path):
     assert proc.stderr.count("\n") == 1 and "nope" in proc.stderr
 
 
+@pytest.mark.fast
 def test_warnings_and_errors_print_brackets_verbatim(capsys):
     """A config section named in a message (``[errors]``) is printed, not read as markup."""
     from cablecal.cli._app import _fail, warn

@@ -13,6 +13,7 @@ from cablecal.cli import app
 from cablecal.errors import CablecalError
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize(
     "jax, flax",
     [("0.10.2", "0.12.8"), ("0.11.1", "0.12.9"), ("0.11.2", "0.12.10"), ("0.11.2", "0.12.12")],
@@ -21,6 +22,7 @@ def test_supported_pairs_pass(jax, flax):
     assert compat.version_problem(jax, flax) is None
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize(
     "jax, flax, fix",
     [
@@ -41,18 +43,21 @@ def test_untested_pairs_get_one_line_with_the_fix(jax, flax, fix):
     assert fix in msg
 
 
+@pytest.mark.fast
 def test_missing_package_and_version_suffixes():
     assert "flax not installed" in compat.version_problem("0.10.2", None)
     assert compat.version_problem("0.11.2.dev20260101", "0.12.12") is None
     assert compat.version_problem("0.11.2+cuda13", "0.12.12rc1") is None
 
 
+@pytest.mark.fast
 def test_installed_pair_is_supported():
     """The suite only counts as run with these versions if the check accepts them."""
     found = compat.installed_versions()
     assert compat.version_problem(**found) is None, found
 
 
+@pytest.mark.fast
 def test_check_refuses_and_env_allows(monkeypatch):
     monkeypatch.setattr(compat, "installed_versions", lambda: {"jax": "0.11.2", "flax": "0.12.8"})
     monkeypatch.delenv(compat.ALLOW_ENV, raising=False)
@@ -62,6 +67,7 @@ def test_check_refuses_and_env_allows(monkeypatch):
     compat.check_versions()
 
 
+@pytest.mark.fast
 def test_cli_refuses_before_the_command(runner, tmp_path, monkeypatch):
     monkeypatch.setattr(compat, "installed_versions", lambda: {"jax": "0.11.2", "flax": "0.12.8"})
     monkeypatch.delenv(compat.ALLOW_ENV, raising=False)
@@ -96,6 +102,7 @@ def test_console_script_refuses_a_mismatched_install(tmp_path):
     assert "pip install 'flax>=0.12.9,<=0.12.12'" in proc.stderr
 
 
+@pytest.mark.fast
 def test_pyproject_pins_match_the_supported_pairs():
     import tomllib
     from pathlib import Path

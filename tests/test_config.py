@@ -15,6 +15,7 @@ def _cfg(default_config):
     return tomllib.loads(default_config.read_text())
 
 
+@pytest.mark.fast
 def test_default_config_loads(robot):
     assert robot.n_cables == 4
     assert robot.anchors_m.shape == (4, 3)
@@ -24,6 +25,7 @@ def test_default_config_loads(robot):
     assert len(robot.config_hash) == 64
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize(
     "mutate, message",
     [
@@ -52,6 +54,7 @@ def test_config_validation_names_the_key(default_config, mutate, message):
     assert str(exc.value).startswith("robot.toml")
 
 
+@pytest.mark.fast
 def test_load_robot_file_errors(tmp_path):
     with pytest.raises(ConfigError, match="not found"):
         load_robot(tmp_path / "missing.toml")
@@ -63,6 +66,7 @@ def test_load_robot_file_errors(tmp_path):
         load_robot(bad)
 
 
+@pytest.mark.fast
 def test_builtin_default_robot_matches_configs_folder(default_config):
     from cablecal.sim.config import BUILTIN_DIR, builtin_robots
 
@@ -72,11 +76,13 @@ def test_builtin_default_robot_matches_configs_folder(default_config):
     assert load_robot("default").config_hash == load_robot(default_config).config_hash
 
 
+@pytest.mark.fast
 def test_unknown_builtin_name_lists_the_builtins():
     with pytest.raises(ConfigError, match="built-in robots: .*default"):
         load_robot("no-such-robot")
 
 
+@pytest.mark.fast
 def test_anchor_inside_the_hull_of_the_others_still_encloses(default_config):
     """Four corner anchors plus one inside their hull: the corners decide (a real hull test;
     sorting anchors by angle assumed every anchor is a hull vertex and refused this)."""
@@ -98,6 +104,7 @@ def test_anchor_inside_the_hull_of_the_others_still_encloses(default_config):
         robot_from_dict(c)  # collinear anchors enclose no area
 
 
+@pytest.mark.fast
 def test_omitted_sections_take_the_dataclass_defaults(default_config):
     from cablecal.sim.robot import Randomization, SimSettings
 

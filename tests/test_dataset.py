@@ -28,6 +28,7 @@ def _ds(n=5, seed=0, **kw):
     return Dataset(target_m=t, measured_m=t - rng.normal(0, 0.01, (n, 3)), **kw)
 
 
+@pytest.mark.fast
 def test_round_trip_with_optional_columns(tmp_path):
     ds = _ds(
         7, payload_kg=np.full(7, 17.0), cables_m=np.random.default_rng(1).uniform(1, 8, (7, 4))
@@ -45,6 +46,7 @@ def test_round_trip_with_optional_columns(tmp_path):
     assert back.meta["payload_kg"] == 17.0
 
 
+@pytest.mark.fast
 def test_same_data_same_bytes(tmp_path):
     a = write_dataset(tmp_path / "a.csv", _ds(), make_meta())
     b = write_dataset(tmp_path / "b.csv", _ds(), make_meta())
@@ -52,6 +54,7 @@ def test_same_data_same_bytes(tmp_path):
     assert json.loads(sidecar_path(a).read_text()) == json.loads(sidecar_path(b).read_text())
 
 
+@pytest.mark.fast
 def test_extra_columns_ignored_and_no_sidecar(tmp_path):
     p = tmp_path / "x.csv"
     p.write_text("note," + HEADER + "\nhello,1,2,3,1.01,2.01,2.9\n")
@@ -60,12 +63,14 @@ def test_extra_columns_ignored_and_no_sidecar(tmp_path):
     np.testing.assert_allclose(ds.error_m, [[-0.01, -0.01, 0.1]], atol=1e-12)
 
 
+@pytest.mark.fast
 def test_subset(tmp_path):
     ds = _ds(6, payload_kg=np.arange(1.0, 7.0))
     sub = ds.subset(np.array([0, 2]))
     assert len(sub) == 2 and sub.payload_kg.tolist() == [1.0, 3.0]
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize(
     "content, message",
     [
@@ -97,6 +102,7 @@ def test_reader_errors_name_file_line_column(tmp_path, content, message):
     assert str(exc.value).startswith(str(p))
 
 
+@pytest.mark.fast
 def test_reader_missing_and_directory(tmp_path):
     with pytest.raises(InputError, match="file not found"):
         read_dataset(tmp_path / "nope.csv")
@@ -104,6 +110,7 @@ def test_reader_missing_and_directory(tmp_path):
         read_dataset(tmp_path)
 
 
+@pytest.mark.fast
 def test_reader_bad_sidecar(tmp_path):
     p = write_dataset(tmp_path / "d.csv", _ds(), make_meta())
     sidecar_path(p).write_text("{broken")
@@ -114,6 +121,7 @@ def test_reader_bad_sidecar(tmp_path):
         read_dataset(p)
 
 
+@pytest.mark.fast
 def test_write_refuses_nan(tmp_path):
     ds = _ds()
     ds.measured_m[0, 0] = np.nan
@@ -122,11 +130,13 @@ def test_write_refuses_nan(tmp_path):
     assert not (tmp_path / "d.csv").exists()
 
 
+@pytest.mark.fast
 def test_repeated_targets_reported():
     t = np.array([[0, 0, 0], [1, 1, 1], [0, 0, 0], [2, 2, 2], [1, 1, 1.0]])
     assert repeated_targets(t) == [[0, 2], [1, 4]]
 
 
+@pytest.mark.fast
 @settings(
     max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )

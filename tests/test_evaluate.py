@@ -15,6 +15,7 @@ def _ds(meta):
     return Dataset(target_m=t, measured_m=t - [0.0, 0.0, 0.02], meta=meta, source="d.csv")
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize(
     "key, model_val, data_val", [("units", "m", "mm"), ("frame", "robot", "tracker")]
 )
@@ -23,6 +24,7 @@ def test_refuses_mismatched_units_or_frame(key, model_val, data_val):
         check_compatible({key: model_val}, _ds({key: data_val}))
 
 
+@pytest.mark.fast
 def test_accepts_plain_csv_and_warns_on_robot_or_payload():
     assert check_compatible({"units": "m", "frame": "robot"}, _ds({})) == []
     w = check_compatible(

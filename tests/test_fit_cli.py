@@ -80,6 +80,7 @@ def test_fit_refusals(files, runner):
     assert not (d / "x").exists()
 
 
+@pytest.mark.fast
 def test_fit_help(runner):
     res = runner.invoke(app, ["fit", "--help"])
     assert res.exit_code == 0

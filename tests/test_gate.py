@@ -18,6 +18,7 @@ PLAIN, ON_PRIOR, ALONE = (
 )
 
 
+@pytest.mark.fast
 def test_paired_gain_is_the_mean_difference_and_its_standard_error():
     rng = np.random.default_rng(0)
     plain, prior = rng.uniform(4, 8, 10), rng.uniform(4, 8, 10)
@@ -32,6 +33,7 @@ def test_paired_gain_is_the_mean_difference_and_its_standard_error():
     assert all(map(math.isnan, paired_gain([3.0, 1.0], [1.0, 0.0], np.array([1.0, 0.0]))))
 
 
+@pytest.mark.fast
 def test_a_gain_within_the_noise_keeps_the_plain_network():
     """The measured case, in numbers of its kind: physics 0.23 mm ahead, folds scattered."""
     w = np.full(10, 0.1)
@@ -46,6 +48,7 @@ def test_a_gain_within_the_noise_keeps_the_plain_network():
     assert "scratch is kept" in gate.note()
 
 
+@pytest.mark.fast
 def test_a_consistent_gain_keeps_the_prior_and_a_plain_choice_is_not_gated():
     w = np.full(5, 0.2)
     plain = np.array([6.0, 5.0, 7.0, 6.5, 5.5])
@@ -60,6 +63,7 @@ def test_a_consistent_gain_keeps_the_prior_and_a_plain_choice_is_not_gated():
     assert gate_prior(ON_PRIOR, {ON_PRIOR: 1.0}, {ON_PRIOR: on_prior}, w) == (ON_PRIOR, None)
 
 
+@pytest.mark.fast
 def test_the_next_candidate_on_the_prior_may_clear_the_gate():
     """The physics alone leads within the noise (scored by its identification's own CV), the
     network on its residual leads on every fold: the residual network is kept; the gain is
@@ -81,6 +85,7 @@ def test_the_next_candidate_on_the_prior_may_clear_the_gate():
     assert gate.gain_mm == pytest.approx(scores[PLAIN] - scores[ALONE])
 
 
+@pytest.mark.fast
 def test_the_report_says_what_the_gate_kept():
     from cablecal.report.page import _provenance
 

@@ -407,6 +407,7 @@ def test_export_of_a_physics_model_and_physics_refusal(
     assert res.exit_code == 1 and "--physics" in res.stderr and not (tmp_path / "x").exists()
 
 
+@pytest.mark.fast
 def test_solver_holds_a_bound_out_of_the_step():
     """An unknown at its bound that the data push further down is held, and the others reach
     the constrained minimum (not the unconstrained one with the bounded unknown clipped)."""
@@ -439,6 +440,7 @@ def test_solver_holds_a_bound_out_of_the_step():
     assert fit.z[1] == pytest.approx(z1, rel=1e-6)
 
 
+@pytest.mark.fast
 def test_solver_stops_at_a_kinked_minimum():
     """A cost with a kink at its minimum (a cable going slack): no step lowers it there, however
     damped, and the solve ends converged at the kink instead of refusing."""
@@ -479,6 +481,7 @@ def _creeping(budget):
     return solve(data_fn, jac_fn, np.ones(1), **kw, sigma0_m=1e-3, rounds=1, max_iterations=budget)
 
 
+@pytest.mark.fast
 def test_solver_ends_a_creeping_solve_and_refuses_only_a_falling_one():
     """A solve whose last 10 steps moved chi^2 by < 0.01 has converged (it ran into the
     100-iteration budget and was refused before); at a budget where the cost still falls by
@@ -495,6 +498,7 @@ def test_solver_ends_a_creeping_solve_and_refuses_only_a_falling_one():
         _creeping(10)
 
 
+@pytest.mark.fast
 def test_solver_noise_level_follows_the_residuals():
     """sigma starts at the start's residual RMS (100x the noise here) and follows the residuals
     of the accepted steps: the solve ends at the data's noise level, at the same estimates, in
@@ -528,6 +532,7 @@ def test_solver_noise_level_follows_the_residuals():
     assert fit.sigma_m == pytest.approx(1e-4 / np.sqrt(3), rel=0.5)  # Huber: of the inliers
 
 
+@pytest.mark.fast
 def test_solver_ends_when_the_robust_weights_cycle():
     """A Huber solve's cost (reweighted at each iteration's start) that rose and found no new
     low over the last three accepted steps has converged; a falling cost, or a rise followed
@@ -541,12 +546,14 @@ def test_solver_ends_when_the_robust_weights_cycle():
     assert _cycling([10.0, 9.0, 8.999, 9.5, 9.2, 8.995])  # 8.995: less than 0.01 below 8.999
 
 
+@pytest.mark.fast
 def test_iteration_budget_grows_with_the_unknowns():
     from cablecal.identify.solve import iteration_budget
 
     assert iteration_budget(20) == 100 and iteration_budget(60) == 180
 
 
+@pytest.mark.fast
 def test_group_names_and_short_forms():
     """``--fix``/``--prior`` take group names or short forms; an unknown one names the groups."""
     from cablecal.errors import InputError

@@ -51,6 +51,7 @@ def _paper_real(tmp_path, name="real.csv", **kw):
 # ----------------------------------------------------------------------------- success paths
 
 
+@pytest.mark.fast
 def test_paper_real_rigid_recovers_frame_and_reports(tmp_path):
     src, t = _paper_real(tmp_path)
     r = import_file(src, tmp_path / "o.csv", ImportOptions(layout="paper-real", payload_kg=17))
@@ -71,6 +72,7 @@ def test_paper_real_rigid_recovers_frame_and_reports(tmp_path):
     assert meta["transform"]["mode"] == "rigid" and meta["residual_mm"]["max"] > 0
 
 
+@pytest.mark.fast
 def test_saved_transform_keeps_payload_offset(tmp_path):
     src17, _ = _paper_real(tmp_path, "r17.csv", sag_m=0.01)
     src33, _ = _paper_real(tmp_path, "r33.csv", sag_m=0.03)
@@ -94,6 +96,7 @@ def _cwd(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize("sep", [",", ";", "\t", " ", "  "])
 def test_generic_columns_any_order_and_delimiters(tmp_path, sep):
     t = _targets(10)
@@ -111,6 +114,7 @@ def test_generic_columns_any_order_and_delimiters(tmp_path, sep):
     )
 
 
+@pytest.mark.fast
 def test_header_names_mm_and_explicit_delimiter(tmp_path):
     t = _targets(8)
     src = _write(
@@ -128,6 +132,7 @@ def test_header_names_mm_and_explicit_delimiter(tmp_path):
         )
 
 
+@pytest.mark.fast
 def test_paper_sim_frame_conversion_and_cables(tmp_path):
     tu = np.array([[1.0, 0.5, 0.2], [-2.0, 1.5, -0.7], [0.3, 1.0, 1.1]])
     au = tu - [0.0, 0.06, 0.0]  # sags along Unity -y
@@ -142,6 +147,7 @@ def test_paper_sim_frame_conversion_and_cables(tmp_path):
         read_external(bad, ImportOptions(layout="paper-sim"))
 
 
+@pytest.mark.fast
 def test_paired_files(tmp_path):
     t = _targets(12)
     a = _write(tmp_path / "test3 (1).txt", t * 1e3, fmt="{:.0f}", sep=" ")
@@ -159,6 +165,7 @@ def test_paired_files(tmp_path):
 # ----------------------------------------------------------------------------- bad rows
 
 
+@pytest.mark.fast
 def test_outliers_reported_and_dropped_exactly(tmp_path):
     src, _ = _paper_real(tmp_path, outliers=(4, 20, 33))
     kept = import_file(src, tmp_path / "k.csv", ImportOptions(layout="paper-real"))
@@ -171,6 +178,7 @@ def test_outliers_reported_and_dropped_exactly(tmp_path):
     assert len(read_dataset(tmp_path / "d.csv")) == 57
 
 
+@pytest.mark.fast
 def test_repeated_targets_kept_with_warning(tmp_path):
     src, _ = _paper_real(tmp_path)
     r = import_file(src, tmp_path / "o.csv", ImportOptions(layout="paper-real"))
@@ -188,6 +196,7 @@ TARGETS_FIRST = ["target_x", "target_y", "target_z", "measured_x", "measured_y",
 SIX = "measured_x,measured_y,measured_z,target_x,target_y,target_z".split(",")
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize(
     "text,match",
     [
@@ -203,6 +212,7 @@ def test_bad_cells_name_file_and_line(tmp_path, text, match):
         read_external(_bad(tmp_path, text), ImportOptions(columns=SIX))
 
 
+@pytest.mark.fast
 def test_missing_file_directory_and_options(tmp_path):
     with pytest.raises(InputError, match="nope.csv: file not found"):
         read_external(tmp_path / "nope.csv", ImportOptions(layout="paper-real"))
@@ -220,6 +230,7 @@ def test_missing_file_directory_and_options(tmp_path):
     assert exc.value.param == "layout"
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize(
     "options,param,message",
     [
@@ -240,6 +251,7 @@ def test_options_refused_naming_the_parameter(tmp_path, options, param, message)
     assert "--" not in str(exc.value)
 
 
+@pytest.mark.fast
 def test_options_and_progress(tmp_path):
     src, _ = _paper_real(tmp_path)
     opts = ImportOptions(layout="paper-real", columns=list(SIX))
@@ -253,6 +265,7 @@ def test_options_and_progress(tmp_path):
     assert ds.meta["outliers"] == r["outliers"] and ds.meta["transform"] == r["transform"]
 
 
+@pytest.mark.fast
 def test_mismatched_paired_files_name_both(tmp_path):
     a = _write(tmp_path / "test4 (1).txt", _targets(5) * 1e3, sep=" ")
     b = _write(tmp_path / "test4_real.txt", _targets(6) * 1e3, sep=" ")
@@ -263,6 +276,7 @@ def test_mismatched_paired_files_name_both(tmp_path):
     assert not (tmp_path / "o.csv").exists()
 
 
+@pytest.mark.fast
 def test_wrong_units_refused_with_hint(tmp_path):
     t = _targets(6)
     mm = _write(tmp_path / "mm.csv", np.c_[t, t] * 1e3)
@@ -278,6 +292,7 @@ def test_wrong_units_refused_with_hint(tmp_path):
 # ----------------------------------------------------------------------------- CLI
 
 
+@pytest.mark.fast
 def test_cli_success_writes_files(tmp_path, runner):
     src, _ = _paper_real(tmp_path)
     args = ["import", str(src), "--layout", "paper-real", "--out", "o.csv"]
@@ -315,6 +330,7 @@ def test_cli_success_writes_files(tmp_path, runner):
     assert read_dataset(tmp_path / "q.csv").payload_kg[0] == 5.0
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize(
     "extra,needle",
     [
@@ -351,6 +367,7 @@ def test_cli_out_and_missing_column_name_the_flag(tmp_path, runner):
     assert "no header row" in res.stderr
 
 
+@pytest.mark.fast
 def test_cli_bad_row_names_line(tmp_path, runner):
     src = _bad(tmp_path, "1,2,3,4,5,6\n1,2,3,4,5,oops\n")
     res = runner.invoke(app, ["import", str(src), "--columns", ",".join(SIX), "--out", "o.csv"])
@@ -361,6 +378,7 @@ def test_cli_bad_row_names_line(tmp_path, runner):
 # ----------------------------------------------------------------------------- the paper's data
 
 
+@pytest.mark.fast
 def test_paper_real_33kg(seed_data, tmp_path):
     src = seed_data / "datasets/final/real_33kg.csv"
     r = import_file(

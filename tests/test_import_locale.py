@@ -73,6 +73,7 @@ def reference(tmp_path):
     return out.read_text()
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize(
     "kind", ["euro", "tab", "tab_comma", "space_comma", "xlsx", "xlsx_second_sheet"]
 )
@@ -97,6 +98,7 @@ def test_round_trip_to_the_same_numbers(tmp_path, reference, kind):
     assert ds.station.tolist() == ["1", "2"] * 4 and ds.payload_kg[0] == 17.5
 
 
+@pytest.mark.fast
 def test_cli_reads_the_euro_export_and_explicit_marks(tmp_path, runner):
     src = _text(tmp_path / "euro.csv", sep=";", decimal=",", bom=True, eol="\r\n")
     res = runner.invoke(app, ["import", str(src), "--out", str(tmp_path / "d.csv"), "--json"])
@@ -125,6 +127,7 @@ def _semicolons(tmp_path, cells, name="s.csv"):
 ROW = ["0,5", "1,25", "0,3", "0,49", "1,24", "0,29"]
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize(
     "cells,options,param,needle",
     [
@@ -147,6 +150,7 @@ def test_decimal_refusals(tmp_path, cells, options, param, needle):
     assert "--" not in str(exc.value)
 
 
+@pytest.mark.fast
 def test_decimal_detection_needs_a_delimiter_other_than_comma(tmp_path):
     """A comma file keeps '.'; a three-digit comma is decimal once a cell has other digits;
     a first row in decimal commas is data, not a header."""
@@ -161,6 +165,7 @@ def test_decimal_detection_needs_a_delimiter_other_than_comma(tmp_path):
     assert len(ds) == 2 and ds.meta["header"] is False
 
 
+@pytest.mark.fast
 def test_cli_ambiguous_mark_is_one_line_naming_the_option(tmp_path, runner):
     src = _semicolons(tmp_path, [ROW, ["1.5", *ROW[1:]]])
     res = runner.invoke(app, ["import", str(src), "--out", str(tmp_path / "o.csv")])
@@ -172,6 +177,7 @@ def test_cli_ambiguous_mark_is_one_line_naming_the_option(tmp_path, runner):
 # ----------------------------------------------------------------------------- .xlsx
 
 
+@pytest.mark.fast
 def test_xlsx_without_header_column_map_and_units(tmp_path):
     values, _ = _rows()
     src, _, _ = _xlsx(
@@ -192,6 +198,7 @@ def _refused(path, **options):
     return exc.value
 
 
+@pytest.mark.fast
 def test_xlsx_odd_cells_refused_naming_the_cell(tmp_path):
     src, book, ws = _xlsx(tmp_path / "a.xlsx")
     ws["B3"] = None
@@ -220,6 +227,7 @@ def test_xlsx_odd_cells_refused_naming_the_cell(tmp_path):
     assert len(read_external(src)) == 8
 
 
+@pytest.mark.fast
 def test_xlsx_options_refused_naming_the_option(tmp_path):
     src, _, _ = _xlsx(tmp_path / "a.xlsx")
     for options, param, needle in [
@@ -237,6 +245,7 @@ def test_xlsx_options_refused_naming_the_option(tmp_path):
     assert "not a readable .xlsx workbook" in _refused(fake).message
 
 
+@pytest.mark.fast
 def test_xlsx_without_openpyxl_says_how_to_install(tmp_path, runner, monkeypatch):
     src, _, _ = _xlsx(tmp_path / "a.xlsx")
     monkeypatch.setitem(sys.modules, "openpyxl", None)  # import openpyxl raises ImportError
@@ -276,6 +285,7 @@ def _raw_files(tmp_path):
     }
 
 
+@pytest.mark.fast
 def test_reading_a_raw_file_as_a_dataset_says_what_it_is(tmp_path):
     for path, needle in _raw_files(tmp_path).values():
         with pytest.raises(NotADatasetError) as exc:

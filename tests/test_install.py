@@ -25,12 +25,14 @@ def _all_modules() -> list[str]:
     )
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize("name", _all_modules())
 def test_every_module_imports(name):
     """Every command's code (all of the package, model code included) imports on these versions."""
     importlib.import_module(name)
 
 
+@pytest.mark.fast
 def test_nnx_imports():
     from flax import nnx, serialization, struct  # noqa: F401  (what the model code uses)
 

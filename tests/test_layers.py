@@ -17,6 +17,8 @@ import ast
 from collections import defaultdict
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "cablecal"
 
@@ -136,6 +138,7 @@ def test_learn_and_identify_do_not_import_each_other():
     assert not bad, bad
 
 
+@pytest.mark.fast
 def test_the_graph_sees_local_and_type_checking_imports(tmp_path):
     """The reader is not blind to the imports a circle hides behind."""
     pkg = tmp_path / "cablecal"
@@ -180,6 +183,7 @@ def _command_calls() -> dict[str, list[str]]:
     return out
 
 
+@pytest.mark.fast
 def test_every_command_calls_one_public_workflow_function():
     import cablecal
 
@@ -189,6 +193,7 @@ def test_every_command_calls_one_public_workflow_function():
     assert not bad, bad
 
 
+@pytest.mark.fast
 def test_the_option_lists_name_what_the_code_has():
     from cablecal.learn.options import ACTIVATION_NAMES, TRANSFERS, WARM_STRATEGIES
     from cablecal.learn.strategies import AUTO_ORDER, STRATEGY_TABLE
@@ -214,6 +219,7 @@ KERNELS = {
 cablecal/identify/stations.py)."""
 
 
+@pytest.mark.fast
 def test_no_function_takes_more_than_eight_positional_arguments():
     """Options go by name (keyword-only) or in a value (``FitOptions``, ``Problem``); the CLI's
     commands are Typer's (one parameter per flag) and not counted."""
@@ -230,6 +236,7 @@ def test_no_function_takes_more_than_eight_positional_arguments():
     assert not bad, bad
 
 
+@pytest.mark.fast
 def test_one_physics_error_map_and_no_label_parsing():
     """The physics' error map is the prior's (models/prior.py): nothing else inverts the
     physics; and nothing parses a candidate's label back (a candidate is a value)."""

@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "cablecal"
 MAX_MODULE_LINES = 400
@@ -24,6 +26,7 @@ def _modules() -> set[str]:
     } | {p.relative_to(ROOT).as_posix() for p in (PKG / "cli").glob("__init__.py")}
 
 
+@pytest.mark.fast
 def test_design_module_map_matches_the_package():
     text = (ROOT / "docs" / "DESIGN.md").read_text()
     mapped = set(re.findall(r"^\| `(cablecal/[\w/]+\.py)` \|", text, flags=re.M))

@@ -21,6 +21,7 @@ def _doc(**cases) -> dict:
     return {"cases": {k: dict(v, status=v.get("status", "ok")) for k, v in cases.items()}}
 
 
+@pytest.mark.fast
 def test_band_is_the_standard_error_with_a_one_percent_floor():
     s = ledger.summarise([1.0, 1.2, 1.4])
     assert s["mean_mm"] == pytest.approx(1.2)
@@ -29,6 +30,7 @@ def test_band_is_the_standard_error_with_a_one_percent_floor():
     assert ledger.summarise([5.0])["band_mm"] == pytest.approx(0.05)
 
 
+@pytest.mark.fast
 def test_a_case_worse_than_its_band_fails_and_one_within_passes():
     base = _doc(a={"mean_mm": 1.0, "band_mm": 0.05}, b={"mean_mm": 2.0, "band_mm": 0.1})
     rows, ok = ledger_check.compare(
@@ -39,6 +41,7 @@ def test_a_case_worse_than_its_band_fails_and_one_within_passes():
     assert not ok and rows[0]["verdict"] == "WORSE"
 
 
+@pytest.mark.fast
 def test_an_error_fails_and_a_case_new_to_the_baseline_does_not():
     base = _doc(a={"mean_mm": 1.0, "band_mm": 0.05})
     run = _doc(a={"status": "error", "why": "fit exited 1"}, c={"mean_mm": 9.0, "band_mm": 1.0})
@@ -47,6 +50,7 @@ def test_an_error_fails_and_a_case_new_to_the_baseline_does_not():
     assert {r["case"]: r["verdict"] for r in rows} == {"a": "error", "c": "new"}
 
 
+@pytest.mark.fast
 def test_check_exits_nonzero_on_a_regression(tmp_path, capsys):
     base, run = tmp_path / "base.json", tmp_path / "run.json"
     base.write_text(json.dumps(_doc(a={"mean_mm": 1.0, "band_mm": 0.05})))
@@ -57,6 +61,7 @@ def test_check_exits_nonzero_on_a_regression(tmp_path, capsys):
     assert ledger_check.main(["--run", str(run), "--baseline", str(base)]) == 0
 
 
+@pytest.mark.fast
 def test_committed_baseline_covers_every_case():
     doc = json.loads((BENCH / "ledger_baseline.json").read_text())
     names = [c.name for c in CASES]
@@ -65,6 +70,7 @@ def test_committed_baseline_covers_every_case():
     assert any(c.quick for c in CASES) and all(len(c.seeds) >= 2 for c in CASES)
 
 
+@pytest.mark.fast
 def test_another_cpu_is_named_and_ref_runs_the_baseline_here(tmp_path, capsys, monkeypatch):
     """A run on a CPU other than the baseline's says so; ``--ref DIR`` runs that tree on this
     machine and compares against it (the committed baseline is not read)."""
@@ -91,6 +97,7 @@ def test_another_cpu_is_named_and_ref_runs_the_baseline_here(tmp_path, capsys, m
     assert ledger.cpu_fingerprint()  # this machine's, as every run records it
 
 
+@pytest.mark.fast
 def test_a_cpu_baseline_replaces_the_default_for_its_cases(tmp_path, capsys, monkeypatch):
     """A CPU's own baseline (recorded with ``--record-cpu``) is what runs on that CPU are
     compared with; cases it lacks still come from the default baseline, and the note names

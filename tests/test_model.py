@@ -44,6 +44,7 @@ def test_mlp_shapes_and_seeded_init():
     assert all(np.array_equal(b1[k], b2[k]) for k in b1)
 
 
+@pytest.mark.fast
 def test_config_roundtrip_and_refusal():
     cfg = ModelConfig((64, 64), "relu")
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg
@@ -51,6 +52,7 @@ def test_config_roundtrip_and_refusal():
         ModelConfig((4,), "sigmoidish")
 
 
+@pytest.mark.fast
 def test_scaler_and_linear_baseline_exact_on_affine_data():
     rng = np.random.default_rng(1)
     x = rng.uniform([-1, -3, 0], [1, 3, 2], (50, 3))
@@ -64,6 +66,7 @@ def test_scaler_and_linear_baseline_exact_on_affine_data():
     assert post_features(np.zeros((2, 3)), np.zeros((2, 3))).shape == (2, 7)
 
 
+@pytest.mark.fast
 def test_save_load_roundtrip_ensemble(tmp_path):
     cfg = ModelConfig((6,), "tanh")
     _, params = template_state(cfg, 2)
@@ -80,6 +83,7 @@ def test_save_load_roundtrip_ensemble(tmp_path):
     assert (d / "history.json").is_file()
 
 
+@pytest.mark.fast
 def test_load_refusals(tmp_path):
     cfg = ModelConfig((6,), "tanh")
     _, params = template_state(cfg, 1)

@@ -126,6 +126,7 @@ def test_every_table_entry_is_an_option_or_argument_of_its_command():
             assert flag != "--" + name.replace("_", "-"), f"{cmd}: {name} needs no entry"
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize(
     "cmd, param, line",
     [
@@ -147,11 +148,13 @@ def test_error_line_spells_the_flag_of_the_command(cmd, param, line):
     assert error_line(InputError("bad", param=param), command) == line
 
 
+@pytest.mark.fast
 def test_error_line_of_the_app_options_and_without_param():
     assert error_line(InputError("bad", param="threads")) == "--threads: bad"
     assert error_line(ConfigError("bad")) == "bad"
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize(
     "args, line",
     [  # each refused before any data is read or anything computed

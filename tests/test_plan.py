@@ -41,6 +41,7 @@ def test_batched_cv_picks_what_each_candidate_alone_picks(source):
         assert scores_t[key] == pytest.approx(scores_a[key], rel=0.02)
 
 
+@pytest.mark.fast
 def test_candidates_come_from_the_table():
     assert [c.name for c in candidates("auto", True)] == list(AUTO_ORDER)
     assert [c.name for c in candidates("affine", True)] == ["affine"]
@@ -54,6 +55,7 @@ def test_candidates_come_from_the_table():
         assert st.hyper or st.grid == (st.default,), name
 
 
+@pytest.mark.fast
 def test_closed_form_head_is_the_minimiser_of_the_head_objective():
     """fit_head solves the last-layer-only training objective exactly (gradient zero)."""
     from cablecal.learn.closedform import fit_head

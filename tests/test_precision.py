@@ -7,6 +7,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from cablecal import precision
 
 from .conftest import ROOT
@@ -32,6 +34,7 @@ def test_cpu_keeps_jax_default_and_the_users_setting_is_kept():
     assert _probe(JAX_PLATFORMS="cpu", JAX_DEFAULT_MATMUL_PRECISION="bfloat16") == "bfloat16"
 
 
+@pytest.mark.fast
 def test_gpu_platform_asks_for_highest(monkeypatch):
     monkeypatch.delenv("JAX_DEFAULT_MATMUL_PRECISION", raising=False)
     monkeypatch.setenv("JAX_PLATFORMS", "cuda,cpu")
@@ -46,6 +49,7 @@ def test_gpu_platform_asks_for_highest(monkeypatch):
         monkeypatch.delenv("JAX_DEFAULT_MATMUL_PRECISION", raising=False)
 
 
+@pytest.mark.fast
 def test_without_platforms_a_cuda_plugin_decides(monkeypatch):
     monkeypatch.delenv("JAX_DEFAULT_MATMUL_PRECISION", raising=False)
     monkeypatch.delenv("JAX_PLATFORMS", raising=False)

@@ -53,6 +53,7 @@ def test_bad_file_is_traced_again(cache, default_config):
     assert path.read_bytes() != b"not a program"
 
 
+@pytest.mark.fast
 def test_key_follows_name_shapes_and_values(default_config):
     robot = load_robot(default_config)
     x = np.ones((4, 3), np.float32)
@@ -66,6 +67,7 @@ def test_key_follows_name_shapes_and_values(default_config):
     assert programs.value_digest(robot) == programs.value_digest(load_robot(default_config))
 
 
+@pytest.mark.fast
 def test_off_with_the_cache(tmp_path, monkeypatch, default_config):
     monkeypatch.setenv("CABLECAL_JAX_CACHE", "0")
     monkeypatch.setattr(programs, "_export", lambda *a: pytest.fail("exported without a cache"))

@@ -187,6 +187,7 @@ def test_search_recovers_a_planted_similarity():
     assert abs(s[0] - 0.98) < 1e-4 and np.abs(t[0] - SHIFT_M).max() < 1e-4
 
 
+@pytest.mark.fast
 def test_side_frames_start_at_the_registration_onto_the_predicted_points():
     """Each side's start frame registers its measured points onto the reference points given
     (the one-frame physics' predictions), not onto the targets: with the points the robot
@@ -218,6 +219,7 @@ def test_side_frames_start_at_the_registration_onto_the_predicted_points():
     np.testing.assert_allclose(fold.rotation0, got.rotation0, atol=1e-12)
 
 
+@pytest.mark.fast
 def test_regions_and_straddling_cells():
     r = Regions.vertical(0.0, [0.25])
     assert r.label_of(np.array([[0.0, 0, 0], [0.3, 0, 0]])).tolist() == ["region1", "region2"]

@@ -38,6 +38,7 @@ def _tracker_data(scale=1.0, noise_m=1e-4, n=400, seed=0):
     return target, measured, T
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize("mode,scale", [("rigid", 1.0), ("similarity", 1.0 + 250e-6)])
 def test_register_recovers_known_transform(mode, scale):
     target, measured, truth = _tracker_data(scale=scale)
@@ -53,6 +54,7 @@ def test_register_recovers_known_transform(mode, scale):
     assert T.n_points == len(target) and T.mode == mode
 
 
+@pytest.mark.fast
 def test_rigid_keeps_scale_one_and_similarity_absorbs_it():
     target, measured, _ = _tracker_data(scale=1.02, noise_m=0.0)
     rigid = register(target, measured, mode="rigid")
@@ -62,6 +64,7 @@ def test_rigid_keeps_scale_one_and_similarity_absorbs_it():
     assert sim.residual_mm["max"] < 1e-6 < rigid.residual_mm["mean"]
 
 
+@pytest.mark.fast
 def test_register_planar_points_gives_proper_rotation():
     rng = np.random.default_rng(1)
     pts = np.c_[rng.uniform(-1, 1, (50, 2)), np.zeros(50)]
@@ -71,6 +74,7 @@ def test_register_planar_points_gives_proper_rotation():
     np.testing.assert_allclose(T.rotation, R, atol=1e-9)
 
 
+@pytest.mark.fast
 def test_register_refuses_bad_input():
     line = np.c_[np.linspace(0, 1, 10), np.zeros(10), np.zeros(10)]
     with pytest.raises(InputError, match="collinear"):
@@ -83,6 +87,7 @@ def test_register_refuses_bad_input():
         register(np.zeros((5, 3)), np.zeros((4, 3)), mode="rigid")
 
 
+@pytest.mark.fast
 def test_mode_none_is_identity_with_residual():
     t = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
     T = register(t, t - [0.0, 0.0, 0.01], mode="none")
@@ -91,6 +96,7 @@ def test_mode_none_is_identity_with_residual():
     np.testing.assert_allclose(apply_transform(identity(), t), t)
 
 
+@pytest.mark.fast
 def test_euler_angles_and_apply_shapes():
     a = euler_zyx_deg(_rot(1.0, -2.0, 30.0))
     assert (a["roll_x"], a["pitch_y"], a["yaw_z"]) == pytest.approx((1.0, -2.0, 30.0))
@@ -99,6 +105,7 @@ def test_euler_angles_and_apply_shapes():
     assert apply_transform(T, np.zeros((4, 3))).shape == (4, 3)
 
 
+@pytest.mark.fast
 def test_save_load_round_trip(tmp_path):
     target, measured, _ = _tracker_data(scale=1.001)
     T = register(target, measured, mode="similarity")
@@ -115,6 +122,7 @@ def test_save_load_round_trip(tmp_path):
     np.testing.assert_allclose(apply_transform(back, measured), apply_transform(T, measured))
 
 
+@pytest.mark.fast
 def test_load_transform_errors_name_file_and_key(tmp_path):
     with pytest.raises(InputError, match="not found"):
         load_transform(tmp_path / "nope.json")

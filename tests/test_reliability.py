@@ -119,6 +119,7 @@ def test_evaluate_refuses_bad_csv(runner, tmp_path, model_dir, name):
     _check_refused(runner, ["evaluate", str(model_dir), str(src)], tmp_path, needle)
 
 
+@pytest.mark.fast
 def test_missing_file_and_directory(runner, tmp_path):
     _check_refused(
         runner,
@@ -135,6 +136,7 @@ def test_missing_file_and_directory(runner, tmp_path):
     )
 
 
+@pytest.mark.fast
 def test_metres_given_as_mm_on_import(runner, tmp_path):
     src = _write(
         tmp_path,
@@ -259,6 +261,7 @@ def _config(tmp_path: Path, mutate) -> Path:
     return p
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize(
     "mutate, needle",
     [
@@ -281,6 +284,7 @@ def test_simulate_refuses_bad_config(runner, tmp_path, mutate, needle):
     )
 
 
+@pytest.mark.fast
 def test_simulate_refuses_negative_payload(runner, tmp_path):
     _check_refused(
         runner,

@@ -7,6 +7,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -26,6 +27,7 @@ def test_robot_is_a_pytree(robot):
     np.testing.assert_allclose(f(robot, jnp.zeros(3)), ik(robot, jnp.zeros(3)), rtol=1e-6)
 
 
+@pytest.mark.fast
 def test_ik_straight_hand_computed(robot):
     # attachment point (0, 0, 0.3); anchor (-4, -1.5, 3): d = sqrt(16 + 2.25 + 7.29)
     expected = math.sqrt(4.0**2 + 1.5**2 + 2.7**2)
@@ -61,6 +63,7 @@ def test_pulley_zero_radius_is_straight(robot):
     )
 
 
+@pytest.mark.fast
 def test_pulley_exit_point_consistent(robot):
     # the free span equals |p - exit| and the exit point lies on the pulley circle
     a = jnp.asarray(robot.anchors_m[0])

@@ -76,6 +76,7 @@ def test_signal_while_blocked_in_a_device_call_exits_at_once(tmp_path, sig, code
     assert b"nothing was written" in err and b"Traceback" not in err
 
 
+@pytest.mark.fast
 def test_signal_inside_a_callback_reaches_the_main_thread():
     """A handler that runs inside a callback Python cannot raise from (a ``__del__``, JAX's
     garbage-collection callback) would be printed as "Exception ignored" and lost; the guard

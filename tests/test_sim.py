@@ -83,6 +83,7 @@ def test_reach_reports_progress_before_and_after_every_chunk(robot, targets):
     assert all(i["unsettled"] == 0 for _, _, i in calls)
 
 
+@pytest.mark.fast
 def test_reach_rejects_bad_input(robot):
     from cablecal.errors import InputError
     from cablecal.sim import settle as sim

@@ -22,6 +22,7 @@ def _run(runner, out: Path, *extra: str):
     return runner.invoke(app, [*args, *extra])
 
 
+@pytest.mark.fast
 def test_format_kg():
     assert format_kg(5) == "5kg" and format_kg(2.5) == "2.5kg" and format_kg(17.0) == "17kg"
 
@@ -145,6 +146,7 @@ def test_unsettled_worlds_are_reported_and_never_written(runner, tmp_path, impat
         assert not (out / "sim_5kg.csv").exists()
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize(
     "args",
     [
@@ -166,6 +168,7 @@ def test_bad_input_fails_cleanly_and_writes_nothing(runner, tmp_path, args):
     assert not out.exists()
 
 
+@pytest.mark.fast
 def test_bad_config_key_is_one_line(runner, tmp_path):
     cfg = tmp_path / "bad.toml"
     cfg.write_text(Path(CONFIG).read_text().replace("ea_n = 6.0e4", "ea_n = -1"))

@@ -19,12 +19,14 @@ def _ds(n=6, payload=5.0, station=None, seed=0):
     return Dataset(t, t + 1e-3, np.full(n, payload), station=station)
 
 
+@pytest.mark.fast
 def test_files_without_a_station_column_load_unchanged(tmp_path):
     p = write_dataset(tmp_path / "a.csv", _ds(), make_meta())
     assert p.read_text().splitlines()[0].endswith("payload_kg")
     assert read_dataset(p).station is None
 
 
+@pytest.mark.fast
 def test_station_column_round_trip_subset_and_stacking(tmp_path):
     st = np.array(["A", "A", "2", "2", "B-1", "B-1"])
     p = write_dataset(tmp_path / "a.csv", _ds(station=st), make_meta())
@@ -40,6 +42,7 @@ def test_station_column_round_trip_subset_and_stacking(tmp_path):
         combine_datasets([ds, bare])
 
 
+@pytest.mark.fast
 def test_a_bad_station_cell_names_the_line(tmp_path):
     p = tmp_path / "bad.csv"
     p.write_text(
@@ -55,6 +58,7 @@ def _write(path, rows, header):
     return path
 
 
+@pytest.mark.fast
 def test_import_station_option_and_column(tmp_path):
     t = np.random.default_rng(1).uniform(-1, 1, (8, 3)).round(4)
     src = _write(
@@ -82,6 +86,7 @@ def test_import_station_option_and_column(tmp_path):
     assert not (tmp_path / "x.csv").exists()
 
 
+@pytest.mark.fast
 def test_paired_import_keeps_one_station_per_row(tmp_path, runner):
     t = np.random.default_rng(2).uniform(-1, 1, (6, 3)).round(4)
     lab = np.array([["A"]] * 3 + [["B"]] * 3)

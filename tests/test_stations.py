@@ -203,6 +203,7 @@ def test_init_refusals(identified, new_payload, nominal, tmp_path, runner):
         _one_line_error(runner.invoke(app, args), needle, tmp_path, before)
 
 
+@pytest.mark.fast
 def test_old_single_frame_physics_loads_as_before():
     """A physics written before stations (the 0.1.0 model's prior) has one frame for every row,
     station or not, and writes no station keys."""

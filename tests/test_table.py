@@ -41,6 +41,7 @@ class SmoothComp:
         return t + e
 
 
+@pytest.mark.fast
 def test_grid_order_x_fastest():
     g = grid_targets(np.zeros(3), np.array([1.0, 2.0, 3.0]), (2, 3, 4))
     assert g.shape == (24, 3)
@@ -51,6 +52,7 @@ def test_grid_order_x_fastest():
     np.testing.assert_allclose(g[-1], [1, 2, 3])
 
 
+@pytest.mark.fast
 def test_trilinear_exact_on_nodes_and_affine_fields():
     lo, hi, shape = np.array([-1.0, -2, 0]), np.array([3.0, 1, 1.2]), (5, 4, 3)
     g = grid_targets(lo, hi, shape)
@@ -75,6 +77,7 @@ def _table(shape=(9, 7, 5)):
     return comp, t
 
 
+@pytest.mark.fast
 def test_build_table_flags_extrapolation_and_has_cables():
     comp, t = _table()
     assert t.values.shape == (9 * 7 * 5, 10)
@@ -93,6 +96,7 @@ def test_interpolation_error_falls_with_grid_and_suggestion_works():
     assert interpolation_error(comp, t_s)["max_mm"] <= x_coarse / 16
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize("fmt", ["csv", "json"])
 def test_table_round_trip(tmp_path, fmt):
     _, t = _table()
@@ -107,6 +111,7 @@ def test_table_round_trip(tmp_path, fmt):
         assert sum(doc["extrapolated"]) == int(t.extrapolated.sum())
 
 
+@pytest.mark.fast
 def test_read_table_rejects_non_grid(tmp_path):
     p = tmp_path / "t.csv"
     p.write_text(
@@ -142,6 +147,7 @@ def _table4(shape=(5, 4, 3), payloads=(4.0, 8.0, 12.0, 20.0)):
     return comp, build_table(comp, robot, *box, shape, {"units": "m"}, np.array(payloads))
 
 
+@pytest.mark.fast
 def test_4d_table_order_interpolation_and_round_trip(tmp_path):
     comp, t = _table4()
     n = 5 * 4 * 3
@@ -167,6 +173,7 @@ def test_4d_table_order_interpolation_and_round_trip(tmp_path):
         np.testing.assert_allclose(back.command_m, t.command_m, atol=1e-9)
 
 
+@pytest.mark.fast
 def test_read_table_rejects_unordered_payloads(tmp_path):
     _, t = _table4(shape=(2, 2, 2), payloads=(4.0, 8.0))
     text = table_to_text(t, "csv").splitlines()
@@ -175,11 +182,13 @@ def test_read_table_rejects_unordered_payloads(tmp_path):
         read_table(tmp_path / "t.csv")
 
 
+@pytest.mark.fast
 def test_readme_holds_the_c_reference_functions():
     readme = (ROOT / "README.md").read_text()
     assert C_INTERP.strip() in readme and C_INTERP4.strip() in readme
 
 
+@pytest.mark.fast
 @pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
 @pytest.mark.parametrize("four", [False, True], ids=["3d", "4d"])
 def test_c_header_compiles_and_matches_python(tmp_path, four):

@@ -23,6 +23,7 @@ MULTI = pytest.mark.skipif(
 )
 
 
+@pytest.mark.fast
 def test_env_parsing(monkeypatch):
     monkeypatch.delenv(THREADS_ENV, raising=False)
     assert threads_from_env(None) is None
@@ -35,6 +36,7 @@ def test_env_parsing(monkeypatch):
         threads_from_env(None)
 
 
+@pytest.mark.fast
 def test_all_cores_is_a_no_op():
     before = available_cpus()
     assert limit_cpu_threads(None) == before
@@ -43,11 +45,13 @@ def test_all_cores_is_a_no_op():
     assert available_cpus() == before
 
 
+@pytest.mark.fast
 def test_negative_refused():
     with pytest.raises(InputError, match="^threads: "):
         limit_cpu_threads(-2)
 
 
+@pytest.mark.fast
 @MULTI
 def test_refused_once_jax_has_started():
     import jax.numpy as jnp
@@ -58,6 +62,7 @@ def test_refused_once_jax_has_started():
     assert available_cpus() >= 2  # nothing was changed
 
 
+@pytest.mark.fast
 def test_cli_bad_threads_is_one_line(runner, tmp_path):
     res = runner.invoke(app, ["--threads", "-1", "summary", str(tmp_path / "x.json")])
     assert res.exit_code == 1

@@ -127,6 +127,7 @@ def test_same_seed_same_weights_and_ensemble(tmp_path):
     assert spread.shape == (10, 3) and np.all(spread > 0)
 
 
+@pytest.mark.fast
 def test_default_folds_and_ensemble_by_size():
     from cablecal.learn.schedule import cv_folds, default_ensemble
 
@@ -158,6 +159,7 @@ def test_default_ensemble_scratch_then_warm(tmp_path):
     assert w.ensemble == 5 and np.all(w.error_spread_m(TEST.measured_m[:5]) > 0)
 
 
+@pytest.mark.fast
 def test_bootstrap_only_for_repeated_source_members():
     from cablecal.learn.schedule import member_row_weights
 

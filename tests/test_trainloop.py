@@ -33,6 +33,7 @@ def _leaves(params) -> list[np.ndarray]:
     return [np.asarray(v) for v in jax.tree.leaves(params)]
 
 
+@pytest.mark.fast
 def test_group_size_splits_evenly_over_workers():
     assert batching.group_size(40, 2) == 10
     assert batching.group_size(5, 2) == 3
@@ -44,6 +45,7 @@ def test_group_size_splits_evenly_over_workers():
     assert batching.group_size(5, 2, rows=batching.SOLO_ROWS - 1) == 3
 
 
+@pytest.mark.fast
 def test_round_robin_takes_turns_and_stops_on_an_error():
     """Generators advance one step at a time in turn (one worker: 0, 1, 2, 0, 1, 2, ...),
     give their return values in order, and an error in one stops the others."""
@@ -87,6 +89,7 @@ def test_concurrent_groups_equal_sequential_groups():
     assert np.all(h1["loss"][-1] < h1["loss"][0])  # it trains
 
 
+@pytest.mark.fast
 def test_budget_per_network_stops_its_group():
     p0, a, mk, x, y, w, lam = _problem(4)
     gd = graphdef_of(CFG)
@@ -109,6 +112,7 @@ def test_budget_per_network_stops_its_group():
     assert np.all(h["loss"][1:, :2] == h["loss"][0, :2])  # the stopped group's history repeats
 
 
+@pytest.mark.fast
 def test_partial_last_chunk_stops_at_the_budget():
     """A budget that is not a multiple of the chunk ends inside the last chunk: the networks
     equal those of one chunk of the whole budget (and differ from a longer run)."""
@@ -125,6 +129,7 @@ def test_partial_last_chunk_stops_at_the_budget():
         assert not np.allclose(partial, longer, rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.fast
 def test_lbfgs_loops_of_every_chunk_and_budget_share_one_program():
     """The L-BFGS program holds neither the chunk length nor the budget: loops of other
     lengths reuse the programs of the first (one trace, one compilation)."""
@@ -141,6 +146,7 @@ def test_lbfgs_loops_of_every_chunk_and_budget_share_one_program():
     assert after.misses == before.misses and after.hits == before.hits + 3
 
 
+@pytest.mark.fast
 def test_error_in_one_worker_stops_the_others():
     p0, a, mk, x, y, w, lam = _problem(8)
     gd = graphdef_of(CFG)
@@ -236,6 +242,7 @@ def _compare_group_and_per_network_steps(jnp, lbfgs):
     assert float(jnp.max(s2.value)) < float(jnp.max(st.value))
 
 
+@pytest.mark.fast
 def test_keep_rows_keeps_each_networks_weighted_rows_in_order():
     rng = np.random.default_rng(5)
     w = rng.integers(0, 3, size=(3, 40)).astype(np.float32)  # bootstrap-like counts, zeros
@@ -255,6 +262,7 @@ def test_keep_rows_keeps_each_networks_weighted_rows_in_order():
         )
 
 
+@pytest.mark.fast
 def test_zero_weight_rows_train_as_if_absent():
     """A network trained with fold-mask weights over all rows = the same network trained on its
     own rows alone (the loop drops the rows a network does not see)."""
@@ -279,6 +287,7 @@ def test_zero_weight_rows_train_as_if_absent():
     assert h["val_mae_mm"].shape == (3, 4)
 
 
+@pytest.mark.fast
 def test_a_later_groups_error_stops_an_earlier_running_group():
     """The error of group 1 stops group 0 at once (not when group 0 ends by itself)."""
     seen = []
@@ -299,6 +308,7 @@ def test_a_later_groups_error_stops_an_earlier_running_group():
     assert time.monotonic() - t0 < 5 and seen == [0]
 
 
+@pytest.mark.fast
 def test_rivals_stop_a_group_behind_a_weaker_regularised_one():
     """Group 1 (larger lam) stops after ``patience`` chunks behind group 0, compared after the
     same number of chunks (it waits for group 0 to get there); group 0 and another family are
