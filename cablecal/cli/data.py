@@ -8,6 +8,7 @@ from typing import Annotated, Any
 import typer
 
 from cablecal.data.decimalmark import DECIMALS
+from cablecal.data.orientation import QUATERNION_ORDERS
 from cablecal.data.registration import MODES
 from cablecal.data.textread import LAYOUTS, UNITS
 
@@ -109,6 +110,7 @@ ImportLayout = choices("ImportLayout", list(LAYOUTS))
 ImportUnits = choices("ImportUnits", UNITS)
 RegisterMode = choices("RegisterMode", MODES)
 DecimalMark = choices("DecimalMark", DECIMALS)
+QuaternionOrder = choices("QuaternionOrder", QUATERNION_ORDERS)
 
 
 def _render_import(r: dict[str, Any]) -> None:
@@ -131,6 +133,13 @@ def _render_import(r: dict[str, Any]) -> None:
     if r["outliers"]:
         out_console.print(
             f"outliers (lines): {r['outliers']}; dropped: {r['dropped']}", soft_wrap=True
+        )
+    pose = r.get("orientation")
+    if pose:
+        out_console.print(
+            f"orientation: measured {pose['measured'] or 'none'} ({pose['measured_frame']}); "
+            f"target {pose['target'] or 'none (as the robot commands)'}",
+            soft_wrap=True,
         )
     out_console.print(f"wrote {r['rows_out']} of {r['rows_in']} rows to {r['out']}")
     if r["transform_out"]:
@@ -217,6 +226,23 @@ def import_cmd(
     drop_outliers: Annotated[
         bool, typer.Option("--drop-outliers", help="Drop rows flagged by the MAD rule.")
     ] = False,
+    quaternion_order: Annotated[
+        QuaternionOrder | None,
+        typer.Option(
+            "--quaternion-order",
+            help="Order of the quaternion columns (measured_q1..q4): wxyz (scalar first) or "
+            "xyzw (scalar last); required with them, never guessed.",
+        ),
+    ] = None,
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            help="Robot config (TOML) or built-in robot name whose [platform] gives the "
+            "reflectors and tool point of reflector columns (reflector1_x..): the pose is "
+            "their rigid fit.",
+        ),
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Convert an external file (laser tracker export, spreadsheet, the paper's data) into a
@@ -242,6 +268,8 @@ def import_cmd(
         transform=transform,
         drop_outliers=drop_outliers,
         save_transform=save_transform,
+        quaternion_order=None if quaternion_order is None else quaternion_order.value,
+        config=config,
     )
     result = import_file(src, out, options)
     for w in result["warnings"]:

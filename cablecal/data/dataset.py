@@ -4,8 +4,10 @@ CSV: a header row, then one row per measurement. Required columns (robot frame, 
 ``target_x,target_y,target_z`` (the position the controller was commanded to reach) and
 ``measured_x,measured_y,measured_z`` (where the robot really was). Optional: ``payload_kg`` and
 ``cable_1..cable_n`` (commanded cable lengths, m) and ``station`` (the measurement station of
-the row: an integer or a name, letters, digits, ``_ - .``; :data:`STATION_PATTERN`). Other
-columns are ignored.
+the row: an integer or a name, letters, digits, ``_ - .``; :data:`STATION_PATTERN`) and the
+platform's orientation, rotation vectors in rad (``target_rx,target_ry,target_rz`` commanded,
+``measured_rx,measured_ry,measured_rz`` measured; :mod:`cablecal.data.orientation`), each triple
+whole or absent. Other columns are ignored.
 
 Sign convention: ``error = target - measured`` (m; reported in mm). A robot that sags below
 its target has a positive z error.
@@ -33,6 +35,7 @@ import numpy as np
 
 from cablecal import __version__
 from cablecal.atomic import atomic_write_json, atomic_write_text, sha256_bytes
+from cablecal.data.orientation import MEASURED_ROT_COLUMNS, TARGET_ROT_COLUMNS, check_rotvecs
 from cablecal.data.textcells import (
     check_positive,
     largest_abs,
@@ -102,6 +105,8 @@ class Dataset:
       source: the file it was read from ("" when built in memory).
       sha256: hash of the CSV bytes ("" when built in memory).
       station: (N,) measurement station of each row (strings), or None (one frame).
+      measured_rot_rad: (N, 3) measured platform orientation, rotation vectors (rad), or None.
+      target_rot_rad: (N, 3) commanded orientation (rad), or None (the robot's own).
     """
 
     target_m: np.ndarray
@@ -112,6 +117,8 @@ class Dataset:
     source: str = ""
     sha256: str = ""
     station: np.ndarray | None = None
+    measured_rot_rad: np.ndarray | None = None
+    target_rot_rad: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.target_m.shape[0])
@@ -131,7 +138,13 @@ class Dataset:
             payload_kg=None if self.payload_kg is None else self.payload_kg[idx],
             cables_m=None if self.cables_m is None else self.cables_m[idx],
             station=None if self.station is None else self.station[idx],
+            measured_rot_rad=_rows(self.measured_rot_rad, idx),
+            target_rot_rad=_rows(self.target_rot_rad, idx),
         )
+
+
+def _rows(a: np.ndarray | None, idx: np.ndarray) -> np.ndarray | None:
+    return None if a is None else a[idx]
 
 
 def sidecar_path(csv_path: str | os.PathLike[str]) -> Path:
@@ -168,6 +181,13 @@ def dataset_to_csv(ds: Dataset) -> str:
     if ds.cables_m is not None:
         cols += [f"cable_{i + 1}" for i in range(ds.cables_m.shape[1])]
         parts.append(ds.cables_m)
+    for names, rot in (
+        (TARGET_ROT_COLUMNS, ds.target_rot_rad),
+        (MEASURED_ROT_COLUMNS, ds.measured_rot_rad),
+    ):
+        if rot is not None:
+            cols += names
+            parts.append(np.asarray(rot).reshape(-1, 3))
     table = np.concatenate([np.asarray(p, dtype=np.float64) for p in parts], axis=1)
     labels = None if ds.station is None else check_stations("station", ds.station)
     buf = io.StringIO()
@@ -191,6 +211,12 @@ def write_dataset(path: str | os.PathLike[str], ds: Dataset, meta: dict[str, Any
     for name, arr in (("target", ds.target_m), ("measured", ds.measured_m)):
         if not np.all(np.isfinite(arr)):
             raise InputError(f"{path}: refusing to write non-finite {name} values")
+    for names, rot in (
+        (TARGET_ROT_COLUMNS, ds.target_rot_rad),
+        (MEASURED_ROT_COLUMNS, ds.measured_rot_rad),
+    ):
+        if rot is not None:
+            check_rotvecs(f"{path}: refusing to write", names, rot)
     text = dataset_to_csv(ds)
     m = dict(ds.meta if meta is None else meta)
     m.update(stamp("dataset"), rows=len(ds), sha256=sha256_bytes(text.encode()))
@@ -237,8 +263,9 @@ def _not_a_dataset(
 
 
 def _wanted_columns(src: str, header: list[str], raw: bytes, first: str) -> list[str]:
-    """The columns read, in order: the six coordinates, payload_kg if any, cable_1..cable_n;
-    ``raw`` (the file's bytes) and ``first`` (its first line) say what a file without them is."""
+    """The columns read, in order: the six coordinates, payload_kg if any, cable_1..cable_n, the
+    orientation triples present; ``raw`` (the file's bytes) and ``first`` (its first line) say
+    what a file without them is."""
     required = [*TARGET_COLUMNS, *MEASURED_COLUMNS]
     for col in required:
         if col not in header:
@@ -246,7 +273,18 @@ def _wanted_columns(src: str, header: list[str], raw: bytes, first: str) -> list
     cable_cols = []
     while f"cable_{len(cable_cols) + 1}" in header:
         cable_cols.append(f"cable_{len(cable_cols) + 1}")
-    return required + (["payload_kg"] if "payload_kg" in header else []) + cable_cols
+    rot_cols: list[str] = []
+    for triple in (TARGET_ROT_COLUMNS, MEASURED_ROT_COLUMNS):
+        given = [c for c in triple if c in header]
+        if given and len(given) < 3:
+            gone = next(c for c in triple if c not in header)
+            raise InputError(
+                f"{src}:1: column '{gone}' missing: the orientation {','.join(triple)} comes "
+                "as a whole triple or not at all"
+            )
+        rot_cols += given
+    payload = ["payload_kg"] if "payload_kg" in header else []
+    return required + payload + cable_cols + rot_cols
 
 
 def _read_sidecar(side: Path) -> dict[str, Any]:
@@ -301,7 +339,8 @@ def read_dataset(path: str | os.PathLike[str], *, check_units: bool = True) -> D
     lines = np.array([i for i, _ in data], dtype=np.int64)
     cols = dict(zip(wanted, arr.T, strict=True))
     if check_units:
-        row, col, v = largest_abs({c: a for c, a in cols.items() if c != "payload_kg"})
+        angles = ("payload_kg", *TARGET_ROT_COLUMNS, *MEASURED_ROT_COLUMNS)
+        row, col, v = largest_abs({c: a for c, a in cols.items() if c not in angles})
         if v > MAX_ABS_M:
             raise InputError(
                 f"{src}:{lines[row]}: column '{col}': {v:g} is too large for metres "
@@ -310,6 +349,11 @@ def read_dataset(path: str | os.PathLike[str], *, check_units: bool = True) -> D
     if "payload_kg" in cols:
         check_positive(src, "payload_kg", cols["payload_kg"], lines)
     cables = [c for c in wanted if c.startswith("cable_")]
+    rot = {}
+    for key, triple in (("target", TARGET_ROT_COLUMNS), ("measured", MEASURED_ROT_COLUMNS)):
+        if triple[0] in cols:
+            rot[key] = np.stack([cols[c] for c in triple], axis=1)
+            check_rotvecs(src, triple, rot[key], lines)
     station = None
     if "station" in header:
         j = header.index("station")
@@ -323,6 +367,8 @@ def read_dataset(path: str | os.PathLike[str], *, check_units: bool = True) -> D
         source=src,
         sha256=sha256_bytes(raw),
         station=station,
+        measured_rot_rad=rot.get("measured"),
+        target_rot_rad=rot.get("target"),
     )
 
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,6 +22,8 @@ from cablecal.data.dataset import MEASURED_COLUMNS, TARGET_COLUMNS, Dataset, rep
 from cablecal.data.dataset import make_meta as _make_meta
 from cablecal.data.dataset import write_dataset as _write_dataset
 from cablecal.data.importopts import ImportOptions
+from cablecal.data.importpose import describe, read_poses, required_columns
+from cablecal.data.orientation import rotate_rotvecs
 from cablecal.data.registration import (
     Transform,
     apply_transform,
@@ -65,6 +66,7 @@ class _Rows:
 
     data: Dataset
     lines: np.ndarray
+    orientation: dict[str, Any] | None = None  # how the orientations were read (sidecar)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,6 +80,11 @@ class _Fit:
     def mapped(self, data: Dataset) -> np.ndarray:
         """``data``'s measured positions in the robot frame."""
         return data.measured_m if self.T is None else apply_transform(self.T, data.measured_m)
+
+    def rotated(self, data: Dataset) -> np.ndarray | None:
+        """``data``'s measured orientations in the robot frame: ``R_robot = R_reg R_tracker``."""
+        w = data.measured_rot_rad
+        return w if self.T is None or w is None else rotate_rotvecs(self.T.rotation, w)
 
 
 def _tick(progress: ProgressFn | None, phase: str) -> None:
@@ -108,7 +115,7 @@ def _read(src: str | os.PathLike[str], o: ImportOptions) -> _Source:
     cols = dict(tab.columns)
     ptab = None
     if o.paired is not None:
-        missing = [c for c in REQUIRED if c not in cols]
+        missing = [c for c in required_columns(cols, REQUIRED) if c not in cols]
         if not missing:
             raise InputError(
                 f"{tab.src}: already has all six coordinates; no paired file is needed",
@@ -128,7 +135,7 @@ def _read(src: str | os.PathLike[str], o: ImportOptions) -> _Source:
             )
         same_stations(tab, ptab)
         cols.update(ptab.columns)
-    for c in REQUIRED:
+    for c in required_columns(cols, REQUIRED):
         if c not in cols:
             raise InputError(
                 f"{tab.src}: no column '{c}' (columns are {','.join(tab.column_map)}); "
@@ -139,11 +146,19 @@ def _read(src: str | os.PathLike[str], o: ImportOptions) -> _Source:
 
 
 def _frame(source: _Source, o: ImportOptions) -> _Rows:
-    """Targets, measured, cables and payload per row, in robot axes (Unity converted)."""
-    cols = source.columns
+    """Targets, measured, orientations, cables and payload per row, in robot axes (Unity
+    converted)."""
+    cols, src = source.columns, source.table.src
+    pose = read_poses(
+        src, cols, source.table.lines, quaternion_order=o.quaternion_order, config=o.config
+    )
     target = np.stack([cols[c] for c in TARGET_COLUMNS], axis=1)
-    measured = np.stack([cols[c] for c in MEASURED_COLUMNS], axis=1)
+    measured = pose.measured_m if pose and pose.measured_m is not None else None
+    if measured is None:
+        measured = np.stack([cols[c] for c in MEASURED_COLUMNS], axis=1)
     lay = o.preset
+    if pose and lay and lay.frame == "unity":
+        raise InputError(f"{src}: pose columns are not read in the Unity frame", param="layout")
     if lay and lay.frame == "unity":  # Unity Y-up -> robot z-up: (x, y, z)_r = (z, -x, y)_u
         target = np.stack([target[:, 2], -target[:, 0], target[:, 1]], axis=1)
         measured = np.stack([measured[:, 2], -measured[:, 0], measured[:, 1]], axis=1)
@@ -162,7 +177,11 @@ def _frame(source: _Source, o: ImportOptions) -> _Rows:
             raise InputError(f"{source.table.src} already has a station column", param="station")
         station = np.full(len(target), str(o.station))
     data = Dataset(target, measured, payload, cables, station=station)
-    return _Rows(data, source.table.lines)
+    if pose is not None:
+        data = dataclasses.replace(
+            data, measured_rot_rad=pose.measured_rot_rad, target_rot_rad=pose.target_rot_rad
+        )
+    return _Rows(data, source.table.lines, pose.provenance if pose else None)
 
 
 def _register(data: Dataset, o: ImportOptions) -> _Fit:
@@ -186,7 +205,7 @@ def _outliers(rows: _Rows, fit: _Fit, o: ImportOptions) -> tuple[_Rows, _Fit, li
         return rows, fit, flagged
     keep = np.ones(len(rows.lines), dtype=bool)
     keep[idx] = False
-    rows = _Rows(rows.data.subset(keep), rows.lines[keep])
+    rows = _Rows(rows.data.subset(keep), rows.lines[keep], rows.orientation)
     if fit.T is not None and fit.mode != "applied":  # refit on the inliers
         T = fit_transform(rows.data.target_m, rows.data.measured_m, mode=fit.mode)
         fit = dataclasses.replace(fit, T=T)
@@ -214,6 +233,7 @@ def _report(
         "repeated_targets": [[int(rows.lines[i]) for i in g] for g in groups],
         "outliers": flagged,
         "dropped": flagged if o.drop_outliers else [],
+        "orientation": describe(rows.orientation, rotated=fit.T is not None),
     }
     report["warnings"] = _warnings(report, _frame_name(fit, o), o.outlier_k)
     return report
@@ -276,6 +296,7 @@ def _sidecar(source: _Source, fit: _Fit, report: dict[str, Any], o: ImportOption
         dropped=report["dropped"],
         **({"payload_kg": float(o.payload_kg)} if o.payload_kg is not None else {}),
         **({"station": str(o.station)} if o.station is not None else {}),
+        **({"orientation": report["orientation"]} if report["orientation"] else {}),
     )
 
 
@@ -296,7 +317,12 @@ def _convert(
     meta = _sidecar(source, fit, report, o)
     tab = source.table
     data = dataclasses.replace(
-        rows.data, measured_m=fit.mapped(rows.data), meta=meta, source=tab.src, sha256=tab.sha256
+        rows.data,
+        measured_m=fit.mapped(rows.data),
+        measured_rot_rad=fit.rotated(rows.data),
+        meta=meta,
+        source=tab.src,
+        sha256=tab.sha256,
     )
     return data, report, fit.T
 
@@ -323,29 +349,6 @@ def read_external(src: str | os.PathLike[str], options: ImportOptions | None = N
     return ds
 
 
-def _check_outputs(
-    src: str | os.PathLike[str], out: str | os.PathLike[str], o: ImportOptions
-) -> Path:
-    """The destination, refused if it is no .csv or would overwrite an input."""
-    dest = Path(out)
-    if dest.suffix.lower() != ".csv":
-        raise InputError(
-            f"{dest} must end in .csv (the sidecar is the .json beside it)", param="out"
-        )
-    written = (dest.resolve(), dest.with_suffix(".json").resolve())
-    for other in (src, o.paired, o.transform):
-        if isinstance(other, str | os.PathLike) and Path(other).resolve() in written:
-            raise InputError(
-                f"{dest} (or its sidecar) would overwrite the input {other}", param="out"
-            )
-    if o.save_transform is not None and Path(o.save_transform).resolve() in written:
-        raise InputError(
-            f"{o.save_transform} clashes with the output {dest} (or its sidecar)",
-            param="save_transform",
-        )
-    return dest
-
-
 def import_file(
     src: str | os.PathLike[str],
     out: str | os.PathLike[str],
@@ -365,14 +368,15 @@ def import_file(
       The report: source, paired, rows_in, rows_out, units, decimal (the mark read), sheet
       (of a workbook, else None), layout, register, transform (dict or None), residual_mm and
       raw_error_mm (mean, max, rms, mae_axis), repeated_targets (groups of line numbers),
-      outliers, dropped (line numbers), warnings, out, sidecar, transform_out.
+      outliers, dropped (line numbers), orientation (how the orientations were read, or
+      None), warnings, out, sidecar, transform_out.
 
     Raises:
       InputError: any bad input, naming the file and line, or the option in ``param``;
         nothing is written then.
     """
     o = options or ImportOptions()
-    dest = _check_outputs(src, out, o)
+    dest = o.check_outputs(src, out)
     ds, report, T = _convert(src, o, progress)
     if o.save_transform is not None and T is None:
         raise InputError(

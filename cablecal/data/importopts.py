@@ -11,9 +11,12 @@ import dataclasses
 import math
 import os
 import re
+from pathlib import Path
 
 from cablecal.data.dataset import STATION_PATTERN
 from cablecal.data.decimalmark import DECIMALS
+from cablecal.data.orientation import QUATERNION_ORDERS
+from cablecal.data.platformfile import PlatformPoints
 from cablecal.data.registration import MODES, Transform
 from cablecal.data.textread import LAYOUTS, OUTLIER_K, Layout
 from cablecal.errors import InputError
@@ -49,6 +52,11 @@ class ImportOptions:
       outlier_k: MAD threshold (see :func:`cablecal.data.textread.mad_outliers`).
       save_transform: where :func:`cablecal.data.importing.import_file` also writes the
         transform used (fitted or applied), as JSON; None: not written.
+      quaternion_order: "wxyz" (scalar first) or "xyzw" (scalar last) of the file's quaternion
+        columns; required when it has some (never guessed).
+      config: the robot config (path or built-in name) whose ``[platform]`` gives the
+        reflectors and tool point of reflector columns, or those points
+        (:class:`cablecal.data.platformfile.PlatformPoints`).
     """
 
     layout: str | None = None
@@ -66,6 +74,8 @@ class ImportOptions:
     drop_outliers: bool = False
     outlier_k: float = OUTLIER_K
     save_transform: PathLike | None = None
+    quaternion_order: str | None = None
+    config: PlatformPoints | PathLike | None = None
 
     def __post_init__(self) -> None:
         if self.columns is not None:
@@ -103,9 +113,39 @@ class ImportOptions:
             math.isfinite(self.payload_kg) and self.payload_kg > 0
         ):
             raise InputError(f"must be > 0, got {self.payload_kg:g}", param="payload_kg")
+        if self.quaternion_order is not None and self.quaternion_order not in QUATERNION_ORDERS:
+            raise InputError(
+                f"unknown {self.quaternion_order!r}; choose wxyz or xyzw",
+                param="quaternion_order",
+            )
         if self.station is not None and not re.fullmatch(STATION_PATTERN, str(self.station)):
             raise InputError(
                 f"{self.station!r} is not a station label (an integer or a name of letters, "
                 "digits, _ - .)",
                 param="station",
             )
+
+    def check_outputs(self, src: PathLike, out: PathLike) -> Path:
+        """The destination, refused if it is no .csv or would overwrite an input.
+
+        Raises:
+          InputError: naming ``out`` or ``save_transform``.
+        """
+        o = self
+        dest = Path(out)
+        if dest.suffix.lower() != ".csv":
+            raise InputError(
+                f"{dest} must end in .csv (the sidecar is the .json beside it)", param="out"
+            )
+        written = (dest.resolve(), dest.with_suffix(".json").resolve())
+        for other in (src, o.paired, o.transform, o.config):
+            if isinstance(other, str | os.PathLike) and Path(other).resolve() in written:
+                raise InputError(
+                    f"{dest} (or its sidecar) would overwrite the input {other}", param="out"
+                )
+        if o.save_transform is not None and Path(o.save_transform).resolve() in written:
+            raise InputError(
+                f"{o.save_transform} clashes with the output {dest} (or its sidecar)",
+                param="save_transform",
+            )
+        return dest

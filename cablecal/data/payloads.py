@@ -3,8 +3,8 @@
 A row's payload comes from the ``payload_kg`` column, else from the sidecar's ``payload_kg``; a
 file that gives neither has no payload, and one whose column disagrees with its sidecar is
 refused. :func:`combine_datasets` stacks the files of a payload-aware fit after checking that
-they can share one model: the same units and frame, and no payload measured on two different
-robots (``robot_config_hash``).
+they can share one model: the same units and frame, no payload measured on two different
+robots (``robot_config_hash``), and stations and orientations in every file or in none.
 """
 
 from __future__ import annotations
@@ -160,6 +160,7 @@ def combine_datasets(datasets: list[Dataset]) -> Dataset:
             f"{bare}: no 'station' column while other files have one; give every file its "
             "station (an import with a station name)"
         )
+    rot = {key: _stacked(datasets, key) for key in ("measured_rot_rad", "target_rot_rad")}
     return Dataset(
         target_m=np.concatenate([d.target_m for d in datasets]),
         measured_m=np.concatenate([d.measured_m for d in datasets]),
@@ -173,4 +174,24 @@ def combine_datasets(datasets: list[Dataset]) -> Dataset:
         source=", ".join(d.source for d in datasets),
         sha256=joined,
         station=np.concatenate([d.station for d in datasets]) if all(with_station) else None,
+        **rot,
     )
+
+
+def _stacked(datasets: list[Dataset], key: str) -> np.ndarray | None:
+    """The orientation ``key`` of every file stacked; None when no file has it.
+
+    Raises:
+      InputError: some files have it and others not (rows would lose or invent orientations).
+    """
+    parts = [getattr(d, key) for d in datasets]
+    if all(p is None for p in parts):
+        return None
+    if any(p is None for p in parts):
+        bare = next(d.source for d, p in zip(datasets, parts, strict=True) if p is None)
+        cols = "measured_rx,ry,rz" if key.startswith("measured") else "target_rx,ry,rz"
+        raise InputError(
+            f"{bare}: no orientation columns ({cols}) while other files have them; give "
+            "every file its orientation or none"
+        )
+    return np.concatenate(parts)

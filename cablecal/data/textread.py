@@ -6,7 +6,8 @@ maps the source columns onto the dataset columns, reads a decimal comma
 (:mod:`cablecal.data.decimalmark`) and converts units (mm -> m). Nothing is silently changed:
 NaN or non-numeric cells, thousands separators, merged or empty cells of a workbook and values in
 the wrong units are refused with ``file:line`` or the cell (cells are parsed by
-:mod:`cablecal.data.textcells`, as for datasets).
+:mod:`cablecal.data.textcells`, as for datasets). Pose columns (orientations, reflectors;
+:mod:`cablecal.data.importpose`) are mapped like the others; angles are never converted.
 :func:`mad_outliers` is the outlier rule of the import reports.
 
 Presets (:data:`LAYOUTS`, the ``layout`` of an import):
@@ -34,6 +35,7 @@ import numpy as np
 from cablecal.atomic import sha256_bytes
 from cablecal.data.dataset import MAX_ABS_M, MEASURED_COLUMNS, TARGET_COLUMNS, check_stations
 from cablecal.data.decimalmark import decimal_mark, to_point
+from cablecal.data.importpose import ANGLE_COLUMNS, is_pose_column
 from cablecal.data.textcells import check_positive, largest_abs, looks_numeric, numeric_rows
 from cablecal.data.textgrid import DELIMITERS, Cells, header_names, read_cells
 from cablecal.errors import InputError
@@ -120,12 +122,12 @@ def paired_columns(
     sheet: str | None = None,
 ) -> list[str]:
     """The column map of a file of a paired import: the ``missing`` coordinates in order, or,
-    when its header has a ``station`` column, its header's names (the coordinates and the
-    station)."""
+    when its header has a ``station`` or a pose column, its header's names (the coordinates, the
+    station and the pose columns)."""
     names = header_names(paired, delimiter, sheet)
-    if not names or "station" not in names:
+    if not names or not any(n == "station" or is_pose_column(n) for n in names):
         return missing
-    return [n if n in (*missing, "station") else "skip" for n in names]
+    return [n if n in (*missing, "station") or is_pose_column(n) else "skip" for n in names]
 
 
 def same_stations(tab: TextTable, ptab: TextTable) -> None:
@@ -157,10 +159,13 @@ def _check_columns(names: list[str], where: str | None) -> None:
     for n in names:
         if n in SKIP:
             continue
-        if n not in known and not re.fullmatch(r"cable_[1-9][0-9]*", n):
-            hint = difflib.get_close_matches(n, known, n=1)
+        if n not in known and not re.fullmatch(r"cable_[1-9][0-9]*", n) and not is_pose_column(n):
+            hint = difflib.get_close_matches(n, [*known, *sorted(ANGLE_COLUMNS)], n=1)
             extra = f" (did you mean '{hint[0]}'?)" if hint else ""
-            raise refuse(f"unknown column '{n}'{extra}; use {', '.join(known)}, cable_N or skip")
+            raise refuse(
+                f"unknown column '{n}'{extra}; use {', '.join(known)}, cable_N, the pose "
+                "columns (measured_rx.., measured_q1..q4, reflectorJ_x..) or skip"
+            )
         if n in seen:
             raise refuse(f"column '{n}' given twice")
         seen.add(n)
@@ -185,7 +190,10 @@ def _column_names(
         )
     known = {*REQUIRED, "payload_kg", "station"}
     names = [c.lower() for c in first]
-    names = [n if n in known or re.fullmatch(r"cable_\d+", n) else "skip" for n in names]
+    names = [
+        n if n in known or re.fullmatch(r"cable_\d+", n) or is_pose_column(n) else "skip"
+        for n in names
+    ]
     _check_columns(names, f"{src}:{line}: header")
     return names
 
@@ -277,7 +285,7 @@ def read_text_table(
     factor = 1e-3 if units == "mm" else 1.0
     cols: dict[str, np.ndarray] = {}
     for k, (_, n) in enumerate(used):
-        cols[n] = values[:, k] if n == "payload_kg" else values[:, k] * factor
+        cols[n] = values[:, k] if n == "payload_kg" or n in ANGLE_COLUMNS else values[:, k] * factor
     _check_units(s, cols, lines, units)
     if "station" in names:  # labels, not numbers: kept as text
         j = names.index("station")
@@ -297,7 +305,7 @@ def read_text_table(
 
 
 def _check_units(src: str, cols: dict[str, np.ndarray], lines: np.ndarray, units: str) -> None:
-    lengths = {n: v for n, v in cols.items() if n != "payload_kg"}
+    lengths = {n: v for n, v in cols.items() if n != "payload_kg" and n not in ANGLE_COLUMNS}
     if lengths:
         row, name, vmax = largest_abs(lengths)
         if units == "m" and vmax > MAX_ABS_M:
