@@ -47,6 +47,7 @@ from cablecal.errors import InputError
 from cablecal.programs import stored_call, value_digest
 from cablecal.progress import ProgressFn
 from cablecal.sim import sag
+from cablecal.sim.platform_reach import platform_chunk_fn
 from cablecal.sim.robot import Randomization, Robot, command_lengths
 from cablecal.sim.statics import payload_key
 from cablecal.sim.worlds import (
@@ -190,11 +191,13 @@ class ReachResult:
         plus tracker noise when asked for), robot frame (m).
       settled: (N,) True where the world settled within ``sim.max_steps``.
       steps: (N,) simulation steps each world ran.
+      rotation_rad: (N, 3) a platform's measured orientation (rotation vector, rad), or None.
     """
 
     measured_m: np.ndarray
     settled: np.ndarray
     steps: np.ndarray
+    rotation_rad: np.ndarray | None = None
 
 
 _CACHE: dict[tuple[Any, ...], Callable[..., Any]] = {}
@@ -351,8 +354,7 @@ def reach(
       max_chunk: most worlds per compiled call (default: :func:`chunk_size`'s).
 
     Returns:
-      The measured positions, settled flags and step counts.
-
+      The measured positions (a platform's tool point and orientation), settled flags, steps.
     Raises:
       InputError: ``command_m`` is not a non-empty (N, 3) finite array, or payload <= 0.
     """
@@ -363,9 +365,15 @@ def reach(
         raise InputError(f"must be > 0 kg, got {payload_kg}", param="payload_kg")
     n = cmd.shape[0]
     chunk = chunk_size(n, max_chunk=max_chunk)
-    fn = batch_fn(robot, chunk, noise=noise, randomize_worlds=randomize_worlds, max_steps=max_steps)
+    opts = {"randomize_worlds": randomize_worlds, "max_steps": max_steps}
+    if robot.platform is not None:  # chunks of 16 worlds up: a few rows, a small program
+        chunk = min(chunk, max(16, 1 << (n - 1).bit_length()))
+        pf = platform_chunk_fn(robot, **opts)
+        fn = lambda k, i, c, p: pf(k, i, c, p, np.float32(noise))  # noqa: E731
+    else:
+        fn = batch_fn(robot, chunk, noise=noise, **opts)
     key = payload_key(seed, payload_kg)
-    outs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    outs: list[list[np.ndarray]] = []
     unsettled = 0
     chunks = -(-n // chunk)
     if progress is not None:
@@ -378,14 +386,15 @@ def reach(
         index = np.arange(start, start + chunk, dtype=np.int32)
         res = fn(key, index, part.astype(np.float32), np.float32(payload_kg))
         wait_ready(res)
-        m, ok, st = (np.asarray(v)[: chunk - pad] for v in res)
-        outs.append((m, ok, st))
-        unsettled += int(np.sum(~ok))
+        outs.append([np.asarray(v)[: chunk - pad] for v in res])
+        unsettled += int(np.sum(~outs[-1][-2]))
         if progress is not None:
             step = f"{min(i + 2, chunks)}/{chunks}"
             progress(min(start + chunk, n), n, {"chunk": step, "unsettled": unsettled})
+    cols = [np.concatenate(c) for c in zip(*outs, strict=True)]
     return ReachResult(
-        measured_m=np.concatenate([o[0] for o in outs]).astype(np.float64),
-        settled=np.concatenate([o[1] for o in outs]).astype(bool),
-        steps=np.concatenate([o[2] for o in outs]).astype(np.int64),
+        measured_m=cols[0].astype(np.float64),
+        settled=cols[-2].astype(bool),
+        steps=cols[-1].astype(np.int64),
+        rotation_rad=cols[1].astype(np.float64) if len(cols) == 4 else None,
     )

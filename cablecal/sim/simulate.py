@@ -80,6 +80,7 @@ def _write_payload(path: Path, p: float, targets, cables, res, meta, max_steps: 
             measured_m=res.measured_m[ok],
             payload_kg=np.full(int(ok.sum()), p),
             cables_m=cables[ok],
+            measured_rot_rad=None if res.rotation_rad is None else res.rotation_rad[ok],
         )
         written = write_dataset(path, ds, meta)
     return {

@@ -1,0 +1,155 @@
+"""Where a platform robot comes to rest for its commands: the worlds, the MJX settle, the tracker.
+
+The platform counterpart of the point mass's compiled settle in :mod:`cablecal.sim.settle`
+(whose :func:`~cablecal.sim.settle.reach` calls :func:`platform_reach` for a robot with a
+``[platform]``). World i is the true robot (anchors, winches, EA and payload drawn by
+:func:`cablecal.sim.worlds.draw_worlds` from ``fold_in(key, i)``, exactly as for the point mass;
+the true platform: nominal + ``attachment_offset_m``, ``com_offset_m``, ``tool_offset_m``)
+holding the lengths the controller commands (:func:`cablecal.sim.robot.command_lengths`: the
+platform IK, or the point-mass lengths where ``controller_attachments`` is off). It settles from
+the commanded pose (:func:`cablecal.sim.platform_settle.platform_settle`); the tracker reads the
+true tool point ``r + R t`` with the point mass's noise (``noise_base_m + noise_per_m *
+distance``) and, where the platform has >= 3 reflectors, the orientation with the noise a rigid
+fit of those reflectors has: ``sigma / baseline`` per axis (rad), ``baseline`` the reflectors' RMS
+distance from their centroid.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cablecal.programs import value_digest
+from cablecal.rotation import exp_rotvec, log_rotation
+from cablecal.sim.platform import commanded_pose, mass_properties
+from cablecal.sim.platform_oracle import equilibrium, platform_statics
+from cablecal.sim.platform_settle import combined_inertia, platform_model, platform_settle
+from cablecal.sim.robot import Randomization, Robot, command_lengths
+from cablecal.sim.statics import payload_key
+from cablecal.sim.worlds import draw_worlds, rest_lengths
+
+__all__ = ["reflector_baseline_m", "platform_chunk_fn", "platform_oracle_reach"]
+
+_CACHE: dict[tuple[Any, ...], Callable[..., Any]] = {}
+
+
+def reflector_baseline_m(robot: Robot) -> float:
+    """RMS distance (m) of the platform's reflectors from their centroid; 0 without >= 3."""
+    refl = np.asarray(robot.platform.reflectors_m, dtype=np.float64).reshape(-1, 3)
+    if len(refl) < 3:
+        return 0.0
+    return float(np.sqrt(np.mean(np.sum((refl - refl.mean(axis=0)) ** 2, axis=1))))
+
+
+def _chunk_program(robot: Robot, randomize_worlds: bool, max_steps: int | None) -> Callable:
+    """The jitted ``f(key, index, command, payload, noise_scale)`` of one chunk of worlds."""
+    model = platform_model(robot)
+    nominal = robot if randomize_worlds else robot.replace(randomization=Randomization())
+    plat = robot.platform.true()
+    f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+    tool = f32(plat.tool_m)
+    baseline = reflector_baseline_m(robot)
+    rot_per_m = 1.0 / baseline if baseline > 0 else 0.0  # no reflectors: no orientation noise
+
+    def chunk(key, index, command, payload, noise_scale):
+        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(index)
+        pair = jax.vmap(jax.random.split)(keys)
+        world = draw_worlds(nominal, pair[:, 0], payload)
+        rest, _ = rest_lengths(world, command_lengths(robot, command))
+        mass, com = jax.vmap(lambda m: mass_properties(plat, m))(world.mass_kg)
+        inertia = combined_inertia(plat, payload)
+        r0, rot0 = commanded_pose(robot.platform, command)
+        out = platform_settle(
+            robot,
+            model,
+            world.anchors_m,
+            rest,
+            world.ea_n,
+            f32(mass),
+            f32(com),
+            attachments_m=f32(plat.attachments_m),
+            r0_m=f32(r0),
+            rot0=f32(rot0),
+            inertia_kg_m2=f32(inertia),
+            max_steps=max_steps,
+        )
+        point = out.r_m + jnp.einsum("bij,j->bi", out.rot, tool)
+        dist = jnp.linalg.norm(point - f32(robot.tracker_m), axis=-1)
+        sigma = f32(robot.noise_base_m) + f32(robot.noise_per_m) * dist
+        z = jax.vmap(lambda k: jax.random.normal(k, (6,)))(pair[:, 1])
+        measured = point + (noise_scale * sigma)[:, None] * z[:, :3]
+        w_noise = (noise_scale * sigma * rot_per_m)[:, None] * z[:, 3:]
+        rot = jnp.einsum("bij,bjk->bik", exp_rotvec(w_noise), out.rot)
+        return measured, log_rotation(rot), out.settled, out.steps
+
+    return jax.jit(chunk)
+
+
+def platform_chunk_fn(
+    robot: Robot, *, randomize_worlds: bool, max_steps: int | None
+) -> Callable[..., tuple[jax.Array, ...]]:
+    """The compiled chunk program of a platform robot (kept per robot value and options).
+
+    Returns:
+      ``f(key, index (C,), command (C, 3) float32, payload float32, noise_scale float32)`` ->
+      ``(measured tool point (C, 3) m, measured orientation (C, 3) rotation vector rad,
+      settled (C,), steps (C,))``.
+    """
+    if robot.platform is None:
+        raise ValueError("platform_chunk_fn needs a robot with a [platform]")
+    cache_key = (value_digest(robot), randomize_worlds, max_steps)
+    fn = _CACHE.get(cache_key)
+    if fn is None:
+        fn = _CACHE[cache_key] = _chunk_program(robot, randomize_worlds, max_steps)
+    return fn
+
+
+def platform_oracle_reach(
+    robot: Robot,
+    command_m: np.ndarray,
+    payload_kg: float,
+    *,
+    seed: int = 0,
+    randomize_worlds: bool = True,
+    iterations: int = 60,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The exact static rest of the worlds :func:`cablecal.sim.settle.reach` simulates (no
+    noise): the float64 oracle (:func:`cablecal.sim.platform_oracle.equilibrium`, the exact
+    pulley law, no frozen exits) for the same world draws. The draws and the commanded lengths
+    are float32 as in the settle; the solve runs in float64 (``jax.enable_x64`` inside).
+
+    Returns:
+      ``(tool point (N, 3) m, orientation (N, 3) rotation vector rad)``, float64.
+    """
+    nominal = robot if randomize_worlds else robot.replace(randomization=Randomization())
+    plat = robot.platform.true()
+    with jax.enable_x64(False):
+        key = payload_key(seed, payload_kg)
+        cmd = jnp.asarray(command_m, jnp.float32)
+        keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(key, i))[0])(
+            jnp.arange(cmd.shape[0], dtype=jnp.int32)
+        )
+        world = draw_worlds(nominal, keys, jnp.float32(payload_kg))
+        rest, _ = rest_lengths(world, command_lengths(robot, cmd))
+        args = [np.asarray(v, np.float64) for v in (world.anchors_m, rest, world.ea_n)]
+        args += [np.asarray(world.mass_kg, np.float64), np.asarray(cmd, np.float64)]
+    radius = float(np.asarray(robot.pulley_radius_m))
+    # fresh float64 copies: JAX keeps the constants it lowered from a NumPy array, and the same
+    # arrays lowered in float32 by the settle came back as float32 inside this float64 program
+    plat = jax.tree_util.tree_map(lambda v: np.array(v, dtype=np.float64), plat)
+    with jax.enable_x64(True):
+        f64 = lambda v: jnp.asarray(v, jnp.float64)  # noqa: E731
+
+        def one(anchors, rest_m, ea, m, x):
+            r, rot = commanded_pose(plat, x)
+            total, com = mass_properties(plat, m)
+            s = platform_statics(anchors, rest_m, ea, f64(plat.attachments_m), com, total, radius)
+            r, rot = equilibrium(r, rot, s, pulley=radius > 0, iterations=iterations)
+            return r + rot @ f64(plat.tool_m), log_rotation(rot)
+
+        tool, w = jax.jit(jax.vmap(one))(*map(f64, args))
+    return np.asarray(tool, np.float64), np.asarray(w, np.float64)
