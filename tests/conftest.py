@@ -10,6 +10,40 @@ import pytest
 
 from cablecal.jaxcache import enable_compile_cache
 
+# Each pytest-xdist worker runs on a CPU of its own (when there are no more workers than CPUs):
+# two workers whose XLA:CPU pools both spanned both cores ran 13 % longer (4 fit-heavy files,
+# 104-109 s against 91-94 s, user CPU -15 %). Set before JAX starts, so each worker's pool
+# has one thread; the machine's CPUs stay in CABLECAL_TEST_ALL_CPUS for the tests that need
+# them (`machine_cpus`, `all_cpus_in_child`). CABLECAL_TEST_PIN=0 turns it off.
+ALL_CPUS_ENV = "CABLECAL_TEST_ALL_CPUS"
+_WORKER = os.environ.get("PYTEST_XDIST_WORKER", "")
+if (
+    hasattr(os, "sched_setaffinity")
+    and _WORKER.startswith("gw")
+    and os.environ.get("CABLECAL_TEST_PIN", "1") != "0"
+):
+    _CPUS = sorted(os.sched_getaffinity(0))
+    if 2 <= int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) <= len(_CPUS):
+        os.environ.setdefault(ALL_CPUS_ENV, ",".join(map(str, _CPUS)))
+        os.sched_setaffinity(0, {_CPUS[int(_WORKER[2:]) % len(_CPUS)]})
+
+
+def machine_cpus() -> list[int]:
+    """The CPUs this run may use (a pinned worker's own affinity is one of them)."""
+    if os.environ.get(ALL_CPUS_ENV):
+        return [int(c) for c in os.environ[ALL_CPUS_ENV].split(",")]
+    if hasattr(os, "sched_getaffinity"):
+        return sorted(os.sched_getaffinity(0))
+    return list(range(os.cpu_count() or 1))
+
+
+def all_cpus_in_child() -> None:
+    """``preexec_fn`` of a subprocess that must start with every CPU of the run (not the
+    pinned worker's one)."""
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, machine_cpus())
+
+
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("SOURCE_DATE_EPOCH", "1765000000")
 # The CLI's persistent JAX compile cache goes to a per-run folder, never to the user's home;

@@ -23,9 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from cablecal.threads import available_cpus
-
-from .conftest import ROOT
+from .conftest import ROOT, all_cpus_in_child, machine_cpus
 from .test_signals import _env
 
 CONFIG = str(ROOT / "configs" / "default.toml")
@@ -84,7 +82,7 @@ def test_one_chunk_of_32k_worlds_does_not_deadlock(tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["n"] == WORLDS and got["finite"] and got["settled"] > 0.99
-    here = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+    here = len(machine_cpus())
     assert got["cpus"] >= min(2, here)  # the default pool: every core (2 threads or more)
 
 
@@ -99,14 +97,19 @@ SIMULATE = (
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
-@pytest.mark.skipif(available_cpus() < 2, reason="spots the device call by XLA's pool threads")
+@pytest.mark.skipif(len(machine_cpus()) < 2, reason="spots the device call by XLA's pool threads")
 def test_sigterm_during_simulate_device_call(tmp_path):
     """SIGTERM while ``simulate`` runs a settle chunk: exit 143 within 2 s, no output."""
     out = tmp_path / "d"
     cmd = [sys.executable, "-c", SIMULATE, "simulate", "--config", CONFIG]
     cmd += ["--payload", "33", "--samples", str(16 * CHUNK), "--seed", "5", "--out", str(out)]
     proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env(), cwd=tmp_path
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=_env(),
+        cwd=tmp_path,
+        preexec_fn=all_cpus_in_child,  # XLA's pool threads: the default pool of every core
     )
     try:
         t_start = time.monotonic()

@@ -15,10 +15,10 @@ from cablecal.data.dataset import make_meta, write_dataset
 from cablecal.errors import InputError
 from cablecal.threads import THREADS_ENV, available_cpus, limit_cpu_threads, threads_from_env
 
-from .conftest import payload_field
+from .conftest import all_cpus_in_child, machine_cpus, payload_field
 
 MULTI = pytest.mark.skipif(
-    not hasattr(os, "sched_setaffinity") or available_cpus() < 2,
+    not hasattr(os, "sched_setaffinity") or len(machine_cpus()) < 2,
     reason="needs CPU affinity control and at least 2 CPUs",
 )
 
@@ -51,15 +51,31 @@ def test_negative_refused():
         limit_cpu_threads(-2)
 
 
-@pytest.mark.fast
 @MULTI
 def test_refused_once_jax_has_started():
-    import jax.numpy as jnp
-
-    jnp.ones(2).block_until_ready()  # the backend is running in this test process
-    with pytest.raises(InputError, match="already started"):
-        limit_cpu_threads(1)
-    assert available_cpus() >= 2  # nothing was changed
+    """In a process on every core (a pinned test worker has one, where any limit is a no-op)."""
+    code = (
+        "import os\n"
+        "import jax.numpy as jnp\n"
+        "from cablecal.errors import InputError\n"
+        "from cablecal.threads import available_cpus, limit_cpu_threads\n"
+        "before = available_cpus()\n"
+        "jnp.ones(2).block_until_ready()\n"
+        "try:\n"
+        "    limit_cpu_threads(1)\n"
+        "except InputError as exc:\n"
+        "    said = 'refused' if 'already started' in str(exc) else str(exc)\n"
+        "    print(said, available_cpus() == before)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
+        preexec_fn=all_cpus_in_child,
+    )
+    assert out.stdout.split() == ["refused", "True"], out.stdout + out.stderr
 
 
 @pytest.mark.fast
@@ -81,7 +97,12 @@ def test_subprocess_runs_on_one_core():
         "print(n, len(os.sched_getaffinity(0)), v)\n"
     )
     out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
+        preexec_fn=all_cpus_in_child,  # start on every core, as a user's shell does
     )
     assert out.stdout.split() == ["1", "1", "45.0"]
 
@@ -99,6 +120,7 @@ def test_cli_fit_with_threads_env(tmp_path):
         text=True,
         env=env,
         timeout=300,
+        preexec_fn=all_cpus_in_child,
     )
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout)
