@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,7 @@ from cablecal.jaxcache import enable_compile_cache
 # two workers whose XLA:CPU pools both spanned both cores ran 13 % longer (4 fit-heavy files,
 # 104-109 s against 91-94 s, user CPU -15 %). Set before JAX starts, so each worker's pool
 # has one thread; the machine's CPUs stay in CABLECAL_TEST_ALL_CPUS for the tests that need
-# them (`machine_cpus`, `all_cpus_in_child`). CABLECAL_TEST_PIN=0 turns it off.
+# them (`machine_cpus`, `on_all_cpus`). CABLECAL_TEST_PIN=0 turns it off.
 ALL_CPUS_ENV = "CABLECAL_TEST_ALL_CPUS"
 _WORKER = os.environ.get("PYTEST_XDIST_WORKER", "")
 if (
@@ -37,11 +38,13 @@ def machine_cpus() -> list[int]:
     return list(range(os.cpu_count() or 1))
 
 
-def all_cpus_in_child() -> None:
-    """``preexec_fn`` of a subprocess that must start with every CPU of the run (not the
-    pinned worker's one)."""
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, machine_cpus())
+def on_all_cpus(cmd: list[str]) -> list[str]:
+    """``cmd`` run on every CPU of the run, not the pinned worker's one (``taskset``; a
+    ``preexec_fn`` would fork the multithreaded JAX process without exec)."""
+    taskset = shutil.which("taskset")
+    if taskset is None or not os.environ.get(ALL_CPUS_ENV):
+        return cmd
+    return [taskset, "-c", os.environ[ALL_CPUS_ENV], *cmd]
 
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from .conftest import ROOT, all_cpus_in_child, machine_cpus
+from .conftest import ROOT, machine_cpus, on_all_cpus
 from .test_signals import _env
 
 CONFIG = str(ROOT / "configs" / "default.toml")
@@ -103,13 +103,8 @@ def test_sigterm_during_simulate_device_call(tmp_path):
     out = tmp_path / "d"
     cmd = [sys.executable, "-c", SIMULATE, "simulate", "--config", CONFIG]
     cmd += ["--payload", "33", "--samples", str(16 * CHUNK), "--seed", "5", "--out", str(out)]
-    proc = subprocess.Popen(
-        cmd,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        env=_env(),
-        cwd=tmp_path,
-        preexec_fn=all_cpus_in_child,  # XLA's pool threads: the default pool of every core
+    proc = subprocess.Popen(  # XLA's pool threads: the default pool of every core
+        on_all_cpus(cmd), stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env(), cwd=tmp_path
     )
     try:
         t_start = time.monotonic()

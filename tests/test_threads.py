@@ -15,7 +15,7 @@ from cablecal.data.dataset import make_meta, write_dataset
 from cablecal.errors import InputError
 from cablecal.threads import THREADS_ENV, available_cpus, limit_cpu_threads, threads_from_env
 
-from .conftest import all_cpus_in_child, machine_cpus, payload_field
+from .conftest import machine_cpus, on_all_cpus, payload_field
 
 MULTI = pytest.mark.skipif(
     not hasattr(os, "sched_setaffinity") or len(machine_cpus()) < 2,
@@ -68,12 +68,11 @@ def test_refused_once_jax_has_started():
         "    print(said, available_cpus() == before)\n"
     )
     out = subprocess.run(
-        [sys.executable, "-c", code],
+        on_all_cpus([sys.executable, "-c", code]),
         capture_output=True,
         text=True,
         check=True,
         timeout=120,
-        preexec_fn=all_cpus_in_child,
     )
     assert out.stdout.split() == ["refused", "True"], out.stdout + out.stderr
 
@@ -97,12 +96,11 @@ def test_subprocess_runs_on_one_core():
         "print(n, len(os.sched_getaffinity(0)), v)\n"
     )
     out = subprocess.run(
-        [sys.executable, "-c", code],
+        on_all_cpus([sys.executable, "-c", code]),  # start on every core, as a shell does
         capture_output=True,
         text=True,
         check=True,
         timeout=120,
-        preexec_fn=all_cpus_in_child,  # start on every core, as a user's shell does
     )
     assert out.stdout.split() == ["1", "1", "45.0"]
 
@@ -114,13 +112,14 @@ def test_cli_fit_with_threads_env(tmp_path):
     write_dataset(data, payload_field(40, 17.0, seed=3), make_meta(payload_kg=17.0))
     env = dict(os.environ, **{THREADS_ENV: "1", "CABLECAL_JAX_CACHE": "0"})
     out = subprocess.run(
-        [sys.executable, "-m", "cablecal.cli", "fit", str(data), "--out", str(tmp_path / "m")]
-        + ["--epochs", "20", "--l2", "0.01", "--hidden", "8,8", "--ensemble", "1", "--json"],
+        on_all_cpus(
+            [sys.executable, "-m", "cablecal.cli", "fit", str(data), "--out", str(tmp_path / "m")]
+            + ["--epochs", "20", "--l2", "0.01", "--hidden", "8,8", "--ensemble", "1", "--json"]
+        ),
         capture_output=True,
         text=True,
         env=env,
         timeout=300,
-        preexec_fn=all_cpus_in_child,
     )
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout)
