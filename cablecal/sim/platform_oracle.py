@@ -51,6 +51,11 @@ MAX_STEP_M = 0.25
 """Trust region of one Newton step, translation (m)."""
 MAX_STEP_RAD = 0.5
 """Trust region of one Newton step, rotation (rad)."""
+STEP_TOL = 1e-13
+""":func:`equilibrium` stops once a step moves the pose by less than this (m + rad, float64):
+converged to rounding (Newton's steps shrink quadratically)."""
+STEP_TOL_F32 = 1e-7
+"""The same in float32."""
 
 
 @struct.dataclass
@@ -222,16 +227,25 @@ def equilibrium(
       rot0: (3, 3) start orientation.
       s: the cables and mass properties.
       pulley, sag, cable_iterations: as in :func:`generalized_force`.
-      iterations: Newton steps.
+      iterations: most Newton steps (fewer where a step moves the pose by less than
+        :data:`STEP_TOL`; under ``vmap`` the batch runs as long as its slowest world).
 
     Returns:
       ``(r, rot)``: the rest origin (3,) (m) and orientation (3, 3).
     """
     kw = {"pulley": pulley, "sag": sag, "cable_iterations": cable_iterations}
+    tol = STEP_TOL if r0_m.dtype == jnp.float64 else STEP_TOL_F32
 
-    def body(pose, _):
-        r, rot = newton_step(pose[0], pose[1], s, **kw)
-        return (r, rot), None
+    def more(state):
+        i, _, _, step = state
+        return (i < iterations) & (step > tol)
 
-    (r, rot), _ = jax.lax.scan(body, (r0_m, rot0), None, length=iterations)
+    def body(state):
+        i, r, rot, _ = state
+        r_new, rot_new = newton_step(r, rot, s, **kw)
+        step = jnp.linalg.norm(r_new - r) + jnp.linalg.norm(rot_new - rot)
+        return i + 1, r_new, rot_new, step
+
+    start = (jnp.int32(0), r0_m, rot0, jnp.asarray(jnp.inf, r0_m.dtype))
+    _, r, rot, _ = jax.lax.while_loop(more, body, start)
     return r, rot
