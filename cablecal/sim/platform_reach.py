@@ -90,22 +90,28 @@ def _chunk_program(robot: Robot, randomize_worlds: bool, max_steps: int | None) 
 
 
 def platform_chunk_fn(
-    robot: Robot, *, randomize_worlds: bool, max_steps: int | None
+    robot: Robot, *, noise: bool, randomize_worlds: bool, max_steps: int | None
 ) -> Callable[..., tuple[jax.Array, ...]]:
     """The compiled chunk program of a platform robot (kept per robot value and options).
 
+    Args:
+      robot: a robot with a ``[platform]``.
+      noise: add the tracker's noise.
+      randomize_worlds: apply the ``[randomize]`` spreads.
+      max_steps: override of ``sim.max_steps``.
+
     Returns:
-      ``f(key, index (C,), command (C, 3) float32, payload float32, noise_scale float32)`` ->
-      ``(measured tool point (C, 3) m, measured orientation (C, 3) rotation vector rad,
-      settled (C,), steps (C,))``.
+      ``f(key, index (C,), command (C, 3) float32, payload float32)`` -> ``(measured tool point
+      (C, 3) m, measured orientation (C, 3) rotation vector rad, settled (C,), steps (C,))``.
     """
     if robot.platform is None:
         raise ValueError("platform_chunk_fn needs a robot with a [platform]")
     cache_key = (value_digest(robot), randomize_worlds, max_steps)
-    fn = _CACHE.get(cache_key)
-    if fn is None:
-        fn = _CACHE[cache_key] = _chunk_program(robot, randomize_worlds, max_steps)
-    return fn
+    program = _CACHE.get(cache_key)
+    if program is None:
+        program = _CACHE[cache_key] = _chunk_program(robot, randomize_worlds, max_steps)
+    scale = np.float32(1.0 if noise else 0.0)
+    return lambda key, index, command, payload: program(key, index, command, payload, scale)
 
 
 def platform_oracle_reach(

@@ -355,6 +355,7 @@ def reach(
 
     Returns:
       The measured positions (a platform's tool point and orientation), settled flags, steps.
+
     Raises:
       InputError: ``command_m`` is not a non-empty (N, 3) finite array, or payload <= 0.
     """
@@ -368,8 +369,7 @@ def reach(
     opts = {"randomize_worlds": randomize_worlds, "max_steps": max_steps}
     if robot.platform is not None:  # chunks of 16 worlds up: a few rows, a small program
         chunk = min(chunk, max(16, 1 << (n - 1).bit_length()))
-        pf = platform_chunk_fn(robot, **opts)
-        fn = lambda k, i, c, p: pf(k, i, c, p, np.float32(noise))  # noqa: E731
+        fn = platform_chunk_fn(robot, noise=noise, **opts)
     else:
         fn = batch_fn(robot, chunk, noise=noise, **opts)
     key = payload_key(seed, payload_kg)
