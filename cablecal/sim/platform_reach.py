@@ -30,7 +30,7 @@ from cablecal.sim.platform_oracle import equilibrium, platform_statics
 from cablecal.sim.platform_settle import combined_inertia, platform_model, platform_settle
 from cablecal.sim.robot import Randomization, Robot, command_lengths
 from cablecal.sim.statics import payload_key
-from cablecal.sim.worlds import draw_worlds, rest_lengths
+from cablecal.sim.worlds import draw_worlds, oracle_worlds, rest_lengths
 
 __all__ = ["reflector_baseline_m", "platform_chunk_fn", "platform_oracle_reach"]
 
@@ -131,16 +131,10 @@ def platform_oracle_reach(
     Returns:
       ``(tool point (N, 3) m, orientation (N, 3) rotation vector rad)``, float64.
     """
-    nominal = robot if randomize_worlds else robot.replace(randomization=Randomization())
     plat = robot.platform.true()
-    with jax.enable_x64(False):
+    with jax.enable_x64(False):  # the settle's own world draws (float32)
         key = payload_key(seed, payload_kg)
-        cmd = jnp.asarray(command_m, jnp.float32)
-        keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(key, i))[0])(
-            jnp.arange(cmd.shape[0], dtype=jnp.int32)
-        )
-        world = draw_worlds(nominal, keys, jnp.float32(payload_kg))
-        rest, _ = rest_lengths(world, command_lengths(robot, cmd))
+        cmd, world, rest, _ = oracle_worlds(robot, command_m, payload_kg, key, randomize_worlds)
         args = [np.asarray(v, np.float64) for v in (world.anchors_m, rest, world.ea_n)]
         args += [np.asarray(world.mass_kg, np.float64), np.asarray(cmd, np.float64)]
     radius = float(np.asarray(robot.pulley_radius_m))
