@@ -17,7 +17,14 @@ group                         size   meaning                                    
 ``weight_n_per_m``            1      cable weight offset (N/m); weight kept >= 0       0.5
 ``frame``                     6      tracker -> robot correction: rotation vector      flat
                                      (rad), translation (m)
+``attachment_m``              n x 3  platform attachment point offsets (m)             0.01
+``com_m``                     3      the platform's centre of mass offset (m)          0.01
+``tool_m``                    3      tool point offset (m)                             0.01
 ============================  =====  ================================================  =========
+
+The last three (:data:`cablecal.models.platform_physics.PLATFORM_GROUPS`, platform frame) exist
+only for a robot with a ``[platform]``, after ``frame``; there the attachment offsets' rigid
+motion is projected out (:func:`deviations_of`: the platform frame is the attachment points').
 
 With measurement stations (:mod:`cablecal.identify.stations`) the ``frame`` group is held and
 ``station_frame`` (S x 7, flat) gives each of the S stations its own frame: rotation vector
@@ -33,11 +40,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
 
 from cablecal.errors import InputError
+from cablecal.models.platform_physics import PLATFORM_GROUPS, PlatformNominal
 
 __all__ = [
     "GROUPS",
@@ -50,6 +59,7 @@ __all__ = [
     "parse_fix",
     "parse_priors",
     "make_layout",
+    "deviations_of",
 ]
 
 GROUPS = (
@@ -73,6 +83,9 @@ DEFAULT_PRIORS = {
     "pulley_radius_m": 0.01,
     "weight_n_per_m": 0.5,
     "frame": math.inf,
+    "attachment_m": 0.01,
+    "com_m": 0.01,
+    "tool_m": 0.01,
 }
 """Expected spreads (1 sigma) of the deviations from nominal, in each group's unit."""
 FLAT_SCALES = {"frame": (1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3), "station_frame": (1e-3,) * 7}
@@ -87,6 +100,9 @@ UNITS = {
     "pulley_radius_m": "m",
     "weight_n_per_m": "N/m",
     "frame": "rad|m",
+    "attachment_m": "m",
+    "com_m": "m",
+    "tool_m": "m",
 }
 LOWER_BOUNDED = ("pulley_radius_m", "weight_n_per_m")
 """Groups whose *value* (nominal + deviation) must stay >= 0 (projected after each step)."""
@@ -97,14 +113,16 @@ def _alias(name: str, param: str) -> str:
     ``winch_curve``, ``weight`` ...; an unknown one is refused naming ``param`` (the argument
     that gave it)."""
     name = name.strip()
-    if name in GROUPS:
+    if name in GROUPS + PLATFORM_GROUPS:
         return name
-    for g in GROUPS:
+    for g in GROUPS + PLATFORM_GROUPS:
         parts = g.split("_")
         if g.rsplit("_", 1)[0] == name or parts[0] == name or parts[1:2] == [name]:
             return g
     raise InputError(
-        f"unknown parameter group {name!r}; groups are {', '.join(GROUPS)}", param=param
+        f"unknown parameter group {name!r}; groups are {', '.join(GROUPS)} (and on a "
+        f"platform robot {', '.join(PLATFORM_GROUPS)})",
+        param=param,
     )
 
 
@@ -191,9 +209,11 @@ class Layout:
         return unflatten(self.shapes, full)
 
 
-def group_shapes(n_cables: int, n_stations: int = 0) -> dict[str, tuple[int, ...]]:
-    """Group -> shape of its deviation array, in the flat vector's order (:data:`GROUPS`, then
-    ``station_frame`` (S, 7) with ``n_stations`` S > 0)."""
+def group_shapes(
+    n_cables: int, n_stations: int = 0, platform: bool = False
+) -> dict[str, tuple[int, ...]]:
+    """Group -> shape of its deviation array, in the flat vector's order (:data:`GROUPS`, the
+    platform groups where ``platform``, then ``station_frame`` (S, 7) with ``n_stations`` S > 0)."""
     n = n_cables
     shapes = {
         "anchor_m": (n, 3),
@@ -207,9 +227,25 @@ def group_shapes(n_cables: int, n_stations: int = 0) -> dict[str, tuple[int, ...
         "frame": (6,),
     }
     assert tuple(shapes) == GROUPS
+    if platform:
+        shapes |= {"attachment_m": (n, 3), "com_m": (3,), "tool_m": (3,)}
     if n_stations:
         shapes["station_frame"] = (n_stations, 7)
     return shapes
+
+
+def deviations_of(
+    nom: Any, n_cables: int, full: jnp.ndarray, n_stations: int = 0
+) -> dict[str, jnp.ndarray]:
+    """Group -> deviation array of the (P,) full vector for the nominal values ``nom``; on a
+    platform (:class:`~cablecal.models.platform_physics.PlatformNominal`) the attachment and tool
+    offsets with the attachments' rigid motion taken away (``nom.gauge``)."""
+    platform = isinstance(nom, PlatformNominal)
+    dev = unflatten(group_shapes(n_cables, n_stations, platform), full)
+    if platform:
+        flat = nom.gauge @ jnp.concatenate([dev["attachment_m"].reshape(-1), dev["tool_m"]])
+        dev["attachment_m"], dev["tool_m"] = flat[:-3].reshape(-1, 3), flat[-3:]
+    return dev
 
 
 def unflatten(shapes: dict[str, tuple[int, ...]], full: jnp.ndarray) -> dict[str, jnp.ndarray]:
@@ -229,12 +265,13 @@ def make_layout(
     stations: tuple[str, ...] = (),
     free_scale: bool = False,
     default_station: str | None = None,
+    platform: bool = False,
 ) -> Layout:
     """The layout for ``n_cables`` cables with ``fix`` groups held and ``priors`` spreads;
     with ``stations`` (labels, two or more) one frame per station instead of ``frame``, with
     its scale free when ``free_scale`` (but the ``default_station``'s: the tracker is metric,
-    the other stations' scales are relative to it)."""
-    shapes = group_shapes(n_cables, len(stations))
+    the other stations' scales are relative to it); ``platform``: with the platform groups."""
+    shapes = group_shapes(n_cables, len(stations), platform)
     names, groups, scale, prior = [], [], [], []
     for g, shape in shapes.items():
         if g == "anchor_m":
@@ -243,6 +280,10 @@ def make_layout(
             labels = [f"{g}[{i}]" for i in range(n_cables)]
         elif g == "attach_offset_m":
             labels = [f"attach_offset_m.{ax}" for ax in "xyz"]
+        elif g == "attachment_m":
+            labels = [f"attachment_m[{i}].{ax}" for i in range(n_cables) for ax in "xyz"]
+        elif g in ("com_m", "tool_m"):
+            labels = [f"{g}.{ax}" for ax in "xyz"]
         elif g == "frame":
             labels = [f"frame.{k}" for k in ("rx", "ry", "rz", "tx", "ty", "tz")]
         elif g == "station_frame":

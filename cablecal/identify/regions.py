@@ -340,8 +340,9 @@ def identify_regions(
     if kind == "auto":  # by the search's CV: one joint identification instead of two
         kind = min(info["proxy_frame_mm"], key=info["proxy_frame_mm"].get)
     lay = make_layout(
-        robot.n_cables, fixed, prior, start.labels, kind == "similarity", start.default
-    )
+        robot.n_cables, fixed, prior, start.labels, kind == "similarity", start.default,
+        platform=robot.platform is not None,
+    )  # fmt: skip
     # each solve from its one-frame counterpart
     warm = (one_layout, one_run.full, one_run.fold_full)
 

@@ -31,7 +31,7 @@ import numpy as np
 
 from cablecal.data.registration import register
 from cablecal.errors import InputError
-from cablecal.identify.params import group_shapes, unflatten
+from cablecal.identify.params import deviations_of
 from cablecal.models.frames import rotation_matrix
 from cablecal.models.physics import Physics, reached
 
@@ -186,7 +186,7 @@ def _mapped(sf: jax.Array, start: tuple, measured: jax.Array) -> jax.Array:
 def station_residual(z, base, idx, scale, n_cables, n_stations, nom, rows, start):
     """(N, 3) robot-frame measured minus predicted (m), each row mapped by its station."""
     full = base.at[idx].add(z * scale)
-    dev = unflatten(group_shapes(n_cables, n_stations), full)
+    dev = deviations_of(nom, n_cables, full, n_stations)
     target, measured, lengths, payload = rows
     meas = _mapped(dev["station_frame"], start, measured)
     return meas - reached(nom, dev, target, lengths, payload)

@@ -28,17 +28,15 @@ from cablecal.errors import ConfigError, InputError
 from cablecal.identify.params import (
     LOWER_BOUNDED,
     Layout,
-    group_shapes,
+    deviations_of,
     make_layout,
     parse_fix,
     parse_priors,
-    unflatten,
 )
+from cablecal.identify.platform import gauge_full, platform_fixes, refuse_platform_groups
 from cablecal.identify.rows import Rows, load_rows
 from cablecal.identify.solve import FitResult, solve
 from cablecal.identify.stations import (
-    FRAME_SHARING,
-    STATION_FRAMES,
     StationStart,
     residual_and_jacobian,
     row_stations,
@@ -47,7 +45,7 @@ from cablecal.identify.stations import (
     station_table,
 )
 from cablecal.metrics import error_metrics
-from cablecal.models.physics import Nominal, Physics, reached, rotation_matrix, to_robot_frame
+from cablecal.models.physics import Physics, nominal_of, reached, rotation_matrix, to_robot_frame
 from cablecal.models.prior import PhysicsPrior
 from cablecal.programs import stored_call
 from cablecal.progress import ProgressFn
@@ -78,7 +76,7 @@ def load_nominal(config: str | Path) -> Robot:
 def _residual(z, base, idx, scale, n_cables, nom, rows, frame0):
     """(N, 3) robot-frame measured minus predicted (m) for scaled free unknowns ``z``."""
     full = base.at[idx].add(z * scale)
-    dev = unflatten(group_shapes(n_cables), full)
+    dev = deviations_of(nom, n_cables, full)
     target, measured, lengths, payload = rows
     meas = to_robot_frame(dev["frame"], frame0[0], frame0[1], measured)
     return meas - reached(nom, dev, target, lengths, payload)
@@ -200,6 +198,7 @@ def fit_rows(
     )
     full = start.copy()
     full[idx] += fit.z * layout.scale[idx]
+    full = gauge_full(robot, layout, full)  # the values the residual used (a platform's)
     return fit, _physics(robot, _deviations(layout, full), frame0), full
 
 
@@ -228,7 +227,7 @@ def _programs(robot: Robot, rows: Rows, layout: Layout, frame0: Any) -> tuple:
         jnp.asarray(layout.start),
         jnp.asarray(np.concatenate([idx, beyond])),
         jnp.asarray(np.concatenate([layout.scale[idx], np.zeros(len(beyond))])),
-        Nominal.of(robot),
+        nominal_of(robot),
         tuple(
             _pad_rows(a, n_rows)
             for a in (rows.target_m, rows.measured_m, rows.lengths_m, rows.payload_kg)
@@ -286,35 +285,6 @@ def metrics_on(
     return {k: error_metrics(v) for k, v in residuals_on(physics, rows, sel, linear).items()}
 
 
-def check_options(
-    loss: str,
-    frame: str,
-    folds: int,
-    max_iterations: int | None,
-    station_frame: str = "auto",
-    frames: str = "per-file",
-) -> None:
-    """Refuse unknown loss/frame/station-frame values and bad fold or iteration counts
-    (named in ``param``)."""
-    if loss not in LOSSES:
-        raise InputError(f"unknown {loss!r}; choose one of {', '.join(LOSSES)}", param="loss")
-    if frame not in FRAMES:
-        raise InputError(f"unknown {frame!r}; choose one of {', '.join(FRAMES)}", param="frame")
-    if station_frame not in STATION_FRAMES:
-        raise InputError(
-            f"unknown {station_frame!r}; choose one of {', '.join(STATION_FRAMES)}",
-            param="station_frame",
-        )
-    if frames not in FRAME_SHARING:
-        raise InputError(
-            f"unknown {frames!r}; choose one of {', '.join(FRAME_SHARING)}", param="frames"
-        )
-    if folds < 0 or folds == 1:
-        raise InputError(f"must be 0 (no cross-validation) or >= 2, got {folds}", param="folds")
-    if max_iterations is not None and max_iterations < 1:
-        raise InputError(f"must be >= 1, got {max_iterations}", param="max_iterations")
-
-
 def setup(
     config: str | Path,
     data: list[str | Path],
@@ -350,7 +320,8 @@ def setup(
         mapped = init.robot_frame_m(rows.measured_m, rows.station)
         rows = dataclasses.replace(rows, measured_m=mapped, frame="robot", station=None)
         frames = "shared"
-    fixed = parse_fix(fix)
+    refuse_platform_groups(robot, fix=fix, priors=priors)
+    fixed, warnings = platform_fixes(robot, parse_fix(fix))
     if frame == "none":
         if rows.frame == "tracker":
             src = next(f["path"] for f in rows.files if f["frame"] == "tracker")
@@ -366,9 +337,9 @@ def setup(
         else station_start(rows, labels, source, station_frame, frame == "fit")
     )
     rows = dataclasses.replace(rows, station=None if start is None else labels)
-    prior = parse_priors(priors)
+    prior, on_platform = parse_priors(priors), robot.platform is not None
     if start is None:
-        layouts = {"": make_layout(robot.n_cables, fixed, prior)}
+        layouts = {"": make_layout(robot.n_cables, fixed, prior, platform=on_platform)}
         if init is not None:
             lay = layouts[""]
             base = np.concatenate(
@@ -379,8 +350,14 @@ def setup(
         kinds = ("rigid", "similarity") if station_frame == "auto" else (station_frame,)
         layouts = {
             k: make_layout(
-                robot.n_cables, fixed, prior, start.labels, k == "similarity", start.default
-            )
+                robot.n_cables,
+                fixed,
+                prior,
+                start.labels,
+                k == "similarity",
+                start.default,
+                platform=on_platform,
+            )  # fmt: skip
             for k in kinds
         }
     n_free = max(lay.n_free for lay in layouts.values())
@@ -391,7 +368,6 @@ def setup(
             f"parameters; need at least {need} rows, or fix parameter groups",
             param="data",
         )
-    warnings = []
     e = robot.errors
     if init is None and any(
         np.any(np.asarray(v) != 0) for v in (e.anchor_offset_m, e.winch_scale, e.winch_homing_m)

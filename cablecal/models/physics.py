@@ -27,7 +27,6 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
 from cablecal.errors import ConfigError
 from cablecal.models.frames import (
@@ -36,6 +35,19 @@ from cablecal.models.frames import (
     stations_from_dict,
     stations_to_dict,
     to_robot_frame,
+)
+from cablecal.models.physics_values import (
+    WEIGHT_FLOOR_N_PER_M,
+    Nominal,
+    paid_out_m,
+    true_values,
+    winch_reference_m,
+)
+from cablecal.models.platform_physics import (
+    PlatformNominal,
+    platform_commands_for,
+    platform_deviations,
+    reached_pose,
 )
 from cablecal.models.regions import Regions
 from cablecal.models.sidecar import read_sidecar, sidecar_of
@@ -52,46 +64,13 @@ __all__ = [
     "winch_reference_m",
     "paid_out_m",
     "true_values",
+    "nominal_of",
     "reached",
     "to_robot_frame",
     "COMMAND_ROWS",
     "commands_for",
     "load_physics",
 ]
-
-
-@struct.dataclass
-class Nominal:
-    """The nominal robot's physical values (the deviations are added to them); a pytree.
-
-    Attributes:
-      anchors_m: (n, 3) pulley entry points (m).
-      attach_offset_m: (3,) attachment point relative to the tracked point (m).
-      pulley_radius_m: () pulley radius (m).
-      ea_n: () cable axial stiffness (N).
-      weight_n_per_m: () cable weight per metre (N/m).
-      winch_reference_m: (n,) commanded lengths at the workspace centre (m): where the
-        ``winch_curve`` term is zero and flat.
-    """
-
-    anchors_m: jax.Array
-    attach_offset_m: jax.Array
-    pulley_radius_m: jax.Array
-    ea_n: jax.Array
-    weight_n_per_m: jax.Array
-    winch_reference_m: jax.Array
-
-    @classmethod
-    def of(cls, robot: Robot) -> Nominal:
-        """The nominal values of a robot config (its ``[errors]`` are not included)."""
-        return cls(
-            anchors_m=jnp.asarray(robot.anchors_m),
-            attach_offset_m=jnp.asarray(robot.attach_offset_m),
-            pulley_radius_m=jnp.asarray(robot.pulley_radius_m),
-            ea_n=jnp.asarray(robot.cable_ea_n),
-            weight_n_per_m=jnp.asarray(robot.cable_weight_n_per_m),
-            winch_reference_m=winch_reference_m(robot),
-        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,6 +129,8 @@ class Physics:
             **{"winch_curve": np.zeros(n), "ea_rel": zero, "attach_offset_m": np.zeros(3)},
             **{"pulley_radius_m": zero, "weight_n_per_m": zero, "frame": np.zeros(6)},
         }
+        if robot.platform is not None:  # the true platform's offsets
+            dev |= platform_deviations(robot.platform)
         return cls(robot, dev, np.eye(3), np.zeros(3))
 
     def to_dict(self) -> dict[str, Any]:
@@ -186,47 +167,9 @@ class Physics:
         return cls(robot, dev, rot, tr, stations, d.get("default_station"), regions)
 
 
-WEIGHT_FLOOR_N_PER_M = 1e-4
-"""Cable weight the model never goes below (N/m). A weightless slack cable carries nothing, so
-at weight 0 a slack cable's force has no derivative with respect to the weight, while any
-weight makes it pull in proportion (the derivative the solver needs to leave the bound). A
-slack cable of 1e-4 N/m pulls with about a millinewton: well under a micrometre of position."""
-
-
-def winch_reference_m(robot: Robot) -> jax.Array:
-    """(n,) the commanded cable lengths at the workspace centre (m)."""
-    centre = 0.5 * (jnp.asarray(robot.workspace_lo_m) + jnp.asarray(robot.workspace_hi_m))
-    return command_lengths(robot, centre[None])[0]
-
-
-def paid_out_m(tv: dict[str, jax.Array], ref_m: jax.Array, lengths_m: jax.Array) -> jax.Array:
-    """(..., n) rest lengths the true winches pay out for commanded ``lengths_m`` (m):
-    ``(1 + scale) * L + homing + curve * (L - ref)^2``."""
-    d = lengths_m - ref_m
-    return (1.0 + tv["winch_scale"]) * lengths_m + tv["winch_homing_m"] + tv["winch_curve"] * d * d
-
-
-def _at_least(x: jax.Array, lo: float) -> jax.Array:
-    """``max(x, lo)`` with the derivative of ``x``: the solver keeps a bounded value >= 0 (up to
-    rounding), and at the bound the derivative is the one-sided one into the feasible side."""
-    return x + jax.lax.stop_gradient(jnp.maximum(x, lo) - x)
-
-
-def true_values(nom: Nominal, dev: dict[str, jax.Array]) -> dict[str, jax.Array]:
-    """The true robot's values: anchors (n, 3), offset (3,), radius, ea, weight, and the
-    winches' scale, homing and curve."""
-    return {
-        "anchors_m": jnp.asarray(nom.anchors_m) + dev["anchor_m"],
-        "attach_offset_m": jnp.asarray(nom.attach_offset_m) + dev["attach_offset_m"],
-        "pulley_radius_m": _at_least(nom.pulley_radius_m + dev["pulley_radius_m"], 0.0),
-        "ea_n": nom.ea_n * jnp.exp(dev["ea_rel"]),
-        "weight_n_per_m": _at_least(
-            nom.weight_n_per_m + dev["weight_n_per_m"], WEIGHT_FLOOR_N_PER_M
-        ),
-        "winch_scale": dev["winch_scale"],
-        "winch_homing_m": dev["winch_homing_m"],
-        "winch_curve": dev["winch_curve"],
-    }
+def nominal_of(robot: Robot) -> Nominal | PlatformNominal:
+    """The nominal values of a robot config: a point mass's, or a platform robot's."""
+    return Nominal.of(robot) if robot.platform is None else PlatformNominal.of(robot)
 
 
 def reached(
@@ -248,6 +191,8 @@ def reached(
       payload_kg: (N,) payloads (kg).
       iterations: catenary Newton iterations per row.
     """
+    if isinstance(nom, PlatformNominal):  # a platform robot: its tool point
+        return reached_pose(nom, dev, target_m, lengths_m, payload_kg, iterations)[0]
     tv = true_values(nom, dev)
     rest = paid_out_m(tv, nom.winch_reference_m, lengths_m)
     start = target_m + jnp.asarray(nom.attach_offset_m)
@@ -342,6 +287,8 @@ def commands_for(
     goes slack), at most ``iterations`` steps, fewer once every row's step is below
     :data:`NEWTON_TOL_M`. Runs in float64, :data:`COMMAND_ROWS` rows per call.
     """
+    if physics.robot.platform is not None:  # the tool point's command
+        return platform_commands_for(physics, reached_m, payload_kg, iterations=iterations)
     p_all = np.asarray(reached_m, np.float64)
     m_all = np.asarray(payload_kg, np.float64)
     n = p_all.shape[0]

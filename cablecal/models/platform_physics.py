@@ -1,0 +1,289 @@
+"""The physics of a platform robot being identified: where its tool point comes to rest, and back.
+
+The platform counterpart of the point mass's forward map and inverse in
+:mod:`cablecal.models.physics` (which dispatches here where ``robot.platform`` is not None). The
+controller commands the nominal robot's lengths (the platform IK of the target, or the lengths a
+dataset recorded); the true winches pay out :func:`~cablecal.models.physics_values.paid_out_m`;
+the true platform (nominal attachment points, centre of mass and tool point plus the deviation
+groups ``attachment_m`` (n, 3), ``com_m`` (3,) and ``tool_m`` (3,), platform frame, m) comes to
+rest on the true anchors, EA and pulleys where the float64 platform oracle puts it
+(:func:`cablecal.sim.platform_oracle.equilibrium`, started at the commanded pose). The tracker
+reads the tool point ``r + R t``.
+
+Derivatives (the LM solve's Jacobian, the inverse's Newton) are the implicit ones of the
+equilibrium: at rest the generalised force ``Q(q, theta)`` is zero, so ``dq/dtheta = K^-1
+dQ/dtheta`` with ``K = -dQ/dq`` (the oracle's stiffness in local coordinates about the rest
+orientation). The solve itself runs on stopped gradients and the result is ``q* + (d - sg(d))``
+with ``d = sg(K)^-1 Q(q*, theta)``: its value is the oracle's rest pose to the bit, its first
+derivative the implicit one, at the cost of one force and stiffness evaluation per row (jacfwd
+through the Newton loop would differentiate up to 40 steps with their eigenvalue lifting and
+line search, which are not differentiable at the solution's switches).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from cablecal.models.physics_values import paid_out_m, true_values, winch_reference_m
+from cablecal.programs import stored_call
+from cablecal.rotation import exp_rotvec, log_rotation
+from cablecal.sim.platform import Platform
+from cablecal.sim.platform_oracle import (
+    equilibrium,
+    generalized_force,
+    platform_statics,
+    stiffness,
+)
+from cablecal.sim.robot import Robot, command_lengths
+
+__all__ = [
+    "PLATFORM_GROUPS",
+    "PlatformNominal",
+    "platform_deviations",
+    "gauge_projector",
+    "reached_pose",
+    "platform_commands_for",
+]
+
+PLATFORM_GROUPS = ("attachment_m", "com_m", "tool_m")
+"""The platform's deviation groups (platform frame, m): attachment points (n, 3), the platform's
+centre of mass (3,), the tool point (3,)."""
+
+EQUILIBRIUM_ITERATIONS = 40
+"""Most Newton steps of one rest pose (the oracle stops at its step tolerance, usually 4-8)."""
+
+
+@struct.dataclass
+class PlatformNominal:
+    """The nominal values of a platform robot (the point mass's :class:`Nominal` fields and the
+    platform's); a pytree. Build it with :meth:`of` (outside ``jit``: ``sag`` and ``gauge`` are
+    computed from concrete values).
+
+    Attributes:
+      anchors_m, attach_offset_m, pulley_radius_m, ea_n, weight_n_per_m, winch_reference_m:
+        as :class:`cablecal.models.physics_values.Nominal`.
+      attachments_m: (n, 3) attachment points, platform frame (m).
+      com_m: (3,) the platform's own centre of mass (m).  tool_m: (3,) the tool point (m).
+      mass_kg: () the platform's mass (kg).  payload_com_m: (3,) the payload's centre of mass.
+      command_rotvec_rad: (3,) the commanded orientation (the start pose's).
+      gauge: (3n + 3, 3n + 3) the projector that removes the rigid motion of the attachment
+        offsets from ``(attachment_m, tool_m)`` (:func:`gauge_projector`).
+      sag: catenary cables (the nominal cable weight is > 0); static.
+    """
+
+    anchors_m: jax.Array
+    attach_offset_m: jax.Array
+    pulley_radius_m: jax.Array
+    ea_n: jax.Array
+    weight_n_per_m: jax.Array
+    winch_reference_m: jax.Array
+    attachments_m: jax.Array
+    com_m: jax.Array
+    tool_m: jax.Array
+    mass_kg: jax.Array
+    payload_com_m: jax.Array
+    command_rotvec_rad: jax.Array
+    gauge: jax.Array
+    sag: bool = struct.field(pytree_node=False, default=False)
+
+    @classmethod
+    def of(cls, robot: Robot) -> PlatformNominal:
+        """The nominal values of a platform robot config (no ``[errors]``, no platform
+        offsets)."""
+        p = robot.platform
+        return cls(
+            anchors_m=jnp.asarray(robot.anchors_m),
+            attach_offset_m=jnp.asarray(robot.attach_offset_m),
+            pulley_radius_m=jnp.asarray(robot.pulley_radius_m),
+            ea_n=jnp.asarray(robot.cable_ea_n),
+            weight_n_per_m=jnp.asarray(robot.cable_weight_n_per_m),
+            winch_reference_m=winch_reference_m(robot),
+            attachments_m=jnp.asarray(p.attachments_m),
+            com_m=jnp.asarray(p.com_m),
+            tool_m=jnp.asarray(p.tool_m),
+            mass_kg=jnp.asarray(p.mass_kg),
+            payload_com_m=jnp.asarray(p.payload_com_m),
+            command_rotvec_rad=jnp.asarray(p.command_rotvec_rad),
+            gauge=jnp.asarray(gauge_projector(np.asarray(p.attachments_m), np.asarray(p.tool_m))),
+            sag=robot.has_sag,
+        )
+
+
+def platform_deviations(platform: Platform) -> dict[str, np.ndarray]:
+    """The platform groups' deviations of a config's true platform (its offsets), NumPy."""
+    e = platform.errors
+    return {
+        "attachment_m": np.asarray(e.attachment_offset_m, np.float64).reshape(-1, 3),
+        "com_m": np.asarray(e.com_offset_m, np.float64).reshape(3),
+        "tool_m": np.asarray(e.tool_offset_m, np.float64).reshape(3),
+    }
+
+
+def gauge_projector(attachments_m: np.ndarray, tool_m: np.ndarray) -> np.ndarray:
+    """(3n + 3, 3n + 3) the linear map of ``(attachment offsets (n, 3), tool offset (3,))``
+    flattened that takes away the rigid motion ``v + w x b_i`` fitted (least squares) to the
+    attachment offsets, from them and from the tool offset (``v + w x t``).
+
+    A rigid motion of every platform point together (attachment points, tool point, centre of
+    mass) is the same body in another platform frame: the rest pose moves by its inverse and
+    nothing measured changes. So the identification fixes the platform frame by the attachment
+    points (their offsets carry no net translation or rotation) and estimates the tool point
+    relative to them (the centre of mass is free: it absorbs its part of the motion)."""
+    b = np.asarray(attachments_m, np.float64).reshape(-1, 3)
+    n = len(b)
+    pts = np.concatenate([b, np.asarray(tool_m, np.float64).reshape(1, 3)])
+
+    def motion(p: np.ndarray) -> np.ndarray:  # (3, 6): v + w x p = [I, -hat(p)] (v, w)
+        hat = np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+        return np.concatenate([np.eye(3), -hat], axis=1)
+
+    a_all = np.concatenate([motion(p) for p in pts])  # (3n + 3, 6)
+    fit = np.linalg.pinv(a_all[: 3 * n])  # (6, 3n): the rigid motion of the attachments
+    sel = np.concatenate([np.eye(3 * n), np.zeros((3 * n, 3))], axis=1)
+    return np.eye(3 * n + 3) - a_all @ fit @ sel
+
+
+def _row_pose(nom, tv, dev, x, rest, payload, cable_iterations):
+    """One row's rest ``(tool point (3,), rotation (3, 3))`` with the implicit derivative."""
+    att = nom.attachments_m + dev["attachment_m"]
+    tool = nom.tool_m + dev["tool_m"]
+    total = nom.mass_kg + payload
+    com = (nom.mass_kg * (nom.com_m + dev["com_m"]) + payload * nom.payload_com_m) / total
+    s = platform_statics(
+        tv["anchors_m"], rest, tv["ea_n"], att, com, total, tv["pulley_radius_m"],
+        tv["weight_n_per_m"],
+    )  # fmt: skip
+    kw = {"pulley": True, "sag": nom.sag, "cable_iterations": cable_iterations}
+    s0 = jax.lax.stop_gradient(s)
+    rot_cmd = exp_rotvec(jax.lax.stop_gradient(nom.command_rotvec_rad))
+    r0 = jax.lax.stop_gradient(x - rot_cmd @ nom.tool_m)
+    r, rot = equilibrium(r0, rot_cmd, s0, iterations=EQUILIBRIUM_ITERATIONS, **kw)
+    q = generalized_force(r, jnp.zeros(3, r.dtype), rot, s, **kw)
+    k = stiffness(r, rot, s0, **kw)[1]
+    d = jnp.linalg.solve(0.5 * (k + k.T), q)
+    d = d - jax.lax.stop_gradient(d)  # value 0, derivative K^-1 dQ/dtheta
+    rot_out = exp_rotvec(d[3:]) @ rot
+    return r + d[:3] + rot_out @ tool, rot_out
+
+
+def reached_pose(
+    nom: PlatformNominal,
+    dev: dict[str, jax.Array],
+    target_m: jax.Array,
+    lengths_m: jax.Array,
+    payload_kg: jax.Array,
+    cable_iterations: int = 8,
+) -> tuple[jax.Array, jax.Array]:
+    """Where the true platform's tool point comes to rest, and its orientation.
+
+    Args:
+      nom: nominal values (:meth:`PlatformNominal.of`).
+      dev: deviations by group (the point mass's and :data:`PLATFORM_GROUPS`).
+      target_m: (N, 3) commanded tool-point targets (m): the platform starts at their
+        commanded pose.
+      lengths_m: (N, n) commanded cable lengths (m).
+      payload_kg: (N,) payloads (kg).
+      cable_iterations: Newton iterations of each catenary's tensions (with sag).
+
+    Returns:
+      ``(tool point (N, 3) m, orientation (N, 3) rotation vector rad)``, robot frame.
+    """
+    tv = true_values(nom, dev)
+    rest = paid_out_m(tv, nom.winch_reference_m, lengths_m)
+
+    def one(x, L, m):
+        tool, rot = _row_pose(nom, tv, dev, x, L, m, cable_iterations)
+        return tool, log_rotation(rot)
+
+    return jax.vmap(one)(target_m, rest, payload_kg)
+
+
+NEWTON_TOL_M = 1e-10
+"""The command inversion stops once every row's Newton step is below this (m)."""
+
+
+@partial(jax.jit, static_argnames=("iterations",))
+def _invert(robot, nom, dev, p, m, iterations):
+    tv = true_values(nom, dev)
+
+    def tool_of(c: jax.Array, mm: jax.Array) -> jax.Array:
+        rest = paid_out_m(tv, nom.winch_reference_m, command_lengths(robot, c[None])[0])
+        return _row_pose(nom, tv, dev, c, rest, mm, 8)[0]
+
+    def one(pp: jax.Array, mm: jax.Array) -> jax.Array:
+        def step(state: tuple) -> tuple:
+            k, c, _ = state
+            j, x = jax.jacfwd(lambda cc: (tool_of(cc, mm),) * 2, has_aux=True)(c)
+            d = jnp.linalg.solve(j, pp - x)
+            size = jnp.linalg.norm(d)
+            return k + 1, c + d * jnp.minimum(1.0, 0.05 / (size + 1e-30)), size
+
+        def going(state: tuple) -> jax.Array:
+            return (state[0] < iterations) & (state[2] > NEWTON_TOL_M)
+
+        start = (jnp.int32(0), pp, jnp.asarray(jnp.inf, pp.dtype))
+        return jax.lax.while_loop(going, step, start)[1]
+
+    return jax.vmap(one)(p, m)
+
+
+@functools.cache
+def _inverter(iterations: int) -> Callable[..., jax.Array]:
+    """``f(robot, nom, dev, p, m)``: :func:`_invert` with ``iterations`` bound (one function
+    object per count, so the compiled program is reused)."""
+    return lambda r, n, d, pp, mm: _invert(r, n, d, pp, mm, iterations)
+
+
+COMMAND_ROWS = 64
+"""Rows per call of the inversion (the last block padded with copies of its last row)."""
+
+
+def platform_commands_for(
+    physics, reached_m: np.ndarray, payload_kg: np.ndarray, *, iterations: int = 8
+) -> np.ndarray:
+    """(N, 3) tool-point commands that make a platform physics reach ``reached_m`` (m).
+
+    Newton on ``tool(c) = p`` from ``c = p`` with the implicit Jacobian of the rest pose
+    chained with the nominal IK's and the winches' (steps of at most 5 cm), at most
+    ``iterations`` steps. float64, :data:`COMMAND_ROWS` rows per call.
+
+    Args:
+      physics: a :class:`cablecal.models.physics.Physics` whose robot has a platform.
+      reached_m: (N, 3) tool points to reach, robot frame (m).
+      payload_kg: (N,) payloads (kg).
+    """
+    p_all = np.asarray(reached_m, np.float64).reshape(-1, 3)
+    m_all = np.asarray(payload_kg, np.float64).reshape(-1)
+    n = p_all.shape[0]
+    if n == 0:
+        return np.zeros((0, 3))
+    size = -(-n // COMMAND_ROWS) * COMMAND_ROWS
+    p_all = np.concatenate([p_all, np.repeat(p_all[-1:], size - n, axis=0)])
+    m_all = np.concatenate([m_all, np.repeat(m_all[-1:], size - n, axis=0)])
+    with jax.enable_x64(True):
+        robot = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), physics.robot)
+        nom = PlatformNominal.of(robot)
+        dev = {k: jnp.asarray(v, jnp.float64) for k, v in physics.deviations.items()}
+        run = _inverter(iterations)
+        parts = [
+            np.asarray(
+                stored_call(
+                    f"platform_commands_for/{iterations}",
+                    run,
+                    robot,
+                    nom,
+                    dev,
+                    jnp.asarray(p_all[i : i + COMMAND_ROWS]),
+                    jnp.asarray(m_all[i : i + COMMAND_ROWS]),
+                )
+            )
+            for i in range(0, size, COMMAND_ROWS)
+        ]
+    return np.concatenate(parts)[:n]

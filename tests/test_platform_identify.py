@@ -1,0 +1,173 @@
+"""Platform robots in `identify`: the forward physics against the oracle, its derivatives, the
+inverse, recovering planted platform deviations, refusals."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cablecal.cli import app
+from cablecal.data.dataset import Dataset, make_meta, write_dataset
+from cablecal.models.physics import Physics, commands_for, nominal_of
+from cablecal.models.platform_physics import gauge_projector, reached_pose
+from cablecal.sim.config import load_robot
+from cablecal.sim.platform import commanded_pose, mass_properties
+from cablecal.sim.platform_oracle import equilibrium, platform_statics
+from cablecal.sim.robot import command_lengths
+
+N = 32
+
+
+def _f64(tree):
+    return jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), tree)
+
+
+def _zero_dev(robot):
+    dev = Physics.of_config(robot).deviations
+    return {k: np.zeros_like(np.asarray(v, np.float64)) for k, v in dev.items()}
+
+
+def _targets(robot, n, seed):
+    rng = np.random.default_rng(seed)
+    lo, hi = np.asarray(robot.workspace_lo_m), np.asarray(robot.workspace_hi_m)
+    return rng.uniform(lo + 0.2 * (hi - lo), hi - 0.2 * (hi - lo), (n, 3))
+
+
+@jax.jit
+def _pose(nom, dev, t, lengths, m):
+    return reached_pose(nom, dev, t, lengths, m)
+
+
+def _forward(robot, dev, t, payload):
+    """(tool (n, 3), rotation vector (n, 3)) of the robot with deviations ``dev`` (float64)."""
+    r64 = _f64(robot)
+    t = jnp.asarray(t, jnp.float64)
+    dev = {k: jnp.asarray(v, jnp.float64) for k, v in dev.items()}
+    m = jnp.full(len(t), payload, jnp.float64)
+    tool, w = _pose(nominal_of(r64), dev, t, command_lengths(r64, t), m)
+    return np.asarray(tool), np.asarray(w)
+
+
+@pytest.mark.fast
+def test_zero_deviations_are_the_oracle():
+    robot = load_robot("platform4")
+    t = _targets(robot, 4, 0)
+    with jax.enable_x64(True):
+        tool, w = _forward(robot, _zero_dev(robot), t, 17.0)
+        r64 = _f64(robot)
+        plat = r64.platform
+        radius = float(np.asarray(robot.pulley_radius_m))
+
+        def one(x, lengths):
+            r0, rot0 = commanded_pose(plat, x)
+            total, com = mass_properties(plat, jnp.asarray(17.0))
+            s = platform_statics(r64.anchors_m, lengths, r64.cable_ea_n, plat.attachments_m,
+                                 com, total, radius)  # fmt: skip
+            r, rot = equilibrium(r0, rot0, s, pulley=radius > 0, iterations=60)
+            return r + rot @ plat.tool_m
+
+        x = jnp.asarray(t)
+        want = jax.jit(jax.vmap(one))(x, command_lengths(r64, x))
+    assert np.abs(np.asarray(want) - tool).max() < 1e-10
+    assert np.abs(w).max() > 0.01  # the platform tilts: an output of the statics
+
+
+def test_derivatives_match_finite_differences():
+    robot = load_robot("platform4")
+    t = _targets(robot, 2, 1)
+    base = Physics.of_config(robot).deviations
+    keys = [("attachment_m", (1, 0)), ("tool_m", (2,)), ("com_m", (0,)), ("anchor_m", (2, 2)),
+            ("winch_homing_m", (3,)), ("ea_rel", ())]  # fmt: skip
+    with jax.enable_x64(True):
+        r64 = _f64(robot)
+        nom = nominal_of(r64)
+        lengths = command_lengths(r64, jnp.asarray(t))
+        m = jnp.full(2, 17.0)
+
+        def out(theta):
+            dev = {k: jnp.asarray(v, jnp.float64) for k, v in base.items()}
+            for j, (k, at) in enumerate(keys):
+                dev[k] = dev[k].at[at].add(theta[j])
+            tool, w = reached_pose(nom, dev, jnp.asarray(t), lengths, m)
+            return jnp.concatenate([tool.reshape(-1), w.reshape(-1)])
+
+        f = jax.jit(out)
+        jac = np.asarray(jax.jit(jax.jacfwd(out))(jnp.zeros(len(keys))))
+        h = 1e-6
+        for j in range(len(keys)):
+            e = jnp.zeros(len(keys)).at[j].set(h)
+            fd = (np.asarray(f(e)) - np.asarray(f(-e))) / (2 * h)
+            scale = np.abs(fd).max() + 1e-3
+            assert np.abs(jac[:, j] - fd).max() < 1e-5 * scale, keys[j]
+
+
+def test_commands_for_inverts_the_platform_forward_map():
+    robot = load_robot("cogiro")
+    physics = Physics.of_config(robot)  # the true platform's offsets
+    t = _targets(robot, 8, 2)
+    with jax.enable_x64(True):
+        tool, _ = _forward(robot, physics.deviations, t, 17.0)
+    assert np.linalg.norm(tool - t, axis=1).mean() > 1e-3  # the robot misses its targets
+    cmd = commands_for(physics, tool, np.full(len(t), 17.0))
+    assert np.abs(cmd - t).max() < 1e-9  # the command that reached them
+
+
+def _planted(robot):
+    """Platform deviations of a few mm, already in the identification's gauge (the attachment
+    offsets' rigid motion projected out), and the rest of the robot nominal."""
+    rng = np.random.default_rng(5)
+    p = robot.platform
+    raw = np.concatenate([rng.normal(0, 1.5e-3, 3 * robot.n_cables), [4e-4, -3e-4, 5e-4]])
+    g = gauge_projector(np.asarray(p.attachments_m), np.asarray(p.tool_m)) @ raw
+    dev = _zero_dev(robot)
+    dev["attachment_m"], dev["tool_m"] = g[:-3].reshape(-1, 3), g[-3:]
+    dev["com_m"] = np.array([2e-3, -1e-3, 3e-3])
+    return dev
+
+
+def test_identify_recovers_planted_platform_deviations(tmp_path, runner):
+    robot = load_robot("platform4")
+    dev = _planted(robot)
+    t = _targets(robot, N, 3)
+    with jax.enable_x64(True):
+        tool, _ = _forward(robot, dev, t, 17.0)
+    data = tmp_path / "p4.csv"
+    write_dataset(data, Dataset(t, tool, np.full(N, 17.0)), make_meta(kind="synthetic"))
+    out = tmp_path / "p4_id.toml"
+    fix = "anchor,winch_scale,winch_homing,winch_curve,ea,pulley"
+    args = ["identify", str(data), "--config", "platform4", "--out", str(out), "--fix", fix]
+    res = runner.invoke(app, [*args, "--frame", "none", "--folds", "0", "--loss", "l2", "--json"])
+    assert res.exit_code == 0, res.output
+    assert out.exists() and out.with_name("p4_id.toml.json").exists()
+    rep = json.loads(res.stdout)
+    assert any(w.startswith("platform: the attachment points fix") for w in rep["warnings"])
+    got = {k: np.asarray(v) for k, v in rep["physics"]["deviations"].items()}
+    assert np.abs(got["attachment_m"] - dev["attachment_m"]).max() < 1e-5
+    assert np.abs(got["tool_m"] - dev["tool_m"]).max() < 1e-5
+    ident = load_robot(out)  # the identified [platform] carries them as its values
+    want = np.asarray(robot.platform.attachments_m) + dev["attachment_m"]
+    assert np.abs(np.asarray(ident.platform.attachments_m) - want).max() < 1e-5
+    assert not np.any(np.asarray(ident.platform.errors.attachment_offset_m))
+
+
+@pytest.mark.fast
+def test_a_platform_group_on_a_point_mass_is_refused(tmp_path, runner):
+    robot = load_robot("default")
+    t = _targets(robot, 20, 4)
+    data = tmp_path / "pm.csv"
+    write_dataset(data, Dataset(t, t, np.full(20, 17.0)), make_meta())
+    before = sorted(tmp_path.iterdir())
+    out = str(tmp_path / "r.toml")
+    for extra, flag in (
+        (["--fix", "attachment_m"], "--fix"),
+        (["--prior", "tool=0.001"], "--prior"),
+    ):
+        res = runner.invoke(app, ["identify", str(data), "--out", out, *extra])
+        assert res.exit_code == 1, res.output
+        lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+        assert len(lines) == 1 and flag in lines[0] and "no [platform]" in lines[0], res.stderr
+    assert sorted(tmp_path.iterdir()) == before
