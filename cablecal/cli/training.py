@@ -179,8 +179,24 @@ def fit_cmd(
         if len(cands) > 1:
             text = ", ".join(f"{k} {v:.3f}" for k, v in sorted(cands.items(), key=lambda kv: kv[1]))
             out_console.print(f"CV scores (mm): {text}")
+        if r.get("orientation"):
+            _render_orientation(r["orientation"])
 
     emit(result, as_json=as_json, render=render)
+
+
+def _render_orientation(o: dict[str, Any]) -> None:
+    """The orientation fit's figures (mrad) under the position table."""
+    tr, va = o["metrics"]["train"], o["metrics"]["val"]
+    rows = [["train", *(tr[k]["mae_rot_mrad"] for k in ("raw", "linear", "model"))]]
+    if va.get("model_mae_mrad") is not None:
+        cv = [va["raw_mae_mrad"], va["linear_mae_mrad"], va["model_mae_mrad"]]
+        rows.append([f"val ({va['method']} CV, mean |component|)", *cv])
+    table(
+        f"orientation error: strategy {o['strategy']} (mrad; train: mean angle)",
+        ["set", "raw", "linear", "model"],
+        rows,
+    )
 
 
 @app.command("curve")
@@ -276,6 +292,22 @@ def curve_cmd(
                 f"zero-shot (the payload-aware source, no rows of the target payload): "
                 f"{z['mae_mm']:.3f} mm at {z['payload_kg']} kg "
                 f"({z['payload_extrapolation_kg']:g} kg outside its payloads)"
+            )
+        if r.get("orientation"):
+            o = r["orientation"]
+            table(
+                f"orientation: test {o['metric']}; raw {o['raw_test_mae_rot_mrad']:.3f}",
+                ["rows", *o["methods"]],
+                [
+                    [
+                        n,
+                        *(
+                            f"{v[str(n)]['mean']:.3f}±{v[str(n)]['std']:.3f}"
+                            for v in o["methods"].values()
+                        ),
+                    ]
+                    for n in r["sizes"]
+                ],
             )
         if r["skipped"]:
             err_console.print(f"skipped sizes larger than the pool: {r['skipped']}")

@@ -31,12 +31,14 @@ from cablecal.atomic import atomic_write_bytes, atomic_write_json
 from cablecal.data.dataset import Dataset, read_dataset
 from cablecal.data.payloads import row_payloads
 from cablecal.errors import InputError
-from cablecal.learn.fit import select_rows, train_model
+from cablecal.learn.fit import select_rows, train_model, train_orientation
 from cablecal.learn.options import WARM_STRATEGIES, FitOptions
 from cablecal.learn.payload import payload_check
 from cablecal.learn.strategies import AUTO_ORDER
+from cablecal.metrics import rotation_metrics
 from cablecal.models.linear import fit_linear
 from cablecal.models.modeldir import Compensator, load_compensator
+from cablecal.models.orientation import has_orientation, orientation_errors_rad, residual_rad
 from cablecal.models.prior import load_prior
 from cablecal.progress import ProgressFn
 
@@ -88,6 +90,9 @@ def learning_curve(
       "skipped", "metric", "init", "ensemble", "zero_shot"}; sizes are string keys (JSON).
       With a payload-aware source, ``methods["zero-shot"]`` and ``zero_shot`` ({"mae_mm",
       "payload_kg", "payloads_kg", "payload_extrapolation_kg"}) hold the source on the test set.
+      Where the pool and the test set carry measured orientations, ``orientation``:
+      {"metric", "raw_test_mae_rot_mrad", "methods": {"linear", "model": {size: ...}}} (mrad,
+      the orientation fit of :func:`cablecal.learn.fit.train_orientation`).
 
     Raises:
       InputError: bad sizes, seeds, test fraction, or source model.
@@ -112,6 +117,7 @@ def learning_curve(
     methods = ["linear", "scratch", *warm]
     per: dict[str, dict[int, list[float]]] = {m: {n: [] for n in ok} for m in methods}
     choice: dict[int, list[str]] = {n: [] for n in ok}
+    per_rot: dict[str, dict[int, list[float]]] = {}
     kg_test = _payloads(test, src, init, physics)
     total, done = len(ok) * seeds, 0
     for n in ok:
@@ -128,6 +134,8 @@ def learning_curve(
             got, chosen = _methods_at(pool, test, kg_test, init, src, opts)
             for m, v in got.items():
                 per[m][n].append(v)
+            for m, v in (_orientation_at(pool, test, kg_test, init, opts) or {}).items():
+                per_rot.setdefault(m, {k: [] for k in ok})[n].append(v)
             if chosen is not None:
                 choice[n].append(chosen)
             done += 1
@@ -162,6 +170,46 @@ def learning_curve(
         "methods": out_methods,
         "auto_choice": {str(n): v for n, v in choice.items()} if src is not None else {},
         "zero_shot": zero,
+        **_orientation_curve(per_rot, test),
+    }
+
+
+def _stats(per: dict[int, list[float]]) -> dict[str, dict[str, Any]]:
+    return {
+        str(n): {"mean": float(np.mean(v)), "std": float(np.std(v)), "per_seed": list(v)}
+        for n, v in per.items()
+    }
+
+
+def _orientation_curve(per_rot: dict[str, dict[int, list[float]]], test: Dataset) -> dict:
+    """``{"orientation": {"metric", "raw_test_mae_rot_mrad", "methods"}}`` where the data
+    carry the orientation (``linear`` and ``model``: the orientation fit), else {}."""
+    if not per_rot:
+        return {}
+    raw = rotation_metrics(orientation_errors_rad(test))["mae_rot_mrad"]
+    return {
+        "orientation": {
+            "metric": "mean orientation error angle on the test set (mrad)",
+            "raw_test_mae_rot_mrad": raw,
+            "methods": {m: _stats(v) for m, v in per_rot.items()},
+        }
+    }
+
+
+def _orientation_at(pool, test, kg_test, init, opts) -> dict[str, float] | None:
+    """Test ``mae_rot_mrad`` of the orientation fit (``model``, as ``fit`` fits it) and of its
+    linear baseline on the rows ``opts`` selects; None without orientations in both sets."""
+    if not (has_orientation(pool) and has_orientation(test)):
+        return None
+    t, _ = train_orientation(pool, init=init, options=opts)
+    comp, w = t.compensator(), orientation_errors_rad(test)
+    preds = {
+        "linear": comp.linear_error_m(test.measured_m, kg_test),
+        "model": comp.error_m(test.measured_m, kg_test),
+    }
+    return {
+        k: rotation_metrics(residual_rad(w, np.asarray(v)))["mae_rot_mrad"]
+        for k, v in preds.items()
     }
 
 

@@ -38,6 +38,7 @@ from cablecal.learn.fitchecks import (
 from cablecal.learn.gate import PriorGate
 from cablecal.learn.nearest import single_payload
 from cablecal.learn.options import FitOptions
+from cablecal.learn.orientfit import orientation_dataset, orientation_meta, orientation_options
 from cablecal.learn.payload import distinct_payloads, extrapolation_kg
 from cablecal.learn.plan import FitResult, better_of, run_fit
 from cablecal.learn.prior import prior_on_rows
@@ -46,11 +47,12 @@ from cablecal.metrics import error_metrics
 from cablecal.models.inputs import model_inputs
 from cablecal.models.linear import LinearBaseline, fit_linear
 from cablecal.models.modeldir import Compensator, load_compensator, save_model_dir
+from cablecal.models.orientation import commanded_rotvec_rad, has_orientation
 from cablecal.models.prior import PhysicsPrior
 from cablecal.progress import ProgressFn
 from cablecal.threads import available_cpus
 
-__all__ = ["Trained", "fit_files", "fit_model", "select_rows", "train_model"]
+__all__ = ["Trained", "fit_files", "fit_model", "select_rows", "train_model", "train_orientation"]
 
 
 def select_rows(n: int, samples: int | None, seed: int) -> np.ndarray:
@@ -73,7 +75,8 @@ def fit_files(
     Several files are stacked (:func:`cablecal.data.payloads.combine_datasets`); when they
     hold at least two payloads and neither ``options.payload_aware`` nor ``init`` says
     otherwise, the model is payload-aware. One file keeps the payload-free model unless
-    ``options.payload_aware`` is True.
+    ``options.payload_aware`` is True. Where every file carries measured orientations, the
+    stacked rows keep them (with each file's commanded orientation) for the orientation fit.
 
     Returns:
       The report of :func:`fit_model`.
@@ -85,6 +88,12 @@ def fit_files(
     if not datasets:
         raise InputError("no dataset given")
     data = datasets[0] if len(datasets) == 1 else combine_datasets(datasets)
+    if len(datasets) > 1 and all(has_orientation(d) for d in datasets):  # rows in file order
+        data = dataclasses.replace(
+            data,
+            measured_rot_rad=np.concatenate([d.measured_rot_rad for d in datasets]),
+            target_rot_rad=np.concatenate([commanded_rotvec_rad(d) for d in datasets]),
+        )
     o = options or FitOptions()
     if o.payload_aware is None and init is None and len(datasets) > 1:
         o = dataclasses.replace(o, payload_aware=len(distinct_payloads(data.payload_kg)) > 1)
@@ -240,9 +249,22 @@ def fit_model(
       InputError: bad options or source model.  NumericalError: the fit diverged.
     """
     t0 = time.time()
-    t = train_model(data, init=init, options=options, progress=progress, **option_values)
-    fm, meta = t.result.model, t.meta
-    save_model_dir(out_dir, meta, fm.network.params, fm.network.post, t.result.history)
+    o = _options(options, option_values)
+    orientation_dataset(data)  # measured orientations without a commanded one: refused first
+    t = train_model(data, init=init, options=o, progress=progress)
+    rot = train_orientation(data, init=init, options=o, progress=progress)
+    fm, meta, history, extra = t.result.model, t.meta, t.result.history, {}
+    orientation = None
+    if rot is not None:
+        net = rot[0].result.model.network
+        orientation = (rot[1], net.params, net.post)
+        history = {**history, "orientation": rot[0].result.history}
+        extra["orientation"] = {
+            "strategy": rot[1]["strategy"],
+            "cv": rot[1]["cv"],
+            "metrics": rot[1]["metrics"],
+        }
+    save_model_dir(out_dir, meta, fm.network.params, fm.network.post, history, orientation)
     return {
         "out": str(out_dir),
         "rows": len(data),
@@ -259,7 +281,38 @@ def fit_model(
         "physics": (meta.get("physics") or {}).get("path"),
         "kernel_weight": 0.0 if t.result.blend is None else t.result.blend.weight,
         "warnings": t.warnings,
+        **extra,
     }
+
+
+def train_orientation(
+    data: Dataset,
+    *,
+    init: str | Path | None = None,
+    options: FitOptions | None = None,
+    progress: ProgressFn | None = None,
+) -> tuple[Trained, dict[str, Any]] | None:
+    """The orientation error model of ``data`` (:mod:`cablecal.learn.orientfit`), fitted by
+    :func:`train_model` on the rows' orientation errors, and its model.json entry; None for
+    a dataset without measured orientations.
+
+    Raises:
+      InputError: measured orientations without a commanded one, bad options or source.
+    """
+    rot_data = orientation_dataset(data)
+    if rot_data is None:
+        return None
+    src = load_compensator(init).rotation if init is not None else None
+    o = orientation_options(options or FitOptions(), src is not None)
+    t = train_model(
+        rot_data, init=None if src is None else init, options=o, progress=progress, source=src
+    )
+    comp = t.compensator()
+    x = rot_data.measured_m[t.rows]
+    kg = row_payloads_of(data, t.rows, src, init) if t.payload_aware else None
+    w = rot_data.error_m[t.rows]
+    preds = {"linear": comp.linear_error_m(x, kg), "model": comp.error_m(x, kg)}
+    return t, orientation_meta(t.meta, w, preds)
 
 
 def _meta(data, rows, result, lin, init, src, o: FitOptions, x_in) -> dict[str, Any]:

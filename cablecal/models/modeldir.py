@@ -23,9 +23,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-import jax
 import numpy as np
-from flax import nnx, serialization
+from flax import serialization
 
 from cablecal.atomic import (
     atomic_directory,
@@ -41,10 +40,11 @@ from cablecal.models.ensemble import Network
 from cablecal.models.inputs import inputs_of
 from cablecal.models.kernel import KernelField
 from cablecal.models.linear import LinearBaseline
-from cablecal.models.mlp import ModelConfig, abstract_of, graphdef_of, n_post
+from cablecal.models.mlp import ModelConfig, graphdef_of, n_post
 from cablecal.models.prior import PhysicsPrior
 from cablecal.models.protocol import ErrorModel, command_m
 from cablecal.models.scaler import Scaler
+from cablecal.models.weights import flat_to_params, params_to_flat, template_state
 
 __all__ = [
     "FORMAT",
@@ -62,45 +62,7 @@ FORMAT = f"cablecal-model/{FORMAT_VERSIONS['model']}"
 """model.json's ``format``: the kind, and the format version written (``format_version`` too)."""
 FORMAT_PREFIX = "cablecal-model/"
 WEIGHTS = "weights.msgpack"
-
-
-def _key(path: tuple[Any, ...]) -> str:
-    parts = []
-    for p in path:
-        parts.append(str(getattr(p, "key", getattr(p, "idx", p))))
-    return "/".join(parts)
-
-
-def template_state(cfg: ModelConfig, ensemble: int = 1) -> tuple[Any, Any]:
-    """(graphdef, params) of ``cfg`` with a leading ensemble axis of size ``ensemble``."""
-    graphdef, state = abstract_of(cfg)
-    stacked = jax.tree.map(lambda a: np.zeros((ensemble, *a.shape), a.dtype), state)
-    return graphdef, stacked
-
-
-def params_to_flat(params: Any) -> dict[str, np.ndarray]:
-    """nnx.State (any leading axes) -> {"layers/0/kernel": array, ...}."""
-    pure = nnx.to_pure_dict(params)
-    leaves = jax.tree_util.tree_flatten_with_path(pure)[0]
-    return {_key(path): np.asarray(v, dtype=np.float32) for path, v in leaves}
-
-
-def flat_to_params(cfg: ModelConfig, flat: dict[str, Any], ensemble: int) -> Any:
-    """Inverse of :func:`params_to_flat`; ValueError on a missing key or a wrong shape."""
-    _, template = template_state(cfg, ensemble)
-    pure = nnx.to_pure_dict(template)
-    leaves, treedef = jax.tree_util.tree_flatten_with_path(pure)
-    new = []
-    for path, ref in leaves:
-        k = _key(path)
-        if k not in flat:
-            raise ValueError(f"weights lack {k!r}")
-        v = np.asarray(flat[k], dtype=np.float32)
-        if v.shape != ref.shape:
-            raise ValueError(f"weights {k!r} have shape {v.shape}, architecture needs {ref.shape}")
-        new.append(v)
-    nnx.replace_by_pure_dict(template, jax.tree_util.tree_unflatten(treedef, new))
-    return template
+ORIENTATION_WEIGHTS = "orientation.msgpack"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,6 +81,9 @@ class Compensator:
       kernel, kernel_weight: a kernel field blended with the network (a few-row fit,
         :mod:`cablecal.learn.blend`; model.json ``kernel_blend``) and its share, or None.
         A warm start from the model reads its network alone.
+      rotation: the orientation error model (model.json ``orientation``): a compensator of
+        the same kind whose ``error_m`` is the orientation error rotation vector
+        ``log(R_meas R_cmd^T)`` (rad, :mod:`cablecal.models.orientation`), or None.
     """
 
     meta: dict[str, Any]
@@ -127,6 +92,22 @@ class Compensator:
     prior: PhysicsPrior | None = None
     kernel: KernelField | None = None
     kernel_weight: float = 0.0
+    rotation: Compensator | None = None
+
+    @property
+    def has_orientation(self) -> bool:
+        """The model predicts the orientation error too."""
+        return self.rotation is not None
+
+    def rotation_error_rad(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
+        """(N, 3) the predicted orientation error (rotation vectors, rad) at positions (m).
+
+        Raises:
+          InputError: the model has no orientation outputs.
+        """
+        if self.rotation is None:
+            raise InputError("the model has no orientation outputs (fitted on positions only)")
+        return self.rotation.error_m(position_m, payload_kg)
 
     @property
     def model(self) -> ErrorModel:
@@ -243,6 +224,11 @@ class AtPayload:
     def linear_command_m(self, target_m: np.ndarray) -> np.ndarray:
         return self.comp.linear_command_m(target_m, self.payload_kg)
 
+    has_orientation = property(lambda self: self.comp.has_orientation)
+
+    def rotation_error_rad(self, position_m: np.ndarray) -> np.ndarray:
+        return self.comp.rotation_error_rad(position_m, self.payload_kg)
+
 
 def read_model_json(model_dir: str | os.PathLike[str]) -> dict[str, Any]:
     """model.json of ``model_dir`` (InputError when missing or not a cablecal model)."""
@@ -278,20 +264,32 @@ def load_compensator(model_dir: str | os.PathLike[str]) -> Compensator:
     """
     d = Path(model_dir)
     meta = read_model_json(d)
-    mj = d / "model.json"
+    comp = _compensator(meta, d / "model.json", d / WEIGHTS, "m")
+    rot = meta.get("orientation")
+    if not rot:
+        return comp
+    where = f"{d / 'model.json'} 'orientation'"
+    if not isinstance(rot, dict):
+        raise InputError(f"{where}: bad entry (an object)")
+    sub = _compensator(rot, where, d / str(rot.get("weights_file", ORIENTATION_WEIGHTS)), "rad")
+    return dataclasses.replace(comp, rotation=sub)
+
+
+def _compensator(meta: dict[str, Any], mj: Any, wf: Path, units: str) -> Compensator:
+    """One network with its baseline, prior and kernel from ``meta`` and the weights ``wf``
+    (the position model: units ``m``; an orientation model: ``rad``)."""
     try:
         cfg = ModelConfig.from_dict(meta["architecture"])
         k = int(meta["ensemble"])
         in_sc = Scaler.from_dict(meta["input_scaler"])
         out_sc = Scaler.from_dict(meta["output_scaler"])
         lin = LinearBaseline.from_dict(meta["linear"])
-        if meta.get("units") != "m" or meta.get("frame") != "robot":
-            raise ValueError("units must be 'm' and frame 'robot'")
+        if meta.get("units") != units or meta.get("frame") != "robot":
+            raise ValueError(f"units must be {units!r} and frame 'robot'")
         if cfg.n_in not in (3, 4) or len(in_sc.mean) != cfg.n_in or lin.A.shape[0] != cfg.n_in:
             raise ValueError(f"the input scaler and linear baseline need {cfg.n_in} inputs")
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{mj}: bad or missing entry: {exc}") from None
-    wf = d / WEIGHTS
     if not wf.is_file():
         raise InputError(f"{wf}: weights file missing")
     raw = wf.read_bytes()
@@ -325,12 +323,18 @@ def load_compensator(model_dir: str | os.PathLike[str]) -> Compensator:
     return Compensator(meta, network, lin, prior, kernel, share)
 
 
+def _weights_blob(params: Any, post: np.ndarray) -> bytes:
+    blob = {"params": params_to_flat(params), "post": np.asarray(post, dtype=np.float32)}
+    return serialization.msgpack_serialize(blob)
+
+
 def save_model_dir(
     out_dir: str | os.PathLike[str],
     meta: dict[str, Any],
     params: Any,
     post: np.ndarray,
     history: dict[str, Any],
+    orientation: tuple[dict[str, Any], Any, np.ndarray] | None = None,
 ) -> Path:
     """Write a model directory atomically (old directory kept until the new one is complete).
 
@@ -341,16 +345,27 @@ def save_model_dir(
       params: stacked network weights (K, ...) as an nnx.State.
       post: (K, P, 3) post-correction.
       history: training history (JSON-ready).
+      orientation: ``(meta, params, post)`` of the orientation error model, or None (a
+        position-only model: the files are those of before). Its weights go to
+        ``orientation.msgpack``, its meta to model.json's ``orientation``.
 
     Returns:
       The directory path.
     """
-    blob = {"params": params_to_flat(params), "post": np.asarray(post, dtype=np.float32)}
-    raw = serialization.msgpack_serialize(blob)
+    raw = _weights_blob(params, post)
     full = dict(meta, format=FORMAT, weights_sha256=sha256_bytes(raw), weights_file=WEIGHTS)
     full.update(stamp("model"))
+    raw_rot = None
+    if orientation is not None:
+        raw_rot = _weights_blob(orientation[1], orientation[2])
+        sha = sha256_bytes(raw_rot)
+        full["orientation"] = dict(
+            orientation[0], weights_sha256=sha, weights_file=ORIENTATION_WEIGHTS
+        )
     with atomic_directory(out_dir) as tmp:
         (tmp / WEIGHTS).write_bytes(raw)
+        if raw_rot is not None:
+            (tmp / ORIENTATION_WEIGHTS).write_bytes(raw_rot)
         (tmp / "model.json").write_text(
             json.dumps(full, indent=2, sort_keys=True, default=json_default) + "\n",
             encoding="utf-8",
