@@ -25,8 +25,10 @@ FORMAT_VERSIONS: dict[str, int] = {
     "model": 2,
     # 2 (0.2.0): the physics' station frames and regions, stations, free_auto; 1: 0.1.0
     "identify": 2,
+    # 2: a table with orientation columns (correction_rx,ry,rz after the cables); a
+    # position-only table is still written as format 1 (its bytes unchanged);
     # 1: CSV, JSON and C tables as 0.1.0 wrote them (JSON may add region_boundary, regions)
-    "table": 1,
+    "table": 2,
     # 1: the CSV and its sidecar as 0.1.0 wrote them (the optional station column is new)
     "dataset": 1,
 }
@@ -41,9 +43,12 @@ KIND_NAMES = {
 """How the messages name each kind."""
 
 
-def stamp(kind: str) -> dict[str, Any]:
-    """``{"cablecal_version", "format_version"}`` for an artefact of ``kind`` written now."""
-    return {"cablecal_version": __version__, "format_version": FORMAT_VERSIONS[kind]}
+def stamp(kind: str, version: int | None = None) -> dict[str, Any]:
+    """``{"cablecal_version", "format_version"}`` for an artefact of ``kind`` written now, of
+    format ``version`` (default the newest, :data:`FORMAT_VERSIONS`; a position-only table
+    passes 1, the format an older reader reads)."""
+    n = FORMAT_VERSIONS[kind] if version is None else int(version)
+    return {"cablecal_version": __version__, "format_version": n}
 
 
 def check_format_version(doc: dict[str, Any], kind: str, where: str, default: int = 1) -> int:

@@ -79,12 +79,12 @@ def test_changelog_has_unreleased_then_this_version():
 def test_check_format_version():
     assert check_format_version({}, "model", "m.json") == 1  # older artefacts: format 1
     assert check_format_version({"format_version": 2}, "model", "m.json") == 2
-    assert stamp("table") == {"cablecal_version": __version__, "format_version": 1}
+    assert stamp("table", 1) == {"cablecal_version": __version__, "format_version": 1}
     for bad in (0, "2", 1.5, True, None):
         with pytest.raises(InputError, match="'format_version' must be a whole number"):
             check_format_version({"format_version": bad}, "table", "t.json")
-    with pytest.raises(InputError, match=r"^t\.json: correction table format 2 .*format 1\)"):
-        check_format_version({"format_version": 2}, "table", "t.json")
+    with pytest.raises(InputError, match=r"^t\.json: correction table format 3 .*format 2\)"):
+        check_format_version({"format_version": 3}, "table", "t.json")
 
 
 @pytest.mark.fast
@@ -135,7 +135,7 @@ def test_tables_record_their_format(tmp_path, payloads):
     t = _table(payloads)
     js = json.loads(write_table(t, tmp_path / "t.json", "json").read_text())
     assert (
-        js["format_version"] == FORMAT_VERSIONS["table"] and js["cablecal_version"] == __version__
+        js["format_version"] == 1 and js["cablecal_version"] == __version__  # position only
     )
     csv = write_table(t, tmp_path / "t.csv", "csv")
     assert csv.read_text().startswith("target_x,target_y,target_z,")
@@ -147,7 +147,7 @@ def test_tables_record_their_format(tmp_path, payloads):
     assert (side.get("payloads_kg") is not None) == payloads
     header = write_table(t, tmp_path / "t.h", "c").read_text()
     assert f'#define CABLECAL_VERSION "{__version__}"\n' in header
-    assert f"#define CABLECAL_FORMAT_VERSION {FORMAT_VERSIONS['table']}\n" in header
+    assert "#define CABLECAL_FORMAT_VERSION 1\n" in header  # position only: format 1
     for path in (tmp_path / "t.json", csv):  # both read back
         np.testing.assert_allclose(read_table(path).command_m, t.command_m, atol=1e-9)
 

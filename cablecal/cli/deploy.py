@@ -68,8 +68,22 @@ def _render_metrics(title: str, methods: tuple[str, ...]) -> Callable[[dict[str,
         table(title_n, ["method", *keys], rows)
         if "spread_mm" in result.get("model", {}):
             out_console.print(f"ensemble spread: {result['model']['spread_mm']:.3f} mm")
+        rot = [
+            [m] + [result[m][k] for k in ROT_KEYS]
+            for m in methods
+            if "mae_rot_mrad" in result.get(m, {})
+        ]
+        if rot:  # orientation figures where the data (or the simulated robot) carry them
+            table(
+                f"{title}: orientation error (mrad; mae_rot = mean angle)",
+                ["method", *ROT_KEYS],
+                rot,
+            )
 
     return render
+
+
+ROT_KEYS = ["mae_rot_mrad", "max_rot_mrad", "mae_rot_x_mrad", "mae_rot_y_mrad", "mae_rot_z_mrad"]
 
 
 @app.command("export")
@@ -112,6 +126,14 @@ def export_cmd(
             "e.g. 4,8,12,16,20,25.",
         ),
     ] = None,
+    table_format: Annotated[
+        int | None,
+        typer.Option(
+            "--table-format",
+            help="Table format version: 1 positions only, 2 with the orientation columns "
+            "correction_rx,ry,rz (default: what the model needs).",
+        ),
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Export a correction table (grid of targets -> commands and cable lengths).
@@ -141,6 +163,7 @@ def export_cmd(
             progress=progress,
             payload_kg=payload,
             payloads_kg=parse_floats(payloads, None, "--payloads") if payloads else None,
+            table_format=table_format,
         )
     for w in result["warnings"]:
         warn(w)
@@ -166,6 +189,12 @@ def export_cmd(
                 ]
             ],
         )
+        if "interp_rot_max_mrad" in r:
+            out_console.print(
+                f"orientation columns: interpolation mean {r['interp_rot_mean_mrad']:.4f} mrad, "
+                f"max {r['interp_rot_max_mrad']:.4f} mrad; largest correction "
+                f"{r['max_correction_mrad']:.2f} mrad (table format {r['table_format_version']})"
+            )
 
     emit(result, as_json=as_json, render=render)
 

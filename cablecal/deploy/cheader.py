@@ -6,6 +6,9 @@ a 4-D table (a payload axis, ``CABLECAL_NP`` payloads in ``cablecal_payloads_kg`
 the grid and match :func:`cablecal.deploy.table.interpolate` (the README holds both, and a test
 compiles them with ``cc``). ``CABLECAL_VERSION`` (the cablecal that wrote it, a string) and
 ``CABLECAL_FORMAT_VERSION`` (:mod:`cablecal.formats`) let a controller check what it includes.
+A table with orientation columns (format 2) adds ``CABLECAL_ROT_COL`` and
+``cablecal_rotation(p, w)`` / ``cablecal_rotation4(p, payload_kg, w)`` (:data:`C_ROT`, the same
+interpolation over the ``correction_r*`` columns).
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from typing import Any
 
 from cablecal.formats import stamp
 
-__all__ = ["C_INTERP", "C_INTERP4", "c_header"]
+__all__ = ["C_INTERP", "C_INTERP4", "C_ROT", "C_ROT4", "c_header"]
 
 C_INTERP = r"""/* Trilinear interpolation of the command for target p[3] (m), clamped to the grid.
    Table rows: x fastest; columns target xyz, command xyz, cables. */
@@ -74,6 +77,23 @@ static void cablecal_command4(const float p[3], float payload_kg, float command[
 """
 
 
+def _rotation_c(source: str, name: str) -> str:
+    """The orientation twin of a command interpolator: the same weights over the table's
+    ``correction_rx,ry,rz`` columns (from ``CABLECAL_ROT_COL``)."""
+    col = "[3 + c]" if name == "cablecal_rotation" else "[4 + c]"
+    old = "cablecal_command4(" if name.endswith("4") else "cablecal_command("
+    text = source.replace(old, name + "(").replace(col, "[CABLECAL_ROT_COL + c]")
+    text = text.replace("float command[3]", "float rot[3]").replace("command[c]", "rot[c]")
+    return text.replace("of the command for", "of the orientation correction rot (rad) for", 1)
+
+
+C_ROT = _rotation_c(C_INTERP, "cablecal_rotation")
+"""``cablecal_rotation(p, rot)``: the orientation correction (rad) at ``p`` of a table with
+orientation columns; the controller commands ``exp(-rot) R_cmd``."""
+C_ROT4 = _rotation_c(C_INTERP4, "cablecal_rotation4")
+"""``cablecal_rotation4(p, payload_kg, rot)``: the same for a 4-D table."""
+
+
 def _c_float(v: float) -> str:
     text = f"{float(v):.9g}"
     if not any(ch in text for ch in ".eEn"):
@@ -93,13 +113,16 @@ def c_header(t: Any) -> str:
         buf.write(f" * {k}: {json.dumps(t.meta[k])}\n")
     buf.write(f" * columns: {','.join(t.columns)}\n * rows: {order} */\n")
     buf.write("#ifndef CABLECAL_TABLE_H\n#define CABLECAL_TABLE_H\n")
-    version = stamp("table")
+    version = stamp("table", t.format_version)
     buf.write(f"#define CABLECAL_VERSION {json.dumps(version['cablecal_version'])}\n")
     buf.write(f"#define CABLECAL_FORMAT_VERSION {version['format_version']}\n")
     buf.write(f"#define CABLECAL_NX {nx}\n#define CABLECAL_NY {ny}\n#define CABLECAL_NZ {nz}\n")
     if four:
         buf.write(f"#define CABLECAL_NP {len(t.payloads_kg)}\n")
     buf.write(f"#define CABLECAL_ROWS {len(vals)}\n#define CABLECAL_COLS {vals.shape[1]}\n")
+    rot = t.rotation_rad is not None
+    if rot:  # the orientation correction's first column (rad)
+        buf.write(f"#define CABLECAL_ROT_COL {vals.shape[1] - 3}\n")
     fl = lambda a: ", ".join(_c_float(v) for v in a)  # noqa: E731
     buf.write(f"static const float cablecal_lo_m[3] = {{{fl(t.lo_m)}}};\n")
     buf.write(f"static const float cablecal_hi_m[3] = {{{fl(t.hi_m)}}};\n")
@@ -112,5 +135,7 @@ def c_header(t: Any) -> str:
         buf.write(f"    {{{fl(row)}}},\n")
     buf.write("};\n")
     buf.write(C_INTERP4 if four else C_INTERP)
+    if rot:
+        buf.write(C_ROT4 if four else C_ROT)
     buf.write("#endif /* CABLECAL_TABLE_H */\n")
     return buf.getvalue()

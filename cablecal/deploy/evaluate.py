@@ -24,13 +24,15 @@ from cablecal.data.payloads import payload_of
 from cablecal.deploy.export import extrapolated
 from cablecal.errors import InputError
 from cablecal.learn.payload import distinct_payloads, payload_check
-from cablecal.metrics import error_metrics
+from cablecal.metrics import error_metrics, rotation_metrics
 from cablecal.models.modeldir import load_compensator
+from cablecal.models.orientation import has_orientation, orientation_errors_rad, residual_rad
 from cablecal.models.prior import load_prior
 
 __all__ = [
     "check_compatible",
     "evaluate_model",
+    "orientation_figures",
     "evaluate_robot",
     "residuals",
     "plot_error_field",
@@ -110,7 +112,9 @@ def evaluate_model(
       :func:`cablecal.metrics.error_metrics`. ``model`` also has ``spread_mm`` (mean ensemble
       spread) when the model is an ensemble; ``extrapolated`` counts rows outside the
       training inputs' bounding box (grown by 5 % of its extent per axis); ``payload_kg``,
-      ``payloads_kg`` (trained) and ``payload_extrapolation_kg`` (kg outside them).
+      ``payloads_kg`` (trained) and ``payload_extrapolation_kg`` (kg outside them). Where the
+      data carry measured orientations, raw/linear/model also hold the orientation figures
+      (``mae_rot_mrad``, ``max_rot_mrad``, ``mae_rot_x_mrad``.., :func:`orientation_figures`).
 
     Raises:
       InputError: a payload-aware model and no payload (``param="payload_kg"``), units or
@@ -146,11 +150,42 @@ def evaluate_model(
         warnings.append(f"{int(outside.sum())} rows lie outside the model's training box")
     report, more = payload_check(comp.meta, kg)
     out.update(report)
+    warnings += orientation_figures(comp, data, kg, out)
     out["warnings"] = warnings + more
     if plot is not None:
         plot_error_field(data, res, plot)
         out["plot"] = str(plot)
     return out
+
+
+def orientation_figures(comp: Any, data: Dataset, kg: Any, out: dict[str, Any]) -> list[str]:
+    """Add the orientation figures (:func:`cablecal.metrics.rotation_metrics`, mrad) beside
+    the position ones in ``out["raw"]``, ``out["linear"]`` and ``out["model"]`` where the data
+    carry measured orientations (raw only for a position-only model); return the notes.
+
+    A model with orientation outputs on data without orientations keeps its position figures
+    and gets a note naming the missing columns.
+    """
+    if not has_orientation(data):
+        if not comp.has_orientation:
+            return []
+        return [
+            f"no orientation figures: {data.source or 'the data'} has no columns "
+            "'measured_rx,measured_ry,measured_rz'"
+        ]
+    w = orientation_errors_rad(data)
+    strip = lambda m: {k: v for k, v in m.items() if k != "n"}  # noqa: E731
+    out["raw"].update(strip(rotation_metrics(w)))
+    if not comp.has_orientation:
+        return ["the model has no orientation outputs: orientation figures for raw only"]
+    rot, m = comp.rotation, data.measured_m
+    preds = {"linear": rot.linear_error_m(m, kg), "model": rot.error_m(m, kg)}
+    for name, pred in preds.items():
+        out[name].update(strip(rotation_metrics(residual_rad(w, np.asarray(pred)))))
+    spread = rot.error_spread_m(m, kg)
+    if spread is not None:
+        out["model"]["rot_spread_mrad"] = float(np.linalg.norm(spread, axis=1).mean() * 1e3)
+    return []
 
 
 def evaluate_robot(

@@ -25,7 +25,14 @@ import numpy as np
 from cablecal import __version__
 from cablecal.atomic import sha256_file
 from cablecal.data.dataset import created_at
-from cablecal.deploy.gridcheck import interpolation_error, refine, regions_of, suggest_grid
+from cablecal.deploy.gridcheck import (
+    check_table_format,
+    interpolation_error,
+    refine,
+    regions_of,
+    rotation_check,
+    suggest_grid,
+)
 from cablecal.deploy.table import TABLE_FORMATS, Table, grid_targets, write_table
 from cablecal.errors import InputError
 from cablecal.learn.payload import extrapolation_kg, payload_check, trained_payloads
@@ -104,13 +111,18 @@ def build_table(
         far = [extrapolation_kg(trained_payloads(comp.meta) or [], v) > 0 for v in kg]
         extra = extrapolated(comp.meta, targets) | np.asarray(far)
     cables = np.asarray(command_lengths(robot, command), dtype=np.float64)
+    rot = None
+    if getattr(comp, "has_orientation", False):  # the predicted orientation error (rad)
+        at = () if payloads_kg is None else (kg,)
+        rot = np.asarray(comp.rotation_error_rad(targets, *at), dtype=np.float64)
     regions, boundary = regions_of(comp), None
     meta = dict(meta or {})
     if regions is not None:
         boundary, _ = straddling_points(regions, lo, hi, shape)
         boundary = np.tile(boundary, 1 if payloads_kg is None else len(payloads_kg))
         meta["regions"] = regions.to_dict()
-    return Table(lo, hi, tuple(shape), targets, command, cables, extra, meta, payloads_kg, boundary)
+    shape = tuple(shape)
+    return Table(lo, hi, shape, targets, command, cables, extra, meta, payloads_kg, boundary, rot)
 
 
 def _check_args(fmt: str, tolerance_mm: float, grid: tuple[int, int, int] | None) -> None:
@@ -260,6 +272,7 @@ def export_table(
     progress: ProgressFn | None = None,
     payload_kg: float | None = None,
     payloads_kg: list[float] | None = None,
+    table_format: int | None = None,
 ) -> dict[str, Any]:
     """Write a correction table for a model directory.
 
@@ -282,10 +295,16 @@ def export_table(
       progress: ``progress(done, total, info)``.
       payload_kg: the payload of a 3-D table of a payload-aware model (kg).
       payloads_kg: the increasing payloads of a 4-D table (payload-aware model, kg).
+      table_format: the table format version to write: 1 (positions only), 2 (with the
+        orientation columns ``correction_rx,ry,rz``), None: what the model needs (2 for a
+        model with orientation outputs). A mismatch with the model is refused.
 
     Returns:
       Summary dict (path, grid, lo/hi, interpolation mean/max mm, extrapolated count,
-      payload_kg / payloads_kg, payload_extrapolation_kg, warnings).
+      payload_kg / payloads_kg, payload_extrapolation_kg, table_format_version, warnings;
+      with orientation columns ``interp_rot_mean_mrad`` / ``interp_rot_max_mrad`` (the
+      interpolated correction against the model's at the check points) and
+      ``max_correction_mrad``).
 
     Raises:
       InputError: bad grid/box/payloads, or (``strict``) a table that misses the tolerance
@@ -293,6 +312,7 @@ def export_table(
     """
     _check_args(fmt, tolerance_mm, grid)
     model = load_compensator(model_dir)
+    check_table_format(model, table_format, model_dir)
     comp, kg, preport, warnings = _payload_plan(model, payload_kg, payloads_kg)
     robot = load_robot(config)
     lo, hi = _box(robot, lo_m, hi_m)
@@ -338,9 +358,14 @@ def export_table(
                 f"({regions.equation()}): interpolation there blends two regions' corrections "
                 "(their corners are flagged in the JSON table's region_boundary)"
             )
+    rot = rotation_check(comp, table, how, kg)
+    if rot:
+        table.meta.update(rot)
     path = write_table(table, out, fmt)
     return {
         **preport,
+        **rot,
+        "table_format_version": table.format_version,
         "path": str(path),
         "format": fmt,
         "grid": list(shape),

@@ -1,5 +1,7 @@
 """The checks of an exported grid: its interpolation error against the model, the grid that
-should meet a tolerance, and the cells a region boundary of the model's physics crosses."""
+should meet a tolerance, the cells a region boundary of the model's physics crosses, and (a
+model with orientation outputs) the table format it needs and its orientation columns'
+interpolation error."""
 
 from __future__ import annotations
 
@@ -8,10 +10,19 @@ from typing import Any
 
 import numpy as np
 
-from cablecal.deploy.table import Table, interpolate
+from cablecal.deploy.table import Table, interpolate, interpolate_rotation
+from cablecal.errors import InputError
+from cablecal.models.orientation import CORRECTION_COLUMNS
 from cablecal.models.regions import Regions, in_straddling_cell
 
-__all__ = ["interpolation_error", "suggest_grid", "refine", "regions_of"]
+__all__ = [
+    "interpolation_error",
+    "suggest_grid",
+    "refine",
+    "regions_of",
+    "check_table_format",
+    "rotation_check",
+]
 
 
 def regions_of(comp: Any) -> Regions | None:
@@ -80,3 +91,42 @@ def suggest_grid(shape, max_mm: float, tolerance_mm: float) -> tuple[int, int, i
 def refine(shape) -> tuple[int, int, int]:
     """Halve the grid spacing: n -> 2n - 1 points per axis (old points stay grid points)."""
     return tuple(2 * n - 1 for n in shape)
+
+
+def check_table_format(model: Any, version: int | None, model_dir: Any) -> None:
+    """Refuse a table format the model does not fit: format 1 (positions only) for a model
+    with orientation outputs, format 2 for a position-only model, any other number."""
+    if version is None:
+        return
+    if version not in (1, 2):
+        raise InputError(f"must be 1 or 2, got {version}", param="table_format")
+    cols = ",".join(CORRECTION_COLUMNS)
+    if version == 1 and model.has_orientation:
+        raise InputError(
+            f"{model_dir} has orientation outputs (columns {cols}); table format 1 holds "
+            "positions only: write format 2, or fit on positions only",
+            param="table_format",
+        )
+    if version == 2 and not model.has_orientation:
+        raise InputError(
+            f"{model_dir} has no orientation outputs for the columns {cols} of table format 2 "
+            "(fit on a dataset with measured_rx,measured_ry,measured_rz)",
+            param="table_format",
+        )
+
+
+def rotation_check(comp: Any, table: Table, how: Any, kg: Any) -> dict[str, float]:
+    """The orientation columns' interpolation against the model at ``how.check_points``
+    random points of the box (mrad), and the largest correction; {} without them."""
+    if table.rotation_rad is None:
+        return {}
+    rng = np.random.default_rng([how.seed, 5])
+    pts = rng.uniform(table.lo_m, table.hi_m, size=(how.check_points, 3))
+    at = () if kg is None else (rng.uniform(kg[0], kg[-1], how.check_points),)
+    err = interpolate_rotation(table, pts, *at) - comp.rotation_error_rad(pts, *at)
+    angle = np.linalg.norm(err, axis=1) * 1e3
+    return {
+        "interp_rot_mean_mrad": float(angle.mean()),
+        "interp_rot_max_mrad": float(angle.max()),
+        "max_correction_mrad": float(np.linalg.norm(table.rotation_rad, axis=1).max() * 1e3),
+    }

@@ -1,7 +1,11 @@
 """Correction tables: a regular grid of targets with the command to send and its cable lengths.
 
 Row order is x fastest, then y, then z: row ``i = ix + nx * (iy + ny * iz)``. Columns:
-``target_x,target_y,target_z,command_x,command_y,command_z,cable_1..cable_n`` (m).
+``target_x,target_y,target_z,command_x,command_y,command_z,cable_1..cable_n`` (m). A model
+with orientation outputs adds ``correction_rx,correction_ry,correction_rz`` after the cables:
+the predicted orientation error ``w`` at the target (rotation vector, rad, world frame); the
+controller commands ``exp(-w) R_cmd`` (:mod:`cablecal.models.orientation`). Such a table is
+table format 2; a position-only one stays format 1, byte for byte.
 Between grid points the controller interpolates trilinearly (:func:`trilinear`; the C version
 is in the README and in every exported C header).
 
@@ -32,6 +36,7 @@ from cablecal.atomic import atomic_write_json, atomic_write_text, read_json, sha
 from cablecal.deploy.cheader import C_INTERP, C_INTERP4, c_header
 from cablecal.errors import InputError
 from cablecal.formats import check_format_version, stamp
+from cablecal.models.orientation import CORRECTION_COLUMNS
 
 __all__ = [
     "POSITION_COLUMNS",
@@ -41,6 +46,7 @@ __all__ = [
     "trilinear",
     "quadrilinear",
     "interpolate",
+    "interpolate_rotation",
     "table_to_text",
     "write_table",
     "table_sidecar",
@@ -76,6 +82,8 @@ class Table:
       region_boundary: (N,) True at the corners of cells that straddle a region boundary of
         the model's physics (:mod:`cablecal.models.regions`; interpolation there blends two
         regions' frames), or None (no regions).
+      rotation_rad: (N, 3) the predicted orientation error at each target (rad; the
+        ``correction_r*`` columns), or None (a position-only table).
     """
 
     lo_m: np.ndarray
@@ -88,6 +96,7 @@ class Table:
     meta: dict[str, Any] = dataclasses.field(default_factory=dict)
     payloads_kg: np.ndarray | None = None
     region_boundary: np.ndarray | None = None
+    rotation_rad: np.ndarray | None = None
 
     @property
     def columns(self) -> list[str]:
@@ -95,7 +104,13 @@ class Table:
         pos = list(POSITION_COLUMNS)
         if self.payloads_kg is not None:
             pos.insert(3, "payload_kg")
-        return [*pos, *[f"cable_{i + 1}" for i in range(n)]]
+        rot = [] if self.rotation_rad is None else list(CORRECTION_COLUMNS)
+        return [*pos, *[f"cable_{i + 1}" for i in range(n)], *rot]
+
+    @property
+    def format_version(self) -> int:
+        """2 with orientation columns, else 1 (what 0.2.0 wrote)."""
+        return 1 if self.rotation_rad is None else 2
 
     @property
     def payload_column(self) -> np.ndarray | None:
@@ -106,10 +121,12 @@ class Table:
 
     @property
     def values(self) -> np.ndarray:
-        """(N, 6 + n) the table's columns (7 + n with a payload axis)."""
+        """(N, 6 + n) the table's columns (7 + n with a payload axis; 3 more with the
+        orientation)."""
         kg = self.payload_column
         parts = [self.target_m] + ([] if kg is None else [kg[:, None]])
-        return np.concatenate([*parts, self.command_m, self.cables_m], axis=1)
+        rot = [] if self.rotation_rad is None else [self.rotation_rad]
+        return np.concatenate([*parts, self.command_m, self.cables_m, *rot], axis=1)
 
 
 def grid_targets(lo_m: np.ndarray, hi_m: np.ndarray, shape: tuple[int, int, int]) -> np.ndarray:
@@ -203,6 +220,24 @@ def interpolate(t: Table, points_m: np.ndarray, payload_kg: Any = None) -> np.nd
     return quadrilinear(t.lo_m, t.hi_m, t.shape, t.payloads_kg, t.command_m, points_m, payload_kg)
 
 
+def interpolate_rotation(t: Table, points_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
+    """(M, 3) the orientation correction ``w`` (rad) of table ``t`` at points (m) [and
+    payload(s) kg for a 4-D table], interpolated as the commands are.
+
+    Raises:
+      InputError: a table without orientation columns, a 4-D table
+        without a payload (``param="payload_kg"``).
+    """
+    if t.rotation_rad is None:
+        raise InputError(f"the table has no orientation columns ({','.join(CORRECTION_COLUMNS)})")
+    if t.payloads_kg is None:
+        return trilinear(t.lo_m, t.hi_m, t.shape, t.rotation_rad, points_m)
+    if payload_kg is None:
+        raise InputError("the table has a payload axis: give the payload (kg)", param="payload_kg")
+    pk = t.payloads_kg
+    return quadrilinear(t.lo_m, t.hi_m, t.shape, pk, t.rotation_rad, points_m, payload_kg)
+
+
 def table_to_text(t: Table, fmt: str) -> str:
     """The table as ``csv``, ``json`` or ``c`` (header) text."""
     if fmt == "csv":
@@ -213,7 +248,7 @@ def table_to_text(t: Table, fmt: str) -> str:
     if fmt == "json":
         doc = {
             **t.meta,
-            **stamp("table"),
+            **stamp("table", t.format_version),
             "lo_m": t.lo_m.tolist(),
             "hi_m": t.hi_m.tolist(),
             "shape": list(t.shape),
@@ -246,7 +281,7 @@ def write_table(t: Table, path: str | Path, fmt: str) -> Path:
         side = {
             "kind": "cablecal.table",
             **t.meta,
-            **stamp("table"),
+            **stamp("table", t.format_version),
             "table_file": Path(path).name,
             "sha256": sha256_bytes(text.encode()),
             "shape": list(t.shape),
@@ -276,10 +311,11 @@ def read_table(path: str | Path) -> Table:
             check_format_version(doc, "table", str(p))
             vals = np.asarray(doc["rows"], dtype=np.float64)
             meta = {k: doc[k] for k in doc if k not in ("rows", "extrapolated", "region_boundary")}
-            four = "payload_kg" in doc.get("columns", [])
+            names = list(doc.get("columns", []))
+            four = "payload_kg" in names
         else:
             _check_sidecar(p)
-            header = text.splitlines()[0].split(",")
+            header = names = text.splitlines()[0].split(",")
             four = header[3:4] == ["payload_kg"]
             cols = header[:3] + header[4:7] if four else header[:6]
             if tuple(cols) != POSITION_COLUMNS:
@@ -290,6 +326,9 @@ def read_table(path: str | Path) -> Table:
         raise InputError(f"{p}: not a readable cablecal table: {exc}") from None
     if vals.ndim != 2 or vals.shape[1] < 6 + four or not np.all(np.isfinite(vals)):
         raise InputError(f"{p}: table must have >= {6 + four} finite columns")
+    has_rot = tuple(names[-3:]) == CORRECTION_COLUMNS
+    rot = vals[:, -3:] if has_rot else None
+    vals = vals[:, :-3] if has_rot else vals
     kg = vals[:, 3] if four else None
     vals = np.delete(vals, 3, axis=1) if four else vals
     payloads, per = _payload_axis(p, kg) if kg is not None else (None, len(vals))
@@ -304,7 +343,8 @@ def read_table(path: str | Path) -> Table:
     if not np.allclose(grid, vals[:, :3], atol=1e-6):
         raise InputError(f"{p}: rows are not in x-fastest grid order")
     extra = np.zeros(len(vals), bool)
-    return Table(lo, hi, shape, vals[:, :3], vals[:, 3:6], vals[:, 6:], extra, meta, payloads)
+    cables = vals[:, 6:]
+    return Table(lo, hi, shape, vals[:, :3], vals[:, 3:6], cables, extra, meta, payloads, None, rot)
 
 
 def _check_sidecar(p: Path) -> None:
