@@ -19,6 +19,12 @@ from typing import Any
 import numpy as np
 
 from cablecal.errors import ConfigError
+from cablecal.sim.constrained import (
+    CONSTRAINED_KEYS,
+    CONTROLLER_LENGTHS,
+    check_workspace,
+    parse_constrained,
+)
 from cablecal.sim.platform_config import PLATFORM_KEYS, parse_platform
 from cablecal.sim.robot import Randomization, Robot, RobotErrors, SimSettings
 
@@ -48,7 +54,10 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "attach_offset_m": ("vec3", [0.0, 0.0, 0.0]),
         "pulley_radius_m": ("nonneg", 0.0),
     },
-    "controller": {"pulley_model": ("bool", _ROBOT["controller_pulley"])},
+    "controller": {
+        "pulley_model": ("bool", _ROBOT["controller_pulley"]),
+        "lengths": ("str", CONTROLLER_LENGTHS[0]),
+    },
     "workspace": {"lo_m": ("vec3", "REQ"), "hi_m": ("vec3", "REQ")},
     "cable": {"ea_n": ("pos", "REQ"), "weight_n_per_m": ("nonneg", 0.0)},
     "payload": {"masses_kg": ("posvec", "REQ")},
@@ -65,8 +74,9 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
     "randomize": {k: ("nonneg", v) for k, v in _RAND.items()},
     "sim": {k: (_SIM_KINDS[k], v) for k, v in _SIM.items()},
     "platform": PLATFORM_KEYS,
+    "fully_constrained": CONSTRAINED_KEYS,
 }
-_OPTIONAL_SECTIONS = ("platform",)
+_OPTIONAL_SECTIONS = ("platform", "fully_constrained")
 """Sections parsed only where the file has them (a point-mass config keeps its canonical form)."""
 
 
@@ -94,6 +104,8 @@ def _check(src: str, key: str, kind: str, v: Any) -> Any:
         if kind == "posint" and (int(v) != v or v < 1):
             raise ConfigError(f"{where} must be a whole number >= 1, got {v}")
         return int(v) if kind == "posint" else float(v)
+    if kind == "numorvec":  # one number, or a list of them
+        return _check(src, key, "vecn" if isinstance(v, list) else "nonneg", v)
     if kind in ("vec3", "vecn", "posvec"):
         if not isinstance(v, list) or not all(_is_num(x) for x in v):
             raise ConfigError(f"{where} must be a list of finite numbers, got {v!r}")
@@ -191,18 +203,10 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
             f"{source}: workspace is empty: 'workspace.lo_m' must be below 'workspace.hi_m' "
             f"on every axis ({axis}: {lo['xyz'.index(axis)]} >= {hi['xyz'.index(axis)]})"
         )
-    corners = np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
     off = np.asarray(parsed["frame"]["attach_offset_m"])
-    if not np.all(_inside_hull_2d(corners + off[:2], anchors[:, :2], HULL_TOLERANCE_M)):
-        raise ConfigError(
-            f"{source}: key 'frame.anchors_m': the anchors' horizontal hull does not enclose "
-            f"the workspace {lo.tolist()}..{hi.tolist()} (to within {HULL_TOLERANCE_M:g} m)"
-        )
-    if np.any(anchors[:, 2] <= hi[2] + off[2]):
-        raise ConfigError(
-            f"{source}: key 'frame.anchors_m': every anchor must be above the workspace top "
-            f"(z > {hi[2] + off[2]:g} m at the attachment point)"
-        )
+    if "fully_constrained" not in parsed:
+        _check_suspended(anchors, off, lo, hi, source)
+    lengths = _controller_lengths(parsed, source)
 
     err = parsed["errors"]
     errs = {}
@@ -213,7 +217,18 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
         errs[k] = v
     meas = parsed["measurement"]
     platform = parse_platform(parsed["platform"], n, source) if "platform" in parsed else None
+    tensions = None
+    if "fully_constrained" in parsed:
+        fc = parsed["fully_constrained"]
+        tensions = parse_constrained(fc, lengths, n, platform is not None, source)
+        radius = float(parsed["frame"]["pulley_radius_m"])
+        payloads = tuple(parsed["payload"]["masses_kg"])
+        check_workspace(anchors, platform, tensions, (lo, hi), payloads, radius, source)
     canonical = {s: v for s, v in parsed.items() if s}
+    if lengths == CONTROLLER_LENGTHS[0]:  # the straight controller: the canonical form as before
+        canonical["controller"] = {
+            k: v for k, v in parsed["controller"].items() if k != "lengths"
+        }
     if parsed["cable"]["weight_n_per_m"] == 0.0:  # straight cables: same canonical form as before
         canonical["cable"] = {k: v for k, v in parsed["cable"].items() if k != "weight_n_per_m"}
     canonical["name"] = parsed[""]["name"]
@@ -230,6 +245,7 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
         errors=RobotErrors(**errs),
         cable_weight_n_per_m=np.float64(parsed["cable"]["weight_n_per_m"]),
         platform=platform,
+        tensions=tensions,
         randomization=Randomization(**parsed["randomize"]),
         sim=SimSettings(**parsed["sim"]),
         controller_pulley=parsed["controller"]["pulley_model"],
@@ -237,6 +253,46 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
         name=parsed[""]["name"],
         config_json=json.dumps(canonical, sort_keys=True),
     )
+
+
+def _check_suspended(
+    anchors: np.ndarray, off: np.ndarray, lo: np.ndarray, hi: np.ndarray, source: str
+) -> None:
+    """The point mass's and the suspended platform's anchors: their horizontal hull encloses
+    the workspace and every anchor is above its top."""
+    corners = np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
+    if not np.all(_inside_hull_2d(corners + off[:2], anchors[:, :2], HULL_TOLERANCE_M)):
+        raise ConfigError(
+            f"{source}: key 'frame.anchors_m': the anchors' horizontal hull does not enclose "
+            f"the workspace {lo.tolist()}..{hi.tolist()} (to within {HULL_TOLERANCE_M:g} m)"
+        )
+    if np.any(anchors[:, 2] <= hi[2] + off[2]):
+        raise ConfigError(
+            f"{source}: key 'frame.anchors_m': every anchor must be above the workspace top "
+            f"(z > {hi[2] + off[2]:g} m at the attachment point)"
+        )
+
+
+def _controller_lengths(parsed: dict[str, dict[str, Any]], source: str) -> str:
+    """``controller.lengths``, checked: the tension controller needs ``[fully_constrained]``
+    and straight cables."""
+    lengths = parsed["controller"]["lengths"]
+    if lengths not in CONTROLLER_LENGTHS:
+        raise ConfigError(
+            f"{source}: key 'controller.lengths' must be one of {', '.join(CONTROLLER_LENGTHS)}, "
+            f"got {lengths!r}"
+        )
+    if lengths == "tension" and "fully_constrained" not in parsed:
+        raise ConfigError(
+            f"{source}: key 'controller.lengths': the tension controller needs a "
+            f"[fully_constrained] section (its tension limits)"
+        )
+    if lengths == "tension" and parsed["cable"]["weight_n_per_m"] > 0.0:
+        raise ConfigError(
+            f"{source}: key 'controller.lengths': the tension controller models straight "
+            f"cables (cable.weight_n_per_m must be 0)"
+        )
+    return lengths
 
 
 BUILTIN_DIR = Path(__file__).parents[1] / "robots"

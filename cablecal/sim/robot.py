@@ -23,6 +23,7 @@ from flax import struct
 
 from cablecal.atomic import sha256_bytes
 from cablecal.sim.platform import Platform, attachment_points_m, commanded_pose
+from cablecal.sim.tension import CableTensions, controller_tensions, stretched_rest_lengths
 
 __all__ = [
     "Robot",
@@ -31,6 +32,7 @@ __all__ = [
     "SimSettings",
     "ik",
     "command_lengths",
+    "tension_command_lengths",
     "pulley_geometry",
     "forward_kinematics",
     "in_workspace",
@@ -115,6 +117,8 @@ class Robot:
         > 0 = elastic catenaries (:mod:`cablecal.sim.catenary`).
       platform: the rigid platform (:mod:`cablecal.sim.platform`), or None: the point mass, whose
         cables all end at ``target + attach_offset_m``.
+      tensions: a fully-constrained layout's tension limits and controller
+        (:mod:`cablecal.sim.tension`, the ``[fully_constrained]`` section), or None.
       randomization: per-world spreads for ``simulate``'s domain randomisation.
       sim: numerical settings of the settle simulation.
       controller_pulley: whether the controller's IK models the pulleys (False: it commands
@@ -136,6 +140,7 @@ class Robot:
     errors: RobotErrors
     cable_weight_n_per_m: jax.Array = 0.0
     platform: Platform | None = None
+    tensions: CableTensions | None = None
     randomization: Randomization = struct.field(pytree_node=False, default=Randomization())
     sim: SimSettings = struct.field(pytree_node=False, default=SimSettings())
     controller_pulley: bool = struct.field(pytree_node=False, default=False)
@@ -206,10 +211,30 @@ def command_lengths(robot: Robot, command_m: jax.Array) -> jax.Array:
 
     Uses the pulley geometry only when the config's ``controller.pulley_model`` is true; on a
     platform robot, the attachment points and the commanded orientation only where the
-    platform's ``controller_attachments`` is true (else the point-mass lengths).
+    platform's ``controller_attachments`` is true (else the point-mass lengths). A
+    fully-constrained robot whose controller is ``lengths = "tension"`` commands the unstretched
+    lengths of its tension distribution instead (:func:`tension_command_lengths`).
     """
+    if robot.tensions is not None and robot.tensions.lengths == "tension":
+        return tension_command_lengths(robot, command_m)
     platform = robot.platform is not None and robot.platform.controller_attachments
     return ik(robot, command_m, pulley=robot.controller_pulley, platform=platform)
+
+
+def tension_command_lengths(robot: Robot, command_m: jax.Array) -> jax.Array:
+    """(..., n) the tension controller's lengths: the nominal IK (pulleys where the controller
+    models them), each shortened by its stretch under the controller's tension distribution
+    (:func:`cablecal.sim.tension.controller_tensions`); needs a platform and ``tensions``."""
+    plat = robot.platform
+    r, rot = commanded_pose(plat, command_m)
+    points = attachment_points_m(r, rot, jnp.asarray(plat.attachments_m, r.dtype))
+    anchors = jnp.asarray(robot.anchors_m, r.dtype)
+    if robot.controller_pulley:
+        lengths, starts = pulley_geometry(anchors, points, robot.pulley_radius_m)
+    else:
+        lengths, starts = jnp.linalg.norm(points - anchors, axis=-1), anchors
+    t, _ = controller_tensions(plat, robot.tensions, command_m, starts)
+    return stretched_rest_lengths(lengths, t, robot.cable_ea_n)
 
 
 def ik(
