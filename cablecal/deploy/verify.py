@@ -7,6 +7,15 @@ beside the uncompensated reach (command = target) and, with a model directory, t
 baseline's and the model's own (non-interpolated) commands. Reached positions are the true
 settled positions (no tracker noise): this is the accuracy the shop floor sees. A 4-D table
 (payload axis) is interpolated at the simulated payload, which need not be a grid payload.
+
+On a platform robot every method also reports the reached orientation's error
+(:func:`cablecal.metrics.rotation_metrics`, mrad). Where the robot commands its orientation (a
+platform of 6 or more cables whose IK uses the attachment points) and the table (the model)
+has orientation corrections ``w``, each row is commanded at ``exp(-w) R_cmd``
+(:func:`cablecal.sim.platform_reach.posed_reach`) and the error is ``log(R_reached R_cmd^T)``;
+where it does not (an underactuated platform: the statics decide), the corrections are
+predictions, and the error is the reached orientation against the predicted one,
+``log(R_reached (exp(w) R_cmd)^T)`` (``orientation_reference``: ``commanded`` / ``predicted``).
 """
 
 from __future__ import annotations
@@ -16,12 +25,15 @@ from typing import Any
 
 import numpy as np
 
-from cablecal.deploy.table import interpolate, read_table
+from cablecal.deploy.table import interpolate, interpolate_rotation, read_table
 from cablecal.errors import InputError, NumericalError
-from cablecal.metrics import error_metrics
+from cablecal.metrics import error_metrics, rotation_metrics
 from cablecal.models.modeldir import load_compensator
+from cablecal.models.orientation import CORRECTION_COLUMNS, compose_rotvecs, residual_rad
 from cablecal.progress import ProgressFn
 from cablecal.sim.config import load_robot
+from cablecal.sim.platform_reach import posed_reach
+from cablecal.sim.robot import Robot
 from cablecal.sim.settle import reach
 
 __all__ = ["verify_table"]
@@ -77,23 +89,40 @@ def verify_table(
             f"payload {payload_kg:g} kg lies outside the table's payloads "
             f"{table.payloads_kg[0]:g}-{table.payloads_kg[-1]:g} kg (clamped)"
         )
+    comp = None
     if model_dir is not None:
         comp = load_compensator(model_dir).at_payload(payload_kg)
         commands["linear"] = np.asarray(comp.linear_command_m(targets))
         commands["model"] = np.asarray(comp.command_m(targets))
     names = list(commands)
+    corr = _corrections(robot, table, comp, targets, payload_kg if four else None, names)
     stacked = np.concatenate([commands[k] for k in names], axis=0)
-    result = reach(
-        robot,
-        stacked,
-        float(payload_kg),
-        seed=seed,
-        noise=False,
-        progress=progress,
-        randomize_worlds=False,
-    )
-    reached = np.asarray(result.measured_m).reshape(len(names), samples, 3)
-    settled = np.asarray(result.settled).reshape(len(names), samples)
+    posed = corr is not None and commands_orientation(robot)
+    if posed:  # each row commanded at exp(-w) R_cmd
+        w_cmd = np.asarray(robot.platform.command_rotvec_rad, np.float64)
+        rotvec = np.concatenate([compose_rotvecs(-corr[k], w_cmd[None]) for k in names])
+        tool, w_reached, ok_rows = posed_reach(
+            robot,
+            stacked,
+            rotvec,
+            float(payload_kg),
+            seed=seed,
+            noise=False,
+            randomize_worlds=False,
+        )
+    else:
+        result = reach(
+            robot,
+            stacked,
+            float(payload_kg),
+            seed=seed,
+            noise=False,
+            progress=progress,
+            randomize_worlds=False,
+        )
+        tool, w_reached, ok_rows = result.measured_m, result.rotation_rad, result.settled
+    reached = np.asarray(tool).reshape(len(names), samples, 3)
+    settled = np.asarray(ok_rows).reshape(len(names), samples)
     ok = settled.all(axis=0)
     if not ok.any():
         raise NumericalError("no simulated world settled; check the config's [sim] settings")
@@ -108,4 +137,46 @@ def verify_table(
     for i, name in enumerate(names):
         out[name] = error_metrics((targets - reached[i])[ok])
     out["table_vs_uncompensated"] = out["table"]["mae_mm"] / out["uncompensated"]["mae_mm"]
+    if robot.platform is not None and w_reached is not None:
+        w_all = np.asarray(w_reached, np.float64).reshape(len(names), samples, 3)
+        _orientation_figures(out, robot, names, w_all, corr, posed, ok)
     return out
+
+
+def commands_orientation(robot: Robot) -> bool:
+    """The robot commands its platform's orientation: 6 or more cables, the controller's IK
+    on the attachment points (an underactuated platform's orientation follows the statics)."""
+    plat = robot.platform
+    return plat is not None and plat.controller_attachments and robot.n_cables >= 6
+
+
+def _corrections(robot, table, comp, targets, kg, names) -> dict[str, np.ndarray] | None:
+    """(N, 3) orientation correction (rad) of every method at the targets, or None where the
+    table has no orientation columns (or the robot is a point mass)."""
+    if robot.platform is None or table.rotation_rad is None:
+        return None
+    out = {
+        "uncompensated": np.zeros_like(targets),
+        "table": interpolate_rotation(table, targets, kg),
+    }
+    if "model" in names:
+        if not comp.has_orientation:
+            raise InputError(
+                f"the table has orientation columns ({','.join(CORRECTION_COLUMNS)}), the model "
+                "none: give the model the table was exported from"
+            )
+        out["linear"] = np.asarray(comp.comp.rotation.linear_error_m(targets, comp.payload_kg))
+        out["model"] = np.asarray(comp.rotation_error_rad(targets))
+    return out
+
+
+def _orientation_figures(out, robot, names, w_reached, corr, posed, ok) -> None:
+    """Each method's reached orientation error (mrad) beside its position figures."""
+    w_cmd = np.broadcast_to(np.asarray(robot.platform.command_rotvec_rad, np.float64), (1, 3))
+    out["orientation_commanded"] = bool(posed)
+    out["orientation_reference"] = "commanded" if posed or corr is None else "predicted"
+    for i, name in enumerate(names):
+        err = compose_rotvecs(w_reached[i][ok], -w_cmd)  # log(R_reached R_cmd^T)
+        if corr is not None and not posed:  # against the predicted orientation
+            err = residual_rad(err, corr[name][ok])
+        out[name].update({k: v for k, v in rotation_metrics(err).items() if k != "n"})

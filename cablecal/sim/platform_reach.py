@@ -28,11 +28,11 @@ from cablecal.rotation import exp_rotvec, log_rotation
 from cablecal.sim.platform import commanded_pose, mass_properties
 from cablecal.sim.platform_oracle import equilibrium, platform_statics
 from cablecal.sim.platform_settle import combined_inertia, platform_model, platform_settle
-from cablecal.sim.robot import Randomization, Robot, command_lengths
+from cablecal.sim.robot import Randomization, Robot, command_lengths, ik
 from cablecal.sim.statics import payload_key
 from cablecal.sim.worlds import draw_worlds, oracle_worlds, rest_lengths
 
-__all__ = ["reflector_baseline_m", "platform_chunk_fn", "platform_oracle_reach"]
+__all__ = ["reflector_baseline_m", "platform_chunk_fn", "platform_oracle_reach", "posed_reach"]
 
 _CACHE: dict[tuple[Any, ...], Callable[..., Any]] = {}
 
@@ -46,7 +46,9 @@ def reflector_baseline_m(robot: Robot) -> float:
 
 
 def _chunk_program(robot: Robot, randomize_worlds: bool, max_steps: int | None) -> Callable:
-    """The jitted ``f(key, index, command, payload, noise_scale)`` of one chunk of worlds."""
+    """The jitted ``f(key, index, command, payload, noise_scale[, rotvec])`` of one chunk of
+    worlds; ``rotvec``: each world's commanded orientation (C, 3) (rad), None (the same
+    program as before it existed): the platform's constant one."""
     model = platform_model(robot)
     nominal = robot if randomize_worlds else robot.replace(randomization=Randomization())
     plat = robot.platform.true()
@@ -55,14 +57,14 @@ def _chunk_program(robot: Robot, randomize_worlds: bool, max_steps: int | None) 
     baseline = reflector_baseline_m(robot)
     rot_per_m = 1.0 / baseline if baseline > 0 else 0.0  # no reflectors: no orientation noise
 
-    def chunk(key, index, command, payload, noise_scale):
+    def chunk(key, index, command, payload, noise_scale, rotvec=None):
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(index)
         pair = jax.vmap(jax.random.split)(keys)
         world = draw_worlds(nominal, pair[:, 0], payload)
-        rest, _ = rest_lengths(world, command_lengths(robot, command))
+        rest, _ = rest_lengths(world, _lengths(robot, command, rotvec))
         mass, com = jax.vmap(lambda m: mass_properties(plat, m))(world.mass_kg)
         inertia = combined_inertia(plat, payload)
-        r0, rot0 = commanded_pose(robot.platform, command)
+        r0, rot0 = commanded_pose(robot.platform, command, rotvec)
         out = platform_settle(
             robot,
             model,
@@ -89,8 +91,24 @@ def _chunk_program(robot: Robot, randomize_worlds: bool, max_steps: int | None) 
     return jax.jit(chunk)
 
 
+def _lengths(robot: Robot, command: jax.Array, rotvec: jax.Array | None) -> jax.Array:
+    """The controller's lengths: :func:`command_lengths` (the constant commanded orientation),
+    or with the attachment points at orientations ``rotvec`` (C, 3)."""
+    if rotvec is None:
+        return command_lengths(robot, command)
+    attachments = robot.platform.controller_attachments
+    return ik(
+        robot, command, pulley=robot.controller_pulley, platform=attachments, rotvec_rad=rotvec
+    )
+
+
 def platform_chunk_fn(
-    robot: Robot, *, noise: bool, randomize_worlds: bool, max_steps: int | None
+    robot: Robot,
+    *,
+    noise: bool,
+    randomize_worlds: bool,
+    max_steps: int | None,
+    posed: bool = False,
 ) -> Callable[..., tuple[jax.Array, ...]]:
     """The compiled chunk program of a platform robot (kept per robot value and options).
 
@@ -99,6 +117,8 @@ def platform_chunk_fn(
       noise: add the tracker's noise.
       randomize_worlds: apply the ``[randomize]`` spreads.
       max_steps: override of ``sim.max_steps``.
+      posed: the program takes each world's commanded orientation, ``f(..., payload, rotvec
+        (C, 3) float32 rad)``: the controller's IK and the settle's start at that orientation.
 
     Returns:
       ``f(key, index (C,), command (C, 3) float32, payload float32)`` -> ``(measured tool point
@@ -111,6 +131,10 @@ def platform_chunk_fn(
     if program is None:
         program = _CACHE[cache_key] = _chunk_program(robot, randomize_worlds, max_steps)
     scale = np.float32(1.0 if noise else 0.0)
+    if posed:
+        return lambda key, index, command, payload, rotvec: program(
+            key, index, command, payload, scale, rotvec
+        )
     return lambda key, index, command, payload: program(key, index, command, payload, scale)
 
 
@@ -153,3 +177,46 @@ def platform_oracle_reach(
 
         tool, w = jax.jit(jax.vmap(one))(*map(f64, args))
     return np.asarray(tool, np.float64), np.asarray(w, np.float64)
+
+
+def posed_reach(
+    robot: Robot,
+    command_m: np.ndarray,
+    rotvec_rad: np.ndarray,
+    payload_kg: float,
+    *,
+    seed: int = 0,
+    noise: bool = True,
+    randomize_worlds: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`cablecal.sim.settle.reach` of a platform robot with a commanded orientation per
+    row: the same worlds (``fold_in(key, i)``), each commanded at ``rotvec_rad[i]``.
+
+    Args:
+      robot: a robot with a ``[platform]``.
+      command_m: (N, 3) commanded tool points (m).  rotvec_rad: (N, 3) commanded orientations.
+      payload_kg, seed, noise, randomize_worlds: as ``reach``.
+
+    Returns:
+      ``(tool point (N, 3) m, orientation (N, 3) rad, settled (N,))``; rows given the robot's
+      own orientation come out as ``reach`` gives them.
+    """
+    cmd = np.asarray(command_m, np.float64).reshape(-1, 3)
+    rot = np.asarray(rotvec_rad, np.float64).reshape(-1, 3)
+    n = len(cmd)
+    chunk = min(2048, max(16, 1 << (n - 1).bit_length()))
+    fn = platform_chunk_fn(
+        robot, noise=noise, randomize_worlds=randomize_worlds, max_steps=None, posed=True
+    )
+    key = payload_key(seed, payload_kg)
+    outs: list[list[np.ndarray]] = []
+    for start in range(0, n, chunk):
+        part, w = cmd[start : start + chunk], rot[start : start + chunk]
+        pad = chunk - len(part)
+        part = np.concatenate([part, np.repeat(part[-1:], pad, axis=0)])
+        w = np.concatenate([w, np.repeat(w[-1:], pad, axis=0)])
+        index = np.arange(start, start + chunk, dtype=np.int32)
+        res = fn(key, index, part.astype(np.float32), np.float32(payload_kg), w.astype(np.float32))
+        outs.append([np.asarray(v)[: chunk - pad] for v in res[:3]])
+    tool, w_out, ok = (np.concatenate([o[k] for o in outs]) for k in range(3))
+    return tool.astype(np.float64), w_out.astype(np.float64), ok.astype(bool)

@@ -1,0 +1,207 @@
+"""The orientation error model: fit, evaluate, export (CSV / JSON / C) and verify on a platform
+robot, and the refusals (a position-only table format, data without a commanded orientation)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from cablecal.cli import app
+from cablecal.data.dataset import Dataset, read_dataset
+from cablecal.deploy.table import (
+    Table,
+    grid_targets,
+    interpolate_rotation,
+    read_table,
+    table_to_text,
+    write_table,
+)
+from cablecal.errors import InputError
+from cablecal.models.orientation import (
+    CORRECTION_COLUMNS,
+    compose_rotvecs,
+    orientation_errors_rad,
+    residual_rad,
+)
+
+
+def _rot_table(four: bool = False) -> Table:
+    lo, hi, shape = np.array([-1.0, -1.0, 0.0]), np.array([1.0, 1.0, 1.0]), (3, 3, 2)
+    t = grid_targets(lo, hi, shape)
+    kg = np.array([5.0, 20.0]) if four else None
+    t = np.tile(t, (2, 1)) if four else t
+    n = len(t)
+    rot = 1e-3 * np.stack([np.sin(t[:, 0]), t[:, 1] * t[:, 2], np.arange(n) / n], axis=1)
+    return Table(lo, hi, shape, t, t + 1e-3, np.ones((n, 8)), np.zeros(n, bool), {}, kg, None, rot)
+
+
+@pytest.mark.fast
+def test_errors_compose_as_the_conventions_say():
+    rng = np.random.default_rng(0)
+    w, cmd = rng.normal(0, 0.3, (5, 3)), rng.normal(0, 0.3, (5, 3))
+    meas = compose_rotvecs(w, cmd)  # R_meas = exp(w) R_cmd
+    ds = Dataset(np.zeros((5, 3)), np.zeros((5, 3)), measured_rot_rad=meas, target_rot_rad=cmd)
+    np.testing.assert_allclose(orientation_errors_rad(ds), w, atol=1e-12)
+    np.testing.assert_allclose(residual_rad(w, w), 0.0, atol=1e-12)
+    w, small = 5e-3 * rng.normal(size=(5, 3)), 1e-4 * rng.normal(size=(5, 3))
+    np.testing.assert_allclose(residual_rad(w + small, w), small, atol=1e-6)  # few mrad: w - w
+
+
+@pytest.mark.fast
+def test_measured_orientation_without_a_commanded_one_is_refused():
+    ds = Dataset(np.zeros((2, 3)), np.zeros((2, 3)), measured_rot_rad=np.zeros((2, 3)))
+    ds = dataclasses.replace(ds, source="real.csv")
+    with pytest.raises(InputError, match=r"^real\.csv: .*'target_rx,target_ry,target_rz'"):
+        orientation_errors_rad(ds)
+
+
+@pytest.mark.fast
+def test_fit_refuses_orientations_without_a_commanded_one(runner, tmp_path):
+    """An imported file with measured_r* and neither target_r* nor a robot's sidecar: one line
+    naming the missing columns, no model written."""
+    head = "target_x,target_y,target_z,measured_x,measured_y,measured_z"
+    rows = [f"{i * 0.1},0,1,{i * 0.1},0.001,1.002,0.001,0,0.002" for i in range(12)]
+    (tmp_path / "r.csv").write_text(
+        f"{head},measured_rx,measured_ry,measured_rz\n" + "\n".join(rows) + "\n"
+    )
+    res = runner.invoke(app, ["fit", str(tmp_path / "r.csv"), "--out", str(tmp_path / "m")])
+    assert res.exit_code != 0 and not (tmp_path / "m").exists()
+    assert "'target_rx,target_ry,target_rz'" in res.output
+    assert len(res.output.strip().splitlines()) == 1
+
+
+def test_posed_reach_at_the_robots_own_orientation_is_reach():
+    """The per-row commanded orientation leaves the worlds as ``reach`` settles them."""
+    from cablecal.sim.config import load_robot
+    from cablecal.sim.platform_reach import posed_reach
+    from cablecal.sim.settle import reach
+
+    robot = load_robot("platform4")
+    rng = np.random.default_rng(3)
+    cmd = rng.uniform(robot.workspace_lo_m, robot.workspace_hi_m, (6, 3))
+    w = np.tile(np.asarray(robot.platform.command_rotvec_rad, float), (6, 1))
+    ref = reach(robot, cmd, 17.0, seed=4, noise=True)
+    tool, rot, ok = posed_reach(robot, cmd, w, 17.0, seed=4, noise=True)
+    np.testing.assert_allclose(tool, ref.measured_m, atol=1e-9)
+    np.testing.assert_allclose(rot, ref.rotation_rad, atol=1e-9)
+    assert ok.all() and np.asarray(ref.settled).all()
+
+
+@pytest.mark.fast
+@pytest.mark.parametrize("fmt", ["csv", "json"])
+def test_a_table_with_orientation_columns_reads_back_as_format_2(tmp_path, fmt):
+    t = _rot_table()
+    path = write_table(t, tmp_path / f"t.{fmt}", fmt)
+    back = read_table(path)
+    np.testing.assert_allclose(back.rotation_rad, t.rotation_rad, atol=1e-12)
+    np.testing.assert_allclose(back.cables_m, t.cables_m)
+    doc = json.loads((tmp_path / "t.csv.json" if fmt == "csv" else path).read_text())
+    assert doc["format_version"] == 2 and doc["columns"][-3:] == list(CORRECTION_COLUMNS)
+    pts = np.random.default_rng(1).uniform(-1, 1, (7, 3)) * [1, 1, 0.5] + [0, 0, 0.5]
+    np.testing.assert_allclose(interpolate_rotation(back, pts), interpolate_rotation(t, pts))
+    plain = write_table(dataclasses.replace(t, rotation_rad=None), tmp_path / "p.json", "json")
+    assert json.loads(plain.read_text())["format_version"] == 1
+    with pytest.raises(InputError, match="no orientation columns"):
+        interpolate_rotation(read_table(plain), pts)
+
+
+@pytest.mark.fast
+@pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
+@pytest.mark.parametrize("four", [False, True], ids=["3d", "4d"])
+def test_the_c_consumer_reads_the_orientation_columns(tmp_path, four):
+    t = _rot_table(four)
+    (tmp_path / "table.h").write_text(table_to_text(t, "c"))
+    rng = np.random.default_rng(2)
+    pts = rng.uniform([-1.2, -1.2, -0.1], [1.2, 1.2, 1.1], (20, 3))
+    kg = rng.uniform(2.0, 24.0, 20)
+    rows = ",\n".join("{" + ", ".join(f"{v:.9f}f" for v in p) + "}" for p in pts)
+    call = (  # a controller reads both: the command and the orientation correction
+        "cablecal_command4(pts[i], kg[i], c); cablecal_rotation4(pts[i], kg[i], w);"
+        if four
+        else "cablecal_command(pts[i], c); cablecal_rotation(pts[i], w);"
+    )
+    (tmp_path / "main.c").write_text(
+        '#include <stdio.h>\n#include "table.h"\n'
+        f"static const float pts[20][3] = {{{rows}}};\n"
+        f"static const float kg[20] = {{{', '.join(f'{v:.9f}f' for v in kg)}}};\n"
+        "int main(void) { float c[3], w[3]; for (int i = 0; i < 20; ++i) {"
+        f' {call} printf("%.9e %.9e %.9e\\n", w[0], w[1], w[2]); }}'
+        " (void)kg; (void)c; return 0; }\n"
+    )
+    exe = tmp_path / "main"
+    cmd = ["cc", "-std=c99", "-Wall", "-Werror", "-O1", "-o", str(exe), str(tmp_path / "main.c")]
+    subprocess.run(cmd, check=True, capture_output=True)
+    out = subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout
+    c_vals = np.array([[float(v) for v in line.split()] for line in out.splitlines()])
+    at = (kg.astype(np.float32).astype(float),) if four else ()
+    np.testing.assert_allclose(c_vals, interpolate_rotation(t, pts, *at), atol=2e-9)
+
+
+@pytest.fixture(scope="module")
+def cogiro(tmp_path_factory):
+    """A small cogiro training set, a test set and the model fitted on it (via the CLI)."""
+    from typer.testing import CliRunner
+
+    runner, d = CliRunner(), tmp_path_factory.mktemp("cogiro")
+    for prefix, n, seed in (("train", 60, 1), ("test", 24, 2)):
+        args = ["simulate", "--config", "cogiro", "--payload", "20", "--samples", str(n)]
+        res = runner.invoke(app, [*args, "--seed", str(seed), "--out", str(d), "--prefix", prefix])
+        assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["fit", str(d / "train_20kg.csv"), "--out", str(d / "m"), "--json"])
+    assert res.exit_code == 0, res.output
+    return d, json.loads(res.output)
+
+
+def test_fit_and_evaluate_report_the_orientation(cogiro, runner):
+    d, fit = cogiro
+    assert (d / "m" / "orientation.msgpack").is_file()
+    val = fit["orientation"]["metrics"]["val"]
+    assert val["model_mae_mrad"] < 0.25 * val["raw_mae_mrad"]
+    res = runner.invoke(app, ["evaluate", str(d / "m"), str(d / "test_20kg.csv"), "--json"])
+    assert res.exit_code == 0, res.output
+    ev = json.loads(res.output)
+    # 60 rows, tracker noise of ~0.1 mrad per axis on the test rows: well below raw and linear
+    assert ev["model"]["mae_rot_mrad"] < 0.5 < ev["raw"]["mae_rot_mrad"]
+    assert ev["model"]["mae_rot_mrad"] < ev["linear"]["mae_rot_mrad"]
+    assert {"mae_rot_x_mrad", "mae_rot_y_mrad", "mae_rot_z_mrad"} <= set(ev["linear"])
+    # a test file without orientation columns: the position figures and a note
+    ds = read_dataset(d / "test_20kg.csv")
+    plain = d / "plain.csv"
+    plain.write_text(
+        "target_x,target_y,target_z,measured_x,measured_y,measured_z\n"
+        + "\n".join(
+            ",".join(f"{v:.9g}" for v in r) for r in np.hstack([ds.target_m, ds.measured_m])
+        )
+        + "\n"
+    )
+    res = runner.invoke(app, ["evaluate", str(d / "m"), str(plain), "--json"])
+    assert res.exit_code == 0, res.output
+    ev2 = json.loads(res.stdout)
+    assert "mae_rot_mrad" not in ev2["model"]
+    assert ev2["model"]["mae_mm"] == pytest.approx(ev["model"]["mae_mm"], rel=1e-4)
+    assert any("measured_rx,measured_ry,measured_rz" in w for w in ev2["warnings"])
+
+
+def test_export_and_verify_close_the_loop_on_the_orientation(cogiro, runner, tmp_path):
+    d, _ = cogiro
+    out = tmp_path / "t.csv"
+    args = ["export", str(d / "m"), "--config", "cogiro", "--out", str(out), "--grid", "9,9,5"]
+    res = runner.invoke(app, [*args, "--table-format", "1"])
+    assert res.exit_code != 0 and not out.exists()
+    assert "--table-format:" in res.output and "correction_rx" in res.output
+    res = runner.invoke(app, [*args, "--json"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["table_format_version"] == 2
+    assert read_table(out).rotation_rad is not None
+    args = ["verify", str(out), "--config", "cogiro", "--payload", "20", "--model", str(d / "m")]
+    res = runner.invoke(app, [*args, "--samples", "16", "--json"])
+    assert res.exit_code == 0, res.output
+    v = json.loads(res.stdout)
+    assert v["orientation_commanded"] and v["orientation_reference"] == "commanded"
+    for m in ("table", "model"):  # the commanded exp(-w) R_cmd removes most of the error
+        assert v[m]["mae_rot_mrad"] < 0.25 * v["uncompensated"]["mae_rot_mrad"]
