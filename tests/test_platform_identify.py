@@ -52,7 +52,6 @@ def _forward(robot, dev, t, payload):
     return np.asarray(tool), np.asarray(w)
 
 
-@pytest.mark.fast
 def test_zero_deviations_are_the_oracle():
     robot = load_robot("platform4")
     t = _targets(robot, 4, 0)

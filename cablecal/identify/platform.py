@@ -11,7 +11,8 @@ tool point). What the data cannot determine is held or projected out, and said i
 - ``attach_offset_m`` (the point mass's one attachment point) is held: the cables end at the
   attachment points;
 - ``weight_n_per_m`` is held where the nominal cables are straight (no cable weight): the
-  platform physics then has no catenary for it to act on.
+  platform physics then has no catenary for it to act on; ``pulley_radius_m`` where the
+  nominal anchors are points (radius 0: the straight-cable law, as the simulator's).
 
 The point mass has no platform group: naming one (``fix``, ``free``, ``priors``) is refused.
 """
@@ -84,6 +85,9 @@ def platform_fixes(robot: Any, fixed: tuple[str, ...]) -> tuple[tuple[str, ...],
     if not robot.has_sag and "weight_n_per_m" not in fixed:
         held.append("weight_n_per_m")
         notes.append("platform: straight cables (no cable weight): weight_n_per_m held")
+    if float(np.asarray(robot.pulley_radius_m)) == 0.0 and "pulley_radius_m" not in fixed:
+        held.append("pulley_radius_m")  # the simulator's straight cables to point anchors
+        notes.append("platform: point anchors (pulley radius 0): pulley_radius_m held")
     e = robot.platform.errors
     offsets = (e.attachment_offset_m, e.tool_offset_m, e.com_offset_m)
     if any(np.any(np.asarray(v) != 0) for v in offsets):

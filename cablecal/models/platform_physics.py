@@ -36,8 +36,9 @@ from cablecal.programs import stored_call
 from cablecal.rotation import exp_rotvec, log_rotation
 from cablecal.sim.platform import Platform
 from cablecal.sim.platform_oracle import (
-    equilibrium,
+    STEP_TOL,
     generalized_force,
+    newton_step,
     platform_statics,
     stiffness,
 )
@@ -48,6 +49,7 @@ __all__ = [
     "PlatformNominal",
     "platform_deviations",
     "gauge_projector",
+    "rest_pose",
     "reached_pose",
     "platform_commands_for",
 ]
@@ -56,8 +58,10 @@ PLATFORM_GROUPS = ("attachment_m", "com_m", "tool_m")
 """The platform's deviation groups (platform frame, m): attachment points (n, 3), the platform's
 centre of mass (3,), the tool point (3,)."""
 
+PLAIN_STEPS = 8
+"""Most undamped Newton steps of one rest pose (:func:`rest_pose`)."""
 EQUILIBRIUM_ITERATIONS = 40
-"""Most Newton steps of one rest pose (the oracle stops at its step tolerance, usually 4-8)."""
+"""Most damped steps after them, for the rows the undamped steps did not settle."""
 
 
 @struct.dataclass
@@ -76,6 +80,7 @@ class PlatformNominal:
       gauge: (3n + 3, 3n + 3) the projector that removes the rigid motion of the attachment
         offsets from ``(attachment_m, tool_m)`` (:func:`gauge_projector`).
       sag: catenary cables (the nominal cable weight is > 0); static.
+      pulley: the pulley law (the nominal pulley radius is > 0, as the simulator); static.
     """
 
     anchors_m: jax.Array
@@ -92,6 +97,7 @@ class PlatformNominal:
     command_rotvec_rad: jax.Array
     gauge: jax.Array
     sag: bool = struct.field(pytree_node=False, default=False)
+    pulley: bool = struct.field(pytree_node=False, default=True)
 
     @classmethod
     def of(cls, robot: Robot) -> PlatformNominal:
@@ -113,6 +119,7 @@ class PlatformNominal:
             command_rotvec_rad=jnp.asarray(p.command_rotvec_rad),
             gauge=jnp.asarray(gauge_projector(np.asarray(p.attachments_m), np.asarray(p.tool_m))),
             sag=robot.has_sag,
+            pulley=float(np.asarray(robot.pulley_radius_m)) > 0.0,
         )
 
 
@@ -150,6 +157,38 @@ def gauge_projector(attachments_m: np.ndarray, tool_m: np.ndarray) -> np.ndarray
     return np.eye(3 * n + 3) - a_all @ fit @ sel
 
 
+def rest_pose(r0_m, rot0, s, **kw) -> tuple[jax.Array, jax.Array]:
+    """The oracle's stable rest pose from ``(r0, rot0)`` (vmap it), faster: first at most
+    :data:`PLAIN_STEPS` of the oracle's Newton steps taken whole (no line search: the
+    eigenvalue-lifted step descends and converges quadratically), then, for a row whose step is
+    still above the oracle's tolerance, the oracle's damped steps with its line search
+    (:func:`cablecal.sim.platform_oracle.equilibrium`'s loop) from there: under ``vmap`` that
+    loop runs no step once every row has settled. Keywords as
+    :func:`cablecal.sim.platform_oracle.generalized_force`.
+    """
+
+    def loop(state, most, line_search):
+        def more(st):
+            return (st[0] < most) & (st[3] > STEP_TOL)
+
+        def body(st):
+            i, r, rot, _ = st
+            r_new, rot_new = newton_step(r, rot, s, line_search=line_search, **kw)
+            return (
+                i + 1,
+                r_new,
+                rot_new,
+                jnp.linalg.norm(r_new - r) + jnp.linalg.norm(rot_new - rot),
+            )
+
+        return jax.lax.while_loop(more, body, state)
+
+    start = (jnp.int32(0), r0_m, rot0, jnp.asarray(jnp.inf, r0_m.dtype))
+    _, r, rot, step = loop(start, PLAIN_STEPS, 1)
+    _, r, rot, _ = loop((jnp.int32(0), r, rot, step), EQUILIBRIUM_ITERATIONS, 8)
+    return r, rot
+
+
 def _row_pose(nom, tv, dev, x, rest, payload, cable_iterations):
     """One row's rest ``(tool point (3,), rotation (3, 3))`` with the implicit derivative."""
     att = nom.attachments_m + dev["attachment_m"]
@@ -160,11 +199,11 @@ def _row_pose(nom, tv, dev, x, rest, payload, cable_iterations):
         tv["anchors_m"], rest, tv["ea_n"], att, com, total, tv["pulley_radius_m"],
         tv["weight_n_per_m"],
     )  # fmt: skip
-    kw = {"pulley": True, "sag": nom.sag, "cable_iterations": cable_iterations}
+    kw = {"pulley": nom.pulley, "sag": nom.sag, "cable_iterations": cable_iterations}
     s0 = jax.lax.stop_gradient(s)
     rot_cmd = exp_rotvec(jax.lax.stop_gradient(nom.command_rotvec_rad))
     r0 = jax.lax.stop_gradient(x - rot_cmd @ nom.tool_m)
-    r, rot = equilibrium(r0, rot_cmd, s0, iterations=EQUILIBRIUM_ITERATIONS, **kw)
+    r, rot = rest_pose(r0, rot_cmd, s0, **kw)
     q = generalized_force(r, jnp.zeros(3, r.dtype), rot, s, **kw)
     k = stiffness(r, rot, s0, **kw)[1]
     d = jnp.linalg.solve(0.5 * (k + k.T), q)
