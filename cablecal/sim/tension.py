@@ -23,11 +23,11 @@ The distribution (``[fully_constrained] tension_method``):
   is held at that limit and the rest solved again, at most ``m - 6`` times.
 - ``"closed-form"``: the first pass alone.
 
-Chosen by measurement on IPAnema 3 (``benchmarks/constrained_bench.py``, RESULTS): on the
+Chosen by measurement on IPAnema 3 (``benchmarks/constrained_bench.py``, RESULTS): on 6,559
 wrench-feasible poses of a box around its workspace, float32, the QP found tensions within the
-limits on all of them, the improved closed form missed 11-18 % (tensions down to -218 N) and the
-closed form more, at ~10x less time (24-38 against ~300 us per pose on the 2-core CPU; the
-commanded lengths of 10,000 samples then take ~3 s of a simulate's ~60). A pose the QP cannot
+limits on all of them, the improved closed form on 75 % (tensions down to -358 N elsewhere) and
+the closed form on 61 %, at 61 against 4.6 and 3.6 us per pose on the 2-core CPU (the commanded
+lengths of 10,000 samples then take ~0.6 s of a simulate). A pose the QP cannot
 hold (outside the feasible set) gets the tensions its dual iterate gives (clipped to the limits).
 """
 
