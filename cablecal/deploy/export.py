@@ -33,6 +33,7 @@ from cablecal.deploy.gridcheck import (
     rotation_check,
     suggest_grid,
 )
+from cablecal.deploy.posecmd import posed_lengths, table_orientation
 from cablecal.deploy.table import TABLE_FORMATS, Table, grid_targets, write_table
 from cablecal.errors import InputError
 from cablecal.learn.payload import extrapolation_kg, payload_check, trained_payloads
@@ -40,7 +41,7 @@ from cablecal.models.modeldir import load_compensator
 from cablecal.models.regions import straddling_cells, straddling_points
 from cablecal.progress import ProgressFn
 from cablecal.sim.config import load_robot
-from cablecal.sim.robot import Robot, command_lengths
+from cablecal.sim.robot import Robot
 
 __all__ = [
     "extrapolated",
@@ -110,11 +111,12 @@ def build_table(
         command = np.asarray(comp.command_m(targets, kg), dtype=np.float64)
         far = [extrapolation_kg(trained_payloads(comp.meta) or [], v) > 0 for v in kg]
         extra = extrapolated(comp.meta, targets) | np.asarray(far)
-    cables = np.asarray(command_lengths(robot, command), dtype=np.float64)
     rot = None
-    if getattr(comp, "has_orientation", False):  # the predicted orientation error (rad)
+    if getattr(comp, "has_orientation", False):  # the orientation correction to command (rad)
         at = () if payloads_kg is None else (kg,)
         rot = np.asarray(comp.rotation_error_rad(targets, *at), dtype=np.float64)
+        rot, command = table_orientation(robot, command, rot, at[0] if at else _kg(comp))
+    cables = posed_lengths(robot, command, rot)
     regions, boundary = regions_of(comp), None
     meta = dict(meta or {})
     if regions is not None:
@@ -123,6 +125,12 @@ def build_table(
         meta["regions"] = regions.to_dict()
     shape = tuple(shape)
     return Table(lo, hi, shape, targets, command, cables, extra, meta, payloads_kg, boundary, rot)
+
+
+def _kg(comp: Any) -> float | None:
+    """The payload a 3-D table is built at: the given one, else the model's."""
+    kg = getattr(comp, "payload_kg", None)
+    return kg if kg is not None else comp.meta.get("payload_kg")
 
 
 def _check_args(fmt: str, tolerance_mm: float, grid: tuple[int, int, int] | None) -> None:
@@ -358,7 +366,7 @@ def export_table(
                 f"({regions.equation()}): interpolation there blends two regions' corrections "
                 "(their corners are flagged in the JSON table's region_boundary)"
             )
-    rot = rotation_check(comp, table, how, kg)
+    rot = rotation_check(comp, table, how, kg, robot, _kg(comp))
     if rot:
         table.meta.update(rot)
     path = write_table(table, out, fmt)

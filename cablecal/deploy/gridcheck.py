@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from cablecal.deploy.posecmd import table_orientation
 from cablecal.deploy.table import Table, interpolate, interpolate_rotation
 from cablecal.errors import InputError
 from cablecal.models.orientation import CORRECTION_COLUMNS
@@ -115,15 +116,22 @@ def check_table_format(model: Any, version: int | None, model_dir: Any) -> None:
         )
 
 
-def rotation_check(comp: Any, table: Table, how: Any, kg: Any) -> dict[str, float]:
-    """The orientation columns' interpolation against the model at ``how.check_points``
-    random points of the box (mrad), and the largest correction; {} without them."""
+def rotation_check(
+    comp: Any, table: Table, how: Any, kg: Any, robot: Any, payload_kg: Any
+) -> dict[str, float]:
+    """The orientation columns' interpolation against the model's correction (solved as the
+    table's, :func:`cablecal.deploy.posecmd.table_orientation`) at ``how.check_points`` random
+    points of the box (mrad), and the largest correction; {} without them."""
     if table.rotation_rad is None:
         return {}
     rng = np.random.default_rng([how.seed, 5])
     pts = rng.uniform(table.lo_m, table.hi_m, size=(how.check_points, 3))
     at = () if kg is None else (rng.uniform(kg[0], kg[-1], how.check_points),)
-    err = interpolate_rotation(table, pts, *at) - comp.rotation_error_rad(pts, *at)
+    command = np.asarray(comp.command_m(pts, *at), dtype=np.float64)
+    want, _ = table_orientation(
+        robot, command, comp.rotation_error_rad(pts, *at), at[0] if at else payload_kg
+    )
+    err = interpolate_rotation(table, pts, *at) - want
     angle = np.linalg.norm(err, axis=1) * 1e3
     return {
         "interp_rot_mean_mrad": float(angle.mean()),

@@ -11,8 +11,10 @@ settled positions (no tracker noise): this is the accuracy the shop floor sees. 
 On a platform robot every method also reports the reached orientation's error
 (:func:`cablecal.metrics.rotation_metrics`, mrad). Where the robot commands its orientation (a
 platform of 6 or more cables whose IK uses the attachment points) and the table (the model)
-has orientation corrections ``w``, each row is commanded at ``exp(-w) R_cmd``
-(:func:`cablecal.sim.platform_reach.posed_reach`) and the error is ``log(R_reached R_cmd^T)``;
+has orientation corrections ``c``, each row is commanded at ``exp(-c) R_cmd``
+(:func:`cablecal.sim.platform_reach.posed_reach`; the model's and the linear baseline's own
+``c`` and position commands solved as the table's, :mod:`cablecal.deploy.posecmd`) and the
+error is ``log(R_reached R_cmd^T)``;
 where it does not (an underactuated platform: the statics decide), the corrections are
 predictions, and the error is the reached orientation against the predicted one,
 ``log(R_reached (exp(w) R_cmd)^T)`` (``orientation_reference``: ``commanded`` / ``predicted``).
@@ -25,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from cablecal.deploy.posecmd import commands_orientation, table_orientation
 from cablecal.deploy.table import interpolate, interpolate_rotation, read_table
 from cablecal.errors import InputError, NumericalError
 from cablecal.metrics import error_metrics, rotation_metrics
@@ -33,7 +36,6 @@ from cablecal.models.orientation import CORRECTION_COLUMNS, compose_rotvecs, res
 from cablecal.progress import ProgressFn
 from cablecal.sim.config import load_robot
 from cablecal.sim.platform_reach import posed_reach
-from cablecal.sim.robot import Robot
 from cablecal.sim.settle import reach
 
 __all__ = ["verify_table"]
@@ -96,8 +98,10 @@ def verify_table(
         commands["model"] = np.asarray(comp.command_m(targets))
     names = list(commands)
     corr = _corrections(robot, table, comp, targets, payload_kg if four else None, names)
-    stacked = np.concatenate([commands[k] for k in names], axis=0)
     posed = corr is not None and commands_orientation(robot)
+    for k in ("linear", "model") if posed and comp is not None else ():  # as the table's
+        corr[k], commands[k] = table_orientation(robot, commands[k], corr[k], payload_kg)
+    stacked = np.concatenate([commands[k] for k in names], axis=0)
     if posed:  # each row commanded at exp(-w) R_cmd
         w_cmd = np.asarray(robot.platform.command_rotvec_rad, np.float64)
         rotvec = np.concatenate([compose_rotvecs(-corr[k], w_cmd[None]) for k in names])
@@ -141,13 +145,6 @@ def verify_table(
         w_all = np.asarray(w_reached, np.float64).reshape(len(names), samples, 3)
         _orientation_figures(out, robot, names, w_all, corr, posed, ok)
     return out
-
-
-def commands_orientation(robot: Robot) -> bool:
-    """The robot commands its platform's orientation: 6 or more cables, the controller's IK
-    on the attachment points (an underactuated platform's orientation follows the statics)."""
-    plat = robot.platform
-    return plat is not None and plat.controller_attachments and robot.n_cables >= 6
 
 
 def _corrections(robot, table, comp, targets, kg, names) -> dict[str, np.ndarray] | None:

@@ -146,11 +146,14 @@ def platform_oracle_reach(
     seed: int = 0,
     randomize_worlds: bool = True,
     iterations: int = 60,
+    rotvec_rad: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The exact static rest of the worlds :func:`cablecal.sim.settle.reach` simulates (no
     noise): the float64 oracle (:func:`cablecal.sim.platform_oracle.equilibrium`, the exact
     pulley law, no frozen exits) for the same world draws. The draws and the commanded lengths
     are float32 as in the settle; the solve runs in float64 (``jax.enable_x64`` inside).
+    ``rotvec_rad``: (N, 3) each world's commanded orientation (rad; None: the platform's own,
+    the program of before), the controller's lengths and the start pose at it.
 
     Returns:
       ``(tool point (N, 3) m, orientation (N, 3) rotation vector rad)``, float64.
@@ -159,8 +162,12 @@ def platform_oracle_reach(
     with jax.enable_x64(False):  # the settle's own world draws (float32)
         key = payload_key(seed, payload_kg)
         cmd, world, rest, _ = oracle_worlds(robot, command_m, payload_kg, key, randomize_worlds)
+        posed = [] if rotvec_rad is None else [np.asarray(rotvec_rad, np.float32).reshape(-1, 3)]
+        if posed:
+            rest, _ = rest_lengths(world, _lengths(robot, cmd, jnp.asarray(posed[0])))
         args = [np.asarray(v, np.float64) for v in (world.anchors_m, rest, world.ea_n)]
         args += [np.asarray(world.mass_kg, np.float64), np.asarray(cmd, np.float64)]
+        args += [np.asarray(v, np.float64) for v in posed]
     radius = float(np.asarray(robot.pulley_radius_m))
     # fresh float64 copies: JAX keeps the constants it lowered from a NumPy array, and the same
     # arrays lowered in float32 by the settle came back as float32 inside this float64 program
@@ -168,8 +175,8 @@ def platform_oracle_reach(
     with jax.enable_x64(True):
         f64 = lambda v: jnp.asarray(v, jnp.float64)  # noqa: E731
 
-        def one(anchors, rest_m, ea, m, x):
-            r, rot = commanded_pose(plat, x)
+        def one(anchors, rest_m, ea, m, x, *w):
+            r, rot = commanded_pose(plat, x, *w)
             total, com = mass_properties(plat, m)
             s = platform_statics(anchors, rest_m, ea, f64(plat.attachments_m), com, total, radius)
             r, rot = equilibrium(r, rot, s, pulley=radius > 0, iterations=iterations)
