@@ -38,6 +38,7 @@ from cablecal.sim.platform_oracle import (
     platform_statics,
     stiffness,
 )
+from cablecal.sim.platform_rounds import ROUNDS_FROM, StragglerRounds
 from cablecal.sim.robot import Robot, pulley_geometry
 from cablecal.sim.worlds import import_mjx
 
@@ -310,6 +311,7 @@ def settle_platform(
     check_every: int = 10,
     speed_m_per_s: float = 1e-5,
     speed_rad_per_s: float = 1e-5,
+    tail_fraction: float = 0.125,
 ) -> PlatformRest:
     """Step every world from rest at ``qpos0`` until it settles or ``max_steps`` is spent.
 
@@ -317,7 +319,8 @@ def settle_platform(
     displacement / time, m/s) and mean angular speed (rotation angle / time, rad/s) over the
     last ``check_every`` steps are below ``speed_m_per_s`` and ``speed_rad_per_s`` and its
     instantaneous speeds below 10x those. Settled worlds stop (``lax.while_loop`` under
-    ``vmap``: finished worlds are frozen). Returns the rest poses in the robot frame.
+    ``vmap``: finished worlds are frozen). Returns the rest poses in the robot frame. From
+    ``ROUNDS_FROM`` worlds the stragglers run in rounds (:mod:`cablecal.sim.platform_rounds`).
     """
     _, mjx = import_mjx()
     span_s = check_every * dt_s
@@ -326,9 +329,9 @@ def settle_platform(
         data = mjx.make_data(model)
         return data.replace(qpos=q0.astype(data.qpos.dtype), qvel=jnp.zeros_like(data.qvel))
 
-    def run(model: Any, data: Any) -> tuple[Any, jax.Array, jax.Array]:
+    def run(model: Any, data: Any, done0: Any = False, steps0: Any = 0, limit: Any = max_steps):
         def cond(c: tuple[Any, jax.Array, jax.Array]) -> jax.Array:
-            return jnp.logical_and(~c[1], c[2] < max_steps)
+            return jnp.logical_and(~c[1], c[2] < limit)
 
         def body(c: tuple[Any, jax.Array, jax.Array]) -> tuple[Any, jax.Array, jax.Array]:
             d0, _, steps = c
@@ -341,10 +344,14 @@ def settle_platform(
             done &= jnp.linalg.norm(d.qvel[3:]) < 10.0 * speed_rad_per_s
             return d, done, steps + check_every
 
-        return jax.lax.while_loop(cond, body, (data, jnp.bool_(False), jnp.int32(0)))
+        return jax.lax.while_loop(cond, body, (data, jnp.bool_(done0), jnp.int32(steps0)))
 
     data = jax.vmap(init, in_axes=(in_axes, 0))(batched_model, qpos0)
-    data, done, steps = jax.vmap(run, in_axes=(in_axes, 0))(batched_model, data)
+    if qpos0.shape[0] < ROUNDS_FROM:
+        data, done, steps = jax.vmap(run, in_axes=(in_axes, 0))(batched_model, data)
+    else:
+        rounds = StragglerRounds(run, in_axes, PLATFORM_FIELDS, check_every, tail_fraction)
+        data, done, steps = rounds(batched_model, data, max_steps)
     rot = quaternion_to_matrix(data.qpos[:, 3:7], order="wxyz")
     return PlatformRest(r_m=origin_m + data.qpos[:, :3], rot=rot, settled=done, steps=steps)
 

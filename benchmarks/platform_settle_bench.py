@@ -1,0 +1,159 @@
+"""Settled samples per second of the platform settle, beside the point mass, and its accuracy.
+
+For each robot and batch size: one compiled chunk of the engine ``cablecal simulate`` runs
+(``platform_chunk_fn`` for a platform robot: randomised worlds, float32 6-DOF predictor, MJX
+free-body settle, tracker; ``settle.batch_fn`` for the point mass), its compile time apart, the
+best of ``--repeats`` runs, the settled count and the steps. The accuracy column: the first
+``--check`` worlds of the same batch (same world draws) against the float64 oracle of those
+worlds (``platform_oracle_reach``, no noise): the largest tool-point gap (um) and orientation gap
+(urad) over the settled worlds. Prints a table and writes JSON.
+
+  python benchmarks/platform_settle_bench.py --quick                       # CPU, small
+  python benchmarks/platform_settle_bench.py --out benchmarks/out/platform_settle_gpu.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from cablecal.sim import settle as sim
+from cablecal.sim import statics
+from cablecal.sim.config import load_robot
+from cablecal.sim.platform_reach import platform_chunk_fn, platform_oracle_reach
+from cablecal.sim.sampling import sample_targets
+
+ROOT = Path(__file__).resolve().parents[1]
+PAYLOAD_KG = 17.0
+
+
+def _best(fn, repeats: int) -> tuple[float, tuple]:
+    """Best wall time (s) of ``repeats`` calls and the last call's outputs."""
+    best, out = float("inf"), None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn())
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def _gaps(robot, command, measured, rot_rad, settled, seed: int) -> dict:
+    """Largest tool-point (um) and orientation (urad) gap of settled worlds to the oracle."""
+    from cablecal.rotation import exp_rotvec, log_rotation
+
+    tool, w = platform_oracle_reach(robot, command, PAYLOAD_KG, seed=seed)
+    with jax.enable_x64(True):
+        d = log_rotation(
+            exp_rotvec(np.asarray(rot_rad, np.float64)) @ np.swapaxes(exp_rotvec(w), -1, -2)
+        )
+    ok = np.asarray(settled, bool)
+    gap_um = 1e6 * np.linalg.norm(np.asarray(measured, np.float64) - tool, axis=1)[ok]
+    gap_urad = 1e6 * np.linalg.norm(np.asarray(d), axis=1)[ok]
+    return {
+        "worlds": int(len(command)),
+        "max_um": float(gap_um.max()),
+        "p99_um": float(np.percentile(gap_um, 99)),
+        "max_urad": float(gap_urad.max()),
+        "p99_urad": float(np.percentile(gap_urad, 99)),
+    }
+
+
+def bench(robot, batch: int, repeats: int, check: int, seed: int = 0) -> dict:
+    """One batch of one robot: compile, run, settled/s, steps, accuracy of the first worlds."""
+    cmd = sample_targets(robot.workspace_lo_m, robot.workspace_hi_m, batch, "uniform", seed=0)
+    key = statics.payload_key(seed, PAYLOAD_KG)
+    index = np.arange(batch, dtype=np.int32)
+    args = (key, index, cmd.astype(np.float32), np.float32(PAYLOAD_KG))
+    t0 = time.perf_counter()
+    if robot.platform is not None:
+        fn = platform_chunk_fn(robot, noise=False, randomize_worlds=True, max_steps=None)
+        jax.block_until_ready(fn(*args))
+        compile_s = time.perf_counter() - t0
+        run_s, (measured, rot, ok, steps) = _best(lambda: fn(*args), repeats)
+    else:
+        fn = sim.batch_fn(robot, batch, noise=False, randomize_worlds=True, max_steps=None)
+        program = fn.lower(*args).compile()
+        compile_s = time.perf_counter() - t0
+        run_s, (measured, ok, steps) = _best(lambda: program(*args, *fn.extra), repeats)
+        rot = None
+    ok, steps = np.asarray(ok), np.asarray(steps)
+    row = {
+        "robot": robot_name(robot),
+        "batch": batch,
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "settled": int(ok.sum()),
+        "settled_per_s": float(ok.sum() / run_s),
+        "mean_steps": float(steps.mean()),
+        "max_steps": int(steps.max()),
+    }
+    if rot is not None and check > 0:
+        n = min(check, batch)
+        row["vs_oracle"] = _gaps(
+            robot, cmd[:n], np.asarray(measured)[:n], np.asarray(rot)[:n], ok[:n], seed
+        )
+    return row
+
+
+def robot_name(robot) -> str:
+    return getattr(robot, "name", None) or "robot"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="small batches (CPU)")
+    ap.add_argument("--robots", default="platform4,cogiro,default")
+    ap.add_argument("--batches", default=None, help="comma-separated batch sizes")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--check", type=int, default=4096, help="worlds checked against the oracle")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "platform_settle.json"))
+    a = ap.parse_args()
+    default = "256,1024" if a.quick else "8192,65536,262144"
+    batches = [int(b) for b in (a.batches or default).split(",")]
+    check = min(a.check, 256) if a.quick else a.check
+    dev = jax.devices()
+    print(f"devices: {len(dev)} x {dev[0].device_kind} ({dev[0].platform}); jax {jax.__version__}")
+    print(
+        f"{'robot':>10} {'batch':>8} {'settled/s':>12} {'compile s':>9} {'run s':>8} "
+        f"{'steps mean/max':>15} {'settled':>15} {'max um':>8} {'max urad':>9}",
+        flush=True,
+    )
+    rows = []
+    for name in a.robots.split(","):
+        robot = load_robot(name)
+        for b in batches:
+            r = bench(robot, b, a.repeats, check)
+            r["robot"] = name
+            rows.append(r)
+            acc = r.get("vs_oracle", {})
+            print(
+                f"{name:>10} {b:>8} {r['settled_per_s'] / 1e6:10.3f} M {r['compile_s']:9.1f} "
+                f"{r['run_s']:8.3f} {r['mean_steps']:8.1f} / {r['max_steps']:<5} "
+                f"{r['settled']:>7}/{b:<7} {acc.get('max_um', float('nan')):8.2f} "
+                f"{acc.get('max_urad', float('nan')):9.2f}",
+                flush=True,
+            )
+    meta = {
+        "device": dev[0].device_kind,
+        "platform": dev[0].platform,
+        "jax": jax.__version__,
+        "host": platform.node(),
+        "cpus": os.cpu_count(),
+        "payload_kg": PAYLOAD_KG,
+        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"meta": meta, "results": rows}, indent=2) + "\n")
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
