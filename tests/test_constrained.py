@@ -179,6 +179,37 @@ def test_nominal_robot_on_the_tension_commands_rests_at_the_commanded_pose():
 
 
 @pytest.mark.fast
+def test_tension_commands_at_a_commanded_orientation():
+    """``command_lengths(..., rotvec_rad=)``: the nominal IPAnema 3 holding the tension
+    controller's lengths for a tilted command rests at that pose; on a robot with the straight
+    controller it is the platform IK at that orientation (what a posed command sends)."""
+    from cablecal.rotation import exp_rotvec
+    from cablecal.sim.platform import mass_properties
+    from cablecal.sim.platform_oracle import equilibrium, platform_statics
+    from cablecal.sim.robot import command_lengths, ik
+
+    robot = load_robot(IPANEMA)
+    x = np.array([[1.0, 0.5, 1.2], [-2.0, -1.0, 0.8]])
+    w = np.array([[0.05, -0.03, 0.02], [-0.02, 0.04, -0.06]])
+    with jax.enable_x64(True):
+        plat = jax.tree_util.tree_map(lambda v: np.array(v, np.float64), robot.platform)
+        rest = np.asarray(command_lengths(robot, x, rotvec_rad=w))
+        for i in range(len(x)):
+            rot_cmd = np.asarray(exp_rotvec(w[i]))
+            total, com = mass_properties(plat, 17.0)
+            s = platform_statics(robot.anchors_m, rest[i], robot.cable_ea_n, plat.attachments_m,
+                                 com, total, 0.1)
+            r, rot = equilibrium(x[i], np.eye(3), s, pulley=True, iterations=60)
+            assert np.abs(np.asarray(r) - x[i]).max() < 1e-9
+            assert np.abs(np.asarray(rot) - rot_cmd).max() < 1e-9
+        cogiro = load_robot("cogiro")
+        np.testing.assert_array_equal(
+            np.asarray(command_lengths(cogiro, x, rotvec_rad=w)),
+            np.asarray(ik(cogiro, x, pulley=cogiro.controller_pulley, rotvec_rad=w)),
+        )
+
+
+@pytest.mark.fast
 def test_point_mass_and_suspended_configs_keep_their_canonical_form(default_config):
     """An explicit ``controller.lengths = "straight"`` is the default: the canonical form (and
     the hash that model directories record) is what it was; the old anchor checks still run."""

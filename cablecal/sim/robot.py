@@ -206,7 +206,9 @@ def pulley_geometry(
     return radius_m * wrap + free, exit_m
 
 
-def command_lengths(robot: Robot, command_m: jax.Array) -> jax.Array:
+def command_lengths(
+    robot: Robot, command_m: jax.Array, *, rotvec_rad: jax.Array | None = None
+) -> jax.Array:
     """(..., n) cable lengths the controller sends for command positions (nominal robot).
 
     Uses the pulley geometry only when the config's ``controller.pulley_model`` is true; on a
@@ -214,26 +216,33 @@ def command_lengths(robot: Robot, command_m: jax.Array) -> jax.Array:
     platform's ``controller_attachments`` is true (else the point-mass lengths). A
     fully-constrained robot whose controller is ``lengths = "tension"`` commands the unstretched
     lengths of its tension distribution instead (:func:`tension_command_lengths`).
+    ``rotvec_rad`` (..., 3): per-command orientations of a platform (None: its own).
     """
     if robot.tensions is not None and robot.tensions.lengths == "tension":
-        return tension_command_lengths(robot, command_m)
+        return tension_command_lengths(robot, command_m, rotvec_rad=rotvec_rad)
     platform = robot.platform is not None and robot.platform.controller_attachments
-    return ik(robot, command_m, pulley=robot.controller_pulley, platform=platform)
+    if rotvec_rad is None:
+        return ik(robot, command_m, pulley=robot.controller_pulley, platform=platform)
+    return ik(
+        robot, command_m, pulley=robot.controller_pulley, platform=platform, rotvec_rad=rotvec_rad
+    )
 
 
-def tension_command_lengths(robot: Robot, command_m: jax.Array) -> jax.Array:
+def tension_command_lengths(
+    robot: Robot, command_m: jax.Array, *, rotvec_rad: jax.Array | None = None
+) -> jax.Array:
     """(..., n) the tension controller's lengths: the nominal IK (pulleys where the controller
     models them), each shortened by its stretch under the controller's tension distribution
     (:func:`cablecal.sim.tension.controller_tensions`); needs a platform and ``tensions``."""
     plat = robot.platform
-    r, rot = commanded_pose(plat, command_m)
+    r, rot = commanded_pose(plat, command_m, rotvec_rad)
     points = attachment_points_m(r, rot, jnp.asarray(plat.attachments_m, r.dtype))
     anchors = jnp.asarray(robot.anchors_m, r.dtype)
     if robot.controller_pulley:
         lengths, starts = pulley_geometry(anchors, points, robot.pulley_radius_m)
     else:
         lengths, starts = jnp.linalg.norm(points - anchors, axis=-1), anchors
-    t, _ = controller_tensions(plat, robot.tensions, command_m, starts)
+    t, _ = controller_tensions(plat, robot.tensions, command_m, starts, rotvec_rad=rotvec_rad)
     return stretched_rest_lengths(lengths, t, robot.cable_ea_n)
 
 

@@ -161,6 +161,8 @@ def controller_tensions(
     tensions: CableTensions,
     target_m: jax.Array,
     starts_m: jax.Array,
+    *,
+    rotvec_rad: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """The controller's distribution at commanded targets: ``(t (..., n) N, ok (...,))``.
 
@@ -170,8 +172,9 @@ def controller_tensions(
       target_m: (..., 3) tool-point targets (m).
       starts_m: (..., n, 3) or (n, 3): where each cable leaves the frame in the controller's
         model (the anchors, or the pulley exits it computes).
+      rotvec_rad: (..., 3) commanded orientations (rad); None: the platform's own.
     """
-    r, rot = commanded_pose(platform, target_m)
+    r, rot = commanded_pose(platform, target_m, rotvec_rad)
     dt = r.dtype
     b = jnp.asarray(platform.attachments_m, dt)
     points = attachment_points_m(r, rot, b)
