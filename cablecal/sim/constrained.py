@@ -8,7 +8,7 @@ lengths = "tension"                # the tension controller (default "straight":
 [fully_constrained]                # cables on both sides of the platform: anchors anywhere
 tension_min_n = 100.0              # one number, or one per cable (N)
 tension_max_n = 3000.0
-tension_method = "improved-closed-form"   # or "closed-form" (cablecal.sim.tension)
+tension_method = "qp"              # or "improved-closed-form", "closed-form" (sim/tension.py)
 controller_payload_kg = 0.0        # the payload the controller's distribution holds
 check_grid = 5                     # grid points per axis of the feasibility check (>= 2)
 margin_n = 0.0                     # a pose passes with a tension margin >= this (N)

@@ -68,7 +68,7 @@ class CableTensions:
     tension_max_n: jax.Array
     payload_kg: jax.Array
     lengths: str = struct.field(pytree_node=False, default="straight")
-    method: str = struct.field(pytree_node=False, default="improved-closed-form")
+    method: str = struct.field(pytree_node=False, default="qp")
     check_grid: int = struct.field(pytree_node=False, default=5)
     margin_n: float = struct.field(pytree_node=False, default=0.0)
 
