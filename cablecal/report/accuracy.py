@@ -21,7 +21,7 @@ from cablecal.atomic import sha256_file
 from cablecal.data.dataset import Dataset
 from cablecal.data.payloads import row_payloads
 from cablecal.deploy.evaluate import evaluate_model, evaluate_robot, residuals
-from cablecal.metrics import METRIC_KEYS
+from cablecal.metrics import METRIC_KEYS, ROTATION_KEYS
 from cablecal.report import plots
 from cablecal.report.sources import ModelInput, Sources
 
@@ -45,6 +45,7 @@ def labels(sources: Sources) -> list[str]:
 def _row(method: str, by: str, metrics: dict[str, Any]) -> dict[str, Any]:
     row = {"method": method, "by": by, "n": metrics.get("n")}
     row.update({k: metrics[k] for k in METRIC_KEYS})
+    row.update({k: metrics[k] for k in ROTATION_KEYS if k in metrics})  # a platform's (mrad)
     if "spread_mm" in metrics:
         row["spread_mm"] = metrics["spread_mm"]
     return row

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from cablecal.data.dataset import Dataset
+from cablecal.data.orientation import rotvec_to_matrix
 from cablecal.data.payloads import row_payloads
 from cablecal.errors import InputError
 from cablecal.models.physics import Physics
@@ -35,6 +36,7 @@ from cablecal.report.provenance import workspace_box
 from cablecal.report.sources import RobotInput, Sources
 
 __all__ = [
+    "platform_tilt_mrad",
     "REGISTERED",
     "Drawn",
     "measured_in_robot_frame",
@@ -163,7 +165,18 @@ def _file_coverage(ds: Dataset, role: str, measured: str | None) -> dict[str, An
         "outlier_rule": meta.get("outlier_rule"),
         "registration": meta.get("register"),
         "registration_residual_mm": meta.get("residual_mm"),
+        "tilt_mrad": platform_tilt_mrad(ds),
     }
+
+
+def platform_tilt_mrad(ds: Dataset) -> dict[str, float] | None:
+    """The measured platform's tilt: the angle of its z axis from the robot's (mrad; min,
+    mean, max over the rows), or None for a dataset without orientations (a point mass)."""
+    if ds.measured_rot_rad is None:
+        return None
+    z_axis = rotvec_to_matrix(np.asarray(ds.measured_rot_rad, np.float64))[:, :, 2]
+    tilt = 1e3 * np.arccos(np.clip(z_axis[:, 2], -1.0, 1.0))
+    return {"min": float(tilt.min()), "mean": float(tilt.mean()), "max": float(tilt.max())}
 
 
 def coverage_views(sources: Sources) -> tuple[Any, str, list[str | None]]:

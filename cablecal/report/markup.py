@@ -9,7 +9,7 @@ from __future__ import annotations
 import html
 from typing import Any
 
-from cablecal.metrics import METRIC_KEYS
+from cablecal.metrics import METRIC_KEYS, ROTATION_KEYS
 
 __all__ = [
     "METRIC_COLUMNS",
@@ -21,10 +21,14 @@ __all__ = [
     "img",
     "warning_list",
     "metric_rows",
+    "ROTATION_COLUMNS",
+    "rotation_rows",
 ]
 
 METRIC_COLUMNS = METRIC_KEYS
 """Metric columns of the tables (mm), in the order of the CLI's tables."""
+ROTATION_COLUMNS = ROTATION_KEYS
+"""Orientation columns (mrad) of a platform's tables."""
 
 
 def fmt_mm(v: Any) -> str:
@@ -133,3 +137,18 @@ def metric_rows(rows: list[dict[str, Any]], *, with_by: bool = True, count: str 
         cells += [fmt_mm(r.get(k)) for k in METRIC_COLUMNS]
         body.append(cells)
     return table(cols, body, text=(2 if with_by else 1) + (count != "n"))
+
+
+def rotation_rows(rows: list[dict[str, Any]]) -> str:
+    """The orientation errors (mrad) of the rows that have them, a table like
+    :func:`metric_rows`'s (empty where none has ``mae_rot_mrad``)."""
+    rows = [r for r in rows if r.get("mae_rot_mrad") is not None]
+    if not rows:
+        return ""
+    cols = ["method", "by", "n", *ROTATION_COLUMNS]
+    body = [
+        [html.escape(r["method"]), html.escape(r.get("by", "")), esc(r.get("n"))]
+        + [fmt_mm(r.get(k)) for k in ROTATION_KEYS]
+        for r in rows
+    ]
+    return table(cols, body, text=2)

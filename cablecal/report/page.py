@@ -26,6 +26,7 @@ from cablecal.report.markup import (
     img,
     kv,
     metric_rows,
+    rotation_rows,
     table,
     warning_list,
 )
@@ -169,6 +170,10 @@ def _provenance(p: dict[str, Any]) -> str:
     return "".join(out)
 
 
+def _tilt(t: dict[str, float] | None) -> str:
+    return "-" if t is None else " / ".join(fmt_mm(t[k]) for k in ("min", "mean", "max"))
+
+
 def _coverage(c: dict[str, Any], figs: dict[str, str]) -> str:
     rows = []
     for f in c["files"]:
@@ -183,6 +188,7 @@ def _coverage(c: dict[str, Any], figs: dict[str, str]) -> str:
                 esc(f["dropped"]),
                 esc(f["registration"]),
                 esc(reg),
+                _tilt(f.get("tilt_mrad")),
             ]
         )
     cols = [
@@ -194,6 +200,7 @@ def _coverage(c: dict[str, Any], figs: dict[str, str]) -> str:
         "dropped",
         "registration",
         "registration residual (mm)",
+        "platform tilt (mrad: min / mean / max)",
     ]
     box = c.get("box_m")
     note = f"<p class='note'>{html.escape(c.get('caption') or '')}"
@@ -213,6 +220,10 @@ def _accuracy(a: dict[str, Any], figs: dict[str, str]) -> str:
             f"{among if f['role'] == 'data' else ''})</h3>"
         )
         out.append(metric_rows(f["rows"]))
+        rot = rotation_rows(f["rows"])
+        if rot:
+            out.append("<p>Orientation (mrad): the angle of R_meas R_cmd^T and its components.</p>")
+            out.append(rot)
         spreads = [f"{r['by']} {fmt_mm(r['spread_mm'])} mm" for r in f["rows"] if "spread_mm" in r]
         if spreads:
             out.append(f"<p>ensemble spread (mean): {html.escape(', '.join(spreads))}</p>")
