@@ -58,8 +58,9 @@ PLATFORM_GROUPS = ("attachment_m", "com_m", "tool_m")
 """The platform's deviation groups (platform frame, m): attachment points (n, 3), the platform's
 centre of mass (3,), the tool point (3,)."""
 
-PLAIN_STEPS = 8
-"""Most undamped Newton steps of one rest pose (:func:`rest_pose`)."""
+PLAIN_STEPS = 16
+"""Most undamped Newton steps of one rest pose (:func:`rest_pose`): the 4-cable platform, tilting
+up to 0.7 rad, needs up to 13 from its commanded pose, CoGiRo 6."""
 EQUILIBRIUM_ITERATIONS = 40
 """Most damped steps after them, for the rows the undamped steps did not settle."""
 
