@@ -66,7 +66,9 @@ def verify_table(
       ``{"n", "payload_kg", "table_path", "uncompensated", "table", ["linear", "model"],
       "unsettled", "table_vs_uncompensated", "table_payloads_kg", "warnings"}``; each method
       (``uncompensated``, ``table``, ``linear``, ``model``) holds
-      :func:`cablecal.metrics.error_metrics`.
+      :func:`cablecal.metrics.error_metrics`; on a platform robot also
+      :func:`cablecal.metrics.rotation_metrics`'s keys (mrad), with ``orientation_commanded``
+      and ``orientation_reference`` (``commanded`` or ``predicted``).
     """
     if samples < 1:
         raise InputError(f"must be >= 1, got {samples}", param="samples")
