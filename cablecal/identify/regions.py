@@ -38,6 +38,7 @@ import numpy as np
 from cablecal.errors import InputError
 from cablecal.identify.fitcv import IdentifyRun, identify_once
 from cablecal.identify.params import make_layout
+from cablecal.identify.platform import platform_fixes
 from cablecal.identify.stations import StationStart, station_start
 from cablecal.models.folds import make_folds
 from cablecal.models.prior import PhysicsPrior
@@ -340,8 +341,8 @@ def identify_regions(
     if kind == "auto":  # by the search's CV: one joint identification instead of two
         kind = min(info["proxy_frame_mm"], key=info["proxy_frame_mm"].get)
     lay = make_layout(
-        robot.n_cables, fixed, prior, start.labels, kind == "similarity", start.default,
-        platform=robot.platform is not None,
+        robot.n_cables, platform_fixes(robot, fixed)[0], prior, start.labels,
+        kind == "similarity", start.default, platform=robot.platform is not None,
     )  # fmt: skip
     # each solve from its one-frame counterpart
     warm = (one_layout, one_run.full, one_run.fold_full)

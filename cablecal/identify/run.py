@@ -26,10 +26,10 @@ from cablecal.data.dataset import created_at
 from cablecal.data.registration import Transform, register, transform_to_dict
 from cablecal.errors import InputError
 from cablecal.formats import stamp
+from cablecal.identify import platform as plat
 from cablecal.identify.fitcv import choose_station_frame, identify_once, stations_report
 from cablecal.identify.options import check_options
 from cablecal.identify.params import GROUPS, parse_fix, parse_priors
-from cablecal.identify.platform import platform_config, platform_nominal_parts
 from cablecal.identify.refit import choose_free, free_is_auto
 from cablecal.identify.regions import check_regions, identify_regions, parse_regions
 from cablecal.identify.report import diagnostics, parameter_table, robot_toml
@@ -64,7 +64,7 @@ def _identified_config(robot: Any, physics: Any) -> dict[str, Any]:
         "winch_scale": [0.0] * n,
         "winch_homing_m": [0.0] * n,
     }
-    platform_config(cfg, robot, dev)  # a platform's attachment points, centre of mass, tool
+    plat.platform_config(cfg, robot, dev)  # a platform's attachment points, centre of mass, tool
     return cfg
 
 
@@ -272,14 +272,13 @@ def _init_options(init, free, config, fix, frame, mode) -> tuple[Any, tuple[str,
     if mode is not None:  # parse_regions' value
         raise InputError("an init keeps its own frames; regions are not searched", param="regions")
     if config is not None:
-        raise InputError(
-            "the robot of an init is its own nominal robot; give init or config, not both",
-            param="config",
-        )
+        msg = "the robot of an init is its own nominal robot; give init or config, not both"
+        raise InputError(msg, param="config")
     freed = parse_fix(free, param="free")
     if not freed:
         raise InputError("name the parameter groups to estimate again (free)", param="init")
     phys, _ = load_physics(init)
+    plat.refuse_platform_groups(phys.robot, free=free)  # a point mass has none to free
     groups = GROUPS + (PLATFORM_GROUPS if phys.robot.platform is not None else ())
     held = tuple(g for g in groups if g not in freed) + parse_fix(fix)
     return phys, held, "fit" if "frame" in freed else "none"
@@ -377,7 +376,7 @@ def _nominal_vector(robot: Any, layout: Any) -> np.ndarray:
         "pulley_radius_m": [float(np.asarray(robot.pulley_radius_m))],
         "weight_n_per_m": [float(np.asarray(robot.cable_weight_n_per_m))],
         "frame": np.zeros(6),
-        **platform_nominal_parts(robot),
+        **plat.platform_nominal_parts(robot),
     }
     if "station_frame" in layout.shapes:  # rotation, translation 0, scale 1
         s = layout.shapes["station_frame"][0]
