@@ -24,7 +24,7 @@ import numpy as np
 
 from cablecal.models.orientation import compose_rotvecs
 from cablecal.sim.platform_reach import platform_oracle_reach
-from cablecal.sim.robot import Randomization, Robot, command_lengths, ik
+from cablecal.sim.robot import Randomization, Robot, command_lengths
 
 __all__ = [
     "commands_orientation",
@@ -111,6 +111,4 @@ def posed_lengths(robot: Robot, command_m: np.ndarray, c_rad: np.ndarray | None)
         return np.asarray(command_lengths(robot, command_m), dtype=np.float64)
     w_cmd = np.asarray(robot.platform.command_rotvec_rad, np.float64)
     posed = compose_rotvecs(-np.asarray(c_rad, np.float64), w_cmd[None])
-    pulley, attachments = robot.controller_pulley, robot.platform.controller_attachments
-    lengths = ik(robot, command_m, pulley=pulley, platform=attachments, rotvec_rad=posed)
-    return np.asarray(lengths, dtype=np.float64)
+    return np.asarray(command_lengths(robot, command_m, rotvec_rad=posed), dtype=np.float64)

@@ -28,7 +28,7 @@ from cablecal.rotation import exp_rotvec, log_rotation
 from cablecal.sim.platform import commanded_pose, mass_properties
 from cablecal.sim.platform_oracle import equilibrium, platform_statics
 from cablecal.sim.platform_settle import combined_inertia, platform_model, platform_settle
-from cablecal.sim.robot import Randomization, Robot, command_lengths, ik
+from cablecal.sim.robot import Randomization, Robot, command_lengths
 from cablecal.sim.statics import payload_key
 from cablecal.sim.worlds import draw_worlds, oracle_worlds, rest_lengths
 
@@ -92,14 +92,11 @@ def _chunk_program(robot: Robot, randomize_worlds: bool, max_steps: int | None) 
 
 
 def _lengths(robot: Robot, command: jax.Array, rotvec: jax.Array | None) -> jax.Array:
-    """The controller's lengths: :func:`command_lengths` (the constant commanded orientation),
-    or with the attachment points at orientations ``rotvec`` (C, 3)."""
+    """The controller's lengths: :func:`command_lengths` at the constant commanded orientation,
+    or at orientations ``rotvec`` (C, 3)."""
     if rotvec is None:
         return command_lengths(robot, command)
-    attachments = robot.platform.controller_attachments
-    return ik(
-        robot, command, pulley=robot.controller_pulley, platform=attachments, rotvec_rad=rotvec
-    )
+    return command_lengths(robot, command, rotvec_rad=rotvec)
 
 
 def platform_chunk_fn(
