@@ -331,3 +331,28 @@ def test_report_caption_says_what_coverage_drew(tmp_path):
     assert cov["files"][0]["frame"] == "tracker" and cov["files"][0]["measured_drawn"] is None
     assert "the targets of every file" in cov["caption"] and "targets alone" in cov["caption"]
     assert "Drawn in the robot frame: the targets" in page
+
+
+def test_csv_table_whose_sidecar_names_the_model_is_matched(art, tmp_path, runner):
+    """A platform's table shifts its commands by its orientation correction: its sidecar's
+    model hash matches it, where the sidecar is that CSV's (its sha256)."""
+    from pathlib import Path
+
+    from cablecal.deploy.table import table_sidecar
+
+    csv = tmp_path / "shifted.csv"
+    lines = Path(art["table_csv"]).read_text().splitlines(keepends=True)
+    head = [i for i, ln in enumerate(lines) if ln[:1].isdigit() or ln[:1] == "-"][0]
+    cols = lines[head].split(",")
+    cols[3] = f"{float(cols[3]) + 0.001:.9g}"  # one command 1 mm off the model's
+    lines[head] = ",".join(cols)
+    csv.write_text("".join(lines))
+    shutil.copy(table_sidecar(art["table_csv"]), table_sidecar(csv))
+    out = tmp_path / "r.html"
+    _refused(runner, tmp_path, [art["model"], "--table", csv, "--out", out], "another model")
+    side = json.loads(table_sidecar(csv).read_text())
+    side["sha256"] = sha256_file(csv)
+    table_sidecar(csv).write_text(json.dumps(side))
+    cli("report", art["model"], "--table", csv, "--out", out, "--json")
+    match = _embedded(out.read_text())["table"]["match"]
+    assert match.endswith("(recorded in the table's sidecar)")

@@ -5,8 +5,10 @@ their ``.json`` sidecar), calibration and test datasets, an exported table and t
 closed-loop ``verify``. Every file must exist, the output's folder too, and a table must come
 from one of the models given: a JSON table names its model's hash (``model_hash``), a CSV
 table's commands must be that model's own commands at its grid targets (within
-:data:`SAME_COMMAND_M`). Anything else is refused with one :class:`~cablecal.errors.InputError`
-naming the file, so nothing is written.
+:data:`SAME_COMMAND_M`) or its sidecar (``table.csv.json``, trusted where its ``sha256`` is the
+CSV's) must name the model's hash (a platform's table shifts its commands by what its
+orientation correction moves). Anything else is refused with one
+:class:`~cablecal.errors.InputError` naming the file, so nothing is written.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from cablecal.atomic import read_json, sha256_file
 from cablecal.data.dataset import Dataset, read_dataset
 from cablecal.data.payloads import row_payloads
 from cablecal.deploy.export import model_hash
-from cablecal.deploy.table import Table, read_table
+from cablecal.deploy.table import Table, read_table, table_sidecar
 from cablecal.errors import InputError
 from cablecal.formats import check_format_version
 from cablecal.models.modeldir import load_compensator
@@ -223,6 +225,16 @@ def _same_commands(table: Table, model: ModelInput, data: list[Dataset]) -> bool
     return bool(gap <= SAME_COMMAND_M)
 
 
+def _sidecar_model_hash(path: Path) -> str | None:
+    """The model hash a CSV table's sidecar records, where the sidecar is that CSV's (its
+    ``sha256``); None otherwise (a JSON table carries it in the table itself)."""
+    side = table_sidecar(path)
+    if path.suffix.lower() != ".csv" or not side.is_file():
+        return None
+    doc = read_json(side, what="table sidecar")
+    return doc.get("model_hash") if doc.get("sha256") == sha256_file(path) else None
+
+
 def _match_table(
     path: Path, table: Table, models: list[ModelInput], data: list[Dataset]
 ) -> tuple[int | None, str]:
@@ -253,6 +265,10 @@ def _match_table(
             unknown.append(i)
     if unknown:
         return unknown[0], "payload unknown: the table's commands were not compared"
+    side = _sidecar_model_hash(path)  # a platform's commands also carry its orientation's shift
+    for i, m in enumerate(models):
+        if side is not None and m.hash == side:
+            return i, f"model_hash {side[:12]} (recorded in the table's sidecar)"
     raise InputError(
         f"{path}: its commands are not those of the model(s) given "
         f"({', '.join(str(m.path) for m in models)}); it was exported from another model",
