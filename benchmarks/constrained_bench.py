@@ -62,13 +62,17 @@ def feasibility(robot, n: int) -> dict:
     pts = x[:, None, :] + arms
     a = structure_matrix(_starts(np.asarray(robot.anchors_m), pts, radius), pts, arms)
     m_p = float(plat.mass_kg)
-    com = (m_p * np.asarray(plat.com_m) + PAYLOAD * np.asarray(plat.payload_com_m)) / (m_p + PAYLOAD)
+    com = (m_p * np.asarray(plat.com_m) + PAYLOAD * np.asarray(plat.payload_com_m)) / (
+        m_p + PAYLOAD
+    )
     f = gravity_wrench(np.full(n, m_p + PAYLOAD), rot @ com)
-    bounds = list(zip(ten.tension_min_n, ten.tension_max_n))
+    bounds = list(zip(ten.tension_min_n, ten.tension_max_n, strict=True))
     t0 = time.perf_counter()
     lp = np.array(
-        [linprog(np.zeros(8), A_eq=a[i], b_eq=f[i], bounds=bounds, method="highs").status == 0
-         for i in range(n)]
+        [
+            linprog(np.zeros(8), A_eq=a[i], b_eq=f[i], bounds=bounds, method="highs").status == 0
+            for i in range(n)
+        ]
     )
     t_lp = time.perf_counter() - t0
     ok = margin >= 0.0
@@ -95,8 +99,11 @@ def distributions(robot, n: int) -> dict:
     anchors = np.asarray(robot.anchors_m, np.float32)
     out = {"feasible_poses": int(feasible.sum()), "pulley_radius_m": radius}
     for method in TENSION_METHODS:
-        fn = jax.jit(lambda p, m=method: controller_tensions(
-            robot.platform, ten.replace(method=m), p, anchors))
+        fn = jax.jit(
+            lambda p, m=method: controller_tensions(
+                robot.platform, ten.replace(method=m), p, anchors
+            )
+        )
         jax.block_until_ready(fn(xs))
         t0 = time.perf_counter()
         t, ok = jax.block_until_ready(fn(xs))
@@ -133,7 +140,9 @@ def settle(robot, worlds: int) -> dict:
         _, world, rest, _ = oracle_worlds(robot, x, payload, payload_key(3, payload), True)
         plat = robot.platform.true()
         r = tool - rot_o @ np.asarray(plat.tool_m, np.float64)
-        pts = r[:, None] + np.einsum("pij,nj->pni", rot_o, np.asarray(plat.attachments_m, np.float64))
+        pts = r[:, None] + np.einsum(
+            "pij,nj->pni", rot_o, np.asarray(plat.attachments_m, np.float64)
+        )
         with jax.enable_x64(True):
             anchors = np.asarray(world.anchors_m, np.float64)
             length = np.asarray(pulley_geometry(anchors, pts, float(robot.pulley_radius_m))[0])
@@ -159,7 +168,9 @@ def simulate(n: int) -> dict:
 
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        res = simulate_datasets("ipanema3", out_dir=Path(tmp), payloads_kg=[PAYLOAD], samples=n, seed=0)
+        res = simulate_datasets(
+            "ipanema3", out_dir=Path(tmp), payloads_kg=[PAYLOAD], samples=n, seed=0
+        )
         wall = time.perf_counter() - t0
     return {"samples": n, "wall_s": wall, "result": res}
 
@@ -175,24 +186,32 @@ def main() -> None:
     out = {"robot": "ipanema3", "payload_kg": PAYLOAD}
     out["feasibility"] = feas = feasibility(robot, args.poses)
     feas.pop("_feasible_level")
-    print(f"feasibility, {feas['poses']} poses: LP feasible {feas['lp_feasible']}, accepted/LP "
-          f"refuses {feas['accepted_lp_refuses']}, refused/LP accepts {feas['refused_lp_accepts']}, "
-          f"smallest |margin| {feas['smallest_abs_margin_n']:.3g} N; check {feas['check_s']:.1f} s, "
-          f"LP {feas['lp_s']:.1f} s")
+    print(
+        f"feasibility, {feas['poses']} poses: LP feasible {feas['lp_feasible']}, accepted/LP "
+        f"refuses {feas['accepted_lp_refuses']}, refused/LP accepts {feas['refused_lp_accepts']}, "
+        f"smallest |margin| {feas['smallest_abs_margin_n']:.3g} N; check {feas['check_s']:.1f} s, "
+        f"LP {feas['lp_s']:.1f} s"
+    )
     out["distributions"] = dist = distributions(robot, args.poses)
     print(f"distributions on {dist['feasible_poses']} feasible poses (float32):")
     print(f"  {'method':22s} {'found':>8s} {'min t (N)':>10s} {'us/pose':>8s}")
     for m in TENSION_METHODS:
         d = dist[m]
-        print(f"  {m:22s} {100 * d['found']:7.2f}% {d['min_tension_n']:10.1f} {d['us_per_pose']:8.1f}")
+        print(
+            f"  {m:22s} {100 * d['found']:7.2f}% {d['min_tension_n']:10.1f} {d['us_per_pose']:8.1f}"
+        )
     out["settle"] = st = settle(robot, args.worlds)
     print(f"settle vs oracle, {st['worlds']} worlds:")
-    print(f"  {'kg':>4s} {'settled':>7s} {'max um':>7s} {'max urad':>8s} {'min t N':>8s} "
-          f"{'max t N':>8s} {'tool mm':>8s} {'tilt mrad':>9s}")
+    print(
+        f"  {'kg':>4s} {'settled':>7s} {'max um':>7s} {'max urad':>8s} {'min t N':>8s} "
+        f"{'max t N':>8s} {'tool mm':>8s} {'tilt mrad':>9s}"
+    )
     for kg, r in st["payloads"].items():
-        print(f"  {kg:>4s} {r['settled']:7d} {r['max_um']:7.2f} {r['max_urad']:8.2f} "
-              f"{r['min_tension_n']:8.1f} {r['max_tension_n']:8.1f} {r['mean_tool_error_mm']:8.2f} "
-              f"{r['mean_tilt_mrad']:9.2f}")
+        print(
+            f"  {kg:>4s} {r['settled']:7d} {r['max_um']:7.2f} {r['max_urad']:8.2f} "
+            f"{r['min_tension_n']:8.1f} {r['max_tension_n']:8.1f} {r['mean_tool_error_mm']:8.2f} "
+            f"{r['mean_tilt_mrad']:9.2f}"
+        )
     if args.simulate:
         out["simulate"] = sim = simulate(args.simulate)
         print(f"simulate {sim['samples']} samples at {PAYLOAD:g} kg: {sim['wall_s']:.1f} s")

@@ -86,8 +86,10 @@ def one_robot(robot: str, a: argparse.Namespace, d: Path) -> dict:
               str(model), "--samples", str(a.verify))  # fmt: skip
     out["verify"] = {
         "orientation_reference": ver.get("orientation_reference"),
-        **{m: {k: ver[m].get(k) for k in ("mae_mm", "mae_rot_mrad")} for m in
-           ("uncompensated", "linear", "model", "table")},  # fmt: skip
+        **{
+            m: {k: ver[m].get(k) for k in ("mae_mm", "mae_rot_mrad")}
+            for m in ("uncompensated", "linear", "model", "table")
+        },  # fmt: skip
         "seconds": ver["_seconds"],
     }
     return out

@@ -268,7 +268,7 @@ def test_sag_changes_the_rest_position(catenary_rest):
     assert np.linalg.norm(straight - ref, axis=1).mean() > 1e-3  # 1 mm on average
 
 
-@pytest.mark.parametrize("predictor_iterations", [12, 1])
+@pytest.mark.parametrize("predictor_iterations", [pytest.param(12, marks=pytest.mark.slow), 1])
 def test_mjx_settle_agrees_with_catenary_oracle(sag_robot, catenary_rest, predictor_iterations):
     from cablecal.sim import settle as sim
 

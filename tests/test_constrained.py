@@ -41,7 +41,9 @@ def _lp_feasible(a: np.ndarray, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -
     from scipy.optimize import linprog
 
     m = a.shape[1]
-    res = linprog(np.zeros(m), A_eq=a, b_eq=f, bounds=list(zip(lo, hi)), method="highs")
+    res = linprog(
+        np.zeros(m), A_eq=a, b_eq=f, bounds=list(zip(lo, hi, strict=True)), method="highs"
+    )
     return res.status == 0
 
 
@@ -81,9 +83,11 @@ def test_feasibility_agrees_with_a_tension_lp():
     points = x[:, None, :] + arms
     a = structure_matrix(_starts(np.asarray(robot.anchors_m), points, 0.1), points, arms)
     total = float(plat.mass_kg) + 17.0
-    com = (float(plat.mass_kg) * np.asarray(plat.com_m) + 17.0 * np.asarray(plat.payload_com_m))
+    com = float(plat.mass_kg) * np.asarray(plat.com_m) + 17.0 * np.asarray(plat.payload_com_m)
     f = gravity_wrench(np.full(len(x), total), rot @ (com / total))
-    lp = np.array([_lp_feasible(a[i], f[i], ten.tension_min_n, ten.tension_max_n) for i in range(len(x))])
+    lp = np.array(
+        [_lp_feasible(a[i], f[i], ten.tension_min_n, ten.tension_max_n) for i in range(len(x))]
+    )
     assert np.array_equal(lp, feasible)
     again = tension_margin(a, f, ten.tension_min_n, ten.tension_max_n)
     np.testing.assert_allclose(again, margin, atol=1e-9)
@@ -111,8 +115,13 @@ def test_margin_is_the_lp_optimum_and_six_cables_have_one_solution():
             c[-1] = -1.0
             ub = np.block([[-np.eye(m), np.ones((m, 1))], [np.eye(m), np.ones((m, 1))]])
             res = linprog(
-                c, A_ub=ub, b_ub=np.r_[-lo, hi], A_eq=np.c_[a[i], np.zeros(6)], b_eq=f[i],
-                bounds=[(None, None)] * (m + 1), method="highs",
+                c,
+                A_ub=ub,
+                b_ub=np.r_[-lo, hi],
+                A_eq=np.c_[a[i], np.zeros(6)],
+                b_eq=f[i],
+                bounds=[(None, None)] * (m + 1),
+                method="highs",
             )
             assert abs(-res.fun - margin[i]) < 1e-6 * 4000.0
         if m == 6:
@@ -141,7 +150,11 @@ def test_qp_distribution_holds_the_workspace_within_the_limits():
             t = np.asarray(t)
             assert t.min() >= 100.0 - 1e-6 and t.max() <= 3000.0 + 1e-6
             b = np.asarray(robot.platform.attachments_m)
-            a = structure_matrix(np.asarray(robot.anchors_m), grid[:, None] + b, np.broadcast_to(b, (len(grid), 8, 3)))
+            a = structure_matrix(
+                np.asarray(robot.anchors_m),
+                grid[:, None] + b,
+                np.broadcast_to(b, (len(grid), 8, 3)),
+            )
             total = 30.0 + payload
             com = payload * np.asarray(robot.platform.payload_com_m) / total
             f = gravity_wrench(np.full(len(grid), total), np.broadcast_to(com, (len(grid), 3)))
@@ -166,8 +179,9 @@ def test_nominal_robot_on_the_tension_commands_rests_at_the_commanded_pose():
         for i in range(len(x)):
             r0, rot0 = commanded_pose(plat, x[i])
             total, com = mass_properties(plat, 17.0)
-            s = platform_statics(robot.anchors_m, rest[i], robot.cable_ea_n, plat.attachments_m,
-                                 com, total, 0.1)
+            s = platform_statics(
+                robot.anchors_m, rest[i], robot.cable_ea_n, plat.attachments_m, com, total, 0.1
+            )
             r, rot = equilibrium(r0, rot0, s, pulley=True, iterations=60)
             assert np.abs(np.asarray(r) - x[i]).max() < 1e-9
             assert np.abs(np.asarray(rot) - np.eye(3)).max() < 1e-9
@@ -197,8 +211,9 @@ def test_tension_commands_at_a_commanded_orientation():
         for i in range(len(x)):
             rot_cmd = np.asarray(exp_rotvec(w[i]))
             total, com = mass_properties(plat, 17.0)
-            s = platform_statics(robot.anchors_m, rest[i], robot.cable_ea_n, plat.attachments_m,
-                                 com, total, 0.1)
+            s = platform_statics(
+                robot.anchors_m, rest[i], robot.cable_ea_n, plat.attachments_m, com, total, 0.1
+            )
             r, rot = equilibrium(x[i], np.eye(3), s, pulley=True, iterations=60)
             assert np.abs(np.asarray(r) - x[i]).max() < 1e-9
             assert np.abs(np.asarray(rot) - rot_cmd).max() < 1e-9
@@ -240,17 +255,30 @@ def test_ipanema_loads_with_anchors_below_the_workspace():
 @pytest.mark.parametrize(
     "edit, pattern",
     [
-        (lambda c: c["fully_constrained"].update(tension_max_n=150.0),
-         r"key 'fully_constrained.tension_max_n': no pose of the workspace holds .* pose \["),
-        (lambda c: c["workspace"].update(lo_m=[-5.0, -5.0, 0.3]),
-         r"keys 'workspace.lo_m'/'workspace.hi_m': the workspace corner \[-5, -5, 0.3\] m is not "),
-        (lambda c: (c["frame"].update(anchors_m=c["frame"]["anchors_m"][:5]),
-                    c["platform"].update(attachments_m=c["platform"]["attachments_m"][:5])),
-         r"key 'frame.anchors_m': a fully-constrained layout needs at least 6 cables"),
-        (lambda c: c["fully_constrained"].update(tension_min_n=[100.0] * 7),
-         r"key 'fully_constrained.tension_min_n' must be one number or one per cable"),
-        (lambda c: c["fully_constrained"].update(tension_method="lp"),
-         r"key 'fully_constrained.tension_method' must be one of"),
+        (
+            lambda c: c["fully_constrained"].update(tension_max_n=150.0),
+            r"key 'fully_constrained.tension_max_n': no pose of the workspace holds .* pose \[",
+        ),
+        (
+            lambda c: c["workspace"].update(lo_m=[-5.0, -5.0, 0.3]),
+            r"keys 'workspace.lo_m'/'workspace.hi_m': the workspace corner "
+            r"\[-5, -5, 0.3\] m is not ",
+        ),
+        (
+            lambda c: (
+                c["frame"].update(anchors_m=c["frame"]["anchors_m"][:5]),
+                c["platform"].update(attachments_m=c["platform"]["attachments_m"][:5]),
+            ),
+            r"key 'frame.anchors_m': a fully-constrained layout needs at least 6 cables",
+        ),
+        (
+            lambda c: c["fully_constrained"].update(tension_min_n=[100.0] * 7),
+            r"key 'fully_constrained.tension_min_n' must be one number or one per cable",
+        ),
+        (
+            lambda c: c["fully_constrained"].update(tension_method="lp"),
+            r"key 'fully_constrained.tension_method' must be one of",
+        ),
         (lambda c: c.pop("platform"), r"section 'fully_constrained' needs a \[platform\]"),
     ],
 )
@@ -272,13 +300,16 @@ def test_simulate_refuses_an_infeasible_workspace_in_one_line(runner, tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(cfg)
     out = tmp_path / "out"
-    res = runner.invoke(app, ["simulate", "--config", str(bad), "--samples", "4", "--out", str(out)])
+    res = runner.invoke(
+        app, ["simulate", "--config", str(bad), "--samples", "4", "--out", str(out)]
+    )
     assert res.exit_code != 0
     lines = [line for line in res.output.splitlines() if line.strip()]
     assert len(lines) == 1 and "workspace.hi_m" in lines[0] and "corner [" in lines[0], res.output
     assert not out.exists() or not any(out.iterdir())
 
 
+@pytest.mark.slow
 def test_settle_agrees_with_the_oracle_and_no_cable_goes_slack():
     """IPAnema 3 through `reach` (true robot: anchor, winch and platform errors; the tension
     controller's lengths): the MJX settle within 10 um / 10 urad of the float64 oracle of the
@@ -290,7 +321,9 @@ def test_settle_agrees_with_the_oracle_and_no_cable_goes_slack():
 
     robot = load_robot("ipanema3")
     lo, hi = np.asarray(robot.workspace_lo_m), np.asarray(robot.workspace_hi_m)
-    x = np.concatenate([grid_poses(lo, hi, 2), lo + (hi - lo) * np.random.default_rng(0).uniform(size=(4, 3))])
+    x = np.concatenate(
+        [grid_poses(lo, hi, 2), lo + (hi - lo) * np.random.default_rng(0).uniform(size=(4, 3))]
+    )
     for payload in (33.0,):
         res = reach(robot, x, payload, seed=3, noise=False, max_chunk=16)
         assert res.settled.all()

@@ -99,6 +99,7 @@ def data(tmp_path_factory, nominal):
 # equilibrium at N rows, the command inversion) that the identifications below reuse.
 
 
+@pytest.mark.slow
 def test_weight_derivative_at_zero_weight_sees_slack_cables(default_config):
     """At cable weight 0 (the bound) the model's weight derivative is the one-sided slope into
     w > 0: a weightless slack cable carries nothing, but any weight makes it pull, and the
@@ -125,6 +126,7 @@ def test_weight_derivative_at_zero_weight_sees_slack_cables(default_config):
     np.testing.assert_allclose(jac, fd, rtol=0.05, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_commands_for_inverts_reached(nominal):
     """The command that ``commands_for`` returns makes the (sagging, deviated) robot reach the
     asked point, to well below the tracker's noise."""

@@ -75,6 +75,7 @@ def test_fit_refuses_orientations_without_a_commanded_one(runner, tmp_path):
     assert len(res.output.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_posed_reach_at_the_robots_own_orientation_is_reach():
     """The per-row commanded orientation leaves the worlds as ``reach`` settles them."""
     from cablecal.sim.config import load_robot
@@ -187,6 +188,7 @@ def test_fit_and_evaluate_report_the_orientation(cogiro, runner):
     assert any("measured_rx,measured_ry,measured_rz" in w for w in ev2["warnings"])
 
 
+@pytest.mark.slow
 def test_export_and_verify_close_the_loop_on_the_orientation(cogiro, runner, tmp_path):
     d, _ = cogiro
     out = tmp_path / "t.csv"

@@ -97,6 +97,7 @@ def test_three_payloads_are_validated_by_rows(files, runner, tmp_path):
     assert rep["payloads_kg"] == [5.0, 17.0, 33.0] and rep["cv"]["method"] == "5-fold"
 
 
+@pytest.mark.slow
 def test_one_file_stays_payload_free_unless_asked(files, runner, tmp_path):
     d, p = files
     res = runner.invoke(app, ["fit", p[17], "--out", str(tmp_path / "a"), "--json", *FAST])
@@ -127,6 +128,7 @@ def test_evaluate_needs_a_payload_and_warns_outside_the_range(model, files, runn
     _one_error_line(runner.invoke(app, ["evaluate", str(m), p[17], "--payload", "20"]), "20 kg")
 
 
+@pytest.mark.slow
 def test_warm_start_outside_the_range(model, files, runner, tmp_path):
     m, _ = model
     _, p = files
@@ -244,6 +246,7 @@ def test_bad_inputs_one_line_and_nothing_written(model, files, runner, tmp_path)
     assert read_dataset(p[40]).payload_kg is not None  # the column form is accepted above
 
 
+@pytest.mark.slow
 def test_curve_has_a_zero_shot_row(model, files, runner, tmp_path):
     m, _ = model
     _, p = files

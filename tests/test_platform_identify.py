@@ -75,6 +75,7 @@ def test_zero_deviations_are_the_oracle():
     assert np.abs(w).max() > 0.01  # the platform tilts: an output of the statics
 
 
+@pytest.mark.slow
 def test_derivatives_match_finite_differences():
     robot = load_robot("platform4")
     t = _targets(robot, 2, 1)
@@ -128,6 +129,7 @@ def _planted(robot):
     return dev
 
 
+@pytest.mark.slow
 def test_identify_recovers_planted_platform_deviations(tmp_path, runner):
     robot = load_robot("platform4")
     dev = _planted(robot)

@@ -18,7 +18,7 @@ def _targets(robot, n: int, seed: int) -> np.ndarray:
     return lo + (hi - lo) * np.random.default_rng(seed).uniform(size=(n, 3))
 
 
-@pytest.mark.parametrize("name", ["platform4", "cogiro"])
+@pytest.mark.parametrize("name", ["platform4", pytest.param("cogiro", marks=pytest.mark.slow)])
 def test_reach_agrees_with_the_oracle_of_the_same_worlds(name):
     from cablecal.rotation import exp_rotvec, log_rotation
     from cablecal.sim.platform_reach import platform_oracle_reach

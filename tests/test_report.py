@@ -197,6 +197,7 @@ def test_bad_inputs_are_refused_in_one_line(art, tmp_path, runner):
     _refused(runner, tmp_path, ["--out", out], "at least one")
 
 
+@pytest.mark.slow
 def test_identification_section_from_identify(art, tmp_path):
     """A robot config from ``identify`` (with its sidecar): parameters, warnings, physics map,
     and the physics row equal to ``evaluate ROBOT.toml --json``."""

@@ -149,6 +149,7 @@ def test_settle_in_rounds_equals_the_all_worlds_first_phase(family_worlds):
     np.testing.assert_allclose(np.asarray(x2), np.asarray(x), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_world_axis_is_sharded_over_devices(robot, targets, settled):
     """The settle's worlds over 4 host devices: the positions of the one-device settle."""
     code = textwrap.dedent(

@@ -27,6 +27,7 @@ def test_format_kg():
     assert format_kg(5) == "5kg" and format_kg(2.5) == "2.5kg" and format_kg(17.0) == "17kg"
 
 
+@pytest.mark.slow
 def test_simulate_writes_datasets_and_json(runner, tmp_path):
     out = tmp_path / "sim"
     res = _run(runner, out, "--payload", "5", "--payload", "2.5", "--json")

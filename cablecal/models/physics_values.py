@@ -52,7 +52,6 @@ class Nominal:
         )
 
 
-
 WEIGHT_FLOOR_N_PER_M = 1e-4
 """Cable weight the model never goes below (N/m). A weightless slack cable carries nothing, so
 at weight 0 a slack cable's force has no derivative with respect to the weight, while any

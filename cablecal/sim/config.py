@@ -226,9 +226,7 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
         check_workspace(anchors, platform, tensions, (lo, hi), payloads, radius, source)
     canonical = {s: v for s, v in parsed.items() if s}
     if lengths == CONTROLLER_LENGTHS[0]:  # the straight controller: the canonical form as before
-        canonical["controller"] = {
-            k: v for k, v in parsed["controller"].items() if k != "lengths"
-        }
+        canonical["controller"] = {k: v for k, v in parsed["controller"].items() if k != "lengths"}
     if parsed["cable"]["weight_n_per_m"] == 0.0:  # straight cables: same canonical form as before
         canonical["cable"] = {k: v for k, v in parsed["cable"].items() if k != "weight_n_per_m"}
     canonical["name"] = parsed[""]["name"]

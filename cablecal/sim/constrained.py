@@ -174,7 +174,7 @@ def workspace_margins(
     a = structure_matrix(starts, points, arms)
     m_p = float(np.asarray(platform.mass_kg))
     total = m_p + payload_kg
-    com = (m_p * np.asarray(platform.com_m) + payload_kg * np.asarray(platform.payload_com_m))
+    com = m_p * np.asarray(platform.com_m) + payload_kg * np.asarray(platform.payload_com_m)
     com = com / max(total, 1e-30)
     f = gravity_wrench(np.full(len(x), total), rot @ com)
     return tension_margin(a, f, tensions.tension_min_n, tensions.tension_max_n)
@@ -207,9 +207,7 @@ def check_workspace(
         i = int(np.argmax(bad))
         pose = "[" + ", ".join(f"{v:.4g}" for v in grid[i]) + "]"
         held = f"{payload:g} kg payload on the {float(np.asarray(platform.mass_kg)):g} kg platform"
-        limits = (
-            f"[{np.min(tensions.tension_min_n):g}, {np.max(tensions.tension_max_n):g}] N"
-        )
+        limits = f"[{np.min(tensions.tension_min_n):g}, {np.max(tensions.tension_max_n):g}] N"
         if np.all(bad):
             raise ConfigError(
                 f"{source}: key 'fully_constrained.tension_max_n': no pose of the workspace "

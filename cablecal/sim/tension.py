@@ -74,7 +74,8 @@ class CableTensions:
 
 
 def structure_matrix_jnp(starts_m: jax.Array, points_m: jax.Array, arms_m: jax.Array):
-    """(..., 6, m) ``[u_i ; (R b_i) x u_i]`` in JAX (as :func:`cablecal.sim.wrench.structure_matrix`)."""
+    """(..., 6, m) ``[u_i ; (R b_i) x u_i]`` in JAX (as
+    :func:`cablecal.sim.wrench.structure_matrix`)."""
     d = starts_m - points_m
     u = d / jnp.linalg.norm(d, axis=-1, keepdims=True)
     return jnp.swapaxes(jnp.concatenate([u, jnp.cross(arms_m, u)], axis=-1), -1, -2)
@@ -142,7 +143,9 @@ def distribute(
         over = jnp.where(free, jnp.maximum(t_min - t, t - t_max), 0.0)
         worst = jnp.argmax(over)
         hold = over[worst] > 0.0
-        held = held.at[worst].set(jnp.where(hold, jnp.clip(t[worst], t_min[worst], t_max[worst]), 0.0))
+        held = held.at[worst].set(
+            jnp.where(hold, jnp.clip(t[worst], t_min[worst], t_max[worst]), 0.0)
+        )
         free = free.at[worst].set(~hold)
         t = _least_norm(a, f, t_ref, free, held)
     return t, _within(a, f, t, t_min, t_max)
@@ -179,7 +182,9 @@ def controller_tensions(
     b = jnp.asarray(platform.attachments_m, dt)
     points = attachment_points_m(r, rot, b)
     arms = points - r[..., None, :]
-    a = structure_matrix_jnp(jnp.broadcast_to(jnp.asarray(starts_m, dt), points.shape), points, arms)
+    a = structure_matrix_jnp(
+        jnp.broadcast_to(jnp.asarray(starts_m, dt), points.shape), points, arms
+    )
     total, com = mass_properties(platform, jnp.asarray(tensions.payload_kg, dt))
     lift = jnp.asarray(total, dt) * GRAVITY_M_PER_S2
     com_arm = jnp.einsum("...ij,j->...i", rot, jnp.asarray(com, dt))
@@ -193,8 +198,9 @@ def controller_tensions(
     return t.reshape(*r.shape[:-1], -1), ok.reshape(r.shape[:-1])
 
 
-def stretched_rest_lengths(lengths_m: jax.Array, tension_n: jax.Array, ea_n: jax.Array) -> jax.Array:
+def stretched_rest_lengths(
+    lengths_m: jax.Array, tension_n: jax.Array, ea_n: jax.Array
+) -> jax.Array:
     """(..., n) unstretched lengths ``l / (1 + t / EA)`` that a cable of axial stiffness EA
     stretches to ``l`` under the tension ``t`` (``k = EA / L`` of the whole rest length)."""
     return lengths_m / (1.0 + tension_n / jnp.asarray(ea_n, lengths_m.dtype))
-
