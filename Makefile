@@ -68,7 +68,8 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=10 -m "fast and not slow"
 
-## test-slow: the long runs `make test` leaves out (the 32,768-world settle chunk)
+## test-slow: the long runs `make test` leaves out (the 32,768-world settle chunk, the tests of
+## over 30 s in a full run, listed in benchmarks/RESULTS.md); run before a release
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q --durations=10 -m slow
 
