@@ -10,10 +10,12 @@ mean, at least 1 % of the mean); ``ledger_check.py`` compares a run against
 Data (made once with *this* repository's tool, cached under ``benchmarks/out/ledger_data`` and
 keyed by the robot files and the sources of ``cablecal/sim``, so that two tools are compared on
 the same rows):
-  - three simulated robots: the built-in ``default`` (5 / 17 / 33 kg) and the ledger's own
+  - simulated robots: the built-in ``default`` (5 / 17 / 33 kg) and the ledger's own
     ``ledger_robots/wide.toml`` (other anchors, stiffer sagging cables, larger errors; 4 / 12 /
     25 kg) and ``ledger_robots/soft.toml`` (soft straight cables, pulley-aware controller; 8 /
-    20 kg); per payload a 1,200-row Sobol pool (seed 0) and a 500-row uniform test set (seed 1);
+    20 kg), and two platform robots, the built-in ``cogiro`` (8 cables; 17 / 33 kg) and
+    ``platform4`` (4 cables, tilted by its statics; 17 kg), scored on the tool point's position;
+    per payload a 1,200-row Sobol pool (seed 0) and a 500-row uniform test set (seed 1);
   - the paper's real 17 and 33 kg files (``../shared/seed-data``, read in place, never copied
     into the repository), imported with ``--layout paper-real``; 60/40 random splits (711 / 474
     rows) by split seed. Cases on real data are skipped when the seed data is absent.

@@ -16,6 +16,9 @@ ROBOTS: dict[str, tuple[str, tuple[float, ...]]] = {
     "default": ("default", (5.0, 17.0, 33.0)),
     "wide": (str(ROOT / "benchmarks" / "ledger_robots" / "wide.toml"), (4.0, 12.0, 25.0)),
     "soft": (str(ROOT / "benchmarks" / "ledger_robots" / "soft.toml"), (8.0, 20.0)),
+    # rigid platforms (the tool point's position is what the cases score)
+    "cogiro": ("cogiro", (17.0, 33.0)),
+    "platform4": ("platform4", (17.0,)),
 }
 REAL_KG = (17, 33)
 
@@ -187,6 +190,12 @@ CASES: tuple[Case, ...] = (
     Case("soft 20kg scratch n=20", scratch("soft", 20, 20)),
     Case("soft 20kg n=200", scratch("soft", 20, 200), seeds=(0, 1)),
     Case("soft 8->20kg warm n=20", warm("soft", 8, 20, 20)),
+    # rigid platforms: CoGiRo (8 cables) and a 4-cable platform tilted by its statics
+    Case("cogiro 17kg n=1200", scratch("cogiro", 17, None), seeds=(0, 1)),
+    Case("cogiro 17kg scratch n=30", scratch("cogiro", 17, 30)),
+    Case("cogiro 17->33kg warm n=20", warm("cogiro", 17, 33, 20)),
+    Case("cogiro 17kg physics n=30", physics("cogiro", 17, 30), needs=PHYS),
+    Case("platform4 17kg physics n=30", physics("platform4", 17, 30), needs=PHYS),
     # the paper's real robot (tracker frame registered per file, rigid)
     Case("real 33kg n=711", real_full(33), real=True, quick=True),
     Case("real 33kg scratch n=50", real_scratch(33, 50), real=True),
