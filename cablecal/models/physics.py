@@ -37,8 +37,11 @@ from cablecal.models.frames import (
     to_robot_frame,
 )
 from cablecal.models.physics_values import (
+    COMMAND_ROWS,
     WEIGHT_FLOOR_N_PER_M,
     Nominal,
+    damped_newton,
+    in_blocks,
     paid_out_m,
     true_values,
     winch_reference_m,
@@ -51,7 +54,6 @@ from cablecal.models.platform_physics import (
 )
 from cablecal.models.regions import Regions
 from cablecal.models.sidecar import read_sidecar, sidecar_of
-from cablecal.programs import stored_call
 from cablecal.sim.catenary_oracle import equilibrium, equilibrium_rest_jacobian
 from cablecal.sim.config import load_robot, robot_from_dict
 from cablecal.sim.robot import Robot, command_lengths
@@ -212,11 +214,6 @@ def reached(
     return jax.vmap(one)(start, rest, payload_kg) - tv["attach_offset_m"]
 
 
-NEWTON_TOL_M = 1e-10
-"""The command inversion stops once a row's Newton step is below this (m); on the simulated
-robot 3 steps reach 2e-11 m, 4 steps the float64 limit."""
-
-
 def _reached_with_jacobian(robot, nom, dev, c, mm, iterations: int = 8):
     """One row of :func:`reached` for the command ``c`` (3,) with the nominal IK's lengths,
     and its (3, 3) derivative in ``c`` (the implicit one of the rest point, chained with the
@@ -244,18 +241,9 @@ def _invert(robot, dev, p, m, iterations):
     nom = Nominal.of(robot)
 
     def one(pp: jax.Array, mm: jax.Array) -> jax.Array:
-        def step(state: tuple) -> tuple:
-            k, c, _ = state
-            x, j = _reached_with_jacobian(robot, nom, dev, c, mm)
-            d = jnp.linalg.solve(j, pp - x)
-            size = jnp.linalg.norm(d)
-            return k + 1, c + d * jnp.minimum(1.0, 0.05 / (size + 1e-30)), size
-
-        def going(state: tuple) -> jax.Array:
-            return (state[0] < iterations) & (state[2] > NEWTON_TOL_M)
-
-        start = (jnp.int32(0), pp, jnp.asarray(jnp.inf, pp.dtype))
-        return jax.lax.while_loop(going, step, start)[1]
+        return damped_newton(
+            pp, lambda c: _reached_with_jacobian(robot, nom, dev, c, mm), iterations
+        )
 
     return jax.vmap(one)(p, m)
 
@@ -268,15 +256,6 @@ def _inverter(iterations: int) -> Callable[..., jax.Array]:
     return lambda r, d, pp, mm: _invert(r, d, pp, mm, iterations)
 
 
-COMMAND_ROWS = 64
-"""Rows per call of the command inversion: a request is cut into blocks of this many (the last
-padded with copies of its last row), so every request runs one compiled program, whatever its
-number of rows (identify's fit and folds, evaluate, the prior's chunks). Each row's Newton
-solve is its own, so the padding changes no row's command beyond float64 rounding (a row's
-last bits already varied with the number of rows sent together, ~1e-14 m). Small blocks: the
-padding costs at most 63 rows, and a block's Newton loop runs as long as its slowest row."""
-
-
 def commands_for(
     physics: Physics, reached_m: np.ndarray, payload_kg: np.ndarray, *, iterations: int = 8
 ) -> np.ndarray:
@@ -285,36 +264,21 @@ def commands_for(
     Newton on ``reached(c) = p`` from ``c = p`` with the forward map's exact Jacobian (steps of
     at most 5 cm; the map is close to the identity, but not in the soft corners where a cable
     goes slack), at most ``iterations`` steps, fewer once every row's step is below
-    :data:`NEWTON_TOL_M`. Runs in float64, :data:`COMMAND_ROWS` rows per call.
+    :data:`cablecal.models.physics_values.NEWTON_TOL_M`. Runs in float64, :data:`COMMAND_ROWS`
+    rows per call.
     """
     if physics.robot.platform is not None:  # the tool point's command
         return platform_commands_for(physics, reached_m, payload_kg, iterations=iterations)
-    p_all = np.asarray(reached_m, np.float64)
-    m_all = np.asarray(payload_kg, np.float64)
-    n = p_all.shape[0]
-    if n == 0:
-        return np.zeros((0, 3))
-    size = -(-n // COMMAND_ROWS) * COMMAND_ROWS
-    p_all = np.concatenate([p_all, np.repeat(p_all[-1:], size - n, axis=0)])
-    m_all = np.concatenate([m_all, np.repeat(m_all[-1:], size - n, axis=0)])
     with jax.enable_x64(True):
         robot = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), physics.robot)
         dev = {k: jnp.asarray(v, jnp.float64) for k, v in physics.deviations.items()}
-        run = _inverter(iterations)
-        parts = [
-            np.asarray(
-                stored_call(
-                    f"commands_for/{iterations}",
-                    run,
-                    robot,
-                    dev,
-                    jnp.asarray(p_all[i : i + COMMAND_ROWS]),
-                    jnp.asarray(m_all[i : i + COMMAND_ROWS]),
-                )
-            )
-            for i in range(0, size, COMMAND_ROWS)
-        ]
-    return np.concatenate(parts)[:n]
+        return in_blocks(
+            f"commands_for/{iterations}",
+            _inverter(iterations),
+            (robot, dev),
+            np.asarray(reached_m, np.float64),
+            np.asarray(payload_kg, np.float64),
+        )
 
 
 def load_physics(path: str | Path) -> tuple[Physics, str | None]:

@@ -9,13 +9,19 @@ point-mass physics (:mod:`cablecal.models.physics`) and the platform's
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
+from cablecal.programs import stored_call
 from cablecal.sim.robot import Robot, command_lengths
 
 __all__ = ["Nominal", "WEIGHT_FLOOR_N_PER_M", "winch_reference_m", "paid_out_m", "true_values"]
+__all__ += ["NEWTON_TOL_M", "COMMAND_ROWS", "damped_newton", "in_blocks"]
 
 
 @struct.dataclass
@@ -93,3 +99,76 @@ def true_values(nom: Nominal, dev: dict[str, jax.Array]) -> dict[str, jax.Array]
         "winch_homing_m": dev["winch_homing_m"],
         "winch_curve": dev["winch_curve"],
     }
+
+
+NEWTON_TOL_M = 1e-10
+"""The command inversion stops once a row's Newton step is below this (m); on the simulated
+robot 3 steps reach 2e-11 m, 4 steps the float64 limit."""
+
+
+def damped_newton(
+    target_m: jax.Array,
+    reached_and_jacobian: Callable[[jax.Array], tuple[jax.Array, jax.Array]],
+    iterations: int,
+) -> jax.Array:
+    """(3,) the command ``c`` with ``reached(c) = target_m``: Newton from ``c = target_m``,
+    steps of at most 5 cm, at most ``iterations`` of them, fewer once a step is below
+    :data:`NEWTON_TOL_M`. ``reached_and_jacobian(c)`` -> ``(reached (3,), d reached / dc (3, 3))``.
+    """
+
+    def step(state: tuple) -> tuple:
+        k, c, _ = state
+        x, j = reached_and_jacobian(c)
+        d = jnp.linalg.solve(j, target_m - x)
+        size = jnp.linalg.norm(d)
+        return k + 1, c + d * jnp.minimum(1.0, 0.05 / (size + 1e-30)), size
+
+    def going(state: tuple) -> jax.Array:
+        return (state[0] < iterations) & (state[2] > NEWTON_TOL_M)
+
+    start = (jnp.int32(0), target_m, jnp.asarray(jnp.inf, target_m.dtype))
+    return jax.lax.while_loop(going, step, start)[1]
+
+
+COMMAND_ROWS = 64
+"""Rows per call of the command inversion: a request is cut into blocks of this many (the last
+padded with copies of its last row), so every request runs one compiled program, whatever its
+number of rows (identify's fit and folds, evaluate, the prior's chunks). Each row's Newton
+solve is its own, so the padding changes no row's command beyond float64 rounding (a row's
+last bits already varied with the number of rows sent together, ~1e-14 m). Small blocks: the
+padding costs at most 63 rows, and a block's Newton loop runs as long as its slowest row."""
+
+
+def in_blocks(
+    name: str, run: Callable[..., Any], fixed: tuple, reached_m: np.ndarray, payload_kg: np.ndarray
+) -> np.ndarray:
+    """(N, 3) ``run(*fixed, reached, payload)`` over blocks of :data:`COMMAND_ROWS` rows, each a
+    stored program (:func:`cablecal.programs.stored_call` under ``name``); call it inside
+    ``jax.enable_x64(True)`` with float64 ``fixed`` arguments.
+
+    Args:
+      name: the stored program's name.
+      run: the jitted inversion of one block.
+      fixed: its leading arguments (robot, nominal values, deviations).
+      reached_m: (N, 3) points to reach (m).
+      payload_kg: (N,) payloads (kg).
+    """
+    n = reached_m.shape[0]
+    if n == 0:
+        return np.zeros((0, 3))
+    size = -(-n // COMMAND_ROWS) * COMMAND_ROWS
+    p_all = np.concatenate([reached_m, np.repeat(reached_m[-1:], size - n, axis=0)])
+    m_all = np.concatenate([payload_kg, np.repeat(payload_kg[-1:], size - n, axis=0)])
+    parts = [
+        np.asarray(
+            stored_call(
+                name,
+                run,
+                *fixed,
+                jnp.asarray(p_all[i : i + COMMAND_ROWS]),
+                jnp.asarray(m_all[i : i + COMMAND_ROWS]),
+            )
+        )
+        for i in range(0, size, COMMAND_ROWS)
+    ]
+    return np.concatenate(parts)[:n]

@@ -31,8 +31,13 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from cablecal.models.physics_values import paid_out_m, true_values, winch_reference_m
-from cablecal.programs import stored_call
+from cablecal.models.physics_values import (
+    damped_newton,
+    in_blocks,
+    paid_out_m,
+    true_values,
+    winch_reference_m,
+)
 from cablecal.rotation import exp_rotvec, log_rotation
 from cablecal.sim.platform import Platform
 from cablecal.sim.platform_oracle import (
@@ -245,10 +250,6 @@ def reached_pose(
     return jax.vmap(one)(target_m, rest, payload_kg)
 
 
-NEWTON_TOL_M = 1e-10
-"""The command inversion stops once every row's Newton step is below this (m)."""
-
-
 @partial(jax.jit, static_argnames=("iterations",))
 def _invert(robot, nom, dev, p, m, iterations):
     tv = true_values(nom, dev)
@@ -258,18 +259,11 @@ def _invert(robot, nom, dev, p, m, iterations):
         return _row_pose(nom, tv, dev, c, rest, mm, 8)[0]
 
     def one(pp: jax.Array, mm: jax.Array) -> jax.Array:
-        def step(state: tuple) -> tuple:
-            k, c, _ = state
+        def reached_and_jacobian(c: jax.Array) -> tuple[jax.Array, jax.Array]:
             j, x = jax.jacfwd(lambda cc: (tool_of(cc, mm),) * 2, has_aux=True)(c)
-            d = jnp.linalg.solve(j, pp - x)
-            size = jnp.linalg.norm(d)
-            return k + 1, c + d * jnp.minimum(1.0, 0.05 / (size + 1e-30)), size
+            return x, j
 
-        def going(state: tuple) -> jax.Array:
-            return (state[0] < iterations) & (state[2] > NEWTON_TOL_M)
-
-        start = (jnp.int32(0), pp, jnp.asarray(jnp.inf, pp.dtype))
-        return jax.lax.while_loop(going, step, start)[1]
+        return damped_newton(pp, reached_and_jacobian, iterations)
 
     return jax.vmap(one)(p, m)
 
@@ -281,10 +275,6 @@ def _inverter(iterations: int) -> Callable[..., jax.Array]:
     return lambda r, n, d, pp, mm: _invert(r, n, d, pp, mm, iterations)
 
 
-COMMAND_ROWS = 64
-"""Rows per call of the inversion (the last block padded with copies of its last row)."""
-
-
 def platform_commands_for(
     physics, reached_m: np.ndarray, payload_kg: np.ndarray, *, iterations: int = 8
 ) -> np.ndarray:
@@ -292,38 +282,21 @@ def platform_commands_for(
 
     Newton on ``tool(c) = p`` from ``c = p`` with the implicit Jacobian of the rest pose
     chained with the nominal IK's and the winches' (steps of at most 5 cm), at most
-    ``iterations`` steps. float64, :data:`COMMAND_ROWS` rows per call.
+    ``iterations`` steps; float64, in blocks
+    (:func:`cablecal.models.physics_values.in_blocks`).
 
     Args:
       physics: a :class:`cablecal.models.physics.Physics` whose robot has a platform.
       reached_m: (N, 3) tool points to reach, robot frame (m).
       payload_kg: (N,) payloads (kg).
     """
-    p_all = np.asarray(reached_m, np.float64).reshape(-1, 3)
-    m_all = np.asarray(payload_kg, np.float64).reshape(-1)
-    n = p_all.shape[0]
-    if n == 0:
-        return np.zeros((0, 3))
-    size = -(-n // COMMAND_ROWS) * COMMAND_ROWS
-    p_all = np.concatenate([p_all, np.repeat(p_all[-1:], size - n, axis=0)])
-    m_all = np.concatenate([m_all, np.repeat(m_all[-1:], size - n, axis=0)])
     with jax.enable_x64(True):
         robot = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), physics.robot)
-        nom = PlatformNominal.of(robot)
         dev = {k: jnp.asarray(v, jnp.float64) for k, v in physics.deviations.items()}
-        run = _inverter(iterations)
-        parts = [
-            np.asarray(
-                stored_call(
-                    f"platform_commands_for/{iterations}",
-                    run,
-                    robot,
-                    nom,
-                    dev,
-                    jnp.asarray(p_all[i : i + COMMAND_ROWS]),
-                    jnp.asarray(m_all[i : i + COMMAND_ROWS]),
-                )
-            )
-            for i in range(0, size, COMMAND_ROWS)
-        ]
-    return np.concatenate(parts)[:n]
+        return in_blocks(
+            f"platform_commands_for/{iterations}",
+            _inverter(iterations),
+            (robot, PlatformNominal.of(robot), dev),
+            np.asarray(reached_m, np.float64).reshape(-1, 3),
+            np.asarray(payload_kg, np.float64).reshape(-1),
+        )
