@@ -22,6 +22,7 @@ line search, which are not differentiable at the solution's switches).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable
 from functools import partial
@@ -32,11 +33,11 @@ import numpy as np
 from flax import struct
 
 from cablecal.models.physics_values import (
+    Nominal,
     damped_newton,
     in_blocks,
     paid_out_m,
     true_values,
-    winch_reference_m,
 )
 from cablecal.rotation import exp_rotvec, log_rotation
 from cablecal.sim.platform import Platform
@@ -110,13 +111,9 @@ class PlatformNominal:
         """The nominal values of a platform robot config (no ``[errors]``, no platform
         offsets)."""
         p = robot.platform
+        base = Nominal.of(robot)  # the point mass's fields, built as there
         return cls(
-            anchors_m=jnp.asarray(robot.anchors_m),
-            attach_offset_m=jnp.asarray(robot.attach_offset_m),
-            pulley_radius_m=jnp.asarray(robot.pulley_radius_m),
-            ea_n=jnp.asarray(robot.cable_ea_n),
-            weight_n_per_m=jnp.asarray(robot.cable_weight_n_per_m),
-            winch_reference_m=winch_reference_m(robot),
+            **{f.name: getattr(base, f.name) for f in dataclasses.fields(base)},
             attachments_m=jnp.asarray(p.attachments_m),
             com_m=jnp.asarray(p.com_m),
             tool_m=jnp.asarray(p.tool_m),
