@@ -26,6 +26,7 @@ from cablecal.sim.constrained import (
     parse_constrained,
 )
 from cablecal.sim.platform_config import PLATFORM_KEYS, parse_platform
+from cablecal.sim.rig import DRUM_KEYS, compliance_of, parse_drum
 from cablecal.sim.robot import Randomization, Robot, RobotErrors, SimSettings
 
 __all__ = ["load_robot", "robot_from_dict", "builtin_robots", "resolve_config", "BUILTIN_DIR"]
@@ -70,13 +71,16 @@ _SCHEMA: dict[str, dict[str, tuple[str, Any]]] = {
         "anchor_offset_m": ("points", None),
         "winch_scale": ("vecn", None),
         "winch_homing_m": ("vecn", None),
+        "anchor_compliance_m_per_n": ("vecn", None),
+        "frame_compliance_m_per_n": ("nonneg", None),
     },
     "randomize": {k: ("nonneg", v) for k, v in _RAND.items()},
     "sim": {k: (_SIM_KINDS[k], v) for k, v in _SIM.items()},
     "platform": PLATFORM_KEYS,
     "fully_constrained": CONSTRAINED_KEYS,
+    "drum": DRUM_KEYS,
 }
-_OPTIONAL_SECTIONS = ("platform", "fully_constrained")
+_OPTIONAL_SECTIONS = ("platform", "fully_constrained", "drum")
 """Sections parsed only where the file has them (a point-mass config keeps its canonical form)."""
 
 
@@ -215,6 +219,7 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
         if v.shape != shape:
             raise ConfigError(f"{source}: key 'errors.{k}' must have shape {shape}, got {v.shape}")
         errs[k] = v
+    compliance, drum = _rig(parsed, n, source)
     meas = parsed["measurement"]
     platform = parse_platform(parsed["platform"], n, source) if "platform" in parsed else None
     tensions = None
@@ -229,6 +234,7 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
         canonical["controller"] = {k: v for k, v in parsed["controller"].items() if k != "lengths"}
     if parsed["cable"]["weight_n_per_m"] == 0.0:  # straight cables: same canonical form as before
         canonical["cable"] = {k: v for k, v in parsed["cable"].items() if k != "weight_n_per_m"}
+    canonical["errors"] = {k: v for k, v in err.items() if v is not None or k in errs}
     canonical["name"] = parsed[""]["name"]
     return Robot(
         anchors_m=anchors,
@@ -240,10 +246,11 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
         noise_base_m=np.float64(meas["noise_base_m"]),
         noise_per_m=np.float64(meas["noise_per_m"]),
         tracker_m=np.asarray(meas["tracker_m"]),
-        errors=RobotErrors(**errs),
+        errors=RobotErrors(**errs, compliance_m_per_n=compliance),
         cable_weight_n_per_m=np.float64(parsed["cable"]["weight_n_per_m"]),
         platform=platform,
         tensions=tensions,
+        drum=drum,
         randomization=Randomization(**parsed["randomize"]),
         sim=SimSettings(**parsed["sim"]),
         controller_pulley=parsed["controller"]["pulley_model"],
@@ -251,6 +258,20 @@ def robot_from_dict(cfg: dict[str, Any], *, source: str = "config") -> Robot:
         name=parsed[""]["name"],
         config_json=json.dumps(canonical, sort_keys=True),
     )
+
+
+def _rig(parsed: dict[str, dict[str, Any]], n: int, source: str) -> tuple[Any, Any]:
+    """``(compliance, drum)`` of a point-mass robot (:mod:`cablecal.sim.rig`; None: absent)."""
+    compliance = compliance_of(parsed["errors"], n, source)
+    drum = parse_drum(parsed["drum"], n, source) if "drum" in parsed else None
+    if (compliance is not None or drum is not None) and "platform" in parsed:
+        raise ConfigError(f"{source}: mount compliance and [drum] are for point-mass robots")
+    if compliance is not None and parsed["cable"]["weight_n_per_m"] > 0.0:
+        raise ConfigError(
+            f"{source}: key 'errors.anchor_compliance_m_per_n': mount compliance is simulated "
+            "on straight cables only (cable.weight_n_per_m = 0)"
+        )
+    return compliance, drum
 
 
 def _check_suspended(

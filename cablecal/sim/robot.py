@@ -48,11 +48,14 @@ class RobotErrors:
       winch_scale: (n,) relative winch scale error: paid-out rest length =
         (1 + scale) * commanded length + homing.
       winch_homing_m: (n,) winch homing (zero) offset (m).
+      compliance_m_per_n: (n,) each mount's compliance along its cable (m/N,
+        :mod:`cablecal.sim.rig`), or None: a rigid frame (static).
     """
 
     anchor_offset_m: jax.Array
     winch_scale: jax.Array
     winch_homing_m: jax.Array
+    compliance_m_per_n: tuple[float, ...] | None = struct.field(pytree_node=False, default=None)
 
 
 @struct.dataclass
@@ -119,6 +122,8 @@ class Robot:
         cables all end at ``target + attach_offset_m``.
       tensions: a fully-constrained layout's tension limits and controller
         (:mod:`cablecal.sim.tension`, the ``[fully_constrained]`` section), or None.
+      drum: the winches' drum layers (:data:`cablecal.sim.rig.DrumLayers`, the ``[drum]``
+        section; static), or None: single-layer drums.
       randomization: per-world spreads for ``simulate``'s domain randomisation.
       sim: numerical settings of the settle simulation.
       controller_pulley: whether the controller's IK models the pulleys (False: it commands
@@ -141,6 +146,7 @@ class Robot:
     cable_weight_n_per_m: jax.Array = 0.0
     platform: Platform | None = None
     tensions: CableTensions | None = None
+    drum: tuple | None = struct.field(pytree_node=False, default=None)
     randomization: Randomization = struct.field(pytree_node=False, default=Randomization())
     sim: SimSettings = struct.field(pytree_node=False, default=SimSettings())
     controller_pulley: bool = struct.field(pytree_node=False, default=False)

@@ -20,6 +20,7 @@ import numpy as np
 from flax import struct
 
 from cablecal.sim.oracle import newton_step
+from cablecal.sim.rig import layer_length_m, series_stiffness
 from cablecal.sim.robot import Randomization, Robot, command_lengths, pulley_geometry
 
 __all__ = [
@@ -56,6 +57,9 @@ class World:
       winch_scale: (B, n) winch scale errors (relative).
       winch_homing_m: (B, n) winch homing offsets (m).
       mass_kg: (B,) payload mass (kg).
+      compliance_m_per_n: (B, n) mount compliances (m/N), or None: rigid mounts.
+      drum: (B, n, 4) each winch's first change-over (m), step, cable per layer (m) and
+        smoothing width (m) (:func:`cablecal.sim.rig.layer_length_m`), or None: one layer.
     """
 
     anchors_m: jax.Array
@@ -63,6 +67,8 @@ class World:
     winch_scale: jax.Array
     winch_homing_m: jax.Array
     mass_kg: jax.Array
+    compliance_m_per_n: jax.Array | None = None
+    drum: jax.Array | None = None
 
 
 @struct.dataclass
@@ -173,12 +179,35 @@ def draw_worlds(robot: Robot, keys: jax.Array, payload_kg: jax.Array) -> World:
         )
 
     masses = jnp.broadcast_to(jnp.asarray(payload_kg, jnp.float32), keys.shape[:1])
-    return jax.vmap(one)(keys, masses)
+    return _rig(robot, jax.vmap(one)(keys, masses))
+
+
+def _rig(robot: Robot, world: World) -> World:
+    """``world`` with the robot's mount compliance and drum layers (where it has them)."""
+    b, n = world.winch_scale.shape
+    if robot.errors.compliance_m_per_n is not None:
+        c = jnp.asarray(robot.errors.compliance_m_per_n, jnp.float32)
+        world = world.replace(compliance_m_per_n=jnp.broadcast_to(c, (b, n)))
+    if robot.drum is not None:
+        change, step, layer, smooth = robot.drum
+        cols = (change, step, (layer,) * n, (smooth,) * n)
+        d = jnp.asarray(np.stack([np.asarray(v, np.float64) for v in cols], -1), jnp.float32)
+        world = world.replace(drum=jnp.broadcast_to(d, (b, n, 4)))
+    return world
 
 
 def rest_lengths(world: World, lengths_m: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """``(L, k)``: (B, n) rest lengths (1 + scale) * commanded + homing (m) and EA / L (N/m)."""
+    """``(L, k)``: (B, n) rest lengths (1 + scale) * commanded + homing (m) and EA / L (N/m).
+
+    With drum layers the rest lengths add :func:`cablecal.sim.rig.layer_length_m`; with mount
+    compliance ``k`` is the cable's and the mount's in series,
+    :func:`cablecal.sim.rig.series_stiffness` (exact for straight cables)."""
     rest = (1.0 + world.winch_scale) * lengths_m + world.winch_homing_m
+    if world.drum is not None:
+        d = world.drum
+        rest = rest + layer_length_m(lengths_m, d[..., 0], d[..., 1], d[..., 2:3], d[..., 3:4])
+    if world.compliance_m_per_n is not None:
+        return rest, series_stiffness(rest, world.ea_n[:, None], world.compliance_m_per_n)
     return rest, world.ea_n[:, None] / rest
 
 
