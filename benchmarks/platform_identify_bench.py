@@ -11,6 +11,14 @@ the default options (5 CV folds) but ``--frame none`` (simulated data is in the 
 the true robot's own physics on the test file gives the tracker noise's floor. Every step
 through the CLI; prints a table and writes JSON.
 
+Where the data carry the measured orientation (every simulated platform file does), identify
+fits it too; its fit / CV orientation figures (mrad) come from the sidecar. Each test file is
+simulated twice, with the tracker's noise and with the config's ``[measurement]`` noise set to 0
+(the figures of the physics or the model themselves). ``--parts identify`` (300 and 1,200 rows:
+parameter errors, physics alone, timing) and ``--parts new`` (30 rows: identify + fit --physics,
+the orientation model on the physics' orientation, export and verify of that model) run
+separately.
+
     python benchmarks/platform_identify_bench.py --out /tmp/pib [--robots cogiro platform4]
 """
 
@@ -36,12 +44,40 @@ def run(args: list[str]) -> tuple[dict, float]:
     return json.loads(res.stdout), time.perf_counter() - t0
 
 
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def noise_free(robot: str, d: Path) -> Path:
+    """The built-in config with the tracker's noise set to zero."""
+    text = (ROOT / "cablecal" / "robots" / f"{robot}.toml").read_text()
+    zero = {"noise_base_m": "noise_base_m = 0.0", "noise_per_m": "noise_per_m = 0.0"}
+    lines = [next((v for k, v in zero.items() if ln.startswith(k)), ln) for ln in text.splitlines()]
+    d.mkdir(parents=True, exist_ok=True)
+    path = d / f"{robot}_exact.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
 def simulate(robot: str, rows: int, seed: int, out: Path, prefix: str) -> Path:
     path = out / f"{prefix}_17kg.csv"
     if not path.exists():
         run(["simulate", "--config", robot, "--payload", "17", "--samples", str(rows),
              "--seed", str(seed), "--out", str(out), "--prefix", prefix])  # fmt: skip
     return path
+
+
+def orientation_figures(ident: dict) -> dict:
+    """The identify sidecar's orientation figures (mrad), or {} where none were fitted."""
+    o = ident.get("orientation")
+    if not o:
+        return {}
+    cv = (o.get("cv") or {}).get("physics") or {}
+    return {
+        "rot_raw_mrad": o["fit"]["raw"]["mae_rot_mrad"],
+        "rot_fit_physics_mrad": o["fit"]["physics"]["mae_rot_mrad"],
+        "rot_cv_physics_mrad": cv.get("mae_rot_mrad"),
+        "rot_noise_ratio": o["noise_ratio"],
+    }
 
 
 def truth_errors(robot_name: str, dev: dict) -> dict[str, float]:
@@ -75,41 +111,76 @@ def noise_floor_mm(robot_name: str, test: Path) -> float:
     return float(error_metrics(ds.target_m - cmd)["mae_mm"])
 
 
-def one_robot(robot: str, out: Path, rows: int, timing_rows: int, frame: str) -> dict:
+def one_robot(robot: str, out: Path, rows: int, timing_rows: int, frame: str, parts) -> dict:
     d = out / robot
     train = simulate(robot, rows, 1, d, "train")
     test = simulate(robot, 200, 2, d, "test")
+    exact = simulate(str(noise_free(robot, d)), 200, 2, d, "exact")
     res: dict = {"robot": robot, "rows": rows, "frame": frame}
     common = ["--config", robot, "--frame", frame]
+    if "identify" in parts:
+        res |= identify_part(robot, d, train, test, exact, common, timing_rows)
+    if "new" in parts:
+        res |= new_robot_part(robot, d, train, test, exact, common)
+    return res
+
+
+def identify_part(robot, d, train, test, exact, common, timing_rows) -> dict:
+    res: dict = {}
     ident, secs = run(["identify", str(train), *common, "--out", str(d / "id.toml")])
     res["identify_s"] = secs
     res["fit_physics_mm"] = ident["metrics"]["fit"]["physics"]["mae_mm"]
     res["cv_physics_mm"] = ident["metrics"]["cv"]["physics"]["mae_mm"]
     res |= truth_errors(robot, ident["physics"]["deviations"])
+    res |= orientation_figures(ident)
     ev, _ = run(["evaluate", str(d / "id.toml"), str(test)])
     res["test_raw_mm"] = ev["raw"]["mae_mm"]
     res["test_physics_mm"] = ev["physics"]["mae_mm"]
     res["test_true_physics_mm"] = noise_floor_mm(robot, test)
+    ev0, _ = run(["evaluate", str(d / "id.toml"), str(exact)])
+    res["exact_physics_mm"] = ev0["physics"]["mae_mm"]
+    if timing_rows:
+        big = simulate(robot, timing_rows, 7, d, "big")
+        idb, tsecs = run(["identify", str(big), *common, "--out", str(d / "id_big.toml")])
+        res["identify_timing_rows"], res["identify_timing_s"] = timing_rows, tsecs
+        res |= {f"big_{k}": v for k, v in truth_errors(robot, idb["physics"]["deviations"]).items()}
+        res |= {f"big_{k}": v for k, v in orientation_figures(idb).items()}
+        evb, _ = run(["evaluate", str(d / "id_big.toml"), str(exact)])
+        res["big_exact_physics_mm"] = evb["physics"]["mae_mm"]
+    return res
+
+
+def new_robot_part(robot, d, train, test, exact, common) -> dict:
+    res: dict = {}
     id30, secs30 = run(["identify", str(train), *common, "--samples", "30",
                         "--out", str(d / "id30.toml")])  # fmt: skip
     fit30, fsecs = run(["fit", str(train), "--samples", "30", "--physics", str(d / "id30.toml"),
                         "--out", str(d / "model30")])  # fmt: skip
-    ev30, _ = run(["evaluate", str(d / "model30"), str(test)])
     res["n30_identify_s"], res["n30_fit_s"] = secs30, fsecs
-    res["n30_physics_only_mm"] = ev30.get("physics", {}).get("mae_mm")
-    res["n30_model_mm"] = ev30["model"]["mae_mm"]
     res["n30_chosen"] = fit30.get("strategy") or fit30.get("chosen")
-    if timing_rows:
-        big = simulate(robot, timing_rows, 7, d, "big")
-        _, tsecs = run(["identify", str(big), *common, "--out", str(d / "id_big.toml")])
-        res["identify_timing_rows"], res["identify_timing_s"] = timing_rows, tsecs
+    res["n30_rot_chosen"] = (fit30.get("orientation") or {}).get("strategy")
+    for label, path in (("noisy", test), ("exact", exact)):
+        ev30, _ = run(["evaluate", str(d / "model30"), str(path)])
+        res[f"n30_{label}_physics_only_mm"] = ev30.get("physics", {}).get("mae_mm")
+        res[f"n30_{label}_model_mm"] = ev30["model"]["mae_mm"]
+        res[f"n30_{label}_model_mrad"] = ev30["model"].get("mae_rot_mrad")
+        res[f"n30_{label}_raw_mrad"] = ev30["raw"].get("mae_rot_mrad")
+    table = d / "table30.csv"
+    ex, xs = run(["export", str(d / "model30"), "--config", robot, "--out", str(table),
+                  "--grid", "9,7,5"])  # fmt: skip
+    ver, vs = run(["verify", str(table), "--config", robot, "--payload", "17", "--model",
+                   str(d / "model30"), "--samples", "50"])  # fmt: skip
+    res["n30_export_s"], res["n30_verify_s"] = xs, vs
+    res["n30_verify_model_mm"] = ver["model"]["mae_mm"]
+    res["n30_verify_model_mrad"] = ver["model"].get("mae_rot_mrad")
     return res
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, default=Path("/tmp/platform_identify_bench"))
-    ap.add_argument("--robots", nargs="+", default=["cogiro", "platform4"])
+    ap.add_argument("--robots", nargs="+", default=["cogiro", "platform4", "ipanema3"])
+    ap.add_argument("--parts", default="identify,new", help="identify, new or both")
     ap.add_argument("--rows", type=int, default=300)
     ap.add_argument("--timing-rows", type=int, default=1200)
     ap.add_argument("--frame", default="none", help="identify --frame (simulated: robot frame)")
@@ -117,8 +188,10 @@ def main() -> None:
     a.out.mkdir(parents=True, exist_ok=True)
     results = []
     for robot in a.robots:
-        results.append(one_robot(robot, a.out, a.rows, a.timing_rows, a.frame))
-        (a.out / "results.json").write_text(json.dumps(results, indent=1))
+        parts = a.parts.split(",")
+        results.append(one_robot(robot, a.out, a.rows, a.timing_rows, a.frame, parts))
+        name = f"results_{a.parts.replace(',', '_')}.json"
+        (a.out / name).write_text(json.dumps(results, indent=1))
     keys = [k for k in results[0] if k not in ("robot",)]
     print(f"{'':28s}" + "".join(f"{r['robot']:>14s}" for r in results))
     for k in keys:
@@ -127,7 +200,7 @@ def main() -> None:
             for r in results
         )
         print(f"{k:28s}{cells}")
-    print(f"wrote {a.out / 'results.json'}")
+    print(f"wrote {a.out / ('results_' + a.parts.replace(',', '_') + '.json')}")
 
 
 if __name__ == "__main__":

@@ -172,3 +172,93 @@ def test_a_platform_group_on_a_point_mass_is_refused(tmp_path, runner):
         lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
         assert len(lines) == 1 and flag in lines[0] and "no [platform]" in lines[0], res.stderr
     assert sorted(tmp_path.iterdir()) == before
+
+
+def _noisy_pose_rows(robot, dev, n, seed):
+    """Targets, measured tool points and orientations of the robot with ``dev``, with the
+    tracker's noise of the config (position sigma per row, orientation sigma / baseline)."""
+    from cablecal.data.orientation import matrix_to_rotvec, rotvec_to_matrix
+    from cablecal.identify.orientation import orientation_scale_m
+
+    t = _targets(robot, n, seed)
+    with jax.enable_x64(True):
+        tool, w = _forward(robot, dev, t, 17.0)
+    rng = np.random.default_rng(seed + 100)
+    dist = np.linalg.norm(tool - np.asarray(robot.tracker_m), axis=1)
+    sigma = float(robot.noise_base_m) + float(robot.noise_per_m) * dist
+    tool = tool + sigma[:, None] * rng.normal(size=(n, 3))
+    noise = (sigma / orientation_scale_m(robot))[:, None] * rng.normal(size=(n, 3))
+    rot = matrix_to_rotvec(rotvec_to_matrix(noise) @ rotvec_to_matrix(w))
+    return t, tool, rot
+
+
+@pytest.mark.slow  # two identifications of CoGiRo (their compiles): ~100 s of CPU on 2 cores
+def test_identify_fits_the_measured_orientation(tmp_path, runner):
+    """CoGiRo tilts only 2-17 mrad: from positions alone its attachment points are weak
+    (from 40 rows a standard error of ~3 mm, against ~0.3 mm with the orientation fitted too).
+    Planted attachment offsets of ~2 mm are recovered within 1 mm only with the orientation."""
+    robot = load_robot("cogiro")
+    p = robot.platform
+    rng = np.random.default_rng(11)
+    raw = np.concatenate([rng.normal(0, 2e-3, 3 * robot.n_cables), [0.0, 0.0, 0.0]])
+    g = gauge_projector(np.asarray(p.attachments_m), np.asarray(p.tool_m)) @ raw
+    dev = _zero_dev(robot)
+    dev["attachment_m"], dev["tool_m"] = g[:-3].reshape(-1, 3), g[-3:]
+    n = 40
+    t, tool, rot = _noisy_pose_rows(robot, dev, n, 21)
+    fix = "anchor,winch_scale,winch_homing,winch_curve,ea,pulley"
+    errs = {}
+    for name, r in (("pose", rot), ("position", None)):
+        data = tmp_path / f"{name}.csv"
+        ds = Dataset(t, tool, np.full(n, 17.0), measured_rot_rad=r)
+        write_dataset(data, ds, make_meta(kind="synthetic"))
+        out = tmp_path / f"{name}.toml"
+        args = ["identify", str(data), "--config", "cogiro", "--out", str(out), "--fix", fix]
+        res = runner.invoke(app, [*args, "--frame", "none", "--folds", "2", "--json"])
+        assert res.exit_code == 0, res.output
+        rep = json.loads(res.stdout)
+        got = np.asarray(rep["physics"]["deviations"]["attachment_m"])
+        errs[name] = np.linalg.norm(got - dev["attachment_m"], axis=1).max()
+        side = json.loads(out.with_name(f"{name}.toml.json").read_text())
+        if r is None:
+            assert "orientation" not in rep and "rotation_residual_rad" not in side["cv_residuals"]
+            continue
+        o = rep["orientation"]
+        assert any(w.startswith("orientation: the measured orientation is fitted") for w in
+                   rep["warnings"])  # fmt: skip
+        assert abs(o["scale_m_per_rad"] - 0.7071) < 1e-3 and 0.6 < o["noise_ratio"] < 1.6
+        # the physics' orientation leaves the reflectors' noise (~0.1 mrad a component)
+        assert o["fit"]["physics"]["mae_rot_mrad"] < 0.25 < o["fit"]["raw"]["mae_rot_mrad"]
+        assert o["cv"]["physics"]["mae_rot_mrad"] < 0.3
+        assert len(side["cv_residuals"]["rotation_residual_rad"]) == n
+    assert errs["pose"] < 1e-3 < errs["position"], errs
+
+
+def test_the_pose_residual_rows_and_their_scale():
+    from cablecal.identify.orientation import _vee_residual, orientation_rows, stack_pose
+    from cablecal.identify.rows import Rows
+    from cablecal.rotation import exp_rotvec, log_rotation
+
+    # the solver's rows: the positions, then the orientations; the Jacobian's rows likewise
+    r = np.arange(4 * 6, dtype=float).reshape(4, 6)  # 3 rows and one of padding
+    j = np.arange(4 * 6 * 2, dtype=float).reshape(24, 2)
+    r2, j2 = stack_pose(r, j, 3)
+    assert r2.shape == (6, 3) and np.array_equal(r2[:3], r[:3, :3])
+    assert np.array_equal(r2[3:], r[:3, 3:])
+    assert np.array_equal(j2[:9], j.reshape(4, 6, 2)[:3, :3].reshape(9, 2))
+    assert np.array_equal(j2[9:], j.reshape(4, 6, 2)[:3, 3:].reshape(9, 2))
+    # vee(E - E^T) / 2 is log E to third order in its angle
+    a, b = jnp.asarray([[0.01, -0.02, 0.005]]), jnp.asarray([[0.0102, -0.0197, 0.0049]])
+    ra, rb = jax.vmap(exp_rotvec)(a), jax.vmap(exp_rotvec)(b)
+    exact = log_rotation(jnp.einsum("nij,nkj->nik", ra, rb))
+    assert np.abs(np.asarray(_vee_residual(ra, rb) - exact)).max() < 1e-9
+    # CoGiRo's reflectors: 0.707 m from their centroid; a point mass has no orientation
+    n = 5
+    rows = Rows(np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, 17.0), np.zeros((n, 8)),
+                np.zeros(n, int), "robot", [], measured_rot_rad=np.zeros((n, 3)))  # fmt: skip
+    used, notes = orientation_rows(load_robot("cogiro"), rows, stations=False)
+    assert abs(used.orientation_scale_m - 0.5**0.5) < 1e-12 and "fitted too" in notes[0]
+    kept, notes = orientation_rows(load_robot("cogiro"), rows, stations=True)
+    assert kept.measured_rot_rad is None and "stations" in notes[0]
+    kept, notes = orientation_rows(load_robot("default"), rows, stations=False)
+    assert kept.orientation_scale_m is None and "point mass" in notes[0]

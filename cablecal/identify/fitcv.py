@@ -12,7 +12,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from cablecal.identify.orientation import orientation_report, orientation_residual_rad
 from cablecal.identify.solve import iteration_budget
+from cablecal.identify.stations import StationStart
 from cablecal.identify.workflow import fit_rows, metrics_on, residuals_on, rotvec
 from cablecal.metrics import error_metrics
 from cablecal.models.folds import make_folds
@@ -39,6 +41,9 @@ class IdentifyRun(NamedTuple):
         :data:`HELD_OUT_MAX_ROWS` rows).
       warnings: the solve's and the folds' notes.
       fold_full: each fold's (P,) deviations.  fold_physics: each fold's physics.
+      orientation: where the rows' measured orientations were fitted, the sidecar's
+        ``orientation`` block (:func:`cablecal.identify.orientation.orientation_report`),
+        else None.
     """
 
     fit: Any
@@ -50,6 +55,7 @@ class IdentifyRun(NamedTuple):
     warnings: list[str]
     fold_full: list[np.ndarray]
     fold_physics: list[Any]
+    orientation: dict[str, Any] | None = None
 
 
 def identify_once(
@@ -98,8 +104,10 @@ def identify_once(
     lin = fit_linear(meas, rows.target_m - meas)
     fit_metrics = metrics_on(phys, rows, np.ones(len(rows), bool), lin)
     notes = [] if fit.note is None else [fit.note]
+    pose = rows.orientation_scale_m is not None and not isinstance(frame0, StationStart)
     if not folds:
-        return IdentifyRun(fit, phys, full, fit_metrics, None, None, notes, [], [])
+        rot = orientation_report(phys, rows, fit, None) if pose else None
+        return IdentifyRun(fit, phys, full, fit_metrics, None, None, notes, [], [], rot)
     how = {"folds": folds, "seed": seed, "loss": loss, "max_iterations": max_iterations}
     starts = None
     if warm is not None:
@@ -110,7 +118,16 @@ def identify_once(
     )
     warn = notes + _cv_warnings(cv, folds, max_iterations)
     held = _held_out_table(rows, resid)
-    return IdentifyRun(fit, phys, full, fit_metrics, cv, held, warn, fold_full, fold_phys)
+    rot = None
+    if pose:  # each row's orientation residual from the fold that held it out
+        held_rot = np.zeros((len(rows), 3))
+        for val, fp in zip(make_folds(len(rows), folds, seed), fold_phys, strict=True):
+            held_rot[val] = orientation_residual_rad(fp, rows, val)
+        rot = orientation_report(phys, rows, fit, held_rot)
+        if held is not None:
+            held["rotation_residual_rad"] = held_rot.tolist()
+    out = (fit, phys, full, fit_metrics, cv, held, warn, fold_full, fold_phys, rot)
+    return IdentifyRun(*out)
 
 
 def warm_start(layout, other, full: np.ndarray) -> np.ndarray:

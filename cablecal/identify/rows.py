@@ -41,6 +41,11 @@ class Rows:
       files: per file: path, sha256, rows, payload_kg (distinct values), commands (recorded or
         nominal_ik), frame, and stations (the labels of its ``station`` column) when it has one.
       station: (N,) measurement station of each row (the files' ``station`` columns), or None.
+      measured_rot_rad: (N, 3) measured orientations (rotation vectors, rad, the data's frame)
+        where every file has them, else None.  target_rot_rad: (N, 3) the commanded ones
+        where every file has them, else None (the robot's own).
+      orientation_scale_m: where the orientations enter the fit, the scale of their residual
+        (m/rad, :mod:`cablecal.identify.orientation`), else None (positions only).
     """
 
     target_m: np.ndarray
@@ -51,6 +56,9 @@ class Rows:
     frame: str
     files: list[dict[str, Any]]
     station: np.ndarray | None = None
+    measured_rot_rad: np.ndarray | None = None
+    target_rot_rad: np.ndarray | None = None
+    orientation_scale_m: float | None = None
 
     def __len__(self) -> int:
         return int(self.target_m.shape[0])
@@ -76,6 +84,8 @@ class Rows:
             file_index=self.file_index[idx],
             files=files,
             station=None if self.station is None else self.station[idx],
+            measured_rot_rad=None if self.measured_rot_rad is None else self.measured_rot_rad[idx],
+            target_rot_rad=None if self.target_rot_rad is None else self.target_rot_rad[idx],
         )
 
 
@@ -102,6 +112,7 @@ def load_rows(paths: list[str | Path], robot: Robot) -> Rows:
     files: list[dict[str, Any]] = []
     frames = set()
     labels: list[np.ndarray | None] = []
+    rots: list[tuple[np.ndarray | None, np.ndarray | None]] = []
     for k, path in enumerate(paths):
         ds = read_dataset(path)
         n = len(ds)
@@ -137,6 +148,7 @@ def load_rows(paths: list[str | Path], robot: Robot) -> Rows:
         frames.add(frame)
         parts.append((ds.target_m, ds.measured_m, payload, lengths, np.full(n, k)))
         labels.append(ds.station)
+        rots.append((ds.measured_rot_rad, ds.target_rot_rad))
         files.append(
             {
                 "path": str(path),
@@ -170,4 +182,15 @@ def load_rows(paths: list[str | Path], robot: Robot) -> Rows:
         frame=frames.pop(),
         files=files,
         station=None if labels[0] is None else np.concatenate(labels),
+        **_orientations(rots),
     )
+
+
+def _orientations(rots: list[tuple[np.ndarray | None, np.ndarray | None]]) -> dict[str, Any]:
+    """The stacked measured (and commanded) orientations where every file has them."""
+    out: dict[str, Any] = {}
+    if rots and all(m is not None for m, _ in rots):
+        out["measured_rot_rad"] = np.concatenate([np.asarray(m, np.float64) for m, _ in rots])
+        if all(t is not None for _, t in rots):
+            out["target_rot_rad"] = np.concatenate([np.asarray(t, np.float64) for _, t in rots])
+    return out

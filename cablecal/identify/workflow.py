@@ -25,8 +25,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from cablecal.errors import ConfigError, InputError
+from cablecal.identify.orientation import orientation_rows, pose_programs, stack_pose
 from cablecal.identify.params import (
     LOWER_BOUNDED,
+    RIG_GROUPS,
     Layout,
     deviations_of,
     make_layout,
@@ -34,6 +36,7 @@ from cablecal.identify.params import (
     parse_priors,
 )
 from cablecal.identify.platform import gauge_full, platform_fixes, refuse_platform_groups
+from cablecal.identify.rigphysics import rig_layout
 from cablecal.identify.rows import Rows, load_rows
 from cablecal.identify.solve import FitResult, solve
 from cablecal.identify.stations import (
@@ -151,8 +154,12 @@ def fit_rows(
     """
     idx = np.flatnonzero(layout.free)
     both, key, rest = _programs(robot, rows, layout, frame0)
-    keep = np.repeat(mask > 0, 3)
     n_rows, n_free, n_pad = len(rows), len(idx), int(rest[1].shape[0]) - len(idx)
+    pose = rows.orientation_scale_m is not None and not isinstance(frame0, StationStart)
+    if pose:  # the measured orientation too: each row's 3 more residuals follow the positions
+        both, key, rest = pose_programs(robot.n_cables, rest, rows)
+        mask, n_rows = np.concatenate([mask, mask]), 2 * n_rows
+    keep = np.repeat(mask > 0, 3)
 
     def padded(z: np.ndarray) -> jax.Array:
         return jnp.asarray(np.concatenate([np.asarray(z, np.float64), np.zeros(n_pad)]))
@@ -162,6 +169,8 @@ def fit_rows(
     @_last_value
     def both_fn(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r, j = stored_call(f"identify/residual_and_jacobian/{key}", both, padded(z), *rest)
+        if pose:
+            r, j = stack_pose(r, j, n_rows // 2)
         r = np.where(mask[:, None] > 0, np.asarray(r)[:n_rows], 0.0)
         return r, np.where(keep[:, None], np.asarray(j)[: 3 * n_rows, :n_free], 0.0)
 
@@ -172,14 +181,14 @@ def fit_rows(
         return both_fn(z)[1]
 
     groups = np.asarray(layout.groups)[idx]
-    nom_value = {
+    nom_value = {  # the compliances' nominal is 0
         "pulley_radius_m": float(np.asarray(robot.pulley_radius_m)),
         "weight_n_per_m": float(np.asarray(robot.cable_weight_n_per_m)),
     }
     start = layout.start
     lower = np.array(
         [
-            -(nom_value[g] + b) / s if g in LOWER_BOUNDED else -np.inf
+            -(nom_value.get(g, 0.0) + b) / s if g in LOWER_BOUNDED else -np.inf
             for g, s, b in zip(groups, layout.scale[idx], start[idx], strict=True)
         ]
     )
@@ -297,6 +306,7 @@ def setup(
     station_frame: str = "auto",
     frames: str = "per-file",
     init: Physics | None = None,
+    extra: tuple[str, ...] = (),
 ) -> tuple[Robot, Rows, dict[str, Layout], StationStart | None, list[str]]:
     """Load the nominal robot and the rows (a seeded subset of ``samples`` rows when given);
     the rows' stations (:func:`cablecal.identify.stations.row_stations`, kept in
@@ -305,7 +315,7 @@ def setup(
     With ``init`` (an identified physics) the nominal robot is its robot, the measured points
     are mapped into the robot frame by its frame (each row by its station's), and the layout
     starts from its deviations (the priors of the free groups centred on them); ``config`` is
-    not read.
+    not read. ``extra``: the rig groups to identify too (an init's own: held unless freed).
 
     Returns:
       ``(robot, rows, layouts, start, warnings)``: ``layouts`` maps "" (one frame) or the
@@ -337,9 +347,14 @@ def setup(
         else station_start(rows, labels, source, station_frame, frame == "fit")
     )
     rows = dataclasses.replace(rows, station=None if start is None else labels)
+    rows, notes = orientation_rows(robot, rows, start is not None, init)
+    warnings += notes
     prior, on_platform = parse_priors(priors), robot.platform is not None
+    if init is not None:  # an init's own rig groups (no others)
+        extra = tuple(g for g in RIG_GROUPS if g in init.deviations)
     if start is None:
-        layouts = {"": make_layout(robot.n_cables, fixed, prior, platform=on_platform)}
+        lay = make_layout(robot.n_cables, fixed, prior, platform=on_platform, extra=extra)
+        layouts = {"": lay}
         if init is not None:
             lay = layouts[""]
             base = np.concatenate(
@@ -357,9 +372,13 @@ def setup(
                 k == "similarity",
                 start.default,
                 platform=on_platform,
+                extra=extra,
             )  # fmt: skip
             for k in kinds
         }
+    for k, lay in layouts.items():  # the drum's nominal start; winches that cross no layer
+        layouts[k], notes = rig_layout(robot, rows.lengths_m, lay)
+    warnings += notes
     n_free = max(lay.n_free for lay in layouts.values())
     need = math.ceil((n_free + 1) / 3) + 1
     if len(rows) < need:

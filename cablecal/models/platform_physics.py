@@ -57,6 +57,7 @@ __all__ = [
     "gauge_projector",
     "rest_pose",
     "reached_pose",
+    "reached_rotation",
     "platform_commands_for",
 ]
 
@@ -243,6 +244,26 @@ def reached_pose(
     def one(x, L, m):
         tool, rot = _row_pose(nom, tv, dev, x, L, m, cable_iterations)
         return tool, log_rotation(rot)
+
+    return jax.vmap(one)(target_m, rest, payload_kg)
+
+
+def reached_rotation(
+    nom: PlatformNominal,
+    dev: dict[str, jax.Array],
+    target_m: jax.Array,
+    lengths_m: jax.Array,
+    payload_kg: jax.Array,
+    cable_iterations: int = 8,
+) -> tuple[jax.Array, jax.Array]:
+    """:func:`reached_pose` with the orientation as rotation matrices ``(N, 3, 3)``: its
+    derivative is smooth at any angle (a rotation vector's is not at the identity, where a
+    fully-constrained platform rests)."""
+    tv = true_values(nom, dev)
+    rest = paid_out_m(tv, nom.winch_reference_m, lengths_m)
+
+    def one(x, L, m):
+        return _row_pose(nom, tv, dev, x, L, m, cable_iterations)
 
     return jax.vmap(one)(target_m, rest, payload_kg)
 
