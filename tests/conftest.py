@@ -142,6 +142,9 @@ HEAVY_FIRST = (  # worker seconds by file, `make test` of 0d8fd8a on 2 cores (20
 
 
 def pytest_configure(config):
+    from tests.compile_profile import register
+
+    register(config)  # CABLECAL_TEST_PROFILE=DIR: each test's compilations, one line per test
     # the controller's scheduler reads this: keep the queue in the collection order made below
     if hasattr(config.option, "loadscopereorder"):
         config.option.loadscopereorder = False
