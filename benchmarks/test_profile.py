@@ -27,12 +27,15 @@ def load(folder: Path) -> list[dict]:
 
 def summary(rows: list[dict], top: int) -> dict:
     phases = ("trace_s", "mlir_s", "backend_s", "cache_saved_s")
-    total = {k: round(sum(r.get(k, 0.0) for r in rows), 1) for k in ("wall_s", *phases)}
-    by_file: dict[str, dict] = defaultdict(lambda: {"wall_s": 0.0, "backend_s": 0.0, "tests": 0})
+    total = {k: round(sum(r.get(k, 0.0) for r in rows), 1) for k in ("wall_s", "cpu_s", *phases)}
+    by_file: dict[str, dict] = defaultdict(
+        lambda: {"wall_s": 0.0, "cpu_s": 0.0, "backend_s": 0.0, "tests": 0}
+    )
     programs: dict[str, dict] = defaultdict(lambda: {"s": 0.0, "n": 0, "tests": set()})
     for r in rows:
         f = by_file[r["test"].split("::")[0]]
         f["wall_s"] += r["wall_s"]
+        f["cpu_s"] += r.get("cpu_s", 0.0)
         f["backend_s"] += r.get("backend_s", 0.0)
         f["tests"] += 1
         for name, secs in r["programs"]:
@@ -54,6 +57,7 @@ def summary(rows: list[dict], top: int) -> dict:
             {
                 "test": r["test"],
                 "wall_s": r["wall_s"],
+                "cpu_s": r.get("cpu_s", 0.0),
                 "backend_s": round(r.get("backend_s", 0.0), 1),
                 "trace_s": round(r.get("trace_s", 0.0), 1),
             }
@@ -75,16 +79,23 @@ def main() -> None:
     s = summary(load(args.folder), args.top)
     t = s["total"]
     print(
-        f"{s['tests']} tests, {t['wall_s']:.0f} worker-s; in process: trace {t['trace_s']:.0f} s, "
+        f"{s['tests']} tests, {t['wall_s']:.0f} worker-s ({t['cpu_s']:.0f} CPU-s); "
+        f"in process: trace {t['trace_s']:.0f} s, "
         f"MLIR {t['mlir_s']:.0f} s, compile {t['backend_s']:.0f} s "
         f"(of which cache loads saved {t['cache_saved_s']:.0f} s)"
     )
-    print(f"\n{'file':48s} {'tests':>5s} {'worker-s':>9s} {'compile-s':>9s}")
+    print(f"\n{'file':48s} {'tests':>5s} {'worker-s':>9s} {'cpu-s':>7s} {'compile-s':>9s}")
     for f in s["files"][: args.top]:
-        print(f"{f['file']:48s} {f['tests']:5d} {f['wall_s']:9.1f} {f['backend_s']:9.1f}")
-    print(f"\n{'test':90s} {'wall-s':>7s} {'compile':>7s} {'trace':>6s}")
+        print(
+            f"{f['file']:48s} {f['tests']:5d} {f['wall_s']:9.1f} {f['cpu_s']:7.1f}"
+            f" {f['backend_s']:9.1f}"
+        )
+    print(f"\n{'test':80s} {'wall-s':>7s} {'cpu-s':>6s} {'compile':>7s} {'trace':>6s}")
     for r in s["slowest"]:
-        print(f"{r['test'][:90]:90s} {r['wall_s']:7.1f} {r['backend_s']:7.1f} {r['trace_s']:6.1f}")
+        print(
+            f"{r['test'][:80]:80s} {r['wall_s']:7.1f} {r['cpu_s']:6.1f} {r['backend_s']:7.1f}"
+            f" {r['trace_s']:6.1f}"
+        )
     print(f"\n{'compiled function':60s} {'s':>7s} {'times':>6s} {'tests':>6s}")
     for p in s["programs"]:
         print(f"{p['name'][:60]:60s} {p['compile_s']:7.1f} {p['compiles']:6d} {p['tests']:6d}")

@@ -1,7 +1,8 @@
 """Where a test run's time goes: per test, the XLA compilations it caused (opt-in).
 
 ``CABLECAL_TEST_PROFILE=DIR make test`` (or any pytest run) writes one JSON line per test to
-``DIR/<worker>.jsonl``: the test's id, its wall seconds (setup + call + teardown), and the
+``DIR/<worker>.jsonl``: the test's id, its wall and CPU seconds (setup + call + teardown; the
+CPU of its finished subprocesses included), and the
 in-process seconds JAX spent tracing, lowering to MLIR and compiling (``backend`` includes a
 load from the persistent cache, which ``cache_saved_s`` tells apart), with every compiled
 function's name and time. Subprocesses (the CLI tests' ``cablecal`` runs) are not seen: their
@@ -29,6 +30,13 @@ _EVENTS = {
 }
 
 
+def _cpu_s() -> float:
+    """CPU seconds of this process and of its finished subprocesses (the CLI runs): the figure
+    that other jobs on the machine move least."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 class CompileProfile:
     """The pytest plugin: one record per test, written when the test's teardown ends."""
 
@@ -53,9 +61,10 @@ class CompileProfile:
     @pytest.hookimpl(hookwrapper=True)
     def pytest_runtest_protocol(self, item, nextitem):
         self.current = {"test": item.nodeid, "programs": []}
-        start = time.perf_counter()
+        start, cpu0 = time.perf_counter(), _cpu_s()
         yield
         self.current["wall_s"] = round(time.perf_counter() - start, 3)
+        self.current["cpu_s"] = round(_cpu_s() - cpu0, 3)
         with self.path.open("a") as f:
             f.write(json.dumps(self.current) + "\n")
         self.current = None

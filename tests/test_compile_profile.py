@@ -28,7 +28,7 @@ def test_profile_records_each_tests_compilations(tmp_path):
     spec.loader.exec_module(tp)
     rows = tp.load(tmp_path / "prof")
     assert [r["test"] for r in rows] == ["test_jits.py::test_two_programs"]
-    assert rows[0]["wall_s"] > 0 and rows[0]["backend_s"] > 0
+    assert rows[0]["wall_s"] > 0 and rows[0]["cpu_s"] > 0 and rows[0]["backend_s"] > 0
     assert [name for name, _ in rows[0]["programs"]] == ["jit(<lambda>)"] * 2
     s = tp.summary(rows, top=5)
     assert s["files"][0]["file"] == "test_jits.py" and s["files"][0]["tests"] == 1
