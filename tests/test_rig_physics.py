@@ -129,3 +129,133 @@ def test_settle_agrees_with_the_oracle_on_a_compliant_layered_rig():
     assert np.linalg.norm(res.measured_m - oracle, axis=1).max() < 1e-5
     rigid = statics.oracle_reach(load_robot("default"), t, 33.0, seed=1)
     assert np.linalg.norm(oracle - rigid, axis=1).max() > 5e-3  # the effects are mm to cm
+
+
+@pytest.mark.fast
+def test_rig_groups_join_the_layout_only_where_asked_for():
+    import jax.numpy as jnp
+
+    from cablecal.identify.params import deviations_of, make_layout, parse_fix, parse_priors
+    from cablecal.models.physics_values import Nominal
+
+    base = make_layout(4, (), parse_priors(None))
+    assert not any(g.startswith(("compliance", "drum")) for g in base.groups)
+    extra = ("compliance_m_per_n", "drum_changeover_m", "drum_step")
+    lay = make_layout(4, (), parse_priors(None), extra=extra)
+    assert len(lay.names) == len(base.names) + 4 + 4 + 4 + 10
+    assert not lay.free[[g == "drum_geometry" for g in lay.groups]].any()
+    nom = Nominal(*(jnp.zeros(s) for s in ((4, 3), 3, (), (), (), 4)))
+    dev = deviations_of(nom, 4, jnp.arange(len(lay.names), dtype=float))
+    assert list(dev)[-4:] == [*extra, "drum_geometry"] and dev["drum_geometry"].shape == (10,)
+    assert parse_fix(["drum_layers,compliance"]) == ("drum_changeover_m", "drum_step", extra[0])
+    assert parse_fix(["frame_compliance"]) == ("frame_compliance_m_per_n",)
+
+
+@pytest.mark.fast
+def test_groups_are_checked():
+    from cablecal.errors import InputError
+    from cablecal.identify.rigphysics import parse_groups
+
+    assert parse_groups("auto") == "auto"
+    assert parse_groups(["drum, compliance"]) == (
+        "compliance_m_per_n",
+        "drum_changeover_m",
+        "drum_step",
+    )
+    with pytest.raises(InputError, match="anchor_m: not a rig group"):
+        parse_groups(["anchor"])
+
+
+def _rig_rows(tmp_path, rows: int = 48) -> tuple[list, object]:
+    """Noise-free rows of the compliant layered rig at 17 and 33 kg (its float64 physics)
+    and the rig's nominal config (default + its [drum] 5 cm off, step 0)."""
+    import jax
+    import jax.numpy as jnp
+
+    from cablecal.data.dataset import Dataset, make_meta, write_dataset
+    from cablecal.models.physics import Physics, nominal_of, reached
+    from cablecal.sim.config import resolve_config, robot_from_dict
+    from cablecal.sim.robot import command_lengths
+
+    rig = robot_from_dict(rig_config())
+    phys = Physics.of_config(rig)
+    rng = np.random.default_rng(0)
+    lo, hi = np.asarray(rig.workspace_lo_m), np.asarray(rig.workspace_hi_m)
+    paths = []
+    for kg in (17.0, 33.0):
+        t = rng.uniform(lo + 0.1, hi - 0.1, (rows, 3))
+        with jax.enable_x64(True):
+            r = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), rig)
+            dev = {k: jnp.asarray(v, jnp.float64) for k, v in phys.deviations.items()}
+            tt = jnp.asarray(t)
+            x = reached(nominal_of(r), dev, tt, command_lengths(r, tt), jnp.full(rows, kg))
+        p = tmp_path / f"rig_{kg:g}kg.csv"
+        write_dataset(p, Dataset(t, np.asarray(x), np.full(rows, kg)), make_meta(kind="synthetic"))
+        paths.append(p)
+    change = [c + 0.05 for c in DRUM["changeover_m"]]
+    cfg = tmp_path / "nominal.toml"
+    text = resolve_config("default").read_text()
+    cfg.write_text(f"{text}\n[drum]\nchangeover_m = {change}\nlayer_m = 1.5\n")
+    return paths, cfg
+
+
+def test_rig_groups_are_refused_where_they_cannot_be_identified(tmp_path):
+    from cablecal.data.dataset import Dataset, make_meta, write_dataset
+    from cablecal.errors import InputError
+    from cablecal.identify.run import identify_robot
+    from cablecal.sim.config import resolve_config
+
+    t = np.random.default_rng(0).uniform([-3, -1, 0.1], [3, 1, 1.1], (12, 3))
+    paths = [tmp_path / "d.csv"]
+    write_dataset(paths[0], Dataset(t, t + 1e-3, np.full(12, 17.0)), make_meta(kind="synthetic"))
+    cfg = tmp_path / "nominal.toml"
+    cfg.write_text(
+        resolve_config("default").read_text()
+        + "\n[drum]\nchangeover_m = [3, 3, 3, 3]\nlayer_m = 1.5\n"
+    )
+    with pytest.raises(InputError, match=r"needs the config's \[drum\]"):
+        identify_robot(paths, config="default", out=tmp_path / "o.toml", groups=["drum_layers"])
+    with pytest.raises(InputError, match="one frame"):
+        identify_robot(paths, config=cfg, out=tmp_path / "o.toml", groups=["compliance"],
+                       regions="auto")  # fmt: skip
+    assert not (tmp_path / "o.toml").exists()
+
+
+@pytest.mark.fast
+def test_a_winch_that_crosses_no_change_over_is_held_with_a_warning():
+    from cablecal.identify.params import make_layout, parse_priors
+    from cablecal.identify.rigphysics import rig_layout, undetermined
+    from cablecal.sim.config import robot_from_dict
+
+    rig = robot_from_dict(rig_config())
+    lay = make_layout(4, (), parse_priors(None), extra=("drum_changeover_m", "drum_step"))
+    lengths = np.array([[2.0, 4.0, 2.5, 4.0], [2.9, 5.0, 3.1, 6.0]])  # winches 0, 2: below
+    out, notes = rig_layout(rig, lengths, lay)
+    held = [n for n, f in zip(out.names, out.free, strict=True) if n.startswith("drum") and not f]
+    assert [h for h in held if not h.startswith("drum_geometry")] == [
+        "drum_changeover_m[0]", "drum_changeover_m[2]", "drum_step[0]", "drum_step[2]"
+    ]  # fmt: skip
+    assert len(notes) == 2 and "winch 0" in notes[0] and "drum_layers" in notes[0]
+    geo = out.start[[g == "drum_geometry" for g in out.groups]]
+    np.testing.assert_allclose(geo, [3.0, 3.4, 3.2, 3.6, 0.002, 0.002, 0.002, 0.002, 1.5, 0.0])
+    table = [{"group": "compliance_m_per_n", "free": True, "se": 0.9e-5, "prior_sigma": 1e-5}]
+    assert undetermined(table, ("compliance_m_per_n",)) == ["compliance_m_per_n"]
+    table[0]["se"] = 1e-7
+    assert undetermined(table, ("compliance_m_per_n",)) == []
+
+
+@pytest.mark.slow
+def test_identify_recovers_compliance_and_change_overs(tmp_path):
+    """Noise-free rows of the rig at two payloads: identify with the rig groups recovers
+    each mount's compliance within 2 % and each change-over within 2 mm."""
+    from cablecal.identify.run import identify_robot
+
+    paths, cfg = _rig_rows(tmp_path, rows=64)
+    rep = identify_robot(paths, config=cfg, out=tmp_path / "r.toml", frame="none", folds=0,
+                         groups=["compliance,drum_layers"])  # fmt: skip
+    est = {p["name"]: p["estimate"] for p in rep["parameters"]}
+    truth = np.array(RIG["anchor_compliance_m_per_n"]) + RIG["frame_compliance_m_per_n"]
+    got = np.array([est[f"compliance_m_per_n[{i}]"] for i in range(4)])
+    assert np.abs(got / truth - 1).max() < 0.02
+    change = np.array([est[f"drum_changeover_m[{i}]"] for i in range(4)])
+    assert np.abs(change - DRUM["changeover_m"]).max() < 2e-3

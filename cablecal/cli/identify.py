@@ -99,6 +99,12 @@ def _render(r: dict[str, Any]) -> None:
     if auto:
         cv = ", ".join(f"{k} {v:.3f} mm" for k, v in auto["cv_physics_mae_mm"].items())
         out_console.print(f"free auto: {auto['chosen']} (CV physics MAE {cv})")
+    rig = r.get("groups_auto")
+    if rig:
+        cv = ", ".join(
+            f"{'+'.join(c['groups']) or 'none'} {c['cv_mae_mm']:.3f} mm" for c in rig["candidates"]
+        )
+        out_console.print(f"groups auto: {'+'.join(rig['chosen']) or 'none'} (CV physics MAE {cv})")
     fixed = ", ".join(r["options"]["fix"]) or "none"
     out_console.print(f"fixed groups: {fixed}")
     out_console.print(f"wrote {r['out']} and {r['sidecar']}")
@@ -123,7 +129,9 @@ def identify_cmd(
             "--fix",
             help="Hold parameter groups at nominal (comma separated or repeated): anchor_m, "
             "winch_scale, winch_homing_m, winch_curve, ea_rel, attach_offset_m, "
-            "pulley_radius_m, weight_n_per_m, frame (short names: anchor, ea, curve, ...).",
+            "pulley_radius_m, weight_n_per_m, frame (short names: anchor, ea, curve, ...); "
+            "with --groups also compliance_m_per_n, frame_compliance_m_per_n, "
+            "drum_changeover_m, drum_step (drum_layers: both).",
         ),
     ] = None,
     prior: Annotated[
@@ -133,7 +141,8 @@ def identify_cmd(
             help="Prior 1-sigma spread NAME=SIGMA in the group's unit (e.g. anchor_m=0.01; "
             "inf = flat). Defaults: anchor_m 0.01, winch_scale 0.002, winch_homing_m 0.005, "
             "winch_curve 0.002 (1/m), ea_rel 0.3, attach_offset_m 0.01, pulley_radius_m 0.01, "
-            "weight_n_per_m 0.5.",
+            "weight_n_per_m 0.5; compliance_m_per_n and frame_compliance_m_per_n 1e-5 (m/N), "
+            "drum_changeover_m 0.1, drum_step 0.005.",
         ),
     ] = None,
     loss: Annotated[
@@ -205,6 +214,17 @@ def identify_cmd(
             "parallel planes) or none.",
         ),
     ] = "none",
+    groups: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--groups",
+            help="A large rig's physics too (comma list or repeated): compliance (per mount, "
+            "m/N), frame_compliance (shared), drum_layers (each winch's first change-over and "
+            "length-per-turn step; needs the config's [drum]); or auto: each set kept only "
+            "where the held-out CV says it earns its parameters. A group the data leave to its "
+            "prior is held there, with a warning.",
+        ),
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Identify anchors, winch scale/homing/curve, EA, offsets, pulleys, sag and the tracker frame.
@@ -236,6 +256,7 @@ def identify_cmd(
             free=free or (),
             regions=regions,
             progress=progress,
+            groups=groups or (),
         )
     for w in result["warnings"]:
         warn(w)

@@ -20,11 +20,22 @@ group                         size   meaning                                    
 ``attachment_m``              n x 3  platform attachment point offsets (m)             0.01
 ``com_m``                     3      the platform's centre of mass offset (m)          0.01
 ``tool_m``                    3      tool point offset (m)                             0.01
+``compliance_m_per_n``        n      each mount's compliance along its cable (m/N)     1e-5
+``frame_compliance_m_per_n``  1      the frame's, shared by every mount (m/N)          1e-5
+``drum_changeover_m``         n      first drum layer change-over offset (m)           0.1
+``drum_step``                 n      length-per-turn step offset at each change-over   0.005
 ============================  =====  ================================================  =========
 
-The last three (:data:`cablecal.models.platform_physics.PLATFORM_GROUPS`, platform frame) exist
-only for a robot with a ``[platform]``, after ``frame``; there the attachment offsets' rigid
-motion is projected out (:func:`deviations_of`: the platform frame is the attachment points').
+The platform groups (:data:`cablecal.models.platform_physics.PLATFORM_GROUPS`, platform frame)
+exist only for a robot with a ``[platform]``, after ``frame``; there the attachment offsets'
+rigid motion is projected out (:func:`deviations_of`: the platform frame is the attachment
+points').
+
+The last four, a large rig's (:data:`RIG_GROUPS`, :mod:`cablecal.sim.rig`), are in the layout
+only where asked for (``extra``; ``drum_layers`` names the drum's two), after every other
+group; the drum's come with ``drum_geometry`` (2n + 2, always held: the config's ``[drum]``
+change-overs, steps, layer length and smoothing width, what the offsets add to). The
+compliances are kept >= 0 (the mount's plus the frame's).
 
 With measurement stations (:mod:`cablecal.identify.stations`) the ``frame`` group is held and
 ``station_frame`` (S x 7, flat) gives each of the S stations its own frame: rotation vector
@@ -46,10 +57,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from cablecal.errors import InputError
+from cablecal.models.physics_values import RIG_GROUPS
 from cablecal.models.platform_physics import PLATFORM_GROUPS, PlatformNominal
 
 __all__ = [
     "GROUPS",
+    "RIG_GROUPS",
+    "DRUM_LAYERS",
     "DEFAULT_PRIORS",
     "FLAT_SCALES",
     "UNITS",
@@ -86,6 +100,10 @@ DEFAULT_PRIORS = {
     "attachment_m": 0.01,
     "com_m": 0.01,
     "tool_m": 0.01,
+    "compliance_m_per_n": 1e-5,
+    "frame_compliance_m_per_n": 1e-5,
+    "drum_changeover_m": 0.1,
+    "drum_step": 0.005,
 }
 """Expected spreads (1 sigma) of the deviations from nominal, in each group's unit."""
 FLAT_SCALES = {"frame": (1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3), "station_frame": (1e-3,) * 7}
@@ -103,7 +121,15 @@ UNITS = {
     "attachment_m": "m",
     "com_m": "m",
     "tool_m": "m",
+    "compliance_m_per_n": "m/N",
+    "frame_compliance_m_per_n": "m/N",
+    "drum_changeover_m": "m",
+    "drum_step": "1",
+    "drum_geometry": "m|1",
 }
+DRUM_LAYERS = ("drum_changeover_m", "drum_step")
+"""The drum layers' groups, named together ``drum_layers`` (or ``layers``, ``drum``)."""
+_RIG_ALIASES = {"compliance": "compliance_m_per_n", "frame_compliance": "frame_compliance_m_per_n"}
 LOWER_BOUNDED = ("pulley_radius_m", "weight_n_per_m")
 """Groups whose *value* (nominal + deviation) must stay >= 0 (projected after each step)."""
 
@@ -113,15 +139,21 @@ def _alias(name: str, param: str) -> str:
     ``winch_curve``, ``weight`` ...; an unknown one is refused naming ``param`` (the argument
     that gave it)."""
     name = name.strip()
-    if name in GROUPS + PLATFORM_GROUPS:
+    if name in GROUPS + PLATFORM_GROUPS + RIG_GROUPS:
         return name
+    if name in _RIG_ALIASES:
+        return _RIG_ALIASES[name]
     for g in GROUPS + PLATFORM_GROUPS:
         parts = g.split("_")
         if g.rsplit("_", 1)[0] == name or parts[0] == name or parts[1:2] == [name]:
             return g
+    for g in RIG_GROUPS:
+        if name == g.split("_")[1] and g.startswith("drum"):
+            return g
     raise InputError(
-        f"unknown parameter group {name!r}; groups are {', '.join(GROUPS)} (and on a "
-        f"platform robot {', '.join(PLATFORM_GROUPS)})",
+        f"unknown parameter group {name!r}; groups are {', '.join(GROUPS)}, on a large rig "
+        f"{', '.join(RIG_GROUPS)} (drum_layers: both drum groups), and on a platform robot "
+        f"{', '.join(PLATFORM_GROUPS)}",
         param=param,
     )
 
@@ -136,7 +168,9 @@ def parse_fix(names: list[str] | tuple[str, ...] | None, param: str = "fix") -> 
     out: list[str] = []
     for item in names or ():
         for part in str(item).split(","):
-            if part.strip():
+            if part.strip() in ("drum_layers", "layers", "drum"):
+                out += [g for g in DRUM_LAYERS if g not in out]
+            elif part.strip():
                 g = _alias(part, param=param)
                 if g not in out:
                     out.append(g)
@@ -209,11 +243,42 @@ class Layout:
         return unflatten(self.shapes, full)
 
 
+def rig_shapes(n_cables: int, extra: tuple[str, ...]) -> dict[str, tuple[int, ...]]:
+    """The shapes of the rig groups ``extra`` (in :data:`RIG_GROUPS`' order; the drum's with
+    ``drum_geometry``)."""
+    n, out = n_cables, {}
+    for g in RIG_GROUPS:
+        if g in extra:
+            out[g] = () if g == "frame_compliance_m_per_n" else (n,)
+    if any(g in extra for g in DRUM_LAYERS):
+        out["drum_geometry"] = (2 * n + 2,)
+    return out
+
+
+def _rig_of_size(n_cables: int, size: int) -> tuple[str, ...]:
+    """The rig groups whose entries number ``size`` (the flat vector past the other groups)."""
+    c, f = ("compliance_m_per_n",), ("frame_compliance_m_per_n",)
+    for extra in (
+        (),
+        c,
+        f,
+        DRUM_LAYERS,
+        c + f,
+        c + DRUM_LAYERS,
+        f + DRUM_LAYERS,
+        c + f + DRUM_LAYERS,
+    ):
+        if sum(int(np.prod(s, dtype=int)) for s in rig_shapes(n_cables, extra).values()) == size:
+            return extra
+    raise ValueError(f"{size} entries past the groups: no set of rig groups has as many")
+
+
 def group_shapes(
-    n_cables: int, n_stations: int = 0, platform: bool = False
+    n_cables: int, n_stations: int = 0, platform: bool = False, extra: tuple[str, ...] = ()
 ) -> dict[str, tuple[int, ...]]:
     """Group -> shape of its deviation array, in the flat vector's order (:data:`GROUPS`, the
-    platform groups where ``platform``, then ``station_frame`` (S, 7) with ``n_stations`` S > 0)."""
+    platform groups where ``platform``, ``station_frame`` (S, 7) with ``n_stations`` S > 0,
+    then the rig groups ``extra``, :func:`rig_shapes`)."""
     n = n_cables
     shapes = {
         "anchor_m": (n, 3),
@@ -231,7 +296,7 @@ def group_shapes(
         shapes |= {"attachment_m": (n, 3), "com_m": (3,), "tool_m": (3,)}
     if n_stations:
         shapes["station_frame"] = (n_stations, 7)
-    return shapes
+    return shapes | rig_shapes(n, extra)
 
 
 def deviations_of(
@@ -239,9 +304,13 @@ def deviations_of(
 ) -> dict[str, jnp.ndarray]:
     """Group -> deviation array of the (P,) full vector for the nominal values ``nom``; on a
     platform (:class:`~cablecal.models.platform_physics.PlatformNominal`) the attachment and tool
-    offsets with the attachments' rigid motion taken away (``nom.gauge``)."""
+    offsets with the attachments' rigid motion taken away (``nom.gauge``). The rig groups
+    are those whose sizes add up to the entries past the others (:func:`rig_shapes`)."""
     platform = isinstance(nom, PlatformNominal)
-    dev = unflatten(group_shapes(n_cables, n_stations, platform), full)
+    shapes = group_shapes(n_cables, n_stations, platform)
+    size = sum(int(np.prod(s, dtype=int)) for s in shapes.values())
+    extra = _rig_of_size(n_cables, int(full.shape[0]) - size) if full.shape[0] > size else ()
+    dev = unflatten(group_shapes(n_cables, n_stations, platform, extra), full)
     if platform:
         flat = nom.gauge @ jnp.concatenate([dev["attachment_m"].reshape(-1), dev["tool_m"]])
         dev["attachment_m"], dev["tool_m"] = flat[:-3].reshape(-1, 3), flat[-3:]
@@ -266,17 +335,21 @@ def make_layout(
     free_scale: bool = False,
     default_station: str | None = None,
     platform: bool = False,
+    extra: tuple[str, ...] = (),
 ) -> Layout:
     """The layout for ``n_cables`` cables with ``fix`` groups held and ``priors`` spreads;
     with ``stations`` (labels, two or more) one frame per station instead of ``frame``, with
     its scale free when ``free_scale`` (but the ``default_station``'s: the tracker is metric,
-    the other stations' scales are relative to it); ``platform``: with the platform groups."""
-    shapes = group_shapes(n_cables, len(stations), platform)
+    the other stations' scales are relative to it); ``platform``: with the platform groups;
+    ``extra``: with those rig groups (:data:`RIG_GROUPS`; ``drum_geometry`` held)."""
+    shapes = group_shapes(n_cables, len(stations), platform, extra)
     names, groups, scale, prior = [], [], [], []
     for g, shape in shapes.items():
         if g == "anchor_m":
             labels = [f"anchor_m[{i}].{ax}" for i in range(n_cables) for ax in "xyz"]
-        elif g in ("winch_scale", "winch_homing_m", "winch_curve"):
+        elif g in ("winch_scale", "winch_homing_m", "winch_curve", *DRUM_LAYERS) or (
+            g == "compliance_m_per_n"
+        ):
             labels = [f"{g}[{i}]" for i in range(n_cables)]
         elif g == "attach_offset_m":
             labels = [f"attach_offset_m.{ax}" for ax in "xyz"]
@@ -286,6 +359,13 @@ def make_layout(
             labels = [f"{g}.{ax}" for ax in "xyz"]
         elif g == "frame":
             labels = [f"frame.{k}" for k in ("rx", "ry", "rz", "tx", "ty", "tz")]
+        elif g == "drum_geometry":
+            n = n_cables
+            labels = [f"drum_geometry.changeover_m[{i}]" for i in range(n)]
+            labels += [f"drum_geometry.step[{i}]" for i in range(n)] + [
+                "drum_geometry.layer_m",
+                "drum_geometry.smooth_m",
+            ]
         elif g == "station_frame":
             keys = ("rx", "ry", "rz", "tx", "ty", "tz", "s")
             labels = [f"station_frame[{st}].{k}" for st in stations for k in keys]
@@ -299,7 +379,7 @@ def make_layout(
             prior.append(sigma)
             scale.append(sigma if math.isfinite(sigma) else flat[j % len(flat)])
         assert len(labels) == int(np.prod(shape, dtype=int))
-    free = np.array([g not in fix for g in groups])
+    free = np.array([g not in fix and g != "drum_geometry" for g in groups])
     if stations:
         names_a = np.asarray(names)
         free &= np.asarray(groups) != "frame"  # each station has its own

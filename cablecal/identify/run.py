@@ -29,13 +29,15 @@ from cablecal.formats import stamp
 from cablecal.identify import platform as plat
 from cablecal.identify.fitcv import choose_station_frame, identify_once, stations_report
 from cablecal.identify.options import check_options
-from cablecal.identify.params import GROUPS, parse_fix, parse_priors
+from cablecal.identify.params import GROUPS, RIG_GROUPS, parse_fix, parse_priors
+from cablecal.identify.paramtable import parameters_of
 from cablecal.identify.refit import choose_free, free_is_auto
 from cablecal.identify.regions import check_regions, identify_regions, parse_regions
-from cablecal.identify.report import diagnostics, parameter_table, robot_toml
+from cablecal.identify.report import diagnostics, robot_toml
+from cablecal.identify.rigphysics import identify_groups
 from cablecal.identify.solve import iteration_budget
 from cablecal.identify.stations import compose_frames
-from cablecal.identify.workflow import rotvec, setup
+from cablecal.identify.workflow import setup
 from cablecal.models.physics import load_physics
 from cablecal.models.platform_physics import PLATFORM_GROUPS
 from cablecal.models.sidecar import sidecar_of
@@ -95,6 +97,8 @@ def identify_robot(
     free: tuple[str, ...] | list[str] = (),
     regions: str | int | None = "none",
     progress: ProgressFn | None = None,
+    groups: tuple[str, ...] | list[str] | str = (),
+    extra: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """Identify a robot's physical parameters from (target, measured) datasets.
 
@@ -136,6 +140,9 @@ def identify_robot(
         or a number of regions 2-4 (parallel planes, kept): :mod:`cablecal.identify.regions`.
         Rows of one frame only (one file, or ``frames="shared"``), at least 10 per region.
       progress: ``progress(done, total, info)`` over the fit and the folds.
+      groups: a large rig's groups (compliance, drum layers), named or ``auto``, held where the
+        data leave them to their prior (:mod:`cablecal.identify.rigphysics`); ``extra``: the
+        rig groups, as they are.
 
     Returns:
       The report (also the sidecar's content): ``parameters`` (name, group, unit, nominal,
@@ -156,6 +163,12 @@ def identify_robot(
     if out.suffix.lower() != ".toml":
         raise InputError(f"{out} must end in .toml (the sidecar is {out.name}.json)", param="out")
     check_options(loss, frame, folds, max_iterations, station_frame, frames)
+    if groups:  # the rig groups, named or chosen by the CV; each then with ``extra`` set
+        rig = dict(config=config, priors=priors, loss=loss, frame=frame, folds=folds, seed=seed)
+        rig |= dict(max_iterations=max_iterations, samples=samples, init=init, free=free)
+        rig |= dict(station_frame=station_frame, frames=frames, regions=regions)
+        each = functools.partial(identify_robot, data, progress=progress, **rig)
+        return identify_groups(each, groups, out=out, folds=folds, fix=tuple(fix))
     if free_is_auto(free):
         bound = dict(config=config, fix=fix, priors=priors, loss=loss, frame=frame, folds=folds)
         bound |= dict(seed=seed, max_iterations=max_iterations, samples=samples, init=init)
@@ -163,6 +176,8 @@ def identify_robot(
         each = functools.partial(identify_robot, data, progress=progress, **bound)
         return choose_free(each, out=out, folds=folds, init=init)
     mode = parse_regions(regions)
+    if extra and (init is not None or mode is not None):
+        raise InputError("rig groups are identified from a config, one frame", param="groups")
     init_phys, fix, frame = _init_options(init, free, config, fix, frame, mode)
     robot, rows, layouts, start, warnings = setup(
         "default" if config is None else config,
@@ -175,6 +190,7 @@ def identify_robot(
         seed=seed,
         station_frame=station_frame,
         frames=frames,
+        extra=tuple(extra),
     )
     if mode is not None:
         check_regions(mode, len(rows), stations=start is not None, frame=frame, folds=folds)
@@ -191,7 +207,7 @@ def identify_robot(
     if split is not None and split.kept:
         phys = dataclasses.replace(phys, regions=split.regions)
     warnings += run.warnings + note
-    table = _parameters(robot, layout, fit, phys, full)
+    table = parameters_of(robot, layout, fit, phys, full)
     warnings += diagnostics(layout, fit.normal, fit.data_jacobian)
     cfg = _identified_config(robot, phys)
     header = _header(rows, phys)
@@ -281,29 +297,9 @@ def _init_options(init, free, config, fix, frame, mode) -> tuple[Any, tuple[str,
         raise InputError("name the parameter groups to estimate again (free)", param="init")
     phys, _ = load_physics(init)
     plat.refuse_platform_groups(phys.robot, free=free)  # a point mass has none to free
-    groups = GROUPS + (PLATFORM_GROUPS if phys.robot.platform is not None else ())
+    groups = GROUPS + RIG_GROUPS + (PLATFORM_GROUPS if phys.robot.platform is not None else ())
     held = tuple(g for g in groups if g not in freed) + parse_fix(fix)
     return phys, held, "fit" if "frame" in freed else "none"
-
-
-def _parameters(robot: Any, layout: Any, fit: Any, phys: Any, full: np.ndarray) -> list[dict]:
-    """The parameter table: estimates (the frame as rotation vector + translation) and SEs."""
-    idx = np.flatnonzero(layout.free)
-    cov = np.linalg.inv(fit.normal)
-    se = np.zeros(len(layout.names))
-    se[idx] = np.sqrt(np.maximum(np.diag(cov), 0.0)) * layout.scale[idx]
-    report_full = full.copy()
-    fr = [i for i, g in enumerate(layout.groups) if g == "frame"]
-    report_full[fr] = np.concatenate([rotvec(phys.frame_rotation), phys.frame_translation_m])
-    if phys.stations and "station_frame" in layout.shapes:  # the default station's whole frame,
-        # the others' relative to it (an init's stations are its own, not parameters here)
-        r0, t0, s0 = phys.stations[phys.default_station]
-        for name, (rot, tr, sc) in phys.stations.items():
-            at = [i for i, n in enumerate(layout.names) if n.startswith(f"station_frame[{name}].")]
-            if name != phys.default_station:
-                rot, tr, sc = r0.T @ rot, r0.T @ (tr - t0) / s0, sc / s0
-            report_full[at] = np.concatenate([rotvec(rot), tr, [sc - 1.0]])
-    return parameter_table(layout, _nominal_vector(robot, layout), report_full, se)
 
 
 def _report(
@@ -364,26 +360,6 @@ def _report(
         "sidecar": str(sidecar_of(out)),
     }
     return result
-
-
-def _nominal_vector(robot: Any, layout: Any) -> np.ndarray:
-    n = robot.n_cables
-    parts = {
-        "anchor_m": np.asarray(robot.anchors_m).reshape(-1),
-        "winch_scale": np.zeros(n),
-        "winch_homing_m": np.zeros(n),
-        "winch_curve": np.zeros(n),
-        "ea_rel": [float(np.asarray(robot.cable_ea_n))],
-        "attach_offset_m": np.asarray(robot.attach_offset_m),
-        "pulley_radius_m": [float(np.asarray(robot.pulley_radius_m))],
-        "weight_n_per_m": [float(np.asarray(robot.cable_weight_n_per_m))],
-        "frame": np.zeros(6),
-        **plat.platform_nominal_parts(robot),
-    }
-    if "station_frame" in layout.shapes:  # rotation, translation 0, scale 1
-        s = layout.shapes["station_frame"][0]
-        parts["station_frame"] = np.tile([0.0, 0, 0, 0, 0, 0, 1.0], s)
-    return np.concatenate([np.asarray(parts[g], np.float64) for g in layout.shapes])
 
 
 def _header(rows: Any, phys: Any) -> list[str]:

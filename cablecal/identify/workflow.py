@@ -28,6 +28,7 @@ from cablecal.errors import ConfigError, InputError
 from cablecal.identify.orientation import orientation_rows, pose_programs, stack_pose
 from cablecal.identify.params import (
     LOWER_BOUNDED,
+    RIG_GROUPS,
     Layout,
     deviations_of,
     make_layout,
@@ -35,6 +36,7 @@ from cablecal.identify.params import (
     parse_priors,
 )
 from cablecal.identify.platform import gauge_full, platform_fixes, refuse_platform_groups
+from cablecal.identify.rigphysics import rig_layout
 from cablecal.identify.rows import Rows, load_rows
 from cablecal.identify.solve import FitResult, solve
 from cablecal.identify.stations import (
@@ -179,14 +181,14 @@ def fit_rows(
         return both_fn(z)[1]
 
     groups = np.asarray(layout.groups)[idx]
-    nom_value = {
+    nom_value = {  # the compliances' nominal is 0
         "pulley_radius_m": float(np.asarray(robot.pulley_radius_m)),
         "weight_n_per_m": float(np.asarray(robot.cable_weight_n_per_m)),
     }
     start = layout.start
     lower = np.array(
         [
-            -(nom_value[g] + b) / s if g in LOWER_BOUNDED else -np.inf
+            -(nom_value.get(g, 0.0) + b) / s if g in LOWER_BOUNDED else -np.inf
             for g, s, b in zip(groups, layout.scale[idx], start[idx], strict=True)
         ]
     )
@@ -304,6 +306,7 @@ def setup(
     station_frame: str = "auto",
     frames: str = "per-file",
     init: Physics | None = None,
+    extra: tuple[str, ...] = (),
 ) -> tuple[Robot, Rows, dict[str, Layout], StationStart | None, list[str]]:
     """Load the nominal robot and the rows (a seeded subset of ``samples`` rows when given);
     the rows' stations (:func:`cablecal.identify.stations.row_stations`, kept in
@@ -312,7 +315,7 @@ def setup(
     With ``init`` (an identified physics) the nominal robot is its robot, the measured points
     are mapped into the robot frame by its frame (each row by its station's), and the layout
     starts from its deviations (the priors of the free groups centred on them); ``config`` is
-    not read.
+    not read. ``extra``: the rig groups to identify too (an init's own: held unless freed).
 
     Returns:
       ``(robot, rows, layouts, start, warnings)``: ``layouts`` maps "" (one frame) or the
@@ -347,8 +350,11 @@ def setup(
     rows, notes = orientation_rows(robot, rows, start is not None, init)
     warnings += notes
     prior, on_platform = parse_priors(priors), robot.platform is not None
+    if init is not None:  # an init's own rig groups (no others)
+        extra = tuple(g for g in RIG_GROUPS if g in init.deviations)
     if start is None:
-        layouts = {"": make_layout(robot.n_cables, fixed, prior, platform=on_platform)}
+        lay = make_layout(robot.n_cables, fixed, prior, platform=on_platform, extra=extra)
+        layouts = {"": lay}
         if init is not None:
             lay = layouts[""]
             base = np.concatenate(
@@ -366,9 +372,13 @@ def setup(
                 k == "similarity",
                 start.default,
                 platform=on_platform,
+                extra=extra,
             )  # fmt: skip
             for k in kinds
         }
+    for k, lay in layouts.items():  # the drum's nominal start; winches that cross no layer
+        layouts[k], notes = rig_layout(robot, rows.lengths_m, lay)
+    warnings += notes
     n_free = max(lay.n_free for lay in layouts.values())
     need = math.ceil((n_free + 1) / 3) + 1
     if len(rows) < need:

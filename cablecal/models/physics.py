@@ -38,6 +38,7 @@ from cablecal.models.frames import (
 )
 from cablecal.models.physics_values import (
     COMMAND_ROWS,
+    RIG_GROUPS,
     WEIGHT_FLOOR_N_PER_M,
     Nominal,
     damped_newton,
@@ -56,6 +57,7 @@ from cablecal.models.regions import Regions
 from cablecal.models.sidecar import read_sidecar, sidecar_of
 from cablecal.sim.catenary_oracle import equilibrium, equilibrium_rest_jacobian
 from cablecal.sim.config import load_robot, robot_from_dict
+from cablecal.sim.rig import effective_ea_n, rig_deviations
 from cablecal.sim.robot import Robot, command_lengths
 
 __all__ = [
@@ -133,6 +135,7 @@ class Physics:
         }
         if robot.platform is not None:  # the true platform's offsets
             dev |= platform_deviations(robot.platform)
+        dev |= rig_deviations(robot)
         return cls(robot, dev, np.eye(3), np.zeros(3))
 
     def to_dict(self) -> dict[str, Any]:
@@ -204,7 +207,7 @@ def reached(
             x0,
             tv["anchors_m"],
             L,
-            tv["ea_n"],
+            _cable_ea(tv, L),
             tv["weight_n_per_m"],
             m,
             tv["pulley_radius_m"],
@@ -214,10 +217,23 @@ def reached(
     return jax.vmap(one)(start, rest, payload_kg) - tv["attach_offset_m"]
 
 
+def _cable_ea(tv: dict[str, jax.Array], rest_m: jax.Array) -> jax.Array:
+    """() or (n,) the cables' EA (N); with mount compliance the EA of each cable and its mount
+    in series (:func:`cablecal.sim.rig.effective_ea_n`)."""
+    if "compliance_m_per_n" not in tv:
+        return tv["ea_n"]
+    return effective_ea_n(rest_m, tv["ea_n"], tv["compliance_m_per_n"])
+
+
 def _reached_with_jacobian(robot, nom, dev, c, mm, iterations: int = 8):
     """One row of :func:`reached` for the command ``c`` (3,) with the nominal IK's lengths,
     and its (3, 3) derivative in ``c`` (the implicit one of the rest point, chained with the
-    IK's and the winches')."""
+    IK's and the winches'; with the rig groups, forward mode through the solver's own
+    implicit derivative)."""
+    if any(g in dev for g in RIG_GROUPS):
+        one = lambda cc: reached(nom, dev, cc[None], command_lengths(robot, cc[None]), mm[None])[0]  # noqa: E731
+        jac, x = jax.jacfwd(lambda cc: (one(cc),) * 2, has_aux=True)(c)
+        return x, jac
     tv = true_values(nom, dev)
     lengths = lambda cc: command_lengths(robot, cc[None])[0]  # noqa: E731
     dl_dc, length = jax.jacfwd(lambda cc: (lengths(cc),) * 2, has_aux=True)(c)

@@ -18,10 +18,11 @@ import numpy as np
 from flax import struct
 
 from cablecal.programs import stored_call
+from cablecal.sim.rig import layer_length_m
 from cablecal.sim.robot import Robot, command_lengths
 
 __all__ = ["Nominal", "WEIGHT_FLOOR_N_PER_M", "winch_reference_m", "paid_out_m", "true_values"]
-__all__ += ["NEWTON_TOL_M", "COMMAND_ROWS", "damped_newton", "in_blocks"]
+__all__ += ["RIG_GROUPS", "NEWTON_TOL_M", "COMMAND_ROWS", "damped_newton", "in_blocks"]
 
 
 @struct.dataclass
@@ -73,9 +74,13 @@ def winch_reference_m(robot: Robot) -> jax.Array:
 
 def paid_out_m(tv: dict[str, jax.Array], ref_m: jax.Array, lengths_m: jax.Array) -> jax.Array:
     """(..., n) rest lengths the true winches pay out for commanded ``lengths_m`` (m):
-    ``(1 + scale) * L + homing + curve * (L - ref)^2``."""
+    ``(1 + scale) * L + homing + curve * (L - ref)^2``, plus the drum layers' length
+    (:func:`cablecal.sim.rig.layer_length_m`) where ``tv`` has ``drum``."""
     d = lengths_m - ref_m
-    return (1.0 + tv["winch_scale"]) * lengths_m + tv["winch_homing_m"] + tv["winch_curve"] * d * d
+    out = (1.0 + tv["winch_scale"]) * lengths_m + tv["winch_homing_m"] + tv["winch_curve"] * d * d
+    if "drum" in tv:
+        return out + layer_length_m(lengths_m, *tv["drum"])
+    return out
 
 
 def _at_least(x: jax.Array, lo: float) -> jax.Array:
@@ -86,7 +91,10 @@ def _at_least(x: jax.Array, lo: float) -> jax.Array:
 
 def true_values(nom: Nominal, dev: dict[str, jax.Array]) -> dict[str, jax.Array]:
     """The true robot's values: anchors (n, 3), offset (3,), radius, ea, weight, and the
-    winches' scale, homing and curve."""
+    winches' scale, homing and curve; with the rig groups (:data:`RIG_GROUPS`) in ``dev`` also
+    ``compliance_m_per_n`` (n,) (each mount's plus the frame's, kept >= 0) and ``drum``
+    (``(changeover_m (n,), step (n,), layer_m, smooth_m)``, the nominal ``drum_geometry`` plus
+    the deviations)."""
     return {
         "anchors_m": jnp.asarray(nom.anchors_m) + dev["anchor_m"],
         "attach_offset_m": jnp.asarray(nom.attach_offset_m) + dev["attach_offset_m"],
@@ -98,7 +106,25 @@ def true_values(nom: Nominal, dev: dict[str, jax.Array]) -> dict[str, jax.Array]
         "winch_scale": dev["winch_scale"],
         "winch_homing_m": dev["winch_homing_m"],
         "winch_curve": dev["winch_curve"],
-    }
+    } | _rig_values(dev)
+
+
+RIG_GROUPS = ("compliance_m_per_n", "frame_compliance_m_per_n", "drum_changeover_m", "drum_step")
+"""The groups of a large rig's physics (:mod:`cablecal.sim.rig`), present in a deviation dict
+only where a config or an identification has them; ``drum_geometry`` (the nominal drum:
+change-overs (n), steps (n), layer length, smoothing width) comes with the drum's two."""
+
+
+def _rig_values(dev: dict[str, jax.Array]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    if "compliance_m_per_n" in dev or "frame_compliance_m_per_n" in dev:
+        c = dev.get("compliance_m_per_n", 0.0) + dev.get("frame_compliance_m_per_n", 0.0)
+        out["compliance_m_per_n"] = _at_least(jnp.asarray(c), 0.0)
+    if "drum_geometry" in dev:
+        g, n = dev["drum_geometry"], (dev["drum_geometry"].shape[0] - 2) // 2
+        change = g[:n] + dev.get("drum_changeover_m", 0.0)
+        out["drum"] = (change, g[n : 2 * n] + dev.get("drum_step", 0.0), g[2 * n], g[2 * n + 1])
+    return out
 
 
 NEWTON_TOL_M = 1e-10

@@ -40,6 +40,7 @@ __all__ = [
     "layer_length_m",
     "parse_drum",
     "compliance_of",
+    "rig_deviations",
 ]
 
 DRUM_CHANGEOVERS = 16
@@ -148,3 +149,18 @@ def compliance_of(errors: dict[str, Any], n: int, source: str) -> tuple[float, .
     if np.any(c < 0):
         raise ConfigError(f"{source}: key 'errors.anchor_compliance_m_per_n' must be >= 0")
     return tuple(float(x) for x in c + (shared or 0.0))
+
+
+def rig_deviations(robot: Any) -> dict[str, np.ndarray]:
+    """The rig groups of a robot config's true robot (its ``[errors]`` compliance and its
+    ``[drum]``) as deviations (:data:`cablecal.models.physics_values.RIG_GROUPS`); empty for a
+    rigid robot with single-layer drums."""
+    out: dict[str, np.ndarray] = {}
+    if robot.errors.compliance_m_per_n is not None:
+        out["compliance_m_per_n"] = np.asarray(robot.errors.compliance_m_per_n, np.float64)
+    if robot.drum is not None:
+        change, step, layer, smooth = robot.drum
+        n = len(change)
+        out |= {"drum_changeover_m": np.zeros(n), "drum_step": np.zeros(n)}
+        out["drum_geometry"] = np.array([*change, *step, layer, smooth], np.float64)
+    return out
