@@ -10,7 +10,7 @@ export PYTHONUNBUFFERED := 1
 # pytest-xdist processes of `make test` (each takes one test file at a time)
 TEST_WORKERS ?= 2
 
-.PHONY: install demo test test-fast test-slow bench ledger ledger-check lint clean
+.PHONY: install demo test test-fast test-slow test-profile bench ledger ledger-check lint clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -72,6 +72,14 @@ test-fast: $(STAMP)
 ## over 30 s in a full run, listed in benchmarks/RESULTS.md); run before a release
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q --durations=10 -m slow
+
+## test-profile: `make test` with every test's wall and CPU seconds and the XLA compilations it
+## caused recorded (tests/compile_profile.py), then summed by file, test and compiled function
+PROFILE ?= out/test-profile
+test-profile: $(STAMP)
+	rm -rf $(PROFILE)
+	CABLECAL_TEST_PROFILE=$(abspath $(PROFILE)) $(MAKE) test
+	$(BIN)/python benchmarks/test_profile.py $(PROFILE) --json $(PROFILE)/summary.json
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/simulate_bench.py --quick
