@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import subprocess
 import sys
 import time
@@ -36,11 +37,17 @@ import numpy as np
 CLI = [sys.executable, "-m", "cablecal.cli"]
 
 
+USER_S: dict[str, float] = {}
+"""User CPU seconds of each command's last run, by its first two words (the machine is shared:
+wall times are upper bounds)."""
+
+
 def run(args: list[str]) -> tuple[dict, float]:
-    t0 = time.perf_counter()
+    t0, u0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN).ru_utime
     res = subprocess.run([*CLI, *args, "--json"], capture_output=True, text=True)
     if res.returncode != 0:
         raise SystemExit(f"{' '.join(args)}: {res.stderr.strip()[-400:]}")
+    USER_S[" ".join(args[:2])] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_utime - u0
     return json.loads(res.stdout), time.perf_counter() - t0
 
 
@@ -143,6 +150,7 @@ def identify_part(robot, d, train, test, exact, common, timing_rows) -> dict:
         big = simulate(robot, timing_rows, 7, d, "big")
         idb, tsecs = run(["identify", str(big), *common, "--out", str(d / "id_big.toml")])
         res["identify_timing_rows"], res["identify_timing_s"] = timing_rows, tsecs
+        res["identify_timing_user_s"] = USER_S[f"identify {big}"]
         res |= {f"big_{k}": v for k, v in truth_errors(robot, idb["physics"]["deviations"]).items()}
         res |= {f"big_{k}": v for k, v in orientation_figures(idb).items()}
         evb, _ = run(["evaluate", str(d / "id_big.toml"), str(exact)])
@@ -157,6 +165,7 @@ def new_robot_part(robot, d, train, test, exact, common) -> dict:
     fit30, fsecs = run(["fit", str(train), "--samples", "30", "--physics", str(d / "id30.toml"),
                         "--out", str(d / "model30")])  # fmt: skip
     res["n30_identify_s"], res["n30_fit_s"] = secs30, fsecs
+    res["n30_fit_user_s"] = USER_S[f"fit {train}"]
     res["n30_chosen"] = fit30.get("strategy") or fit30.get("chosen")
     res["n30_rot_chosen"] = (fit30.get("orientation") or {}).get("strategy")
     for label, path in (("noisy", test), ("exact", exact)):

@@ -207,3 +207,58 @@ def test_export_and_verify_close_the_loop_on_the_orientation(cogiro, runner, tmp
     assert v["orientation_commanded"] and v["orientation_reference"] == "commanded"
     for m in ("table", "model"):  # the commanded exp(-w) R_cmd removes most of the error
         assert v[m]["mae_rot_mrad"] < 0.25 * v["uncompensated"]["mae_rot_mrad"]
+
+
+@pytest.mark.fast
+def test_the_orientation_prior_travels_in_model_json():
+    from cablecal.models.orientprior import OrientationPrior, is_orientation_prior
+    from cablecal.models.physics import Physics
+    from cablecal.models.prior import PhysicsPrior
+    from cablecal.sim.config import load_robot
+
+    prior = OrientationPrior(PhysicsPrior.identified(Physics.of_config(load_robot("cogiro"))))
+    d = json.loads(json.dumps(prior.to_dict()))
+    assert is_orientation_prior(d) and not is_orientation_prior(prior.prior.to_dict())
+    back = OrientationPrior.from_dict(d)
+    assert back.prior.use_frame and back.prior.physics.robot.platform is not None
+    dev = back.prior.physics.deviations
+    want = prior.prior.physics.deviations
+    assert all(np.array_equal(np.asarray(dev[k]), np.asarray(want[k])) for k in want)
+
+
+@pytest.mark.slow
+def test_fit_physics_puts_the_orientation_model_on_the_physics(cogiro, runner, tmp_path):
+    """identify + fit --physics from 30 rows: the orientation model stands on the physics'
+    orientation (model.json), loads, evaluates at or below the 60-row model from scratch, and
+    exports and verifies."""
+    from cablecal.models.modeldir import load_compensator
+    from cablecal.models.orientprior import OrientationPrior
+
+    d, _ = cogiro
+    train, robot = str(d / "train_20kg.csv"), str(tmp_path / "r.toml")
+    res = runner.invoke(app, ["identify", train, "--config", "cogiro", "--samples", "30",
+                              "--frame", "none", "--folds", "2", "--out", robot])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    m = str(tmp_path / "mp")
+    res = runner.invoke(app, ["fit", train, "--samples", "30", "--physics", robot, "--out", m,
+                              "--json"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    meta = json.loads((tmp_path / "mp" / "model.json").read_text())["orientation"]
+    assert meta["cv"]["prior_gate"] is not None
+    comp = load_compensator(m)
+    on_prior = meta.get("physics") is not None
+    assert isinstance(comp.rotation.prior, OrientationPrior) == on_prior
+    ev = {}
+    for name in ("m", "mp"):
+        res = runner.invoke(app, ["evaluate", str(d / name if name == "m" else m),
+                                  str(d / "test_20kg.csv"), "--json"])  # fmt: skip
+        assert res.exit_code == 0, res.output
+        ev[name] = json.loads(res.stdout)["model"]["mae_rot_mrad"]
+    assert ev["mp"] < 1.05 * ev["m"], ev
+    out = tmp_path / "t.csv"
+    res = runner.invoke(app, ["export", m, "--config", "cogiro", "--out", str(out), "--grid",
+                              "5,5,3"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["verify", str(out), "--config", "cogiro", "--payload", "20",
+                              "--model", m, "--samples", "8", "--json"])  # fmt: skip
+    assert res.exit_code == 0, res.output

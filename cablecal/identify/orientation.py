@@ -105,12 +105,12 @@ def _vee_residual(r_meas: jax.Array, r_pred: jax.Array) -> jax.Array:
 
 
 @partial(jax.jit, static_argnames=("n_cables",))
-def _pose_residual(z, base, idx, scale, n_cables, nom, rows, frame0, rot_rows):
-    """(N, 6): the position residual (m) and the scaled orientation residual (m)."""
+def _pose_residual(z, base, idx, scale, n_cables, nom, rows, frame0):
+    """(N, 6): the position residual (m) and the scaled orientation residual (m); ``rows``
+    the position residual's and the measured orientations (N, 3) and their scale ()."""
     full = base.at[idx].add(z * scale)
     dev = deviations_of(nom, n_cables, full)
-    target, measured, lengths, payload = rows
-    measured_rot, weight = rot_rows
+    target, measured, lengths, payload, measured_rot, weight = rows
     meas = to_robot_frame(dev["frame"], frame0[0], frame0[1], measured)
     tool, r_pred = reached_rotation(nom, dev, target, lengths, payload)
     r_frame = rotation_matrix(dev["frame"][:3]) @ frame0[0]
@@ -119,9 +119,9 @@ def _pose_residual(z, base, idx, scale, n_cables, nom, rows, frame0, rot_rows):
 
 
 @partial(jax.jit, static_argnames=("n_cables",))
-def _pose_residual_and_jacobian(z, base, idx, scale, n_cables, nom, rows, frame0, rot_rows):
+def _pose_residual_and_jacobian(z, base, idx, scale, n_cables, nom, rows, frame0):
     """:func:`_pose_residual` and its (6N, P) Jacobian from one forward-mode pass."""
-    args = (base, idx, scale, n_cables, nom, rows, frame0, rot_rows)
+    args = (base, idx, scale, n_cables, nom, rows, frame0)
     j, r = jax.jacfwd(lambda zz: (_pose_residual(zz, *args),) * 2, has_aux=True)(z)
     return r, j.reshape(-1, z.shape[0])
 
@@ -129,13 +129,13 @@ def _pose_residual_and_jacobian(z, base, idx, scale, n_cables, nom, rows, frame0
 def pose_programs(n_cables: int, rest: list, rows: Any) -> tuple[Any, str, tuple]:
     """``(both, key, rest)`` of the pose residual, as ``identify.workflow._programs`` gives
     them for positions (``rest``: its arguments, the padded rows at 4, the start frame at 5),
-    with the padded measured orientations and the scale appended."""
+    with the padded measured orientations and the scale added to the rows."""
     n_pad = int(rest[4][0].shape[0])
     rot = np.asarray(rows.measured_rot_rad, np.float64)
     rot = np.concatenate([rot, np.repeat(rot[:1], n_pad - len(rot), axis=0)])
     extra = (jnp.asarray(rot), jnp.asarray(float(rows.orientation_scale_m)))
     both = lambda zz, *a: _pose_residual_and_jacobian(zz, *a[:3], n_cables, *a[3:])  # noqa: E731
-    return both, f"pose/{n_cables}", (*rest, extra)
+    return both, f"pose/{n_cables}", (*rest[:4], (*rest[4], *extra), *rest[5:])
 
 
 def stack_pose(r: Any, j: Any, n_rows: int) -> tuple[np.ndarray, np.ndarray]:

@@ -17,6 +17,7 @@ from a payload-aware source stays payload-aware and needs the payload of the new
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import time
 from pathlib import Path
@@ -38,7 +39,12 @@ from cablecal.learn.fitchecks import (
 from cablecal.learn.gate import PriorGate
 from cablecal.learn.nearest import single_payload
 from cablecal.learn.options import FitOptions
-from cablecal.learn.orientfit import orientation_dataset, orientation_meta, orientation_options
+from cablecal.learn.orientfit import (
+    orientation_dataset,
+    orientation_meta,
+    orientation_options,
+    orientation_prior_on_rows,
+)
 from cablecal.learn.payload import distinct_payloads, extrapolation_kg
 from cablecal.learn.plan import FitResult, better_of, run_fit
 from cablecal.learn.prior import prior_on_rows
@@ -150,6 +156,7 @@ def train_model(
     progress: ProgressFn | None = None,
     also: tuple[str, ...] = (),
     source: Compensator | None = None,
+    prior_fn: Any = None,
     **option_values: Any,
 ) -> Trained:
     """Fit the compensator and the linear baseline on ``data``, in memory (see :func:`fit_model`).
@@ -158,6 +165,9 @@ def train_model(
       data, init, options, progress, option_values: as :func:`fit_model`.
       also: further candidates to fit on all rows (by label), see ``FitResult.others``.
       source: the model directory ``init`` already loaded (read from ``init`` when None).
+      prior_fn: the prior of ``options.physics`` on the rows, as
+        :func:`cablecal.learn.prior.prior_on_rows` (its default; the orientation fit's:
+        :func:`cablecal.learn.orientfit.orientation_prior_on_rows`).
 
     Raises:
       InputError: bad options or source model.  NumericalError: the fit diverged.
@@ -184,7 +194,9 @@ def train_model(
     o = dataclasses.replace(o, payload_aware=aware)
     kg = row_payloads_of(data, rows, src, init) if aware else None
     x_in = model_inputs(x_m, kg) if aware else x_m
-    on_rows = None if o.physics is None else prior_on_rows(o.physics, data, rows, kg, e_m)
+    on_rows = None
+    if o.physics is not None:
+        on_rows = (prior_fn or prior_on_rows)(o.physics, data, rows, kg, e_m)
     prior_kw = on_rows.run_fit_kwargs() if on_rows is not None else {}
     result = run_fit(x_in, e_m, src=src, options=o, progress=progress, also=also, **prior_kw)
     read_at = nearest_payload(src, kg, asked_aware)
@@ -304,8 +316,14 @@ def train_orientation(
         return None
     src = load_compensator(init).rotation if init is not None else None
     o = orientation_options(options or FitOptions(), src is not None)
+    on_rows = functools.partial(orientation_prior_on_rows, original=data)
     t = train_model(
-        rot_data, init=None if src is None else init, options=o, progress=progress, source=src
+        rot_data,
+        init=None if src is None else init,
+        options=o,
+        progress=progress,
+        source=src,
+        prior_fn=on_rows,
     )
     comp = t.compensator()
     x = rot_data.measured_m[t.rows]

@@ -104,7 +104,11 @@ def prior_cv_mae_mm(prior: PhysicsPrior, data_sha256: str | None) -> float | Non
 
 
 def held_out_residuals(
-    prior: PhysicsPrior, data_sha256: str | None, target_m: np.ndarray, measured_m: np.ndarray
+    prior: PhysicsPrior,
+    data_sha256: str | None,
+    target_m: np.ndarray,
+    measured_m: np.ndarray,
+    key_name: str = "residual_m",
 ) -> np.ndarray | None:
     """(N, 3) what the physics leaves on each row when the row was held out of its fit (m).
 
@@ -116,6 +120,8 @@ def held_out_residuals(
     Args:
       prior: the physics prior.  data_sha256: the training file's hash.
       target_m, measured_m: (N, 3) the training rows, as in the file (m).
+      key_name: the table's column: ``residual_m`` (positions, m) or ``rotation_residual_rad``
+        (orientations, rad: :mod:`cablecal.identify.orientation`).
 
     Returns:
       The residuals, or None when the physics was not identified on this file or kept none.
@@ -124,7 +130,7 @@ def held_out_residuals(
     if not data_sha256 or data_sha256 not in (ident.get("data_sha256") or []):
         return None
     table = (read_sidecar(prior.path) or {}).get("cv_residuals")
-    if not table:
+    if not table or key_name not in table:
         return None
     key = lambda t, m: tuple(np.round(np.concatenate([t, m]), 9))  # noqa: E731
     known = {
@@ -132,7 +138,7 @@ def held_out_residuals(
         for t, m, r in zip(
             np.asarray(table["target_m"]),
             np.asarray(table["measured_m"]),
-            np.asarray(table["residual_m"]),
+            np.asarray(table[key_name]),
             strict=True,
         )
     }

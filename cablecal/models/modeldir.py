@@ -41,6 +41,7 @@ from cablecal.models.inputs import inputs_of
 from cablecal.models.kernel import KernelField
 from cablecal.models.linear import LinearBaseline
 from cablecal.models.mlp import ModelConfig, graphdef_of, n_post
+from cablecal.models.orientprior import OrientationPrior, is_orientation_prior
 from cablecal.models.prior import PhysicsPrior
 from cablecal.models.protocol import ErrorModel, command_m
 from cablecal.models.scaler import Scaler
@@ -307,7 +308,10 @@ def _compensator(meta: dict[str, Any], mj: Any, wf: Path, units: str) -> Compens
     prior = None
     if meta.get("physics"):
         try:
-            prior = PhysicsPrior.from_dict(meta["physics"])
+            if is_orientation_prior(meta["physics"]):  # an orientation model's physics
+                prior = OrientationPrior.from_dict(meta["physics"])
+            else:
+                prior = PhysicsPrior.from_dict(meta["physics"])
         except Exception as exc:  # noqa: BLE001  (any malformed entry: one message)
             raise InputError(f"{mj}: bad 'physics' entry: {exc}") from None
     kernel, share = None, 0.0

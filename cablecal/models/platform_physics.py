@@ -59,6 +59,7 @@ __all__ = [
     "reached_pose",
     "reached_rotation",
     "platform_commands_for",
+    "platform_orientation_for",
 ]
 
 PLATFORM_GROUPS = ("attachment_m", "com_m", "tool_m")
@@ -314,6 +315,48 @@ def platform_commands_for(
         return in_blocks(
             f"platform_commands_for/{iterations}",
             _inverter(iterations),
+            (robot, PlatformNominal.of(robot), dev),
+            np.asarray(reached_m, np.float64).reshape(-1, 3),
+            np.asarray(payload_kg, np.float64).reshape(-1),
+        )
+
+
+@partial(jax.jit, static_argnames=("iterations",))
+def _orient(robot, nom, dev, p, m, iterations):
+    """(N, 3) the rest orientation (rotation vector) at the commands that reach ``p``."""
+    c = _invert(robot, nom, dev, p, m, iterations)
+    tv = true_values(nom, dev)
+
+    def one(cc: jax.Array, mm: jax.Array) -> jax.Array:
+        rest = paid_out_m(tv, nom.winch_reference_m, command_lengths(robot, cc[None])[0])
+        return log_rotation(_row_pose(nom, tv, dev, cc, rest, mm, 8)[1])
+
+    return jax.vmap(one)(c, m)
+
+
+@functools.cache
+def _orienter(iterations: int) -> Callable[..., jax.Array]:
+    return lambda r, n, d, pp, mm: _orient(r, n, d, pp, mm, iterations)
+
+
+def platform_orientation_for(
+    physics, reached_m: np.ndarray, payload_kg: np.ndarray, *, iterations: int = 8
+) -> np.ndarray:
+    """(N, 3) the orientation (rotation vector, rad, robot frame) a platform physics rests at
+    when commanded to reach ``reached_m``: :func:`platform_commands_for`'s commands, then the
+    rest pose they give (float64, in blocks).
+
+    Args:
+      physics: a :class:`cablecal.models.physics.Physics` whose robot has a platform.
+      reached_m: (N, 3) tool points to reach, robot frame (m).
+      payload_kg: (N,) payloads (kg).
+    """
+    with jax.enable_x64(True):
+        robot = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), physics.robot)
+        dev = {k: jnp.asarray(v, jnp.float64) for k, v in physics.deviations.items()}
+        return in_blocks(
+            f"platform_orientation_for/{iterations}",
+            _orienter(iterations),
             (robot, PlatformNominal.of(robot), dev),
             np.asarray(reached_m, np.float64).reshape(-1, 3),
             np.asarray(payload_kg, np.float64).reshape(-1),
