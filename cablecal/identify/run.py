@@ -102,6 +102,10 @@ def identify_robot(
 ) -> dict[str, Any]:
     """Identify a robot's physical parameters from (target, measured) datasets.
 
+    Long because it is the one place that runs the options in their order: the rig groups or
+    ``free="auto"`` (each a loop of these identifications), the init, the setup, the solves
+    (frame kinds, regions), the report and the writes.
+
     Args:
       data: dataset CSVs (several payloads identify one robot jointly).
       config: the nominal robot config (TOML or built-in name; None: ``default``); priors are
@@ -163,12 +167,8 @@ def identify_robot(
     if out.suffix.lower() != ".toml":
         raise InputError(f"{out} must end in .toml (the sidecar is {out.name}.json)", param="out")
     check_options(loss, frame, folds, max_iterations, station_frame, frames)
-    if groups:  # the rig groups, named or chosen by the CV; each then with ``extra`` set
-        rig = dict(config=config, priors=priors, loss=loss, frame=frame, folds=folds, seed=seed)
-        rig |= dict(max_iterations=max_iterations, samples=samples, init=init, free=free)
-        rig |= dict(station_frame=station_frame, frames=frames, regions=regions)
-        each = functools.partial(identify_robot, data, progress=progress, **rig)
-        return identify_groups(each, groups, out=out, folds=folds, fix=tuple(fix))
+    if groups:  # the rig groups (named, or chosen by the CV), each identified with ``extra``
+        return identify_groups(_each(data, locals()), groups, out=out, folds=folds, fix=fix)
     if free_is_auto(free):
         bound = dict(config=config, fix=fix, priors=priors, loss=loss, frame=frame, folds=folds)
         bound |= dict(seed=seed, max_iterations=max_iterations, samples=samples, init=init)
@@ -176,9 +176,7 @@ def identify_robot(
         each = functools.partial(identify_robot, data, progress=progress, **bound)
         return choose_free(each, out=out, folds=folds, init=init)
     mode = parse_regions(regions)
-    if extra and (init is not None or mode is not None):
-        raise InputError("rig groups are identified from a config, one frame", param="groups")
-    init_phys, fix, frame = _init_options(init, free, config, fix, frame, mode)
+    init_phys, fix, frame = _init_options(init, free, config, fix, frame, mode, extra)
     robot, rows, layouts, start, warnings = setup(
         "default" if config is None else config,
         data,
@@ -280,9 +278,19 @@ def _solve_all(robot, rows, layouts, start, frame, how, regions, progress) -> tu
     return rows, start, layouts, runs, kind, note, split
 
 
-def _init_options(init, free, config, fix, frame, mode) -> tuple[Any, tuple[str, ...], str]:
+def _each(data: Any, args: dict[str, Any]) -> Any:
+    """:func:`identify_robot` on ``data`` with the options of ``args`` (its locals) bound but
+    ``out``, ``fix``, ``groups`` and ``extra``."""
+    keep = {k: v for k, v in args.items() if k not in ("data", "out", "fix", "groups", "extra")}
+    return functools.partial(identify_robot, data, **keep)
+
+
+def _init_options(init, free, config, fix, frame, mode, extra=()) -> tuple:
     """``(init physics or None, groups to hold, frame)``: with ``init`` every group but the
-    ``free`` ones (and the user's ``fix``) is held, and the frame is fitted only when freed."""
+    ``free`` ones (and the user's ``fix``) is held, and the frame is fitted only when freed;
+    the rig groups ``extra`` only from a config, one frame."""
+    if extra and (init is not None or mode is not None):
+        raise InputError("rig groups are identified from a config, one frame", param="groups")
     if init is None:
         if free:
             raise InputError("needs an identified robot to start from (init)", param="free")
