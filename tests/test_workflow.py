@@ -129,6 +129,20 @@ def test_closed_loop_reach_is_a_small_fraction_of_uncompensated(pipeline):
     assert abs(vr["table"]["mae_mm"] - vr["model"]["mae_mm"]) < 0.5
 
 
+def test_closed_loop_on_reached_targets_measures_what_evaluate_does(pipeline):
+    d = pipeline["dir"]
+    args = ["verify", str(d / "table.csv"), "--payload", "33", "--model", str(d / "m33")]
+    vr = _ok([*args, "--samples", "100", "--seed", "3", "--targets", "reached"])
+    assert vr["targets"] == "reached" and vr["commands_drawn"] == 125
+    assert "targets" not in pipeline["verify"]  # the default (box) JSON as before
+    assert vr["unsettled"] == 0 and 60 <= vr["n"] <= 100
+    assert set(vr["model"]) == set(pipeline["verify"]["model"])
+    # the rests of commands in the box, as the test rows: the noise-free closed loop lands
+    # within the model's evaluate figure (whose test rows carry the tracker's noise)
+    assert vr["model"]["mae_mm"] < 1.1 * pipeline["eval"]["model"]["mae_mm"]
+    assert vr["table"]["mae_mm"] < 0.1 * vr["uncompensated"]["mae_mm"]
+
+
 def test_summary_of_results(pipeline, tmp_path):
     files = []
     for key in ("eval", "verify"):

@@ -213,10 +213,20 @@ def verify_cmd(
     samples: Annotated[int, typer.Option("--samples", help="Random targets.")] = 500,
     seed: SeedOpt = 0,
     as_json: JsonOpt = False,
+    targets: Annotated[
+        str,
+        typer.Option(
+            "--targets",
+            help="box: uniform in the table's box; reached: where the robot rests for "
+            "uniform commands there (the measured points evaluate scores).",
+        ),
+    ] = "box",
 ) -> None:
     """Closed loop in simulation: drive the robot with the table's commands, report reach.
 
     A 4-D table (export --payloads) is interpolated at --payload, grid payload or not.
+    --targets reached draws the targets as a simulated dataset's measured points (comparable
+    with evaluate on such a dataset); box (the default) uniformly in the box.
 
     Example: cablecal verify table.csv --config configs/default.toml --payload 33
     --model models/m33
@@ -232,6 +242,7 @@ def verify_cmd(
             samples=samples,
             seed=seed,
             progress=progress,
+            targets=targets,
         )
     if result["unsettled"]:
         warn(f"{result['unsettled']} worlds unsettled")

@@ -1,12 +1,19 @@
 """``cablecal verify``: closed-loop check of an exported table in simulation.
 
-Random targets inside the table's box (and the workspace) are turned into commands by trilinear
+Targets inside the table's box (and the workspace) are turned into commands by trilinear
 interpolation of the table, the simulated robot (the same MJX simulator as ``simulate``, same
 config and payload) is driven with them, and the *reached* error ``target - reached`` is reported
 beside the uncompensated reach (command = target) and, with a model directory, the linear
 baseline's and the model's own (non-interpolated) commands. Reached positions are the true
 settled positions (no tracker noise): this is the accuracy the shop floor sees. A 4-D table
 (payload axis) is interpolated at the simulated payload, which need not be a grid payload.
+
+Targets (``targets``): ``box`` draws them uniformly in the box; ``reached`` draws commands
+uniformly in the box and takes the points where the simulated robot came to rest for them (those
+inside the box), the distribution of a simulated dataset's measured points, where ``evaluate``
+scores a model (the model learned ``e(p)`` at such points: targets near the box's faces that the
+robot never reached from a command inside the box are an extrapolation, on a platform that
+lands up to 0.2 m from its command a large part of the box).
 
 On a platform robot every method also reports the reached orientation's error
 (:func:`cablecal.metrics.rotation_metrics`, mrad). Where the robot commands its orientation (a
@@ -36,9 +43,16 @@ from cablecal.models.orientation import CORRECTION_COLUMNS, compose_rotvecs, res
 from cablecal.progress import ProgressFn
 from cablecal.sim.config import load_robot
 from cablecal.sim.platform_reach import posed_reach
+from cablecal.sim.robot import Robot
 from cablecal.sim.settle import reach
 
-__all__ = ["verify_table"]
+__all__ = ["TARGET_MODES", "closed_loop", "reached_targets", "verify_table"]
+
+TARGET_MODES = ("box", "reached")
+"""How ``verify`` draws its targets: uniform in the box, or where uniform commands came to rest."""
+
+REACHED_DRAW = 1.25
+"""Commands drawn per wanted target in ``reached`` mode (those resting outside the box drop)."""
 
 
 def verify_table(
@@ -50,6 +64,7 @@ def verify_table(
     samples: int = 500,
     seed: int = 0,
     progress: ProgressFn | None = None,
+    targets: str = "box",
 ) -> dict[str, Any]:
     """Drive the simulated robot with a table's commands and measure where it lands.
 
@@ -61,6 +76,8 @@ def verify_table(
       samples: random targets (>= 1).
       seed: seed of the targets and of the simulation.
       progress: ``progress(done, total, info)``.
+      targets: ``box`` (uniform in the table's box and the workspace) or ``reached`` (where
+        the robot rests for uniform commands there, :func:`reached_targets`).
 
     Returns:
       ``{"n", "payload_kg", "table_path", "uncompensated", "table", ["linear", "model"],
@@ -68,12 +85,15 @@ def verify_table(
       (``uncompensated``, ``table``, ``linear``, ``model``) holds
       :func:`cablecal.metrics.error_metrics`; on a platform robot also
       :func:`cablecal.metrics.rotation_metrics`'s keys (mrad), with ``orientation_commanded``
-      and ``orientation_reference`` (``commanded`` or ``predicted``).
+      and ``orientation_reference`` (``commanded`` or ``predicted``). ``reached`` targets add
+      ``targets`` and ``commands_drawn`` (the uniform commands whose rests gave the targets).
     """
     if samples < 1:
         raise InputError(f"must be >= 1, got {samples}", param="samples")
     if payload_kg <= 0:
         raise InputError(f"must be > 0 kg, got {payload_kg}", param="payload_kg")
+    if targets not in TARGET_MODES:
+        raise InputError(f"unknown {targets!r}; use one of {TARGET_MODES}", param="targets")
     table = read_table(table_path)
     robot = load_robot(config)
     lo = np.maximum(table.lo_m, np.asarray(robot.workspace_lo_m))
@@ -81,7 +101,66 @@ def verify_table(
     if np.any(lo >= hi):
         raise InputError(f"{table_path}: the table's box does not overlap {config}'s workspace")
     rng = np.random.default_rng(seed)
-    targets = rng.uniform(lo, hi, size=(samples, 3))
+    extra: dict[str, Any] = {}
+    if targets == "box":
+        points = rng.uniform(lo, hi, size=(samples, 3))
+    else:
+        points, drawn = reached_targets(robot, lo, hi, samples, payload_kg, rng=rng, seed=seed)
+        extra = {"targets": targets, "commands_drawn": drawn}
+    comp = None if model_dir is None else load_compensator(model_dir).at_payload(payload_kg)
+    out = closed_loop(robot, table, comp, points, payload_kg, seed=seed, progress=progress)
+    out = {**out, "table_path": str(table_path), **extra}
+    return {k: out[k] for k in _order(out)}
+
+
+def _order(out: dict[str, Any]) -> list[str]:
+    """The result's keys in the order of before (``targets`` keys last)."""
+    head = ["n", "payload_kg", "table_path", "unsettled", "table_payloads_kg", "warnings"]
+    return head + [k for k in out if k not in head]
+
+
+def reached_targets(
+    robot: Robot,
+    lo_m: np.ndarray,
+    hi_m: np.ndarray,
+    samples: int,
+    payload_kg: float,
+    *,
+    rng: np.random.Generator,
+    seed: int,
+) -> tuple[np.ndarray, int]:
+    """Targets distributed as a simulated dataset's measured points: ``REACHED_DRAW * samples``
+    commands uniform in the box, the noise-free rests of the settled ones, the first
+    ``samples`` of those inside the box.
+
+    Returns:
+      ``(targets (M, 3) m with M <= samples, commands drawn)``.
+    """
+    drawn = int(np.ceil(REACHED_DRAW * samples))
+    commands = rng.uniform(lo_m, hi_m, size=(drawn, 3))
+    res = reach(robot, commands, float(payload_kg), seed=seed, noise=False, randomize_worlds=False)
+    rest = np.asarray(res.measured_m, np.float64)
+    inside = np.asarray(res.settled, bool) & np.all((rest >= lo_m) & (rest <= hi_m), axis=1)
+    points = rest[inside][:samples]
+    if not len(points):
+        raise NumericalError("no command came to rest inside the table's box")
+    return points, drawn
+
+
+def closed_loop(
+    robot: Robot,
+    table: Any,
+    comp: Any,
+    targets: np.ndarray,
+    payload_kg: float,
+    *,
+    seed: int = 0,
+    progress: ProgressFn | None = None,
+) -> dict[str, Any]:
+    """Every method's commands for ``targets`` (M, 3) sent to the simulated robot (noise
+    free, the config's true robot), and the reached errors: :func:`verify_table`'s result
+    without ``table_path``. ``comp``: a loaded compensator at ``payload_kg`` or None."""
+    samples = len(targets)
     four = table.payloads_kg is not None
     commands = {
         "uncompensated": targets,
@@ -93,9 +172,7 @@ def verify_table(
             f"payload {payload_kg:g} kg lies outside the table's payloads "
             f"{table.payloads_kg[0]:g}-{table.payloads_kg[-1]:g} kg (clamped)"
         )
-    comp = None
-    if model_dir is not None:
-        comp = load_compensator(model_dir).at_payload(payload_kg)
+    if comp is not None:
         commands["linear"] = np.asarray(comp.linear_command_m(targets))
         commands["model"] = np.asarray(comp.command_m(targets))
     names = list(commands)
@@ -135,7 +212,6 @@ def verify_table(
     out: dict[str, Any] = {
         "n": int(ok.sum()),
         "payload_kg": float(payload_kg),
-        "table_path": str(table_path),
         "unsettled": int((~ok).sum()),
         "table_payloads_kg": None if not four else [float(v) for v in table.payloads_kg],
         "warnings": warnings,
