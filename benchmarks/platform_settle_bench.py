@@ -8,13 +8,23 @@ best of ``--repeats`` runs, the settled count and the steps. The accuracy column
 worlds (``platform_oracle_reach``, no noise): the largest tool-point gap (um) and orientation gap
 (urad) over the settled worlds. Prints a table and writes JSON.
 
+``--plans`` runs each platform robot under several predictors side by side: ``eigen`` (the
+eigen-lifted schedule at every batch size, the program of before the fast one), ``fast``
+(:func:`cablecal.sim.platform_predict.fast_plan` from ``FAST_FROM`` worlds, the default) or
+``S/L/P/PS`` (a :class:`~cablecal.sim.platform_predict.PredictorPlan`: Newton steps, their
+line-search points, how many of the last steps polish, their line-search points). ``--prep``
+also times the chunk with a budget of 0 MJX steps (world draws, IK, predictor, damping:
+everything but the steps).
+
   python benchmarks/platform_settle_bench.py --quick                       # CPU, small
   python benchmarks/platform_settle_bench.py --out benchmarks/out/platform_settle_gpu.json
+  python benchmarks/platform_settle_bench.py --batches 262144 --plans eigen,fast --prep
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -24,14 +34,27 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from cablecal.sim import platform_predict, platform_reach, statics
 from cablecal.sim import settle as sim
-from cablecal.sim import statics
 from cablecal.sim.config import load_robot
 from cablecal.sim.platform_reach import platform_chunk_fn, platform_oracle_reach
 from cablecal.sim.sampling import sample_targets
 
 ROOT = Path(__file__).resolve().parents[1]
 PAYLOAD_KG = 17.0
+
+
+def use_plan(spec: str) -> None:
+    """Select the platform predictor (see the module's doc) for the programs built next."""
+    platform_reach._CACHE.clear()
+    platform_predict.FAST_FROM = _FAST_FROM if spec != "eigen" else 1 << 40
+    plans = dict(_FAST_PLANS)
+    if spec not in ("eigen", "fast"):
+        plans = dict.fromkeys(plans, platform_predict.PredictorPlan(*map(int, spec.split("/"))))
+    platform_predict.FAST_PLANS = plans
+
+
+_FAST_FROM, _FAST_PLANS = platform_predict.FAST_FROM, dict(platform_predict.FAST_PLANS)
 
 
 def _best(fn, repeats: int) -> tuple[float, tuple]:
@@ -65,7 +88,7 @@ def _gaps(robot, command, measured, rot_rad, settled, seed: int) -> dict:
     }
 
 
-def bench(robot, batch: int, repeats: int, check: int, seed: int = 0) -> dict:
+def bench(robot, batch: int, repeats: int, check: int, seed: int = 0, prep: bool = False) -> dict:
     """One batch of one robot: compile, run, settled/s, steps, accuracy of the first worlds."""
     cmd = sample_targets(robot.workspace_lo_m, robot.workspace_hi_m, batch, "uniform", seed=0)
     key = statics.payload_key(seed, PAYLOAD_KG)
@@ -77,6 +100,10 @@ def bench(robot, batch: int, repeats: int, check: int, seed: int = 0) -> dict:
         jax.block_until_ready(fn(*args))
         compile_s = time.perf_counter() - t0
         run_s, (measured, rot, ok, steps) = _best(lambda: fn(*args), repeats)
+        if prep:
+            fn0 = platform_chunk_fn(robot, noise=False, randomize_worlds=True, max_steps=0)
+            jax.block_until_ready(fn0(*args))
+            prep_s = _best(lambda: fn0(*args), repeats)[0]
     else:
         fn = sim.batch_fn(robot, batch, noise=False, randomize_worlds=True, max_steps=None)
         program = fn.lower(*args).compile()
@@ -94,6 +121,8 @@ def bench(robot, batch: int, repeats: int, check: int, seed: int = 0) -> dict:
         "mean_steps": float(steps.mean()),
         "max_steps": int(steps.max()),
     }
+    if robot.platform is not None and prep:
+        row["prep_s"] = prep_s
     if rot is not None and check > 0:
         n = min(check, batch)
         row["vs_oracle"] = _gaps(
@@ -112,6 +141,8 @@ def main() -> None:
     ap.add_argument("--robots", default="platform4,cogiro,default")
     ap.add_argument("--batches", default=None, help="comma-separated batch sizes")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--plans", default="fast", help="platform predictors, e.g. eigen,fast,12/2/4/6")
+    ap.add_argument("--prep", action="store_true", help="also time a budget of 0 MJX steps")
     ap.add_argument("--check", type=int, default=4096, help="worlds checked against the oracle")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "platform_settle.json"))
     a = ap.parse_args()
@@ -121,25 +152,10 @@ def main() -> None:
     dev = jax.devices()
     print(f"devices: {len(dev)} x {dev[0].device_kind} ({dev[0].platform}); jax {jax.__version__}")
     print(
-        f"{'robot':>10} {'batch':>8} {'settled/s':>12} {'compile s':>9} {'run s':>8} "
-        f"{'steps mean/max':>15} {'settled':>15} {'max um':>8} {'max urad':>9}",
+        f"{'robot':>10} {'plan':>10} {'batch':>8} {'settled/s':>12} {'compile s':>9} {'run s':>8} "
+        f"{'steps mean/max':>15} {'settled':>15} {'max um':>8} {'max urad':>9} {'prep s':>7}",
         flush=True,
     )
-    rows = []
-    for name in a.robots.split(","):
-        robot = load_robot(name)
-        for b in batches:
-            r = bench(robot, b, a.repeats, check)
-            r["robot"] = name
-            rows.append(r)
-            acc = r.get("vs_oracle", {})
-            print(
-                f"{name:>10} {b:>8} {r['settled_per_s'] / 1e6:10.3f} M {r['compile_s']:9.1f} "
-                f"{r['run_s']:8.3f} {r['mean_steps']:8.1f} / {r['max_steps']:<5} "
-                f"{r['settled']:>7}/{b:<7} {acc.get('max_um', float('nan')):8.2f} "
-                f"{acc.get('max_urad', float('nan')):9.2f}",
-                flush=True,
-            )
     meta = {
         "device": dev[0].device_kind,
         "platform": dev[0].platform,
@@ -147,11 +163,31 @@ def main() -> None:
         "host": platform.node(),
         "cpus": os.cpu_count(),
         "payload_kg": PAYLOAD_KG,
+        "fast_plans": {k: dataclasses.asdict(v) for k, v in _FAST_PLANS.items()},
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"meta": meta, "results": rows}, indent=2) + "\n")
+    rows: list[dict] = []
+    for name in a.robots.split(","):
+        robot = load_robot(name)
+        for plan in a.plans.split(",") if robot.platform is not None else ["-"]:
+            if plan != "-":
+                use_plan(plan)
+            for b in batches:
+                r = bench(robot, b, a.repeats, check, prep=a.prep)
+                r["robot"], r["plan"] = name, plan
+                rows.append(r)
+                acc, prep_s = r.get("vs_oracle", {}), r.get("prep_s", float("nan"))
+                print(
+                    f"{name:>10} {plan:>10} {b:>8} {r['settled_per_s'] / 1e6:10.3f} M "
+                    f"{r['compile_s']:9.1f} {r['run_s']:8.3f} "
+                    f"{r['mean_steps']:8.1f} / {r['max_steps']:<5} "
+                    f"{r['settled']:>7}/{b:<7} {acc.get('max_um', float('nan')):8.2f} "
+                    f"{acc.get('max_urad', float('nan')):9.2f} {prep_s:7.3f}",
+                    flush=True,
+                )
+                out.write_text(json.dumps({"meta": meta, "results": rows}, indent=2) + "\n")
     print(f"wrote {out}")
 
 

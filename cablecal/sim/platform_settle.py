@@ -7,7 +7,7 @@ to its attachment site, a dead-band spring (``stiffness=k``, ``springlength="0 L
 ``k = EA / L`` of the whole rest length L and the free span's rest length ``L - arc``. Euler
 integrator; contacts and constraints disabled, so MJX runs no solver.
 
-:func:`platform_worlds` runs a float32 static predictor (Newton steps of the 6-DOF energy),
+:func:`platform_worlds` runs a float32 static predictor (:mod:`cablecal.sim.platform_predict`),
 freezes the pulley exits there and writes the per-world fields into a batched MJX model; the
 free joint starts at rest at the predicted pose (``qpos``: the body frame's origin, then its
 quaternion wxyz; the inertial ``pos`` is the centre of mass in the body frame; linear ``qvel``
@@ -30,14 +30,11 @@ import numpy as np
 from flax import struct
 
 from cablecal.rotation import matrix_to_quaternion, quaternion_to_matrix
+from cablecal.sim import platform_predict
 from cablecal.sim.oracle import GRAVITY_M_PER_S2
 from cablecal.sim.platform import Platform, mass_properties
-from cablecal.sim.platform_oracle import (
-    PlatformStatics,
-    newton_step,
-    platform_statics,
-    stiffness,
-)
+from cablecal.sim.platform_oracle import platform_statics, stiffness
+from cablecal.sim.platform_predict import PREDICTOR_ITERATIONS, predict_pose
 from cablecal.sim.platform_rounds import ROUNDS_FROM, StragglerRounds
 from cablecal.sim.robot import Robot, pulley_geometry
 from cablecal.sim.worlds import import_mjx
@@ -53,9 +50,6 @@ PLATFORM_FIELDS += ("body_ipos", "body_inertia", "body_iquat", "dof_damping")
 ZETA = 0.7
 """Damping ratio of every mode: 0.7 settled both built-in platforms closest to the oracle at the
 default speed tolerance (0.5-1.5 tried, ``docs/DESIGN.md``)."""
-PREDICTOR_ITERATIONS = 16
-"""Newton steps of the float32 predictor: 8 left some worlds 0.2-0.3 mm / 0.6 mrad from rest
-(512 worlds), 16 within 3 um / 10 urad, and the settle then needs 10-60 steps, not 260."""
 STIFFNESS_FLOOR = 1e-3
 """Floor of each dof's stiffness, relative to the largest of its kind (translation, rotation)."""
 
@@ -154,21 +148,6 @@ def combined_inertia(platform: Platform, payload_kg: jax.Array) -> jax.Array:
     return total + shift(jnp.asarray(payload_kg), jnp.asarray(platform.payload_com_m) - com)
 
 
-def predict_pose(
-    statics: PlatformStatics, r0_m: jax.Array, rot0: jax.Array, iterations: int, pulley: bool
-) -> tuple[jax.Array, jax.Array]:
-    """(B, 3), (B, 3, 3): ``iterations`` Newton steps of the 6-DOF energy from ``(r0, rot0)``
-    per world (``statics`` batched over B); float32 in, float32 out: the settle's start."""
-
-    def one(s: PlatformStatics, r: jax.Array, rot: jax.Array) -> tuple[jax.Array, jax.Array]:
-        def step(_: int, pose: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
-            return newton_step(pose[0], pose[1], s, line_search=6, pulley=pulley)
-
-        return jax.lax.fori_loop(0, iterations, step, (r, rot))
-
-    return jax.vmap(one)(statics, r0_m, rot0)
-
-
 def frozen_spans(
     anchors_m: jax.Array, rest_m: jax.Array, points_m: jax.Array, radius_m: float
 ) -> tuple[jax.Array, jax.Array]:
@@ -245,7 +224,9 @@ def platform_worlds(
       r0_m, rot0: (B, 3), (B, 3, 3) the predictor's start pose (e.g. the commanded one).
       radius_m: pulley radius (m); 0: point anchors.
       inertia_kg_m2: (3, 3) or (B, 3, 3) inertia about the centre of mass, platform axes.
-      predictor_iterations: Newton steps of the predictor (:data:`PREDICTOR_ITERATIONS`).
+      predictor_iterations: Newton steps of the predictor (:data:`PREDICTOR_ITERATIONS`) in
+        chunks under :data:`cablecal.sim.platform_predict.FAST_FROM` worlds (larger ones run
+        :func:`cablecal.sim.platform_predict.predict_pose_fast`).
       zeta: damping ratio of every mode (:func:`mode_damping`).
       recentre: put each world's origin at its predicted platform origin (the anchors move;
         gravity is uniform), so float32 ``qpos`` holds millimetres, not metres.
@@ -266,7 +247,11 @@ def platform_worlds(
     )
     r0 = jnp.broadcast_to(jnp.asarray(r0_m, f32), (b, 3))
     rot0 = jnp.broadcast_to(jnp.asarray(rot0, f32), (b, 3, 3))
-    r, rot = predict_pose(statics, r0, rot0, predictor_iterations, pulley)
+    fast = b >= platform_predict.FAST_FROM  # GPU-sized chunks; the CPU's keep their program
+    if fast:
+        r, rot = platform_predict.predict_pose_fast(statics, r0, rot0, pulley)
+    else:
+        r, rot = predict_pose(statics, r0, rot0, predictor_iterations, pulley)
     points = r[:, None, :] + jnp.einsum("bij,nj->bni", rot, att)
     start, free = frozen_spans(anchors, rest, points, radius_m)
     k = jax.vmap(lambda rr, q, s: stiffness(rr, q, s, pulley=pulley)[1])(r, rot, statics)
@@ -274,7 +259,10 @@ def platform_worlds(
         k, rot, mass, com, inertia
     )
     origin = r if recentre else jnp.zeros_like(r)
-    moments, iquat = jax.vmap(_principal)(inertia)
+    if fast and np.ndim(inertia_kg_m2) == 2:  # one inertia for the chunk: one eigh
+        moments, iquat = (jnp.broadcast_to(v, (b, *v.shape)) for v in _principal(inertia[0]))
+    else:
+        moments, iquat = jax.vmap(_principal)(inertia)
 
     def per_body(field: Any, value: jax.Array) -> jax.Array:
         full = jnp.broadcast_to(jnp.asarray(field, f32), (b, *np.shape(field)))

@@ -1,0 +1,187 @@
+"""The float32 static predictor of the platform settle: Newton steps of the 6-DOF energy.
+
+The settle (:func:`cablecal.sim.platform_settle.platform_worlds`) starts every world at this
+predictor's pose. Two schedules, chosen by the batch size (a static shape):
+
+- **eigen** (batches under :data:`FAST_FROM` worlds, the CPU's chunks of up to 2,048): the
+  oracle's own step (:func:`cablecal.sim.platform_oracle.newton_step`: a forward-mode 6x6
+  stiffness, a batched ``eigh`` whose eigenvalues are lifted to their absolute value, a
+  6-point line search), :data:`PREDICTOR_ITERATIONS` times. CPU results depend on it to the
+  byte.
+- **fast** (batches from :data:`FAST_FROM` worlds, the GPU's): :func:`fast_plan`'s Newton
+  steps whose 6x6 solve is an unrolled, Jacobi-scaled LDL^T with each pivot lifted to its
+  absolute value (at least a ridge: the step descends where the stiffness is not positive
+  definite, as the eigen-lift's) - plain elementwise arithmetic, no batched LAPACK call (the
+  GPU's batched ``eigh`` was half the predictor's time) - and, for a platform on 6 or more
+  cables, a 2-point line search in place of 6.
+
+The rest pose is the same stable minimum either way (the settle's MJX steps finish it); what
+changes is how close the start is and so how many MJX steps the settle then runs. Chord steps
+(the last factorisation reused, one generalised force a step) reach the same float32 floor on
+the CPU but a noisier one: on the GPU the settle then ran 26-29 MJX steps, not 10.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from cablecal.rotation import exp_rotvec
+from cablecal.sim.platform_oracle import (
+    MAX_STEP_M,
+    MAX_STEP_RAD,
+    PlatformStatics,
+    generalized_force,
+    newton_step,
+    stiffness,
+)
+
+__all__ = ["PREDICTOR_ITERATIONS", "FAST_FROM", "PredictorPlan", "FAST_PLANS", "fast_plan"]
+__all__ += ["ldl_factor", "ldl_solve", "predict_pose", "predict_pose_fast"]
+
+PREDICTOR_ITERATIONS = 16
+"""Newton steps of the eigen schedule: 8 left some worlds 0.2-0.3 mm / 0.6 mrad from rest
+(512 worlds), 16 within 3 um / 10 urad, and the settle then needs 10-60 steps, not 260."""
+FAST_FROM = 4096
+"""Batches of at least this many worlds use the fast schedule (the straggler rounds' bound,
+:data:`cablecal.sim.platform_rounds.ROUNDS_FROM`)."""
+PIVOT_FLOOR = 1e-6
+"""Least pivot of the Jacobi-scaled LDL^T (its diagonal is 1): the eigen-lift's ridge."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PredictorPlan:
+    """The fast schedule: ``steps`` LDL^T Newton steps, each with a line search of
+    ``line_search`` points (1, 1/2, ...), the last ``polish`` of them with ``polish_search``
+    points (the smallest step, 2^(1 - points), is the fallback where none descends: a longer
+    search damps float32 rounding at rest)."""
+
+    steps: int = 16
+    line_search: int = 2
+    polish: int = 0
+    polish_search: int = 6
+
+
+FAST_PLANS = {
+    "taut": PredictorPlan(steps=16, line_search=2),
+    "underactuated": PredictorPlan(steps=16, line_search=6),
+}
+"""The schedules of batches from :data:`FAST_FROM` worlds (:func:`fast_plan`;
+``benchmarks/RESULTS.md``, "The platform settle on one GPU")."""
+
+
+def fast_plan(n_cables: int) -> PredictorPlan:
+    """The fast schedule of a platform on ``n_cables``: ``taut`` from 6 cables (a stiffness
+    positive definite near rest: Newton converges in a few steps), ``underactuated`` below
+    (rotations held by gravity, far softer than the cables, from tilts of up to 0.7 rad)."""
+    return FAST_PLANS["taut" if n_cables >= 6 else "underactuated"]
+
+
+def ldl_factor(k: jax.Array, floor: float = PIVOT_FLOOR) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``(scale (n,), L (n, n) unit lower, pivots (n,))`` of the symmetric ``k`` (n, n):
+    ``S k S = L diag(pivots) L^T`` with ``S = diag(scale)``, ``scale = 1 / sqrt(|k_ii|)``, each
+    pivot lifted to ``max(|pivot|, floor)`` (so the factors are positive definite, and equal to
+    ``S k S``'s where that is positive definite with pivots above ``floor``). Unrolled: n is 6."""
+    n = k.shape[-1]
+    scale = 1.0 / jnp.sqrt(jnp.maximum(jnp.abs(jnp.diag(k)), 1e-30))
+    a = k * scale[:, None] * scale[None, :]
+    low = [[jnp.zeros((), k.dtype)] * n for _ in range(n)]
+    piv = []
+    for j in range(n):
+        dj = a[j, j] - sum((low[j][m] ** 2 * piv[m] for m in range(j)), jnp.zeros((), k.dtype))
+        dj = jnp.maximum(jnp.abs(dj), floor)
+        piv.append(dj)
+        for i in range(j + 1, n):
+            acc = sum((low[i][m] * low[j][m] * piv[m] for m in range(j)), jnp.zeros((), k.dtype))
+            low[i][j] = (a[i, j] - acc) / dj
+    eye = jnp.eye(n, dtype=k.dtype)
+    lower = jnp.stack([jnp.stack(row) for row in low]) + eye
+    return scale, lower, jnp.stack(piv)
+
+
+def ldl_solve(factors: tuple[jax.Array, jax.Array, jax.Array], q: jax.Array) -> jax.Array:
+    """``x`` with ``k x = q`` for the factors of :func:`ldl_factor` (unrolled substitutions)."""
+    scale, lower, piv = factors
+    n = q.shape[-1]
+    b = q * scale
+    y: list[jax.Array] = []
+    for i in range(n):
+        y.append(b[i] - sum((lower[i, m] * y[m] for m in range(i)), jnp.zeros((), q.dtype)))
+    z = [y[i] / piv[i] for i in range(n)]
+    x: list[jax.Array] = [jnp.zeros((), q.dtype)] * n
+    for i in reversed(range(n)):
+        x[i] = z[i] - sum((lower[m, i] * x[m] for m in range(i + 1, n)), jnp.zeros((), q.dtype))
+    return jnp.stack(x) * scale
+
+
+def _trust(d: jax.Array) -> jax.Array:
+    """``d`` shortened to the oracle's trust region (:data:`MAX_STEP_M`, :data:`MAX_STEP_RAD`)."""
+    scale = jnp.minimum(
+        1.0,
+        jnp.minimum(
+            MAX_STEP_M / (jnp.linalg.norm(d[:3]) + 1e-30),
+            MAX_STEP_RAD / (jnp.linalg.norm(d[3:]) + 1e-30),
+        ),
+    )
+    return d * scale
+
+
+def _line_step(r, rot, s: PlatformStatics, d: jax.Array, points: int, pulley: bool):
+    """The pose at the largest of 1, 1/2, ... (``points`` of them) whose directional derivative
+    of E along ``d`` is still <= 0 (the smallest if none; 1 untested where ``points`` is 1)."""
+    if points > 1:
+        ts = 0.5 ** jnp.arange(points, dtype=r.dtype)
+
+        def slope(t: jax.Array) -> jax.Array:  # dE/dt along the step = -Q . d
+            return -jnp.dot(generalized_force(r + t * d[:3], t * d[3:], rot, s, pulley=pulley), d)
+
+        ok = jax.vmap(slope)(ts) <= 0.0
+        d = d * jnp.where(jnp.any(ok), ts[jnp.argmax(ok)], ts[-1])
+    return r + d[:3], exp_rotvec(d[3:]) @ rot
+
+
+def _full_step(r: jax.Array, rot: jax.Array, s: PlatformStatics, line_search: int, pulley: bool):
+    """One LDL^T Newton step with its line search; returns ``(r, rot)``."""
+    q, k = stiffness(r, rot, s, pulley=pulley)
+    d = _trust(ldl_solve(ldl_factor(0.5 * (k + k.T)), q))
+    return _line_step(r, rot, s, d, line_search, pulley)
+
+
+def predict_pose(
+    statics: PlatformStatics, r0_m: jax.Array, rot0: jax.Array, iterations: int, pulley: bool
+) -> tuple[jax.Array, jax.Array]:
+    """(B, 3), (B, 3, 3): ``iterations`` eigen-lifted Newton steps of the 6-DOF energy from
+    ``(r0, rot0)`` per world (``statics`` batched over B); float32 in, float32 out."""
+
+    def one(s: PlatformStatics, r: jax.Array, rot: jax.Array) -> tuple[jax.Array, jax.Array]:
+        def step(_: int, pose: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
+            return newton_step(pose[0], pose[1], s, line_search=6, pulley=pulley)
+
+        return jax.lax.fori_loop(0, iterations, step, (r, rot))
+
+    return jax.vmap(one)(statics, r0_m, rot0)
+
+
+def predict_pose_fast(
+    statics: PlatformStatics,
+    r0_m: jax.Array,
+    rot0: jax.Array,
+    pulley: bool,
+    plan: PredictorPlan | None = None,
+) -> tuple[jax.Array, jax.Array]:
+    """(B, 3), (B, 3, 3): the fast schedule (``plan``, default :func:`fast_plan` of the
+    statics' cable count) from ``(r0, rot0)`` per world; float32 in, float32 out."""
+    p = fast_plan(statics.rest_m.shape[-1]) if plan is None else plan
+
+    def one(s: PlatformStatics, r: jax.Array, rot: jax.Array) -> tuple[jax.Array, jax.Array]:
+        def loop(count: int, points: int, pose: tuple) -> tuple:
+            step = lambda _, c: _full_step(c[0], c[1], s, points, pulley)  # noqa: E731
+            return jax.lax.fori_loop(0, count, step, pose)
+
+        polish = min(p.polish, p.steps)
+        pose = loop(p.steps - polish, p.line_search, (r, rot))
+        return loop(polish, p.polish_search, pose) if polish else pose
+
+    return jax.vmap(one)(statics, r0_m, rot0)
