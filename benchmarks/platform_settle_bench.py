@@ -11,8 +11,8 @@ worlds (``platform_oracle_reach``, no noise): the largest tool-point gap (um) an
 ``--plans`` runs each platform robot under several predictors side by side: ``eigen`` (the
 eigen-lifted schedule at every batch size, the program of before the fast one), ``fast``
 (:func:`cablecal.sim.platform_predict.fast_plan` from ``FAST_FROM`` worlds, the default) or
-``S/L/P/PS`` (a :class:`~cablecal.sim.platform_predict.PredictorPlan`: Newton steps, their
-line-search points, how many of the last steps polish, their line-search points). ``--prep``
+``S/L/T`` (a :class:`~cablecal.sim.platform_predict.PredictorPlan`: Newton steps, their
+line-search points, how many of the last steps run on the 1/8 of worlds moving most). ``--prep``
 also times the chunk with a budget of 0 MJX steps (world draws, IK, predictor, damping:
 everything but the steps).
 
@@ -141,7 +141,7 @@ def main() -> None:
     ap.add_argument("--robots", default="platform4,cogiro,default")
     ap.add_argument("--batches", default=None, help="comma-separated batch sizes")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--plans", default="fast", help="platform predictors, e.g. eigen,fast,12/2/4/6")
+    ap.add_argument("--plans", default="fast", help="platform predictors, e.g. eigen,fast,10/2/6")
     ap.add_argument("--prep", action="store_true", help="also time a budget of 0 MJX steps")
     ap.add_argument("--check", type=int, default=4096, help="worlds checked against the oracle")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "platform_settle.json"))

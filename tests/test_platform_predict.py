@@ -4,6 +4,8 @@ float64 oracle of the same worlds."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -58,15 +60,22 @@ def test_fast_schedule_lands_at_the_oracle_rest(name):
     plat = robot.platform.true()
     lo, hi = np.asarray(robot.workspace_lo_m), np.asarray(robot.workspace_hi_m)
     cmd = lo + (hi - lo) * np.random.default_rng(2).uniform(size=(8, 3))
-    c, world, rest, _ = oracle_worlds(robot, cmd, 17.0, payload_key(0, 17.0), True)
     radius = float(np.asarray(robot.pulley_radius_m))
-    mass, com = jax.vmap(lambda m: mass_properties(plat, m))(world.mass_kg)
-    att = jnp.asarray(plat.attachments_m, jnp.float32)
-    st = jax.vmap(lambda a, L, e, cc, m: platform_statics(a, L, e, att, cc, m, radius))(
-        world.anchors_m, rest, world.ea_n, jnp.asarray(com, jnp.float32), mass
-    )
-    r0, rot0 = commanded_pose(robot.platform, c)
+
+    @jax.jit
+    def worlds(cmd, key):  # the settle's world draws and the predictor's start
+        c, world, rest, _ = oracle_worlds(robot, cmd, 17.0, key, True)
+        mass, com = jax.vmap(lambda m: mass_properties(plat, m))(world.mass_kg)
+        att = jnp.asarray(plat.attachments_m, jnp.float32)
+        st = jax.vmap(lambda a, L, e, cc, m: platform_statics(a, L, e, att, cc, m, radius))(
+            world.anchors_m, rest, world.ea_n, com.astype(jnp.float32), mass
+        )
+        return st, *commanded_pose(robot.platform, c)
+
+    st, r0, rot0 = worlds(jnp.asarray(cmd, jnp.float32), payload_key(0, 17.0))
     plan = pp.fast_plan(robot.n_cables)
+    if plan.tail:  # the tail's 1/8 of 8 worlds would be one: half of them through the tail
+        plan = dataclasses.replace(plan, tail_fraction=0.5)
     r, rot = jax.jit(lambda s, a, b: pp.predict_pose_fast(s, a, b, radius > 0, plan))(st, r0, rot0)
     with jax.enable_x64(True):
         st64 = jax.tree_util.tree_map(lambda v: jnp.asarray(np.asarray(v, np.float64)), st)

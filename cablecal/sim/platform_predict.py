@@ -13,7 +13,8 @@ predictor's pose. Two schedules, chosen by the batch size (a static shape):
   absolute value (at least a ridge: the step descends where the stiffness is not positive
   definite, as the eigen-lift's) - plain elementwise arithmetic, no batched LAPACK call (the
   GPU's batched ``eigh`` was half the predictor's time) - and, for a platform on 6 or more
-  cables, a 2-point line search in place of 6.
+  cables, a 2-point line search in place of 6 and the last 6 steps only for the 1/8 of the
+  worlds whose 10th step moved them most.
 
 The rest pose is the same stable minimum either way (the settle's MJX steps finish it); what
 changes is how close the start is and so how many MJX steps the settle then runs. Chord steps
@@ -54,18 +55,18 @@ PIVOT_FLOOR = 1e-6
 @dataclasses.dataclass(frozen=True)
 class PredictorPlan:
     """The fast schedule: ``steps`` LDL^T Newton steps, each with a line search of
-    ``line_search`` points (1, 1/2, ...), the last ``polish`` of them with ``polish_search``
-    points (the smallest step, 2^(1 - points), is the fallback where none descends: a longer
-    search damps float32 rounding at rest)."""
+    ``line_search`` points (1, 1/2, ...; the smallest is the fallback where none descends); the
+    last ``tail`` of them only for the ``tail_fraction`` of the worlds whose previous step moved
+    them most (the others are at rest to float32 rounding by then)."""
 
     steps: int = 16
     line_search: int = 2
-    polish: int = 0
-    polish_search: int = 6
+    tail: int = 0
+    tail_fraction: float = 0.125
 
 
 FAST_PLANS = {
-    "taut": PredictorPlan(steps=16, line_search=2),
+    "taut": PredictorPlan(steps=16, line_search=2, tail=6),
     "underactuated": PredictorPlan(steps=16, line_search=6),
 }
 """The schedules of batches from :data:`FAST_FROM` worlds (:func:`fast_plan`;
@@ -175,13 +176,23 @@ def predict_pose_fast(
     statics' cable count) from ``(r0, rot0)`` per world; float32 in, float32 out."""
     p = fast_plan(statics.rest_m.shape[-1]) if plan is None else plan
 
-    def one(s: PlatformStatics, r: jax.Array, rot: jax.Array) -> tuple[jax.Array, jax.Array]:
-        def loop(count: int, points: int, pose: tuple) -> tuple:
-            step = lambda _, c: _full_step(c[0], c[1], s, points, pulley)  # noqa: E731
-            return jax.lax.fori_loop(0, count, step, pose)
+    def run(count: int, st: PlatformStatics, r: jax.Array, rot: jax.Array) -> tuple:
+        def one(s: PlatformStatics, r: jax.Array, rot: jax.Array) -> tuple:
+            def step(_: int, c: tuple) -> tuple:
+                r_new, rot_new = _full_step(c[0], c[1], s, p.line_search, pulley)
+                moved = jnp.linalg.norm(r_new - c[0]) + jnp.linalg.norm(rot_new - c[1])
+                return r_new, rot_new, moved
 
-        polish = min(p.polish, p.steps)
-        pose = loop(p.steps - polish, p.line_search, (r, rot))
-        return loop(polish, p.polish_search, pose) if polish else pose
+            return jax.lax.fori_loop(0, count, step, (r, rot, jnp.zeros((), r.dtype)))
 
-    return jax.vmap(one)(statics, r0_m, rot0)
+        return jax.vmap(one)(st, r, rot)
+
+    tail = min(p.tail, p.steps)
+    r, rot, moved = run(p.steps - tail, statics, r0_m, rot0)
+    cap = max(1, int(r.shape[0] * p.tail_fraction))
+    if tail == 0 or cap >= r.shape[0]:
+        return (r, rot) if tail == 0 else run(tail, statics, r, rot)[:2]
+    idx = jax.lax.top_k(moved, cap)[1]
+    sub = jax.tree_util.tree_map(lambda x: x[idx], statics)
+    r_t, rot_t, _ = run(tail, sub, r[idx], rot[idx])
+    return r.at[idx].set(r_t), rot.at[idx].set(rot_t)
