@@ -87,15 +87,17 @@ def orientation_figures(ident: dict) -> dict:
     }
 
 
-def truth_errors(robot_name: str, dev: dict) -> dict[str, float]:
-    """Largest errors (mm) of the identified anchors, attachment points and tool point."""
+def truth_errors(robot_name: str, dev: dict, rotation: bool = True) -> dict[str, float]:
+    """Largest errors (mm) of the identified anchors, attachment points and tool point (the
+    truth in the identification's gauge: ``rotation`` False where it fitted the orientation,
+    which leaves the attachment offsets' net rotation free)."""
     from cablecal.models.platform_physics import gauge_projector
     from cablecal.sim.config import load_robot
 
     robot = load_robot(robot_name)
     p = robot.platform
     raw = np.concatenate([np.asarray(p.errors.attachment_offset_m).ravel(), p.errors.tool_offset_m])
-    g = gauge_projector(np.asarray(p.attachments_m), np.asarray(p.tool_m)) @ raw
+    g = gauge_projector(np.asarray(p.attachments_m), np.asarray(p.tool_m), rotation) @ raw
     anchors = np.linalg.norm(np.asarray(dev["anchor_m"]) - robot.errors.anchor_offset_m, axis=1)
     att = np.linalg.norm(np.asarray(dev["attachment_m"]) - g[:-3].reshape(-1, 3), axis=1)
     return {
@@ -138,7 +140,7 @@ def identify_part(robot, d, train, test, exact, common, timing_rows) -> dict:
     res["identify_s"] = secs
     res["fit_physics_mm"] = ident["metrics"]["fit"]["physics"]["mae_mm"]
     res["cv_physics_mm"] = ident["metrics"]["cv"]["physics"]["mae_mm"]
-    res |= truth_errors(robot, ident["physics"]["deviations"])
+    res |= truth_errors(robot, ident["physics"]["deviations"], "orientation" not in ident)
     res |= orientation_figures(ident)
     ev, _ = run(["evaluate", str(d / "id.toml"), str(test)])
     res["test_raw_mm"] = ev["raw"]["mae_mm"]
@@ -151,7 +153,8 @@ def identify_part(robot, d, train, test, exact, common, timing_rows) -> dict:
         idb, tsecs = run(["identify", str(big), *common, "--out", str(d / "id_big.toml")])
         res["identify_timing_rows"], res["identify_timing_s"] = timing_rows, tsecs
         res["identify_timing_user_s"] = USER_S[f"identify {big}"]
-        res |= {f"big_{k}": v for k, v in truth_errors(robot, idb["physics"]["deviations"]).items()}
+        big_err = truth_errors(robot, idb["physics"]["deviations"], "orientation" not in idb)
+        res |= {f"big_{k}": v for k, v in big_err.items()}
         res |= {f"big_{k}": v for k, v in orientation_figures(idb).items()}
         evb, _ = run(["evaluate", str(d / "id_big.toml"), str(exact)])
         res["big_exact_physics_mm"] = evb["physics"]["mae_mm"]

@@ -262,3 +262,12 @@ def test_the_pose_residual_rows_and_their_scale():
     assert kept.measured_rot_rad is None and "stations" in notes[0]
     kept, notes = orientation_rows(load_robot("default"), rows, stations=False)
     assert kept.orientation_scale_m is None and "point mass" in notes[0]
+    # with the orientation measured only a translation of the platform points is a gauge
+    p = load_robot("cogiro").platform
+    b, t = np.asarray(p.attachments_m), np.asarray(p.tool_m)
+    turn = np.cross([0.0, 0.0, 1e-3], np.concatenate([b, t[None]]) - b.mean(axis=0)).ravel()
+    shift = np.tile([1e-3, -2e-3, 5e-4], len(b) + 1)
+    for rotation, kept_turn in ((True, 0.0), (False, 1.0)):
+        proj = gauge_projector(b, t, rotation)
+        assert np.abs(proj @ shift).max() < 1e-15
+        assert np.abs(proj @ turn - kept_turn * turn).max() < 1e-15

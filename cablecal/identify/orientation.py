@@ -37,7 +37,7 @@ from cablecal.identify.params import deviations_of
 from cablecal.metrics import rotation_metrics
 from cablecal.models.frames import rotation_matrix, to_robot_frame
 from cablecal.models.physics import nominal_of
-from cablecal.models.platform_physics import reached_rotation
+from cablecal.models.platform_physics import gauge_projector, reached_rotation
 from cablecal.rotation import exp_rotvec
 
 __all__ = [
@@ -91,7 +91,9 @@ def orientation_rows(robot: Any, rows: Any, stations: bool, init: Any = None) ->
         rot = matrix_to_rotvec(rm)
     note = (
         f"orientation: the measured orientation is fitted too (3 residuals a row, weighted as "
-        f"the position's: x {scale:.4g} m/rad, the reflectors' baseline)"
+        f"the position's: x {scale:.4g} m/rad, the reflectors' baseline); the reflectors fix "
+        "the platform frame's orientation, so the attachment offsets' net rotation is "
+        "estimated and only their net translation held"
     )
     return dataclasses.replace(rows, measured_rot_rad=rot, orientation_scale_m=scale), [note]
 
@@ -131,11 +133,14 @@ def pose_programs(n_cables: int, rest: list, rows: Any) -> tuple[Any, str, tuple
     them for positions (``rest``: its arguments, the padded rows at 4, the start frame at 5),
     with the padded measured orientations and the scale added to the rows."""
     n_pad = int(rest[4][0].shape[0])
+    nom = rest[3]
+    gauge = gauge_projector(np.asarray(nom.attachments_m), np.asarray(nom.tool_m), False)
+    nom = nom.replace(gauge=jnp.asarray(gauge))  # a translation of the platform points only
     rot = np.asarray(rows.measured_rot_rad, np.float64)
     rot = np.concatenate([rot, np.repeat(rot[:1], n_pad - len(rot), axis=0)])
     extra = (jnp.asarray(rot), jnp.asarray(float(rows.orientation_scale_m)))
     both = lambda zz, *a: _pose_residual_and_jacobian(zz, *a[:3], n_cables, *a[3:])  # noqa: E731
-    return both, f"pose/{n_cables}", (*rest[:4], (*rest[4], *extra), *rest[5:])
+    return both, f"pose/{n_cables}", (*rest[:3], nom, (*rest[4], *extra), *rest[5:])
 
 
 def stack_pose(r: Any, j: Any, n_rows: int) -> tuple[np.ndarray, np.ndarray]:

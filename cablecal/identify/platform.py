@@ -97,16 +97,18 @@ def platform_fixes(robot: Any, fixed: tuple[str, ...]) -> tuple[tuple[str, ...],
     return tuple(dict.fromkeys((*fixed, *held))), notes
 
 
-def gauge_full(robot: Any, layout: Layout, full: np.ndarray) -> np.ndarray:
+def gauge_full(robot: Any, layout: Layout, full: np.ndarray, rotation: bool = True) -> np.ndarray:
     """(P,) deviations with the attachment offsets' rigid motion projected out (the values the
-    residual used; unchanged for a point mass)."""
+    residual used; unchanged for a point mass); ``rotation=False``: their net translation only
+    (a fit of the measured orientation, :mod:`cablecal.identify.orientation`)."""
     if robot.platform is None or "attachment_m" not in layout.shapes:
         return full
     groups = np.asarray(layout.groups)
     at = np.flatnonzero((groups == "attachment_m") | (groups == "tool_m"))
     p = robot.platform
     out = np.asarray(full, np.float64).copy()
-    out[at] = gauge_projector(np.asarray(p.attachments_m), np.asarray(p.tool_m)) @ out[at]
+    proj = gauge_projector(np.asarray(p.attachments_m), np.asarray(p.tool_m), rotation)
+    out[at] = proj @ out[at]
     return out
 
 

@@ -207,7 +207,7 @@ def fit_rows(
     )
     full = start.copy()
     full[idx] += fit.z * layout.scale[idx]
-    full = gauge_full(robot, layout, full)  # the values the residual used (a platform's)
+    full = gauge_full(robot, layout, full, not pose)  # the values the residual used
     return fit, _physics(robot, _deviations(layout, full), frame0), full
 
 

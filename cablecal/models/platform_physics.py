@@ -138,7 +138,9 @@ def platform_deviations(platform: Platform) -> dict[str, np.ndarray]:
     }
 
 
-def gauge_projector(attachments_m: np.ndarray, tool_m: np.ndarray) -> np.ndarray:
+def gauge_projector(
+    attachments_m: np.ndarray, tool_m: np.ndarray, rotation: bool = True
+) -> np.ndarray:
     """(3n + 3, 3n + 3) the linear map of ``(attachment offsets (n, 3), tool offset (3,))``
     flattened that takes away the rigid motion ``v + w x b_i`` fitted (least squares) to the
     attachment offsets, from them and from the tool offset (``v + w x t``).
@@ -147,7 +149,12 @@ def gauge_projector(attachments_m: np.ndarray, tool_m: np.ndarray) -> np.ndarray
     mass) is the same body in another platform frame: the rest pose moves by its inverse and
     nothing measured changes. So the identification fixes the platform frame by the attachment
     points (their offsets carry no net translation or rotation) and estimates the tool point
-    relative to them (the centre of mass is free: it absorbs its part of the motion)."""
+    relative to them (the centre of mass is free: it absorbs its part of the motion).
+
+    ``rotation=False``: the net translation only. Where the platform's orientation is measured
+    (its reflectors fix the platform frame's orientation) a rotation of every platform point
+    turns the rest pose the other way and the measured orientation with it: no longer the same
+    measurements, so only a translation remains a gauge."""
     b = np.asarray(attachments_m, np.float64).reshape(-1, 3)
     n = len(b)
     pts = np.concatenate([b, np.asarray(tool_m, np.float64).reshape(1, 3)])
@@ -157,6 +164,8 @@ def gauge_projector(attachments_m: np.ndarray, tool_m: np.ndarray) -> np.ndarray
         return np.concatenate([np.eye(3), -hat], axis=1)
 
     a_all = np.concatenate([motion(p) for p in pts])  # (3n + 3, 6)
+    if not rotation:
+        a_all = a_all[:, :3]
     fit = np.linalg.pinv(a_all[: 3 * n])  # (6, 3n): the rigid motion of the attachments
     sel = np.concatenate([np.eye(3 * n), np.zeros((3 * n, 3))], axis=1)
     return np.eye(3 * n + 3) - a_all @ fit @ sel
