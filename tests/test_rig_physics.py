@@ -259,3 +259,28 @@ def test_identify_recovers_compliance_and_change_overs(tmp_path):
     assert np.abs(got / truth - 1).max() < 0.02
     change = np.array([est[f"drum_changeover_m[{i}]"] for i in range(4)])
     assert np.abs(change - DRUM["changeover_m"]).max() < 2e-3
+
+
+@pytest.mark.fast
+def test_a_compliance_whose_solve_fails_is_held_at_its_prior(tmp_path):
+    import json
+
+    from cablecal.errors import NumericalError
+    from cablecal.identify.rigphysics import identify_groups
+
+    calls = []
+
+    def each(*, extra, out, fix):
+        calls.append(fix)
+        if "compliance_m_per_n" not in fix:
+            raise NumericalError("the solve did not converge in 126 iterations")
+        out.with_name(out.name + ".json").write_text(json.dumps({"warnings": []}))
+        return {"parameters": [], "warnings": []}
+
+    rep = identify_groups(
+        each, ["compliance,drum_layers"], out=tmp_path / "r.toml", folds=5, fix=()
+    )
+    assert calls == [(), ("compliance_m_per_n",)]
+    assert rep["warnings"][0].startswith("compliance_m_per_n: the data do not determine it")
+    side = json.loads((tmp_path / "r.toml.json").read_text())
+    assert side["warnings"] == rep["warnings"]

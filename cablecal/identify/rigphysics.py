@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from cablecal.atomic import atomic_write_json, atomic_write_text
-from cablecal.errors import InputError
+from cablecal.errors import InputError, NumericalError
 from cablecal.identify.params import DRUM_LAYERS, RIG_GROUPS, Layout, parse_fix
 from cablecal.models.sidecar import sidecar_of
 from cablecal.sim.rig import rig_deviations
@@ -44,6 +44,7 @@ __all__ = [
 ]
 
 COMPLIANCE = ("compliance_m_per_n",)
+COMPLIANCES = ("compliance_m_per_n", "frame_compliance_m_per_n")
 GROUP_CANDIDATES: tuple[tuple[str, ...], ...] = (
     (),
     COMPLIANCE,
@@ -224,14 +225,20 @@ def identify_groups(
     parsed = parse_groups(groups)
 
     def named(extra: tuple[str, ...], path: Path) -> dict[str, Any]:
-        rep = each(extra=extra, out=path, fix=tuple(fix))
-        held = undetermined(rep["parameters"], tuple(g for g in extra if g not in fix))
+        try:
+            rep = each(extra=extra, out=path, fix=tuple(fix))
+            held = undetermined(rep["parameters"], tuple(g for g in extra if g not in fix))
+            why = f"each entry keeps more than {PRIOR_SHARE:.0%} of its prior variance"
+        except NumericalError as exc:  # the compliances are the groups EA can trade with
+            held = [g for g in extra if g in COMPLIANCES and g not in fix]
+            if not held:
+                raise
+            why = f"the solve with it free failed: {exc}"
         if not held:
             return rep
         rep = each(extra=extra, out=path, fix=(*fix, *held))
         notes = [
-            f"{g}: the data do not determine it (each entry keeps more than "
-            f"{PRIOR_SHARE:.0%} of its prior variance: one payload and too little tension "
+            f"{g}: the data do not determine it ({why}: one payload and too little tension "
             "variation, or too few rows); held at its prior"
             for g in held
         ]
