@@ -209,7 +209,6 @@ def test_export_and_verify_close_the_loop_on_the_orientation(cogiro, runner, tmp
         assert v[m]["mae_rot_mrad"] < 0.25 * v["uncompensated"]["mae_rot_mrad"]
 
 
-@pytest.mark.fast
 def test_the_orientation_prior_travels_in_model_json():
     from cablecal.models.orientprior import OrientationPrior, is_orientation_prior
     from cablecal.models.physics import Physics
