@@ -125,12 +125,16 @@ HEAVY_FIRST = (  # worker seconds by file, `make test` of 0d8fd8a on 2 cores (20
     "test_identify.py",  # 120
     "test_catenary.py",  # 113
     "test_regions.py",  # 109
+    "test_platform_sim.py",  # 65 (fresh clone of 05f6e93, 2026-12-25, profile CPU-s)
     "test_sim.py",  # 108
+    "test_platform_identify.py",  # 66 (05f6e93)
     "test_train.py",  # 58
+    "test_constrained.py",  # 37 (05f6e93, after its simulate test went to test-slow)
     "test_curve.py",  # 47
     "test_reliability.py",  # 46
     "test_report.py",  # 34
     "test_stations.py",  # 28
+    "test_platform.py",  # 43 (05f6e93)
     "test_trainloop.py",  # 24
     "test_workflow.py",  # 23
     "test_threads.py",  # 23

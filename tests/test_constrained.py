@@ -354,6 +354,7 @@ def _rest_tensions(robot, x, payload, tool, w):
     return ea[:, None] / rest * (length - rest)
 
 
+@pytest.mark.slow  # 52 s (its settle compiles): the platform simulate and tension tests stay
 def test_simulate_writes_an_ipanema_dataset(runner, tmp_path):
     import json
 

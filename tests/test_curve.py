@@ -27,6 +27,7 @@ def src(tmp_path_factory):
     return d
 
 
+@pytest.mark.slow  # 44 s of CPU in a full run; test_curve_cli_smoke runs the curve in make test
 def test_learning_curve_library(src):
     seen = []
     r = learning_curve(

@@ -158,6 +158,7 @@ def cogiro(tmp_path_factory):
     return d, json.loads(res.output)
 
 
+@pytest.mark.slow  # 79 s (a cogiro simulate and fit); RESULTS "Test suite" lists what stays
 def test_fit_and_evaluate_report_the_orientation(cogiro, runner):
     d, fit = cogiro
     assert (d / "m" / "orientation.msgpack").is_file()

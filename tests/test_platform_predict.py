@@ -47,7 +47,8 @@ def test_lifted_pivots_step_down_an_indefinite_energy():
             assert np.isfinite(d).all() and float(q @ d) > 0.0  # E falls along d
 
 
-@pytest.mark.parametrize("name", ["platform4", pytest.param("cogiro", marks=pytest.mark.slow)])
+@pytest.mark.slow  # 23 s (platform4), the GPU-sized path; the LDL^T unit tests stay in make test
+@pytest.mark.parametrize("name", ["platform4", "cogiro"])
 def test_fast_schedule_lands_at_the_oracle_rest(name):
     from cablecal.rotation import log_rotation
     from cablecal.sim.config import load_robot
