@@ -318,12 +318,20 @@ def platform_commands_for(
       reached_m: (N, 3) tool points to reach, robot frame (m).
       payload_kg: (N,) payloads (kg).
     """
+    return _in_float64_blocks(
+        f"platform_commands_for/{iterations}", _inverter(iterations), physics, reached_m, payload_kg
+    )
+
+
+def _in_float64_blocks(name, fn, physics, reached_m, payload_kg) -> np.ndarray:
+    """``fn(robot, nominal, deviations, p, m)`` of a platform physics in float64, over the rows
+    of ``reached_m`` / ``payload_kg`` in blocks (:func:`physics_values.in_blocks`)."""
     with jax.enable_x64(True):
         robot = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), physics.robot)
         dev = {k: jnp.asarray(v, jnp.float64) for k, v in physics.deviations.items()}
         return in_blocks(
-            f"platform_commands_for/{iterations}",
-            _inverter(iterations),
+            name,
+            fn,
             (robot, PlatformNominal.of(robot), dev),
             np.asarray(reached_m, np.float64).reshape(-1, 3),
             np.asarray(payload_kg, np.float64).reshape(-1),
@@ -360,13 +368,10 @@ def platform_orientation_for(
       reached_m: (N, 3) tool points to reach, robot frame (m).
       payload_kg: (N,) payloads (kg).
     """
-    with jax.enable_x64(True):
-        robot = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), physics.robot)
-        dev = {k: jnp.asarray(v, jnp.float64) for k, v in physics.deviations.items()}
-        return in_blocks(
-            f"platform_orientation_for/{iterations}",
-            _orienter(iterations),
-            (robot, PlatformNominal.of(robot), dev),
-            np.asarray(reached_m, np.float64).reshape(-1, 3),
-            np.asarray(payload_kg, np.float64).reshape(-1),
-        )
+    return _in_float64_blocks(
+        f"platform_orientation_for/{iterations}",
+        _orienter(iterations),
+        physics,
+        reached_m,
+        payload_kg,
+    )
