@@ -30,7 +30,7 @@ import numpy as np
 from cablecal.data.orientation import matrix_to_rotvec, rotvec_to_matrix
 from cablecal.errors import InputError
 from cablecal.models.platform_physics import platform_orientation_for
-from cablecal.models.prior import CHUNK, PhysicsPrior
+from cablecal.models.prior import PhysicsPrior
 
 __all__ = ["KIND", "OrientationPrior", "is_orientation_prior"]
 
@@ -63,23 +63,13 @@ class OrientationPrior:
         Raises:
           InputError: no payload (``param="payload_kg"``), or no finite orientation for a row.
         """
-        if payload_kg is None:
-            raise InputError("the physics prior needs the payload (kg)", param="payload_kg")
-        p = np.asarray(position_m, np.float64).reshape(-1, 3)
-        n = len(p)
-        if n == 0:
+        _, rotvec = self.prior.in_robot_frame_chunks(
+            platform_orientation_for, position_m, payload_kg, station
+        )
+        if len(rotvec) == 0:
             return np.zeros((0, 3))
-        kg = np.broadcast_to(np.asarray(payload_kg, np.float64), (n,))
-        q = self.prior.robot_frame_m(p, station)
-        size = -(-n // CHUNK) * CHUNK
-        qp = np.concatenate([q, np.repeat(q[-1:], size - n, axis=0)])
-        kp = np.concatenate([kg, np.repeat(kg[-1:], size - n)])
         physics = self.prior.physics
-        parts = [
-            platform_orientation_for(physics, qp[i : i + CHUNK], kp[i : i + CHUNK])
-            for i in range(0, size, CHUNK)
-        ]
-        rest = rotvec_to_matrix(np.concatenate(parts)[:n])
+        rest = rotvec_to_matrix(rotvec)
         if self.prior.use_frame:  # the rest orientation in the data's frame
             rest = np.asarray(physics.frame_rotation).T @ rest
         cmd = rotvec_to_matrix(np.asarray(physics.robot.platform.command_rotvec_rad, np.float64))

@@ -67,25 +67,36 @@ class PhysicsPrior:
         Raises:
           InputError: no payload (``param="payload_kg"``), or no finite command for a row.
         """
+        p, cmd = self.in_robot_frame_chunks(commands_for, position_m, payload_kg, station)
+        if not np.all(np.isfinite(cmd)):
+            raise InputError(f"{self.path}: the physics gives no finite command for some rows")
+        return cmd - p
+
+    def in_robot_frame_chunks(
+        self, fn: Any, position_m: np.ndarray, payload_kg: Any, station: Any = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(p, fn(physics, T p, kg))``: the (N, 3) positions (m) and ``fn``'s (N, 3) rows at
+        them in the robot frame, in chunks of :data:`CHUNK` rows (the last padded with its last
+        row), so every call runs one compiled program.
+
+        Raises:
+          InputError: no payload (``param="payload_kg"``).
+        """
         if payload_kg is None:
             raise InputError("the physics prior needs the payload (kg)", param="payload_kg")
         p = np.asarray(position_m, np.float64).reshape(-1, 3)
         n = len(p)
         if n == 0:
-            return np.zeros((0, 3))
+            return p, np.zeros((0, 3))
         kg = np.broadcast_to(np.asarray(payload_kg, np.float64), (n,))
         q = self.robot_frame_m(p, station)
         size = -(-n // CHUNK) * CHUNK
         qp = np.concatenate([q, np.repeat(q[-1:], size - n, axis=0)])
         kp = np.concatenate([kg, np.repeat(kg[-1:], size - n)])
         parts = [
-            commands_for(self.physics, qp[i : i + CHUNK], kp[i : i + CHUNK])
-            for i in range(0, size, CHUNK)
+            fn(self.physics, qp[i : i + CHUNK], kp[i : i + CHUNK]) for i in range(0, size, CHUNK)
         ]
-        cmd = np.concatenate(parts)[:n]
-        if not np.all(np.isfinite(cmd)):
-            raise InputError(f"{self.path}: the physics gives no finite command for some rows")
-        return cmd - p
+        return p, np.concatenate(parts)[:n]
 
     @classmethod
     def identified(cls, physics: Physics) -> PhysicsPrior:
