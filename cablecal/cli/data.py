@@ -55,6 +55,16 @@ def simulate_cmd(
     prefix: Annotated[
         str, typer.Option("--prefix", help="File-name prefix: PREFIX_5kg.csv (+ .json).")
     ] = "sim",
+    rot_spread_mrad: Annotated[
+        float,
+        typer.Option(
+            "--rot-spread-mrad",
+            help="Command each row at its own orientation, uniform in a ball of this radius "
+            "(mrad) about the platform's (seeded by --seed; written in the target_rx,_ry,_rz "
+            "columns). Only a platform that commands its orientation (6+ cables). 0: the "
+            "platform's own.",
+        ),
+    ] = 0.0,
     as_json: JsonOpt = False,
 ) -> None:
     """Simulate (target, measured) datasets per payload with MuJoCo MJX.
@@ -84,6 +94,7 @@ def simulate_cmd(
             grid=None if shape is None else (shape[0], shape[1], shape[2]),
             config_source=str(config),
             progress=progress,
+            rot_spread_mrad=rot_spread_mrad,
         )
     for w in result["warnings"]:
         warn(w)

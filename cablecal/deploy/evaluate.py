@@ -21,8 +21,11 @@ import numpy as np
 from cablecal.atomic import atomic_write_bytes
 from cablecal.data.dataset import Dataset, read_dataset
 from cablecal.data.payloads import payload_of
+from cablecal.data.posed import refuse_varied_orientations
 from cablecal.deploy.export import extrapolated
 from cablecal.errors import InputError
+from cablecal.identify.platform import posed_error_m
+from cablecal.identify.rows import posed_orientations
 from cablecal.learn.payload import distinct_payloads, payload_check
 from cablecal.metrics import error_metrics, rotation_metrics
 from cablecal.models.modeldir import load_compensator
@@ -124,6 +127,7 @@ def evaluate_model(
         return evaluate_robot(model_dir, data_path, plot=plot, payload_kg=payload_kg)
     comp = load_compensator(model_dir)
     data = read_dataset(data_path)
+    refuse_varied_orientations(data, "evaluate of a model directory")
     warnings = check_compatible(comp.meta, data)
     kg = payload_of(data, payload_kg) if comp.payload_aware or payload_kg is not None else None
     if comp.payload_aware and kg is None:
@@ -226,9 +230,10 @@ def evaluate_robot(
             param="payload_kg",
         )
     measured = prior.robot_frame_m(data.measured_m, data.station)
+    posed = posed_orientations(prior.physics.robot, data.target_rot_rad)  # each row's own
     res = {
         "raw": data.target_m - measured,
-        "physics": data.error_m - prior.error_m(data.measured_m, kg, data.station),
+        "physics": data.error_m - posed_error_m(prior, data.measured_m, kg, data.station, posed),
     }
     out: dict[str, Any] = {"n": len(data), "robot": str(robot_path), "data": str(data_path)}
     out.update({k: error_metrics(v) for k, v in res.items()})

@@ -112,9 +112,10 @@ def _pose_residual(z, base, idx, scale, n_cables, nom, rows, frame0):
     the position residual's and the measured orientations (N, 3) and their scale ()."""
     full = base.at[idx].add(z * scale)
     dev = deviations_of(nom, n_cables, full)
-    target, measured, lengths, payload, measured_rot, weight = rows
+    target, measured, lengths, payload, measured_rot, weight, *posed = rows
     meas = to_robot_frame(dev["frame"], frame0[0], frame0[1], measured)
-    tool, r_pred = reached_rotation(nom, dev, target, lengths, payload)
+    w0 = posed[0] if posed else None  # each row's commanded orientation, or the platform's
+    tool, r_pred = reached_rotation(nom, dev, target, lengths, payload, rotvec_rad=w0)
     r_frame = rotation_matrix(dev["frame"][:3]) @ frame0[0]
     r_meas = jnp.einsum("ij,njk->nik", r_frame, jax.vmap(exp_rotvec)(measured_rot))
     return jnp.concatenate([meas - tool, weight * _vee_residual(r_meas, r_pred)], axis=1)
@@ -131,16 +132,24 @@ def _pose_residual_and_jacobian(z, base, idx, scale, n_cables, nom, rows, frame0
 def pose_programs(n_cables: int, rest: list, rows: Any) -> tuple[Any, str, tuple]:
     """``(both, key, rest)`` of the pose residual, as ``identify.workflow._programs`` gives
     them for positions (``rest``: its arguments, the padded rows at 4, the start frame at 5),
-    with the padded measured orientations and the scale added to the rows."""
+    with the padded measured orientations and the scale added to the rows (and, for rows
+    commanded at orientations of their own, ``rows.posed_rot_rad``: each row's rest starts
+    there; another program)."""
     n_pad = int(rest[4][0].shape[0])
     nom = rest[3]
     gauge = gauge_projector(np.asarray(nom.attachments_m), np.asarray(nom.tool_m), False)
     nom = nom.replace(gauge=jnp.asarray(gauge))  # a translation of the platform points only
-    rot = np.asarray(rows.measured_rot_rad, np.float64)
-    rot = np.concatenate([rot, np.repeat(rot[:1], n_pad - len(rot), axis=0)])
-    extra = (jnp.asarray(rot), jnp.asarray(float(rows.orientation_scale_m)))
+
+    def padded(a: np.ndarray) -> jax.Array:
+        a = np.asarray(a, np.float64)
+        return jnp.asarray(np.concatenate([a, np.repeat(a[:1], n_pad - len(a), axis=0)]))
+
+    extra = (padded(rows.measured_rot_rad), jnp.asarray(float(rows.orientation_scale_m)))
+    key = f"pose/{n_cables}"
+    if rows.posed_rot_rad is not None:
+        extra, key = (*extra, padded(rows.posed_rot_rad)), f"{key}/posed"
     both = lambda zz, *a: _pose_residual_and_jacobian(zz, *a[:3], n_cables, *a[3:])  # noqa: E731
-    return both, f"pose/{n_cables}", (*rest[:3], nom, (*rest[4], *extra), *rest[5:])
+    return both, key, (*rest[:3], nom, (*rest[4], *extra), *rest[5:])
 
 
 def stack_pose(r: Any, j: Any, n_rows: int) -> tuple[np.ndarray, np.ndarray]:
@@ -154,13 +163,15 @@ def stack_pose(r: Any, j: Any, n_rows: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @jax.jit
-def _rotation_of(nom, dev, target, lengths, payload):
-    return reached_rotation(nom, dev, target, lengths, payload)[1]
+def _rotation_of(nom, dev, target, lengths, payload, rotvec=None):
+    return reached_rotation(nom, dev, target, lengths, payload, rotvec_rad=rotvec)[1]
 
 
 def orientation_residual_rad(physics: Any, rows: Any, sel: np.ndarray) -> np.ndarray:
     """(n, 3) ``log(R_F R_meas R_pred^T)`` (rad) on the rows ``sel``: the measured orientation
-    against the physics' rest orientation for the rows' commands (float64)."""
+    against the physics' rest orientation for the rows' commands (float64; each rest started
+    at its row's commanded orientation where the rows have their own, ``rows.posed_rot_rad``)."""
+    posed = () if rows.posed_rot_rad is None else (rows.posed_rot_rad[sel],)
     with jax.enable_x64(True):
         robot = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), physics.robot)
         dev = {k: jnp.asarray(v, jnp.float64) for k, v in physics.deviations.items()}
@@ -171,6 +182,7 @@ def orientation_residual_rad(physics: Any, rows: Any, sel: np.ndarray) -> np.nda
                 jnp.asarray(rows.target_m[sel]),
                 jnp.asarray(rows.lengths_m[sel]),
                 jnp.asarray(rows.payload_kg[sel]),
+                *(jnp.asarray(w) for w in posed),
             )
         )
     meas = np.asarray(physics.frame_rotation) @ rotvec_to_matrix(rows.measured_rot_rad[sel])

@@ -15,6 +15,12 @@ tool point). What the data cannot determine is held or projected out, and said i
   nominal anchors are points (radius 0: the straight-cable law, as the simulator's).
 
 The point mass has no platform group: naming one (``fix``, ``free``, ``priors``) is refused.
+
+Rows commanded at orientations of their own (``Rows.posed_rot_rad``): the command-space
+residual ``target - c(measured)`` inverts each row at its commanded orientation
+(:func:`posed_error_m`); the robot's own orientation would charge the physics with what the
+orientation changes (on ``cogiro`` at 100 mrad, 0.65 mm where the true robot's physics leaves the
+tracker noise's 0.10).
 """
 
 from __future__ import annotations
@@ -25,7 +31,11 @@ import numpy as np
 
 from cablecal.errors import InputError
 from cablecal.identify.params import Layout, parse_fix
-from cablecal.models.platform_physics import PLATFORM_GROUPS, gauge_projector
+from cablecal.models.platform_physics import (
+    PLATFORM_GROUPS,
+    gauge_projector,
+    platform_commands_for,
+)
 
 __all__ = [
     "platform_fixes",
@@ -33,6 +43,7 @@ __all__ = [
     "gauge_full",
     "platform_config",
     "platform_nominal_parts",
+    "posed_error_m",
 ]
 
 
@@ -136,3 +147,24 @@ def platform_nominal_parts(robot: Any) -> dict[str, np.ndarray]:
         "com_m": np.asarray(p.com_m, np.float64),
         "tool_m": np.asarray(p.tool_m, np.float64),
     }
+
+
+def posed_error_m(
+    prior: Any, measured_m: np.ndarray, payload_kg: np.ndarray, station: Any, rotvec_rad: Any
+) -> np.ndarray:
+    """(N, 3) ``c(T p) - p`` of a physics prior (:class:`cablecal.models.prior.PhysicsPrior`,
+    its ``error_m``) with each row's command ``c`` solved at the row's commanded orientation
+    ``rotvec_rad`` (N, 3) (rad; None: ``prior.error_m`` itself).
+
+    Raises:
+      InputError: no finite command for some row.
+    """
+    if rotvec_rad is None:
+        return prior.error_m(measured_m, payload_kg, station)
+    p = np.asarray(measured_m, np.float64).reshape(-1, 3)
+    kg = np.broadcast_to(np.asarray(payload_kg, np.float64), (len(p),))
+    q = prior.robot_frame_m(p, station)
+    cmd = platform_commands_for(prior.physics, q, kg, rotvec_rad=rotvec_rad)
+    if not np.all(np.isfinite(cmd)):
+        raise InputError(f"{prior.path}: the physics gives no finite command for some rows")
+    return cmd - p

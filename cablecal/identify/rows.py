@@ -4,7 +4,13 @@ Each row gives the commanded target (robot frame), the measured point (robot or 
 the sidecar says), its payload (the ``payload_kg`` column or the sidecar's ``payload_kg``) and the
 commanded cable lengths (the dataset's ``cable_1..n`` columns when present, else the nominal
 robot's IK of the target, :func:`cablecal.sim.robot.command_lengths`, as the controller
-computed them). Several files (e.g. one per payload) identify one robot jointly.
+computed them: at the row's commanded orientation where the file has ``target_rx,_ry,_rz``).
+Several files (e.g. one per payload) identify one robot jointly.
+
+Rows commanded at orientations of their own (a robot that commands its orientation, some row's
+``target_r*`` not the platform's own) carry them in ``posed_rot_rad``: the identify physics
+starts each row's rest there and inverts each row at it. Rows at the platform's own orientation
+(or without the columns) have none, and run the programs of before, to the bit.
 """
 
 from __future__ import annotations
@@ -46,6 +52,9 @@ class Rows:
         where every file has them, else None (the robot's own).
       orientation_scale_m: where the orientations enter the fit, the scale of their residual
         (m/rad, :mod:`cablecal.identify.orientation`), else None (positions only).
+      posed_rot_rad: (N, 3) each row's commanded orientation (rad) where the robot commands
+        its orientation and some row's is not the platform's own, else None
+        (:func:`posed_orientations`).
     """
 
     target_m: np.ndarray
@@ -59,6 +68,7 @@ class Rows:
     measured_rot_rad: np.ndarray | None = None
     target_rot_rad: np.ndarray | None = None
     orientation_scale_m: float | None = None
+    posed_rot_rad: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.target_m.shape[0])
@@ -86,6 +96,7 @@ class Rows:
             station=None if self.station is None else self.station[idx],
             measured_rot_rad=None if self.measured_rot_rad is None else self.measured_rot_rad[idx],
             target_rot_rad=None if self.target_rot_rad is None else self.target_rot_rad[idx],
+            posed_rot_rad=None if self.posed_rot_rad is None else self.posed_rot_rad[idx],
         )
 
 
@@ -112,7 +123,7 @@ def load_rows(paths: list[str | Path], robot: Robot) -> Rows:
     files: list[dict[str, Any]] = []
     frames = set()
     labels: list[np.ndarray | None] = []
-    rots: list[tuple[np.ndarray | None, np.ndarray | None]] = []
+    rots: list[tuple[np.ndarray | None, np.ndarray | None, int]] = []
     for k, path in enumerate(paths):
         ds = read_dataset(path)
         n = len(ds)
@@ -141,14 +152,12 @@ def load_rows(paths: list[str | Path], robot: Robot) -> Rows:
                 )
             lengths, how = np.asarray(ds.cables_m, np.float64), "recorded"
         else:
-            with jax.enable_x64(True):
-                lengths = np.asarray(command_lengths(robot, jnp.asarray(ds.target_m)), np.float64)
-            how = "nominal_ik"
+            lengths, how = _nominal_lengths(robot, ds.target_m, ds.target_rot_rad), "nominal_ik"
         frame = str(ds.meta.get("frame", "robot"))
         frames.add(frame)
         parts.append((ds.target_m, ds.measured_m, payload, lengths, np.full(n, k)))
         labels.append(ds.station)
-        rots.append((ds.measured_rot_rad, ds.target_rot_rad))
+        rots.append((ds.measured_rot_rad, ds.target_rot_rad, n))
         files.append(
             {
                 "path": str(path),
@@ -182,15 +191,44 @@ def load_rows(paths: list[str | Path], robot: Robot) -> Rows:
         frame=frames.pop(),
         files=files,
         station=None if labels[0] is None else np.concatenate(labels),
-        **_orientations(rots),
+        **_orientations(robot, rots),
     )
 
 
-def _orientations(rots: list[tuple[np.ndarray | None, np.ndarray | None]]) -> dict[str, Any]:
-    """The stacked measured (and commanded) orientations where every file has them."""
+def posed_orientations(robot: Robot, target_rot_rad: np.ndarray | None) -> np.ndarray | None:
+    """(N, 3) the rows' commanded orientations where they change what the controller commands
+    (a robot that commands its orientation, :func:`cablecal.deploy.posecmd.commands_orientation`'s
+    test, and some row not at the platform's own ``command_rotvec_rad``), else None."""
+    plat = robot.platform
+    if target_rot_rad is None or plat is None:
+        return None
+    if not (plat.controller_attachments and robot.n_cables >= 6):
+        return None  # the lengths and the rest do not follow a commanded orientation
+    rot = np.asarray(target_rot_rad, np.float64).reshape(-1, 3)
+    own = np.asarray(plat.command_rotvec_rad, np.float64).reshape(1, 3)
+    return None if np.array_equal(rot, np.broadcast_to(own, rot.shape)) else rot
+
+
+def _nominal_lengths(robot: Robot, target_m: np.ndarray, target_rot_rad: Any) -> np.ndarray:
+    """(N, n) the nominal controller's lengths for the targets (float64): at each row's
+    commanded orientation where it is one of its own (:func:`posed_orientations`)."""
+    posed = posed_orientations(robot, target_rot_rad)
+    with jax.enable_x64(True):
+        kw = {} if posed is None else {"rotvec_rad": jnp.asarray(posed)}
+        return np.asarray(command_lengths(robot, jnp.asarray(target_m), **kw), np.float64)
+
+
+def _orientations(
+    robot: Robot, rots: list[tuple[np.ndarray | None, np.ndarray | None, int]]
+) -> dict[str, Any]:
+    """The stacked measured orientations where every file has them; the commanded ones where
+    any file has them (a file without: the platform's own), and the posed rows' orientations."""
     out: dict[str, Any] = {}
-    if rots and all(m is not None for m, _ in rots):
-        out["measured_rot_rad"] = np.concatenate([np.asarray(m, np.float64) for m, _ in rots])
-        if all(t is not None for _, t in rots):
-            out["target_rot_rad"] = np.concatenate([np.asarray(t, np.float64) for _, t in rots])
+    if rots and all(m is not None for m, _, _ in rots):
+        out["measured_rot_rad"] = np.concatenate([np.asarray(m, np.float64) for m, _, _ in rots])
+    if robot.platform is not None and any(t is not None for _, t, _ in rots):
+        own = np.asarray(robot.platform.command_rotvec_rad, np.float64).reshape(1, 3)
+        target = [np.repeat(own, n, axis=0) if t is None else t for _, t, n in rots]
+        out["target_rot_rad"] = np.concatenate([np.asarray(t, np.float64) for t in target])
+        out["posed_rot_rad"] = posed_orientations(robot, out["target_rot_rad"])
     return out

@@ -35,7 +35,12 @@ from cablecal.identify.params import (
     parse_fix,
     parse_priors,
 )
-from cablecal.identify.platform import gauge_full, platform_fixes, refuse_platform_groups
+from cablecal.identify.platform import (
+    gauge_full,
+    platform_fixes,
+    posed_error_m,
+    refuse_platform_groups,
+)
 from cablecal.identify.rigphysics import rig_layout
 from cablecal.identify.rows import Rows, load_rows
 from cablecal.identify.solve import FitResult, solve
@@ -283,8 +288,15 @@ def residuals_on(
     return {
         "raw": target - meas,
         "linear": target - meas - np.asarray(linear.error_m(meas)),
-        "physics": target - measured - prior.error_m(measured, rows.payload_kg[sel], station),
+        "physics": target - measured - _prior_error_m(prior, rows, sel, measured, station),
     }
+
+
+def _prior_error_m(prior: PhysicsPrior, rows: Rows, sel: np.ndarray, measured, station):
+    """``prior.error_m`` of the rows ``sel``; rows commanded at orientations of their own
+    inverted at them (:func:`cablecal.identify.platform.posed_error_m`)."""
+    posed = None if rows.posed_rot_rad is None else rows.posed_rot_rad[sel]
+    return posed_error_m(prior, measured, rows.payload_kg[sel], station, posed)
 
 
 def metrics_on(

@@ -30,6 +30,7 @@ import numpy as np
 from cablecal.atomic import atomic_write_bytes, atomic_write_json
 from cablecal.data.dataset import Dataset, read_dataset
 from cablecal.data.payloads import row_payloads
+from cablecal.data.posed import refuse_varied_orientations
 from cablecal.errors import InputError
 from cablecal.learn.fit import select_rows, train_model, train_orientation
 from cablecal.learn.options import WARM_STRATEGIES, FitOptions
@@ -314,6 +315,9 @@ def curve_files(
     """
     data = read_dataset(data_path)
     test = read_dataset(test_path) if test_path is not None else None
+    for d in (data, test):
+        if d is not None:
+            refuse_varied_orientations(d, "curve")
     result = learning_curve(data, test=test, progress=progress, **options)
     result["out"] = str(out)
     write_curve(result, out)

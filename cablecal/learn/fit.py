@@ -28,6 +28,7 @@ import numpy as np
 from cablecal import __version__
 from cablecal.data.dataset import Dataset, read_dataset
 from cablecal.data.payloads import combine_datasets
+from cablecal.data.posed import refuse_varied_orientations
 from cablecal.errors import InputError
 from cablecal.learn.fitchecks import (
     check_robot,
@@ -93,6 +94,8 @@ def fit_files(
     datasets = [read_dataset(p) for p in paths]
     if not datasets:
         raise InputError("no dataset given")
+    for d in datasets:
+        refuse_varied_orientations(d, "fit")
     data = datasets[0] if len(datasets) == 1 else combine_datasets(datasets)
     if len(datasets) > 1 and all(has_orientation(d) for d in datasets):  # rows in file order
         data = dataclasses.replace(

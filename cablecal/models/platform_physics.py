@@ -203,8 +203,10 @@ def rest_pose(r0_m, rot0, s, **kw) -> tuple[jax.Array, jax.Array]:
     return r, rot
 
 
-def _row_pose(nom, tv, dev, x, rest, payload, cable_iterations):
-    """One row's rest ``(tool point (3,), rotation (3, 3))`` with the implicit derivative."""
+def _row_pose(nom, tv, dev, x, rest, payload, cable_iterations, w0=None):
+    """One row's rest ``(tool point (3,), rotation (3, 3))`` with the implicit derivative,
+    started at the commanded pose of ``x`` at the orientation ``w0`` (3,) (None: the
+    platform's own)."""
     att = nom.attachments_m + dev["attachment_m"]
     tool = nom.tool_m + dev["tool_m"]
     total = nom.mass_kg + payload
@@ -215,7 +217,8 @@ def _row_pose(nom, tv, dev, x, rest, payload, cable_iterations):
     )  # fmt: skip
     kw = {"pulley": nom.pulley, "sag": nom.sag, "cable_iterations": cable_iterations}
     s0 = jax.lax.stop_gradient(s)
-    rot_cmd = exp_rotvec(jax.lax.stop_gradient(nom.command_rotvec_rad))
+    w_cmd = nom.command_rotvec_rad if w0 is None else w0
+    rot_cmd = exp_rotvec(jax.lax.stop_gradient(w_cmd))
     r0 = jax.lax.stop_gradient(x - rot_cmd @ nom.tool_m)
     r, rot = rest_pose(r0, rot_cmd, s0, **kw)
     q = generalized_force(r, jnp.zeros(3, r.dtype), rot, s, **kw)
@@ -233,6 +236,7 @@ def reached_pose(
     lengths_m: jax.Array,
     payload_kg: jax.Array,
     cable_iterations: int = 8,
+    rotvec_rad: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """Where the true platform's tool point comes to rest, and its orientation.
 
@@ -244,6 +248,8 @@ def reached_pose(
       lengths_m: (N, n) commanded cable lengths (m).
       payload_kg: (N,) payloads (kg).
       cable_iterations: Newton iterations of each catenary's tensions (with sag).
+      rotvec_rad: (N, 3) each row's commanded orientation (rad), where the rest starts (the
+        lengths are the caller's); None: the platform's own for every row.
 
     Returns:
       ``(tool point (N, 3) m, orientation (N, 3) rotation vector rad)``, robot frame.
@@ -251,11 +257,12 @@ def reached_pose(
     tv = true_values(nom, dev)
     rest = paid_out_m(tv, nom.winch_reference_m, lengths_m)
 
-    def one(x, L, m):
-        tool, rot = _row_pose(nom, tv, dev, x, L, m, cable_iterations)
+    def one(x, L, m, *w0):
+        tool, rot = _row_pose(nom, tv, dev, x, L, m, cable_iterations, *w0)
         return tool, log_rotation(rot)
 
-    return jax.vmap(one)(target_m, rest, payload_kg)
+    posed = () if rotvec_rad is None else (rotvec_rad,)
+    return jax.vmap(one)(target_m, rest, payload_kg, *posed)
 
 
 def reached_rotation(
@@ -265,6 +272,7 @@ def reached_rotation(
     lengths_m: jax.Array,
     payload_kg: jax.Array,
     cable_iterations: int = 8,
+    rotvec_rad: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """:func:`reached_pose` with the orientation as rotation matrices ``(N, 3, 3)``: its
     derivative is smooth at any angle (a rotation vector's is not at the identity, where a
@@ -272,23 +280,36 @@ def reached_rotation(
     tv = true_values(nom, dev)
     rest = paid_out_m(tv, nom.winch_reference_m, lengths_m)
 
-    def one(x, L, m):
-        return _row_pose(nom, tv, dev, x, L, m, cable_iterations)
+    def one(x, L, m, *w0):
+        return _row_pose(nom, tv, dev, x, L, m, cable_iterations, *w0)
 
-    return jax.vmap(one)(target_m, rest, payload_kg)
+    posed = () if rotvec_rad is None else (rotvec_rad,)
+    return jax.vmap(one)(target_m, rest, payload_kg, *posed)
+
+
+def _lengths_at(robot, c, w0):
+    """(n,) the controller's lengths for the command ``c`` (3,) at the orientation ``w0`` (3,)
+    (None: the platform's own)."""
+    if w0 is None:
+        return command_lengths(robot, c[None])[0]
+    return command_lengths(robot, c[None], rotvec_rad=w0[None])[0]
 
 
 @partial(jax.jit, static_argnames=("iterations",))
 def _invert(robot, nom, dev, p, m, iterations):
+    """(N, 3) the commands that reach ``p``; ``m`` (N,) the payloads, or (N, 4) the payload and
+    each row's commanded orientation (rad) beside it."""
     tv = true_values(nom, dev)
 
-    def tool_of(c: jax.Array, mm: jax.Array) -> jax.Array:
-        rest = paid_out_m(tv, nom.winch_reference_m, command_lengths(robot, c[None])[0])
-        return _row_pose(nom, tv, dev, c, rest, mm, 8)[0]
+    def tool_of(c: jax.Array, mm: jax.Array, w0: jax.Array | None) -> jax.Array:
+        rest = paid_out_m(tv, nom.winch_reference_m, _lengths_at(robot, c, w0))
+        return _row_pose(nom, tv, dev, c, rest, mm, 8, w0)[0]
 
-    def one(pp: jax.Array, mm: jax.Array) -> jax.Array:
+    def one(pp: jax.Array, mw: jax.Array) -> jax.Array:
+        mm, w0 = (mw, None) if mw.ndim == 0 else (mw[0], mw[1:])
+
         def reached_and_jacobian(c: jax.Array) -> tuple[jax.Array, jax.Array]:
-            j, x = jax.jacfwd(lambda cc: (tool_of(cc, mm),) * 2, has_aux=True)(c)
+            j, x = jax.jacfwd(lambda cc: (tool_of(cc, mm, w0),) * 2, has_aux=True)(c)
             return x, j
 
         return damped_newton(pp, reached_and_jacobian, iterations)
@@ -304,7 +325,12 @@ def _inverter(iterations: int) -> Callable[..., jax.Array]:
 
 
 def platform_commands_for(
-    physics, reached_m: np.ndarray, payload_kg: np.ndarray, *, iterations: int = 8
+    physics,
+    reached_m: np.ndarray,
+    payload_kg: np.ndarray,
+    *,
+    iterations: int = 8,
+    rotvec_rad: np.ndarray | None = None,
 ) -> np.ndarray:
     """(N, 3) tool-point commands that make a platform physics reach ``reached_m`` (m).
 
@@ -317,10 +343,16 @@ def platform_commands_for(
       physics: a :class:`cablecal.models.physics.Physics` whose robot has a platform.
       reached_m: (N, 3) tool points to reach, robot frame (m).
       payload_kg: (N,) payloads (kg).
+      rotvec_rad: (N, 3) each row's commanded orientation (rad): the controller's lengths
+        at it and the rest started from it; None: the platform's own (the program of before).
     """
-    return _in_float64_blocks(
-        f"platform_commands_for/{iterations}", _inverter(iterations), physics, reached_m, payload_kg
-    )
+    name = f"platform_commands_for/{iterations}"
+    if rotvec_rad is None:
+        return _in_float64_blocks(name, _inverter(iterations), physics, reached_m, payload_kg)
+    n = np.asarray(reached_m).reshape(-1, 3).shape[0]
+    kg = np.broadcast_to(np.asarray(payload_kg, np.float64).reshape(-1), (n,))
+    mw = np.concatenate([kg[:, None], np.asarray(rotvec_rad, np.float64).reshape(n, 3)], axis=1)
+    return _in_float64_blocks(f"{name}/posed", _inverter(iterations), physics, reached_m, mw)
 
 
 def _in_float64_blocks(name, fn, physics, reached_m, payload_kg) -> np.ndarray:
@@ -334,8 +366,13 @@ def _in_float64_blocks(name, fn, physics, reached_m, payload_kg) -> np.ndarray:
             fn,
             (robot, PlatformNominal.of(robot), dev),
             np.asarray(reached_m, np.float64).reshape(-1, 3),
-            np.asarray(payload_kg, np.float64).reshape(-1),
+            _per_row(np.asarray(payload_kg, np.float64)),
         )
+
+
+def _per_row(payload_kg: np.ndarray) -> np.ndarray:
+    """(N,) the payloads, or (N, 4) the payloads and the commanded orientations as given."""
+    return payload_kg if payload_kg.ndim == 2 else payload_kg.reshape(-1)
 
 
 @partial(jax.jit, static_argnames=("iterations",))

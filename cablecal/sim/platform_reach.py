@@ -192,6 +192,7 @@ def posed_reach(
     seed: int = 0,
     noise: bool = True,
     randomize_worlds: bool = True,
+    progress: Callable[[int, int, dict[str, Any]], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`cablecal.sim.settle.reach` of a platform robot with a commanded orientation per
     row: the same worlds (``fold_in(key, i)``), each commanded at ``rotvec_rad[i]``.
@@ -199,7 +200,7 @@ def posed_reach(
     Args:
       robot: a robot with a ``[platform]``.
       command_m: (N, 3) commanded tool points (m).  rotvec_rad: (N, 3) commanded orientations.
-      payload_kg, seed, noise, randomize_worlds: as ``reach``.
+      payload_kg, seed, noise, randomize_worlds, progress: as ``reach``.
 
     Returns:
       ``(tool point (N, 3) m, orientation (N, 3) rad, settled (N,))``; rows given the robot's
@@ -214,7 +215,10 @@ def posed_reach(
     )
     key = payload_key(seed, payload_kg)
     outs: list[list[np.ndarray]] = []
-    for start in range(0, n, chunk):
+    chunks, unsettled = -(-n // chunk), 0
+    if progress is not None:
+        progress(0, n, {"chunk": f"1/{chunks}", "unsettled": 0})
+    for i, start in enumerate(range(0, n, chunk)):
         part, w = cmd[start : start + chunk], rot[start : start + chunk]
         pad = chunk - len(part)
         part = np.concatenate([part, np.repeat(part[-1:], pad, axis=0)])
@@ -222,5 +226,9 @@ def posed_reach(
         index = np.arange(start, start + chunk, dtype=np.int32)
         res = fn(key, index, part.astype(np.float32), np.float32(payload_kg), w.astype(np.float32))
         outs.append([np.asarray(v)[: chunk - pad] for v in res[:3]])
+        unsettled += int(np.sum(~outs[-1][2]))
+        if progress is not None:
+            step = f"{min(i + 2, chunks)}/{chunks}"
+            progress(min(start + chunk, n), n, {"chunk": step, "unsettled": unsettled})
     tool, w_out, ok = (np.concatenate([o[k] for o in outs]) for k in range(3))
     return tool.astype(np.float64), w_out.astype(np.float64), ok.astype(bool)

@@ -1,7 +1,9 @@
-"""Target samplers over the workspace box: grid, uniform, Sobol and Halton.
+"""Target samplers over the workspace box: grid, uniform, Sobol and Halton; commanded
+orientations spread around the platform's own.
 
 All samplers are deterministic functions of their seed and return (N, 3) float64 points in the
-robot frame (m) inside ``[lo, hi]``.
+robot frame (m) inside ``[lo, hi]``. :func:`sample_orientations` draws rotation vectors
+(rad) uniform in a ball of rotations about the platform's commanded orientation.
 """
 
 from __future__ import annotations
@@ -10,9 +12,16 @@ import math
 
 import numpy as np
 
+from cablecal.data.orientation import matrix_to_rotvec, rotvec_to_matrix
 from cablecal.errors import InputError
 
-__all__ = ["SAMPLERS", "default_grid_shape", "grid_points", "sample_targets"]
+__all__ = [
+    "SAMPLERS",
+    "default_grid_shape",
+    "grid_points",
+    "sample_targets",
+    "sample_orientations",
+]
 
 SAMPLERS = ("grid", "uniform", "sobol", "halton")
 
@@ -99,3 +108,39 @@ def sample_targets(
 
         unit = qmc.Halton(d=3, scramble=True, seed=seed).random(samples)
     return lo + unit * (hi - lo)
+
+
+ORIENTATION_STREAM = 1
+"""The orientations' random stream: ``default_rng([seed, ORIENTATION_STREAM])`` (the uniform
+sampler's targets use ``default_rng(seed)``, unchanged beside it)."""
+
+
+def sample_orientations(
+    own_rotvec_rad: np.ndarray, samples: int, spread_mrad: float, *, seed: int = 0
+) -> np.ndarray:
+    """(N, 3) commanded orientations ``exp(d) R_own`` (rotation vectors, rad, robot frame)
+    with ``d`` uniform in the ball ``|d| <= spread_mrad`` (a uniform direction, the angle
+    ``spread * u^(1/3)``): a deterministic function of ``seed``.
+
+    Args:
+      own_rotvec_rad: (3,) the platform's own commanded orientation.
+      samples: number of orientations.  spread_mrad: the ball's radius (mrad, >= 0; 0 gives
+        ``own`` for every row).  seed: random seed.
+
+    Returns:
+      The rotation vectors rounded to the 10 significant digits a dataset's CSV stores, so
+      the lengths commanded at them are the lengths of the orientations read back.
+
+    Example:
+      >>> w = sample_orientations(np.zeros(3), 1000, 100.0, seed=0)
+      >>> bool(np.linalg.norm(w, axis=1).max() <= 0.1)
+      True
+    """
+    own = np.asarray(own_rotvec_rad, np.float64).reshape(3)
+    rng = np.random.default_rng([seed, ORIENTATION_STREAM])
+    direction = rng.standard_normal((samples, 3))
+    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
+    angle = 1e-3 * float(spread_mrad) * np.cbrt(rng.random(samples))
+    d = direction * angle[:, None]
+    w = matrix_to_rotvec(rotvec_to_matrix(d) @ rotvec_to_matrix(own)[None])
+    return np.vectorize(lambda v: float(f"{v:.10g}"))(w)  # as a dataset's CSV stores them

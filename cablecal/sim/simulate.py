@@ -4,6 +4,13 @@ For every payload the same targets (from the chosen sampler) are commanded to th
 robot (:func:`cablecal.sim.settle.reach`, tracker noise on); the rest positions become ``measured``.
 Worlds that did not settle within ``sim.max_steps`` are counted, reported and never written.
 Everything is simulated before anything is written, so a failure leaves no partial output.
+
+``rot_spread_mrad`` > 0 (a platform robot that commands its orientation): every row's commanded
+orientation is drawn uniform in a ball of that many mrad about the platform's own
+(:func:`cablecal.sim.sampling.sample_orientations`, the same for every payload), written in the
+``target_rx,_ry,_rz`` columns; the cable columns are the controller's lengths at it and each
+world settles from it (:func:`cablecal.sim.platform_reach.posed_reach`). 0: the rows of before,
+to the byte.
 """
 
 from __future__ import annotations
@@ -17,9 +24,15 @@ from cablecal.data.dataset import Dataset, make_meta, write_dataset
 from cablecal.errors import InputError
 from cablecal.progress import ProgressFn
 from cablecal.sim.config import load_robot
+from cablecal.sim.platform_reach import posed_reach
 from cablecal.sim.robot import Robot, command_lengths
-from cablecal.sim.sampling import SAMPLERS, default_grid_shape, sample_targets
-from cablecal.sim.settle import reach
+from cablecal.sim.sampling import (
+    SAMPLERS,
+    default_grid_shape,
+    sample_orientations,
+    sample_targets,
+)
+from cablecal.sim.settle import ReachResult, reach
 
 __all__ = ["format_kg", "dataset_name", "simulate_datasets"]
 
@@ -60,7 +73,29 @@ def _check_inputs(
         raise InputError(f"{out_dir} exists and is not a folder", param="out_dir")
 
 
-def _write_payload(path: Path, p: float, targets, cables, res, meta, max_steps: int):
+def check_rot_spread(robot: Robot, rot_spread_mrad: float) -> None:
+    """Refuse a bad orientation spread, or one asked of a robot that does not command its
+    orientation (a point mass, an underactuated platform, IK without the attachment points).
+
+    Raises:
+      InputError: naming ``rot_spread_mrad``.
+    """
+    from cablecal.deploy.posecmd import commands_orientation  # deploy imports sim: here
+
+    spread = float(rot_spread_mrad)
+    if not (np.isfinite(spread) and 0.0 <= spread <= 1000.0):
+        raise InputError(f"must be within 0..1000 mrad, got {spread:g}", param="rot_spread_mrad")
+    if spread > 0 and not commands_orientation(robot):
+        what = (
+            "is a point mass (no [platform])"
+            if robot.platform is None
+            else f"does not command its orientation ({robot.n_cables} cables; the controller "
+            "needs 6 or more and its IK on the attachment points)"
+        )
+        raise InputError(f"robot {robot.name!r} {what}", param="rot_spread_mrad")
+
+
+def _write_payload(path: Path, p: float, targets, cables, res, meta, max_steps: int, rot=None):
     """Write the settled worlds of one payload; its report row (with its ``warnings``)."""
     ok = res.settled
     n, failures = len(ok), int(np.sum(~ok))
@@ -81,6 +116,7 @@ def _write_payload(path: Path, p: float, targets, cables, res, meta, max_steps: 
             payload_kg=np.full(int(ok.sum()), p),
             cables_m=cables[ok],
             measured_rot_rad=None if res.rotation_rad is None else res.rotation_rad[ok],
+            target_rot_rad=None if rot is None else rot[ok],
         )
         written = write_dataset(path, ds, meta)
     return {
@@ -106,6 +142,7 @@ def simulate_datasets(
     grid: tuple[int, int, int] | None = None,
     config_source: str = "",
     progress: ProgressFn | None = None,
+    rot_spread_mrad: float = 0.0,
 ) -> dict[str, Any]:
     """Simulate and write one dataset per payload.
 
@@ -122,6 +159,9 @@ def simulate_datasets(
       grid: (nx, ny, nz) grid shape for ``sampling="grid"``.
       config_source: where the config came from (recorded in the sidecar).
       progress: ``progress(done, total, info)`` over all payloads' worlds.
+      rot_spread_mrad: each row's commanded orientation uniform in a ball of this radius
+        (mrad) about the platform's own (0: the platform's own, no orientation columns);
+        only for a robot that commands its orientation.
 
     Returns:
       ``{"datasets": [{payload_kg, path, samples, mean_error_mm, max_error_mm,
@@ -129,7 +169,8 @@ def simulate_datasets(
       counts the rows written (settled worlds); errors are Euclidean |target - measured|.
 
     Raises:
-      InputError: bad samples, payload, sampler, prefix, grid or output folder.
+      InputError: bad samples, payload, sampler, prefix, grid, output folder or orientation
+        spread.
     """
     if not isinstance(robot, Robot):
         config_source = config_source or str(robot)
@@ -137,6 +178,7 @@ def simulate_datasets(
     out = Path(out_dir)
     payloads = [float(p) for p in (robot.payloads_kg if payloads_kg is None else payloads_kg)]
     _check_inputs(payloads, samples, sampling, prefix, out)
+    check_rot_spread(robot, rot_spread_mrad)
     lo, hi = np.asarray(robot.workspace_lo_m), np.asarray(robot.workspace_hi_m)
     shape = None
     if sampling == "grid":
@@ -145,7 +187,16 @@ def simulate_datasets(
         raise InputError("only used with the grid sampler", param="grid")
     targets = sample_targets(lo, hi, samples, sampling, seed=seed, grid=shape)
     n = targets.shape[0]
-    cables = np.asarray(command_lengths(robot, targets.astype(np.float32)), dtype=np.float64)
+    rot = None
+    if rot_spread_mrad > 0:
+        own = np.asarray(robot.platform.command_rotvec_rad, np.float64)
+        rot = sample_orientations(own, n, rot_spread_mrad, seed=seed)
+        posed = {"rotvec_rad": rot.astype(np.float32)}
+    else:
+        posed = {}
+    cables = np.asarray(
+        command_lengths(robot, targets.astype(np.float32), **posed), dtype=np.float64
+    )
     total = n * len(payloads)
 
     results = []
@@ -157,7 +208,10 @@ def simulate_datasets(
             if progress is not None:
                 progress(base + done, total, {"payload_kg": kg, **info})
 
-        results.append(reach(robot, targets, p, seed=seed, noise=True, progress=part))
+        if rot is None:
+            results.append(reach(robot, targets, p, seed=seed, noise=True, progress=part))
+        else:
+            results.append(_posed(robot, targets, rot, p, seed, part))
 
     out.mkdir(parents=True, exist_ok=True)
     rows, warnings = [], []
@@ -174,9 +228,11 @@ def simulate_datasets(
             robot_config_hash=robot.config_hash,
             robot=robot.config,
             simulator="mujoco-mjx (cablecal.sim.settle)",
+            **({} if rot is None else {"rot_spread_mrad": float(rot_spread_mrad)}),
         )
         path = out / dataset_name(prefix, p)
-        rows.append(_write_payload(path, p, targets, cables, res, meta, robot.sim.max_steps))
+        steps = robot.sim.max_steps
+        rows.append(_write_payload(path, p, targets, cables, res, meta, steps, rot))
         warnings += rows[-1].pop("warnings")
     return {
         "datasets": rows,
@@ -185,4 +241,13 @@ def simulate_datasets(
         "seed": seed,
         "targets": n,
         "grid": list(shape) if shape else None,
+        **({} if rot is None else {"rot_spread_mrad": float(rot_spread_mrad)}),
     }
+
+
+def _posed(robot: Robot, targets, rot, payload_kg: float, seed: int, progress) -> ReachResult:
+    """:func:`reach` of rows each commanded at its own orientation ``rot`` (N, 3) (rad)."""
+    tool, w, ok = posed_reach(robot, targets, rot, payload_kg, seed=seed, progress=progress)
+    return ReachResult(
+        measured_m=tool, settled=ok, steps=np.zeros(len(ok), np.int64), rotation_rad=w
+    )
