@@ -18,7 +18,7 @@ from cablecal.models.physics import Nominal, reached
 from cablecal.models.sidecar import sidecar_of
 from cablecal.sim.config import load_robot
 
-N = 48  # rows per payload
+N = 64  # rows per payload: 2 x 64, the 128 rows of test_regions' identify program
 FIX = ["attach_offset_m,pulley_radius_m", "weight"]  # one free set: one compile for all tests
 TRUE = {
     "anchor_m": np.array(
@@ -74,12 +74,20 @@ def _reached(robot, dev, t, payload, lengths=None):
 
 
 def _synthetic(robot, n, payload, seed, noise_m=20e-6, dev=None):
-    """n rows of the robot with deviations ``dev`` (default: TRUE) at ``payload`` kg."""
+    """n rows of the robot with deviations ``dev`` (default: TRUE) at ``payload`` kg: the points
+    it reaches, drawn in the workspace, and the commands that reach them from the physics' own
+    inversion (``commands_for``, to < 1e-9 m). That is the program every identification of the
+    rows compiles for its metrics: the data cost no program of their own (a float64 ``reached``
+    of 48 rows compiled for ~13 s on 2 cores). ``test_recovers_known_parameters`` fits the
+    forward map to these rows within the tracker's noise."""
+    from cablecal.models.physics import Physics, commands_for
+
     rng = np.random.default_rng(seed)
     lo, hi = np.asarray(robot.workspace_lo_m), np.asarray(robot.workspace_hi_m)
-    t = rng.uniform(lo + [0.3, 0.2, 0.1], hi - [0.3, 0.2, 0.1], (n, 3))
-    with jax.enable_x64(True):
-        x = np.asarray(_reached(robot, TRUE if dev is None else dev, t, payload))
+    x = rng.uniform(lo + [0.3, 0.2, 0.1], hi - [0.3, 0.2, 0.1], (n, 3))
+    dev = {k: np.asarray(v) for k, v in (TRUE if dev is None else dev).items()}
+    physics = dataclasses.replace(Physics.of_config(robot), deviations=dev)
+    t = commands_for(physics, x, np.full(n, payload))
     return Dataset(t, x + rng.normal(0, noise_m, (n, 3)), np.full(n, payload))
 
 
@@ -95,8 +103,8 @@ def data(tmp_path_factory, nominal):
     return paths
 
 
-# The model's own checks come first: they compile the float64 programs (the catenary
-# equilibrium at N rows, the command inversion) that the identifications below reuse.
+# The model's own checks (test-slow) come first: they compile the float64 programs (the
+# catenary equilibrium at N rows, the command inversion) that the identifications reuse.
 
 
 @pytest.mark.slow

@@ -26,7 +26,7 @@ ROWS = 128
 
 
 def _rows(robot, n: int, seed: int) -> Dataset:
-    """n rows at 33 kg (``_synthetic`` makes at most N at a time: one compiled program)."""
+    """n rows at 33 kg, in blocks of 48 rows with a seed each (the campaigns' draws)."""
     parts = [_synthetic(robot, min(48, n - k), 33.0, seed + k) for k in range(0, n, 48)]
     cat = lambda f: np.concatenate([getattr(d, f) for d in parts])  # noqa: E731
     return Dataset(cat("target_m"), cat("measured_m"), cat("payload_kg"))

@@ -26,7 +26,7 @@ nominal = _ti.nominal  # the nominal robot fixture of the identify tests
 
 @pytest.fixture(scope="module")
 def campaign(nominal, tmp_path_factory):
-    """48 rows at station A (the robot frame) and 48 at station B (offset and scaled), 33 kg;
+    """N rows at station A (the robot frame) and N at station B (offset and scaled), 33 kg;
     the same rows again without the station column."""
     robot = load_robot(nominal)
     a, b = _synthetic(robot, N, 33.0, 11), _synthetic(robot, N, 33.0, 12)
