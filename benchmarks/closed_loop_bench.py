@@ -7,14 +7,19 @@ noise-free test set (the config with ``[measurement]`` noise 0, the model's own 
 both modes, the closed loop at the test set's own measured points (``--at-test``), and on a
 robot that commands its orientation, the floor of the orientation command solved on the nominal
 robot (``--floor``: the true robot's orientation error at each command, exactly known, sent
-through :func:`cablecal.deploy.posecmd.orientation_commands`, the reached error).
+through :func:`cablecal.deploy.posecmd.orientation_commands`, the reached error), and the same
+floor with the command solved on other robots (``--solve-on``: ``true``, the true robot's own
+physics, the bound of a perfect identification; ``model``, the model's identified physics; or
+robot TOMLs from ``identify``). ``--command-robot model`` runs verify with the model's and the
+linear rows' orientation commands solved on the model's physics (the table as exported).
 
 Artefacts: ``--model``, ``--table``, ``--test`` given, or made in ``--make DIR`` (``simulate``
 ``--train`` noisy rows seed 1 and ``--test-rows`` noise-free rows seed 2, ``fit``, ``export
 --grid``).
 
 Usage: python benchmarks/closed_loop_bench.py --robot cogiro --payload 33 --model M --table T
-       --test TEST.csv [--samples 300] [--at-test] [--floor 100] [--out JSON]
+       --test TEST.csv [--samples 300] [--at-test] [--floor 100] [--solve-on true,model,ID.toml]
+       [--command-robot nominal|model] [--out JSON]
 """
 
 from __future__ import annotations
@@ -68,9 +73,27 @@ def pick(res: dict, methods: tuple[str, ...]) -> dict:
     return {m: {k: res[m].get(k) for k in KEYS} for m in methods if m in res}
 
 
-def floor(robot, comp, points: np.ndarray, kg: float) -> dict:
+def solve_robots(robot, comp, names: str) -> dict:
+    """``{label: physics or None}``: the nominal (None) and each of ``names`` (comma-separated:
+    ``true``, ``model``, or robot TOMLs)."""
+    from cablecal.deploy.posecmd import command_physics
+    from cablecal.models.physics import Physics, load_physics
+
+    out = {"nominal": None}
+    for name in filter(None, names.split(",")):
+        if name == "true":
+            out[name] = Physics.of_config(robot)
+        elif name == "model":
+            out[name] = command_physics(comp, robot, "model")
+        else:
+            out[Path(name).name] = load_physics(name)[0]
+    return out
+
+
+def floor(robot, comp, points: np.ndarray, kg: float, solve_on: str = "") -> dict:
     """The orientation command's own error: the exact error at each command, solved on the
-    nominal robot (as export / verify do), the true robot's reached orientation (float64)."""
+    nominal robot (as export / verify do) and on the robots of ``solve_on``, the true robot's
+    reached orientation (float64)."""
     from cablecal.deploy.posecmd import orientation_commands
     from cablecal.models.orientation import compose_rotvecs
     from cablecal.sim.platform_reach import platform_oracle_reach
@@ -84,13 +107,18 @@ def floor(robot, comp, points: np.ndarray, kg: float) -> dict:
     angle = lambda v: float(np.linalg.norm(v, axis=1).mean() * 1e3)  # noqa: E731
     out = {"rows": len(cmd), "w_true_mrad": angle(w_true)}
     out["model_residual_mrad"] = angle(compose_rotvecs(w_true, -w_pred))
-    for label, w in (("exact", w_true), ("model", w_pred)):
-        c, dp = orientation_commands(robot, cmd, w, kg)
-        tool, rot = platform_oracle_reach(
-            robot, cmd - dp, kg, rotvec_rad=compose_rotvecs(-c, w_cmd), **kw
-        )
-        out[f"{label}_w_reached_mrad"] = angle(compose_rotvecs(rot, -w_cmd))
-        out[f"{label}_w_reached_mm"] = float(np.abs(points - tool).mean() * 1e3)
+    for where, physics in solve_robots(robot, comp, solve_on).items():
+        t0 = time.time()
+        at = "" if physics is None else f"_on_{where}"
+        for label, w in (("exact", w_true), ("model", w_pred)):
+            c, dp = orientation_commands(robot, cmd, w, kg, physics=physics)
+            tool, rot = platform_oracle_reach(
+                robot, cmd - dp, kg, rotvec_rad=compose_rotvecs(-c, w_cmd), **kw
+            )
+            out[f"{label}_w_reached_mrad{at}"] = angle(compose_rotvecs(rot, -w_cmd))
+            out[f"{label}_w_reached_mm{at}"] = float(np.abs(points - tool).mean() * 1e3)
+        out[f"seconds{at or '_nominal'}"] = round(time.time() - t0, 1)
+        print(where, json.dumps({k: v for k, v in out.items() if k.endswith(at)}), flush=True)
     return out
 
 
@@ -106,16 +134,19 @@ def main() -> None:
     p.add_argument("--test-rows", type=int, default=300)
     p.add_argument("--grid", default="33,25,17")
     p.add_argument("--samples", type=int, default=300)
-    p.add_argument("--modes", default="box,reached")
+    p.add_argument("--modes", default="box,reached", help="verify's --targets ('' for none)")
+    p.add_argument("--skip", default="", help="evaluate: leave it out")
     p.add_argument("--at-test", action="store_true", help="the closed loop at the test points")
     p.add_argument("--floor", type=int, default=0, help="rows of the orientation command floor")
+    p.add_argument("--solve-on", default="", help="true, model, ROBOT.toml: more floor robots")
+    p.add_argument("--command-robot", default="nominal", help="verify's: nominal or model")
     p.add_argument("--out", type=Path)
     a = p.parse_args()
     if a.make:
         make(a)
     from cablecal.data.dataset import read_dataset
     from cablecal.deploy.evaluate import evaluate_model
-    from cablecal.deploy.posecmd import commands_orientation
+    from cablecal.deploy.posecmd import command_physics, commands_orientation
     from cablecal.deploy.table import read_table
     from cablecal.deploy.verify import closed_loop, verify_table
     from cablecal.models.modeldir import load_compensator
@@ -124,13 +155,15 @@ def main() -> None:
     robot, kg = load_robot(a.robot), a.payload
     res: dict = {"args": {k: str(v) for k, v in vars(a).items()}}
     t0 = time.time()
-    res["evaluate"] = pick(evaluate_model(a.model, a.test), ("raw", "linear", "model"))
-    res["evaluate"]["seconds"] = round(time.time() - t0, 1)
+    if "evaluate" not in a.skip:
+        res["evaluate"] = pick(evaluate_model(a.model, a.test), ("raw", "linear", "model"))
+        res["evaluate"]["seconds"] = round(time.time() - t0, 1)
     methods = ("uncompensated", "linear", "model", "table")
-    for mode in a.modes.split(","):
+    for mode in filter(None, a.modes.split(",")):
         t0 = time.time()
         v = verify_table(a.table, config=a.robot, payload_kg=kg, model_dir=a.model,
-                         samples=a.samples, seed=0, targets=mode)  # fmt: skip
+                         samples=a.samples, seed=0, targets=mode,
+                         command_robot=a.command_robot)  # fmt: skip
         res[f"verify_{mode}"] = {**pick(v, methods), "n": v["n"]}
         res[f"verify_{mode}"]["seconds"] = round(time.time() - t0, 1)
         print(mode, json.dumps(res[f"verify_{mode}"]), flush=True)
@@ -141,10 +174,11 @@ def main() -> None:
         lo = np.maximum(table.lo_m, robot.workspace_lo_m)
         hi = np.minimum(table.hi_m, robot.workspace_hi_m)
         inside = points[np.all((points >= lo) & (points <= hi), axis=1)]
-        v = closed_loop(robot, table, comp, inside, kg)
+        physics = command_physics(comp, robot, a.command_robot)
+        v = closed_loop(robot, table, comp, inside, kg, physics=physics)
         res["at_test"] = {**pick(v, methods), "n": v["n"]}
     if a.floor and commands_orientation(robot) and comp.has_orientation:
-        res["floor"] = floor(robot, comp, points[: a.floor], kg)
+        res["floor"] = floor(robot, comp, points[: a.floor], kg, a.solve_on)
     text = json.dumps(res, indent=1)
     print(text)
     if a.out:

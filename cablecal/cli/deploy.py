@@ -134,6 +134,15 @@ def export_cmd(
             "correction_rx,ry,rz (default: what the model needs).",
         ),
     ] = None,
+    command_robot: Annotated[
+        str,
+        typer.Option(
+            "--command-robot",
+            help="Platform that commands its orientation: solve the orientation command on the "
+            "nominal robot, the model's identified physics (model: a fit --physics model), or "
+            "a robot config TOML from identify.",
+        ),
+    ] = "nominal",
     as_json: JsonOpt = False,
 ) -> None:
     """Export a correction table (grid of targets -> commands and cable lengths).
@@ -164,6 +173,7 @@ def export_cmd(
             payload_kg=payload,
             payloads_kg=parse_floats(payloads, None, "--payloads") if payloads else None,
             table_format=table_format,
+            command_robot=command_robot,
         )
     for w in result["warnings"]:
         warn(w)
@@ -221,6 +231,15 @@ def verify_cmd(
             "uniform commands there (the measured points evaluate scores).",
         ),
     ] = "box",
+    command_robot: Annotated[
+        str,
+        typer.Option(
+            "--command-robot",
+            help="Platform that commands its orientation: solve the orientation command on the "
+            "nominal robot, the model's identified physics (model: a fit --physics model), or "
+            "a robot config TOML from identify.",
+        ),
+    ] = "nominal",
 ) -> None:
     """Closed loop in simulation: drive the robot with the table's commands, report reach.
 
@@ -243,6 +262,7 @@ def verify_cmd(
             seed=seed,
             progress=progress,
             targets=targets,
+            command_robot=command_robot,
         )
     if result["unsettled"]:
         warn(f"{result['unsettled']} worlds unsettled")

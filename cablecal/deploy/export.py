@@ -8,6 +8,11 @@ A table that misses the tolerance is written with a loud warning and a suggested
 refused with ``strict`` (the cable-robot error field has kinks where a cable goes slack near
 the workspace edge, which no regular grid resolves cheaply).
 
+On a platform that commands its orientation the table's ``correction_r*`` columns hold the
+orientation command ``c`` solved on the nominal robot, or with ``command_robot="model"`` on the
+model's identified physics (:mod:`cablecal.deploy.posecmd`; the table's metadata then says
+``orientation_command_robot``).
+
 A payload-aware model gives a 3-D table at one payload, or a 4-D table over increasing payloads
 (the same grid per payload, :mod:`cablecal.deploy.table`); the 4-D check draws random payloads
 between the grid payloads too, so it measures the payload interpolation as well.
@@ -33,10 +38,16 @@ from cablecal.deploy.gridcheck import (
     rotation_check,
     suggest_grid,
 )
-from cablecal.deploy.posecmd import posed_lengths, table_orientation
+from cablecal.deploy.payloadplan import payload_plan
+from cablecal.deploy.posecmd import (
+    check_command_robot,
+    command_physics,
+    posed_lengths,
+    table_orientation,
+)
 from cablecal.deploy.table import TABLE_FORMATS, Table, grid_targets, write_table
 from cablecal.errors import InputError
-from cablecal.learn.payload import extrapolation_kg, payload_check, trained_payloads
+from cablecal.learn.payload import extrapolation_kg, trained_payloads
 from cablecal.models.modeldir import load_compensator
 from cablecal.models.regions import straddling_cells, straddling_points
 from cablecal.progress import ProgressFn
@@ -84,7 +95,7 @@ def extrapolated(model_meta: dict[str, Any], points_m: np.ndarray) -> np.ndarray
 
 
 def build_table(
-    comp: Any, robot: Robot, lo_m, hi_m, shape, meta: dict | None = None, payloads_kg=None
+    comp: Any, robot: Robot, lo_m, hi_m, shape, meta=None, payloads_kg=None, physics=None
 ) -> Table:
     """Evaluate the compensator on a grid.
 
@@ -95,6 +106,8 @@ def build_table(
       shape: (nx, ny, nz).
       meta: grid metadata to store.
       payloads_kg: (P,) increasing payloads of a 4-D table (kg), or None (3-D).
+      physics: the physics the orientation command is solved on
+        (:func:`cablecal.deploy.posecmd.command_physics`), or None: the nominal robot.
 
     Returns:
       The table.
@@ -115,7 +128,8 @@ def build_table(
     if getattr(comp, "has_orientation", False):  # the orientation correction to command (rad)
         at = () if payloads_kg is None else (kg,)
         rot = np.asarray(comp.rotation_error_rad(targets, *at), dtype=np.float64)
-        rot, command = table_orientation(robot, command, rot, at[0] if at else _kg(comp))
+        kg_at = at[0] if at else _kg(comp)
+        rot, command = table_orientation(robot, command, rot, kg_at, physics=physics)
     cables = posed_lengths(robot, command, rot)
     regions, boundary = regions_of(comp), None
     meta = dict(meta or {})
@@ -158,57 +172,6 @@ def _box(robot: Robot, lo_m: list[float] | None, hi_m: list[float] | None):
     return lo, hi
 
 
-def _payload_plan(comp: Any, payload_kg: float | None, payloads_kg: list[float] | None):
-    """What to tabulate: (model at one payload or the model, 4-D payloads or None, the payload
-    report of :func:`payload_check`, its warnings).
-
-    Raises:
-      InputError: both or (payload-aware) neither of ``payload_kg`` and ``payloads_kg``;
-        ``payloads_kg`` not increasing, <= 0, fewer than 2, or for a payload-free model.
-    """
-    if payload_kg is not None and payloads_kg is not None:
-        raise InputError("give one payload or a list of payloads, not both", param="payloads_kg")
-    if payloads_kg is not None:
-        kg = np.asarray(payloads_kg, float)
-        if len(kg) < 2 or not np.all(np.isfinite(kg)) or np.any(kg <= 0):
-            raise InputError(
-                f"needs >= 2 payloads > 0 kg, got {list(payloads_kg)}", param="payloads_kg"
-            )
-        if np.any(np.diff(kg) <= 0):
-            raise InputError(
-                f"must be strictly increasing, got {','.join(f'{v:g}' for v in kg)}",
-                param="payloads_kg",
-            )
-        if not comp.payload_aware:
-            raise InputError(
-                "the model is payload-free, so its table does not depend on the payload "
-                "(fit several payloads for a 4-D table)",
-                param="payloads_kg",
-            )
-        return comp, kg, *_payload_report(comp.meta, kg, kg)
-    if comp.payload_aware and payload_kg is None:
-        raise InputError(
-            "the model is payload-aware: give one payload (a 3-D table) or, with the list of "
-            "payloads, a 4-D table",
-            param="payload_kg",
-        )
-    if payload_kg is not None and not payload_kg > 0:
-        raise InputError(f"must be > 0 kg, got {payload_kg:g}", param="payload_kg")
-    return comp.at_payload(payload_kg), None, *_payload_report(comp.meta, payload_kg, None)
-
-
-def _payload_report(meta: dict[str, Any], used: Any, table_kg: np.ndarray | None):
-    """({payload_kg, payloads_kg (the 4-D table's), trained_payloads_kg,
-    payload_extrapolation_kg}, warnings)."""
-    report, warns = payload_check(meta, used if meta.get("payload_aware") else None)
-    return {
-        "payload_kg": None if table_kg is not None else used,
-        "payloads_kg": None if table_kg is None else [float(v) for v in table_kg],
-        "trained_payloads_kg": report["payloads_kg"],
-        "payload_extrapolation_kg": report["payload_extrapolation_kg"],
-    }, warns
-
-
 @dataclasses.dataclass(frozen=True)
 class _Refinement:
     """How the table's grid is chosen: ``grid`` as given, or (None) refined from
@@ -222,7 +185,7 @@ class _Refinement:
     max_rows: int
 
 
-def _refine(comp, robot, box, meta, kg, how: _Refinement, progress):
+def _refine(comp, robot, box, meta, kg, how: _Refinement, progress, physics=None):
     """Build the table on ``how.grid``, or (None) halve the spacing from ``DEFAULT_GRID`` until
     the interpolation check passes or the next grid would exceed ``how.max_rows`` (all
     payloads' rows together for a 4-D table of payloads ``kg``); ``box``: (lo, hi) in m.
@@ -238,7 +201,9 @@ def _refine(comp, robot, box, meta, kg, how: _Refinement, progress):
         tries += 1
         if progress:
             progress(tries, tries, {"grid": "x".join(map(str, shape))})
-        table = build_table(comp, robot, lo, hi, shape, {**meta, "shape": list(shape)}, kg)
+        table = build_table(
+            comp, robot, lo, hi, shape, {**meta, "shape": list(shape)}, kg, physics=physics
+        )
         check = interpolation_error(
             comp, table, points=how.check_points, seed=how.seed, tolerance_mm=tolerance_mm
         )
@@ -281,6 +246,7 @@ def export_table(
     payload_kg: float | None = None,
     payloads_kg: list[float] | None = None,
     table_format: int | None = None,
+    command_robot: str = "nominal",
 ) -> dict[str, Any]:
     """Write a correction table for a model directory.
 
@@ -306,6 +272,9 @@ def export_table(
       table_format: the table format version to write: 1 (positions only), 2 (with the
         orientation columns ``correction_rx,ry,rz``), None: what the model needs (2 for a
         model with orientation outputs). A mismatch with the model is refused.
+      command_robot: the robot the orientation command is solved on: ``nominal`` or
+        ``model`` (the model's identified physics: a ``fit --physics`` model, a robot that
+        commands its orientation; :func:`cablecal.deploy.posecmd.command_physics`).
 
     Returns:
       Summary dict (path, grid, lo/hi, interpolation mean/max mm, extrapolated count,
@@ -319,10 +288,12 @@ def export_table(
         (with a suggested grid); nothing is written then.
     """
     _check_args(fmt, tolerance_mm, grid)
+    check_command_robot(command_robot)
     model = load_compensator(model_dir)
     check_table_format(model, table_format, model_dir)
-    comp, kg, preport, warnings = _payload_plan(model, payload_kg, payloads_kg)
+    comp, kg, preport, warnings = payload_plan(model, payload_kg, payloads_kg)
     robot = load_robot(config)
+    physics = command_physics(model, robot, command_robot)
     lo, hi = _box(robot, lo_m, hi_m)
     rhash = model.meta.get("robot_config_hash")
     if rhash and rhash != robot.config_hash:
@@ -339,8 +310,10 @@ def export_table(
     if model.payload_aware:
         key = "payload_kg" if kg is None else "payloads_kg"
         meta[key] = preport[key]
+    if physics is not None:
+        meta["orientation_command_robot"] = command_robot
     how = _Refinement(grid, tolerance_mm, check_points, seed, max_rows)
-    shape, table, check = _refine(comp, robot, (lo, hi), meta, kg, how, progress)
+    shape, table, check = _refine(comp, robot, (lo, hi), meta, kg, how, progress, physics)
     within = check["max_mm"] <= tolerance_mm
     if not within:
         msg = _tolerance_message(shape, check, tolerance_mm)
@@ -366,7 +339,7 @@ def export_table(
                 f"({regions.equation()}): interpolation there blends two regions' corrections "
                 "(their corners are flagged in the JSON table's region_boundary)"
             )
-    rot = rotation_check(comp, table, how, kg, robot, _kg(comp))
+    rot = rotation_check(comp, table, how, kg, robot, _kg(comp), physics=physics)
     if rot:
         table.meta.update(rot)
     path = write_table(table, out, fmt)

@@ -117,11 +117,12 @@ def check_table_format(model: Any, version: int | None, model_dir: Any) -> None:
 
 
 def rotation_check(
-    comp: Any, table: Table, how: Any, kg: Any, robot: Any, payload_kg: Any
+    comp: Any, table: Table, how: Any, kg: Any, robot: Any, payload_kg: Any, physics: Any = None
 ) -> dict[str, float]:
     """The orientation columns' interpolation against the model's correction (solved as the
     table's, :func:`cablecal.deploy.posecmd.table_orientation`) at ``how.check_points`` random
-    points of the box (mrad), and the largest correction; {} without them."""
+    points of the box (mrad), and the largest correction; {} without them. ``physics``: the
+    robot the table's command was solved on (None: the nominal)."""
     if table.rotation_rad is None:
         return {}
     rng = np.random.default_rng([how.seed, 5])
@@ -129,7 +130,11 @@ def rotation_check(
     at = () if kg is None else (rng.uniform(kg[0], kg[-1], how.check_points),)
     command = np.asarray(comp.command_m(pts, *at), dtype=np.float64)
     want, _ = table_orientation(
-        robot, command, comp.rotation_error_rad(pts, *at), at[0] if at else payload_kg
+        robot,
+        command,
+        comp.rotation_error_rad(pts, *at),
+        at[0] if at else payload_kg,
+        physics=physics,
     )
     err = interpolate_rotation(table, pts, *at) - want
     angle = np.linalg.norm(err, axis=1) * 1e3

@@ -13,26 +13,54 @@ rest at ``R_cmd`` (a fixed-point iteration ``c += log(R(c) R_wanted^T)``), and t
 ``dp`` of its tool point that this command causes (the position command is moved by ``-dp``).
 A table of a robot that commands its orientation stores ``c`` in its ``correction_r*``
 columns.
+
+The robot the command is solved on (``command_robot``): ``nominal`` (the default); ``model``,
+the identified physics a ``fit --physics`` model carries (its orientation prior's, else its
+position prior's :class:`cablecal.models.physics.Physics`); or a robot config TOML (an
+``identify`` output: the physics of its sidecar, e.g. one identified from rows commanded at
+several orientations, which ``fit`` does not take). On a physics the rest comes from its
+forward map :func:`cablecal.models.platform_physics.reached_pose` at the controller's lengths
+for each commanded orientation (float64: the identified anchors, winches, EA, attachment
+points, centre of mass and tool point), in the robot frame (a table's and ``verify``'s). What
+the true robot turns per commanded turn depends on its anchors, winches and attachment points
+(a millimetre on a 0.3 m lever is 0.3 %), so an identified robot helps only where it is closer
+to the true one than the nominal is there (benchmarks/RESULTS.md, "The orientation command on
+an identified robot").
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
+from cablecal.errors import InputError
 from cablecal.models.orientation import compose_rotvecs
+from cablecal.models.physics import load_physics
+from cablecal.models.platform_physics import PlatformNominal, reached_pose
 from cablecal.sim.platform_reach import platform_oracle_reach
 from cablecal.sim.robot import Randomization, Robot, command_lengths
 
 __all__ = [
+    "COMMAND_ROBOTS",
+    "check_command_robot",
+    "command_physics",
     "commands_orientation",
     "nominal_robot",
     "orientation_commands",
+    "physics_posed_reach",
     "table_orientation",
     "posed_lengths",
 ]
+
+COMMAND_ROBOTS = ("nominal", "model")
+"""The named robots the orientation command can be solved on (besides a robot config TOML)."""
+
+BLOCK_ROWS = 256
+"""Rows per call of the physics' posed forward map (the last block padded: one program)."""
 
 
 def commands_orientation(robot: Robot) -> bool:
@@ -49,8 +77,111 @@ def nominal_robot(robot: Robot) -> Robot:
     return robot.replace(errors=zero(robot.errors), platform=plat, randomization=Randomization())
 
 
+def check_command_robot(command_robot: str) -> None:
+    """Refuse a name not in :data:`COMMAND_ROBOTS` that is no robot config file
+    (``param="command_robot"``)."""
+    if command_robot not in COMMAND_ROBOTS and not Path(command_robot).is_file():
+        raise InputError(
+            f"unknown {command_robot!r}; use {', '.join(COMMAND_ROBOTS)} or a robot config TOML "
+            "(from identify)",
+            param="command_robot",
+        )
+
+
+def command_physics(comp: Any, robot: Robot, command_robot: str) -> Any:
+    """The physics to solve the orientation command on: None for ``nominal``; for ``model`` the
+    identified physics of a loaded compensator ``comp`` (a ``fit --physics`` model: its
+    orientation prior's, else its position prior's); for a robot config TOML its physics
+    (:func:`cablecal.models.physics.load_physics`: the identify sidecar's, else nominal +
+    ``[errors]``).
+
+    Raises:
+      InputError: an unknown ``command_robot`` (``param="command_robot"``); ``model`` with no
+        model, a model without a physics prior; a robot that does not command its orientation,
+        or a physics of another robot (other cable count, no platform).
+      ConfigError: an unreadable robot config.
+    """
+    check_command_robot(command_robot)
+    if command_robot == "nominal":
+        return None
+    if not commands_orientation(robot):
+        raise InputError(
+            f"{command_robot}: the robot does not command its orientation (a platform of 6 or "
+            "more cables whose IK uses the attachment points); nothing to solve",
+            param="command_robot",
+        )
+    if command_robot != "model":
+        return _same_robot(load_physics(command_robot)[0], robot, command_robot)
+    if comp is None:
+        raise InputError("model: give the model directory (--model)", param="command_robot")
+    comp = getattr(comp, "comp", comp)  # an AtPayload's model
+    rot = comp.rotation
+    prior = getattr(rot, "prior", None) if rot is not None else None
+    prior = getattr(prior, "prior", None)  # the orientation prior's position prior
+    prior = prior if prior is not None else getattr(comp, "prior", None)
+    if prior is None:
+        raise InputError(
+            "model: the model carries no identified physics (fit it with --physics ROBOT.toml)",
+            param="command_robot",
+        )
+    return _same_robot(prior.physics, robot, f"model: the model's physics ({prior.path})")
+
+
+def _same_robot(physics: Any, robot: Robot, what: str) -> Any:
+    """``physics``, refused where it is not a platform of the robot's cable count."""
+    if physics.robot.platform is None or physics.robot.n_cables != robot.n_cables:
+        raise InputError(
+            f"{what} is not a platform of {robot.n_cables} cables like the robot's",
+            param="command_robot",
+        )
+    return physics
+
+
+@jax.jit
+def _posed_pose(robot, nom, dev, command_m, payload_kg, rotvec_rad):
+    """(tool (B, 3), rotation vector (B, 3)) of a physics commanded at ``command_m`` and the
+    orientations ``rotvec_rad`` (the controller's lengths there)."""
+    lengths = command_lengths(robot, command_m, rotvec_rad=rotvec_rad)
+    return reached_pose(nom, dev, command_m, lengths, payload_kg)
+
+
+def physics_posed_reach(
+    physics: Any, command_m: np.ndarray, payload_kg: float, rotvec_rad: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where a platform physics' tool point rests, and its orientation (robot frame, float64),
+    commanded at ``command_m`` (N, 3) and the orientations ``rotvec_rad`` (N, 3; None: the
+    platform's own): the counterpart of
+    :func:`cablecal.sim.platform_reach.platform_oracle_reach` on an identified robot."""
+    cmd = np.asarray(command_m, np.float64).reshape(-1, 3)
+    n = len(cmd)
+    w_cmd = np.asarray(physics.robot.platform.command_rotvec_rad, np.float64)
+    rv = np.broadcast_to(w_cmd, cmd.shape) if rotvec_rad is None else rotvec_rad
+    rv = np.asarray(rv, np.float64).reshape(-1, 3)
+    size = -(-n // BLOCK_ROWS) * BLOCK_ROWS
+    pad = lambda v: np.concatenate([v, np.repeat(v[-1:], size - n, axis=0)])  # noqa: E731
+    cmd_p, rv_p, kg_p = pad(cmd), pad(rv), np.full(size, float(payload_kg))
+    with jax.enable_x64(True):
+        robot = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), physics.robot)
+        dev = {k: jnp.asarray(v, jnp.float64) for k, v in physics.deviations.items()}
+        nom = PlatformNominal.of(robot)
+        parts = [
+            _posed_pose(
+                robot, nom, dev, *(jnp.asarray(v[i : i + BLOCK_ROWS]) for v in (cmd_p, kg_p, rv_p))
+            )
+            for i in range(0, size, BLOCK_ROWS)
+        ]
+    tool = np.concatenate([np.asarray(t, np.float64) for t, _ in parts])[:n]
+    rot = np.concatenate([np.asarray(r, np.float64) for _, r in parts])[:n]
+    return tool, rot
+
+
 def orientation_commands(
-    robot: Robot, command_m: np.ndarray, w_rad: np.ndarray, payload_kg: float, iterations: int = 3
+    robot: Robot,
+    command_m: np.ndarray,
+    w_rad: np.ndarray,
+    payload_kg: float,
+    iterations: int = 3,
+    physics: Any = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The orientation correction to command, and the tool point's shift it causes.
 
@@ -59,28 +190,39 @@ def orientation_commands(
       command_m: (N, 3) the position commands (m).
       w_rad: (N, 3) the predicted orientation errors there (rad).
       payload_kg: the payload (kg).
-      iterations: fixed-point steps (each one float64 oracle solve of the N rows).
+      iterations: fixed-point steps (each one float64 solve of the N rows).
+      physics: the identified physics to solve on (:func:`command_physics`), or None: the
+        nominal robot (the float64 oracle).
 
     Returns:
       ``(c (N, 3) rad, dp (N, 3) m)``: command ``exp(-c) R_cmd`` and the position ``- dp``.
     """
-    nom = nominal_robot(robot)
+    if physics is None:
+        nom = nominal_robot(robot)
+
+        def rest(cmd, rotvec=None):
+            kw = {} if rotvec is None else {"rotvec_rad": rotvec}
+            return platform_oracle_reach(nom, cmd, payload_kg, randomize_worlds=False, **kw)
+
+    else:
+
+        def rest(cmd, rotvec=None):
+            return physics_posed_reach(physics, cmd, payload_kg, rotvec)
+
     cmd = np.asarray(command_m, np.float64).reshape(-1, 3)
     w = np.asarray(w_rad, np.float64).reshape(-1, 3)
     w_cmd = np.broadcast_to(np.asarray(robot.platform.command_rotvec_rad, np.float64), w.shape)
-    kw = {"randomize_worlds": False}
-    tool0, rot0 = platform_oracle_reach(nom, cmd, payload_kg, **kw)
+    tool0, rot0 = rest(cmd)
     wanted = compose_rotvecs(-w, rot0)  # exp(-w) R_rest
     c, tool = w.copy(), tool0
     for _ in range(iterations):
-        posed = compose_rotvecs(-c, w_cmd)
-        tool, rot = platform_oracle_reach(nom, cmd, payload_kg, rotvec_rad=posed, **kw)
+        tool, rot = rest(cmd, compose_rotvecs(-c, w_cmd))
         c = c + compose_rotvecs(rot, -wanted)
     return c, tool - tool0
 
 
 def table_orientation(
-    robot: Robot, command_m: np.ndarray, w_rad: np.ndarray, payload_kg: Any
+    robot: Robot, command_m: np.ndarray, w_rad: np.ndarray, payload_kg: Any, physics: Any = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """A table's orientation columns and position commands: ``(c, command - dp)`` of
     :func:`orientation_commands` per payload where the robot commands its orientation and the
@@ -88,7 +230,7 @@ def table_orientation(
     platform's orientation is an output, and its table only reports it).
 
     Args:
-      robot, command_m, w_rad: as :func:`orientation_commands`.
+      robot, command_m, w_rad, physics: as :func:`orientation_commands`.
       payload_kg: one payload, (N,) per row, or None.
     """
     cmd = np.asarray(command_m, np.float64).reshape(-1, 3)
@@ -99,7 +241,7 @@ def table_orientation(
     c, moved = w.copy(), cmd.copy()
     for m in np.unique(kg):
         rows = kg == m
-        c[rows], dp = orientation_commands(robot, cmd[rows], w[rows], float(m))
+        c[rows], dp = orientation_commands(robot, cmd[rows], w[rows], float(m), physics=physics)
         moved[rows] = cmd[rows] - dp
     return c, moved
 

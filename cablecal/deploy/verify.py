@@ -21,7 +21,9 @@ platform of 6 or more cables whose IK uses the attachment points) and the table 
 has orientation corrections ``c``, each row is commanded at ``exp(-c) R_cmd``
 (:func:`cablecal.sim.platform_reach.posed_reach`; the model's and the linear baseline's own
 ``c`` and position commands solved as the table's, :mod:`cablecal.deploy.posecmd`) and the
-error is ``log(R_reached R_cmd^T)``;
+error is ``log(R_reached R_cmd^T)``; ``command_robot="model"`` solves the model's and the
+linear baseline's ``c`` on the model's identified physics instead of the nominal robot
+(:func:`cablecal.deploy.posecmd.command_physics`; the table's were solved by ``export``);
 where it does not (an underactuated platform: the statics decide), the corrections are
 predictions, and the error is the reached orientation against the predicted one,
 ``log(R_reached (exp(w) R_cmd)^T)`` (``orientation_reference``: ``commanded`` / ``predicted``).
@@ -34,7 +36,12 @@ from typing import Any
 
 import numpy as np
 
-from cablecal.deploy.posecmd import commands_orientation, table_orientation
+from cablecal.deploy.posecmd import (
+    check_command_robot,
+    command_physics,
+    commands_orientation,
+    table_orientation,
+)
 from cablecal.deploy.table import interpolate, interpolate_rotation, read_table
 from cablecal.errors import InputError, NumericalError
 from cablecal.metrics import error_metrics, rotation_metrics
@@ -65,6 +72,7 @@ def verify_table(
     seed: int = 0,
     progress: ProgressFn | None = None,
     targets: str = "box",
+    command_robot: str = "nominal",
 ) -> dict[str, Any]:
     """Drive the simulated robot with a table's commands and measure where it lands.
 
@@ -78,6 +86,9 @@ def verify_table(
       progress: ``progress(done, total, info)``.
       targets: ``box`` (uniform in the table's box and the workspace) or ``reached`` (where
         the robot rests for uniform commands there, :func:`reached_targets`).
+      command_robot: the robot the model's orientation commands are solved on: ``nominal``
+        or ``model`` (the model's identified physics; needs ``model_dir`` of a ``fit
+        --physics`` model and a robot that commands its orientation).
 
     Returns:
       ``{"n", "payload_kg", "table_path", "uncompensated", "table", ["linear", "model"],
@@ -86,7 +97,8 @@ def verify_table(
       :func:`cablecal.metrics.error_metrics`; on a platform robot also
       :func:`cablecal.metrics.rotation_metrics`'s keys (mrad), with ``orientation_commanded``
       and ``orientation_reference`` (``commanded`` or ``predicted``). ``reached`` targets add
-      ``targets`` and ``commands_drawn`` (the uniform commands whose rests gave the targets).
+      ``targets`` and ``commands_drawn`` (the uniform commands whose rests gave the targets);
+      ``command_robot="model"`` adds ``orientation_command_robot``.
     """
     if samples < 1:
         raise InputError(f"must be >= 1, got {samples}", param="samples")
@@ -94,8 +106,11 @@ def verify_table(
         raise InputError(f"must be > 0 kg, got {payload_kg}", param="payload_kg")
     if targets not in TARGET_MODES:
         raise InputError(f"unknown {targets!r}; use one of {TARGET_MODES}", param="targets")
+    check_command_robot(command_robot)
     table = read_table(table_path)
     robot = load_robot(config)
+    comp = None if model_dir is None else load_compensator(model_dir).at_payload(payload_kg)
+    physics = command_physics(comp, robot, command_robot)
     lo = np.maximum(table.lo_m, np.asarray(robot.workspace_lo_m))
     hi = np.minimum(table.hi_m, np.asarray(robot.workspace_hi_m))
     if np.any(lo >= hi):
@@ -107,8 +122,11 @@ def verify_table(
     else:
         points, drawn = reached_targets(robot, lo, hi, samples, payload_kg, rng=rng, seed=seed)
         extra = {"targets": targets, "commands_drawn": drawn}
-    comp = None if model_dir is None else load_compensator(model_dir).at_payload(payload_kg)
-    out = closed_loop(robot, table, comp, points, payload_kg, seed=seed, progress=progress)
+    out = closed_loop(
+        robot, table, comp, points, payload_kg, seed=seed, progress=progress, physics=physics
+    )
+    if physics is not None:
+        extra["orientation_command_robot"] = command_robot
     out = {**out, "table_path": str(table_path), **extra}
     return {k: out[k] for k in _order(out)}
 
@@ -156,10 +174,13 @@ def closed_loop(
     *,
     seed: int = 0,
     progress: ProgressFn | None = None,
+    physics: Any = None,
 ) -> dict[str, Any]:
     """Every method's commands for ``targets`` (M, 3) sent to the simulated robot (noise
     free, the config's true robot), and the reached errors: :func:`verify_table`'s result
-    without ``table_path``. ``comp``: a loaded compensator at ``payload_kg`` or None."""
+    without ``table_path``. ``comp``: a loaded compensator at ``payload_kg`` or None;
+    ``physics``: the physics the model's orientation commands are solved on (None: the nominal
+    robot, :func:`cablecal.deploy.posecmd.orientation_commands`)."""
     samples = len(targets)
     four = table.payloads_kg is not None
     commands = {
@@ -179,7 +200,9 @@ def closed_loop(
     corr = _corrections(robot, table, comp, targets, payload_kg if four else None, names)
     posed = corr is not None and commands_orientation(robot)
     for k in ("linear", "model") if posed and comp is not None else ():  # as the table's
-        corr[k], commands[k] = table_orientation(robot, commands[k], corr[k], payload_kg)
+        corr[k], commands[k] = table_orientation(
+            robot, commands[k], corr[k], payload_kg, physics=physics
+        )
     stacked = np.concatenate([commands[k] for k in names], axis=0)
     if posed:  # each row commanded at exp(-w) R_cmd
         w_cmd = np.asarray(robot.platform.command_rotvec_rad, np.float64)
