@@ -160,40 +160,54 @@ def test_a_step_at_the_rounding_floor_skips_the_line_search():
             )
 
 
-def test_implicit_derivatives_match_finite_differences():
+@pytest.fixture(scope="module")
+def implicit_jacobian():
+    """``jacfwd`` of :func:`equilibrium` in its unstretched lengths, EA (as a scale) and cable
+    weight at once, pulleys on: one compiled JVP program for both checks of the implicit
+    derivatives below (each compiled its own, ~11 s apiece on 2 cores)."""
     p, a, rest = _problem([0.5, 0.2, 1.0], [1e-3] * 4)
     with jax.enable_x64(True):
 
-        def x_of(theta):
-            return catenary_oracle.equilibrium(p, a, rest * theta[0], EA * theta[1], theta[2], 17.0)
+        def x_of(q):
+            return catenary_oracle.equilibrium(p, a, q[:4], EA * q[4], q[5], 17.0, 0.02)
 
-        th = jnp.array([1.0, 1.0, W])
-        jac = jax.jacfwd(x_of)(th)
-        eps = 1e-6
+        q = np.concatenate([rest, [1.0, W]])
+        jac = np.asarray(jax.jacfwd(x_of)(jnp.asarray(q)))
+    return p, a, rest, q, jac
 
-        def x_at(t):  # concrete values, typed as the other checks pass them: their program
-            t = np.asarray(t)
-            ea, w = float(EA * t[1]), float(t[2])
-            return catenary_oracle.equilibrium(p, a, rest * t[0], ea, w, 17.0, 0.0)
 
-        fd = jnp.stack(
-            [(x_at(th.at[i].add(eps)) - x_at(th.at[i].add(-eps))) / (2 * eps) for i in range(3)],
+def test_implicit_derivatives_match_finite_differences(implicit_jacobian):
+    p, a, _, q, jac = implicit_jacobian
+    eps = np.concatenate([1e-6 * q[:4], [1e-6, 1e-6]])  # as a 1e-6 scale of each argument
+    with jax.enable_x64(True):
+
+        def x_at(qq):  # concrete values, typed as the other checks pass them: their program
+            return np.asarray(
+                catenary_oracle.equilibrium(
+                    p, a, qq[:4], float(EA * qq[4]), float(qq[5]), 17.0, 0.02
+                )
+            )
+
+        fd = np.stack(
+            [
+                (x_at(q + eps[i] * np.eye(6)[i]) - x_at(q - eps[i] * np.eye(6)[i])) / (2 * eps[i])
+                for i in range(6)
+            ],
             axis=1,
         )
-        np.testing.assert_allclose(np.asarray(jac), np.asarray(fd), rtol=1e-5, atol=1e-9)
+    np.testing.assert_allclose(jac, fd, rtol=1e-5, atol=1e-9)
 
 
-def test_rest_jacobian_is_the_autodiff_jacobian():
+def test_rest_jacobian_is_the_autodiff_jacobian(implicit_jacobian):
     """The implicit derivative in the unstretched lengths, written out, equals ``jacfwd`` of
     :func:`equilibrium` (through its custom JVP), and the point is the equilibrium's."""
-    p, a, rest = _problem([0.5, 0.2, 1.0], [1e-3] * 4)
+    p, a, rest, _, jac = implicit_jacobian
     with jax.enable_x64(True):
         args = (a, rest, EA, W, 17.0, 0.02)
-        x, jac = catenary_oracle.equilibrium_rest_jacobian(p, *args)
-        want = jax.jacfwd(lambda r: catenary_oracle.equilibrium(p, a, r, *args[2:]))(rest)
-        np.testing.assert_allclose(np.asarray(jac), np.asarray(want), rtol=1e-9, atol=1e-12)
+        x, dx = catenary_oracle.equilibrium_rest_jacobian(p, *args)
+        np.testing.assert_allclose(np.asarray(dx), jac[:, :4], rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(np.asarray(x), catenary_oracle.equilibrium(p, *args), atol=1e-12)
-    assert np.abs(np.asarray(jac)).max() > 0.1  # a length change moves the point
+    assert np.abs(jac[:, :4]).max() > 0.1  # a length change moves the point
 
 
 # ----------------------------------------------------------------------------- config and MJX
@@ -231,22 +245,24 @@ def test_weight_key_loads_and_default_keeps_config_hash(robot, sag_robot, tmp_pa
 
 
 def _oracle64(robot, targets, payload):
-    """Catenary rest positions of the nominal-plus-errors robot in float64 (m)."""
+    """Catenary rest positions of the nominal-plus-errors robot in float64 (m): row by row
+    through the one compiled float64 program of the checks above (a 64-row ``vmap`` with its
+    own iteration counts compiled for ~11 s; its rows agree with these to 1e-12 m)."""
     from cablecal.sim.robot import command_lengths
 
     cmd = np.asarray(command_lengths(robot, jnp.asarray(targets, jnp.float32)), np.float64)
     e = robot.errors
+    a = np.asarray(robot.anchors_m + e.anchor_offset_m, np.float64)
+    scale = np.asarray(1 + e.winch_scale, np.float64)  # 1 + scale in float32, as before
+    rest = scale * cmd + np.asarray(e.winch_homing_m, np.float64)
+    off = np.asarray(robot.attach_offset_m, np.float64)
+    ea, r = float(robot.cable_ea_n), float(robot.pulley_radius_m)
     with jax.enable_x64(True):
-        a = jnp.asarray(robot.anchors_m + e.anchor_offset_m)
-        rest = (1 + jnp.asarray(e.winch_scale)) * jnp.asarray(cmd) + jnp.asarray(e.winch_homing_m)
-        off = jnp.asarray(robot.attach_offset_m)
-        ea, r = float(robot.cable_ea_n), float(robot.pulley_radius_m)
-        x = jax.vmap(
-            lambda q, L: catenary_oracle.equilibrium(
-                q, a, L, ea, W, payload, r, iterations=20, cable_iterations=20
-            )
-        )(jnp.asarray(targets) + off, rest)
-        return np.asarray(x - off)
+        x = [
+            np.asarray(catenary_oracle.equilibrium(q, a, L, ea, W, payload, r))
+            for q, L in zip(np.asarray(targets, np.float64) + off, rest, strict=True)
+        ]
+    return np.stack(x) - off
 
 
 @pytest.fixture(scope="module")
@@ -264,7 +280,10 @@ def test_sag_changes_the_rest_position(catenary_rest):
     from cablecal.sim.statics import oracle_reach
 
     targets, ref = catenary_rest
-    straight = oracle_reach(load_robot("default"), targets, 33.0, seed=1)
+    # the straight oracle of 96 rows: the program of test_sim's oracle checks (same robot, rows
+    # and worlds), which the run's compile cache then holds for whichever file comes second
+    straight = oracle_reach(load_robot("default"), np.resize(targets, (96, 3)), 33.0, seed=1)
+    straight = straight[: len(targets)]
     assert np.linalg.norm(straight - ref, axis=1).mean() > 1e-3  # 1 mm on average
 
 
