@@ -14,18 +14,27 @@ config of the rig's identification is ``default`` with a ``[drum]`` whose change
   mount's compliance against the truth, each change-over against the truth, the physics alone
   on the test files;
 - a new robot from 30 rows of 33 kg: identify (``--groups auto``) + ``fit --physics``;
-- a new payload: the robot identified on 17 kg (``--groups compliance,drum_layers``), then 30
-  rows of 33 kg: ``identify --init --free auto`` and ``fit --physics`` on it;
-- the robot without the effects (``--plain-rows`` rows per payload, seed 1): ``--groups auto``
-  on both payloads must keep none.
+- a new payload (``new_payload``): the robot identified on 17 kg (``--groups
+  compliance,drum_layers``, no CV: it is the init), then 30 rows of 33 kg: ``identify --init
+  --free auto`` (EA, the frame, both, and EA with the init's compliance) and ``fit --physics``
+  on it;
+- a 17 kg model on the physics of both payloads, then 20 rows of 33 kg (``payload_init``):
+  ``fit 17kg --physics P`` and ``fit 33kg --samples 20 --init M17 --physics P``;
+- the robot without the effects (``plain``, ``--plain-rows`` rows per payload, seed 1):
+  ``--groups auto`` on both payloads must keep none.
+
+Each identification of both payloads also gives the payload response at matching targets
+(:mod:`cablecal.identify.response`): the measured 17 -> 33 kg change of the error and what
+the identified physics leaves of it.
 
 ``--parts real``: the paper's real 17 and 33 kg files together (``../shared/seed-data``, read
-in place), identified with the default flags and with ``--groups compliance`` (the real
-robot's drums are not known: no ``[drum]``), their CV physics MAE, and how much of the
-measured 17 -> 33 kg response (the mean measured point's shift for the same targets) each
-identified physics explains.
+in place, imported as the ledger does: each file registered on its own), identified with the
+default flags (a frame per file) and with ``--groups compliance`` (the real robot's drums are
+not known: no ``[drum]``), and with one frame for both and ``--regions auto``, with and
+without the compliance (``--real-folds`` CV folds): CV physics MAE and the payload response.
 
     python benchmarks/rig_physics_bench.py --out /tmp/rpb [--parts sim real] [--rows 1200]
+        [--cases groups new_payload real_compliance ...] [--real-folds 2] [--resume]
 """
 
 from __future__ import annotations
@@ -83,6 +92,8 @@ def identify(args: list, out: Path) -> tuple[dict, float]:
 
 
 RESUME = False
+SIM_CASES = ("groups", "without", "new_robot", "new_payload", "payload_init", "plain")
+"""The simulated cases (``--cases``), in the order they run."""
 
 
 def configs(d: Path) -> dict[str, Path]:
@@ -145,7 +156,7 @@ def recovery(ident: dict) -> dict[str, float]:
     return out
 
 
-def sim_part(d: Path, rows: int, plain_rows: int) -> dict:
+def sim_part(d: Path, rows: int, plain_rows: int, cases: list[str]) -> dict:
     cfg = configs(d)
     train = simulate(cfg["rig"], rows, 0, d, "rig_train")
     tests = simulate(cfg["rig_exact"], 200, 2, d, "rig_test")
@@ -153,108 +164,158 @@ def sim_part(d: Path, rows: int, plain_rows: int) -> dict:
     both = [train[17], train[33]]
     res: dict = {"rows_per_payload": rows}
     groups = ["--groups", "compliance,drum_layers"]
-    ident, secs = identify([*both, *common, *groups], d / "rig_g.toml")
-    res["groups"] = {"identify_s": secs, **recovery(ident), "warnings": ident["warnings"]}
-    res["groups"]["cv_physics_mm"] = ident["metrics"]["cv"]["physics"]["mae_mm"]
-    res["groups"]["test_physics_mm"] = physics_mm(d / "rig_g.toml", tests)
-    ident0, secs0 = identify([*both, *common], d / "rig_0.toml")
-    res["without"] = {
-        "identify_s": secs0,
-        "cv_physics_mm": ident0["metrics"]["cv"]["physics"]["mae_mm"],
-    }
-    res["without"]["test_physics_mm"] = physics_mm(d / "rig_0.toml", tests)
-    # a new robot from 30 rows of 33 kg
     n30 = ["--samples", 30, "--seed", 0]
-    id30, s30 = identify([train[33], *common, *n30, "--groups", "auto"], d / "rig30.toml")
-    fit30, f30 = run(["fit", train[33], *n30, "--physics", d / "rig30.toml", "--out", d / "m30"])
-    res["new_robot_30"] = {
-        "groups_auto": id30.get("groups_auto"),
-        "identify_s": s30,
-        "fit_s": f30,
-        "physics_alone_mm": physics_mm(d / "rig30.toml", {33: tests[33]})["33kg"],
-        "model_mm": model_mm(d / "m30", tests[33]),
-    }
-    # a new payload: the 17 kg robot, 30 rows of 33 kg
-    identify([train[17], *common, *groups], d / "rig17.toml")
-    idp, _ = identify([train[33], *n30, "--init", d / "rig17.toml", "--free", "auto"],
-                      d / "rig17to33.toml")  # fmt: skip
-    run(["fit", train[33], *n30, "--physics", d / "rig17to33.toml", "--out", d / "mp30"])
-    res["new_payload_30"] = {
-        "free_auto": idp.get("free_auto", {}).get("chosen"),
-        "physics_17kg_robot_on_33kg_mm": physics_mm(d / "rig17.toml", {33: tests[33]})["33kg"],
-        "physics_alone_mm": physics_mm(d / "rig17to33.toml", {33: tests[33]})["33kg"],
-        "model_mm": model_mm(d / "mp30", tests[33]),
-    }
-    # the robot without the effects
-    ptrain = simulate("default", plain_rows, 1, d, "plain_train")
-    ptests = simulate(cfg["plain_exact"], 200, 2, d, "plain_test")
-    pc = ["--config", "default", "--frame", "none"]
-    pa, psecs = identify([ptrain[17], ptrain[33], *pc, "--groups", "auto"], d / "plain_auto.toml")
-    res["plain_auto"] = {"groups_auto": pa.get("groups_auto"), "identify_s": psecs}
-    res["plain_auto"]["test_physics_mm"] = physics_mm(d / "plain_auto.toml", ptests)
+    if "groups" in cases:
+        ident, secs = identify([*both, *common, *groups], d / "rig_g.toml")
+        res["groups"] = {"identify_s": secs, **recovery(ident), "warnings": ident["warnings"]}
+        res["groups"]["cv_physics_mm"] = ident["metrics"]["cv"]["physics"]["mae_mm"]
+        res["groups"]["test_physics_mm"] = physics_mm(d / "rig_g.toml", tests)
+        res["groups"]["payload_response"] = response(d / "rig_g.toml", train)
+    if "without" in cases:
+        ident0, secs0 = identify([*both, *common], d / "rig_0.toml")
+        res["without"] = {
+            "identify_s": secs0,
+            "cv_physics_mm": ident0["metrics"]["cv"]["physics"]["mae_mm"],
+        }
+        res["without"]["test_physics_mm"] = physics_mm(d / "rig_0.toml", tests)
+        res["without"]["payload_response"] = response(d / "rig_0.toml", train)
+    if "new_robot" in cases:  # a new robot from 30 rows of 33 kg
+        id30, s30 = identify([train[33], *common, *n30, "--groups", "auto"], d / "rig30.toml")
+        fit30, f30 = run(["fit", train[33], *n30, "--physics", d / "rig30.toml",
+                          "--out", d / "m30"])  # fmt: skip
+        res["new_robot_30"] = {
+            "groups_auto": id30.get("groups_auto"),
+            "identify_s": s30,
+            "fit_s": f30,
+            "physics_alone_mm": physics_mm(d / "rig30.toml", {33: tests[33]})["33kg"],
+            "model_mm": model_mm(d / "m30", tests[33]),
+        }
+    if "new_payload" in cases:  # the 17 kg robot (no CV: it is the init), 30 rows of 33 kg
+        i17, s17 = identify([train[17], *common, *groups, "--folds", 0], d / "rig17.toml")
+        idp, sp = identify([train[33], *n30, "--init", d / "rig17.toml", "--free", "auto"],
+                           d / "rig17to33.toml")  # fmt: skip
+        fitp, fp = run(["fit", train[33], *n30, "--physics", d / "rig17to33.toml",
+                        "--out", d / "mp30"])  # fmt: skip
+        res["new_payload_30"] = {
+            "rig17_identify_s": s17,
+            "rig17_warnings": [w for w in i17["warnings"] if "compliance" in w or "drum" in w],
+            "rig17": recovery(i17),
+            "rig17_ea_n": _ea(i17),
+            "free_auto": idp.get("free_auto"),
+            "identify_s": sp,
+            "fit_s": fp,
+            "fit_chosen": fitp.get("chosen") or fitp.get("strategy"),
+            "ea_n": _ea(idp),
+            "physics_17kg_robot_on_33kg_mm": physics_mm(d / "rig17.toml", {33: tests[33]})["33kg"],
+            "physics_alone_mm": physics_mm(d / "rig17to33.toml", {33: tests[33]})["33kg"],
+            "model_mm": model_mm(d / "mp30", tests[33]),
+        }
+    if "payload_init" in cases:  # a 17 kg model on the 2-payload physics -> 33 kg from 20 rows
+        phys = d / "rig_g.toml"
+        m17, f17 = run(["fit", train[17], "--physics", phys, "--out", d / "m17p"])
+        n20 = ["--samples", 20, "--seed", 0]
+        m33, f33 = run(["fit", train[33], *n20, "--init", d / "m17p", "--physics", phys,
+                        "--out", d / "m17p_33_20"])  # fmt: skip
+        res["payload_init_20"] = {
+            "fit17_s": f17,
+            "fit33_s": f33,
+            "m17_chosen": m17.get("chosen") or m17.get("strategy"),
+            "m33_chosen": m33.get("chosen") or m33.get("strategy"),
+            "m17_on_33kg_mm": model_mm(d / "m17p", tests[33]),
+            "model_mm": model_mm(d / "m17p_33_20", tests[33]),
+            "physics_alone_mm": physics_mm(phys, {33: tests[33]})["33kg"],
+        }
+    if "plain" in cases:  # the robot without the effects
+        ptrain = simulate("default", plain_rows, 1, d, "plain_train")
+        ptests = simulate(cfg["plain_exact"], 200, 2, d, "plain_test")
+        pc = ["--config", "default", "--frame", "none"]
+        pa, psecs = identify([ptrain[17], ptrain[33], *pc, "--groups", "auto"],
+                             d / "plain_auto.toml")  # fmt: skip
+        res["plain_auto"] = {"groups_auto": pa.get("groups_auto"), "identify_s": psecs}
+        res["plain_auto"]["test_physics_mm"] = physics_mm(d / "plain_auto.toml", ptests)
     return res
 
 
-def real_part(d: Path) -> dict:
+def _ea(ident: dict) -> float:
+    return next(p["estimate"] for p in ident["parameters"] if p["name"] == "ea_n")
+
+
+REAL_CASES = {
+    "real_default": [],
+    "real_compliance": ["--groups", "compliance"],
+    "real_regions": ["--frames", "shared", "--regions", "auto"],
+    "real_regions_compliance": [
+        "--frames",
+        "shared",
+        "--regions",
+        "auto",
+        "--groups",
+        "compliance",
+    ],
+}
+"""The real identifications: per-file frames (the ledger's import: each file registered on its
+own), with and without the compliance; one frame for both files with a region split (regions
+split one frame), with and without it."""
+
+
+def real_part(d: Path, cases: list[str], folds: int) -> dict:
     files = {}
     for kg in (17, 33):
         files[kg] = d / f"real_{kg}kg.csv"
         if not files[kg].exists():
             run(["import", SEED_DATA / f"real_{kg}kg.csv", "--layout", "paper-real",
                  "--payload-kg", kg, "--out", files[kg]])  # fmt: skip
-    res = {}
-    for label, flags in (("default", []), ("compliance", ["--groups", "compliance"])):
-        out = d / f"real_{label}.toml"
-        ident, secs = identify([files[17], files[33], "--config", "default", *flags], out)
+    res = {"folds": folds}
+    for label, flags in REAL_CASES.items():
+        if label not in cases:
+            continue
+        out = d / f"{label}.toml"
+        args = [files[17], files[33], "--config", "default", "--folds", folds, *flags]
+        ident, secs = identify(args, out)
         res[label] = {
             "identify_s": secs,
             "cv_physics_mm": ident["metrics"]["cv"]["physics"]["mae_mm"],
             "fit_physics_mm": ident["metrics"]["fit"]["physics"]["mae_mm"],
-            "payload_response": payload_response(out, files),
-            "warnings": ident["warnings"],
+            "payload_response": response(out, files),
+            "warnings": [w for w in ident["warnings"] if "compliance" in w],
             "compliance": recovery(ident).get("compliance_um_per_n"),
-            "ea_n": next(p["estimate"] for p in ident["parameters"] if p["name"] == "ea_n"),
+            "ea_n": _ea(ident),
+            "regions": {k: ident["regions"][k] for k in ("kept", "cv_physics_mae_mm")}
+            if "regions" in ident
+            else None,
         }
     return res
 
 
-def payload_response(robot: Path, files: dict[int, Path]) -> dict[str, float]:
-    """The measured 17 -> 33 kg shift (mean measured point, robot frame, mm) and the share of
-    it that the identified physics predicts: its reached points for each file's targets."""
+def response(robot: Path, files: dict[int, Path]) -> list | None:
+    """The identify sidecar's ``payload_response`` (:mod:`cablecal.identify.response`), or
+    for a sidecar written before it the same figures from the physics: the measured 17 -> 33
+    kg response at matching targets and what the identified physics leaves of it."""
     sys.path.insert(0, str(ROOT))
     from cablecal.data.dataset import read_dataset
+    from cablecal.identify.response import payload_response
     from cablecal.models.physics import load_physics
+    from cablecal.models.prior import PhysicsPrior
 
+    side = json.loads(robot.with_name(robot.name + ".json").read_text())
+    if "payload_response" in side:
+        return side["payload_response"]
     phys, _ = load_physics(robot)
-    meas, pred = {}, {}
-    for kg, f in files.items():
-        ds = read_dataset(f)
-        m = phys.robot_frame_m(ds.measured_m)
-        meas[kg] = m - ds.target_m  # where it lands, relative to the target
-        pred[kg] = _predicted(phys, ds.target_m, kg) - ds.target_m
-    dm = meas[33].mean(0) - meas[17].mean(0)
-    dp = pred[33].mean(0) - pred[17].mean(0)
-    return {
-        "measured_shift_mm": float(np.linalg.norm(dm) * 1e3),
-        "predicted_shift_mm": float(np.linalg.norm(dp) * 1e3),
-        "explained_share": float(np.dot(dm, dp) / np.dot(dm, dm)),
-    }
-
-
-def _predicted(phys, target_m, kg) -> np.ndarray:
-    import jax
-    import jax.numpy as jnp
-
-    from cablecal.models.physics import nominal_of, reached
-    from cablecal.sim.robot import command_lengths
-
-    with jax.enable_x64(True):
-        r = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), phys.robot)
-        dev = {k: jnp.asarray(v, jnp.float64) for k, v in phys.deviations.items()}
-        t = jnp.asarray(target_m, jnp.float64)
-        return np.asarray(
-            reached(nominal_of(r), dev, t, command_lengths(r, t), jnp.full(len(t), float(kg)))
-        )
+    prior = PhysicsPrior.identified(phys)
+    dss = {kg: read_dataset(f) for kg, f in files.items()}
+    per_file = phys.stations is not None and all(f.stem in phys.stations for f in files.values())
+    station = None
+    if per_file:  # each file's rows by its own frame (identify's per-file station labels)
+        station = np.concatenate([np.full(len(dss[k].target_m), f.stem) for k, f in files.items()])
+    t = np.concatenate([ds.target_m for ds in dss.values()])
+    m = np.concatenate([ds.measured_m for ds in dss.values()])
+    kg = np.concatenate([np.full(len(ds.target_m), float(k)) for k, ds in dss.items()])
+    resid = t - m - prior.error_m(m, kg, station)
+    held = side.get("cv_residuals")
+    held_m = None
+    if held and len(held["residual_m"]) == len(t):  # identify's rows: the files in this order
+        held_m = np.asarray(held["residual_m"])
+    return payload_response(t, prior.robot_frame_m(m, station), resid, kg, held_m)
 
 
 def main() -> None:
@@ -264,18 +325,22 @@ def main() -> None:
     ap.add_argument("--rows", type=int, default=1200)
     ap.add_argument("--plain-rows", type=int, default=300)
     ap.add_argument("--resume", action="store_true", help="keep identifications already made")
+    ap.add_argument("--cases", nargs="+", default=[*SIM_CASES, *REAL_CASES], help="of each part")
+    ap.add_argument("--real-folds", type=int, default=5, help="CV folds of the real runs")
     args = ap.parse_args()
     global RESUME
     RESUME = args.resume
     res: dict = {"load_average": os.getloadavg()}
     t0 = time.perf_counter()
     if "sim" in args.parts:
-        res["sim"] = sim_part(args.out / "sim", args.rows, args.plain_rows)
+        res["sim"] = sim_part(args.out / "sim", args.rows, args.plain_rows, args.cases)
     if "real" in args.parts and SEED_DATA.is_dir():
-        res["real"] = real_part(args.out / "real")
+        res["real"] = real_part(args.out / "real", args.cases, args.real_folds)
     res["wall_s"] = time.perf_counter() - t0
     res["user_cpu_s"] = os.times().children_user
-    (args.out / "rig_physics_bench.json").write_text(json.dumps(res, indent=2))
+    name = "rig_physics_bench" + ("" if args.cases == ap.get_default("cases") else "_" +
+                                  "_".join(args.cases))  # fmt: skip
+    (args.out / f"{name}.json").write_text(json.dumps(res, indent=2))
     print(json.dumps(res, indent=2))
 
 

@@ -215,9 +215,6 @@ def test_rig_groups_are_refused_where_they_cannot_be_identified(tmp_path):
     )
     with pytest.raises(InputError, match=r"needs the config's \[drum\]"):
         identify_robot(paths, config="default", out=tmp_path / "o.toml", groups=["drum_layers"])
-    with pytest.raises(InputError, match="one frame"):
-        identify_robot(paths, config=cfg, out=tmp_path / "o.toml", groups=["compliance"],
-                       regions="auto")  # fmt: skip
     assert not (tmp_path / "o.toml").exists()
 
 
@@ -284,3 +281,100 @@ def test_a_compliance_whose_solve_fails_is_held_at_its_prior(tmp_path):
     assert rep["warnings"][0].startswith("compliance_m_per_n: the data do not determine it")
     side = json.loads((tmp_path / "r.toml.json").read_text())
     assert side["warnings"] == rep["warnings"]
+
+
+@pytest.mark.fast
+def test_payload_response_at_matching_targets():
+    """The measured response between payloads at the same targets against what the physics'
+    residual leaves of it: a physics that predicts half of a 2 mm shift explains half."""
+    from cablecal.identify.response import matched_pairs, payload_response
+
+    t = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [5, 5, 5]])
+    target = np.concatenate([t, t[[3, 1, 0, 2]], t[[0]]])  # 33 kg: other order, a repeat
+    kg = np.array([17.0] * 5 + [33.0] * 5)
+    ij = matched_pairs(target, kg, 17.0, 33.0)
+    assert sorted(map(tuple, ij)) == [(0, 7), (1, 6), (2, 8), (3, 5)]
+    meas = target.copy()
+    meas[kg == 33.0, 2] -= 2e-3  # 2 mm down at 33 kg
+    resid = np.zeros_like(target)
+    resid[kg == 33.0, 2] = -1e-3  # the physics predicts 1 mm of it
+    (row,) = payload_response(target, meas, resid, kg, held_out_m=2 * resid)
+    assert row["matched_targets"] == 4 and (row["from_kg"], row["to_kg"]) == (17.0, 33.0)
+    assert row["response_mae_mm"] == pytest.approx(2.0 / 3)  # per axis
+    assert row["mean_shift_mm"] == pytest.approx(2.0)
+    assert row["mean_shift_left_mm"] == pytest.approx(1.0)
+    assert row["explained_share"] == pytest.approx(0.5)
+    assert row["cv_explained_share"] == pytest.approx(0.0)
+    assert payload_response(target, meas, resid, np.full(10, 17.0)) is None
+
+
+@pytest.mark.fast
+def test_regions_split_keeps_the_rig_groups():
+    """The layout of a region split carries the one-frame layout's rig groups, with the
+    drum's nominal start and the winches that cross no change-over held."""
+    from types import SimpleNamespace
+
+    from cablecal.identify.params import make_layout, parse_priors
+    from cablecal.identify.regions import split_layout
+    from cablecal.sim.config import robot_from_dict
+
+    rig = robot_from_dict(rig_config())
+    extra = ("compliance_m_per_n", "drum_changeover_m", "drum_step")
+    one = make_layout(4, (), parse_priors(None), extra=extra)
+    rows = SimpleNamespace(lengths_m=np.array([[2.0, 4.0, 2.5, 4.0], [2.9, 5.0, 3.1, 6.0]]))
+    start = SimpleNamespace(labels=["region0", "region1"], default="region0")
+    lay = split_layout(rig, rows, one, start, False, (), parse_priors(None))
+    assert lay.shapes["station_frame"] == (2, 7) and all(g in lay.shapes for g in extra)
+    free = dict(zip(lay.names, lay.free, strict=True))
+    assert not free["frame.tx"] and free["station_frame[region1].tx"]
+    assert free["compliance_m_per_n[0]"] and free["drum_step[1]"] and not free["drum_step[0]"]
+    geo = lay.start[[g == "drum_geometry" for g in lay.groups]]
+    np.testing.assert_allclose(geo[:4], DRUM["changeover_m"])
+
+
+@pytest.mark.fast
+def test_groups_with_an_init_are_freed_from_it(tmp_path):
+    """``--init ROBOT --groups compliance``: the rig group joins the init's layout free, from
+    0 where the init has none; ``--free auto`` tries EA with an init's compliance."""
+    from cablecal.data.dataset import Dataset, make_meta, write_dataset
+    from cablecal.identify.refit import FREE_CANDIDATES, free_candidates
+    from cablecal.identify.run import _init_options
+    from cablecal.identify.workflow import setup
+
+    phys, held, frame = _init_options("default", ["ea"], None, (), "fit", None,
+                                      ("compliance_m_per_n",))  # fmt: skip
+    assert "compliance_m_per_n" not in held and "ea_rel" not in held and "anchor_m" in held
+    t = np.random.default_rng(0).uniform([-3, -1, 0.1], [3, 1, 1.1], (12, 3))
+    path = tmp_path / "d.csv"
+    write_dataset(path, Dataset(t, t + 1e-3, np.full(12, 33.0)), make_meta(kind="synthetic"))
+    _, _, layouts, _, _ = setup("default", [path], fix=held, priors=None, frame=frame,
+                                init=phys, extra=("compliance_m_per_n",))  # fmt: skip
+    lay = layouts[""]
+    at = [i for i, g in enumerate(lay.groups) if g == "compliance_m_per_n"]
+    assert len(at) == 4 and lay.free[at].all() and not lay.start[at].any()
+    assert free_candidates(phys.deviations) == FREE_CANDIDATES
+    with_c = free_candidates({"ea_rel": 0.0, "compliance_m_per_n": np.zeros(4)})
+    assert with_c[3:] == (("ea_rel", "compliance_m_per_n"),
+                          ("ea_rel", "frame", "compliance_m_per_n"))  # fmt: skip
+
+
+@pytest.mark.slow
+def test_compliance_of_one_payload_and_little_tension_variation_is_held(tmp_path):
+    """One payload at targets 2 cm apart (the tensions barely vary): each mount's compliance
+    keeps its prior, so it is held there with a warning naming it, and the robot identified
+    again without it (58 s of CPU: two solves' programs with the rig groups)."""
+    from cablecal.data.dataset import Dataset, make_meta, write_dataset
+    from cablecal.identify.run import identify_robot
+
+    rng = np.random.default_rng(1)
+    t = np.array([0.2, -0.1, 0.6]) + rng.uniform(-0.01, 0.01, (12, 3))
+    meas = t + np.array([0.0, 0.0, -3e-3]) + rng.normal(0.0, 2e-5, t.shape)
+    path = tmp_path / "one.csv"
+    write_dataset(path, Dataset(t, meas, np.full(12, 17.0)), make_meta(kind="synthetic"))
+    fix = ["anchor", "winch_scale", "curve", "attach", "pulley", "weight"]
+    rep = identify_robot([path], config="default", out=tmp_path / "r.toml", frame="none",
+                         folds=0, groups=["compliance"], fix=fix)  # fmt: skip
+    assert rep["warnings"][0].startswith("compliance_m_per_n: the data do not determine it")
+    rows = [p for p in rep["parameters"] if p["group"] == "compliance_m_per_n"]
+    assert len(rows) == 4 and not any(p["free"] for p in rows)
+    assert all(p["estimate"] == 0.0 for p in rows)

@@ -105,6 +105,12 @@ def _render(r: dict[str, Any]) -> None:
             f"{'+'.join(c['groups']) or 'none'} {c['cv_mae_mm']:.3f} mm" for c in rig["candidates"]
         )
         out_console.print(f"groups auto: {'+'.join(rig['chosen']) or 'none'} (CV physics MAE {cv})")
+    for p in r.get("payload_response") or []:
+        out_console.print(
+            f"payload response {p['from_kg']:g} -> {p['to_kg']:g} kg ({p['matched_targets']} "
+            f"targets): {p['response_mae_mm']:.3f} mm measured, the physics leaves "
+            f"{p['left_mae_mm']:.3f} (explains {p['explained_share']:.0%})"
+        )
     fixed = ", ".join(r["options"]["fix"]) or "none"
     out_console.print(f"fixed groups: {fixed}")
     out_console.print(f"wrote {r['out']} and {r['sidecar']}")
@@ -202,7 +208,8 @@ def identify_cmd(
         typer.Option(
             "--free",
             help="With --init: the groups to estimate again (comma list or repeated; the rest "
-            "are held at the init's values), or auto: ea, frame or both, the lowest CV.",
+            "are held at the init's values), or auto: ea, frame or both, the lowest CV (an "
+            "init's compliance also with ea, and with ea and the frame).",
         ),
     ] = None,
     regions: Annotated[
@@ -222,7 +229,8 @@ def identify_cmd(
             "m/N), frame_compliance (shared), drum_layers (each winch's first change-over and "
             "length-per-turn step; needs the config's [drum]); or auto: each set kept only "
             "where the held-out CV says it earns its parameters. A group the data leave to its "
-            "prior is held there, with a warning.",
+            "prior is held there, with a warning. With --init: estimated from the init's "
+            "values (0 where it has none); with --regions: shared by the regions.",
         ),
     ] = None,
     as_json: JsonOpt = False,

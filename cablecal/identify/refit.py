@@ -17,11 +17,24 @@ from typing import Any
 
 from cablecal.atomic import atomic_write_json, atomic_write_text
 from cablecal.errors import InputError, NumericalError
+from cablecal.identify.rigphysics import COMPLIANCES
+from cablecal.models.physics import load_physics
 from cablecal.models.sidecar import sidecar_of
 
-__all__ = ["FREE_CANDIDATES", "choose_free", "free_is_auto"]
+__all__ = ["FREE_CANDIDATES", "choose_free", "free_candidates", "free_is_auto"]
 
 FREE_CANDIDATES: tuple[tuple[str, ...], ...] = (("ea_rel",), ("frame",), ("ea_rel", "frame"))
+
+
+def free_candidates(init_groups: Any) -> tuple[tuple[str, ...], ...]:
+    """:data:`FREE_CANDIDATES`, and where the init carries a mount compliance (``init_groups``:
+    its deviations' groups) EA with it, and EA, it and the frame: with one payload a
+    compliance trades with EA (a stretch ``T (L / EA + c)``), which a second payload's rows
+    tell apart."""
+    rig = tuple(g for g in COMPLIANCES if g in init_groups)
+    if not rig:
+        return FREE_CANDIDATES
+    return (*FREE_CANDIDATES, ("ea_rel", *rig), ("ea_rel", "frame", *rig))
 
 
 def free_is_auto(free: tuple[str, ...] | list[str] | str | None) -> bool:
@@ -42,7 +55,7 @@ def free_is_auto(free: tuple[str, ...] | list[str] | str | None) -> bool:
 def choose_free(
     identify: Callable[..., dict[str, Any]], *, out: str | Path, folds: int, init: Any
 ) -> dict[str, Any]:
-    """Identify every set of :data:`FREE_CANDIDATES` and keep the lowest CV physics error.
+    """Identify every set of :func:`free_candidates` and keep the lowest CV physics error.
 
     Args:
       identify: ``identify(free=GROUPS, out=PATH) -> report``, the identification with every
@@ -68,8 +81,9 @@ def choose_free(
     scores: dict[str, float] = {}
     failed: dict[str, str] = {}
     reports: dict[str, tuple[dict[str, Any], Path]] = {}
+    candidates = free_candidates(load_physics(init)[0].deviations)
     with tempfile.TemporaryDirectory(prefix="cablecal-free-") as tmp:
-        for k, groups in enumerate(FREE_CANDIDATES):
+        for k, groups in enumerate(candidates):
             name = ",".join(groups)
             path = Path(tmp) / f"candidate{k}.toml"
             try:

@@ -37,8 +37,9 @@ import numpy as np
 
 from cablecal.errors import InputError
 from cablecal.identify.fitcv import IdentifyRun, identify_once
-from cablecal.identify.params import make_layout
+from cablecal.identify.params import RIG_GROUPS, make_layout
 from cablecal.identify.platform import platform_fixes
+from cablecal.identify.rigphysics import rig_layout
 from cablecal.identify.stations import StationStart, station_start
 from cablecal.models.folds import make_folds
 from cablecal.models.prior import PhysicsPrior
@@ -56,6 +57,7 @@ __all__ = [
     "search_planes",
     "keep_split",
     "RegionSplit",
+    "split_layout",
     "identify_regions",
 ]
 
@@ -293,6 +295,16 @@ def keep_split(one: Any, split: Any) -> tuple[bool, dict[str, float]]:
     return keep, {"gain_mm": gain * 1e3, "se_mm": se * 1e3}
 
 
+def split_layout(robot, rows, one_layout, start, similarity, fixed, prior):
+    """The split's layout: a frame per region (``start``), the one frame's rig groups with
+    their drum start and held winches (:func:`rig_layout`; its notes are the one frame's)."""
+    rig = tuple(g for g in RIG_GROUPS if g in one_layout.shapes)
+    fix, platform = platform_fixes(robot, fixed)[0], robot.platform is not None
+    lay = make_layout(robot.n_cables, fix, prior, start.labels, similarity, start.default,
+                      platform=platform, extra=rig)  # fmt: skip
+    return rig_layout(robot, rows.lengths_m, lay)[0]
+
+
 @dataclasses.dataclass(frozen=True)
 class RegionSplit:
     """The identification with one frame per region.
@@ -340,12 +352,8 @@ def identify_regions(
     kind = station_frame
     if kind == "auto":  # by the search's CV: one joint identification instead of two
         kind = min(info["proxy_frame_mm"], key=info["proxy_frame_mm"].get)
-    lay = make_layout(
-        robot.n_cables, platform_fixes(robot, fixed)[0], prior, start.labels,
-        kind == "similarity", start.default, platform=robot.platform is not None,
-    )  # fmt: skip
-    # each solve from its one-frame counterpart
-    warm = (one_layout, one_run.full, one_run.fold_full)
+    lay = split_layout(robot, rows, one_layout, start, kind == "similarity", fixed, prior)
+    warm = (one_layout, one_run.full, one_run.fold_full)  # each solve from its counterpart
 
     def fold_frames(f: int, train: np.ndarray) -> StationStart:
         """Fold ``f``'s side frames: its training rows registered onto its own one-frame

@@ -29,11 +29,12 @@ import numpy as np
 
 from cablecal.atomic import atomic_write_json, atomic_write_text
 from cablecal.errors import InputError, NumericalError
-from cablecal.identify.params import DRUM_LAYERS, RIG_GROUPS, Layout, parse_fix
+from cablecal.identify.params import DRUM_LAYERS, LOWER_BOUNDED, RIG_GROUPS, Layout, parse_fix
 from cablecal.models.sidecar import sidecar_of
 from cablecal.sim.rig import rig_deviations
 
 __all__ = [
+    "BOUNDED",
     "GROUP_CANDIDATES",
     "parse_groups",
     "rig_layout",
@@ -45,6 +46,9 @@ __all__ = [
 
 COMPLIANCE = ("compliance_m_per_n",)
 COMPLIANCES = ("compliance_m_per_n", "frame_compliance_m_per_n")
+BOUNDED = (*LOWER_BOUNDED, *COMPLIANCES)
+"""Groups the solve keeps at values >= 0 (each step projected): the physics takes a compliance
+< 0 as 0, and a solve left below it walks on a slope the physics does not have."""
 GROUP_CANDIDATES: tuple[tuple[str, ...], ...] = (
     (),
     COMPLIANCE,

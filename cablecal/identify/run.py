@@ -34,6 +34,7 @@ from cablecal.identify.paramtable import parameters_of
 from cablecal.identify.refit import choose_free, free_is_auto
 from cablecal.identify.regions import check_regions, identify_regions, parse_regions
 from cablecal.identify.report import diagnostics, robot_toml
+from cablecal.identify.response import response_of
 from cablecal.identify.rigphysics import identify_groups
 from cablecal.identify.solve import iteration_budget
 from cablecal.identify.stations import compose_frames
@@ -136,7 +137,8 @@ def identify_robot(
         what depends on the payload, e.g. ``free=["ea"]``). The rows are read in its frames
         (each row by its station's); ``frame`` among ``free`` fits a correction on top.
       free: the groups to estimate again from ``init`` (short names allowed), or ``auto``:
-        each set of :data:`cablecal.identify.refit.FREE_CANDIDATES` (EA, the frame, both) is
+        each set of :func:`cablecal.identify.refit.free_candidates` (EA, the frame, both; an
+        init's compliance with EA, and with EA and the frame) is
         identified and the one of the lowest CV physics error kept (needs folds >= 2; the
         report's ``free_auto`` holds each candidate's CV).
       regions: "none" (one frame), "auto" (search a split of the workspace by a vertical
@@ -172,7 +174,7 @@ def identify_robot(
     if free_is_auto(free):
         bound = dict(config=config, fix=fix, priors=priors, loss=loss, frame=frame, folds=folds)
         bound |= dict(seed=seed, max_iterations=max_iterations, samples=samples, init=init)
-        bound |= dict(station_frame=station_frame, frames=frames, regions=regions)
+        bound |= dict(station_frame=station_frame, frames=frames, regions=regions, extra=extra)
         each = functools.partial(identify_robot, data, progress=progress, **bound)
         return choose_free(each, out=out, folds=folds, init=init)
     mode = parse_regions(regions)
@@ -237,6 +239,9 @@ def identify_robot(
         config=config,
         out=out,
     )
+    response = response_of(run.physics, rows, run.held_out)  # two payloads or more
+    if response is not None:
+        result["payload_response"] = response
     if run.orientation is not None:  # the measured orientation was fitted too
         result["orientation"] = run.orientation
     if start is not None:
@@ -287,10 +292,8 @@ def _each(data: Any, args: dict[str, Any]) -> Any:
 
 def _init_options(init, free, config, fix, frame, mode, extra=()) -> tuple:
     """``(init physics or None, groups to hold, frame)``: with ``init`` every group but the
-    ``free`` ones (and the user's ``fix``) is held, and the frame is fitted only when freed;
-    the rig groups ``extra`` only from a config, one frame."""
-    if extra and (init is not None or mode is not None):
-        raise InputError("rig groups are identified from a config, one frame", param="groups")
+    ``free`` ones and the rig groups ``extra`` (and the user's ``fix``) is held, and the frame
+    is fitted only when freed."""
     if init is None:
         if free:
             raise InputError("needs an identified robot to start from (init)", param="free")
@@ -300,7 +303,7 @@ def _init_options(init, free, config, fix, frame, mode, extra=()) -> tuple:
     if config is not None:
         msg = "the robot of an init is its own nominal robot; give init or config, not both"
         raise InputError(msg, param="config")
-    freed = parse_fix(free, param="free")
+    freed = parse_fix(free, param="free") + tuple(extra)
     if not freed:
         raise InputError("name the parameter groups to estimate again (free)", param="init")
     phys, _ = load_physics(init)

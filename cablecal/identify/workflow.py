@@ -27,7 +27,6 @@ import numpy as np
 from cablecal.errors import ConfigError, InputError
 from cablecal.identify.orientation import orientation_rows, pose_programs, stack_pose
 from cablecal.identify.params import (
-    LOWER_BOUNDED,
     RIG_GROUPS,
     Layout,
     deviations_of,
@@ -41,7 +40,7 @@ from cablecal.identify.platform import (
     posed_error_m,
     refuse_platform_groups,
 )
-from cablecal.identify.rigphysics import rig_layout
+from cablecal.identify.rigphysics import BOUNDED, rig_layout
 from cablecal.identify.rows import Rows, load_rows
 from cablecal.identify.solve import FitResult, solve
 from cablecal.identify.stations import (
@@ -193,7 +192,7 @@ def fit_rows(
     start = layout.start
     lower = np.array(
         [
-            -(nom_value.get(g, 0.0) + b) / s if g in LOWER_BOUNDED else -np.inf
+            -(nom_value.get(g, 0.0) + b) / s if g in BOUNDED else -np.inf
             for g, s, b in zip(groups, layout.scale[idx], start[idx], strict=True)
         ]
     )
@@ -362,15 +361,16 @@ def setup(
     rows, notes = orientation_rows(robot, rows, start is not None, init)
     warnings += notes
     prior, on_platform = parse_priors(priors), robot.platform is not None
-    if init is not None:  # an init's own rig groups (no others)
-        extra = tuple(g for g in RIG_GROUPS if g in init.deviations)
+    if init is not None:  # an init's own rig groups, and those named (free)
+        extra = tuple(g for g in RIG_GROUPS if g in init.deviations or g in extra)
     if start is None:
         lay = make_layout(robot.n_cables, fixed, prior, platform=on_platform, extra=extra)
         layouts = {"": lay}
         if init is not None:
             lay = layouts[""]
+            zero = {g: np.zeros(s) for g, s in lay.shapes.items()}  # for the init's missing
             base = np.concatenate(
-                [np.asarray(init.deviations[g], np.float64).reshape(-1) for g in lay.shapes]
+                [np.asarray(init.deviations.get(g, zero[g]), np.float64).reshape(-1) for g in zero]
             )
             layouts[""] = dataclasses.replace(lay, base=base)
     else:
