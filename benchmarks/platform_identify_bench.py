@@ -19,7 +19,17 @@ parameter errors, physics alone, timing) and ``--parts new`` (30 rows: identify 
 the orientation model on the physics' orientation, export and verify of that model) run
 separately.
 
+``--rot-spread-mrad R`` (a robot that commands its orientation): the training file is simulated
+with each row commanded at its own orientation, uniform in a ball of R mrad about the
+platform's (``simulate --rot-spread-mrad``); the test files stay at the platform's own
+orientation, and a noise-free test file at the spread (seed 2) is added (``exact_spread``).
+The new robot from 30 rows is then identify alone (``fit`` refuses such rows), evaluated on
+the noise-free test files. The largest standard errors of the anchors, attachment points and
+tool point (``se_*``, mm, from the sidecar's parameter table) are reported beside the errors.
+
     python benchmarks/platform_identify_bench.py --out /tmp/pib [--robots cogiro platform4]
+    python benchmarks/platform_identify_bench.py --out /tmp/pib --robots cogiro ipanema3 \
+        --rot-spread-mrad 200 --timing-rows 0
 """
 
 from __future__ import annotations
@@ -65,12 +75,37 @@ def noise_free(robot: str, d: Path) -> Path:
     return path
 
 
-def simulate(robot: str, rows: int, seed: int, out: Path, prefix: str) -> Path:
+def simulate(robot: str, rows: int, seed: int, out: Path, prefix: str, spread: float = 0) -> Path:
     path = out / f"{prefix}_17kg.csv"
+    posed = ["--rot-spread-mrad", f"{spread:g}"] if spread else []
     if not path.exists():
         run(["simulate", "--config", robot, "--payload", "17", "--samples", str(rows),
-             "--seed", str(seed), "--out", str(out), "--prefix", prefix])  # fmt: skip
+             "--seed", str(seed), "--out", str(out), "--prefix", prefix, *posed])  # fmt: skip
     return path
+
+
+def standard_errors(ident: dict) -> dict[str, float]:
+    """The largest standard error (mm) of an anchor, attachment point and tool coordinate.
+
+    The attachment and tool coordinates' own include the translation gauge (all of them moved
+    together: nothing measured changes, the residual projects it out, so their prior decides
+    it): with ``k`` = cables + 1 points of equal prior ``s`` it adds ``s^2 / k`` to each one's
+    variance, taken out in ``se_*_gauge_max_mm`` (the standard error in the identification's
+    gauge, as the errors against the truth)."""
+    se: dict[str, float] = {}
+    rows = ident.get("parameters", [])
+    k = 1 + sum(1 for r in rows if r["group"] == "attachment_m") // 3
+    for row in rows:
+        key = {"anchor_m": "se_anchor_max_mm", "attachment_m": "se_attachment",
+               "tool_m": "se_tool"}.get(row["group"])  # fmt: skip
+        if not key or row.get("se") is None:
+            continue
+        value = float(row["se"])
+        if key != "se_anchor_max_mm":
+            value = max(value**2 - float(row["prior_sigma"]) ** 2 / k, 0.0) ** 0.5
+            key = f"{key}_gauge_max_mm"
+        se[key] = max(se.get(key, 0.0), value * 1e3)
+    return se
 
 
 def orientation_figures(ident: dict) -> dict:
@@ -120,35 +155,51 @@ def noise_floor_mm(robot_name: str, test: Path) -> float:
     return float(error_metrics(ds.target_m - cmd)["mae_mm"])
 
 
-def one_robot(robot: str, out: Path, rows: int, timing_rows: int, frame: str, parts) -> dict:
+def one_robot(
+    robot: str, out: Path, rows: int, timing_rows: int, frame: str, parts, spread: float = 0
+) -> dict:
     d = out / robot
-    train = simulate(robot, rows, 1, d, "train")
+    tag = f"_r{spread:g}" if spread else ""
+    train = simulate(robot, rows, 1, d, f"train{tag}", spread)
     test = simulate(robot, 200, 2, d, "test")
     exact = simulate(str(noise_free(robot, d)), 200, 2, d, "exact")
-    res: dict = {"robot": robot, "rows": rows, "frame": frame}
+    res: dict = {"robot": robot, "rows": rows, "frame": frame, "rot_spread_mrad": spread}
     common = ["--config", robot, "--frame", frame]
+    tests = {"test": test, "exact": exact}
+    if spread:
+        tests["exact_spread"] = simulate(
+            str(noise_free(robot, d)), 200, 2, d, f"exact{tag}", spread
+        )
     if "identify" in parts:
-        res |= identify_part(robot, d, train, test, exact, common, timing_rows)
-    if "new" in parts:
+        res |= identify_part(robot, d, train, tests, common, timing_rows, tag)
+    if "new" in parts and spread:
+        res |= new_robot_identify_only(d, train, tests, common, tag)
+    elif "new" in parts:
         res |= new_robot_part(robot, d, train, test, exact, common)
     return res
 
 
-def identify_part(robot, d, train, test, exact, common, timing_rows) -> dict:
+def identify_part(robot, d, train, tests, common, timing_rows, tag="") -> dict:
     res: dict = {}
-    ident, secs = run(["identify", str(train), *common, "--out", str(d / "id.toml")])
-    res["identify_s"] = secs
+    out = d / f"id{tag}.toml"
+    ident, secs = run(["identify", str(train), *common, "--out", str(out)])
+    res["identify_s"], res["identify_user_s"] = secs, USER_S[f"identify {train}"]
     res["fit_physics_mm"] = ident["metrics"]["fit"]["physics"]["mae_mm"]
     res["cv_physics_mm"] = ident["metrics"]["cv"]["physics"]["mae_mm"]
     res |= truth_errors(robot, ident["physics"]["deviations"], "orientation" not in ident)
+    res |= standard_errors(ident)
     res |= orientation_figures(ident)
-    ev, _ = run(["evaluate", str(d / "id.toml"), str(test)])
+    ev, _ = run(["evaluate", str(out), str(tests["test"])])
     res["test_raw_mm"] = ev["raw"]["mae_mm"]
     res["test_physics_mm"] = ev["physics"]["mae_mm"]
-    res["test_true_physics_mm"] = noise_floor_mm(robot, test)
-    ev0, _ = run(["evaluate", str(d / "id.toml"), str(exact)])
+    res["test_true_physics_mm"] = noise_floor_mm(robot, tests["test"])
+    ev0, _ = run(["evaluate", str(out), str(tests["exact"])])
     res["exact_physics_mm"] = ev0["physics"]["mae_mm"]
-    if timing_rows:
+    if "exact_spread" in tests:
+        evs, _ = run(["evaluate", str(out), str(tests["exact_spread"])])
+        res["exact_spread_physics_mm"] = evs["physics"]["mae_mm"]
+        res["exact_spread_raw_mm"] = evs["raw"]["mae_mm"]
+    if timing_rows and not tag:
         big = simulate(robot, timing_rows, 7, d, "big")
         idb, tsecs = run(["identify", str(big), *common, "--out", str(d / "id_big.toml")])
         res["identify_timing_rows"], res["identify_timing_s"] = timing_rows, tsecs
@@ -156,8 +207,19 @@ def identify_part(robot, d, train, test, exact, common, timing_rows) -> dict:
         big_err = truth_errors(robot, idb["physics"]["deviations"], "orientation" not in idb)
         res |= {f"big_{k}": v for k, v in big_err.items()}
         res |= {f"big_{k}": v for k, v in orientation_figures(idb).items()}
-        evb, _ = run(["evaluate", str(d / "id_big.toml"), str(exact)])
+        evb, _ = run(["evaluate", str(d / "id_big.toml"), str(tests["exact"])])
         res["big_exact_physics_mm"] = evb["physics"]["mae_mm"]
+    return res
+
+
+def new_robot_identify_only(d, train, tests, common, tag) -> dict:
+    """A new robot from 30 rows at the spread: identify alone (fit refuses such rows)."""
+    out = d / f"id30{tag}.toml"
+    _, secs = run(["identify", str(train), *common, "--samples", "30", "--out", str(out)])
+    res: dict = {"n30_identify_s": secs}
+    for label in ("exact", "exact_spread"):
+        ev, _ = run(["evaluate", str(out), str(tests[label])])
+        res[f"n30_{label}_physics_only_mm"] = ev["physics"]["mae_mm"]
     return res
 
 
@@ -196,13 +258,18 @@ def main() -> None:
     ap.add_argument("--rows", type=int, default=300)
     ap.add_argument("--timing-rows", type=int, default=1200)
     ap.add_argument("--frame", default="none", help="identify --frame (simulated: robot frame)")
+    ap.add_argument("--rot-spread-mrad", type=float, default=0.0,
+                    help="training rows commanded over a ball of orientations (mrad)")  # fmt: skip
     a = ap.parse_args()
     a.out.mkdir(parents=True, exist_ok=True)
     results = []
+    tag = f"_r{a.rot_spread_mrad:g}" if a.rot_spread_mrad else ""
+    name = f"results_{a.parts.replace(',', '_')}{tag}.json"
     for robot in a.robots:
         parts = a.parts.split(",")
-        results.append(one_robot(robot, a.out, a.rows, a.timing_rows, a.frame, parts))
-        name = f"results_{a.parts.replace(',', '_')}.json"
+        results.append(
+            one_robot(robot, a.out, a.rows, a.timing_rows, a.frame, parts, a.rot_spread_mrad)
+        )
         (a.out / name).write_text(json.dumps(results, indent=1))
     keys = [k for k in results[0] if k not in ("robot",)]
     print(f"{'':28s}" + "".join(f"{r['robot']:>14s}" for r in results))
@@ -212,7 +279,7 @@ def main() -> None:
             for r in results
         )
         print(f"{k:28s}{cells}")
-    print(f"wrote {a.out / ('results_' + a.parts.replace(',', '_') + '.json')}")
+    print(f"wrote {a.out / name}")
 
 
 if __name__ == "__main__":

@@ -254,15 +254,9 @@ def reached_pose(
     Returns:
       ``(tool point (N, 3) m, orientation (N, 3) rotation vector rad)``, robot frame.
     """
-    tv = true_values(nom, dev)
-    rest = paid_out_m(tv, nom.winch_reference_m, lengths_m)
-
-    def one(x, L, m, *w0):
-        tool, rot = _row_pose(nom, tv, dev, x, L, m, cable_iterations, *w0)
-        return tool, log_rotation(rot)
-
-    posed = () if rotvec_rad is None else (rotvec_rad,)
-    return jax.vmap(one)(target_m, rest, payload_kg, *posed)
+    args = (nom, dev, target_m, lengths_m, payload_kg, cable_iterations, rotvec_rad)
+    tool, rot = reached_rotation(*args)
+    return tool, log_rotation(rot)
 
 
 def reached_rotation(
@@ -287,14 +281,6 @@ def reached_rotation(
     return jax.vmap(one)(target_m, rest, payload_kg, *posed)
 
 
-def _lengths_at(robot, c, w0):
-    """(n,) the controller's lengths for the command ``c`` (3,) at the orientation ``w0`` (3,)
-    (None: the platform's own)."""
-    if w0 is None:
-        return command_lengths(robot, c[None])[0]
-    return command_lengths(robot, c[None], rotvec_rad=w0[None])[0]
-
-
 @partial(jax.jit, static_argnames=("iterations",))
 def _invert(robot, nom, dev, p, m, iterations):
     """(N, 3) the commands that reach ``p``; ``m`` (N,) the payloads, or (N, 4) the payload and
@@ -302,7 +288,8 @@ def _invert(robot, nom, dev, p, m, iterations):
     tv = true_values(nom, dev)
 
     def tool_of(c: jax.Array, mm: jax.Array, w0: jax.Array | None) -> jax.Array:
-        rest = paid_out_m(tv, nom.winch_reference_m, _lengths_at(robot, c, w0))
+        kw = {} if w0 is None else {"rotvec_rad": w0[None]}  # the lengths at w0, or as before
+        rest = paid_out_m(tv, nom.winch_reference_m, command_lengths(robot, c[None], **kw)[0])
         return _row_pose(nom, tv, dev, c, rest, mm, 8, w0)[0]
 
     def one(pp: jax.Array, mw: jax.Array) -> jax.Array:
@@ -358,6 +345,7 @@ def platform_commands_for(
 def _in_float64_blocks(name, fn, physics, reached_m, payload_kg) -> np.ndarray:
     """``fn(robot, nominal, deviations, p, m)`` of a platform physics in float64, over the rows
     of ``reached_m`` / ``payload_kg`` in blocks (:func:`physics_values.in_blocks`)."""
+    kg = np.asarray(payload_kg, np.float64)  # (N,), or (N, 4): the orientations beside them
     with jax.enable_x64(True):
         robot = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), physics.robot)
         dev = {k: jnp.asarray(v, jnp.float64) for k, v in physics.deviations.items()}
@@ -366,13 +354,8 @@ def _in_float64_blocks(name, fn, physics, reached_m, payload_kg) -> np.ndarray:
             fn,
             (robot, PlatformNominal.of(robot), dev),
             np.asarray(reached_m, np.float64).reshape(-1, 3),
-            _per_row(np.asarray(payload_kg, np.float64)),
+            kg if kg.ndim == 2 else kg.reshape(-1),
         )
-
-
-def _per_row(payload_kg: np.ndarray) -> np.ndarray:
-    """(N,) the payloads, or (N, 4) the payloads and the commanded orientations as given."""
-    return payload_kg if payload_kg.ndim == 2 else payload_kg.reshape(-1)
 
 
 @partial(jax.jit, static_argnames=("iterations",))
