@@ -102,10 +102,11 @@ def test_fit_writes_its_compile_cache_where_told_not_into_home(
 
 
 def test_fit_epochs_not_a_multiple_of_the_chunk(files, runner, tmp_path):
-    """--epochs 75 trains exactly 75 iterations (it was rounded up to the chunk of 50)."""
+    """--epochs 75 trains exactly 75 iterations (it was rounded up to the chunk of 50). FAST's
+    networks otherwise: the L-BFGS programs of the fits above (any number of iterations)."""
     d, a, _ = files
     args = ["fit", str(a), "--out", str(tmp_path / "m"), "--json", "--hidden", "8,8"]
-    res = runner.invoke(app, [*args, "--epochs", "75", "--l2", "0.01", "--ensemble", "1"])
+    res = runner.invoke(app, [*args, "--epochs", "75", "--l2", "0.01"])
     assert res.exit_code == 0, res.output
     hist = json.loads((tmp_path / "m" / "history.json").read_text())
     assert hist["final"]["step"][-1] == 75

@@ -46,13 +46,16 @@ def work(tmp_path_factory) -> Path:
     return root
 
 
+SMALL_FIT = ["--hidden", "16,16", "--epochs", "100", "--l2", "0.01", "--ensemble", "2"]
+"""A small, short fit: the tests below only need a valid model directory to refuse with, and
+the reproducibility check fits the same way (the fixture's compiled programs)."""
+
+
 @pytest.fixture(scope="module")
 def model_dir(work) -> Path:
     from typer.testing import CliRunner
 
-    # a small, short fit: the tests below only need a valid model directory to refuse with
-    small = ["--hidden", "16,16", "--epochs", "100", "--l2", "0.01", "--ensemble", "2"]
-    args = ["fit", str(work / "train.csv"), "--out", str(work / "m"), *small]
+    args = ["fit", str(work / "train.csv"), "--out", str(work / "m"), *SMALL_FIT]
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
     return work / "m"
@@ -311,17 +314,8 @@ def test_fit_is_reproducible(runner, tmp_path, work):
     for name in ("a", "b"):
         res = runner.invoke(
             app,
-            [
-                "fit",
-                str(work / "train.csv"),
-                "--out",
-                str(tmp_path / name),
-                "--samples",
-                "40",
-                "--seed",
-                "3",
-                "--json",
-            ],
+            ["fit", str(work / "train.csv"), "--out", str(tmp_path / name), *SMALL_FIT]
+            + ["--seed", "3", "--json"],
         )
         assert res.exit_code == 0, res.output
         outs.append(json.loads(res.stdout))

@@ -115,14 +115,15 @@ def test_auto_picks_best_cv_candidate(source, tmp_path):
 
 
 def test_same_seed_same_weights_and_ensemble(tmp_path):
-    ds = make(60, 1.0, 4)
-    kw = dict(epochs=100, ensemble=3, l2=1e-2, **SMALL)
+    # the source fixture's sizes (rows, networks, architecture): its compiled programs
+    ds = make(300, 1.0, 4)
+    kw = dict(epochs=100, l2=1e-2, **SMALL)
     fit_model(ds, out_dir=tmp_path / "a", seed=5, **kw)
     fit_model(ds, out_dir=tmp_path / "b", seed=5, **kw)
     wa = (tmp_path / "a" / "weights.msgpack").read_bytes()
     assert wa == (tmp_path / "b" / "weights.msgpack").read_bytes()
     c = load_compensator(tmp_path / "a")
-    assert c.ensemble == 3
+    assert c.ensemble == 5
     spread = c.error_spread_m(TEST.measured_m[:10])
     assert spread.shape == (10, 3) and np.all(spread > 0)
 
@@ -145,9 +146,10 @@ def test_default_folds_and_ensemble_by_size():
 
 
 def test_default_ensemble_scratch_then_warm(tmp_path):
-    """No --ensemble: 5 distinct members from scratch on few rows; a warm start from them keeps
-    5 members, each fine-tuned from its own source member on every row (no bootstrap)."""
-    src = fit_model(make(60, 1.0, 6), out_dir=tmp_path / "s", epochs=60, l2=1e-2, **SMALL)
+    """No --ensemble: 5 distinct members from scratch (up to 4,000 rows); a warm start from them
+    keeps 5 members, each fine-tuned from its own source member on every row (no bootstrap).
+    The scratch fit has the source fixture's sizes: its compiled programs."""
+    src = fit_model(make(300, 1.0, 6), out_dir=tmp_path / "s", epochs=60, l2=1e-2, **SMALL)
     c = load_compensator(tmp_path / "s")
     assert src["ensemble"] == c.ensemble == 5
     flat = params_to_flat(c.params)
