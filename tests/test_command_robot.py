@@ -98,7 +98,7 @@ def test_an_unknown_command_robot_is_refused_by_its_flag(tmp_path, command):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.slow  # 60-190 s at load 12 (the float64 oracle and the physics, posed, compiled)
+@pytest.mark.slow  # 62 s at load 4-6 (the float64 oracle and the physics, posed, compiled)
 def test_the_command_on_the_true_physics_lands_where_the_nominal_solve_does_not():
     """float64: the solve on the nominal robot's physics is the nominal solve; on the true
     robot's physics (the config's planted [errors]) the exact error is cancelled."""
