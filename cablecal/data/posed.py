@@ -34,9 +34,9 @@ def orientation_spread_mrad(data: Any) -> float:
     return float(np.linalg.norm(matrix_to_rotvec(rel), axis=1).max() * 1e3)
 
 
-def refuse_varied_orientations(data: Any, command: str) -> None:
-    """Refuse rows commanded at orientations of their own for ``command`` (fit, curve,
-    evaluate of a model directory).
+def refuse_varied_orientations(data: Any, command: str) -> Any:
+    """``data``, unless its rows are commanded at orientations of their own: refused for
+    ``command`` (fit, curve, evaluate of a model directory).
 
     Raises:
       InputError: the ``target_r*`` columns vary (the file and the spread named).
@@ -50,3 +50,4 @@ def refuse_varied_orientations(data: Any, command: str) -> None:
             "use rows at one orientation, or identify them (cablecal identify; evaluate of the "
             "identified robot config)"
         )
+    return data

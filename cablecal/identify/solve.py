@@ -25,13 +25,14 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
 from cablecal.errors import NumericalError
 from cablecal.progress import ProgressFn
 
-__all__ = ["HUBER_K", "FitResult", "iteration_budget", "solve"]
+__all__ = ["HUBER_K", "FitResult", "iteration_budget", "last_value", "solve"]
 
 HUBER_K = 1.345
 """Huber threshold in units of sigma (95 % efficiency for Gaussian noise)."""
@@ -348,3 +349,19 @@ def solve(
         converged=bool(converged),
         note=note,
     )
+
+
+def last_value(fn: Callable[[np.ndarray], Any]) -> Callable[[np.ndarray], Any]:
+    """``fn`` that returns its last result again for the same ``z`` (bytes equal): the solver
+    asks for the residual at a trial point, then for the Jacobian there once the trial is
+    accepted, and for both again at the start of a round and at the end of the solve (the
+    result is not modified)."""
+    last: dict[str, Any] = {}
+
+    def call(z: np.ndarray) -> Any:
+        key = np.asarray(z, np.float64).tobytes()
+        if last.get("key") != key:
+            last["key"], last["value"] = key, fn(z)
+        return last["value"]
+
+    return call

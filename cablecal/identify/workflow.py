@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -42,7 +41,7 @@ from cablecal.identify.platform import (
 )
 from cablecal.identify.rigphysics import BOUNDED, rig_layout
 from cablecal.identify.rows import Rows, load_rows
-from cablecal.identify.solve import FitResult, solve
+from cablecal.identify.solve import FitResult, last_value, solve
 from cablecal.identify.stations import (
     StationStart,
     residual_and_jacobian,
@@ -108,22 +107,6 @@ def _deviations(layout: Layout, full: np.ndarray) -> dict[str, np.ndarray]:
     return {k: np.asarray(v, np.float64) for k, v in layout.unflatten(jnp.asarray(full)).items()}
 
 
-def _last_value(fn: Callable[[np.ndarray], Any]) -> Callable[[np.ndarray], Any]:
-    """``fn`` that returns its last result again for the same ``z`` (bytes equal): the solver
-    asks for the residual at a trial point, then for the Jacobian there once the trial is
-    accepted, and for both again at the start of a round and at the end of the solve (the
-    result is not modified)."""
-    last: dict[str, Any] = {}
-
-    def call(z: np.ndarray) -> Any:
-        key = np.asarray(z, np.float64).tobytes()
-        if last.get("key") != key:
-            last["key"], last["value"] = key, fn(z)
-        return last["value"]
-
-    return call
-
-
 def fit_rows(
     robot: Robot,
     rows: Rows,
@@ -170,7 +153,7 @@ def fit_rows(
 
     # each point tried gets its residual and Jacobian from one program (about a tenth dearer
     # than the residual alone): an accepted trial needs no second solve for its Jacobian
-    @_last_value
+    @last_value
     def both_fn(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r, j = stored_call(f"identify/residual_and_jacobian/{key}", both, padded(z), *rest)
         if pose:

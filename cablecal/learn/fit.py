@@ -91,11 +91,9 @@ def fit_files(
     Raises:
       InputError: unreadable or incompatible files, bad options or source model.
     """
-    datasets = [read_dataset(p) for p in paths]
+    datasets = [refuse_varied_orientations(read_dataset(p), "fit") for p in paths]
     if not datasets:
         raise InputError("no dataset given")
-    for d in datasets:
-        refuse_varied_orientations(d, "fit")
     data = datasets[0] if len(datasets) == 1 else combine_datasets(datasets)
     if len(datasets) > 1 and all(has_orientation(d) for d in datasets):  # rows in file order
         data = dataclasses.replace(
