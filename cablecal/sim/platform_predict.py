@@ -1,20 +1,29 @@
 """The float32 static predictor of the platform settle: Newton steps of the 6-DOF energy.
 
 The settle (:func:`cablecal.sim.platform_settle.platform_worlds`) starts every world at this
-predictor's pose. Two schedules, chosen by the batch size (a static shape):
+predictor's pose; :func:`plan_for` picks the schedule by the batch size (a static shape):
 
-- **eigen** (batches under :data:`FAST_FROM` worlds, the CPU's chunks of up to 2,048): the
-  oracle's own step (:func:`cablecal.sim.platform_oracle.newton_step`: a forward-mode 6x6
-  stiffness, a batched ``eigh`` whose eigenvalues are lifted to their absolute value, a
-  6-point line search), :data:`PREDICTOR_ITERATIONS` times. CPU results depend on it to the
-  byte.
+- **small** (batches under :data:`FAST_FROM` worlds, the CPU's chunks of up to 2,048): the
+  oracle's eigen-lifted step (a forward-mode 6x6 stiffness, a batched ``eigh`` whose
+  eigenvalues are lifted to their absolute value, a 6-point line search): from 6 cables 8
+  steps with the acceptance below (:data:`SMALL_PLANS`), below 6 cables 16 with the oracle's
+  own (:func:`predict_pose`, :data:`PREDICTOR_ITERATIONS`; its CPU results to the byte).
 - **fast** (batches from :data:`FAST_FROM` worlds, the GPU's): :func:`fast_plan`'s Newton
   steps whose 6x6 solve is an unrolled, Jacobi-scaled LDL^T with each pivot lifted to its
   absolute value (at least a ridge: the step descends where the stiffness is not positive
   definite, as the eigen-lift's) - plain elementwise arithmetic, no batched LAPACK call (the
   GPU's batched ``eigh`` was half the predictor's time) - and, for a platform on 6 or more
-  cables, a 2-point line search in place of 6 and the last 6 steps only for the 1/8 of the
-  worlds whose 10th step moved them most.
+  cables, a 2-point line search in place of 6 and 8 steps with the acceptance below (16 with
+  the oracle's acceptance below 6 cables).
+
+The line search's acceptance (:attr:`PredictorPlan.accept`): the oracle's rule (the largest of
+1, 1/2, ... whose directional derivative is still <= 0) refuses a full Newton step that passes
+the minimum along the step by a third-order amount, so near rest 1/2 is taken and the error
+only halves a step; accepting a slope of up to half the start's magnitude keeps Newton's
+quadratic convergence (1,024 worlds on the CPU: `cogiro` at its float32 floor after 8 steps,
+not 16; `benchmarks/RESULTS.md`). A 4-cable platform reaches the floor of its soft rotations
+sooner too, but a noisier one (the full step taken at rest damps float32 rounding less), and
+on the GPU its stragglers then cost more than the steps saved: it keeps the oracle's rule.
 
 The rest pose is the same stable minimum either way (the settle's MJX steps finish it); what
 changes is how close the start is and so how many MJX steps the settle then runs. Chord steps
@@ -39,8 +48,9 @@ from cablecal.sim.platform_oracle import (
     stiffness,
 )
 
-__all__ = ["PREDICTOR_ITERATIONS", "FAST_FROM", "PredictorPlan", "FAST_PLANS", "fast_plan"]
-__all__ += ["ldl_factor", "ldl_solve", "predict_pose", "predict_pose_fast"]
+__all__ = ["PREDICTOR_ITERATIONS", "FAST_FROM", "PredictorPlan", "FAST_PLANS", "SMALL_PLANS"]
+__all__ += ["fast_plan", "plan_for"]
+__all__ += ["ldl_factor", "ldl_solve", "eigen_solve", "predict_pose", "predict_pose_fast"]
 
 PREDICTOR_ITERATIONS = 16
 """Newton steps of the eigen schedule: 8 left some worlds 0.2-0.3 mm / 0.6 mrad from rest
@@ -57,20 +67,40 @@ class PredictorPlan:
     """The fast schedule: ``steps`` LDL^T Newton steps, each with a line search of
     ``line_search`` points (1, 1/2, ...; the smallest is the fallback where none descends); the
     last ``tail`` of them only for the ``tail_fraction`` of the worlds whose previous step moved
-    them most (the others are at rest to float32 rounding by then)."""
+    them most (the others are at rest to float32 rounding by then). ``accept``: a step length is
+    taken where E's directional derivative is at most ``accept`` times its magnitude at 0 (0:
+    the oracle's rule, <= 0); ``solve``: ``"ldl"`` (:func:`ldl_solve`) or ``"eigen"``
+    (:func:`eigen_solve`)."""
 
     steps: int = 16
     line_search: int = 2
     tail: int = 0
     tail_fraction: float = 0.125
+    accept: float = 0.0
+    solve: str = "ldl"
 
 
 FAST_PLANS = {
-    "taut": PredictorPlan(steps=16, line_search=2, tail=6),
+    "taut": PredictorPlan(steps=8, line_search=2, accept=0.5),
     "underactuated": PredictorPlan(steps=16, line_search=6),
 }
 """The schedules of batches from :data:`FAST_FROM` worlds (:func:`fast_plan`;
 ``benchmarks/RESULTS.md``, "The platform settle on one GPU")."""
+
+
+SMALL_PLANS = {"taut": PredictorPlan(steps=8, line_search=6, accept=0.5, solve="eigen")}
+"""The schedules of batches under :data:`FAST_FROM` worlds (the CPU's chunks); a kind left out
+(``underactuated``: 10 steps of the new acceptance took as much CPU, 2.63 against 2.23 s a
+2,048-world chunk) runs the eigen schedule of :func:`predict_pose`, :data:`PREDICTOR_ITERATIONS`
+steps, its program and bytes of before."""
+
+
+def plan_for(n_cables: int, worlds: int) -> PredictorPlan | None:
+    """The predictor of a batch of ``worlds`` platforms on ``n_cables``: :func:`fast_plan`
+    from :data:`FAST_FROM` worlds, else :data:`SMALL_PLANS`'s (None: :func:`predict_pose`)."""
+    if worlds >= FAST_FROM:
+        return fast_plan(n_cables)
+    return SMALL_PLANS.get("taut" if n_cables >= 6 else "underactuated")
 
 
 def fast_plan(n_cables: int) -> PredictorPlan:
@@ -129,25 +159,44 @@ def _trust(d: jax.Array) -> jax.Array:
     return d * scale
 
 
-def _line_step(r, rot, s: PlatformStatics, d: jax.Array, points: int, pulley: bool):
+def _line_step(r, rot, s: PlatformStatics, d: jax.Array, bound, points: int, pulley: bool):
     """The pose at the largest of 1, 1/2, ... (``points`` of them) whose directional derivative
-    of E along ``d`` is still <= 0 (the smallest if none; 1 untested where ``points`` is 1)."""
+    of E along ``d`` is still <= ``bound`` (the smallest if none; 1 untested where ``points``
+    is 1)."""
     if points > 1:
         ts = 0.5 ** jnp.arange(points, dtype=r.dtype)
 
         def slope(t: jax.Array) -> jax.Array:  # dE/dt along the step = -Q . d
             return -jnp.dot(generalized_force(r + t * d[:3], t * d[3:], rot, s, pulley=pulley), d)
 
-        ok = jax.vmap(slope)(ts) <= 0.0
+        ok = jax.vmap(slope)(ts) <= bound
         d = d * jnp.where(jnp.any(ok), ts[jnp.argmax(ok)], ts[-1])
     return r + d[:3], exp_rotvec(d[3:]) @ rot
 
 
-def _full_step(r: jax.Array, rot: jax.Array, s: PlatformStatics, line_search: int, pulley: bool):
-    """One LDL^T Newton step with its line search; returns ``(r, rot)``."""
+def eigen_solve(k: jax.Array, q: jax.Array) -> jax.Array:
+    """``x`` with ``|k| x = q``: the oracle's eigen-lifted solve (each eigenvalue of the
+    symmetric ``k`` lifted to its absolute value, at least a ridge; a batched ``eigh``)."""
+    lam, vec = jnp.linalg.eigh(k)
+    lam = jnp.maximum(jnp.abs(lam), 1e-9 * jnp.max(jnp.abs(lam)) + 1e-6)
+    return vec @ ((vec.T @ q) / lam)
+
+
+def _full_step(r: jax.Array, rot: jax.Array, s: PlatformStatics, plan: PredictorPlan, pulley):
+    """One Newton step of ``plan`` (its solve, line search and acceptance); returns ``(r, rot)``.
+
+    The acceptance: a step length ``t`` is taken where E's directional derivative there is at
+    most ``plan.accept`` times its magnitude at 0 (``Q . d``). With 0 (the oracle's rule) a full
+    step that overshoots the minimum along ``d`` by a rounding's worth is refused: near rest
+    the slope at 1 is of third order and of either sign, and where it is positive 1/2 is taken,
+    so the error only halves a step; 0.5 keeps Newton's quadratic convergence (a curvature
+    test, as Wolfe's, one-sided: any descent still passes)."""
     q, k = stiffness(r, rot, s, pulley=pulley)
-    d = _trust(ldl_solve(ldl_factor(0.5 * (k + k.T)), q))
-    return _line_step(r, rot, s, d, line_search, pulley)
+    k = 0.5 * (k + k.T)
+    d = eigen_solve(k, q) if plan.solve == "eigen" else ldl_solve(ldl_factor(k), q)
+    d = _trust(d)
+    bound = plan.accept * jnp.dot(q, d) if plan.accept else 0.0
+    return _line_step(r, rot, s, d, bound, plan.line_search, pulley)
 
 
 def predict_pose(
@@ -179,7 +228,7 @@ def predict_pose_fast(
     def run(count: int, st: PlatformStatics, r: jax.Array, rot: jax.Array) -> tuple:
         def one(s: PlatformStatics, r: jax.Array, rot: jax.Array) -> tuple:
             def step(_: int, c: tuple) -> tuple:
-                r_new, rot_new = _full_step(c[0], c[1], s, p.line_search, pulley)
+                r_new, rot_new = _full_step(c[0], c[1], s, p, pulley)
                 moved = jnp.linalg.norm(r_new - c[0]) + jnp.linalg.norm(rot_new - c[1])
                 return r_new, rot_new, moved
 

@@ -224,9 +224,9 @@ def platform_worlds(
       r0_m, rot0: (B, 3), (B, 3, 3) the predictor's start pose (e.g. the commanded one).
       radius_m: pulley radius (m); 0: point anchors.
       inertia_kg_m2: (3, 3) or (B, 3, 3) inertia about the centre of mass, platform axes.
-      predictor_iterations: Newton steps of the predictor (:data:`PREDICTOR_ITERATIONS`) in
-        chunks under :data:`cablecal.sim.platform_predict.FAST_FROM` worlds (larger ones run
-        :func:`cablecal.sim.platform_predict.predict_pose_fast`).
+      predictor_iterations: Newton steps of the eigen schedule (:data:`PREDICTOR_ITERATIONS`)
+        where :func:`cablecal.sim.platform_predict.plan_for` gives no plan (chunks under
+        :data:`cablecal.sim.platform_predict.FAST_FROM` worlds on fewer than 6 cables).
       zeta: damping ratio of every mode (:func:`mode_damping`).
       recentre: put each world's origin at its predicted platform origin (the anchors move;
         gravity is uniform), so float32 ``qpos`` holds millimetres, not metres.
@@ -247,9 +247,10 @@ def platform_worlds(
     )
     r0 = jnp.broadcast_to(jnp.asarray(r0_m, f32), (b, 3))
     rot0 = jnp.broadcast_to(jnp.asarray(rot0, f32), (b, 3, 3))
-    fast = b >= platform_predict.FAST_FROM  # GPU-sized chunks; the CPU's keep their program
-    if fast:
-        r, rot = platform_predict.predict_pose_fast(statics, r0, rot0, pulley)
+    fast = b >= platform_predict.FAST_FROM  # GPU-sized chunks
+    plan = platform_predict.plan_for(n, b)
+    if plan is not None:
+        r, rot = platform_predict.predict_pose_fast(statics, r0, rot0, pulley, plan)
     else:
         r, rot = predict_pose(statics, r0, rot0, predictor_iterations, pulley)
     points = r[:, None, :] + jnp.einsum("bij,nj->bni", rot, att)
