@@ -68,7 +68,7 @@ def test_a_robot_config_gives_its_physics(tmp_path):
 @pytest.mark.parametrize(
     ("robot", "model", "words"),
     [
-        ("cogiro", "none", "--model"),
+        ("cogiro", "none", "needs the model directory"),
         ("cogiro", "plain", "no identified physics"),
         ("cogiro", "platform4", "8 cables"),
         ("platform4", "platform4", "does not command its orientation"),
@@ -83,7 +83,7 @@ def test_the_model_robot_is_refused_where_there_is_none(robot, model, words):
     }[model]
     with pytest.raises(InputError, match=words) as info:
         command_physics(comp, load_robot(robot), "model")
-    assert info.value.param == "command_robot"
+    assert info.value.param == ("model" if model == "none" else "command_robot")
 
 
 @pytest.mark.fast

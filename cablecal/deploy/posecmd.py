@@ -42,7 +42,7 @@ from cablecal.models.orientation import compose_rotvecs
 from cablecal.models.physics import load_physics
 from cablecal.models.platform_physics import PlatformNominal, reached_pose
 from cablecal.sim.platform_reach import platform_oracle_reach
-from cablecal.sim.robot import Randomization, Robot, command_lengths
+from cablecal.sim.robot import Randomization, Robot, command_lengths, commands_orientation
 
 __all__ = [
     "COMMAND_ROBOTS",
@@ -61,13 +61,6 @@ COMMAND_ROBOTS = ("nominal", "model")
 
 BLOCK_ROWS = 256
 """Rows per call of the physics' posed forward map (the last block padded: one program)."""
-
-
-def commands_orientation(robot: Robot) -> bool:
-    """The robot commands its platform's orientation: 6 or more cables, the controller's IK
-    on the attachment points (an underactuated platform's orientation follows the statics)."""
-    plat = robot.platform
-    return plat is not None and plat.controller_attachments and robot.n_cables >= 6
 
 
 def nominal_robot(robot: Robot) -> Robot:
@@ -113,7 +106,10 @@ def command_physics(comp: Any, robot: Robot, command_robot: str) -> Any:
     if command_robot != "model":
         return _same_robot(load_physics(command_robot)[0], robot, command_robot)
     if comp is None:
-        raise InputError("model: give the model directory (--model)", param="command_robot")
+        raise InputError(
+            "the orientation command on the model's physics needs the model directory",
+            param="model",
+        )
     comp = getattr(comp, "comp", comp)  # an AtPayload's model
     rot = comp.rotation
     prior = getattr(rot, "prior", None) if rot is not None else None
@@ -121,7 +117,7 @@ def command_physics(comp: Any, robot: Robot, command_robot: str) -> Any:
     prior = prior if prior is not None else getattr(comp, "prior", None)
     if prior is None:
         raise InputError(
-            "model: the model carries no identified physics (fit it with --physics ROBOT.toml)",
+            "model: the model carries no identified physics (not fitted on an identified robot)",
             param="command_robot",
         )
     return _same_robot(prior.physics, robot, f"model: the model's physics ({prior.path})")

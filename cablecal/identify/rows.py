@@ -197,7 +197,7 @@ def load_rows(paths: list[str | Path], robot: Robot) -> Rows:
 
 def posed_orientations(robot: Robot, target_rot_rad: np.ndarray | None) -> np.ndarray | None:
     """(N, 3) the rows' commanded orientations where they change what the controller commands
-    (a robot that commands its orientation, :func:`cablecal.deploy.posecmd.commands_orientation`'s
+    (a robot that commands its orientation, :func:`cablecal.sim.robot.commands_orientation`'s
     test, and some row not at the platform's own ``command_rotvec_rad``), else None."""
     plat = robot.platform
     if target_rot_rad is None or plat is None:

@@ -26,6 +26,7 @@ from cablecal.sim.platform import Platform, attachment_points_m, commanded_pose
 from cablecal.sim.tension import CableTensions, controller_tensions, stretched_rest_lengths
 
 __all__ = [
+    "commands_orientation",
     "Robot",
     "RobotErrors",
     "Randomization",
@@ -210,6 +211,13 @@ def pulley_geometry(
     centre = anchor_m + r * e
     exit_m = centre + r * (jnp.cos(theta)[..., None] * e + jnp.sin(theta)[..., None] * up)
     return radius_m * wrap + free, exit_m
+
+
+def commands_orientation(robot: Robot) -> bool:
+    """The robot commands its platform's orientation: 6 or more cables, the controller's IK
+    on the attachment points (an underactuated platform's orientation follows the statics)."""
+    plat = robot.platform
+    return plat is not None and plat.controller_attachments and robot.n_cables >= 6
 
 
 def command_lengths(

@@ -25,7 +25,7 @@ from cablecal.errors import InputError
 from cablecal.progress import ProgressFn
 from cablecal.sim.config import load_robot
 from cablecal.sim.platform_reach import posed_reach
-from cablecal.sim.robot import Robot, command_lengths
+from cablecal.sim.robot import Robot, command_lengths, commands_orientation
 from cablecal.sim.sampling import (
     SAMPLERS,
     default_grid_shape,
@@ -80,8 +80,6 @@ def check_rot_spread(robot: Robot, rot_spread_mrad: float) -> None:
     Raises:
       InputError: naming ``rot_spread_mrad``.
     """
-    from cablecal.deploy.posecmd import commands_orientation  # deploy imports sim: here
-
     spread = float(rot_spread_mrad)
     if not (np.isfinite(spread) and 0.0 <= spread <= 1000.0):
         raise InputError(f"must be within 0..1000 mrad, got {spread:g}", param="rot_spread_mrad")
