@@ -23,6 +23,16 @@ from ._app import (
     warn,
 )
 
+CommandRobotOpt = Annotated[
+    str,
+    typer.Option(
+        "--command-robot",
+        help="Platform that commands its orientation: solve the orientation command on the "
+        "nominal robot, the model's identified physics (model: a fit --physics model), or "
+        "a robot config TOML from identify.",
+    ),
+]
+
 
 @app.command("evaluate")
 @command
@@ -134,15 +144,7 @@ def export_cmd(
             "correction_rx,ry,rz (default: what the model needs).",
         ),
     ] = None,
-    command_robot: Annotated[
-        str,
-        typer.Option(
-            "--command-robot",
-            help="Platform that commands its orientation: solve the orientation command on the "
-            "nominal robot, the model's identified physics (model: a fit --physics model), or "
-            "a robot config TOML from identify.",
-        ),
-    ] = "nominal",
+    command_robot: CommandRobotOpt = "nominal",
     as_json: JsonOpt = False,
 ) -> None:
     """Export a correction table (grid of targets -> commands and cable lengths).
@@ -231,15 +233,7 @@ def verify_cmd(
             "uniform commands there (the measured points evaluate scores).",
         ),
     ] = "box",
-    command_robot: Annotated[
-        str,
-        typer.Option(
-            "--command-robot",
-            help="Platform that commands its orientation: solve the orientation command on the "
-            "nominal robot, the model's identified physics (model: a fit --physics model), or "
-            "a robot config TOML from identify.",
-        ),
-    ] = "nominal",
+    command_robot: CommandRobotOpt = "nominal",
 ) -> None:
     """Closed loop in simulation: drive the robot with the table's commands, report reach.
 
