@@ -157,8 +157,7 @@ def physics_posed_reach(
     pad = lambda v: np.concatenate([v, np.repeat(v[-1:], size - n, axis=0)])  # noqa: E731
     cmd_p, rv_p, kg_p = pad(cmd), pad(rv), np.full(size, float(payload_kg))
     with jax.enable_x64(True):
-        robot = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), physics.robot)
-        dev = {k: jnp.asarray(v, jnp.float64) for k, v in physics.deviations.items()}
+        robot, dev = physics.in_float64()
         nom = PlatformNominal.of(robot)
         parts = [
             _posed_pose(

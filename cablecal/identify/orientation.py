@@ -173,8 +173,7 @@ def orientation_residual_rad(physics: Any, rows: Any, sel: np.ndarray) -> np.nda
     at its row's commanded orientation where the rows have their own, ``rows.posed_rot_rad``)."""
     posed = () if rows.posed_rot_rad is None else (rows.posed_rot_rad[sel],)
     with jax.enable_x64(True):
-        robot = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), physics.robot)
-        dev = {k: jnp.asarray(v, jnp.float64) for k, v in physics.deviations.items()}
+        robot, dev = physics.in_float64()
         pred = np.asarray(
             _rotation_of(
                 nominal_of(robot),

@@ -122,6 +122,12 @@ class Physics:
             station = self.regions.label_of(p)
         return map_by_station(p, station, self.stations, self.default_station)
 
+    def in_float64(self) -> tuple[Robot, dict[str, jax.Array]]:
+        """The robot and the deviations as float64 JAX arrays (call inside
+        ``jax.enable_x64(True)``): the arguments of the float64 programs."""
+        robot = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), self.robot)
+        return robot, {k: jnp.asarray(v, jnp.float64) for k, v in self.deviations.items()}
+
     @classmethod
     def of_config(cls, robot: Robot) -> Physics:
         """The physics a robot config describes: nominal + its ``[errors]``, robot frame."""
@@ -286,8 +292,7 @@ def commands_for(
     if physics.robot.platform is not None:  # the tool point's command
         return platform_commands_for(physics, reached_m, payload_kg, iterations=iterations)
     with jax.enable_x64(True):
-        robot = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), physics.robot)
-        dev = {k: jnp.asarray(v, jnp.float64) for k, v in physics.deviations.items()}
+        robot, dev = physics.in_float64()
         return in_blocks(
             f"commands_for/{iterations}",
             _inverter(iterations),

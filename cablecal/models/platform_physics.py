@@ -347,8 +347,7 @@ def _in_float64_blocks(name, fn, physics, reached_m, payload_kg) -> np.ndarray:
     of ``reached_m`` / ``payload_kg`` in blocks (:func:`physics_values.in_blocks`)."""
     kg = np.asarray(payload_kg, np.float64)  # (N,), or (N, 4): the orientations beside them
     with jax.enable_x64(True):
-        robot = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), physics.robot)
-        dev = {k: jnp.asarray(v, jnp.float64) for k, v in physics.deviations.items()}
+        robot, dev = physics.in_float64()
         return in_blocks(
             name,
             fn,
