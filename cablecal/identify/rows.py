@@ -25,7 +25,7 @@ import numpy as np
 
 from cablecal.data.dataset import read_dataset
 from cablecal.errors import InputError
-from cablecal.sim.robot import Robot, command_lengths
+from cablecal.sim.robot import Robot, command_lengths, commands_orientation
 
 __all__ = ["Rows", "WORKSPACE_TOLERANCE_M", "load_rows"]
 
@@ -199,13 +199,10 @@ def posed_orientations(robot: Robot, target_rot_rad: np.ndarray | None) -> np.nd
     """(N, 3) the rows' commanded orientations where they change what the controller commands
     (a robot that commands its orientation, :func:`cablecal.sim.robot.commands_orientation`'s
     test, and some row not at the platform's own ``command_rotvec_rad``), else None."""
-    plat = robot.platform
-    if target_rot_rad is None or plat is None:
-        return None
-    if not (plat.controller_attachments and robot.n_cables >= 6):
+    if target_rot_rad is None or not commands_orientation(robot):
         return None  # the lengths and the rest do not follow a commanded orientation
     rot = np.asarray(target_rot_rad, np.float64).reshape(-1, 3)
-    own = np.asarray(plat.command_rotvec_rad, np.float64).reshape(1, 3)
+    own = np.asarray(robot.platform.command_rotvec_rad, np.float64).reshape(1, 3)
     return None if np.array_equal(rot, np.broadcast_to(own, rot.shape)) else rot
 
 
