@@ -54,6 +54,7 @@ __all__ = [
     "read_dataset",
     "write_dataset",
     "dataset_to_csv",
+    "as_stored",
     "sidecar_path",
     "make_meta",
     "created_at",
@@ -169,6 +170,11 @@ def make_meta(**provenance: Any) -> dict[str, Any]:
 
 def _fmt(v: float) -> str:
     return f"{v:.10g}"
+
+
+def as_stored(values: np.ndarray) -> np.ndarray:
+    """``values`` as a dataset's CSV stores and reads them back (:func:`_fmt`'s digits)."""
+    return np.vectorize(lambda v: float(_fmt(v)))(values)
 
 
 def dataset_to_csv(ds: Dataset) -> str:

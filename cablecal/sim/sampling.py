@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from cablecal.data.dataset import as_stored
 from cablecal.data.orientation import matrix_to_rotvec, rotvec_to_matrix
 from cablecal.errors import InputError
 
@@ -143,4 +144,4 @@ def sample_orientations(
     angle = 1e-3 * float(spread_mrad) * np.cbrt(rng.random(samples))
     d = direction * angle[:, None]
     w = matrix_to_rotvec(rotvec_to_matrix(d) @ rotvec_to_matrix(own)[None])
-    return np.vectorize(lambda v: float(f"{v:.10g}"))(w)  # as a dataset's CSV stores them
+    return as_stored(w)
