@@ -30,6 +30,7 @@ _WORKFLOW = {
     "write_dataset": "cablecal.data.dataset",
     "import_file": "cablecal.data.importing",
     "identify_robot": "cablecal.identify.run",
+    "plan_poses": "cablecal.identify.plan",
     "FitOptions": "cablecal.learn.options",
     "fit_model": "cablecal.learn.fit",
     "fit_files": "cablecal.learn.fit",

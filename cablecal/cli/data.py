@@ -31,6 +31,7 @@ from ._app import (
 @app.command("simulate")
 @command
 def simulate_cmd(
+    ctx: typer.Context,
     config: Annotated[
         Path, typer.Option("--config", help="Robot config (TOML) or built-in robot name.")
     ] = Path("default"),
@@ -65,6 +66,15 @@ def simulate_cmd(
             "platform's own.",
         ),
     ] = 0.0,
+    targets: Annotated[
+        Path | None,
+        typer.Option(
+            "--targets",
+            help="Command the targets (and orientations: target_rx,_ry,_rz) of this CSV "
+            "instead of sampling (e.g. from 'cablecal plan'); not with --samples, --sampling, "
+            "--grid or --rot-spread-mrad.",
+        ),
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Simulate (target, measured) datasets per payload with MuJoCo MJX.
@@ -77,6 +87,7 @@ def simulate_cmd(
     """
     from cablecal.sim.simulate import simulate_datasets
 
+    given = None if targets is None else _given_targets(ctx, targets)
     shape = None
     if grid is not None:
         shape = parse_ints(grid, "--grid")
@@ -95,6 +106,7 @@ def simulate_cmd(
             config_source=str(config),
             progress=progress,
             rot_spread_mrad=rot_spread_mrad,
+            targets=given,
         )
     for w in result["warnings"]:
         warn(w)
@@ -115,6 +127,27 @@ def simulate_cmd(
         table(f"simulated datasets ({r['sampling']}, seed {r['seed']})", cols, rows)
 
     emit(result, as_json=as_json, render=render)
+
+
+def _given_targets(ctx: typer.Context, path: Path) -> Any:
+    """The targets file of ``--targets``, refused beside a sampler flag given explicitly."""
+    from cablecal.data.targets import read_targets
+    from cablecal.sim.sampling import GivenTargets
+
+    for name, flag in (
+        ("samples", "--samples"),
+        ("sampling", "--sampling"),
+        ("grid", "--grid"),
+        ("rot_spread_mrad", "--rot-spread-mrad"),
+    ):
+        source = ctx.get_parameter_source(name)
+        if source is not None and source.name != "DEFAULT":
+            raise typer.BadParameter(
+                "not with --targets (the file gives the rows and their orientations)",
+                param_hint=flag,
+            )
+    target_m, rot_rad, sha = read_targets(path)
+    return GivenTargets(target_m, rot_rad, str(path), sha)
 
 
 ImportLayout = choices("ImportLayout", list(LAYOUTS))

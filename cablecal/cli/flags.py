@@ -30,6 +30,7 @@ FLAGS: dict[str, dict[str, str]] = {
     },
     "verify": {"payload_kg": "--payload"},
     "identify": {"priors": "--prior", "data": "DATA"},
+    "plan": {"payload_kg": "--payload"},
 }
 """Per command (its Typer name), the library argument names that are not their flag dashed.
 The app's own options (``threads`` is ``--threads``) all agree, so the app has no entry."""

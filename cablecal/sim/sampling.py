@@ -8,6 +8,7 @@ robot frame (m) inside ``[lo, hi]``. :func:`sample_orientations` draws rotation 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -22,6 +23,8 @@ __all__ = [
     "grid_points",
     "sample_targets",
     "sample_orientations",
+    "GivenTargets",
+    "check_given_targets",
 ]
 
 SAMPLERS = ("grid", "uniform", "sobol", "halton")
@@ -145,3 +148,54 @@ def sample_orientations(
     d = direction * angle[:, None]
     w = matrix_to_rotvec(rotvec_to_matrix(d) @ rotvec_to_matrix(own)[None])
     return as_stored(w)
+
+
+@dataclasses.dataclass(frozen=True)
+class GivenTargets:
+    """Targets to command instead of a sampler's (a targets file,
+    :func:`cablecal.data.targets.read_targets`): ``target_m`` (N, 3) m, ``rot_rad`` (N, 3)
+    commanded orientations (rad) or None, the file's ``source`` and ``sha256``."""
+
+    target_m: np.ndarray
+    rot_rad: np.ndarray | None = None
+    source: str = ""
+    sha256: str = ""
+
+    def meta(self) -> dict[str, str]:
+        """The sidecar's record of the file."""
+        return {"targets_file": self.source, "targets_sha256": self.sha256}
+
+
+TARGETS_TOLERANCE_M = 1e-3
+"""Given targets may lie this far outside the workspace box (as identify's rows)."""
+
+
+def check_given_targets(robot, given: GivenTargets) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(target_m, rot_rad)`` of ``given`` (float64) once checked against ``robot``.
+
+    Raises:
+      InputError: naming ``targets``: a target outside the workspace box (the row named), or
+        orientations for a robot that does not command its orientation.
+    """
+    from cablecal.sim.robot import commands_orientation  # imports jax: only when used
+
+    t = np.asarray(given.target_m, np.float64).reshape(-1, 3)
+    lo = np.asarray(robot.workspace_lo_m) - TARGETS_TOLERANCE_M
+    hi = np.asarray(robot.workspace_hi_m) + TARGETS_TOLERANCE_M
+    outside = ~np.all((t >= lo) & (t <= hi), axis=1)
+    if outside.any():
+        i = int(np.argmax(outside))
+        raise InputError(
+            f"{given.source}: row {i + 1}: target {np.round(t[i], 4).tolist()} m leaves the "
+            f"workspace {np.asarray(robot.workspace_lo_m).tolist()}.."
+            f"{np.asarray(robot.workspace_hi_m).tolist()} ({int(outside.sum())} rows outside)",
+            param="targets",
+        )
+    rot = None if given.rot_rad is None else np.asarray(given.rot_rad, np.float64).reshape(-1, 3)
+    if rot is not None and not commands_orientation(robot):
+        raise InputError(
+            f"{given.source} has target_rx,_ry,_rz but robot {robot.name!r} does not command "
+            "its orientation (a point mass, or a platform on fewer than 6 cables)",
+            param="targets",
+        )
+    return t, rot

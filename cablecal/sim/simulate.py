@@ -28,6 +28,8 @@ from cablecal.sim.platform_reach import posed_reach
 from cablecal.sim.robot import Robot, command_lengths, commands_orientation
 from cablecal.sim.sampling import (
     SAMPLERS,
+    GivenTargets,
+    check_given_targets,
     default_grid_shape,
     sample_orientations,
     sample_targets,
@@ -141,6 +143,7 @@ def simulate_datasets(
     config_source: str = "",
     progress: ProgressFn | None = None,
     rot_spread_mrad: float = 0.0,
+    targets: GivenTargets | None = None,
 ) -> dict[str, Any]:
     """Simulate and write one dataset per payload.
 
@@ -160,6 +163,10 @@ def simulate_datasets(
       rot_spread_mrad: each row's commanded orientation uniform in a ball of this radius
         (mrad) about the platform's own (0: the platform's own, no orientation columns);
         only for a robot that commands its orientation.
+      targets: the rows' targets (and orientations) to command instead of the sampler's (a
+        targets file, :class:`cablecal.sim.sampling.GivenTargets`); ``samples``,
+        ``sampling``, ``grid`` and ``rot_spread_mrad`` are then not used (the CLI refuses
+        them beside it); the sidecar's ``sampler`` is ``"targets"``.
 
     Returns:
       ``{"datasets": [{payload_kg, path, samples, mean_error_mm, max_error_mm,
@@ -179,21 +186,25 @@ def simulate_datasets(
     check_rot_spread(robot, rot_spread_mrad)
     lo, hi = np.asarray(robot.workspace_lo_m), np.asarray(robot.workspace_hi_m)
     shape = None
-    if sampling == "grid":
+    if targets is not None:
+        sampling = "targets"
+        targets_m, rot = check_given_targets(robot, targets)
+    elif sampling == "grid":
         shape = tuple(grid) if grid is not None else default_grid_shape(lo, hi, samples)
     elif grid is not None:
         raise InputError("only used with the grid sampler", param="grid")
-    targets = sample_targets(lo, hi, samples, sampling, seed=seed, grid=shape)
-    n = targets.shape[0]
-    rot = None
-    if rot_spread_mrad > 0:
+    if targets is None:
+        targets_m = sample_targets(lo, hi, samples, sampling, seed=seed, grid=shape)
+        rot = None
+    n = targets_m.shape[0]
+    if targets is None and rot_spread_mrad > 0:
         own = np.asarray(robot.platform.command_rotvec_rad, np.float64)
         rot = sample_orientations(own, n, rot_spread_mrad, seed=seed)
-        posed = {"rotvec_rad": rot.astype(np.float32)}
-    else:
-        posed = {}
+    posed = {} if rot is None else {"rotvec_rad": rot.astype(np.float32)}
+    spread = {"rot_spread_mrad": float(rot_spread_mrad)}
+    extra = targets.meta() if targets is not None else ({} if rot is None else spread)
     cables = np.asarray(
-        command_lengths(robot, targets.astype(np.float32), **posed), dtype=np.float64
+        command_lengths(robot, targets_m.astype(np.float32), **posed), dtype=np.float64
     )
     total = n * len(payloads)
 
@@ -207,9 +218,9 @@ def simulate_datasets(
                 progress(base + done, total, {"payload_kg": kg, **info})
 
         if rot is None:
-            results.append(reach(robot, targets, p, seed=seed, noise=True, progress=part))
+            results.append(reach(robot, targets_m, p, seed=seed, noise=True, progress=part))
         else:
-            results.append(_posed(robot, targets, rot, p, seed, part))
+            results.append(_posed(robot, targets_m, rot, p, seed, part))
 
     out.mkdir(parents=True, exist_ok=True)
     rows, warnings = [], []
@@ -226,11 +237,11 @@ def simulate_datasets(
             robot_config_hash=robot.config_hash,
             robot=robot.config,
             simulator="mujoco-mjx (cablecal.sim.settle)",
-            **({} if rot is None else {"rot_spread_mrad": float(rot_spread_mrad)}),
+            **extra,
         )
         path = out / dataset_name(prefix, p)
         steps = robot.sim.max_steps
-        rows.append(_write_payload(path, p, targets, cables, res, meta, steps, rot))
+        rows.append(_write_payload(path, p, targets_m, cables, res, meta, steps, rot))
         warnings += rows[-1].pop("warnings")
     return {
         "datasets": rows,
@@ -239,7 +250,7 @@ def simulate_datasets(
         "seed": seed,
         "targets": n,
         "grid": list(shape) if shape else None,
-        **({} if rot is None else {"rot_spread_mrad": float(rot_spread_mrad)}),
+        **extra,
     }
 
 
