@@ -12,7 +12,6 @@ import pytest
 
 from cablecal.cli import app
 from cablecal.data.dataset import Dataset, make_meta, read_dataset, write_dataset
-from cablecal.errors import InputError
 from cablecal.identify.rows import load_rows, posed_orientations
 from cablecal.sim.config import load_robot
 from cablecal.sim.robot import command_lengths
@@ -92,27 +91,6 @@ def test_identify_rows_command_each_row_at_its_orientation(tmp_path):
     assert ra.posed_rot_rad is None and np.array_equal(ra.lengths_m, rb.lengths_m)
     # a robot that does not command its orientation: no posed rows
     assert posed_orientations(load_robot("platform4"), rot) is None
-
-
-@pytest.mark.fast
-def test_fit_and_curve_refuse_rows_at_orientations_of_their_own(tmp_path, runner):
-    robot = load_robot("cogiro")
-    path, _, _ = _posed_file(tmp_path, robot, 40, 100.0, cables=True)
-    before = sorted(tmp_path.iterdir())
-    for args in (
-        ["fit", str(path), "--out", str(tmp_path / "m")],
-        ["curve", str(path), "--out", str(tmp_path / "c.json")],
-    ):
-        res = runner.invoke(app, args)
-        assert res.exit_code == 1, res.output
-        lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
-        assert len(lines) == 1 and "commanded orientation as an input" in lines[0], lines
-        assert "target_rx" in lines[0]
-    assert sorted(tmp_path.iterdir()) == before
-    from cablecal.learn.fit import fit_files
-
-    with pytest.raises(InputError, match="orientations of their own"):
-        fit_files([path], out_dir=tmp_path / "m")
 
 
 @pytest.mark.slow  # the posed chunk program and the float64 oracle of cogiro: ~25 s of CPU

@@ -21,7 +21,7 @@ import numpy as np
 from cablecal.atomic import atomic_write_bytes
 from cablecal.data.dataset import Dataset, read_dataset
 from cablecal.data.payloads import payload_of
-from cablecal.data.posed import refuse_varied_orientations
+from cablecal.data.posed import rot_kwargs
 from cablecal.deploy.export import extrapolated
 from cablecal.errors import InputError
 from cablecal.identify.platform import posed_error_m
@@ -76,10 +76,16 @@ def check_compatible(model_meta: dict[str, Any], data: Dataset) -> list[str]:
 
 def residuals(comp: Any, data: Dataset, payload_kg: Any = None) -> dict[str, np.ndarray]:
     """(N, 3) residuals (m) of raw, linear and model compensation on ``data`` (at
-    ``payload_kg``: one or (N,) per row, for a payload-aware model), and ``physics`` (the
-    physics prior alone) for a model that stands on one."""
+    ``payload_kg``: one or (N,) per row, for a payload-aware model; at each row's commanded
+    orientation for a model that reads it), and ``physics`` (the physics prior alone) for a
+    model that stands on one.
+
+    Raises:
+      InputError: a model of positions only on rows at orientations of their own.
+    """
     m, err = data.measured_m, data.error_m
     kw = {} if payload_kg is None else {"payload_kg": payload_kg}
+    kw.update(rot_kwargs(comp, data, "the model"))
     res = {
         "raw": err,
         "linear": err - np.asarray(comp.linear_error_m(m, **kw)),
@@ -127,7 +133,7 @@ def evaluate_model(
         return evaluate_robot(model_dir, data_path, plot=plot, payload_kg=payload_kg)
     comp = load_compensator(model_dir)
     data = read_dataset(data_path)
-    refuse_varied_orientations(data, "evaluate of a model directory")
+    rot_kw = rot_kwargs(comp, data, f"the model {model_dir}")  # refused first, one line
     warnings = check_compatible(comp.meta, data)
     kg = payload_of(data, payload_kg) if comp.payload_aware or payload_kg is not None else None
     if comp.payload_aware and kg is None:
@@ -145,7 +151,7 @@ def evaluate_model(
     out: dict[str, Any] = {"n": len(data), "model_dir": str(model_dir), "data": str(data_path)}
     for name, r in res.items():
         out[name] = error_metrics(r)
-    spread = comp.error_spread_m(data.measured_m, kg)
+    spread = comp.error_spread_m(data.measured_m, kg, **rot_kw)
     if spread is not None:
         out["model"]["spread_mm"] = float(np.linalg.norm(np.asarray(spread), axis=1).mean() * 1e3)
     outside = extrapolated(comp.meta, data.measured_m)
@@ -183,10 +189,11 @@ def orientation_figures(comp: Any, data: Dataset, kg: Any, out: dict[str, Any]) 
     if not comp.has_orientation:
         return ["the model has no orientation outputs: orientation figures for raw only"]
     rot, m = comp.rotation, data.measured_m
-    preds = {"linear": rot.linear_error_m(m, kg), "model": rot.error_m(m, kg)}
+    kw = rot_kwargs(rot, data, "the model")
+    preds = {"linear": rot.linear_error_m(m, kg, **kw), "model": rot.error_m(m, kg, **kw)}
     for name, pred in preds.items():
         out[name].update(strip(rotation_metrics(residual_rad(w, np.asarray(pred)))))
-    spread = rot.error_spread_m(m, kg)
+    spread = rot.error_spread_m(m, kg, **kw)
     if spread is not None:
         out["model"]["rot_spread_mrad"] = float(np.linalg.norm(spread, axis=1).mean() * 1e3)
     return []

@@ -30,7 +30,12 @@ import numpy as np
 from cablecal.atomic import atomic_write_bytes, atomic_write_json
 from cablecal.data.dataset import Dataset, read_dataset
 from cablecal.data.payloads import row_payloads
-from cablecal.data.posed import refuse_varied_orientations
+from cablecal.data.posed import (
+    refuse_varied_orientations,
+    rot_kwargs,
+    row_rot_rad,
+    varies_orientation,
+)
 from cablecal.errors import InputError
 from cablecal.learn.fit import select_rows, train_model, train_orientation
 from cablecal.learn.options import WARM_STRATEGIES, FitOptions
@@ -204,9 +209,10 @@ def _orientation_at(pool, test, kg_test, init, opts) -> dict[str, float] | None:
         return None
     t, _ = train_orientation(pool, init=init, options=opts)
     comp, w = t.compensator(), orientation_errors_rad(test)
+    kw = rot_kwargs(comp, test, "curve's orientation model")
     preds = {
-        "linear": comp.linear_error_m(test.measured_m, kg_test),
-        "model": comp.error_m(test.measured_m, kg_test),
+        "linear": comp.linear_error_m(test.measured_m, kg_test, **kw),
+        "model": comp.error_m(test.measured_m, kg_test, **kw),
     }
     return {
         k: rotation_metrics(residual_rad(w, np.asarray(v)))["mae_rot_mrad"]
@@ -226,7 +232,8 @@ def _constant_methods(per, methods, test, kg_test, src, physics, ok, seeds) -> d
         zero = {"mae_mm": mae, **payload_check(src.meta, kg_test)[0]}
     if physics is not None:  # the physics alone: the same value at every size
         prior = load_prior(physics, test.meta.get("frame", "robot"))
-        mae = _mae_mm(test.error_m, prior.error_m(test.measured_m, kg_test, test.station))
+        rot = row_rot_rad(test)  # each row's command at its commanded orientation
+        mae = _mae_mm(test.error_m, prior.error_m(test.measured_m, kg_test, test.station, rot))
         per["physics"] = {n: [mae] * seeds for n in ok}
         methods.append("physics")
     return zero
@@ -263,7 +270,22 @@ def _payloads(ds: Dataset, src: Any, init: Any, physics: Any) -> np.ndarray | No
 
 
 def _mae_of(comp: Compensator, test: Dataset, kg: np.ndarray | None) -> float:
-    return _mae_mm(test.error_m, comp.error_m(test.measured_m, kg))
+    kw = rot_kwargs(comp, test, "curve's model")
+    return _mae_mm(test.error_m, comp.error_m(test.measured_m, kg, **kw))
+
+
+def _linear_mae(pool: Dataset, rows: np.ndarray, test: Dataset) -> float:
+    """Test MAE (mm) of the affine baseline on the rows: of the positions, and of the
+    commanded orientation where the pool varies it (as ``fit``'s baseline)."""
+    x_m, e_m = pool.measured_m[rows], pool.error_m[rows]
+    if not varies_orientation(pool):
+        refuse_varied_orientations(test, "curve's linear baseline")
+        return _mae_mm(test.error_m, fit_linear(x_m, e_m).error_m(test.measured_m))
+    cmd = row_rot_rad(pool, rows)
+    lin = fit_linear(np.concatenate([x_m, cmd], axis=1), e_m)
+    rot = row_rot_rad(test)
+    rot = np.broadcast_to(cmd.mean(0), (len(test), 3)) if rot is None else rot
+    return _mae_mm(test.error_m, lin.error_m(test.measured_m, rot_rad=rot))
 
 
 def _methods_at(
@@ -277,8 +299,7 @@ def _methods_at(
     """Test MAE (mm) of every method fitted on the rows of ``pool`` that ``opts`` selects, and
     the strategy ``auto`` chose (None without a source)."""
     rows = select_rows(len(pool), opts.samples, opts.seed)
-    x_m, e_m = pool.measured_m[rows], pool.error_m[rows]
-    out = {"linear": _mae_mm(test.error_m, fit_linear(x_m, e_m).error_m(test.measured_m))}
+    out = {"linear": _linear_mae(pool, rows, test)}
     fitted: dict[str, Compensator] = {}
     chosen = None
     if src is not None:
@@ -315,9 +336,6 @@ def curve_files(
     """
     data = read_dataset(data_path)
     test = read_dataset(test_path) if test_path is not None else None
-    for d in (data, test):
-        if d is not None:
-            refuse_varied_orientations(d, "curve")
     result = learning_curve(data, test=test, progress=progress, **options)
     result["out"] = str(out)
     write_curve(result, out)

@@ -12,6 +12,9 @@ source's scalers are kept.
 Payload-aware (:mod:`cablecal.learn.payload`): ``fit_files`` on several files of different
 payloads (or ``payload_aware=True``) fits one model of ``(x, y, z, payload_kg)``; a warm start
 from a payload-aware source stays payload-aware and needs the payload of the new rows.
+
+Rows commanded at orientations of their own (``target_rx,_ry,_rz`` varying) give a model of
+the commanded orientation (:mod:`cablecal.models.inputs`; a warm start keeps its source's).
 """
 
 from __future__ import annotations
@@ -28,18 +31,19 @@ import numpy as np
 from cablecal import __version__
 from cablecal.data.dataset import Dataset, read_dataset
 from cablecal.data.payloads import combine_datasets
-from cablecal.data.posed import refuse_varied_orientations
 from cablecal.errors import InputError
 from cablecal.learn.fitchecks import (
     check_robot,
     check_source,
+    default_rot_of,
     nearest_payload,
     payload_aware,
+    rot_inputs_of,
     row_payloads_of,
 )
 from cablecal.learn.gate import PriorGate
 from cablecal.learn.nearest import single_payload
-from cablecal.learn.options import FitOptions
+from cablecal.learn.options import FitOptions, options_of
 from cablecal.learn.orientfit import (
     orientation_dataset,
     orientation_meta,
@@ -51,7 +55,7 @@ from cablecal.learn.plan import FitResult, better_of, run_fit
 from cablecal.learn.prior import prior_on_rows
 from cablecal.learn.schedule import FIT_MAX_ROWS
 from cablecal.metrics import error_metrics
-from cablecal.models.inputs import model_inputs
+from cablecal.models.inputs import input_names, inputs_of
 from cablecal.models.linear import LinearBaseline, fit_linear
 from cablecal.models.modeldir import Compensator, load_compensator, save_model_dir
 from cablecal.models.orientation import commanded_rotvec_rad, has_orientation
@@ -91,7 +95,7 @@ def fit_files(
     Raises:
       InputError: unreadable or incompatible files, bad options or source model.
     """
-    datasets = [refuse_varied_orientations(read_dataset(p), "fit") for p in paths]
+    datasets = [read_dataset(p) for p in paths]
     if not datasets:
         raise InputError("no dataset given")
     data = datasets[0] if len(datasets) == 1 else combine_datasets(datasets)
@@ -118,6 +122,7 @@ class Trained:
         stands on it when ``result.on_prior``.
       warnings: what the report says beside the numbers.
       rows: (n,) the training rows of the data.  payload_aware: the model reads the payload.
+      rot_rad: (n, 3) the rows' commanded orientations (rad) where the model reads them.
     """
 
     result: FitResult
@@ -127,6 +132,7 @@ class Trained:
     warnings: list[str]
     rows: np.ndarray
     payload_aware: bool
+    rot_rad: np.ndarray | None = None
 
     def compensator(self, label: str | None = None) -> Compensator:
         """The chosen model (or the fitted candidate ``label`` of ``also``) as a loaded model
@@ -136,17 +142,6 @@ class Trained:
         blend = self.result.blend if fm is self.result.model else None
         kernel, share = (None, 0.0) if blend is None else (blend.kernel, blend.weight)
         return Compensator(self.meta, fm.network, self.linear, prior, kernel, share)
-
-
-def _options(options: FitOptions | None, option_values: dict[str, Any]) -> FitOptions:
-    if options is None:
-        try:
-            return FitOptions(**option_values)
-        except TypeError as exc:
-            raise InputError(f"unknown fit option: {exc}") from None
-    if option_values:
-        raise InputError(f"pass either options or option values, not both: {list(option_values)}")
-    return options
 
 
 def train_model(
@@ -173,7 +168,7 @@ def train_model(
     Raises:
       InputError: bad options or source model.  NumericalError: the fit diverged.
     """
-    o = _options(options, option_values)
+    o = options_of(options, option_values)
     o.check(len(data))
     samples, notes = o.samples, []
     if samples is None and len(data) > FIT_MAX_ROWS:
@@ -194,7 +189,9 @@ def train_model(
     asked_aware = o.payload_aware
     o = dataclasses.replace(o, payload_aware=aware)
     kg = row_payloads_of(data, rows, src, init) if aware else None
-    x_in = model_inputs(x_m, kg) if aware else x_m
+    rot = rot_inputs_of(data, rows, src, init)
+    n_in = 3 + (3 if rot is not None else 0) + (1 if aware else 0)
+    x_in = inputs_of(n_in, x_m, kg, rot)
     on_rows = None
     if o.physics is not None:
         on_rows = (prior_fn or prior_on_rows)(o.physics, data, rows, kg, e_m)
@@ -215,6 +212,9 @@ def train_model(
     lin = fit_linear(x_in, e_m)
     meta = _meta(data, rows, result, lin, init, src, o, x_in)
     meta["source_read_at_payload_kg"] = read_at
+    if rot is not None:  # a model of the commanded orientation: its inputs and default
+        meta["inputs"] = input_names(x_in.shape[1])
+        meta["default_rot_rad"] = default_rot_of(data, src, o)
     if on_rows is not None:
         meta["metrics"]["train"]["physics"] = error_metrics(e_m - on_rows.error_m)
         meta["metrics"]["val"]["physics_mae_mm"] = result.cv.candidates_mm.get("physics")
@@ -230,7 +230,7 @@ def train_model(
     if far > 0:
         warnings.append(f"the new rows lie up to {far:g} kg outside the source's payloads")
     prior = None if on_rows is None else on_rows.prior
-    return Trained(result, lin, meta, prior, warnings, rows, aware)
+    return Trained(result, lin, meta, prior, warnings, rows, aware, rot)
 
 
 def fit_model(
@@ -262,7 +262,7 @@ def fit_model(
       InputError: bad options or source model.  NumericalError: the fit diverged.
     """
     t0 = time.time()
-    o = _options(options, option_values)
+    o = options_of(options, option_values)
     orientation_dataset(data)  # measured orientations without a commanded one: refused first
     t = train_model(data, init=init, options=o, progress=progress)
     rot = train_orientation(data, init=init, options=o, progress=progress)
@@ -330,7 +330,8 @@ def train_orientation(
     x = rot_data.measured_m[t.rows]
     kg = row_payloads_of(data, t.rows, src, init) if t.payload_aware else None
     w = rot_data.error_m[t.rows]
-    preds = {"linear": comp.linear_error_m(x, kg), "model": comp.error_m(x, kg)}
+    kw = {} if t.rot_rad is None else {"rot_rad": t.rot_rad}
+    preds = {"linear": comp.linear_error_m(x, kg, **kw), "model": comp.error_m(x, kg, **kw)}
     return t, orientation_meta(t.meta, w, preds)
 
 
@@ -376,7 +377,7 @@ def _meta(data, rows, result, lin, init, src, o: FitOptions, x_in) -> dict[str, 
         "data_sha256": data.sha256 or None,
         "payload_kg": payload,
         "payload_aware": bool(o.payload_aware),
-        "payloads_kg": distinct_payloads(x_in[:, 3]) if o.payload_aware else None,
+        "payloads_kg": distinct_payloads(x_in[:, -1]) if o.payload_aware else None,
         "source_payloads_kg": (src.meta.get("payloads_kg") if src is not None else None),
         "training_files": data.meta.get("files"),
         "rows_total": len(data),

@@ -20,6 +20,7 @@ __all__ = [
     "WARM_STRATEGIES",
     "ACTIVATION_NAMES",
     "FitOptions",
+    "options_of",
 ]
 
 ACTIVATION_NAMES = ("tanh", "relu", "gelu", "silu", "softplus")
@@ -123,3 +124,19 @@ def _choice(value: str, allowed: tuple[str, ...], *, param: str) -> None:
 def _at_least_1(value: int | None, *, param: str) -> None:
     if value is not None and value < 1:
         raise InputError(f"must be >= 1, got {value}", param=param)
+
+
+def options_of(options: FitOptions | None, option_values: dict[str, Any]) -> FitOptions:
+    """``options``, or the options of ``option_values`` by name (not both).
+
+    Raises:
+      InputError: an unknown option name, or both given.
+    """
+    if options is None:
+        try:
+            return FitOptions(**option_values)
+        except TypeError as exc:
+            raise InputError(f"unknown fit option: {exc}") from None
+    if option_values:
+        raise InputError(f"pass either options or option values, not both: {list(option_values)}")
+    return options

@@ -26,6 +26,7 @@ import numpy as np
 
 from cablecal.data.dataset import Dataset
 from cablecal.data.payloads import row_payloads
+from cablecal.data.posed import row_rot_rad
 from cablecal.errors import InputError
 from cablecal.learn.options import FitOptions
 from cablecal.learn.prior import PriorOnRows, held_out_residuals
@@ -100,7 +101,7 @@ def orientation_prior_on_rows(
                 param="physics",
             )
         kg = kg[rows]
-    err = prior.error_m(data.measured_m[rows], kg)
+    err = prior.error_m(data.measured_m[rows], kg, rot_rad=row_rot_rad(data, rows))
     sha = original.sha256 or None
     held = held_out_residuals(
         base, sha, original.target_m[rows], original.measured_m[rows], "rotation_residual_rad"

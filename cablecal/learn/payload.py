@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from cablecal.models.inputs import reads_payload
 from cablecal.models.scaler import Scaler
 
 __all__ = [
@@ -68,10 +69,10 @@ def input_scaler(x: np.ndarray) -> Any:
       A :class:`cablecal.models.scaler.Scaler`.
     """
     sc = Scaler.fit(x)
-    if x.shape[1] == 3:
+    if not reads_payload(x.shape[1]):  # positions [and the commanded orientation]
         return sc
     mean, std = sc.mean.copy(), sc.std.copy()
-    mean[3], std[3] = 0.0, float(np.mean(x[:, 3]))
+    mean[-1], std[-1] = 0.0, float(np.mean(x[:, -1]))
     return Scaler(mean, std)
 
 
@@ -103,9 +104,9 @@ def payload_nodes(payload_kg: np.ndarray) -> list[float]:
 def budget_rows(x: np.ndarray) -> int:
     """Rows that size the iteration budget and the ensemble: all rows, or the rows per payload
     (4 columns)."""
-    if x.shape[1] == 3:
+    if not reads_payload(x.shape[1]):
         return len(x)
-    return max(1, len(x) // len(distinct_payloads(x[:, 3])))
+    return max(1, len(x) // len(distinct_payloads(x[:, -1])))
 
 
 def fold_weights(folds: np.ndarray, n_payload_folds: int) -> np.ndarray:

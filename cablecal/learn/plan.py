@@ -29,6 +29,7 @@ from cablecal.learn.options import FitOptions
 from cablecal.learn.setup import Setup
 from cablecal.learn.strategies import PHYSICS_ONLY, STRATEGY_TABLE, Candidate, candidates
 from cablecal.models.ensemble import Network
+from cablecal.models.inputs import reads_payload
 from cablecal.models.mlp import n_post, output_layer, stack_states, state_of, with_output_layer
 from cablecal.models.modeldir import Compensator
 from cablecal.models.scaler import Scaler
@@ -208,7 +209,7 @@ def run_fit(
       NumericalError: the fit diverged.
     """
     s = Setup.make(x_m, e_m, src, options)
-    cands = candidates(options.transfer, src is not None, payload_aware=x_m.shape[1] == 4)
+    cands = candidates(options.transfer, src is not None, payload_aware=reads_payload(x_m.shape[1]))
     loops = [c for c in cands if not c.closed_form]
     runs = 1 if prior_m is None else 2
     prog = _Progress(progress, runs * s.loop_steps(loops) + s.final_steps(cands[0]))

@@ -15,6 +15,7 @@ import numpy as np
 
 from cablecal.data.dataset import Dataset
 from cablecal.data.payloads import row_payloads
+from cablecal.data.posed import row_rot_rad
 from cablecal.errors import InputError
 from cablecal.models.prior import PhysicsPrior, load_prior
 from cablecal.models.sidecar import read_sidecar
@@ -77,7 +78,8 @@ def prior_on_rows(
             )
         kg = kg[rows]
     station = None if data.station is None else data.station[rows]
-    prior_m = prior.error_m(data.measured_m[rows], kg, station)  # each row by its station
+    rot = row_rot_rad(data, rows)  # each row at its commanded orientation, by its station
+    prior_m = prior.error_m(data.measured_m[rows], kg, station, rot_rad=rot)
     held = held_out_residuals(
         prior, data.sha256 or None, data.target_m[rows], data.measured_m[rows]
     )

@@ -31,6 +31,7 @@ from cablecal.learn.source import source_view
 from cablecal.learn.strategies import STRATEGY_TABLE, SourceView, Strategy, cold_strategy
 from cablecal.learn.trainloop import LoopSpec
 from cablecal.models.folds import make_folds
+from cablecal.models.inputs import reads_payload
 from cablecal.models.mlp import ModelConfig, graphdef_of
 from cablecal.models.modeldir import Compensator
 from cablecal.models.scaler import Scaler
@@ -47,7 +48,8 @@ class Setup:
     """The data and choices shared by every step of one fit.
 
     Attributes:
-      x_m: (N, C) training inputs: reached positions (m), then the payload (kg) when C = 4.
+      x_m: (N, C) training inputs: reached positions (m), then the commanded orientation
+        (rad) when C = 6 or 7, then the payload (kg) when C = 4 or 7.
       e_m: (N, 3) errors (m).
       src: source model or None.  options: the fit options.
       config, graphdef: the architecture.
@@ -93,16 +95,16 @@ class Setup:
             cfg = src.config
         else:
             cfg = ModelConfig(tuple(o.hidden or DEFAULT_HIDDEN), o.activation or "tanh", n_in)
-            basis = cold_strategy(n_in == 4).payload_basis
+            basis = cold_strategy(reads_payload(n_in)).payload_basis
             if basis:
-                nodes = np.asarray(payload_nodes(x_m[:, 3])) / cold[0].std[3]
+                nodes = np.asarray(payload_nodes(x_m[:, -1])) / cold[0].std[-1]
                 cfg = dataclasses.replace(cfg, payload_basis=basis, payload_nodes=tuple(nodes))
         k = min(o.folds or cv_folds(n), n)
         rng = np.random.default_rng([o.seed, 3])
         idx = np.sort(rng.choice(n, CV_MAX_ROWS, replace=False)) if n > CV_MAX_ROWS else None
         idx = np.arange(n) if idx is None else idx
         folds = make_folds(len(idx), k, o.seed) if n >= 4 and k >= 2 else None
-        held, held_kg = payload_folds(x_m[idx, 3]) if n_in == 4 else (None, [])
+        held, held_kg = payload_folds(x_m[idx, -1]) if reads_payload(n_in) else (None, [])
         if folds is not None and held_kg:
             folds = np.concatenate([folds, held])
         n_b = budget_rows(x_m)  # rows per payload for a payload-aware fit

@@ -60,32 +60,42 @@ class Network:
 
     @property
     def n_in(self) -> int:
-        """Inputs: 3 (positions) or 4 (with the payload)."""
+        """Inputs: 3 (positions), 4 (with the payload), 6 (with the commanded orientation)
+        or 7 (both): :mod:`cablecal.models.inputs`."""
         return int(self.config.n_in)
 
-    def members_error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
-        """(N, 3) positions (m) [, payload kg], or (N, n_in) inputs -> (K, N, 3) error of
-        every member (m).
+    def members_error_m(
+        self, position_m: np.ndarray, payload_kg: Any = None, rot_rad: Any = None
+    ) -> np.ndarray:
+        """(N, 3) positions (m) [, payload kg] [, commanded orientation rad], or (N, n_in)
+        inputs -> (K, N, 3) error of every member (m).
 
         Raises:
-          InputError: a payload-aware network without a payload (``param="payload_kg"``).
+          InputError: a payload-aware network without a payload (``param="payload_kg"``), a
+            network of the orientation without one (``param="rot_rad"``).
         """
-        x = inputs_of(self.n_in, position_m, payload_kg)
+        x = inputs_of(self.n_in, position_m, payload_kg, rot_rad)
         return members_error_m(
             self.graphdef, self.params, self.post, (self.in_scaler, self.out_scaler), x
         )
 
     def error_m(
-        self, position_m: np.ndarray, payload_kg: Any = None, station: Any = None
+        self,
+        position_m: np.ndarray,
+        payload_kg: Any = None,
+        station: Any = None,
+        rot_rad: Any = None,
     ) -> np.ndarray:
         """(N, 3) the members' mean error (m); ``station`` is not read (one robot frame)."""
-        return self.members_error_m(position_m, payload_kg).mean(axis=0)
+        return self.members_error_m(position_m, payload_kg, rot_rad).mean(axis=0)
 
-    def spread_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray | None:
+    def spread_m(
+        self, position_m: np.ndarray, payload_kg: Any = None, rot_rad: Any = None
+    ) -> np.ndarray | None:
         """(N, 3) the members' standard deviation (m), or None for one network."""
         if self.ensemble < 2:
             return None
-        return self.members_error_m(position_m, payload_kg).std(axis=0)
+        return self.members_error_m(position_m, payload_kg, rot_rad).std(axis=0)
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON part (``model.json``: architecture, ensemble, scalers); the weights are

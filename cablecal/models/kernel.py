@@ -66,15 +66,22 @@ class KernelField:
     KIND = "kernel"
 
     def error_m(
-        self, position_m: np.ndarray, payload_kg: Any = None, station: Any = None
+        self,
+        position_m: np.ndarray,
+        payload_kg: Any = None,
+        station: Any = None,
+        rot_rad: Any = None,
     ) -> np.ndarray:
-        """(N, 3) positions (m) -> (N, 3) error (m); the payload and station are not read."""
+        """(N, 3) positions (m) -> (N, 3) error (m); the payload, station and orientation are
+        not read."""
         p = np.asarray(position_m, np.float64).reshape(len(position_m), -1)[:, :3]
         q = (p - self.center_m) / self.scale_m
         k = _gram(q, self.support, self.length_scale, self.linear_weight)
         return self.mean_m + k @ self.alpha
 
-    def spread_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray | None:
+    def spread_m(
+        self, position_m: np.ndarray, payload_kg: Any = None, rot_rad: Any = None
+    ) -> np.ndarray | None:
         """None: one deterministic field."""
         return None
 

@@ -1,8 +1,9 @@
 """The linear baseline: an affine least-squares error model, the honest comparison of every fit.
 
-``e(p) = x @ A + b`` with ``x`` the position (m) and, for a payload-aware baseline, the payload
-(kg) as a fourth input. It is an error model (:mod:`cablecal.models.protocol`): ``error_m``,
-``to_dict`` / ``from_dict`` (``model.json["linear"]``).
+``e(p) = x @ A + b`` with ``x`` the position (m), the commanded orientation (rad) where the
+rows vary it, and, for a payload-aware baseline, the payload (kg) last
+(:mod:`cablecal.models.inputs`). It is an error model (:mod:`cablecal.models.protocol`):
+``error_m``, ``to_dict`` / ``from_dict`` (``model.json["linear"]``).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from cablecal.models.inputs import inputs_of
+from cablecal.models.inputs import INPUT_COUNTS, inputs_of
 from cablecal.models.scaler import Scaler
 
 __all__ = ["LinearBaseline", "fit_linear"]
@@ -23,7 +24,8 @@ class LinearBaseline:
     """The affine least-squares inverse map ``e(p) = p @ A + b``.
 
     Attributes:
-      A: (C, 3) matrix (m/m; m/kg for a payload input), C = 3 or 4 inputs.
+      A: (C, 3) matrix (m/m; m/rad for an orientation input, m/kg for a payload input),
+        C = 3, 4, 6 or 7 inputs.
       b: (3,) offset (m).
     """
 
@@ -34,17 +36,21 @@ class LinearBaseline:
 
     @property
     def n_in(self) -> int:
-        """Inputs: 3 (positions) or 4 (with the payload)."""
+        """Inputs: 3, 4, 6 or 7 (:mod:`cablecal.models.inputs`)."""
         return int(self.A.shape[0])
 
     def error_m(
-        self, position_m: np.ndarray, payload_kg: Any = None, station: Any = None
+        self,
+        position_m: np.ndarray,
+        payload_kg: Any = None,
+        station: Any = None,
+        rot_rad: Any = None,
     ) -> np.ndarray:
-        """(N, 3) positions (m) [, payload kg: one or (N,)], or (N, C) inputs -> (N, 3)
-        predicted command - reached (m); ``station`` is not read (one robot frame)."""
-        return inputs_of(self.n_in, position_m, payload_kg) @ self.A + self.b
+        """(N, 3) positions (m) [, payload kg: one or (N,)] [, commanded orientation rad], or
+        (N, C) inputs -> (N, 3) predicted command - reached (m); ``station`` is not read."""
+        return inputs_of(self.n_in, position_m, payload_kg, rot_rad) @ self.A + self.b
 
-    def spread_m(self, position_m: np.ndarray, payload_kg: Any = None) -> None:
+    def spread_m(self, position_m: np.ndarray, payload_kg: Any = None, rot_rad: Any = None) -> None:
         """No spread: one deterministic fit."""
         return None
 
@@ -55,8 +61,8 @@ class LinearBaseline:
     def from_dict(cls, d: dict[str, Any]) -> LinearBaseline:
         A = np.asarray(d["A"], dtype=np.float64)
         b = np.asarray(d["b"], dtype=np.float64)
-        if A.ndim != 2 or A.shape[0] not in (3, 4) or A.shape[1] != 3 or b.shape != (3,):
-            raise ValueError("linear baseline needs A (3 or 4, 3) and b (3,)")
+        if A.ndim != 2 or A.shape[0] not in INPUT_COUNTS or A.shape[1] != 3 or b.shape != (3,):
+            raise ValueError(f"linear baseline needs A (C, 3), C in {INPUT_COUNTS}, and b (3,)")
         return cls(A=A, b=b)
 
 

@@ -80,9 +80,10 @@ class ModelConfig:
     Attributes:
       hidden: widths of the hidden layers, e.g. (64, 64); () is an affine map.
       activation: a key of :data:`ACTIVATIONS`.
-      n_in: input size (3: x, y, z in m; 4: x, y, z in m and payload in kg).
+      n_in: input size (3: x, y, z in m; 4: x, y, z in m and payload in kg; 6 and 7: the
+        commanded orientation rx, ry, rz in rad after x, y, z: :mod:`cablecal.models.inputs`).
       n_out: output size (3: error x, y, z in m).
-      payload_basis: with n_in = 4, how the payload enters (module docstring): "inverse",
+      payload_basis: with n_in = 4 or 7, how the payload enters (module docstring): "inverse",
         "quadratic", or "" (a plain input of the hidden layers).
     """
 
@@ -99,10 +100,10 @@ class ModelConfig:
         if any(int(h) < 1 for h in self.hidden):
             raise ValueError(f"hidden widths must be >= 1, got {self.hidden}")
         object.__setattr__(self, "payload_nodes", tuple(float(v) for v in self.payload_nodes))
-        ok = not self.payload_basis or (self.n_in == 4 and 1 <= len(self.payload_nodes) <= 3)
+        ok = not self.payload_basis or (self.n_in in (4, 7) and 1 <= len(self.payload_nodes) <= 3)
         if self.payload_basis not in PAYLOAD_BASES or not ok:
             raise ValueError(
-                f"payload_basis {self.payload_basis!r} needs n_in 4, 1 to 3 payload_nodes and "
+                f"payload_basis {self.payload_basis!r} needs n_in 4 or 7, 1 to 3 payload_nodes and "
                 f"one of {PAYLOAD_BASES}"
             )
 

@@ -13,6 +13,10 @@ Layout of ``models/m33/``::
 ``model.json["weights_sha256"]`` is checked on load, so a
 truncated or edited weights file is refused. A payload-aware model (``model.json
 ["payload_aware"]``, 4 inputs) needs a payload (kg) beside every position it is asked about.
+A model of the commanded orientation (fitted on rows commanded at orientations of their own:
+``architecture.n_in`` 6, or 7 with the payload; ``model.json["inputs"]`` names the columns)
+reads each position's commanded orientation (rotation vector, rad), by default the platform's
+own (``model.json["default_rot_rad"]``).
 """
 
 from __future__ import annotations
@@ -35,15 +39,14 @@ from cablecal.atomic import (
 )
 from cablecal.errors import InputError
 from cablecal.formats import FORMAT_VERSIONS, check_format_version, stamp
-from cablecal.models.compose import Blend, Sum
+from cablecal.models.compensator import AtPayload, Compensator
 from cablecal.models.ensemble import Network
-from cablecal.models.inputs import inputs_of
+from cablecal.models.inputs import INPUT_COUNTS
 from cablecal.models.kernel import KernelField
 from cablecal.models.linear import LinearBaseline
 from cablecal.models.mlp import ModelConfig, graphdef_of, n_post
 from cablecal.models.orientprior import OrientationPrior, is_orientation_prior
 from cablecal.models.prior import PhysicsPrior
-from cablecal.models.protocol import ErrorModel, command_m
 from cablecal.models.scaler import Scaler
 from cablecal.models.weights import flat_to_params, params_to_flat, template_state
 
@@ -64,171 +67,6 @@ FORMAT = f"cablecal-model/{FORMAT_VERSIONS['model']}"
 FORMAT_PREFIX = "cablecal-model/"
 WEIGHTS = "weights.msgpack"
 ORIENTATION_WEIGHTS = "orientation.msgpack"
-
-
-@dataclasses.dataclass(frozen=True)
-class Compensator:
-    """A loaded model directory: its error model, the linear baseline beside it, and model.json.
-
-    ``model`` is the error model (:mod:`cablecal.models.protocol`) that ``evaluate``, ``export``
-    and ``verify`` use: the network, or ``Sum(physics prior, network)`` for a model fitted with
-    a physics prior. Everything in metres, robot frame.
-
-    Attributes:
-      meta: the model.json content.
-      network: the network ensemble (:class:`cablecal.models.ensemble.Network`).
-      linear: the affine baseline fitted on the same rows.
-      prior: the physics prior the network stands on (:mod:`cablecal.models.prior`), or None.
-      kernel, kernel_weight: a kernel field blended with the network (a few-row fit,
-        :mod:`cablecal.learn.blend`; model.json ``kernel_blend``) and its share, or None.
-        A warm start from the model reads its network alone.
-      rotation: the orientation error model (model.json ``orientation``): a compensator of
-        the same kind whose ``error_m`` is the orientation error rotation vector
-        ``log(R_meas R_cmd^T)`` (rad, :mod:`cablecal.models.orientation`), or None.
-    """
-
-    meta: dict[str, Any]
-    network: Network
-    linear: LinearBaseline
-    prior: PhysicsPrior | None = None
-    kernel: KernelField | None = None
-    kernel_weight: float = 0.0
-    rotation: Compensator | None = None
-
-    @property
-    def has_orientation(self) -> bool:
-        """The model predicts the orientation error too."""
-        return self.rotation is not None
-
-    def rotation_error_rad(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
-        """(N, 3) the predicted orientation error (rotation vectors, rad) at positions (m).
-
-        Raises:
-          InputError: the model has no orientation outputs.
-        """
-        if self.rotation is None:
-            raise InputError("the model has no orientation outputs (fitted on positions only)")
-        return self.rotation.error_m(position_m, payload_kg)
-
-    @property
-    def model(self) -> ErrorModel:
-        """The error model: the network, on the physics prior when there is one, blended
-        with the kernel field when there is one."""
-        base = self.network if self.prior is None else Sum(self.prior, self.network)
-        return base if self.kernel is None else Blend(base, self.kernel, self.kernel_weight)
-
-    # the network's fields, read by the warm start and the table export
-    config = property(lambda self: self.network.config)
-    graphdef = property(lambda self: self.network.graphdef)
-    params = property(lambda self: self.network.params)
-    post = property(lambda self: self.network.post)
-    in_scaler = property(lambda self: self.network.in_scaler)
-    out_scaler = property(lambda self: self.network.out_scaler)
-
-    @property
-    def ensemble(self) -> int:
-        return self.network.ensemble
-
-    @property
-    def payload_aware(self) -> bool:
-        """The model takes the payload (kg) as a fourth input."""
-        return self.network.n_in == 4
-
-    def _kg(self, payload_kg: Any) -> Any:
-        """The payload the model is asked at: the given one, else (with a physics prior, which
-        always needs one) the payload it was fitted on."""
-        if payload_kg is None and self.prior is not None and not self.payload_aware:
-            return self.meta.get("payload_kg")
-        return payload_kg
-
-    def inputs(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
-        """(N, n_in) network inputs: positions (m), with the payload (kg) when payload-aware.
-
-        Raises:
-          InputError: a payload-aware model asked without a payload (``param="payload_kg"``).
-        """
-        return inputs_of(self.network.n_in, position_m, payload_kg)
-
-    def members_error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
-        """(N, 3) positions (m) [, payload kg] -> (K, N, 3) error of each ensemble member (m),
-        the physics prior's error included."""
-        net = self.network.members_error_m(position_m, payload_kg)
-        if self.prior is None:
-            return net
-        return net + self.prior_error_m(position_m, payload_kg)[None]
-
-    def prior_error_m(
-        self, position_m: np.ndarray, payload_kg: Any = None, station: Any = None
-    ) -> np.ndarray:
-        """(N, 3) the physics prior's error alone (m): at ``payload_kg``, else the model's
-        payload; ``station``: (N,) the rows' measurement stations (None: the default frame).
-
-        Raises:
-          InputError: no prior, or no payload for it (``param="payload_kg"``).
-        """
-        if self.prior is None:
-            raise InputError("the model has no physics prior")
-        p = np.asarray(position_m).reshape(-1, 3)
-        return self.prior.error_m(p, self._kg(payload_kg), station)
-
-    def error_m(
-        self, position_m: np.ndarray, payload_kg: Any = None, station: Any = None
-    ) -> np.ndarray:
-        """(N, 3) positions (m) [, payload kg: one, or (N,)] -> (N, 3) predicted
-        command - reached (m), ensemble mean; ``station``: (N,) the rows' measurement stations
-        for the physics prior's frames (None: the default frame, as export and verify use)."""
-        return self.model.error_m(position_m, self._kg(payload_kg), station)
-
-    def error_spread_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray | None:
-        """(N, 3) ensemble standard deviation of the error (m), or None for a single model."""
-        return self.model.spread_m(position_m, self._kg(payload_kg))
-
-    def command_m(self, target_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
-        """(N, 3) desired targets (m) [, payload kg] -> (N, 3) commands t + e(t) (m)."""
-        return command_m(self.model, target_m, self._kg(payload_kg))
-
-    def linear_error_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
-        """(N, 3) error predicted by the linear baseline (m)."""
-        return self.linear.error_m(self.inputs(position_m, payload_kg))
-
-    def linear_command_m(self, target_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
-        """(N, 3) commands of the linear baseline, t + e_lin(t) (m)."""
-        t = np.asarray(target_m, dtype=np.float64).reshape(-1, 3)
-        return t + self.linear_error_m(t, payload_kg)
-
-    def at_payload(self, payload_kg: float | None) -> AtPayload:
-        """The model at one payload, with the position-only methods of a payload-free model."""
-        return AtPayload(self, None if payload_kg is None else float(payload_kg))
-
-
-@dataclasses.dataclass(frozen=True)
-class AtPayload:
-    """A :class:`Compensator` at a fixed payload: ``error_m(p)``, ``command_m(t)``, ... (m).
-
-    Attributes:
-      comp: the model.  payload_kg: the payload (ignored by a payload-free model).
-    """
-
-    comp: Compensator
-    payload_kg: float | None
-
-    @property
-    def meta(self) -> dict[str, Any]:
-        return self.comp.meta
-
-    def error_m(self, position_m: np.ndarray) -> np.ndarray:
-        return self.comp.error_m(position_m, self.payload_kg)
-
-    def command_m(self, target_m: np.ndarray) -> np.ndarray:
-        return self.comp.command_m(target_m, self.payload_kg)
-
-    def linear_command_m(self, target_m: np.ndarray) -> np.ndarray:
-        return self.comp.linear_command_m(target_m, self.payload_kg)
-
-    has_orientation = property(lambda self: self.comp.has_orientation)
-
-    def rotation_error_rad(self, position_m: np.ndarray) -> np.ndarray:
-        return self.comp.rotation_error_rad(position_m, self.payload_kg)
 
 
 def read_model_json(model_dir: str | os.PathLike[str]) -> dict[str, Any]:
@@ -287,7 +125,11 @@ def _compensator(meta: dict[str, Any], mj: Any, wf: Path, units: str) -> Compens
         lin = LinearBaseline.from_dict(meta["linear"])
         if meta.get("units") != units or meta.get("frame") != "robot":
             raise ValueError(f"units must be {units!r} and frame 'robot'")
-        if cfg.n_in not in (3, 4) or len(in_sc.mean) != cfg.n_in or lin.A.shape[0] != cfg.n_in:
+        if (
+            cfg.n_in not in INPUT_COUNTS
+            or len(in_sc.mean) != cfg.n_in
+            or lin.A.shape[0] != cfg.n_in
+        ):
             raise ValueError(f"the input scaler and linear baseline need {cfg.n_in} inputs")
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{mj}: bad or missing entry: {exc}") from None

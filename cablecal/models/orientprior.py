@@ -10,7 +10,9 @@ with ``c(T p)`` the command the physics needs to reach ``p`` (the position prior
 :class:`cablecal.models.prior.PhysicsPrior`), ``R(c)`` the orientation the identified platform
 rests at for that command (:func:`cablecal.models.platform_physics.platform_orientation_for`),
 ``R_F`` the identified tracker -> robot rotation (where the data is in that frame) and
-``R_cmd`` the nominal robot's commanded orientation. The network then learns what the physics
+``R_cmd`` the nominal robot's commanded orientation, or each row's own (``rot_rad``: on a robot
+that commands its orientation the command and the rest are solved at it, as the position
+prior's, :func:`cablecal.models.prior.posed_rot_rad`). The network then learns what the physics
 leaves of the orientation: on CoGiRo the physics already holds the nominal statics' tilt
 (2-17 mrad) and the identified deviations' share of it.
 
@@ -30,7 +32,7 @@ import numpy as np
 from cablecal.data.orientation import matrix_to_rotvec, rotvec_to_matrix
 from cablecal.errors import InputError
 from cablecal.models.platform_physics import platform_orientation_for
-from cablecal.models.prior import PhysicsPrior
+from cablecal.models.prior import PhysicsPrior, posed_rot_rad
 
 __all__ = ["KIND", "OrientationPrior", "is_orientation_prior"]
 
@@ -56,29 +58,37 @@ class OrientationPrior:
     KIND = "physics_orientation"
 
     def error_m(
-        self, position_m: np.ndarray, payload_kg: Any = None, station: Any = None
+        self,
+        position_m: np.ndarray,
+        payload_kg: Any = None,
+        station: Any = None,
+        rot_rad: Any = None,
     ) -> np.ndarray:
-        """(N, 3) positions (m), payload (kg: one, or (N,)) -> (N, 3) ``w_phys`` (rad).
+        """(N, 3) positions (m), payload (kg: one, or (N,)) -> (N, 3) ``w_phys`` (rad);
+        ``rot_rad``: (3,) or (N, 3) the rows' commanded orientations (rad; None: the
+        platform's own).
 
         Raises:
           InputError: no payload (``param="payload_kg"``), or no finite orientation for a row.
         """
-        _, rotvec = self.prior.in_robot_frame_chunks(
-            platform_orientation_for, position_m, payload_kg, station
-        )
+        physics = self.prior.physics
+        n = len(np.reshape(position_m, (-1, 3)))
+        posed = posed_rot_rad(physics.robot, rot_rad, n)
+        fn = platform_orientation_for if posed is None else _posed_orientation
+        _, rotvec = self.prior.in_robot_frame_chunks(fn, position_m, payload_kg, station, posed)
         if len(rotvec) == 0:
             return np.zeros((0, 3))
-        physics = self.prior.physics
         rest = rotvec_to_matrix(rotvec)
         if self.prior.use_frame:  # the rest orientation in the data's frame
             rest = np.asarray(physics.frame_rotation).T @ rest
-        cmd = rotvec_to_matrix(np.asarray(physics.robot.platform.command_rotvec_rad, np.float64))
-        w = matrix_to_rotvec(rest @ cmd.T)
+        own = np.asarray(physics.robot.platform.command_rotvec_rad, np.float64)
+        cmd = rotvec_to_matrix(own if rot_rad is None else np.asarray(rot_rad, np.float64))
+        w = matrix_to_rotvec(rest @ np.swapaxes(cmd, -1, -2))
         if not np.all(np.isfinite(w)):
             raise InputError(f"{self.prior.path}: the physics gives no finite orientation")
         return w
 
-    def spread_m(self, position_m: np.ndarray, payload_kg: Any = None) -> None:
+    def spread_m(self, position_m: np.ndarray, payload_kg: Any = None, rot_rad: Any = None) -> None:
         """No spread: one identified model."""
         return None
 
@@ -90,3 +100,8 @@ class OrientationPrior:
     def from_dict(cls, d: dict[str, Any]) -> OrientationPrior:
         """Inverse of :meth:`to_dict`."""
         return cls(PhysicsPrior.from_dict({k: v for k, v in d.items() if k != "kind"}))
+
+
+def _posed_orientation(physics: Any, q: np.ndarray, kg: np.ndarray, rot: np.ndarray):
+    """(n, 3) the rest orientations (rad) at the commands solved at each row's orientation."""
+    return platform_orientation_for(physics, q, kg, rotvec_rad=rot)

@@ -359,13 +359,16 @@ def _in_float64_blocks(name, fn, physics, reached_m, payload_kg) -> np.ndarray:
 
 @partial(jax.jit, static_argnames=("iterations",))
 def _orient(robot, nom, dev, p, m, iterations):
-    """(N, 3) the rest orientation (rotation vector) at the commands that reach ``p``."""
+    """(N, 3) the rest orientation (rotation vector) at the commands that reach ``p``; ``m``
+    as :func:`_invert`'s (the payloads, or each row's commanded orientation beside them)."""
     c = _invert(robot, nom, dev, p, m, iterations)
     tv = true_values(nom, dev)
 
-    def one(cc: jax.Array, mm: jax.Array) -> jax.Array:
-        rest = paid_out_m(tv, nom.winch_reference_m, command_lengths(robot, cc[None])[0])
-        return log_rotation(_row_pose(nom, tv, dev, cc, rest, mm, 8)[1])
+    def one(cc: jax.Array, mw: jax.Array) -> jax.Array:
+        mm, w0 = (mw, None) if mw.ndim == 0 else (mw[0], mw[1:])
+        kw = {} if w0 is None else {"rotvec_rad": w0[None]}
+        rest = paid_out_m(tv, nom.winch_reference_m, command_lengths(robot, cc[None], **kw)[0])
+        return log_rotation(_row_pose(nom, tv, dev, cc, rest, mm, 8, w0)[1])
 
     return jax.vmap(one)(c, m)
 
@@ -376,7 +379,7 @@ def _orienter(iterations: int) -> Callable[..., jax.Array]:
 
 
 def platform_orientation_for(
-    physics, reached_m: np.ndarray, payload_kg: np.ndarray, *, iterations: int = 8
+    physics, reached_m: np.ndarray, payload_kg: np.ndarray, *, iterations: int = 8, rotvec_rad=None
 ) -> np.ndarray:
     """(N, 3) the orientation (rotation vector, rad, robot frame) a platform physics rests at
     when commanded to reach ``reached_m``: :func:`platform_commands_for`'s commands, then the
@@ -386,11 +389,12 @@ def platform_orientation_for(
       physics: a :class:`cablecal.models.physics.Physics` whose robot has a platform.
       reached_m: (N, 3) tool points to reach, robot frame (m).
       payload_kg: (N,) payloads (kg).
+      rotvec_rad: (N, 3) each row's commanded orientation (rad), or None: the platform's own.
     """
-    return _in_float64_blocks(
-        f"platform_orientation_for/{iterations}",
-        _orienter(iterations),
-        physics,
-        reached_m,
-        payload_kg,
-    )
+    name = f"platform_orientation_for/{iterations}"
+    if rotvec_rad is None:
+        return _in_float64_blocks(name, _orienter(iterations), physics, reached_m, payload_kg)
+    n = np.asarray(reached_m).reshape(-1, 3).shape[0]
+    kg = np.broadcast_to(np.asarray(payload_kg, np.float64).reshape(-1), (n,))
+    mw = np.concatenate([kg[:, None], np.asarray(rotvec_rad, np.float64).reshape(n, 3)], axis=1)
+    return _in_float64_blocks(f"{name}/posed", _orienter(iterations), physics, reached_m, mw)

@@ -10,7 +10,11 @@ where ``c(q)`` is the command the physics needs to make the tracked point reach 
 (:func:`cablecal.models.physics.commands_for`, Newton through the catenary oracle) and ``T`` the
 identified tracker -> robot transform, applied when the data is in the frame the robot was
 identified on (as :func:`cablecal.deploy.evaluate.evaluate_robot` does). The physics needs the
-payload of every row: a payload-aware model's input, else the model's one payload.
+payload of every row: a payload-aware model's input, else the model's one payload. On a
+platform robot that commands its orientation, rows at orientations of their own (``rot_rad``)
+have their command solved at that orientation: the controller's lengths at it and the rest
+started from it, as ``identify`` does (:func:`posed_rot_rad`); other rows, and every other
+robot, keep the program of before.
 
 The prior travels inside ``model.json`` (``physics``: its physics model, path and hash), so a
 model directory stays self-contained; ``export`` and ``verify`` see the sum through
@@ -29,9 +33,11 @@ import numpy as np
 from cablecal.atomic import sha256_bytes
 from cablecal.errors import InputError
 from cablecal.models.physics import Physics, commands_for, load_physics
+from cablecal.models.platform_physics import platform_commands_for
 from cablecal.models.sidecar import read_sidecar
+from cablecal.sim.robot import commands_orientation
 
-__all__ = ["CHUNK", "PhysicsPrior", "load_prior"]
+__all__ = ["CHUNK", "PhysicsPrior", "load_prior", "posed_rot_rad"]
 
 CHUNK = 256
 """Rows go through the physics' Newton solve in chunks of this many (the last one padded), so it
@@ -59,25 +65,39 @@ class PhysicsPrior:
     KIND = "physics"
 
     def error_m(
-        self, position_m: np.ndarray, payload_kg: Any = None, station: Any = None
+        self,
+        position_m: np.ndarray,
+        payload_kg: Any = None,
+        station: Any = None,
+        rot_rad: Any = None,
     ) -> np.ndarray:
         """(N, 3) positions (m), payload (kg: one, or (N,)) -> (N, 3) ``c(T p) - p`` (m);
-        ``station``: (N,) the rows' stations for :meth:`robot_frame_m` (None: default frame).
+        ``station``: (N,) the rows' stations for :meth:`robot_frame_m` (None: default frame);
+        ``rot_rad``: (3,) or (N, 3) the rows' commanded orientations (rad; None: the
+        platform's own), read where the robot commands its orientation (:func:`posed_rot_rad`).
 
         Raises:
           InputError: no payload (``param="payload_kg"``), or no finite command for a row.
         """
-        p, cmd = self.in_robot_frame_chunks(commands_for, position_m, payload_kg, station)
+        posed = posed_rot_rad(self.physics.robot, rot_rad, len(np.reshape(position_m, (-1, 3))))
+        fn = commands_for if posed is None else _posed_commands
+        p, cmd = self.in_robot_frame_chunks(fn, position_m, payload_kg, station, posed)
         if not np.all(np.isfinite(cmd)):
             raise InputError(f"{self.path}: the physics gives no finite command for some rows")
         return cmd - p
 
     def in_robot_frame_chunks(
-        self, fn: Any, position_m: np.ndarray, payload_kg: Any, station: Any = None
+        self,
+        fn: Any,
+        position_m: np.ndarray,
+        payload_kg: Any,
+        station: Any = None,
+        posed_rad: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """``(p, fn(physics, T p, kg))``: the (N, 3) positions (m) and ``fn``'s (N, 3) rows at
         them in the robot frame, in chunks of :data:`CHUNK` rows (the last padded with its last
-        row), so every call runs one compiled program.
+        row), so every call runs one compiled program; with ``posed_rad`` (N, 3) (the rows'
+        commanded orientations, rad) ``fn(physics, T p, kg, posed)``.
 
         Raises:
           InputError: no payload (``param="payload_kg"``).
@@ -91,10 +111,17 @@ class PhysicsPrior:
         kg = np.broadcast_to(np.asarray(payload_kg, np.float64), (n,))
         q = self.robot_frame_m(p, station)
         size = -(-n // CHUNK) * CHUNK
-        qp = np.concatenate([q, np.repeat(q[-1:], size - n, axis=0)])
-        kp = np.concatenate([kg, np.repeat(kg[-1:], size - n)])
+        pad = lambda a: np.concatenate([a, np.repeat(a[-1:], size - n, axis=0)])  # noqa: E731
+        qp, kp = pad(q), pad(kg)
+        extra = () if posed_rad is None else (pad(np.asarray(posed_rad, np.float64)),)
         parts = [
-            fn(self.physics, qp[i : i + CHUNK], kp[i : i + CHUNK]) for i in range(0, size, CHUNK)
+            fn(
+                self.physics,
+                qp[i : i + CHUNK],
+                kp[i : i + CHUNK],
+                *(a[i : i + CHUNK] for a in extra),
+            )
+            for i in range(0, size, CHUNK)
         ]
         return p, np.concatenate(parts)[:n]
 
@@ -114,7 +141,7 @@ class PhysicsPrior:
             return p
         return self.physics.robot_frame_m(p, station)
 
-    def spread_m(self, position_m: np.ndarray, payload_kg: Any = None) -> None:
+    def spread_m(self, position_m: np.ndarray, payload_kg: Any = None, rot_rad: Any = None) -> None:
         """No spread: one identified model (its standard errors are in the sidecar)."""
         return None
 
@@ -138,6 +165,23 @@ class PhysicsPrior:
             toml_sha256=d.get("toml_sha256"),
             identify=d.get("identify"),
         )
+
+
+def posed_rot_rad(robot: Any, rot_rad: Any, n: int) -> np.ndarray | None:
+    """(n, 3) the rows' commanded orientations where they change what the controller commands:
+    a robot that commands its orientation (:func:`cablecal.sim.robot.commands_orientation`)
+    and some row not at the platform's own ``command_rotvec_rad`` (the test of ``identify``'s
+    rows); else None (the program of before)."""
+    if rot_rad is None or not commands_orientation(robot):
+        return None
+    rot = np.broadcast_to(np.asarray(rot_rad, np.float64).reshape(-1, 3), (n, 3))
+    own = np.asarray(robot.platform.command_rotvec_rad, np.float64).reshape(1, 3)
+    return None if np.array_equal(rot, np.broadcast_to(own, rot.shape)) else np.array(rot)
+
+
+def _posed_commands(physics: Physics, q: np.ndarray, kg: np.ndarray, rot: np.ndarray):
+    """(n, 3) the platform's tool-point commands at each row's commanded orientation."""
+    return platform_commands_for(physics, q, kg, rotvec_rad=rot)
 
 
 def load_prior(path: str | Path, data_frame: str) -> PhysicsPrior:

@@ -1,6 +1,8 @@
 """What an error model is: one protocol for the linear baseline, the physics, the network, sums.
 
-An error model maps positions to the error ``command - reached`` (m, robot frame): the
+An error model maps positions (and, on a platform robot commanded at orientations of its own,
+each row's commanded orientation: ``rot_rad``) to the error ``command - reached`` (m, robot
+frame): the
 correction a controller adds to a target ``t`` is ``e(t)``, so it commands ``t + e(t)``. In the
 spirit of optax's ``GradientTransformation``, the protocol is a few plain functions, and the
 implementations are small frozen dataclasses:
@@ -35,7 +37,11 @@ class ErrorModel(Protocol):
     KIND: str
 
     def error_m(
-        self, position_m: np.ndarray, payload_kg: Any = None, station: Any = None
+        self,
+        position_m: np.ndarray,
+        payload_kg: Any = None,
+        station: Any = None,
+        rot_rad: Any = None,
     ) -> np.ndarray:
         """(N, 3) positions (m) [, payload kg: one or (N,)] -> (N, 3) error (m).
 
@@ -43,10 +49,16 @@ class ErrorModel(Protocol):
         ``InputError(param="payload_kg")`` without one; one that does not ignores it.
         ``station``: (N,) the rows' measurement stations, read by a model whose frames depend
         on them (the physics prior); None: the default frame; the others ignore it.
+        ``rot_rad``: (3,) or (N, 3) the rows' commanded orientations (rotation vectors, rad),
+        read by a model whose inputs include it (:mod:`cablecal.models.inputs`: it raises
+        ``InputError(param="rot_rad")`` without one) and by the physics prior (each row's
+        command solved at its orientation; None: the platform's own); the others ignore it.
         """
         ...
 
-    def spread_m(self, position_m: np.ndarray, payload_kg: Any = None) -> np.ndarray | None:
+    def spread_m(
+        self, position_m: np.ndarray, payload_kg: Any = None, rot_rad: Any = None
+    ) -> np.ndarray | None:
         """(N, 3) the model's own spread (m: an ensemble's standard deviation), or None."""
         ...
 

@@ -1,0 +1,128 @@
+"""Error models of the commanded orientation: rows of a platform robot commanded at orientations
+of their own give models whose inputs include each row's commanded orientation (6 inputs, 7 with
+the payload); rows at one orientation keep the models of before; a model of positions only
+refuses such rows in one line."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cablecal.cli import app
+from cablecal.data.dataset import Dataset, make_meta, write_dataset
+from cablecal.errors import InputError
+from cablecal.learn.fit import train_model
+from cablecal.learn.options import FitOptions
+from cablecal.models.inputs import inputs_of
+from cablecal.models.linear import fit_linear
+from cablecal.models.modeldir import load_compensator
+
+FIX = Path(__file__).resolve().parent / "fixtures" / "models_0_1_0"
+SMALL = {"hidden": (16, 16), "ensemble": 1, "epochs": 150, "folds": 2, "l2": 1e-4}
+FLAGS = ["--ensemble", "1", "--hidden", "16,16", "--folds", "2", "--l2", "1e-4"]
+
+
+def _field(p, rot):
+    """An error field (m) of the position and the commanded orientation: mm-sized, smooth."""
+    e = 1e-3 * np.stack([np.sin(2 * p[:, 0]), np.cos(p[:, 1]), 0.5 * p[:, 2]], axis=1)
+    return e + 0.02 * np.stack([rot[:, 1], -rot[:, 0], rot[:, 2] + rot[:, 0]], axis=1)
+
+
+def _rows(n, seed, spread_rad=0.2, *, orientation=True):
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(-1.0, 1.0, (n, 3))
+    rot = rng.uniform(-spread_rad, spread_rad, (n, 3))
+    e = _field(p, rot)
+    w = 0.1 * rot[:, ::-1] * 1e-2  # a small orientation error (rad) that follows the command
+    return Dataset(
+        p + e,
+        p,
+        np.full(n, 17.0),
+        target_rot_rad=rot if orientation else None,
+        measured_rot_rad=rot + w if orientation else None,
+    )
+
+
+def test_inputs_put_the_orientation_after_the_position_and_the_payload_last():
+    p, rot = np.zeros((2, 3)), np.ones((2, 3))
+    assert inputs_of(6, p, rot_rad=rot).shape == (2, 6)
+    x = inputs_of(7, p, 17.0, rot)
+    assert x.shape == (2, 7) and np.all(x[:, 3:6] == 1.0) and np.all(x[:, 6] == 17.0)
+    assert np.array_equal(inputs_of(3, p, 17.0, rot), p)  # a model of positions ignores both
+    with pytest.raises(InputError) as exc:
+        inputs_of(6, p)
+    assert exc.value.param == "rot_rad"
+
+
+def test_the_linear_baseline_is_affine_in_the_orientation():
+    rng = np.random.default_rng(0)
+    p, rot = rng.normal(size=(50, 3)), rng.normal(size=(50, 3)) * 0.1
+    e = p @ rng.normal(size=(3, 3)) * 1e-3 + rot @ rng.normal(size=(3, 3)) * 1e-2 + 1e-3
+    lin = fit_linear(np.concatenate([p, rot], axis=1), e)
+    assert lin.n_in == 6
+    assert np.abs(lin.error_m(p, rot_rad=rot) - e).max() < 1e-9
+
+
+@pytest.mark.slow  # two cold fits: ~40 CPU-s of compilation (one program set per input count)
+def test_a_network_of_the_orientation_fits_what_a_network_of_positions_cannot():
+    """The same rows and field: the 6-input network leaves under a third of the 3-input one's
+    test error (the orientation's share of the field is what the level model cannot see)."""
+    train, test = _rows(200, 0), _rows(200, 1)
+    o = FitOptions(**SMALL)
+    posed = train_model(train, options=o).compensator()
+    level = train_model(_rows(200, 0, orientation=False), options=o).compensator()
+    assert posed.reads_orientation and posed.network.n_in == 6 and not level.reads_orientation
+    mae_posed = np.abs(test.error_m - posed.error_m(test.measured_m, rot_rad=test.target_rot_rad))
+    mae_level = np.abs(test.error_m - level.error_m(test.measured_m))
+    assert mae_posed.mean() < 0.33 * mae_level.mean(), (mae_posed.mean(), mae_level.mean())
+
+
+def _write(tmp_path, name, ds):
+    return write_dataset(tmp_path / name, ds, make_meta(kind="synthetic"))
+
+
+@pytest.mark.slow  # a cold fit of both models (position, orientation): ~40 CPU-s of compiling
+def test_fit_and_evaluate_take_rows_at_orientations_of_their_own(tmp_path, runner):
+    data = _write(tmp_path, "posed.csv", _rows(60, 0))
+    args = ["fit", str(data), "--out", str(tmp_path / "m"), *FLAGS, "--epochs", "40", "--json"]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    meta = json.loads((tmp_path / "m" / "model.json").read_text())
+    assert meta["architecture"]["n_in"] == 6 and meta["orientation"]["architecture"]["n_in"] == 6
+    assert meta["inputs"][3:] == ["rx_rad", "ry_rad", "rz_rad"] and len(meta["linear"]["A"]) == 6
+    assert meta["default_rot_rad"] == [0.0, 0.0, 0.0]
+    res = runner.invoke(app, ["evaluate", str(tmp_path / "m"), str(data), "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    for name in ("raw", "linear", "model"):
+        assert {"mae_mm", "mae_rot_mrad"} <= set(out[name]), out[name]
+    assert out["model"]["mae_mm"] < out["raw"]["mae_mm"]
+
+
+def test_a_model_of_positions_refuses_rows_at_orientations_of_their_own(tmp_path, runner):
+    """A level-row model (the 0.1.0 fixture: old model directories still load) on spread rows
+    (evaluate), and a warm start from it on them (fit, curve): one line each, nothing written."""
+    level = FIX / "plain"
+    comp = load_compensator(level)
+    p = np.zeros((2, 3)) + [0.5, 0.5, 1.0]
+    assert not comp.reads_orientation and comp.default_rot_rad is None
+    assert np.array_equal(comp.error_m(p, rot_rad=np.ones(3)), comp.error_m(p))
+    posed = _write(tmp_path, "posed.csv", _rows(40, 1))
+    before = sorted(tmp_path.iterdir())
+    for args, words in (
+        (["evaluate", str(level), str(posed), "--plot", str(tmp_path / "p.png")],
+         "reads positions only"),
+        (["fit", str(posed), "--init", str(level), "--out", str(tmp_path / "w")],
+         "warm start keeps its source's inputs"),
+        (["curve", str(posed), "--test", str(posed), "--init", str(level),
+          "--sizes", "20", "--seeds", "1", "--out", str(tmp_path / "c.json")],
+         "warm start keeps its source's inputs"),
+    ):  # fmt: skip
+        res = runner.invoke(app, args)
+        assert res.exit_code != 0, res.output
+        lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+        assert len(lines) == 1 and words in lines[0], lines
+    assert sorted(tmp_path.iterdir()) == before
