@@ -17,7 +17,9 @@ also times the chunk with a budget of 0 MJX steps (world draws, IK, predictor, d
 everything but the steps). ``S/L/T`` may add ``/A`` (the line search's acceptance,
 :attr:`~cablecal.sim.platform_predict.PredictorPlan.accept`) and ``/eigen`` (the eigen-lifted
 solve); a custom plan applies to every batch size. ``--alone N`` runs the predictor alone on
-N worlds against the float64 oracle (``--trace``: after every step).
+N worlds against the float64 oracle (``--trace``: after every step). ``--speed-rad R,...``
+runs the platform robots again with the settle's angular speed tolerance at each R (rad/s; the
+library's is 1e-5) - an ablation of the settle test, not an option of ``simulate``.
 
   python benchmarks/platform_settle_bench.py --quick                       # CPU, small
   python benchmarks/platform_settle_bench.py --out benchmarks/out/platform_settle_gpu.json
@@ -76,6 +78,19 @@ _SMALL_PLANS = dict(platform_predict.SMALL_PLANS)
 
 
 _CPU_S: list[float] = []
+_SETTLE = __import__("cablecal.sim.platform_settle", fromlist=["x"]).settle_platform
+
+
+def use_speed_rad(rad_per_s: float | None) -> None:
+    """The settle's angular speed tolerance for the next programs (None: the library's own)."""
+    from cablecal.sim import platform_settle
+
+    platform_settle.settle_platform = _SETTLE
+    platform_reach._CACHE.clear()
+    if rad_per_s is not None:
+        platform_settle.settle_platform = lambda *a, **k: _SETTLE(
+            *a, **{**k, "speed_rad_per_s": rad_per_s}
+        )
 
 
 def _best(fn, repeats: int) -> tuple[float, tuple]:
@@ -265,6 +280,9 @@ def main() -> None:
         help="the predictor alone on N worlds against the float64 oracle",
     )
     ap.add_argument("--trace", action="store_true", help="with --alone: the gap after every step")
+    ap.add_argument(
+        "--speed-rad", default="", help="also run with these angular speed tolerances (rad/s)"
+    )
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "platform_settle.json"))
     a = ap.parse_args()
     default = "256,1024" if a.quick else "8192,65536,262144"
@@ -273,7 +291,7 @@ def main() -> None:
     dev = jax.devices()
     print(f"devices: {len(dev)} x {dev[0].device_kind} ({dev[0].platform}); jax {jax.__version__}")
     print(
-        f"{'robot':>10} {'plan':>10} {'batch':>8} {'settled/s':>12} {'compile s':>9} {'run s':>8} "
+        f"{'robot':>10} {'plan':>14} {'batch':>8} {'settled/s':>12} {'compile s':>9} {'run s':>8} "
         f"{'cpu s':>7} {'steps mean/max':>15} {'settled':>15} {'max um':>8} {'max urad':>9} "
         f"{'prep s':>7}",
         flush=True,
@@ -298,18 +316,26 @@ def main() -> None:
             out.write_text(json.dumps({"meta": meta, "predictor_alone": rows}, indent=2) + "\n")
         print(f"wrote {out}")
         return
+    speeds = [None] + [float(v) for v in a.speed_rad.split(",") if v]
     for name in a.robots.split(","):
         robot = load_robot(name)
-        for plan in a.plans.split(",") if robot.platform is not None else ["-"]:
+        for plan, speed in (
+            [(p, v) for v in speeds for p in a.plans.split(",")]
+            if robot.platform is not None
+            else [("-", None)]
+        ):
             if plan != "-":
                 use_plan(plan)
+                use_speed_rad(speed)
+            label = plan if speed is None else f"{plan}@{speed:g}"
             for b in batches:
                 r = bench(robot, b, a.repeats, check, prep=a.prep)
-                r["robot"], r["plan"] = name, plan
+                r["robot"], r["plan"] = name, label
+                r["speed_rad_per_s"] = 1e-5 if speed is None else speed
                 rows.append(r)
                 acc, prep_s = r.get("vs_oracle", {}), r.get("prep_s", float("nan"))
                 print(
-                    f"{name:>10} {plan:>10} {b:>8} {r['settled_per_s'] / 1e6:10.3f} M "
+                    f"{name:>10} {label:>14} {b:>8} {r['settled_per_s'] / 1e6:10.3f} M "
                     f"{r['compile_s']:9.1f} {r['run_s']:8.3f} {r['run_cpu_s']:7.2f} "
                     f"{r['mean_steps']:8.1f} / {r['max_steps']:<5} "
                     f"{r['settled']:>7}/{b:<7} {acc.get('max_um', float('nan')):8.2f} "
