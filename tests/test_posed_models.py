@@ -126,3 +126,72 @@ def test_a_model_of_positions_refuses_rows_at_orientations_of_their_own(tmp_path
         lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
         assert len(lines) == 1 and words in lines[0], lines
     assert sorted(tmp_path.iterdir()) == before
+
+
+def test_orientation_mrad_is_refused_for_a_model_of_positions(tmp_path, runner):
+    """export --orientation-mrad of a point-mass (positions-only) model: one line, no table."""
+    out = tmp_path / "t.json"
+    res = runner.invoke(app, ["export", str(FIX / "plain"), "--out", str(out),
+                              "--grid", "2,2,2", "--orientation-mrad", "100,0,0"])  # fmt: skip
+    assert res.exit_code != 0, res.output
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "orientation-mrad" in lines[0] and "positions only" in lines[0]
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_a_table_is_written_at_one_commanded_orientation():
+    """The orientation a table of a model of the orientation is written at: the given one (mrad
+    -> rad), else the model's default; the robot commanded at it."""
+    from types import SimpleNamespace
+
+    from cablecal.deploy.posecmd import at_orientation, table_rot_rad
+    from cablecal.sim.config import load_robot
+
+    robot = load_robot("cogiro")
+    model = SimpleNamespace(reads_orientation=True, default_rot_rad=np.array([0.0, 0.01, 0.0]))
+    assert np.allclose(table_rot_rad(model, robot, None), [0.0, 0.01, 0.0])
+    w = table_rot_rad(model, robot, [100.0, 0.0, -50.0])
+    assert np.allclose(w, [0.1, 0.0, -0.05])
+    assert np.allclose(at_orientation(robot, w).platform.command_rotvec_rad, w)
+    with pytest.raises(InputError) as exc:
+        table_rot_rad(model, robot, [1.0, 2.0])
+    assert exc.value.param == "orientation_mrad"
+    with pytest.raises(InputError) as exc:
+        table_rot_rad(model, load_robot("default"), None)  # a point-mass robot config
+    assert exc.value.param == "config"
+    assert table_rot_rad(SimpleNamespace(reads_orientation=False), robot, None) is None
+
+
+@pytest.mark.slow  # a cold fit (~20 CPU-s of compiling) and three small exports on CoGiRo
+def test_export_writes_a_model_of_the_orientation_at_one_orientation(tmp_path, runner):
+    """The table's JSON, C header and CSV sidecar record the orientation it was written at;
+    the model's commands at 100 mrad differ from those at the platform's own."""
+    from cablecal.deploy.table import read_table
+    from cablecal.sim.config import load_robot
+
+    robot = load_robot("cogiro")
+    lo, hi = np.asarray(robot.workspace_lo_m), np.asarray(robot.workspace_hi_m)
+    ds = _rows(60, 0)
+    mid, half = (lo + hi) / 2, (hi - lo) / 4
+    ds = Dataset(ds.target_m * half + mid, ds.measured_m * half + mid, ds.payload_kg,
+                 target_rot_rad=ds.target_rot_rad)  # fmt: skip
+    data = _write(tmp_path, "posed.csv", ds)
+    res = runner.invoke(app, ["fit", str(data), "--out", str(tmp_path / "m"), *FLAGS,
+                              "--epochs", "30"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    tables = {}
+    off = ["100,0,0"]
+    for name, fmt, at in (("own.json", "json", []), ("off.json", "json", off),
+                          ("off.h", "c", off), ("off.csv", "csv", off)):  # fmt: skip
+        args = ["export", str(tmp_path / "m"), "--config", "cogiro", "--grid", "3,3,2",
+                "--out", str(tmp_path / name), "--format", fmt, "--json"]  # fmt: skip
+        res = runner.invoke(app, args + (["--orientation-mrad", *at] if at else []))
+        assert res.exit_code == 0, res.output
+        tables[name] = json.loads(res.stdout)
+    assert tables["own.json"]["command_rotvec_rad"] == [0.0, 0.0, 0.0]
+    assert tables["off.json"]["command_rotvec_rad"] == pytest.approx([0.1, 0.0, 0.0])
+    assert "command_rotvec_rad" in (tmp_path / "off.h").read_text()
+    own, off = read_table(tmp_path / "own.json"), read_table(tmp_path / "off.json")
+    assert off.meta["command_rotvec_rad"] == pytest.approx([0.1, 0.0, 0.0])
+    assert read_table(tmp_path / "off.csv").meta["command_rotvec_rad"] == pytest.approx([0.1, 0, 0])
+    assert np.abs(off.command_m - own.command_m).max() > 1e-4  # 0.02 m/rad x 0.1 rad

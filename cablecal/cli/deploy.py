@@ -145,6 +145,14 @@ def export_cmd(
         ),
     ] = None,
     command_robot: CommandRobotOpt = "nominal",
+    orientation: Annotated[
+        str | None,
+        typer.Option(
+            "--orientation-mrad",
+            help="A model of the commanded orientation: the table at this commanded "
+            "orientation RX,RY,RZ (rotation vector, mrad; default: the platform's own).",
+        ),
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Export a correction table (grid of targets -> commands and cable lengths).
@@ -176,6 +184,9 @@ def export_cmd(
             payloads_kg=parse_floats(payloads, None, "--payloads") if payloads else None,
             table_format=table_format,
             command_robot=command_robot,
+            orientation_mrad=(
+                parse_floats(orientation, 3, "--orientation-mrad") if orientation else None
+            ),
         )
     for w in result["warnings"]:
         warn(w)

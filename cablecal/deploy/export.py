@@ -13,6 +13,12 @@ orientation command ``c`` solved on the nominal robot, or with ``command_robot="
 model's identified physics (:mod:`cablecal.deploy.posecmd`; the table's metadata then says
 ``orientation_command_robot``).
 
+A model of the commanded orientation (fitted on rows commanded at orientations of their own)
+gives a table at one commanded orientation (``orientation_mrad``, by default the platform's
+own): the robot's ``command_rotvec_rad`` is that orientation for the table's commands, IK and
+orientation command, and the table's metadata records it (``command_rotvec_rad``), which
+``verify`` reads.
+
 A payload-aware model gives a 3-D table at one payload, or a 4-D table over increasing payloads
 (the same grid per payload, :mod:`cablecal.deploy.table`); the 4-D check draws random payloads
 between the grid payloads too, so it measures the payload interpolation as well.
@@ -40,10 +46,13 @@ from cablecal.deploy.gridcheck import (
 )
 from cablecal.deploy.payloadplan import payload_plan
 from cablecal.deploy.posecmd import (
+    TABLE_ORIENTATION_KEY,
+    at_orientation,
     check_command_robot,
     command_physics,
     posed_lengths,
     table_orientation,
+    table_rot_rad,
 )
 from cablecal.deploy.table import TABLE_FORMATS, Table, grid_targets, write_table
 from cablecal.errors import InputError
@@ -247,6 +256,7 @@ def export_table(
     payloads_kg: list[float] | None = None,
     table_format: int | None = None,
     command_robot: str = "nominal",
+    orientation_mrad: list[float] | None = None,
 ) -> dict[str, Any]:
     """Write a correction table for a model directory.
 
@@ -275,6 +285,9 @@ def export_table(
       command_robot: the robot the orientation command is solved on: ``nominal`` or
         ``model`` (the model's identified physics: a ``fit --physics`` model, a robot that
         commands its orientation; :func:`cablecal.deploy.posecmd.command_physics`).
+      orientation_mrad: the commanded orientation (rx, ry, rz rotation vector, mrad) a model of
+        the commanded orientation's table is written at (None: the model's default, the
+        platform's own); recorded as ``command_rotvec_rad`` (rad) in the table's metadata.
 
     Returns:
       Summary dict (path, grid, lo/hi, interpolation mean/max mm, extrapolated count,
@@ -293,7 +306,19 @@ def export_table(
     check_table_format(model, table_format, model_dir)
     comp, kg, preport, warnings = payload_plan(model, payload_kg, payloads_kg)
     robot = load_robot(config)
+    at_rad = table_rot_rad(model, robot, orientation_mrad)
+    if at_rad is not None:  # a model of the commanded orientation: its table at one
+        if kg is not None:
+            raise InputError(
+                "a 4-D table of a model of the commanded orientation is not written: give one "
+                "payload (a 3-D table at one orientation)",
+                param="payloads_kg",
+            )
+        comp = dataclasses.replace(comp, rot_rad=tuple(float(v) for v in at_rad))
+        robot = at_orientation(robot, at_rad)
     physics = command_physics(model, robot, command_robot)
+    if at_rad is not None and physics is not None:
+        physics = dataclasses.replace(physics, robot=at_orientation(physics.robot, at_rad))
     lo, hi = _box(robot, lo_m, hi_m)
     rhash = model.meta.get("robot_config_hash")
     if rhash and rhash != robot.config_hash:
@@ -312,6 +337,8 @@ def export_table(
         meta[key] = preport[key]
     if physics is not None:
         meta["orientation_command_robot"] = command_robot
+    if at_rad is not None:
+        meta[TABLE_ORIENTATION_KEY] = [float(v) for v in at_rad]
     how = _Refinement(grid, tolerance_mm, check_points, seed, max_rows)
     shape, table, check = _refine(comp, robot, (lo, hi), meta, kg, how, progress, physics)
     within = check["max_mm"] <= tolerance_mm
@@ -343,9 +370,11 @@ def export_table(
     if rot:
         table.meta.update(rot)
     path = write_table(table, out, fmt)
+    at = {} if at_rad is None else {TABLE_ORIENTATION_KEY: meta[TABLE_ORIENTATION_KEY]}
     return {
         **preport,
         **rot,
+        **at,
         "table_format_version": table.format_version,
         "path": str(path),
         "format": fmt,

@@ -54,7 +54,15 @@ __all__ = [
     "physics_posed_reach",
     "table_orientation",
     "posed_lengths",
+    "TABLE_ORIENTATION_KEY",
+    "table_rot_rad",
+    "at_orientation",
 ]
+
+TABLE_ORIENTATION_KEY = "command_rotvec_rad"
+"""A table's metadata key (JSON, C header, CSV sidecar) of the commanded orientation it was
+written at (rad): a table of a model of the commanded orientation (``export
+--orientation-mrad``); ``verify`` drives the robot at it. Absent from other tables."""
 
 COMMAND_ROBOTS = ("nominal", "model")
 """The named robots the orientation command can be solved on (besides a robot config TOML)."""
@@ -249,3 +257,45 @@ def posed_lengths(robot: Robot, command_m: np.ndarray, c_rad: np.ndarray | None)
     w_cmd = np.asarray(robot.platform.command_rotvec_rad, np.float64)
     posed = compose_rotvecs(-np.asarray(c_rad, np.float64), w_cmd[None])
     return np.asarray(command_lengths(robot, command_m, rotvec_rad=posed), dtype=np.float64)
+
+
+def table_rot_rad(model: Any, robot: Robot, orientation_mrad: Any) -> np.ndarray | None:
+    """(3,) the commanded orientation (rad) a table of ``model`` is written at: for a model of
+    the commanded orientation (``model.reads_orientation``), ``orientation_mrad`` (mrad) or the
+    model's default (the platform's own); None for a model of positions only.
+
+    Raises:
+      InputError: ``orientation_mrad`` for a model of positions only, or not three finite
+        numbers (``param="orientation_mrad"``); a model of the orientation and a robot config
+        without a platform (``param="config"``).
+    """
+    if not getattr(model, "reads_orientation", False):
+        if orientation_mrad is not None:
+            raise InputError(
+                "the model reads positions only (fitted on rows at one orientation): its table "
+                "is at the platform's own orientation, and no other",
+                param="orientation_mrad",
+            )
+        return None
+    if robot.platform is None:
+        raise InputError(
+            "the model reads the commanded orientation, and the robot config has no [platform]",
+            param="config",
+        )
+    if orientation_mrad is None:
+        return np.asarray(model.default_rot_rad, np.float64)
+    w = np.asarray(orientation_mrad, np.float64)
+    if w.shape != (3,) or not np.all(np.isfinite(w)):
+        raise InputError(
+            f"needs three numbers rx,ry,rz (mrad), got {list(np.ravel(w))}",
+            param="orientation_mrad",
+        )
+    return w * 1e-3
+
+
+def at_orientation(robot: Robot, rot_rad: Any) -> Robot:
+    """``robot`` commanded at the orientation ``rot_rad`` (3,) (rad): its platform's
+    ``command_rotvec_rad`` replaced, so its controller's IK, its rest and the orientation
+    command of :func:`orientation_commands` all start from that orientation."""
+    rot = np.asarray(rot_rad, np.float64).reshape(3)
+    return robot.replace(platform=robot.platform.replace(command_rotvec_rad=rot))

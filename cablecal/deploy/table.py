@@ -321,7 +321,7 @@ def read_table(path: str | Path) -> Table:
             if tuple(cols) != POSITION_COLUMNS:
                 raise InputError(f"{p}:1: not a cablecal table (header {','.join(header[:7])})")
             vals = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)
-            meta = {}
+            meta = _sidecar_orientation(p)
     except (ValueError, KeyError, json.JSONDecodeError) as exc:
         raise InputError(f"{p}: not a readable cablecal table: {exc}") from None
     if vals.ndim != 2 or vals.shape[1] < 6 + four or not np.all(np.isfinite(vals)):
@@ -366,3 +366,14 @@ def _payload_axis(p: Path, kg: np.ndarray) -> tuple[np.ndarray, int]:
     if not np.array_equal(np.repeat(payloads, per), kg):
         raise InputError(f"{p}: rows are not grouped by increasing payload_kg")
     return payloads, per
+
+
+def _sidecar_orientation(path: Path) -> dict[str, Any]:
+    """``{"command_rotvec_rad": ...}`` from a CSV table's sidecar where it records the
+    commanded orientation the table was written at, else {}."""
+    side = table_sidecar(path)
+    if not side.is_file():
+        return {}
+    doc = json.loads(side.read_text(encoding="utf-8"))
+    key = "command_rotvec_rad"
+    return {key: doc[key]} if isinstance(doc, dict) and key in doc else {}

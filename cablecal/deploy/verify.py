@@ -27,16 +27,21 @@ linear baseline's ``c`` on the model's identified physics instead of the nominal
 where it does not (an underactuated platform: the statics decide), the corrections are
 predictions, and the error is the reached orientation against the predicted one,
 ``log(R_reached (exp(w) R_cmd)^T)`` (``orientation_reference``: ``commanded`` / ``predicted``).
+A table written at one commanded orientation (a model of the commanded orientation, its
+metadata's ``command_rotvec_rad``) is verified with the robot commanded at it (``R_cmd``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from cablecal.deploy.posecmd import (
+    TABLE_ORIENTATION_KEY,
+    at_orientation,
     check_command_robot,
     command_physics,
     commands_orientation,
@@ -109,8 +114,15 @@ def verify_table(
     check_command_robot(command_robot)
     table = read_table(table_path)
     robot = load_robot(config)
-    comp = None if model_dir is None else load_compensator(model_dir).at_payload(payload_kg)
+    at_rad = table.meta.get(TABLE_ORIENTATION_KEY)  # a table at one commanded orientation
+    if at_rad is not None and robot.platform is not None:
+        robot = at_orientation(robot, at_rad)
+    comp = None
+    if model_dir is not None:
+        comp = load_compensator(model_dir).at_payload(payload_kg, at_rad)
     physics = command_physics(comp, robot, command_robot)
+    if at_rad is not None and physics is not None:
+        physics = dataclasses.replace(physics, robot=at_orientation(physics.robot, at_rad))
     lo = np.maximum(table.lo_m, np.asarray(robot.workspace_lo_m))
     hi = np.minimum(table.hi_m, np.asarray(robot.workspace_hi_m))
     if np.any(lo >= hi):
