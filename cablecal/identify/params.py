@@ -24,6 +24,10 @@ group                         size   meaning                                    
 ``frame_compliance_m_per_n``  1      the frame's, shared by every mount (m/N)          1e-5
 ``drum_changeover_m``         n      first drum layer change-over offset (m)           0.1
 ``drum_step``                 n      length-per-turn step offset at each change-over   0.005
+``compliance_3x3_m_per_n``    n x 6  each mount's symmetric 3 x 3 compliance (xx, yy,  1e-5
+                                     zz, xy, xz, yz; m/N): ``u^T C u`` along the
+                                     cable, in series with it (may be
+                                     < 0: stiffer than EA that way)
 ============================  =====  ================================================  =========
 
 The platform groups (:data:`cablecal.models.platform_physics.PLATFORM_GROUPS`, platform frame)
@@ -31,7 +35,7 @@ exist only for a robot with a ``[platform]``, after ``frame``; there the attachm
 rigid motion is projected out (:func:`deviations_of`: the platform frame is the attachment
 points').
 
-The last four, a large rig's (:data:`RIG_GROUPS`, :mod:`cablecal.sim.rig`), are in the layout
+The last five, a large rig's (:data:`RIG_GROUPS`, :mod:`cablecal.sim.rig`), are in the layout
 only where asked for (``extra``; ``drum_layers`` names the drum's two), after every other
 group; the drum's come with ``drum_geometry`` (2n + 2, always held: the config's ``[drum]``
 change-overs, steps, layer length and smoothing width, what the offsets add to). The
@@ -57,6 +61,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cablecal.errors import InputError
+from cablecal.identify.rigshapes import DRUM_LAYERS, rig_of_size, rig_sets, rig_shapes, rig_size
 from cablecal.models.physics_values import RIG_GROUPS
 from cablecal.models.platform_physics import PLATFORM_GROUPS, PlatformNominal
 
@@ -74,6 +79,9 @@ __all__ = [
     "parse_priors",
     "make_layout",
     "deviations_of",
+    "COMPLIANCE_3X3_KEYS",
+    "rig_sets",
+    "rig_size",
 ]
 
 GROUPS = (
@@ -104,6 +112,7 @@ DEFAULT_PRIORS = {
     "frame_compliance_m_per_n": 1e-5,
     "drum_changeover_m": 0.1,
     "drum_step": 0.005,
+    "compliance_3x3_m_per_n": 1e-5,
 }
 """Expected spreads (1 sigma) of the deviations from nominal, in each group's unit."""
 FLAT_SCALES = {"frame": (1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3), "station_frame": (1e-3,) * 7}
@@ -125,11 +134,16 @@ UNITS = {
     "frame_compliance_m_per_n": "m/N",
     "drum_changeover_m": "m",
     "drum_step": "1",
+    "compliance_3x3_m_per_n": "m/N",
     "drum_geometry": "m|1",
 }
-DRUM_LAYERS = ("drum_changeover_m", "drum_step")
-"""The drum layers' groups, named together ``drum_layers`` (or ``layers``, ``drum``)."""
-_RIG_ALIASES = {"compliance": "compliance_m_per_n", "frame_compliance": "frame_compliance_m_per_n"}
+_RIG_ALIASES = {
+    "compliance": "compliance_m_per_n",
+    "frame_compliance": "frame_compliance_m_per_n",
+    "compliance_3x3": "compliance_3x3_m_per_n",
+}
+COMPLIANCE_3X3_KEYS = ("xx", "yy", "zz", "xy", "xz", "yz")
+"""The entries of a mount's symmetric 3 x 3 compliance, in the group's order."""
 LOWER_BOUNDED = ("pulley_radius_m", "weight_n_per_m")
 """Groups whose *value* (nominal + deviation) must stay >= 0 (projected after each step)."""
 
@@ -243,36 +257,6 @@ class Layout:
         return unflatten(self.shapes, full)
 
 
-def rig_shapes(n_cables: int, extra: tuple[str, ...]) -> dict[str, tuple[int, ...]]:
-    """The shapes of the rig groups ``extra`` (in :data:`RIG_GROUPS`' order; the drum's with
-    ``drum_geometry``)."""
-    n, out = n_cables, {}
-    for g in RIG_GROUPS:
-        if g in extra:
-            out[g] = () if g == "frame_compliance_m_per_n" else (n,)
-    if any(g in extra for g in DRUM_LAYERS):
-        out["drum_geometry"] = (2 * n + 2,)
-    return out
-
-
-def _rig_of_size(n_cables: int, size: int) -> tuple[str, ...]:
-    """The rig groups whose entries number ``size`` (the flat vector past the other groups)."""
-    c, f = ("compliance_m_per_n",), ("frame_compliance_m_per_n",)
-    for extra in (
-        (),
-        c,
-        f,
-        DRUM_LAYERS,
-        c + f,
-        c + DRUM_LAYERS,
-        f + DRUM_LAYERS,
-        c + f + DRUM_LAYERS,
-    ):
-        if sum(int(np.prod(s, dtype=int)) for s in rig_shapes(n_cables, extra).values()) == size:
-            return extra
-    raise ValueError(f"{size} entries past the groups: no set of rig groups has as many")
-
-
 def group_shapes(
     n_cables: int, n_stations: int = 0, platform: bool = False, extra: tuple[str, ...] = ()
 ) -> dict[str, tuple[int, ...]]:
@@ -309,7 +293,7 @@ def deviations_of(
     platform = isinstance(nom, PlatformNominal)
     shapes = group_shapes(n_cables, n_stations, platform)
     size = sum(int(np.prod(s, dtype=int)) for s in shapes.values())
-    extra = _rig_of_size(n_cables, int(full.shape[0]) - size) if full.shape[0] > size else ()
+    extra = rig_of_size(n_cables, int(full.shape[0]) - size) if full.shape[0] > size else ()
     dev = unflatten(group_shapes(n_cables, n_stations, platform, extra), full)
     if platform:
         flat = nom.gauge @ jnp.concatenate([dev["attachment_m"].reshape(-1), dev["tool_m"]])
@@ -359,6 +343,8 @@ def make_layout(
             labels = [f"{g}.{ax}" for ax in "xyz"]
         elif g == "frame":
             labels = [f"frame.{k}" for k in ("rx", "ry", "rz", "tx", "ty", "tz")]
+        elif g == "compliance_3x3_m_per_n":
+            labels = [f"{g}[{i}].{k}" for i in range(n_cables) for k in COMPLIANCE_3X3_KEYS]
         elif g == "drum_geometry":
             n = n_cables
             labels = [f"drum_geometry.changeover_m[{i}]" for i in range(n)]

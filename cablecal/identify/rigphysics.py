@@ -1,8 +1,10 @@
 """A large rig's groups in ``identify``: mount compliance and drum layers (``groups``).
 
 The rig groups (:data:`cablecal.identify.params.RIG_GROUPS`) join the layout only where asked
-for: ``groups=["compliance", "drum_layers"]`` frees them; ``groups="auto"`` identifies the
-robot without them, with each, and with all, and keeps a set only where its held-out CV
+for: ``groups=["compliance", "drum_layers"]`` frees them (``compliance_3x3``: each mount's
+symmetric 3 x 3 compliance, ``u^T C u`` along its cable); ``groups="auto"`` identifies the
+robot without them, with each, and with all (:data:`GROUP_CANDIDATES`), and keeps a set only
+where its held-out CV
 physics error beats the set without it by more than one standard error of the paired per-fold
 differences (the discipline of ``regions="auto"`` and ``fit --physics``'s gate), else the
 groups stay out (the robot of today's model).
@@ -29,7 +31,15 @@ import numpy as np
 
 from cablecal.atomic import atomic_write_json, atomic_write_text
 from cablecal.errors import InputError, NumericalError
-from cablecal.identify.params import DRUM_LAYERS, LOWER_BOUNDED, RIG_GROUPS, Layout, parse_fix
+from cablecal.identify.params import (
+    DRUM_LAYERS,
+    LOWER_BOUNDED,
+    RIG_GROUPS,
+    Layout,
+    parse_fix,
+    rig_sets,
+    rig_size,
+)
 from cablecal.models.sidecar import sidecar_of
 from cablecal.sim.rig import rig_deviations
 
@@ -46,6 +56,7 @@ __all__ = [
 
 COMPLIANCE = ("compliance_m_per_n",)
 COMPLIANCES = ("compliance_m_per_n", "frame_compliance_m_per_n")
+COMPLIANCE_3X3 = ("compliance_3x3_m_per_n",)
 BOUNDED = (*LOWER_BOUNDED, *COMPLIANCES)
 """Groups the solve keeps at values >= 0 (each step projected): the physics takes a compliance
 < 0 as 0, and a solve left below it walks on a slope the physics does not have."""
@@ -54,6 +65,7 @@ GROUP_CANDIDATES: tuple[tuple[str, ...], ...] = (
     COMPLIANCE,
     DRUM_LAYERS,
     COMPLIANCE + DRUM_LAYERS,
+    COMPLIANCE_3X3,
 )
 """The sets of rig groups ``groups="auto"`` identifies (the drum's only with a ``[drum]``)."""
 PRIOR_SHARE = 0.5
@@ -76,7 +88,7 @@ def parse_groups(groups: Any) -> tuple[str, ...] | str:
     if bad:
         raise InputError(
             f"{', '.join(bad)}: not a rig group; groups are auto, compliance, "
-            "frame_compliance, drum_layers",
+            "frame_compliance, drum_layers, compliance_3x3",
             param="groups",
         )
     return tuple(g for g in RIG_GROUPS if g in out)
@@ -87,8 +99,11 @@ def rig_layout(robot: Any, lengths_m: np.ndarray, layout: Layout) -> tuple[Layou
     winches whose commanded lengths ``lengths_m`` (N, n) never cross a change-over held.
 
     Raises:
-      InputError: a drum group on a robot without ``[drum]``.
+      InputError: a drum group on a robot without ``[drum]``; ``compliance_3x3`` on a
+        platform robot, or on a cable count where its entries number as many as another set
+        of rig groups' (the sidecar could not tell them apart).
     """
+    _check_3x3(robot, layout)
     if "drum_geometry" not in layout.shapes:
         return layout, []
     if robot.drum is None:
@@ -114,6 +129,22 @@ def rig_layout(robot: Any, lengths_m: np.ndarray, layout: Layout) -> tuple[Layou
                 "held at their prior"
             )
     return dataclasses.replace(layout, base=start, free=free), warnings
+
+
+def _check_3x3(robot: Any, layout: Layout) -> None:
+    if "compliance_3x3_m_per_n" not in layout.shapes:
+        return
+    if robot.platform is not None:
+        raise InputError("compliance_3x3: on a point-mass robot only", param="groups")
+    n = robot.n_cables
+    extra = tuple(g for g in RIG_GROUPS if g in layout.shapes)
+    same = [s for s in rig_sets() if s != extra and rig_size(n, s) == rig_size(n, extra)]
+    if same:
+        raise InputError(
+            f"compliance_3x3 with {', '.join(extra)} on {n} cables has as many entries as "
+            f"{', '.join(same[0]) or 'no rig group'}; drop a group",
+            param="groups",
+        )
 
 
 def rig_nominal_parts(robot: Any, layout: Layout) -> dict[str, np.ndarray]:
@@ -234,7 +265,7 @@ def identify_groups(
             held = undetermined(rep["parameters"], tuple(g for g in extra if g not in fix))
             why = f"each entry keeps more than {PRIOR_SHARE:.0%} of its prior variance"
         except NumericalError as exc:  # the compliances are the groups EA can trade with
-            held = [g for g in extra if g in COMPLIANCES and g not in fix]
+            held = [g for g in extra if g in COMPLIANCES + COMPLIANCE_3X3 and g not in fix]
             if not held:
                 raise
             why = f"the solve with it free failed: {exc}"

@@ -43,6 +43,7 @@ from cablecal.models.physics_values import (
     Nominal,
     damped_newton,
     in_blocks,
+    mount_compliance_m_per_n,
     paid_out_m,
     true_values,
     winch_reference_m,
@@ -213,7 +214,7 @@ def reached(
             x0,
             tv["anchors_m"],
             L,
-            _cable_ea(tv, L),
+            _cable_ea(tv, L, x0),
             tv["weight_n_per_m"],
             m,
             tv["pulley_radius_m"],
@@ -223,12 +224,17 @@ def reached(
     return jax.vmap(one)(start, rest, payload_kg) - tv["attach_offset_m"]
 
 
-def _cable_ea(tv: dict[str, jax.Array], rest_m: jax.Array) -> jax.Array:
+def _cable_ea(tv: dict[str, jax.Array], rest_m: jax.Array, point_m: jax.Array) -> jax.Array:
     """() or (n,) the cables' EA (N); with mount compliance the EA of each cable and its mount
-    in series (:func:`cablecal.sim.rig.effective_ea_n`)."""
-    if "compliance_m_per_n" not in tv:
+    in series (:func:`cablecal.sim.rig.effective_ea_n`; a 3 x 3 compliance along the cable
+    from the commanded attachment point ``point_m``, :func:`mount_compliance_m_per_n`)."""
+    if "compliance_m_per_n" not in tv and "compliance_3x3" not in tv:
         return tv["ea_n"]
-    return effective_ea_n(rest_m, tv["ea_n"], tv["compliance_m_per_n"])
+    c = mount_compliance_m_per_n(tv, point_m)
+    if "compliance_3x3" in tv:  # it may stiffen a cable, to at most 10 x its own stiffness
+        low = -0.9 * rest_m / tv["ea_n"]
+        c = c + jax.lax.stop_gradient(jnp.maximum(c, low) - c)
+    return effective_ea_n(rest_m, tv["ea_n"], c)
 
 
 def _reached_with_jacobian(robot, nom, dev, c, mm, iterations: int = 8):

@@ -23,6 +23,7 @@ from cablecal.sim.robot import Robot, command_lengths
 
 __all__ = ["Nominal", "WEIGHT_FLOOR_N_PER_M", "winch_reference_m", "paid_out_m", "true_values"]
 __all__ += ["RIG_GROUPS", "NEWTON_TOL_M", "COMMAND_ROWS", "damped_newton", "in_blocks"]
+__all__ += ["mount_compliance_m_per_n"]
 
 
 @struct.dataclass
@@ -109,10 +110,23 @@ def true_values(nom: Nominal, dev: dict[str, jax.Array]) -> dict[str, jax.Array]
     } | _rig_values(dev)
 
 
-RIG_GROUPS = ("compliance_m_per_n", "frame_compliance_m_per_n", "drum_changeover_m", "drum_step")
+RIG_GROUPS = (
+    "compliance_m_per_n",
+    "frame_compliance_m_per_n",
+    "drum_changeover_m",
+    "drum_step",
+    "compliance_3x3_m_per_n",
+)
 """The groups of a large rig's physics (:mod:`cablecal.sim.rig`), present in a deviation dict
 only where a config or an identification has them; ``drum_geometry`` (the nominal drum:
-change-overs (n), steps (n), layer length, smoothing width) comes with the drum's two."""
+change-overs (n), steps (n), layer length, smoothing width) comes with the drum's two.
+``compliance_3x3_m_per_n`` (n, 6: xx, yy, zz, xy, xz, yz) is each mount's symmetric 3 x 3
+compliance (identify only): the mount yields ``C f`` under its cable's pull ``f``, and along
+the cable that is ``u^T C u`` per newton of tension (``u`` the cable's direction at the
+commanded point), in series with the cable as the compliance along it is (it may be < 0, a
+cable stiffer than the one EA in that direction; the series compliance is kept above a tenth of
+the cable's own); its part across the cable moves the cable's line by well under a micrometre
+per newton and is left out."""
 
 
 def _rig_values(dev: dict[str, jax.Array]) -> dict[str, Any]:
@@ -120,11 +134,30 @@ def _rig_values(dev: dict[str, jax.Array]) -> dict[str, Any]:
     if "compliance_m_per_n" in dev or "frame_compliance_m_per_n" in dev:
         c = dev.get("compliance_m_per_n", 0.0) + dev.get("frame_compliance_m_per_n", 0.0)
         out["compliance_m_per_n"] = _at_least(jnp.asarray(c), 0.0)
+    if "compliance_3x3_m_per_n" in dev:
+        out["compliance_3x3"] = jnp.asarray(dev["compliance_3x3_m_per_n"])
     if "drum_geometry" in dev:
         g, n = dev["drum_geometry"], (dev["drum_geometry"].shape[0] - 2) // 2
         change = g[:n] + dev.get("drum_changeover_m", 0.0)
         out["drum"] = (change, g[n : 2 * n] + dev.get("drum_step", 0.0), g[2 * n], g[2 * n + 1])
     return out
+
+
+def mount_compliance_m_per_n(tv: dict[str, Any], point_m: jax.Array) -> jax.Array | None:
+    """(n,) each mount's compliance along its cable (m/N) for the attachment point ``point_m``
+    (3,): ``compliance_m_per_n`` plus ``u^T C u`` of ``compliance_3x3`` (``u`` from the point to
+    the anchor; it may be < 0: a cable stiffer than EA along that direction, EA being one for
+    all cables); None without either."""
+    c = tv.get("compliance_m_per_n")
+    if "compliance_3x3" not in tv:
+        return c
+    k = tv["compliance_3x3"]
+    u = tv["anchors_m"] - point_m[None]
+    u = u / jnp.linalg.norm(u, axis=-1, keepdims=True)
+    x, y, z = u[:, 0], u[:, 1], u[:, 2]
+    along = k[:, 0] * x * x + k[:, 1] * y * y + k[:, 2] * z * z
+    along = along + 2.0 * (k[:, 3] * x * y + k[:, 4] * x * z + k[:, 5] * y * z)
+    return along + (0.0 if c is None else c)
 
 
 NEWTON_TOL_M = 1e-10
