@@ -96,7 +96,7 @@ def level_on_spread(model: Path, test: Path) -> dict:
     return out
 
 
-def models_part(robot: str, d: Path, spread: float, sizes: list[int]) -> dict:
+def models_part(robot: str, d: Path, spread: float, sizes: list[int], box: bool = True) -> dict:
     tag = f"r{spread:g}"
     train = simulate(robot, 1200, 0, d, f"train_{tag}", spread)
     level = simulate(robot, 1200, 0, d, "train_level", 0)
@@ -120,13 +120,13 @@ def models_part(robot: str, d: Path, spread: float, sizes: list[int]) -> dict:
         res[f"physics_fit_{n}"] = figures(ev)
         res[f"physics_fit_{n}_linear"] = figures(ev, "linear")
         res["raw"] = figures(ev, "raw")
-        if n == 30:
+        if n == 30 or not box:
             continue
         bb = d / f"box{n}"
         cached(bb, ["fit", str(train), *sub, "--out", str(bb)], f"fit {n}")
         ev = cached(d / f"ev_box{n}", ["evaluate", str(bb), str(exact)], f"evaluate box{n}")
         res[f"box_{n}"], res[f"linear_{n}"] = figures(ev), figures(ev, "linear")
-    if 1200 in sizes:
+    if 1200 in sizes and box:
         lvl = d / "level1200"
         cached(lvl, ["fit", str(level), "--out", str(lvl)], "fit level 1200")
         res["level_1200_on_spread"] = level_on_spread(lvl, exact)
@@ -200,6 +200,7 @@ def main() -> None:
     ap.add_argument("--parts", default="models", help="models, deploy or both (comma)")
     ap.add_argument("--sizes", default="1200,300,30", help="training rows of the models part")
     ap.add_argument("--grid", default="13,13,7", help="export --grid of the deploy part")
+    ap.add_argument("--physics-only", action="store_true", help="no black box, no level model")
     a = ap.parse_args()
     results = {}
     for robot in a.robots:
@@ -208,7 +209,7 @@ def main() -> None:
         res: dict = {}
         if "models" in a.parts:
             sizes = [int(v) for v in a.sizes.split(",")]
-            res |= models_part(robot, d, a.rot_spread_mrad, sizes)
+            res |= models_part(robot, d, a.rot_spread_mrad, sizes, not a.physics_only)
         if "deploy" in a.parts:
             res |= deploy_part(robot, d, a.grid)
         res["times_s"] = dict(TIMES)

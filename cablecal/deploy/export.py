@@ -50,7 +50,9 @@ from cablecal.deploy.posecmd import (
     at_orientation,
     check_command_robot,
     command_physics,
+    model_pose_commands,
     posed_lengths,
+    solves_on_model,
     table_orientation,
     table_rot_rad,
 )
@@ -134,7 +136,9 @@ def build_table(
         far = [extrapolation_kg(trained_payloads(comp.meta) or [], v) > 0 for v in kg]
         extra = extrapolated(comp.meta, targets) | np.asarray(far)
     rot = None
-    if getattr(comp, "has_orientation", False):  # the orientation correction to command (rad)
+    if solves_on_model(comp, robot):  # a model of the commanded orientation: on itself
+        rot, command = model_pose_commands(comp, targets, robot.platform.command_rotvec_rad)
+    elif getattr(comp, "has_orientation", False):  # the orientation correction to command
         at = () if payloads_kg is None else (kg,)
         rot = np.asarray(comp.rotation_error_rad(targets, *at), dtype=np.float64)
         kg_at = at[0] if at else _kg(comp)

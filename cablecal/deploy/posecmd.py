@@ -57,6 +57,8 @@ __all__ = [
     "TABLE_ORIENTATION_KEY",
     "table_rot_rad",
     "at_orientation",
+    "model_pose_commands",
+    "solves_on_model",
 ]
 
 TABLE_ORIENTATION_KEY = "command_rotvec_rad"
@@ -299,3 +301,44 @@ def at_orientation(robot: Robot, rot_rad: Any) -> Robot:
     command of :func:`orientation_commands` all start from that orientation."""
     rot = np.asarray(rot_rad, np.float64).reshape(3)
     return robot.replace(platform=robot.platform.replace(command_rotvec_rad=rot))
+
+
+def solves_on_model(comp: Any, robot: Robot) -> bool:
+    """The orientation command is solved on the model itself: a model of the commanded
+    orientation with orientation outputs (``comp``: a model at one payload and orientation),
+    on a robot that commands its orientation."""
+    return (
+        bool(getattr(comp, "reads_orientation", False))
+        and bool(getattr(comp, "has_orientation", False))
+        and commands_orientation(robot)
+    )
+
+
+def model_pose_commands(
+    comp: Any, target_m: np.ndarray, rot_rad: Any, *, linear: bool = False, iterations: int = 3
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(c, command)`` of a model of the commanded orientation, solved on the model itself:
+    it predicts the errors of rows commanded at any orientation of its training spread, so the
+    orientation command ``exp(-c) R_cmd`` is the fixed point ``c = w(t, exp(-c) R_cmd)`` and
+    the position command ``t + e(t, exp(-c) R_cmd)`` (no robot's statics needed).
+
+    Args:
+      comp: the model at one payload (:class:`cablecal.models.compensator.AtPayload`).
+      target_m: (N, 3) targets (m).  rot_rad: (3,) the commanded orientation ``R_cmd`` (rad).
+      linear: the linear baselines' commands instead of the model's.
+      iterations: fixed-point steps.
+    """
+    model, kg = comp.comp, comp.payload_kg
+    t = np.asarray(target_m, np.float64).reshape(-1, 3)
+    w_cmd = np.broadcast_to(np.asarray(rot_rad, np.float64).reshape(1, 3), t.shape)
+    rot = model.rotation
+    err = (lambda r: model.linear_error_m(t, kg, rot_rad=r)) if linear else (
+        lambda r: model.error_m(t, kg, rot_rad=r)
+    )  # fmt: skip
+    turn = (lambda r: rot.linear_error_m(t, kg, rot_rad=r)) if linear else (
+        lambda r: rot.error_m(t, kg, rot_rad=r)
+    )  # fmt: skip
+    c = np.asarray(turn(w_cmd), np.float64)
+    for _ in range(iterations):
+        c = np.asarray(turn(compose_rotvecs(-c, w_cmd)), np.float64)
+    return c, t + np.asarray(err(compose_rotvecs(-c, w_cmd)), np.float64)

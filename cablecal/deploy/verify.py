@@ -45,6 +45,8 @@ from cablecal.deploy.posecmd import (
     check_command_robot,
     command_physics,
     commands_orientation,
+    model_pose_commands,
+    solves_on_model,
     table_orientation,
 )
 from cablecal.deploy.table import interpolate, interpolate_rotation, read_table
@@ -211,7 +213,12 @@ def closed_loop(
     names = list(commands)
     corr = _corrections(robot, table, comp, targets, payload_kg if four else None, names)
     posed = corr is not None and commands_orientation(robot)
+    on_model = solves_on_model(comp, robot)  # a model of the commanded orientation
     for k in ("linear", "model") if posed and comp is not None else ():  # as the table's
+        if on_model:
+            w_cmd = robot.platform.command_rotvec_rad
+            corr[k], commands[k] = model_pose_commands(comp, targets, w_cmd, linear=k == "linear")
+            continue
         corr[k], commands[k] = table_orientation(
             robot, commands[k], corr[k], payload_kg, physics=physics
         )

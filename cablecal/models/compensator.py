@@ -249,6 +249,7 @@ class AtPayload:
         return self.comp.linear_command_m(target_m, self.payload_kg, **self._kw())
 
     has_orientation = property(lambda self: self.comp.has_orientation)
+    reads_orientation = property(lambda self: self.comp.reads_orientation)
 
     def rotation_error_rad(self, position_m: np.ndarray) -> np.ndarray:
         return self.comp.rotation_error_rad(position_m, self.payload_kg, **self._kw())
