@@ -195,3 +195,23 @@ def test_export_writes_a_model_of_the_orientation_at_one_orientation(tmp_path, r
     assert off.meta["command_rotvec_rad"] == pytest.approx([0.1, 0.0, 0.0])
     assert read_table(tmp_path / "off.csv").meta["command_rotvec_rad"] == pytest.approx([0.1, 0, 0])
     assert np.abs(off.command_m - own.command_m).max() > 1e-4  # 0.02 m/rad x 0.1 rad
+
+
+def test_the_orientation_command_of_a_model_of_the_orientation_is_its_own_fixed_point():
+    """c = w(t, exp(-c) R_cmd) and the position command t + e(t, exp(-c) R_cmd), on the model."""
+    from types import SimpleNamespace
+
+    from cablecal.deploy.posecmd import model_pose_commands
+    from cablecal.models.orientation import compose_rotvecs
+
+    w0 = np.array([0.004, -0.002, 0.001])
+    turn = lambda t, kg, rot_rad: w0 + 0.1 * (rot_rad - [0.1, 0.0, 0.0])  # noqa: E731
+    rotation = SimpleNamespace(error_m=turn, linear_error_m=turn)
+    err = lambda t, kg, rot_rad: 0.02 * np.asarray(rot_rad) + 0 * t  # noqa: E731
+    model = SimpleNamespace(rotation=rotation, error_m=err, linear_error_m=err)
+    t = np.zeros((2, 3)) + [1.0, 2.0, 1.5]
+    c, cmd = model_pose_commands(SimpleNamespace(comp=model, payload_kg=17.0), t, [0.1, 0, 0],
+                                 iterations=8)  # fmt: skip
+    posed = compose_rotvecs(-c, np.broadcast_to([0.1, 0.0, 0.0], (2, 3)))
+    assert np.abs(c - turn(t, 17.0, posed)).max() < 1e-9
+    assert np.abs(cmd - (t + 0.02 * posed)).max() < 1e-12
