@@ -136,10 +136,6 @@ def main() -> None:
         print(json.dumps(res, indent=1))
 
 
-if __name__ == "__main__":
-    main()
-
-
 def largest_error_odds(robot_name: str, targets_csv: Path, payload_kg: float = 17.0) -> dict:
     """The largest anchor (and attachment point) error's distribution that the rows of
     ``targets_csv`` (a plan, or a dataset's targets) predict: errors drawn from the
@@ -187,3 +183,7 @@ def largest_error_odds(robot_name: str, targets_csv: Path, payload_kg: float = 1
             "within_0.5mm": float(np.mean(largest <= 0.5)),
         }
     return out
+
+
+if __name__ == "__main__":
+    main()
