@@ -226,7 +226,8 @@ def identify_cmd(
         typer.Option(
             "--groups",
             help="A large rig's physics too (comma list or repeated): compliance (per mount, "
-            "m/N), frame_compliance (shared), drum_layers (each winch's first change-over and "
+            "m/N), frame_compliance (shared), compliance_3x3 (each mount's symmetric 3 x 3, "
+            "6 per mount), drum_layers (each winch's first change-over and "
             "length-per-turn step; needs the config's [drum]); or auto: each set kept only "
             "where the held-out CV says it earns its parameters. A group the data leave to its "
             "prior is held there, with a warning. With --init: estimated from the init's "
