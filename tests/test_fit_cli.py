@@ -20,10 +20,12 @@ def _write(path, n, mass, seed):
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
     d = tmp_path_factory.mktemp("fitcli")
-    return d, _write(d / "a.csv", 80, 1.0, 0), _write(d / "b.csv", 50, 2.0, 1)
+    return d, _write(d / "a.csv", 120, 1.0, 0), _write(d / "b.csv", 50, 2.0, 1)
 
 
-FAST = ["--hidden", "8,8", "--epochs", "60", "--l2", "0.01"]
+FAST = ["--hidden", "16,16", "--ensemble", "2", "--epochs", "60", "--l2", "0.01"]
+"""120 rows, 16-16, 2 networks: the training programs of test_reliability's model fixture and
+test_plan's fits (5 folds of 128 bucketed rows, then 2 networks)."""
 
 
 def test_fit_json_then_warm_start(files, runner, monkeypatch):
@@ -105,7 +107,7 @@ def test_fit_epochs_not_a_multiple_of_the_chunk(files, runner, tmp_path):
     """--epochs 75 trains exactly 75 iterations (it was rounded up to the chunk of 50). FAST's
     networks otherwise: the L-BFGS programs of the fits above (any number of iterations)."""
     d, a, _ = files
-    args = ["fit", str(a), "--out", str(tmp_path / "m"), "--json", "--hidden", "8,8"]
+    args = ["fit", str(a), "--out", str(tmp_path / "m"), "--json", *FAST[:4]]
     res = runner.invoke(app, [*args, "--epochs", "75", "--l2", "0.01"])
     assert res.exit_code == 0, res.output
     hist = json.loads((tmp_path / "m" / "history.json").read_text())

@@ -40,9 +40,11 @@ def test_nnx_imports():
 def test_tiny_fit_evaluate_export(tmp_path, runner, monkeypatch):
     monkeypatch.setenv("CABLECAL_JAX_CACHE", "0")
     train, test = tmp_path / "train.csv", tmp_path / "test.csv"
-    write_dataset(train, payload_field(60, 1.0, 0), make_meta(payload_kg=1.0))
+    # 120 rows, 16-16, 2 networks: the training programs of test_reliability's model fixture
+    # and test_plan's fits (5 folds of 128 bucketed rows, then 2 networks)
+    write_dataset(train, payload_field(120, 1.0, 0), make_meta(payload_kg=1.0))
     write_dataset(test, payload_field(30, 1.0, 1), make_meta(payload_kg=1.0))
-    fast = ["--hidden", "8", "--epochs", "30", "--l2", "0.01", "--ensemble", "1"]
+    fast = ["--hidden", "16,16", "--epochs", "30", "--l2", "0.01", "--ensemble", "2"]
     res = runner.invoke(app, ["fit", str(train), "--out", str(tmp_path / "m"), "--json", *fast])
     assert res.exit_code == 0, res.output
     assert (tmp_path / "m" / "weights.msgpack").is_file()

@@ -71,6 +71,7 @@ def _one_error_line(res, needle):
 
 
 KG4 = [5.0, 11.0, 17.0, 33.0]
+THREE = ((5, 61), (17, 83), (33, 40))
 
 
 def test_fit_on_four_payloads_is_payload_aware(model):
@@ -88,9 +89,12 @@ def test_fit_on_four_payloads_is_payload_aware(model):
     assert [f["payloads_kg"] for f in meta["training_files"]] == [[v] for v in KG4]
 
 
-def test_three_payloads_are_validated_by_rows(files, runner, tmp_path):
-    _, p = files
-    args = ["fit", p[5], p[17], p[33], "--out", str(tmp_path / "m3"), "--json", *FAST]
+def test_three_payloads_are_validated_by_rows(runner, tmp_path):
+    # 61 + 83 + 40 rows: 184 rows (5 folds of 256 bucketed rows) of mean payload 16.5 kg and
+    # the nodes 5, 17, 33 kg, as the four-payload fit's (the node payloads over the mean are
+    # constants of the training programs: these rows train with that fit's programs)
+    p = [_write(tmp_path / f"p{kg}.csv", kg, i, n=n) for i, (kg, n) in enumerate(THREE)]
+    args = ["fit", *p, "--out", str(tmp_path / "m3"), "--json", *FAST]
     res = runner.invoke(app, args)
     assert res.exit_code == 0, res.output
     rep = json.loads(res.stdout)

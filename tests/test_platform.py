@@ -42,16 +42,17 @@ def _rotvecs(n: int, seed: int, scale: float = 1.0) -> np.ndarray:
 
 @pytest.mark.fast
 def test_rotation_vector_round_trip_and_small_angles():
+    # jitted: one program each instead of an eager compile of every operation (~9 s of CPU)
     w = np.concatenate([_rotvecs(50, 0), _rotvecs(5, 1, 1e-5), np.zeros((1, 3))])
-    rot = np.asarray(exp_rotvec(jnp.asarray(w)))
+    rot = np.asarray(jax.jit(exp_rotvec)(jnp.asarray(w)))
     assert np.allclose(rot @ np.swapaxes(rot, -1, -2), np.eye(3), atol=1e-12)
     assert np.allclose(np.linalg.det(rot), 1.0)
     big = np.linalg.norm(w, axis=1) < np.pi - 1e-3
-    assert np.allclose(np.asarray(log_rotation(jnp.asarray(rot)))[big], w[big], atol=1e-10)
+    assert np.allclose(np.asarray(jax.jit(log_rotation)(jnp.asarray(rot)))[big], w[big], atol=1e-10)
     # the Hessian at the identity is exact (the oracle's Newton step takes it there):
     # d2/dwi dwj sum(exp(w) v) at 0 is sum(e_i x (e_j x v) + e_j x (e_i x v)) / 2
     v = np.array([0.3, -0.2, 0.5])
-    h = np.asarray(jax.hessian(lambda x: jnp.sum(exp_rotvec(x) @ v))(jnp.zeros(3)))
+    h = np.asarray(jax.jit(jax.hessian(lambda x: jnp.sum(exp_rotvec(x) @ v)))(jnp.zeros(3)))
     eye = np.eye(3)
     cross2 = lambda a, b: np.cross(a, np.cross(b, v)).sum()  # noqa: E731
     expected = np.array([[0.5 * (cross2(a, b) + cross2(b, a)) for b in eye] for a in eye])

@@ -18,15 +18,41 @@ def _targets(robot, n: int, seed: int) -> np.ndarray:
     return lo + (hi - lo) * np.random.default_rng(seed).uniform(size=(n, 3))
 
 
-@pytest.mark.parametrize("name", ["platform4", pytest.param("cogiro", marks=pytest.mark.slow)])
+NAMES = ["platform4", pytest.param("cogiro", marks=pytest.mark.slow)]
+_SETTLED: dict = {}
+
+
+def _settled(name: str):
+    """(robot, 16 targets, their noise-free reach): one chunk program of 16 worlds, compiled
+    once for both checks below (the first of them pays for it)."""
+    from cablecal.sim.settle import reach
+
+    if name not in _SETTLED:
+        robot = load_robot(name)
+        x = _targets(robot, 16, 0)
+        _SETTLED[name] = robot, x, reach(robot, x, PAYLOAD_KG, seed=3, noise=False, max_chunk=16)
+    return _SETTLED[name]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_the_tracker_adds_noise_to_the_tool_point_and_the_orientation(name):
+    """Noise on the tool point and, through the reflectors, on the orientation (the same
+    program: the noise scale is an argument)."""
+    from cablecal.sim.settle import reach
+
+    robot, x, res = _settled(name)
+    noisy = reach(robot, x, PAYLOAD_KG, seed=3, noise=True, max_chunk=16)
+    d_um = 1e6 * np.abs(noisy.measured_m - res.measured_m)
+    d_urad = 1e6 * np.abs(noisy.rotation_rad - res.rotation_rad)
+    assert 5.0 < d_um.mean() < 200.0 and 5.0 < d_urad.mean() < 2000.0
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_reach_agrees_with_the_oracle_of_the_same_worlds(name):
     from cablecal.rotation import exp_rotvec, log_rotation
     from cablecal.sim.platform_reach import platform_oracle_reach
-    from cablecal.sim.settle import reach
 
-    robot = load_robot(name)
-    x = _targets(robot, 16, 0)
-    res = reach(robot, x, PAYLOAD_KG, seed=3, noise=False, max_chunk=16)
+    robot, x, res = _settled(name)
     assert res.settled.all() and res.rotation_rad is not None
     tool, w = platform_oracle_reach(robot, x, PAYLOAD_KG, seed=3)
     with jax.enable_x64(True):
@@ -37,11 +63,6 @@ def test_reach_agrees_with_the_oracle_of_the_same_worlds(name):
     assert gap_urad.max() < 10.0, gap_urad
     if name == "platform4":  # underactuated: the statics set its orientation, far from level
         assert np.linalg.norm(w, axis=1).max() > 0.1
-    # the tracker: noise on the tool point and, through the reflectors, on the orientation
-    noisy = reach(robot, x, PAYLOAD_KG, seed=3, noise=True, max_chunk=16)
-    d_um = 1e6 * np.abs(noisy.measured_m - res.measured_m)
-    d_urad = 1e6 * np.abs(noisy.rotation_rad - res.rotation_rad)
-    assert 5.0 < d_um.mean() < 200.0 and 5.0 < d_urad.mean() < 2000.0
 
 
 def test_simulate_writes_a_platform_dataset_with_its_orientation(runner, tmp_path):

@@ -106,7 +106,9 @@ def test_evaluate_and_export_read_each_side_in_its_frame(planted, campaigns, run
     assert json.loads(ev.stdout)["physics"]["mae_mm"] < 0.05  # each row by its region's frame
     out = toml.parent / "m"
     args = ["fit", str(campaigns[0]), "--physics", str(toml), "--out", str(out), "--samples"]
-    res = runner.invoke(app, [*args, "20", "--hidden", "8,8", "--epochs", "30", "--ensemble", "1"])
+    # 16-16 and the default 5 networks on 20 rows: the training programs of test_train's 20-row
+    # fits (and test_stations' fit on its physics)
+    res = runner.invoke(app, [*args, "20", "--hidden", "16,16", "--epochs", "30"])
     assert res.exit_code == 0, res.output
     table = toml.parent / "t.json"
     args = ["export", str(out), "--out", str(table), "--format", "json", "--grid", "8,5,3"]

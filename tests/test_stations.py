@@ -115,7 +115,9 @@ def test_evaluate_and_the_prior_use_the_rows_stations(identified, campaign, runn
     # as export and verify use it, is in the default station's frame)
     out = toml.parent / "m"
     args = ["fit", str(campaign[0]), "--physics", str(toml), "--out", str(out), "--samples", "20"]
-    res = runner.invoke(app, [*args, "--hidden", "8,8", "--epochs", "30", "--ensemble", "1"])
+    # 16-16 and the default 5 networks on 20 rows: the training programs of test_train's 20-row
+    # fits and test_regions' fit on its physics
+    res = runner.invoke(app, [*args, "--hidden", "16,16", "--epochs", "30"])
     assert res.exit_code == 0, res.output
     ev = json.loads(runner.invoke(app, ["evaluate", str(out), str(campaign[0]), "--json"]).stdout)
     assert ev["physics"]["mae_mm"] < 0.05 and ev["model"]["mae_mm"] < 0.1, ev

@@ -107,14 +107,17 @@ def test_subprocess_runs_on_one_core():
 
 @MULTI
 def test_cli_fit_with_threads_env(tmp_path):
-    """``CABLECAL_THREADS=1 cablecal fit ...`` in a real process: exit 0 and a model dir."""
+    """``CABLECAL_THREADS=1 cablecal fit ...`` in a real process: exit 0 and a model dir. 120
+    rows, 16-16, 2 networks: the training programs of test_reliability's model fixture and
+    test_plan's fits, which the process loads from the run's compile cache once they are there
+    (the cores a process may use are not part of a program)."""
     data = tmp_path / "d.csv"
-    write_dataset(data, payload_field(40, 17.0, seed=3), make_meta(payload_kg=17.0))
-    env = dict(os.environ, **{THREADS_ENV: "1", "CABLECAL_JAX_CACHE": "0"})
+    write_dataset(data, payload_field(120, 17.0, seed=3), make_meta(payload_kg=17.0))
+    env = dict(os.environ, **{THREADS_ENV: "1"})
     out = subprocess.run(
         on_all_cpus(
             [sys.executable, "-m", "cablecal.cli", "fit", str(data), "--out", str(tmp_path / "m")]
-            + ["--epochs", "20", "--l2", "0.01", "--hidden", "8,8", "--ensemble", "1", "--json"]
+            + ["--epochs", "20", "--l2", "0.01", "--hidden", "16,16", "--ensemble", "2", "--json"]
         ),
         capture_output=True,
         text=True,
@@ -123,6 +126,6 @@ def test_cli_fit_with_threads_env(tmp_path):
     )
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout)
-    assert report["rows_train"] == 40
+    assert report["rows_train"] == 120
     assert report["cpu_threads"] == 1  # the variable took effect before JAX started
     assert (tmp_path / "m" / "model.json").is_file()

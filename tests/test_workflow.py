@@ -29,7 +29,7 @@ def pipeline(tmp_path_factory) -> dict:
             "--payload",
             "33",
             "--samples",
-            "400",
+            "300",
             "--sampling",
             "sobol",
             "--seed",
@@ -55,11 +55,11 @@ def pipeline(tmp_path_factory) -> dict:
             "test",
         ]
     )
-    # the CV's own choice of L2 on these rows (0.01 of 1e-3..1) given, and 2 members, not 5:
-    # 11 s, not 38 s (loaded 2 cores); model/linear MAE 0.042 (0.038 with the defaults),
-    # table/uncompensated 0.019 (0.019): the thresholds below hold with wide margins
+    # the CV's own choice of L2 on these rows (0.01 of 1e-3..1) given; 300 rows and 16-16
+    # networks (the default 5): the training programs of test_train's source fixture (3 folds
+    # of 256 bucketed rows, then 5 networks of 384), not two programs of its own
     fit = ["fit", str(d / "sim" / "sim_33kg.csv"), "--out", str(d / "m33")]
-    out["fit"] = _ok([*fit, "--l2", "0.01", "--ensemble", "2"])
+    out["fit"] = _ok([*fit, "--l2", "0.01", "--hidden", "16,16"])
     out["eval"] = _ok(
         [
             "evaluate",
@@ -91,7 +91,7 @@ def pipeline(tmp_path_factory) -> dict:
 
 def test_simulate_output(pipeline):
     ds = pipeline["sim"]["datasets"]
-    assert len(ds) == 1 and ds[0]["samples"] == 400 and ds[0]["settle_failures"] == 0
+    assert len(ds) == 1 and ds[0]["samples"] == 300 and ds[0]["settle_failures"] == 0
     assert Path(ds[0]["path"]).is_file()
     assert Path(ds[0]["path"]).with_suffix(".json").is_file()
     assert 10 < ds[0]["mean_error_mm"] < 100  # tens of mm, as a real robot
