@@ -46,15 +46,12 @@ from cablecal.deploy.gridcheck import (
 )
 from cablecal.deploy.payloadplan import payload_plan
 from cablecal.deploy.posecmd import (
-    TABLE_ORIENTATION_KEY,
-    at_orientation,
     check_command_robot,
-    command_physics,
     model_pose_commands,
     posed_lengths,
     solves_on_model,
+    table_at_orientation,
     table_orientation,
-    table_rot_rad,
 )
 from cablecal.deploy.table import TABLE_FORMATS, Table, grid_targets, write_table
 from cablecal.errors import InputError
@@ -309,20 +306,8 @@ def export_table(
     model = load_compensator(model_dir)
     check_table_format(model, table_format, model_dir)
     comp, kg, preport, warnings = payload_plan(model, payload_kg, payloads_kg)
-    robot = load_robot(config)
-    at_rad = table_rot_rad(model, robot, orientation_mrad)
-    if at_rad is not None:  # a model of the commanded orientation: its table at one
-        if kg is not None:
-            raise InputError(
-                "a 4-D table of a model of the commanded orientation is not written: give one "
-                "payload (a 3-D table at one orientation)",
-                param="payloads_kg",
-            )
-        comp = dataclasses.replace(comp, rot_rad=tuple(float(v) for v in at_rad))
-        robot = at_orientation(robot, at_rad)
-    physics = command_physics(model, robot, command_robot)
-    if at_rad is not None and physics is not None:
-        physics = dataclasses.replace(physics, robot=at_orientation(physics.robot, at_rad))
+    at = table_at_orientation(model, comp, load_robot(config), kg, orientation_mrad, command_robot)
+    comp, robot, physics, at_meta = at
     lo, hi = _box(robot, lo_m, hi_m)
     rhash = model.meta.get("robot_config_hash")
     if rhash and rhash != robot.config_hash:
@@ -335,14 +320,13 @@ def export_table(
         "model_hash": model_hash(model_dir),
         "robot_config_hash": robot.config_hash,
         "created_at": created_at(),
+        **at_meta,
     }
     if model.payload_aware:
         key = "payload_kg" if kg is None else "payloads_kg"
         meta[key] = preport[key]
     if physics is not None:
         meta["orientation_command_robot"] = command_robot
-    if at_rad is not None:
-        meta[TABLE_ORIENTATION_KEY] = [float(v) for v in at_rad]
     how = _Refinement(grid, tolerance_mm, check_points, seed, max_rows)
     shape, table, check = _refine(comp, robot, (lo, hi), meta, kg, how, progress, physics)
     within = check["max_mm"] <= tolerance_mm
@@ -374,11 +358,10 @@ def export_table(
     if rot:
         table.meta.update(rot)
     path = write_table(table, out, fmt)
-    at = {} if at_rad is None else {TABLE_ORIENTATION_KEY: meta[TABLE_ORIENTATION_KEY]}
     return {
         **preport,
         **rot,
-        **at,
+        **at_meta,
         "table_format_version": table.format_version,
         "path": str(path),
         "format": fmt,

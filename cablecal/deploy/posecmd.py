@@ -30,6 +30,7 @@ an identified robot").
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +60,7 @@ __all__ = [
     "at_orientation",
     "model_pose_commands",
     "solves_on_model",
+    "table_at_orientation",
 ]
 
 TABLE_ORIENTATION_KEY = "command_rotvec_rad"
@@ -342,3 +344,32 @@ def model_pose_commands(
     for _ in range(iterations):
         c = np.asarray(turn(compose_rotvecs(-c, w_cmd)), np.float64)
     return c, t + np.asarray(err(compose_rotvecs(-c, w_cmd)), np.float64)
+
+
+def table_at_orientation(
+    model: Any, comp: Any, robot: Robot, kg: Any, orientation_mrad: Any, command_robot: str
+) -> tuple[Any, Robot, Any, dict[str, Any]]:
+    """``(comp, robot, physics, meta)`` of ``export``: a model of the commanded orientation, the
+    robot and the physics of ``command_robot`` (:func:`command_physics`) at the table's one
+    commanded orientation (:func:`table_rot_rad`), and the table's metadata
+    ``{"command_rotvec_rad": rad}``; for other models as given and ``{}``.
+
+    Raises:
+      InputError: a 4-D table of a model of the orientation, or :func:`table_rot_rad`'s and
+        :func:`command_physics`'s refusals.
+    """
+    at_rad = table_rot_rad(model, robot, orientation_mrad)
+    if at_rad is None:
+        return comp, robot, command_physics(model, robot, command_robot), {}
+    if kg is not None:
+        raise InputError(
+            "a 4-D table of a model of the commanded orientation is not written: give one "
+            "payload (a 3-D table at one orientation)",
+            param="payloads_kg",
+        )
+    comp = dataclasses.replace(comp, rot_rad=tuple(float(v) for v in at_rad))
+    robot = at_orientation(robot, at_rad)
+    physics = command_physics(model, robot, command_robot)
+    if physics is not None:
+        physics = dataclasses.replace(physics, robot=at_orientation(physics.robot, at_rad))
+    return comp, robot, physics, {TABLE_ORIENTATION_KEY: [float(v) for v in at_rad]}
