@@ -37,6 +37,7 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from cablecal.sim.robot import pulley_geometry
 
@@ -53,7 +54,9 @@ __all__ = [
 H_FLOOR_N = 1e-6
 """Smallest horizontal tension the solver returns (N): a weightless slack cable."""
 
-_LOG_FLOOR = float(jnp.log(H_FLOOR_N))
+_LOG_FLOOR = float(np.log(np.float32(H_FLOOR_N)))
+"""float32 log(H_FLOOR_N), the value jnp.log gives, taken with numpy (no JAX backend starts at
+import: `cablecal --threads` must still set the thread count)."""
 
 
 def irvine_span(
