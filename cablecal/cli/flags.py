@@ -27,6 +27,7 @@ FLAGS: dict[str, dict[str, str]] = {
         "hi_m": "--hi",
         "payload_kg": "--payload",
         "payloads_kg": "--payloads",
+        "rot_rad": "--orientation-mrad",  # the table's commanded orientation
     },
     "verify": {"payload_kg": "--payload"},
     "identify": {"priors": "--prior", "data": "DATA"},

@@ -65,8 +65,8 @@ __all__ = [
 
 TABLE_ORIENTATION_KEY = "command_rotvec_rad"
 """A table's metadata key (JSON, C header, CSV sidecar) of the commanded orientation it was
-written at (rad): a table of a model of the commanded orientation (``export
---orientation-mrad``); ``verify`` drives the robot at it. Absent from other tables."""
+written at (rad): a table of a model of the commanded orientation (export's orientation
+option); ``verify`` drives the robot at it. Absent from other tables."""
 
 COMMAND_ROBOTS = ("nominal", "model")
 """The named robots the orientation command can be solved on (besides a robot config TOML)."""

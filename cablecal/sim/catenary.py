@@ -56,7 +56,7 @@ H_FLOOR_N = 1e-6
 
 _LOG_FLOOR = float(np.log(np.float32(H_FLOOR_N)))
 """float32 log(H_FLOOR_N), the value jnp.log gives, taken with numpy (no JAX backend starts at
-import: `cablecal --threads` must still set the thread count)."""
+import: the CLI must still be able to set the thread count)."""
 
 
 def irvine_span(
