@@ -118,10 +118,6 @@ class Compensator:
             return None
         return self.default_rot_rad if rot_rad is None else rot_rad
 
-    def _kw(self, rot_rad: Any) -> dict[str, Any]:
-        rot = self._rot(rot_rad)
-        return {} if rot is None else {"rot_rad": rot}
-
     def _kg(self, payload_kg: Any) -> Any:
         """The payload the model is asked at: the given one, else (with a physics prior, which
         always needs one) the payload it was fitted on."""
@@ -167,7 +163,7 @@ class Compensator:
         if self.prior is None:
             raise InputError("the model has no physics prior")
         p = np.asarray(position_m).reshape(-1, 3)
-        return self.prior.error_m(p, self._kg(payload_kg), station, **self._kw(rot_rad))
+        return self.prior.error_m(p, self._kg(payload_kg), station, rot_rad=self._rot(rot_rad))
 
     def error_m(
         self,
@@ -181,13 +177,15 @@ class Compensator:
         for the physics prior's frames (None: the default frame, as export and verify use);
         ``rot_rad``: the rows' commanded orientations (rad) for a model that reads them (None:
         its default, the platform's own); a model of positions only ignores it."""
-        return self.model.error_m(position_m, self._kg(payload_kg), station, **self._kw(rot_rad))
+        return self.model.error_m(
+            position_m, self._kg(payload_kg), station, rot_rad=self._rot(rot_rad)
+        )
 
     def error_spread_m(
         self, position_m: np.ndarray, payload_kg: Any = None, rot_rad: Any = None
     ) -> np.ndarray | None:
         """(N, 3) ensemble standard deviation of the error (m), or None for a single model."""
-        return self.model.spread_m(position_m, self._kg(payload_kg), **self._kw(rot_rad))
+        return self.model.spread_m(position_m, self._kg(payload_kg), self._rot(rot_rad))
 
     def command_m(
         self, target_m: np.ndarray, payload_kg: Any = None, rot_rad: Any = None
@@ -236,20 +234,20 @@ class AtPayload:
     def meta(self) -> dict[str, Any]:
         return self.comp.meta
 
-    def _kw(self) -> dict[str, Any]:
-        return {} if self.rot_rad is None else {"rot_rad": np.asarray(self.rot_rad)}
+    def _rot(self) -> np.ndarray | None:
+        return None if self.rot_rad is None else np.asarray(self.rot_rad)
 
     def error_m(self, position_m: np.ndarray) -> np.ndarray:
-        return self.comp.error_m(position_m, self.payload_kg, **self._kw())
+        return self.comp.error_m(position_m, self.payload_kg, rot_rad=self._rot())
 
     def command_m(self, target_m: np.ndarray) -> np.ndarray:
-        return self.comp.command_m(target_m, self.payload_kg, **self._kw())
+        return self.comp.command_m(target_m, self.payload_kg, rot_rad=self._rot())
 
     def linear_command_m(self, target_m: np.ndarray) -> np.ndarray:
-        return self.comp.linear_command_m(target_m, self.payload_kg, **self._kw())
+        return self.comp.linear_command_m(target_m, self.payload_kg, rot_rad=self._rot())
 
     has_orientation = property(lambda self: self.comp.has_orientation)
     reads_orientation = property(lambda self: self.comp.reads_orientation)
 
     def rotation_error_rad(self, position_m: np.ndarray) -> np.ndarray:
-        return self.comp.rotation_error_rad(position_m, self.payload_kg, **self._kw())
+        return self.comp.rotation_error_rad(position_m, self.payload_kg, rot_rad=self._rot())

@@ -46,19 +46,19 @@ class Sum:
     ) -> np.ndarray:
         """(N, 3) ``prior(p) + residual(p)`` (m), both at the rows' ``station`` and commanded
         orientation ``rot_rad``."""
-        kw = {} if rot_rad is None else {"rot_rad": rot_rad}
-        return self.prior.error_m(position_m, payload_kg, station, **kw) + self.residual.error_m(
-            position_m, payload_kg, station, **kw
-        )
+        return self.prior.error_m(
+            position_m, payload_kg, station, rot_rad=rot_rad
+        ) + self.residual.error_m(position_m, payload_kg, station, rot_rad=rot_rad)
 
     def spread_m(
         self, position_m: np.ndarray, payload_kg: Any = None, rot_rad: Any = None
     ) -> np.ndarray | None:
         """(N, 3) the spread of the parts combined in quadrature (m), or None if neither has one."""
-        kw = {} if rot_rad is None else {"rot_rad": rot_rad}
         parts = [
             s
-            for s in (m.spread_m(position_m, payload_kg, **kw) for m in (self.prior, self.residual))
+            for s in (
+                m.spread_m(position_m, payload_kg, rot_rad) for m in (self.prior, self.residual)
+            )
             if s is not None
         ]
         if not parts:
@@ -98,16 +98,15 @@ class Blend:
         rot_rad: Any = None,
     ) -> np.ndarray:
         """(N, 3) the weighted mean of the two models' errors (m)."""
-        kw = {} if rot_rad is None else {"rot_rad": rot_rad}
-        a = self.base.error_m(position_m, payload_kg, station, **kw)
-        return a + self.weight * (self.other.error_m(position_m, payload_kg, station, **kw) - a)
+        a = self.base.error_m(position_m, payload_kg, station, rot_rad=rot_rad)
+        b = self.other.error_m(position_m, payload_kg, station, rot_rad=rot_rad)
+        return a + self.weight * (b - a)
 
     def spread_m(
         self, position_m: np.ndarray, payload_kg: Any = None, rot_rad: Any = None
     ) -> np.ndarray | None:
         """(N, 3) the base's spread times its share (m), or None."""
-        kw = {} if rot_rad is None else {"rot_rad": rot_rad}
-        s = self.base.spread_m(position_m, payload_kg, **kw)
+        s = self.base.spread_m(position_m, payload_kg, rot_rad)
         return None if s is None else (1.0 - self.weight) * s
 
     def to_dict(self) -> dict[str, Any]:
