@@ -20,7 +20,6 @@ sampler, cablecal version, created_at, units, frame) and its ``format_version``
 from __future__ import annotations
 
 import codecs
-import csv
 import dataclasses
 import difflib
 import io
@@ -38,10 +37,11 @@ from cablecal.atomic import atomic_write_json, atomic_write_text, sha256_bytes
 from cablecal.data.orientation import MEASURED_ROT_COLUMNS, TARGET_ROT_COLUMNS, check_rotvecs
 from cablecal.data.textcells import (
     check_positive,
+    data_rows,
     largest_abs,
     looks_numeric,
     numeric_rows,
-    read_text,
+    read_csv_rows,
 )
 from cablecal.errors import InputError, NotADatasetError
 from cablecal.formats import check_format_version, stamp
@@ -328,18 +328,9 @@ def read_dataset(path: str | os.PathLike[str], *, check_units: bool = True) -> D
     src = str(p)
     if p.suffix.lower() in WORKBOOK_SUFFIXES and p.is_file():
         raise NotADatasetError(f"{src}: not a cablecal dataset (a spreadsheet workbook)", path=src)
-    raw, text = read_text(p, what="a CSV file")
-    if not text.strip():
-        raise InputError(f"{src}: empty file")
-    try:
-        rows = list(csv.reader(io.StringIO(text)))
-    except csv.Error as exc:
-        raise InputError(f"{src}: not a readable CSV: {exc}") from None
-    header = [h.strip() for h in rows[0]]
+    raw, text, rows, header = read_csv_rows(p)
     wanted = _wanted_columns(src, header, raw, text.splitlines()[0])
-    data = [(i, row) for i, row in enumerate(rows[1:], start=2) if any(c.strip() for c in row)]
-    if not data:
-        raise InputError(f"{src}: header only, no data rows")
+    data = data_rows(src, rows)
     picks = [(header.index(c), f"'{c}'") for c in wanted]
     arr = numeric_rows(src, data, picks, width=len(header), exact=False)
     lines = np.array([i for i, _ in data], dtype=np.int64)

@@ -11,7 +11,6 @@ planned. A JSON sidecar ``<name>.json`` beside it says where the poses came from
 
 from __future__ import annotations
 
-import csv
 import difflib
 import io
 import os
@@ -23,7 +22,7 @@ import numpy as np
 from cablecal.atomic import atomic_write_json, atomic_write_text, sha256_bytes
 from cablecal.data.dataset import MAX_ABS_M, TARGET_COLUMNS, as_stored, sidecar_path
 from cablecal.data.orientation import TARGET_ROT_COLUMNS, check_rotvecs
-from cablecal.data.textcells import largest_abs, numeric_rows, read_text
+from cablecal.data.textcells import data_rows, largest_abs, numeric_rows, read_csv_rows
 from cablecal.errors import InputError
 
 __all__ = ["targets_to_csv", "write_targets", "read_targets"]
@@ -75,14 +74,7 @@ def read_targets(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray |
         non-finite cell, a value too large for metres, an angle beyond pi.
     """
     src = str(path)
-    raw, text = read_text(Path(path), what="a CSV file")
-    if not text.strip():
-        raise InputError(f"{src}: empty file")
-    try:
-        rows = list(csv.reader(io.StringIO(text)))
-    except csv.Error as exc:
-        raise InputError(f"{src}: not a readable CSV: {exc}") from None
-    header = [h.strip() for h in rows[0]]
+    raw, _, rows, header = read_csv_rows(Path(path))
     for col in TARGET_COLUMNS:
         if col not in header:
             hint = difflib.get_close_matches(col, header, n=1)
@@ -99,9 +91,7 @@ def read_targets(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray |
             f"{','.join(TARGET_ROT_COLUMNS)} comes as a whole triple or not at all"
         )
     wanted = [*TARGET_COLUMNS, *given]
-    data = [(i, row) for i, row in enumerate(rows[1:], start=2) if any(c.strip() for c in row)]
-    if not data:
-        raise InputError(f"{src}: header only, no data rows")
+    data = data_rows(src, rows)
     picks = [(header.index(c), f"'{c}'") for c in wanted]
     arr = numeric_rows(src, data, picks, width=len(header), exact=False)
     lines = np.array([i for i, _ in data], dtype=np.int64)

@@ -8,6 +8,8 @@ and the checks on the values read are these.
 
 from __future__ import annotations
 
+import csv
+import io
 import math
 import os
 import re
@@ -20,6 +22,8 @@ from cablecal.errors import InputError
 
 __all__ = [
     "read_text",
+    "read_csv_rows",
+    "data_rows",
     "looks_numeric",
     "parse_number",
     "numeric_rows",
@@ -51,6 +55,36 @@ def read_text(path: str | os.PathLike[str], *, what: str) -> tuple[bytes, str]:
         return raw, raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise InputError(f"{src}: not UTF-8 text (byte {exc.start})") from None
+
+
+def read_csv_rows(path: str | os.PathLike[str]) -> tuple[bytes, str, list[list[str]], list[str]]:
+    """``(raw bytes, text, rows, header)`` of a CSV file: :func:`read_text`, parsed by
+    :mod:`csv`; ``header`` is the first row with its cells stripped.
+
+    Raises:
+      InputError: as :func:`read_text`, an empty file, or text the csv module cannot read.
+    """
+    src = str(path)
+    raw, text = read_text(path, what="a CSV file")
+    if not text.strip():
+        raise InputError(f"{src}: empty file")
+    try:
+        rows = list(csv.reader(io.StringIO(text)))
+    except csv.Error as exc:
+        raise InputError(f"{src}: not a readable CSV: {exc}") from None
+    return raw, text, rows, [h.strip() for h in rows[0]]
+
+
+def data_rows(src: str, rows: list[list[str]]) -> list[tuple[int, list[str]]]:
+    """``(line number, cells)`` of the rows after the header that are not blank.
+
+    Raises:
+      InputError: no such row (header only).
+    """
+    data = [(i, row) for i, row in enumerate(rows[1:], start=2) if any(c.strip() for c in row)]
+    if not data:
+        raise InputError(f"{src}: header only, no data rows")
+    return data
 
 
 def looks_numeric(cell: str) -> bool:
