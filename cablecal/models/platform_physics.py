@@ -334,17 +334,20 @@ def platform_commands_for(
         at it and the rest started from it; None: the platform's own (the program of before).
     """
     name = f"platform_commands_for/{iterations}"
-    if rotvec_rad is None:
-        return _in_float64_blocks(name, _inverter(iterations), physics, reached_m, payload_kg)
-    n = np.asarray(reached_m).reshape(-1, 3).shape[0]
-    kg = np.broadcast_to(np.asarray(payload_kg, np.float64).reshape(-1), (n,))
-    mw = np.concatenate([kg[:, None], np.asarray(rotvec_rad, np.float64).reshape(n, 3)], axis=1)
-    return _in_float64_blocks(f"{name}/posed", _inverter(iterations), physics, reached_m, mw)
+    return _in_float64_blocks(
+        name, _inverter(iterations), physics, reached_m, payload_kg, rotvec_rad
+    )
 
 
-def _in_float64_blocks(name, fn, physics, reached_m, payload_kg) -> np.ndarray:
+def _in_float64_blocks(name, fn, physics, reached_m, payload_kg, rotvec_rad=None) -> np.ndarray:
     """``fn(robot, nominal, deviations, p, m)`` of a platform physics in float64, over the rows
-    of ``reached_m`` / ``payload_kg`` in blocks (:func:`physics_values.in_blocks`)."""
+    of ``reached_m`` / ``payload_kg`` in blocks (:func:`physics_values.in_blocks`); with
+    ``rotvec_rad`` (N, 3) ``m`` is (N, 4), payload and commanded orientation (``name/posed``)."""
+    if rotvec_rad is not None:
+        n = np.asarray(reached_m).reshape(-1, 3).shape[0]
+        kg = np.broadcast_to(np.asarray(payload_kg, np.float64).reshape(-1), (n,))
+        rot = np.asarray(rotvec_rad, np.float64).reshape(n, 3)
+        name, payload_kg = f"{name}/posed", np.concatenate([kg[:, None], rot], axis=1)
     kg = np.asarray(payload_kg, np.float64)  # (N,), or (N, 4): the orientations beside them
     with jax.enable_x64(True):
         robot, dev = physics.in_float64()
@@ -392,9 +395,6 @@ def platform_orientation_for(
       rotvec_rad: (N, 3) each row's commanded orientation (rad), or None: the platform's own.
     """
     name = f"platform_orientation_for/{iterations}"
-    if rotvec_rad is None:
-        return _in_float64_blocks(name, _orienter(iterations), physics, reached_m, payload_kg)
-    n = np.asarray(reached_m).reshape(-1, 3).shape[0]
-    kg = np.broadcast_to(np.asarray(payload_kg, np.float64).reshape(-1), (n,))
-    mw = np.concatenate([kg[:, None], np.asarray(rotvec_rad, np.float64).reshape(n, 3)], axis=1)
-    return _in_float64_blocks(f"{name}/posed", _orienter(iterations), physics, reached_m, mw)
+    return _in_float64_blocks(
+        name, _orienter(iterations), physics, reached_m, payload_kg, rotvec_rad
+    )
