@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import subprocess
@@ -190,9 +191,13 @@ def test_readme_holds_the_c_reference_functions():
 
 @pytest.mark.fast
 @pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
+@pytest.mark.parametrize("how", ["linear", "cubic"])
 @pytest.mark.parametrize("four", [False, True], ids=["3d", "4d"])
-def test_c_header_compiles_and_matches_python(tmp_path, four):
-    _, t = _table4() if four else _table()
+def test_c_header_compiles_and_matches_python(tmp_path, four, how):
+    kgs = (4.0, 8.0, 12.0, 20.0) + ((22.0,) if how == "cubic" else ())  # cubic: 4 of 5
+    _, t = _table4(payloads=kgs) if four else _table()
+    if how == "cubic":  # the header adds cablecal_command[4]_cubic, the table is read so
+        t = dataclasses.replace(t, meta={**t.meta, "interpolation": "cubic"})
     (tmp_path / "table.h").write_text(table_to_text(t, "c"))
     rng = np.random.default_rng(1)
     pts = rng.uniform([-3.5, -1.5, 0], [3.5, 1.5, 1.2], (50, 3))
@@ -200,6 +205,9 @@ def test_c_header_compiles_and_matches_python(tmp_path, four):
     kg[:4] = [4.0, 12.0, 20.0, 10.0]
     rows = ",\n".join("{" + ", ".join(f"{v:.9f}f" for v in p) + "}" for p in pts)
     call = "cablecal_command4(pts[i], kg[i], c);" if four else "cablecal_command(pts[i], c);"
+    if how == "cubic":  # the trilinear function stays beside the cubic one
+        call = call.replace("(", "_cubic(") + f" {call.replace('c)', 'lin)')} (void)lin;"
+        call = "float lin[3]; " + call
     (tmp_path / "main.c").write_text(
         '#include <stdio.h>\n#include "table.h"\n'
         f"static const float pts[50][3] = {{{rows}}};\n"

@@ -153,6 +153,15 @@ def export_cmd(
             "orientation RX,RY,RZ (rotation vector, mrad; default: the platform's own).",
         ),
     ] = None,
+    interpolation: Annotated[
+        str,
+        typer.Option(
+            "--interpolation",
+            help="How the table is read between grid points: linear (trilinear) or cubic "
+            "(4-point cubics per axis, error ~ spacing^4; recorded in the table, read so by "
+            "verify and the C header's cablecal_command_cubic).",
+        ),
+    ] = "linear",
     as_json: JsonOpt = False,
 ) -> None:
     """Export a correction table (grid of targets -> commands and cable lengths).
@@ -187,6 +196,7 @@ def export_cmd(
             orientation_mrad=(
                 parse_floats(orientation, 3, "--orientation-mrad") if orientation else None
             ),
+            interpolation=interpolation,
         )
     for w in result["warnings"]:
         warn(w)
@@ -202,7 +212,7 @@ def export_cmd(
             ["format", "grid", "rows", "interp mean mm", "p99 mm", "max mm", "extrapolated"],
             [
                 [
-                    r["format"],
+                    r["format"] + (" (cubic)" if r.get("interpolation") == "cubic" else ""),
                     "x".join(map(str, r["grid"])),
                     r["rows"],
                     r["interp_mean_mm"],

@@ -9,6 +9,13 @@ compiles them with ``cc``). ``CABLECAL_VERSION`` (the cablecal that wrote it, a 
 A table with orientation columns (format 2) adds ``CABLECAL_ROT_COL`` and
 ``cablecal_rotation(p, w)`` / ``cablecal_rotation4(p, payload_kg, w)`` (:data:`C_ROT`, the same
 interpolation over the ``correction_r*`` columns).
+
+A table read by cubics (``"interpolation": "cubic"``, :mod:`cablecal.deploy.cubic`) adds,
+beside those, ``#define CABLECAL_INTERPOLATION_CUBIC 1``, ``cablecal_lagrange`` (the weights
+of one axis) and ``cablecal_command_cubic(p, command)`` / ``cablecal_command4_cubic(p,
+payload_kg, command)`` (:data:`C_CUBIC`, :data:`C_CUBIC4`; with orientation columns
+``cablecal_rotation_cubic`` / ``cablecal_rotation4_cubic``): the interpolation the table was
+checked with. A trilinear table's header is as before, byte for byte.
 """
 
 from __future__ import annotations
@@ -19,7 +26,18 @@ from typing import Any
 
 from cablecal.formats import stamp
 
-__all__ = ["C_INTERP", "C_INTERP4", "C_ROT", "C_ROT4", "c_header"]
+__all__ = [
+    "C_INTERP",
+    "C_INTERP4",
+    "C_ROT",
+    "C_ROT4",
+    "C_LAGRANGE",
+    "C_CUBIC",
+    "C_CUBIC4",
+    "C_ROT_CUBIC",
+    "C_ROT4_CUBIC",
+    "c_header",
+]
 
 C_INTERP = r"""/* Trilinear interpolation of the command for target p[3] (m), clamped to the grid.
    Table rows: x fastest; columns target xyz, command xyz, cables. */
@@ -77,11 +95,94 @@ static void cablecal_command4(const float p[3], float payload_kg, float command[
 """
 
 
+C_LAGRANGE = r"""/* The Lagrange weights w[0..k-1] (k = min(4, n)) of the grid nodes
+   start..start+k-1 around q on one axis, q clamped to the nodes: the 4 nodes around q's cell
+   (the 4 nearest the end in the first and last cell). Nodes at x[0..n-1] (increasing), or
+   at 0..n-1 where x is 0. Returns start. */
+static int cablecal_lagrange(const float *x, int n, float q, float w[4]) {
+    const int k = n < 4 ? n : 4;
+    const float first = x ? x[0] : 0.0f, last = x ? x[n - 1] : (float)(n - 1);
+    int cell = 0, start;
+    if (q < first) q = first;
+    if (q > last) q = last;
+    if (x) {
+        while (cell < n - 2 && q >= x[cell + 1]) ++cell;
+    } else {
+        cell = (int)q;
+        if (cell > n - 2) cell = n - 2;
+    }
+    start = cell - (k / 2 - 1);
+    if (start < 0) start = 0;
+    if (start > n - k) start = n - k;
+    for (int j = 0; j < k; ++j) {
+        const float xj = x ? x[start + j] : (float)(start + j);
+        w[j] = 1.0f;
+        for (int m = 0; m < k; ++m) {
+            const float xm = x ? x[start + m] : (float)(start + m);
+            if (m != j) w[j] *= (q - xm) / (xj - xm);
+        }
+    }
+    return start;
+}
+"""
+"""``cablecal_lagrange``: the weights of one axis of the cubic interpolators (one copy per
+header)."""
+
+C_CUBIC = r"""/* Cubic interpolation of the command for target p[3] (m), clamped to the grid:
+   along each axis the Lagrange cubic through the 4 grid nodes around p (cablecal_lagrange),
+   64 nodes. Table rows: x fastest; columns target xyz, command xyz, cables. */
+static void cablecal_command_cubic(const float p[3], float command[3]) {
+    const int n[3] = {CABLECAL_NX, CABLECAL_NY, CABLECAL_NZ};
+    int s[3], k[3]; float w[3][4];
+    for (int a = 0; a < 3; ++a) {
+        float u = (p[a] - cablecal_lo_m[a]) / (cablecal_hi_m[a] - cablecal_lo_m[a]) * (n[a] - 1);
+        s[a] = cablecal_lagrange(0, n[a], u, w[a]);
+        k[a] = n[a] < 4 ? n[a] : 4;
+    }
+    for (int c = 0; c < 3; ++c) command[c] = 0.0f;
+    for (int dz = 0; dz < k[2]; ++dz)
+        for (int dy = 0; dy < k[1]; ++dy)
+            for (int dx = 0; dx < k[0]; ++dx) {
+                float wt = w[2][dz] * w[1][dy] * w[0][dx];
+                int row = (s[0] + dx) + n[0] * ((s[1] + dy) + n[1] * (s[2] + dz));
+                for (int c = 0; c < 3; ++c) command[c] += wt * cablecal_table[row][3 + c];
+            }
+}
+"""
+
+C_CUBIC4 = r"""/* Cubic interpolation of the command for target p[3] (m) at payload_kg (kg):
+   the Lagrange cubic through the 4 grid nodes around p along x, y, z and through the 4 grid
+   payloads around payload_kg (cablecal_lagrange), clamped to the grid. Table rows: x
+   fastest, then y, z, payload; columns target xyz, payload_kg, command xyz, cables. */
+static void cablecal_command4_cubic(const float p[3], float payload_kg, float command[3]) {
+    const int n[4] = {CABLECAL_NX, CABLECAL_NY, CABLECAL_NZ, CABLECAL_NP};
+    const int slice = CABLECAL_NX * CABLECAL_NY * CABLECAL_NZ;
+    int s[4], k[4]; float w[4][4];
+    for (int a = 0; a < 3; ++a) {
+        float u = (p[a] - cablecal_lo_m[a]) / (cablecal_hi_m[a] - cablecal_lo_m[a]) * (n[a] - 1);
+        s[a] = cablecal_lagrange(0, n[a], u, w[a]);
+    }
+    s[3] = cablecal_lagrange(cablecal_payloads_kg, CABLECAL_NP, payload_kg, w[3]);
+    for (int a = 0; a < 4; ++a) k[a] = n[a] < 4 ? n[a] : 4;
+    for (int c = 0; c < 3; ++c) command[c] = 0.0f;
+    for (int dp = 0; dp < k[3]; ++dp)
+        for (int dz = 0; dz < k[2]; ++dz)
+            for (int dy = 0; dy < k[1]; ++dy)
+                for (int dx = 0; dx < k[0]; ++dx) {
+                    float wt = w[3][dp] * w[2][dz] * w[1][dy] * w[0][dx];
+                    int row = (s[3] + dp) * slice + (s[0] + dx)
+                              + n[0] * ((s[1] + dy) + n[1] * (s[2] + dz));
+                    for (int c = 0; c < 3; ++c) command[c] += wt * cablecal_table[row][4 + c];
+                }
+}
+"""
+
+
 def _rotation_c(source: str, name: str) -> str:
     """The orientation twin of a command interpolator: the same weights over the table's
     ``correction_rx,ry,rz`` columns (from ``CABLECAL_ROT_COL``)."""
-    col = "[3 + c]" if name == "cablecal_rotation" else "[4 + c]"
-    old = "cablecal_command4(" if name.endswith("4") else "cablecal_command("
+    col = "[4 + c]" if "4" in name else "[3 + c]"
+    old = name.replace("cablecal_rotation", "cablecal_command") + "("
     text = source.replace(old, name + "(").replace(col, "[CABLECAL_ROT_COL + c]")
     text = text.replace("float command[3]", "float rot[3]").replace("command[c]", "rot[c]")
     return text.replace("of the command for", "of the orientation correction rot (rad) for", 1)
@@ -92,6 +193,10 @@ C_ROT = _rotation_c(C_INTERP, "cablecal_rotation")
 orientation columns; the controller commands ``exp(-rot) R_cmd``."""
 C_ROT4 = _rotation_c(C_INTERP4, "cablecal_rotation4")
 """``cablecal_rotation4(p, payload_kg, rot)``: the same for a 4-D table."""
+C_ROT_CUBIC = _rotation_c(C_CUBIC, "cablecal_rotation_cubic")
+"""``cablecal_rotation_cubic(p, rot)``: the orientation correction of a cubic table."""
+C_ROT4_CUBIC = _rotation_c(C_CUBIC4, "cablecal_rotation4_cubic")
+"""``cablecal_rotation4_cubic(p, payload_kg, rot)``: the same for a 4-D cubic table."""
 
 
 def _c_float(v: float) -> str:
@@ -137,5 +242,10 @@ def c_header(t: Any) -> str:
     buf.write(C_INTERP4 if four else C_INTERP)
     if rot:
         buf.write(C_ROT4 if four else C_ROT)
+    if t.meta.get("interpolation") == "cubic":  # the interpolation the table was checked with
+        buf.write("#define CABLECAL_INTERPOLATION_CUBIC 1\n" + C_LAGRANGE)
+        buf.write(C_CUBIC4 if four else C_CUBIC)
+        if rot:
+            buf.write(C_ROT4_CUBIC if four else C_ROT_CUBIC)
     buf.write("#endif /* CABLECAL_TABLE_H */\n")
     return buf.getvalue()

@@ -6,7 +6,10 @@ compared with the model's own command at random off-grid points; without an expl
 spacing is halved until the largest error is within ``tolerance_mm`` (or a row cap is hit).
 A table that misses the tolerance is written with a loud warning and a suggested grid, or
 refused with ``strict`` (the cable-robot error field has kinks where a cable goes slack near
-the workspace edge, which no regular grid resolves cheaply).
+the workspace edge, which no regular grid resolves cheaply). With ``interpolation="cubic"``
+the table is read by the 4-point cubics of :mod:`cablecal.deploy.cubic` instead (recorded as
+``"interpolation": "cubic"`` in its metadata): the check, the grid's growth and ``verify`` read
+it so; the same grid's values, an error falling as the fourth power of the spacing.
 
 On a platform that commands its orientation the table's ``correction_r*`` columns hold the
 orientation command ``c`` solved on the nominal robot, or with ``command_robot="model"`` on the
@@ -36,6 +39,7 @@ import numpy as np
 from cablecal import __version__
 from cablecal.atomic import sha256_file
 from cablecal.data.dataset import created_at
+from cablecal.deploy.cubic import INTERPOLATION_KEY, check_interpolation
 from cablecal.deploy.gridcheck import (
     check_table_format,
     interpolation_error,
@@ -225,8 +229,8 @@ def _refine(comp, robot, box, meta, kg, how: _Refinement, progress, physics=None
         shape = finer
 
 
-def _tolerance_message(shape, check: dict[str, Any], tolerance_mm: float) -> str:
-    better = suggest_grid(shape, check["max_mm"], tolerance_mm)
+def _tolerance_message(shape, check: dict[str, Any], tolerance_mm: float, order: int) -> str:
+    better = suggest_grid(shape, check["max_mm"], tolerance_mm, order)
     where = f"{np.round(check['worst_m'], 2).tolist()} m"
     if "worst_payload_kg" in check:
         where += f" at {check['worst_payload_kg']:.1f} kg (closer payloads may help too)"
@@ -258,6 +262,7 @@ def export_table(
     table_format: int | None = None,
     command_robot: str = "nominal",
     orientation_mrad: list[float] | None = None,
+    interpolation: str = "linear",
 ) -> dict[str, Any]:
     """Write a correction table for a model directory.
 
@@ -289,6 +294,9 @@ def export_table(
       orientation_mrad: the commanded orientation (rx, ry, rz rotation vector, mrad) a model of
         the commanded orientation's table is written at (None: the model's default, the
         platform's own); recorded as ``command_rotvec_rad`` (rad) in the table's metadata.
+      interpolation: how the table is read between grid points: ``linear`` (trilinear /
+        quadrilinear) or ``cubic`` (:mod:`cablecal.deploy.cubic`; recorded as
+        ``"interpolation": "cubic"`` in the table's metadata, absent for linear).
 
     Returns:
       Summary dict (path, grid, lo/hi, interpolation mean/max mm, extrapolated count,
@@ -298,10 +306,11 @@ def export_table(
       ``max_correction_mrad``).
 
     Raises:
-      InputError: bad grid/box/payloads, or (``strict``) a table that misses the tolerance
-        (with a suggested grid); nothing is written then.
+      InputError: bad grid/box/payloads/interpolation, or (``strict``) a table that misses
+        the tolerance (with a suggested grid); nothing is written then.
     """
     _check_args(fmt, tolerance_mm, grid)
+    check_interpolation(interpolation)
     check_command_robot(command_robot)
     model = load_compensator(model_dir)
     check_table_format(model, table_format, model_dir)
@@ -327,11 +336,13 @@ def export_table(
         meta[key] = preport[key]
     if physics is not None:
         meta["orientation_command_robot"] = command_robot
+    if interpolation != "linear":  # a linear table's metadata as before
+        meta[INTERPOLATION_KEY] = interpolation
     how = _Refinement(grid, tolerance_mm, check_points, seed, max_rows)
     shape, table, check = _refine(comp, robot, (lo, hi), meta, kg, how, progress, physics)
     within = check["max_mm"] <= tolerance_mm
     if not within:
-        msg = _tolerance_message(shape, check, tolerance_mm)
+        msg = _tolerance_message(shape, check, tolerance_mm, 4 if interpolation == "cubic" else 2)
         if strict:
             raise InputError(f"{model_dir}: {msg}")
         warnings.append("TOLERANCE NOT MET: " + msg)
@@ -373,6 +384,7 @@ def export_table(
         "interp_p99_mm": check["p99_mm"],
         "interp_max_mm": check["max_mm"],
         "tolerance_mm": tolerance_mm,
+        "interpolation": interpolation,
         "within_tolerance": within,
         "extrapolated": n_extra,
         "region_boundary_cells": n_cells,

@@ -83,9 +83,10 @@ def interpolation_error(
     return out
 
 
-def suggest_grid(shape, max_mm: float, tolerance_mm: float) -> tuple[int, int, int]:
-    """Grid that should meet the tolerance (trilinear error falls with the spacing squared)."""
-    factor = math.sqrt(max(max_mm, 1e-12) / tolerance_mm) * 1.15
+def suggest_grid(shape, max_mm: float, tolerance_mm: float, order: int = 2) -> tuple[int, int, int]:
+    """Grid that should meet the tolerance: the interpolation error falls as the spacing to
+    the power ``order`` (2: trilinear; 4: cubic, :mod:`cablecal.deploy.cubic`)."""
+    factor = (max(max_mm, 1e-12) / tolerance_mm) ** (1.0 / order) * 1.15
     return tuple(max(n, int(math.ceil((n - 1) * factor)) + 1) for n in shape)
 
 

@@ -7,7 +7,10 @@ the predicted orientation error ``w`` at the target (rotation vector, rad, world
 controller commands ``exp(-w) R_cmd`` (:mod:`cablecal.models.orientation`). Such a table is
 table format 2; a position-only one stays format 1, byte for byte.
 Between grid points the controller interpolates trilinearly (:func:`trilinear`; the C version
-is in the README and in every exported C header).
+is in the README and in every exported C header), or, in a table whose metadata says
+``"interpolation": "cubic"`` (``export --interpolation cubic``; absent: linear), by the
+4-point cubics of :mod:`cablecal.deploy.cubic`; :func:`interpolate` and
+:func:`interpolate_rotation` read it as the table says.
 
 A 4-D table (payload-aware model) repeats that grid for each of its increasing payloads: rows
 x fastest, then y, z, payload (row ``i + nx * ny * nz * ip``), columns
@@ -34,6 +37,7 @@ import numpy as np
 
 from cablecal.atomic import atomic_write_json, atomic_write_text, read_json, sha256_bytes
 from cablecal.deploy.cheader import C_INTERP, C_INTERP4, c_header
+from cablecal.deploy.cubic import INTERPOLATION_KEY, check_interpolation, quadricubic, tricubic
 from cablecal.errors import InputError
 from cablecal.formats import check_format_version, stamp
 from cablecal.models.orientation import CORRECTION_COLUMNS
@@ -111,6 +115,11 @@ class Table:
     def format_version(self) -> int:
         """2 with orientation columns, else 1 (what 0.2.0 wrote)."""
         return 1 if self.rotation_rad is None else 2
+
+    @property
+    def interpolation(self) -> str:
+        """``linear`` or ``cubic``: how the table is read between grid points."""
+        return str(self.meta.get(INTERPOLATION_KEY, "linear"))
 
     @property
     def payload_column(self) -> np.ndarray | None:
@@ -207,17 +216,27 @@ def quadrilinear(
     return (1.0 - t) * slices[j, m] + t * slices[j + 1, m]
 
 
+def _read_at(t: Table, values: np.ndarray, points_m: np.ndarray, payload_kg: Any) -> np.ndarray:
+    """Column block ``values`` of table ``t`` at points, read as the table says (linear or
+    cubic; a 4-D table at payload(s) ``payload_kg``)."""
+    cubic = t.interpolation == "cubic"
+    if t.payloads_kg is None:
+        return (tricubic if cubic else trilinear)(t.lo_m, t.hi_m, t.shape, values, points_m)
+    if payload_kg is None:
+        raise InputError("the table has a payload axis: give the payload (kg)", param="payload_kg")
+    read4 = quadricubic if cubic else quadrilinear
+    return read4(t.lo_m, t.hi_m, t.shape, t.payloads_kg, values, points_m, payload_kg)
+
+
 def interpolate(t: Table, points_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
-    """(M, 3) commands of table ``t`` at points (m) [and payload(s) kg for a 4-D table].
+    """(M, 3) commands of table ``t`` at points (m) [and payload(s) kg for a 4-D table],
+    trilinear (quadrilinear) or, where the table's ``interpolation`` is ``cubic``, by cubics
+    (:mod:`cablecal.deploy.cubic`).
 
     Raises:
       InputError: a 4-D table without a payload (``param="payload_kg"``).
     """
-    if t.payloads_kg is None:
-        return trilinear(t.lo_m, t.hi_m, t.shape, t.command_m, points_m)
-    if payload_kg is None:
-        raise InputError("the table has a payload axis: give the payload (kg)", param="payload_kg")
-    return quadrilinear(t.lo_m, t.hi_m, t.shape, t.payloads_kg, t.command_m, points_m, payload_kg)
+    return _read_at(t, t.command_m, points_m, payload_kg)
 
 
 def interpolate_rotation(t: Table, points_m: np.ndarray, payload_kg: Any = None) -> np.ndarray:
@@ -230,12 +249,7 @@ def interpolate_rotation(t: Table, points_m: np.ndarray, payload_kg: Any = None)
     """
     if t.rotation_rad is None:
         raise InputError(f"the table has no orientation columns ({','.join(CORRECTION_COLUMNS)})")
-    if t.payloads_kg is None:
-        return trilinear(t.lo_m, t.hi_m, t.shape, t.rotation_rad, points_m)
-    if payload_kg is None:
-        raise InputError("the table has a payload axis: give the payload (kg)", param="payload_kg")
-    pk = t.payloads_kg
-    return quadrilinear(t.lo_m, t.hi_m, t.shape, pk, t.rotation_rad, points_m, payload_kg)
+    return _read_at(t, t.rotation_rad, points_m, payload_kg)
 
 
 def table_to_text(t: Table, fmt: str) -> str:
@@ -299,7 +313,8 @@ def read_table(path: str | Path) -> Table:
     Raises:
       InputError: missing/unreadable file, wrong columns, not a regular x-fastest grid (or,
         4-D, payload slices that are not in increasing order over the same grid), a format
-        newer than this cablecal reads (the JSON's or the CSV sidecar's ``format_version``).
+        newer than this cablecal reads (the JSON's or the CSV sidecar's ``format_version``),
+        an ``interpolation`` it does not know (the JSON's or the sidecar's).
     """
     p = Path(path)
     if not p.is_file():
@@ -321,7 +336,7 @@ def read_table(path: str | Path) -> Table:
             if tuple(cols) != POSITION_COLUMNS:
                 raise InputError(f"{p}:1: not a cablecal table (header {','.join(header[:7])})")
             vals = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)
-            meta = _sidecar_orientation(p)
+            meta = _sidecar_meta(p)
     except (ValueError, KeyError, json.JSONDecodeError) as exc:
         raise InputError(f"{p}: not a readable cablecal table: {exc}") from None
     if vals.ndim != 2 or vals.shape[1] < 6 + four or not np.all(np.isfinite(vals)):
@@ -342,6 +357,8 @@ def read_table(path: str | Path) -> Table:
     grid = np.tile(grid_targets(lo, hi, shape), (len(vals) // per, 1))
     if not np.allclose(grid, vals[:, :3], atol=1e-6):
         raise InputError(f"{p}: rows are not in x-fastest grid order")
+    if INTERPOLATION_KEY in meta:
+        check_interpolation(meta[INTERPOLATION_KEY], str(p))
     extra = np.zeros(len(vals), bool)
     cables = vals[:, 6:]
     return Table(lo, hi, shape, vals[:, :3], vals[:, 3:6], cables, extra, meta, payloads, None, rot)
@@ -368,12 +385,13 @@ def _payload_axis(p: Path, kg: np.ndarray) -> tuple[np.ndarray, int]:
     return payloads, per
 
 
-def _sidecar_orientation(path: Path) -> dict[str, Any]:
-    """``{"command_rotvec_rad": ...}`` from a CSV table's sidecar where it records the
-    commanded orientation the table was written at, else {}."""
+def _sidecar_meta(path: Path) -> dict[str, Any]:
+    """The keys of a CSV table's sidecar that change how it is read: the commanded
+    orientation the table was written at (``command_rotvec_rad``) and ``interpolation``, where
+    it records them, else {}."""
     side = table_sidecar(path)
     if not side.is_file():
         return {}
     doc = json.loads(side.read_text(encoding="utf-8"))
-    key = "command_rotvec_rad"
-    return {key: doc[key]} if isinstance(doc, dict) and key in doc else {}
+    keys = ("command_rotvec_rad", INTERPOLATION_KEY)
+    return {k: doc[k] for k in keys if isinstance(doc, dict) and k in doc}

@@ -1,8 +1,9 @@
 """``cablecal verify``: closed-loop check of an exported table in simulation.
 
 Targets inside the table's box (and the workspace) are turned into commands by trilinear
-interpolation of the table, the simulated robot (the same MJX simulator as ``simulate``, same
-config and payload) is driven with them, and the *reached* error ``target - reached`` is reported
+interpolation of the table (by cubics where the table says ``"interpolation": "cubic"``), the
+simulated robot (the same MJX simulator as ``simulate``, same config and payload) is driven
+with them, and the *reached* error ``target - reached`` is reported
 beside the uncompensated reach (command = target) and, with a model directory, the linear
 baseline's and the model's own (non-interpolated) commands. Reached positions are the true
 settled positions (no tracker noise): this is the accuracy the shop floor sees. A 4-D table
@@ -105,7 +106,8 @@ def verify_table(
       :func:`cablecal.metrics.rotation_metrics`'s keys (mrad), with ``orientation_commanded``
       and ``orientation_reference`` (``commanded`` or ``predicted``). ``reached`` targets add
       ``targets`` and ``commands_drawn`` (the uniform commands whose rests gave the targets);
-      ``command_robot="model"`` adds ``orientation_command_robot``.
+      ``command_robot="model"`` adds ``orientation_command_robot``, a cubic table
+      ``table_interpolation``.
     """
     if samples < 1:
         raise InputError(f"must be >= 1, got {samples}", param="samples")
@@ -141,6 +143,8 @@ def verify_table(
     )
     if physics is not None:
         extra["orientation_command_robot"] = command_robot
+    if table.interpolation != "linear":
+        extra["table_interpolation"] = table.interpolation
     out = {**out, "table_path": str(table_path), **extra}
     return {k: out[k] for k in _order(out)}
 
