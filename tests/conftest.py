@@ -121,9 +121,11 @@ HEAVY_FIRST = (  # worker seconds by file, `make test` of 0d8fd8a on 2 cores (20
     # and test_payload's verify load it from the run's cache once it is there; with test_sim
     # next to it in the queue, the two workers compiled it side by side
     "test_simulate_cli.py",  # 32 (58 when it compiles the settle)
-    "test_payload.py",  # 135
+    # the second worker's first file needs no settle: test_payload's verify (22 s into it) came
+    # while test_simulate_cli was still compiling the settle, so both compiled it (26 s each)
     "test_identify.py",  # 120
     "test_catenary.py",  # 113
+    "test_payload.py",  # 135 (its verify loads the default settle from the run's cache)
     "test_regions.py",  # 109
     "test_platform_sim.py",  # 65 (fresh clone of 05f6e93, 2026-12-25, profile CPU-s)
     "test_sim.py",  # 108
