@@ -274,6 +274,8 @@ def batch_fn(
     configuration and chunk size; ``f.lower(*a)`` lowers it, compiled it takes ``(*a, *f.extra)``.
     """
     ndev = len(jax.devices())
+    if robot.randomization == Randomization():  # no spreads: the worlds are the same either way,
+        randomize_worlds = True  # one program (simulate's) serves verify too, not a copy
     shared = _program_robot(robot)
     cache_key = (shared.config_hash, repr(shared.sim), repr(robot.randomization), chunk)
     cache_key += (randomize_worlds, ndev)
