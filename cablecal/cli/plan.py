@@ -18,18 +18,33 @@ PlanFrame = choices("PlanFrame", FRAMES)
 
 def _render(r: dict[str, Any]) -> None:
     groups = ("anchor_m", "attachment_m", "tool_m", "winch_homing_m")
-    pred = r["predicted"]
+    pred, exp = r["predicted"], r["expected"]
     rows = [
-        [g, pred["plan"][g]["max_mm"], pred["uniform"][g]["max_mm"]]
+        [
+            g,
+            pred["plan"][g]["max_mm"],
+            pred["uniform"][g]["max_mm"],
+            exp["plan"][g]["max_mm"],
+            exp["uniform"][g]["max_mm"],
+        ]  # fmt: skip
         for g in groups
         if g in pred["plan"] and g in pred["uniform"]
     ]
     title = (
         f"predicted standard errors, largest coordinate (mm): {r['samples']} planned rows "
         f"({r['criterion']}, from {r['reachable']} of {r['pool']} candidates) against "
-        f"{pred['uniform']['rows']} uniform rows"
+        f"{pred['uniform']['rows']} uniform rows; expected: each row's own tracker noise, "
+        "identify's Huber loss"
     )
-    table(title, ["group", "plan", "uniform"], rows)
+    table(title, ["group", "plan", "uniform", "plan expected", "uniform expected"], rows)
+    for name in ("plan", "uniform"):
+        a = exp[name].get("anchor_m", {})
+        if "largest_p50_mm" in a:
+            out_console.print(
+                f"{name}: largest anchor error expected {a['largest_p50_mm']:.3f} mm (median), "
+                f"{a['largest_p90_mm']:.3f} mm (90 %), all within 0.5 mm "
+                f"{100 * a['within_0.5mm']:.0f} %"
+            )
     out_console.print(f"wrote {r['samples']} poses to {r['out']} (+ {r['sidecar']})")
 
 
@@ -67,13 +82,21 @@ def plan_cmd(
         typer.Option(
             "--criterion",
             help="d: the most information (log det); a-anchors: the smallest summed anchor "
-            "variance.",
+            "variance; worst-anchor: the smallest largest anchor spread.",
         ),
     ] = Criterion.d,  # type: ignore[attr-defined]
     frame: Annotated[
         PlanFrame,
         typer.Option("--frame", help="identify's --frame: fit (a tracker frame too) or none."),
     ] = PlanFrame.fit,  # type: ignore[attr-defined]
+    fix: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--fix",
+            help="The groups identify will hold (its --fix: comma separated or repeated); "
+            "the rows are planned for the others.",
+        ),
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Plan measurement poses: the rows that let identify determine the robot best.
@@ -99,6 +122,7 @@ def plan_cmd(
             seed=seed,
             criterion=criterion.value,
             frame=frame.value,
+            fix=tuple(fix or ()),
             progress=progress,
         )
     emit(result, as_json=as_json, render=_render)

@@ -15,12 +15,8 @@ is dropped.
 The rows are picked greedily. The information matrix in identify's scaled unknowns starts at
 its prior, ``A_0 = diag(1 where the prior is finite, RIDGE where flat)``, and each row adds
 ``J_i^T J_i / sigma^2`` (``sigma``: the tracker's noise, its RMS over the pool: identify's one
-noise level); the covariance ``C = A^-1`` is carried by rank-k (Woodbury) updates. Criteria:
-
-- ``d`` (D-optimal): the row that most raises ``log det A``, ``log det(I + J_i C J_i^T /
-  sigma^2)``;
-- ``a-anchors`` (A-optimal on the anchors): the row that most lowers the sum of the anchor
-  coordinates' variances (m^2).
+noise level); the covariance ``C = A^-1`` is carried by rank-k (Woodbury) updates; each
+step takes the row of the largest gain by the criterion (:mod:`cablecal.identify.criteria`).
 
 The standard errors predicted for the plan and for the same number of uniform rows (the
 first ``N`` of the sampler, ``simulate --samples N`` with the same seed) are those identify's
@@ -39,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cablecal.errors import InputError
+from cablecal.identify.criteria import CRITERIA, row_gain
 from cablecal.identify.orientation import orientation_rows, pose_programs
 from cablecal.identify.params import make_layout, parse_fix, parse_priors
 from cablecal.identify.platform import platform_fixes, refuse_platform_groups
@@ -59,10 +56,10 @@ __all__ = [
     "chunk_rows_for",
     "greedy_pick",
     "information",
+    "pool_of",
     "standard_errors",
 ]
 
-CRITERIA = ("d", "a-anchors")
 RIDGE = 1e-6
 """The start information of a flat-prior unknown (the frame's: scaled 1 mrad / 1 mm), so that
 the greedy start is well posed."""
@@ -92,6 +89,7 @@ class Candidates:
       gauge: ``(index, projector)`` of the attachment and tool coordinates in the free
         unknowns and their gauge projector, or None.
       orientation: whether the measured orientation is in the rows.
+      sigma_row_m: (M,) each row's own tracker noise (m a coordinate); None: ``sigma_m``.
     """
 
     target_m: np.ndarray
@@ -105,6 +103,7 @@ class Candidates:
     sigma_m: float
     gauge: tuple[np.ndarray, np.ndarray] | None
     orientation: bool
+    sigma_row_m: np.ndarray | None = None
 
 
 def _rows(robot: Robot, target_m: np.ndarray, rot: np.ndarray | None, payload_kg: float) -> Rows:
@@ -152,11 +151,14 @@ def _block(rows: Rows, a: int, b: int) -> Rows:
     )
 
 
-def _noise_m(robot: Robot, target_m: np.ndarray) -> float:
-    """The RMS over the rows of the tracker's noise (m a coordinate) at the targets."""
+def _row_noise_m(robot: Robot, target_m: np.ndarray) -> np.ndarray:
+    """Each row's tracker noise (m a coordinate) at its target."""
     dist = np.linalg.norm(np.asarray(target_m) - np.asarray(robot.tracker_m), axis=1)
-    sig = float(robot.noise_base_m) + float(robot.noise_per_m) * dist
-    return max(float(np.sqrt(np.mean(sig**2))), 1e-9)
+    return float(robot.noise_base_m) + float(robot.noise_per_m) * dist
+
+
+def _rms(sigma_m: np.ndarray) -> float:
+    return max(float(np.sqrt(np.mean(np.asarray(sigma_m) ** 2))), 1e-9)
 
 
 def candidates(
@@ -187,6 +189,42 @@ def candidates(
     if rot_spread_mrad > 0:
         own = np.asarray(robot.platform.command_rotvec_rad, np.float64)
         rot = sample_orientations(own, samples, rot_spread_mrad, seed=seed)
+    return pool_of(
+        robot,
+        target,
+        rot,
+        payload_kg=payload_kg,
+        frame=frame,
+        fix=fix,
+        priors=priors,
+        chunk_rows=chunk_rows,
+        progress=progress,
+    )
+
+
+def pool_of(
+    robot: Robot,
+    target_m: np.ndarray,
+    rot_rad: np.ndarray | None,
+    *,
+    payload_kg: float,
+    frame: str = "fit",
+    fix: tuple[str, ...] = (),
+    priors: Any = None,
+    chunk_rows: int = CHUNK_ROWS,
+    progress: ProgressFn | None = None,
+) -> Candidates:
+    """The candidates at the poses ``target_m`` (M, 3) and commanded orientations ``rot_rad``
+    (M, 3, or None: the platform's own): their scaled Jacobians at the nominal robot, as
+    :func:`candidates` (whose sampled poses it is given).
+
+    Raises:
+      InputError: a bad frame, fix or prior (as identify's).
+    """
+    if frame not in FRAMES:
+        raise InputError(f"unknown frame {frame!r}; use one of {FRAMES}", param="frame")
+    target = np.asarray(target_m, np.float64).reshape(-1, 3)
+    rot = None if rot_rad is None else np.asarray(rot_rad, np.float64).reshape(-1, 3)
     rows = _rows(robot, target, rot, payload_kg)
     refuse_platform_groups(robot, fix=fix, priors=priors)
     fixed, _ = platform_fixes(robot, parse_fix(fix))
@@ -225,7 +263,8 @@ def candidates(
             progress(min(a + chunk_rows, m), m, {"phase": "jacobians"})
     jac = jac[:m]
     reachable = np.all(np.isfinite(jac.reshape(m, -1)), axis=1)
-    sigma = _noise_m(robot, target)
+    sigma_row = _row_noise_m(robot, target)
+    sigma = _rms(sigma_row)
     jac = np.where(reachable[:, None, None], jac, 0.0) / sigma
     names = tuple(str(layout.names[i]) for i in idx)
     groups = tuple(str(layout.groups[i]) for i in idx)
@@ -246,6 +285,7 @@ def candidates(
         scale=np.asarray(layout.scale[idx], np.float64),
         prior=prior,
         sigma_m=sigma,
+        sigma_row_m=sigma_row,
         gauge=gauge,
         orientation=pose,
     )
@@ -295,12 +335,7 @@ def greedy_pick(
     logdet = [_logdet(a0)]
     for step in range(samples):
         s = eye + g @ np.swapaxes(j, 1, 2)  # (M, k, k): I + J_i C J_i^T
-        if criterion == "d":
-            gain = np.linalg.slogdet(s)[1]
-        else:  # the fall of sum_a w_a C_aa: tr(S^-1 U W U^T), U = J_i C
-            h = (g * weight) @ np.swapaxes(g, 1, 2)
-            gain = np.trace(np.linalg.solve(s, h), axis1=1, axis2=2)
-        gain = np.where(ok, gain, -np.inf)
+        gain = np.where(ok, row_gain(criterion, s, g, np.diag(c), weight), -np.inf)
         i = int(np.argmax(gain))
         chosen.append(i)
         ok[i] = False
@@ -321,11 +356,14 @@ def information(pool: Candidates, index: np.ndarray) -> np.ndarray:
     return np.diag(pool.prior) + jj.T @ jj
 
 
-def standard_errors(pool: Candidates, index: np.ndarray) -> dict[str, Any]:
+def standard_errors(
+    pool: Candidates, index: np.ndarray, cov: np.ndarray | None = None
+) -> dict[str, Any]:
     """The predicted standard errors (mm) of the rows ``index``: the largest coordinate's and
     the RMS over the coordinates of the anchors, attachment points and tool point (the last
     two in the identification's gauge), each anchor's and attachment point's 3D spread
-    ``sqrt(trace)`` (its largest: ``point_max_mm``), with ``log det A``.
+    ``sqrt(trace)`` (its largest: ``point_max_mm``), with ``log det A``; from ``cov`` (P, P;
+    physical units) where given, else ``A^-1``.
 
     Returns:
       ``{"logdet", "rows", "anchor_m": {"max_mm", "rms_mm", "point_max_mm"},
@@ -333,7 +371,8 @@ def standard_errors(pool: Candidates, index: np.ndarray) -> dict[str, Any]:
       frees).
     """
     a = information(pool, index)
-    cov = np.linalg.inv(a) * np.outer(pool.scale, pool.scale)  # physical units
+    if cov is None:
+        cov = np.linalg.inv(a) * np.outer(pool.scale, pool.scale)  # physical units
     var = np.diag(cov).copy()
     if pool.gauge is not None:
         at, proj = pool.gauge
