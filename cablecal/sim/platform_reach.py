@@ -24,15 +24,22 @@ import jax.numpy as jnp
 import numpy as np
 
 from cablecal.programs import value_digest
-from cablecal.rotation import exp_rotvec, log_rotation
+from cablecal.rotation import log_rotation
 from cablecal.sim.platform import commanded_pose, mass_properties
+from cablecal.sim.platform_finish import finish_and_measure
 from cablecal.sim.platform_oracle import equilibrium, platform_statics
 from cablecal.sim.platform_settle import combined_inertia, platform_model, platform_settle
 from cablecal.sim.robot import Randomization, Robot, command_lengths
 from cablecal.sim.statics import payload_key
 from cablecal.sim.worlds import draw_worlds, oracle_worlds, rest_lengths
 
-__all__ = ["reflector_baseline_m", "platform_chunk_fn", "platform_oracle_reach", "posed_reach"]
+__all__ = [
+    "SETTLE_SPEED_RAD_PER_S",
+    "reflector_baseline_m",
+    "platform_chunk_fn",
+    "platform_oracle_reach",
+    "posed_reach",
+]
 
 _CACHE: dict[tuple[Any, ...], Callable[..., Any]] = {}
 
@@ -45,19 +52,29 @@ def reflector_baseline_m(robot: Robot) -> float:
     return float(np.sqrt(np.mean(np.sum((refl - refl.mean(axis=0)) ** 2, axis=1))))
 
 
+SETTLE_SPEED_RAD_PER_S = 1e-4
+"""The chunk settle's angular speed tolerance (rad/s): the float64 finish
+(:mod:`cablecal.sim.platform_finish`) takes the pose to the statics, so the MJX steps need
+only reach the rest's basin, not wait for float32 rounding to stop turning the platform (1e-5
+held `platform4` at 22 MJX steps a world against 10; ``benchmarks/RESULTS.md``)."""
+
+
 def _chunk_program(robot: Robot, randomize_worlds: bool, max_steps: int | None) -> Callable:
-    """The jitted ``f(key, index, command, payload, noise_scale[, rotvec])`` of one chunk of
-    worlds; ``rotvec``: each world's commanded orientation (C, 3) (rad), None (the same
-    program as before it existed): the platform's constant one."""
+    """``f(key, index, command, payload, noise_scale[, rotvec])`` of one chunk of worlds: the
+    float32 MJX settle (one jitted program), then the float64 finish and the tracker (another,
+    run under ``jax.enable_x64``); ``rotvec``: each world's commanded orientation (C, 3)
+    (rad), None (the same program as before it existed): the platform's constant one."""
     model = platform_model(robot)
     nominal = robot if randomize_worlds else robot.replace(randomization=Randomization())
     plat = robot.platform.true()
     f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
-    tool = f32(plat.tool_m)
     baseline = reflector_baseline_m(robot)
     rot_per_m = 1.0 / baseline if baseline > 0 else 0.0  # no reflectors: no orientation noise
+    radius = float(np.asarray(robot.pulley_radius_m))
+    consts = (plat.attachments_m, plat.tool_m, robot.tracker_m, robot.noise_base_m)
+    consts += (robot.noise_per_m, rot_per_m, radius)
 
-    def chunk(key, index, command, payload, noise_scale, rotvec=None):
+    def settle(key, index, command, payload, rotvec=None):
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(index)
         pair = jax.vmap(jax.random.split)(keys)
         world = draw_worlds(nominal, pair[:, 0], payload)
@@ -78,17 +95,22 @@ def _chunk_program(robot: Robot, randomize_worlds: bool, max_steps: int | None) 
             rot0=f32(rot0),
             inertia_kg_m2=f32(inertia),
             max_steps=max_steps,
+            speed_rad_per_s=SETTLE_SPEED_RAD_PER_S,
         )
-        point = out.r_m + jnp.einsum("bij,j->bi", out.rot, tool)
-        dist = jnp.linalg.norm(point - f32(robot.tracker_m), axis=-1)
-        sigma = f32(robot.noise_base_m) + f32(robot.noise_per_m) * dist
         z = jax.vmap(lambda k: jax.random.normal(k, (6,)))(pair[:, 1])
-        measured = point + (noise_scale * sigma)[:, None] * z[:, :3]
-        w_noise = (noise_scale * sigma * rot_per_m)[:, None] * z[:, 3:]
-        rot = jnp.einsum("bij,bjk->bik", exp_rotvec(w_noise), out.rot)
-        return measured, log_rotation(rot), out.settled, out.steps
+        statics = (world.anchors_m, rest, world.ea_n, f32(mass), f32(com))
+        return statics, (out.r_m, out.rot, out.stiffness), z, out.settled, out.steps
 
-    return jax.jit(chunk)
+    settle_jit = jax.jit(settle)
+
+    def chunk(key, index, command, payload, noise_scale, rotvec=None):
+        posed = () if rotvec is None else (rotvec,)
+        statics, pose, z, settled, steps = settle_jit(key, index, command, payload, *posed)
+        measured, w = finish_and_measure(statics, pose, z, noise_scale, consts, pulley=radius > 0)
+        return measured, w, settled, steps
+
+    chunk.settle = settle_jit  # the MJX part alone (tests and benchmarks)
+    return chunk
 
 
 def _lengths(robot: Robot, command: jax.Array, rotvec: jax.Array | None) -> jax.Array:
@@ -119,7 +141,10 @@ def platform_chunk_fn(
 
     Returns:
       ``f(key, index (C,), command (C, 3) float32, payload float32)`` -> ``(measured tool point
-      (C, 3) m, measured orientation (C, 3) rotation vector rad, settled (C,), steps (C,))``.
+      (C, 3) m, measured orientation (C, 3) rotation vector rad, settled (C,), steps (C,))``;
+      its ``settle`` attribute is the jitted MJX part alone, ``settle(key, index, command,
+      payload[, rotvec])`` -> ``(statics, (r, rot, stiffness), tracker draws, settled, steps)``
+      (float32; :func:`cablecal.sim.platform_finish.finish_and_measure` finishes them).
     """
     if robot.platform is None:
         raise ValueError("platform_chunk_fn needs a robot with a [platform]")
@@ -129,10 +154,13 @@ def platform_chunk_fn(
         program = _CACHE[cache_key] = _chunk_program(robot, randomize_worlds, max_steps)
     scale = np.float32(1.0 if noise else 0.0)
     if posed:
-        return lambda key, index, command, payload, rotvec: program(
+        fn = lambda key, index, command, payload, rotvec: program(  # noqa: E731
             key, index, command, payload, scale, rotvec
         )
-    return lambda key, index, command, payload: program(key, index, command, payload, scale)
+    else:
+        fn = lambda key, index, command, payload: program(key, index, command, payload, scale)  # noqa: E731
+    fn.settle = program.settle  # the MJX part alone: (statics, pose, z, settled, steps)
+    return fn
 
 
 def platform_oracle_reach(

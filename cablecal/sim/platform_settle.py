@@ -59,13 +59,16 @@ class PlatformRest:
     """Where each platform world came to rest (leading axis B).
 
     Attributes: ``r_m`` (B, 3) platform origin (m), ``rot`` (B, 3, 3) orientation, ``settled``
-    (B,) both speeds below their tolerances within the budget, ``steps`` (B,) int32 steps run.
+    (B,) both speeds below their tolerances within the budget, ``steps`` (B,) int32 steps run;
+    ``stiffness`` (B, 6, 6) the stiffness ``-dQ/dq`` at the predictor's pose
+    (:func:`platform_settle`; the float64 finish's chord, :mod:`cablecal.sim.platform_finish`).
     """
 
     r_m: jax.Array
     rot: jax.Array
     settled: jax.Array
     steps: jax.Array
+    stiffness: jax.Array | None = None
 
 
 def _vec(v: Any) -> str:  # MJCF numbers
@@ -232,8 +235,9 @@ def platform_worlds(
         gravity is uniform), so float32 ``qpos`` holds millimetres, not metres.
 
     Returns:
-      ``(batched_model, in_axes, qpos0 (B, 7), origin (B, 3))``: the world origin in the
-      robot frame is ``origin``; the platform origin is ``origin + qpos[:3]``.
+      ``(batched_model, in_axes, qpos0 (B, 7), origin (B, 3), stiffness (B, 6, 6))``: the world
+      origin in the robot frame is ``origin``; the platform origin is ``origin + qpos[:3]``;
+      ``stiffness`` is ``-dQ/dq`` at the predicted pose (what sets the damping).
     """
     f32 = jnp.float32
     anchors, rest = jnp.asarray(anchors_m, f32), jnp.asarray(rest_m, f32)
@@ -286,7 +290,7 @@ def platform_worlds(
     in_axes = jax.tree_util.tree_map(lambda _: None, mjx_model)
     in_axes = in_axes.tree_replace(dict.fromkeys(fields, 0))
     qpos0 = jnp.concatenate([r - origin, matrix_to_quaternion(rot, order="wxyz")], axis=-1)
-    return mjx_model.tree_replace(fields), in_axes, qpos0, origin
+    return mjx_model.tree_replace(fields), in_axes, qpos0, origin, k
 
 
 def settle_platform(
@@ -367,7 +371,7 @@ def platform_settle(
     :func:`settle_platform` (jit it; arguments as there, ``robot`` gives the pulley radius,
     ``dt_s``, ``check_every``, ``settle_speed_m_per_s`` and the default ``max_steps``)."""
     s = robot.sim
-    model_b, in_axes, qpos0, origin = platform_worlds(
+    model_b, in_axes, qpos0, origin, k = platform_worlds(
         mjx_model,
         anchors_m,
         rest_m,
@@ -384,6 +388,7 @@ def platform_settle(
     )
     budget = s.max_steps if max_steps is None else max_steps
     kw = {"dt_s": s.dt_s, "check_every": s.check_every, "speed_m_per_s": s.settle_speed_m_per_s}
-    return settle_platform(
+    rest = settle_platform(
         model_b, in_axes, qpos0, origin, max_steps=budget, speed_rad_per_s=speed_rad_per_s, **kw
     )
+    return rest.replace(stiffness=k)
