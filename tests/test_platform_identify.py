@@ -19,6 +19,8 @@ from cablecal.sim.platform import commanded_pose, mass_properties
 from cablecal.sim.platform_oracle import equilibrium, platform_statics
 from cablecal.sim.robot import command_lengths
 
+from .platform_pose import scaled_pose
+
 N = 32
 
 
@@ -106,11 +108,23 @@ def test_derivatives_match_finite_differences():
 
 
 def test_commands_for_inverts_the_platform_forward_map():
+    """The command inversion of the identify physics returns the commands of the rows its
+    forward map reached: 12 rows at the platform's own orientation, through the forward map's
+    posed program of test_rot_spread (the same compiled program; at the own orientation it is
+    the map of unposed rows, to float64 rounding)."""
+    from cablecal.identify.orientation import orientation_scale_m
+
     robot = load_robot("cogiro")
     physics = Physics.of_config(robot)  # the true platform's offsets
-    t = _targets(robot, 8, 2)
+    n = 12
+    t = _targets(robot, n, 2)
+    own = np.repeat(np.asarray(robot.platform.command_rotvec_rad, np.float64)[None], n, axis=0)
     with jax.enable_x64(True):
-        tool, _ = _forward(robot, physics.deviations, t, 17.0)
+        r64, tj, wj = _f64(robot), jnp.asarray(t), jnp.asarray(own)
+        dev = {k: jnp.asarray(v, jnp.float64) for k, v in physics.deviations.items()}
+        args = (tj, command_lengths(r64, tj, rotvec_rad=wj), jnp.full(n, 17.0), wj)
+        scale = jnp.asarray(orientation_scale_m(robot))
+        tool = np.asarray(scaled_pose(nominal_of(r64), dev, *args, scale)).reshape(n, 6)[:, :3]
     assert np.linalg.norm(tool - t, axis=1).mean() > 1e-3  # the robot misses its targets
     cmd = commands_for(physics, tool, np.full(len(t), 17.0))
     assert np.abs(cmd - t).max() < 1e-9  # the command that reached them

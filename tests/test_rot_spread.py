@@ -17,6 +17,8 @@ from cablecal.sim.config import load_robot
 from cablecal.sim.robot import command_lengths
 from cablecal.sim.sampling import sample_orientations
 
+from .platform_pose import scaled_pose
+
 
 def _targets(robot, n, seed):
     rng = np.random.default_rng(seed)
@@ -120,14 +122,6 @@ def test_simulate_writes_the_orientations_and_rests_at_them(tmp_path):
     assert np.abs(ds.measured_m - want_tool).max() < 1e-3
 
 
-@jax.jit
-def _scaled_pose(nom, dev, t, lengths, m, rot, scale):
-    from cablecal.models.platform_physics import reached_pose
-
-    tool, w = reached_pose(nom, dev, t, lengths, m, rotvec_rad=rot)
-    return jnp.concatenate([tool, scale * w], axis=1).reshape(-1)
-
-
 def _common_shift_jacobian(robot, rot, cable, h=1e-4):
     """(6n, 3) the derivative (central differences, float64) of the rows' tool points and
     orientations (scaled to metres by the reflectors' baseline) in a shift of cable
@@ -150,7 +144,7 @@ def _common_shift_jacobian(robot, rot, cable, h=1e-4):
             dev = dict(dev0)
             dev["anchor_m"] = dev0["anchor_m"].at[cable].add(v)
             dev["attachment_m"] = dev0["attachment_m"].at[cable].add(v)
-            return np.asarray(_scaled_pose(nominal_of(r64), dev, *args, scale))
+            return np.asarray(scaled_pose(nominal_of(r64), dev, *args, scale))
 
         cols = [(pose(h * e) - pose(-h * e)) / (2 * h) for e in np.eye(3)]
     return np.stack(cols, axis=1)
