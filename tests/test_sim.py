@@ -133,9 +133,50 @@ def test_randomize_draws_per_world_fields(family_worlds):
     assert np.asarray(steps).max() > fam.sim.check_every  # some worlds are stragglers
 
 
-def test_settle_in_rounds_equals_the_all_worlds_first_phase(family_worlds):
+def _spring_stepper(mjx, robot):
+    """``sag.stepper``'s stand-in: a damped spring per world instead of the MJX step (the
+    settle's scheduling, not its physics). Its stiffness and rest point read the world's
+    payload mass, cable stiffnesses and anchors, so a world run with another world's fields
+    rests elsewhere, after other steps; the worlds settle after 70-140 steps."""
+    import jax.numpy as jnp
+
+    def step(model, data):
+        w = model.body_mass[1] + 1e-4 * jnp.sum(model.tendon_stiffness) + jnp.sum(model.site_pos)
+        k = 40.0 + 40.0 * (1.0 + jnp.sin(3.0 * w))
+        rest = 1e-3 * (1.0 + 0.5 * jnp.cos(w + jnp.arange(data.qpos.shape[0])))
+        qvel = data.qvel + 0.01 * (-k * (data.qpos - rest) - 12.0 * data.qvel)
+        return data.replace(qpos=data.qpos + 0.01 * qvel, qvel=qvel)
+
+    return step
+
+
+def test_settle_in_rounds_equals_the_all_worlds_first_phase(family_worlds, monkeypatch):
     """The CPU's single-copy settle (first check and stragglers in rounds of one world here)
-    runs every world exactly as the all-worlds first phase with a 4-world straggler batch."""
+    runs every world exactly as the all-worlds first phase with a 4-world straggler batch: the
+    rounds checked on the family's 8 worlds with a damped spring as the step (two programs of
+    a few seconds; with the MJX step, 19 s of compile on 2 cores, in make test-slow below)."""
+    import jax
+
+    from cablecal.sim import sag
+    from cablecal.sim import settle as sim
+
+    fam, model_b, in_axes, _ = family_worlds
+    monkeypatch.setattr(sag, "stepper", _spring_stepper)
+    x, ok, steps = jax.jit(lambda m: sim.settle(m, in_axes, fam))(model_b)
+    x2, ok2, steps2 = jax.jit(
+        lambda m: sim.settle(m, in_axes, fam, tail_fraction=0.5, first_in_rounds=False)
+    )(model_b)
+    steps = np.asarray(steps)
+    assert np.asarray(ok).all() and len(set(steps.tolist())) > 2  # stragglers in rounds
+    np.testing.assert_array_equal(np.asarray(steps2), steps)
+    np.testing.assert_array_equal(np.asarray(ok2), np.asarray(ok))
+    np.testing.assert_allclose(np.asarray(x2), np.asarray(x), atol=1e-6)
+
+
+@pytest.mark.slow  # the all-worlds program of the MJX step: 19 s of compile on 2 cores
+def test_settle_in_rounds_equals_the_all_worlds_first_phase_on_mjx(family_worlds):
+    """The same on the MJX step: the CPU's single-copy settle runs every world exactly as the
+    all-worlds first phase with a 4-world straggler batch."""
     import jax
 
     from cablecal.sim import settle as sim
