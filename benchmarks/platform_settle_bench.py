@@ -41,10 +41,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cablecal.rotation import log_rotation
 from cablecal.sim import platform_predict, platform_reach, statics
 from cablecal.sim import settle as sim
 from cablecal.sim.config import load_robot
-from cablecal.sim.platform_reach import platform_chunk_fn, platform_oracle_reach
+from cablecal.sim.platform_reach import (
+    SETTLE_SPEED_RAD_PER_S,
+    platform_chunk_fn,
+    platform_oracle_reach,
+)
 from cablecal.sim.sampling import sample_targets
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -142,6 +147,11 @@ def bench(robot, batch: int, repeats: int, check: int, seed: int = 0, prep: bool
         jax.block_until_ready(fn(*args))
         compile_s = time.perf_counter() - t0
         run_s, (measured, rot, ok, steps) = _best(lambda: fn(*args), repeats)
+        settle_s, (_, pose, *_rest) = _best(lambda: fn.settle(*args), repeats)
+        plat = robot.platform.true()
+        mjx_tool = np.asarray(pose[0]) + np.einsum("bij,j->bi", pose[1], plat.tool_m)
+        with jax.enable_x64(True):
+            mjx_rot = np.asarray(log_rotation(np.asarray(pose[1], np.float64)))
         if prep:
             fn0 = platform_chunk_fn(robot, noise=False, randomize_worlds=True, max_steps=0)
             jax.block_until_ready(fn0(*args))
@@ -164,6 +174,8 @@ def bench(robot, batch: int, repeats: int, check: int, seed: int = 0, prep: bool
         "mean_steps": float(steps.mean()),
         "max_steps": int(steps.max()),
     }
+    if robot.platform is not None:
+        row["settle_s"], row["settle_cpu_s"] = settle_s, _CPU_S[1]
     if robot.platform is not None and prep:
         row["prep_s"], row["prep_cpu_s"] = prep_s, _CPU_S[-1]
     if rot is not None and check > 0:
@@ -171,6 +183,7 @@ def bench(robot, batch: int, repeats: int, check: int, seed: int = 0, prep: bool
         row["vs_oracle"] = _gaps(
             robot, cmd[:n], np.asarray(measured)[:n], np.asarray(rot)[:n], ok[:n], seed
         )
+        row["mjx_vs_oracle"] = _gaps(robot, cmd[:n], mjx_tool[:n], mjx_rot[:n], ok[:n], seed)
     return row
 
 
@@ -293,7 +306,7 @@ def main() -> None:
     print(
         f"{'robot':>10} {'plan':>14} {'batch':>8} {'settled/s':>12} {'compile s':>9} {'run s':>8} "
         f"{'cpu s':>7} {'steps mean/max':>15} {'settled':>15} {'max um':>8} {'max urad':>9} "
-        f"{'prep s':>7}",
+        f"{'prep s':>7} {'mjx s':>8} {'mjx um':>7} {'mjx urad':>8}",
         flush=True,
     )
     meta = {
@@ -331,15 +344,19 @@ def main() -> None:
             for b in batches:
                 r = bench(robot, b, a.repeats, check, prep=a.prep)
                 r["robot"], r["plan"] = name, label
-                r["speed_rad_per_s"] = 1e-5 if speed is None else speed
+                r["speed_rad_per_s"] = SETTLE_SPEED_RAD_PER_S if speed is None else speed
                 rows.append(r)
                 acc, prep_s = r.get("vs_oracle", {}), r.get("prep_s", float("nan"))
+                mjx = r.get("mjx_vs_oracle", {})
                 print(
                     f"{name:>10} {label:>14} {b:>8} {r['settled_per_s'] / 1e6:10.3f} M "
                     f"{r['compile_s']:9.1f} {r['run_s']:8.3f} {r['run_cpu_s']:7.2f} "
                     f"{r['mean_steps']:8.1f} / {r['max_steps']:<5} "
                     f"{r['settled']:>7}/{b:<7} {acc.get('max_um', float('nan')):8.2f} "
-                    f"{acc.get('max_urad', float('nan')):9.2f} {prep_s:7.3f}",
+                    f"{acc.get('max_urad', float('nan')):9.2f} {prep_s:7.3f} "
+                    f"{r.get('settle_s', float('nan')):8.3f} "
+                    f"{mjx.get('max_um', float('nan')):7.2f} "
+                    f"{mjx.get('max_urad', float('nan')):8.2f}",
                     flush=True,
                 )
                 out.write_text(json.dumps({"meta": meta, "results": rows}, indent=2) + "\n")
