@@ -7,7 +7,9 @@ The platform counterpart of the point mass's compiled settle in :mod:`cablecal.s
 the true platform: nominal + ``attachment_offset_m``, ``com_offset_m``, ``tool_offset_m``)
 holding the lengths the controller commands (:func:`cablecal.sim.robot.command_lengths`: the
 platform IK, or the point-mass lengths where ``controller_attachments`` is off). It settles from
-the commanded pose (:func:`cablecal.sim.platform_settle.platform_settle`); the tracker reads the
+the commanded pose (:func:`cablecal.sim.platform_settle.platform_settle`, then the float64
+finish of :mod:`cablecal.sim.platform_finish`: two Newton steps of the exact statics, which take
+the float32 settle's last um and urad); the tracker reads the
 true tool point ``r + R t`` with the point mass's noise (``noise_base_m + noise_per_m *
 distance``) and, where the platform has >= 3 reflectors, the orientation with the noise a rigid
 fit of those reflectors has: ``sigma / baseline`` per axis (rad), ``baseline`` the reflectors' RMS
