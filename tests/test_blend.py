@@ -92,9 +92,11 @@ def test_few_rows_blend_by_cv_and_evaluate_reads_it(runner, tmp_path):
 def test_large_and_warm_fits_do_not_blend(runner, tmp_path):
     from cablecal.learn.fit import train_model
 
-    big = _rows(BLEND_MAX_ROWS + 40, 5)
-    hidden = {"hidden": (8, 8), "epochs": 40, "ensemble": 1}
-    assert train_model(big, **hidden).meta["kernel_blend"] is None
+    # 60 rows, 8-8, the default 5 networks: test_curve's source fit, whose compiled programs
+    # (5 folds of 64 bucketed rows, the networks in groups of 3) serve this one
+    big = _rows(60, 5)
+    assert len(big) > BLEND_MAX_ROWS
+    assert train_model(big, hidden=(8, 8), epochs=40, l2=0.01).meta["kernel_blend"] is None
     src = tmp_path / "src"
     data = write_dataset(tmp_path / "d.csv", _rows(30, 3), make_meta())
     res = runner.invoke(app, ["fit", str(data), "--out", str(src), "--hidden", "8,8"])
