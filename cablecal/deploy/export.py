@@ -51,11 +51,10 @@ from cablecal.deploy.gridcheck import (
 from cablecal.deploy.payloadplan import payload_plan
 from cablecal.deploy.posecmd import (
     check_command_robot,
-    model_pose_commands,
     posed_lengths,
-    solves_on_model,
     table_at_orientation,
-    table_orientation,
+    table_commands,
+    table_payload_kg,
 )
 from cablecal.deploy.table import TABLE_FORMATS, Table, grid_targets, write_table
 from cablecal.errors import InputError
@@ -125,25 +124,16 @@ def build_table(
       The table.
     """
     lo, hi = np.asarray(lo_m, float), np.asarray(hi_m, float)
-    targets = grid_targets(lo, hi, shape)
+    targets, kg = grid_targets(lo, hi, shape), None
     if payloads_kg is None:
-        command = np.asarray(comp.command_m(targets), dtype=np.float64)
         extra = extrapolated(comp.meta, targets)
     else:
         payloads_kg = np.asarray(payloads_kg, float)
         kg = np.repeat(payloads_kg, len(targets))
         targets = np.tile(targets, (len(payloads_kg), 1))
-        command = np.asarray(comp.command_m(targets, kg), dtype=np.float64)
         far = [extrapolation_kg(trained_payloads(comp.meta) or [], v) > 0 for v in kg]
         extra = extrapolated(comp.meta, targets) | np.asarray(far)
-    rot = None
-    if solves_on_model(comp, robot):  # a model of the commanded orientation: on itself
-        rot, command = model_pose_commands(comp, targets, robot.platform.command_rotvec_rad)
-    elif getattr(comp, "has_orientation", False):  # the orientation correction to command
-        at = () if payloads_kg is None else (kg,)
-        rot = np.asarray(comp.rotation_error_rad(targets, *at), dtype=np.float64)
-        kg_at = at[0] if at else _kg(comp)
-        rot, command = table_orientation(robot, command, rot, kg_at, physics=physics)
+    command, rot = table_commands(comp, robot, targets, kg, physics)
     cables = posed_lengths(robot, command, rot)
     regions, boundary = regions_of(comp), None
     meta = dict(meta or {})
@@ -153,12 +143,6 @@ def build_table(
         meta["regions"] = regions.to_dict()
     shape = tuple(shape)
     return Table(lo, hi, shape, targets, command, cables, extra, meta, payloads_kg, boundary, rot)
-
-
-def _kg(comp: Any) -> float | None:
-    """The payload a 3-D table is built at: the given one, else the model's."""
-    kg = getattr(comp, "payload_kg", None)
-    return kg if kg is not None else comp.meta.get("payload_kg")
 
 
 def _check_args(fmt: str, tolerance_mm: float, grid: tuple[int, int, int] | None) -> None:
@@ -218,8 +202,16 @@ def _refine(comp, robot, box, meta, kg, how: _Refinement, progress, physics=None
         table = build_table(
             comp, robot, lo, hi, shape, {**meta, "shape": list(shape)}, kg, physics=physics
         )
+        ref = None  # the model's command; with orientation columns the table's command solve
+        if table.rotation_rad is not None:
+            ref = lambda p, m: table_commands(comp, robot, p, m, physics)[0]  # noqa: E731
         check = interpolation_error(
-            comp, table, points=how.check_points, seed=how.seed, tolerance_mm=tolerance_mm
+            comp,
+            table,
+            points=how.check_points,
+            seed=how.seed,
+            tolerance_mm=tolerance_mm,
+            command_fn=ref,
         )
         if check["max_mm"] <= tolerance_mm or grid is not None:
             return shape, table, check
@@ -365,7 +357,7 @@ def export_table(
                 f"({regions.equation()}): interpolation there blends two regions' corrections "
                 "(their corners are flagged in the JSON table's region_boundary)"
             )
-    rot = rotation_check(comp, table, how, kg, robot, _kg(comp), physics=physics)
+    rot = rotation_check(comp, table, how, kg, robot, table_payload_kg(comp), physics=physics)
     if rot:
         table.meta.update(rot)
     path = write_table(table, out, fmt)

@@ -36,7 +36,13 @@ def regions_of(comp: Any) -> Regions | None:
 
 
 def interpolation_error(
-    comp: Any, table: Table, *, points: int = 2000, seed: int = 0, tolerance_mm: float = 0.1
+    comp: Any,
+    table: Table,
+    *,
+    points: int = 2000,
+    seed: int = 0,
+    tolerance_mm: float = 0.1,
+    command_fn: Any = None,
 ) -> dict[str, Any]:
     """|interpolated table - model command| at random off-grid points of the table's box
     (and, 4-D, at random payloads between the first and last grid payloads); points inside a
@@ -49,6 +55,9 @@ def interpolation_error(
       points: number of random check points.
       seed: their seed.
       tolerance_mm: for the fraction of points above it.
+      command_fn: ``command_fn(points_m, payloads_kg or None)``, the command the table holds
+        at points (a platform's, its orientation command solved with it), or None: the
+        model's ``command_m``.
 
     Returns:
       ``mean_mm``, ``p99_mm``, ``max_mm``, ``above_tolerance`` (fraction) and ``worst_m``
@@ -62,11 +71,14 @@ def interpolation_error(
         skip = in_straddling_cell(regions, table.lo_m, table.hi_m, table.shape, p)
         if skip.all():
             skip[:] = False
-    if table.payloads_kg is None:
-        interp, model = interpolate(table, p), comp.command_m(p)
-    else:
+    kg = None
+    if table.payloads_kg is not None:
         kg = rng.uniform(table.payloads_kg[0], table.payloads_kg[-1], size=points)
-        interp, model = interpolate(table, p, kg), comp.command_m(p, kg)
+    interp = interpolate(table, p, kg)
+    if command_fn is not None:
+        model = command_fn(p, kg)
+    else:
+        model = comp.command_m(p) if kg is None else comp.command_m(p, kg)
     err = np.linalg.norm(interp - np.asarray(model), axis=1) * 1e3
     keep = np.flatnonzero(~skip)
     worst = keep[int(np.argmax(err[keep]))]

@@ -60,6 +60,8 @@ __all__ = [
     "at_orientation",
     "model_pose_commands",
     "solves_on_model",
+    "table_commands",
+    "table_payload_kg",
     "table_at_orientation",
 ]
 
@@ -373,3 +375,26 @@ def table_at_orientation(
     if physics is not None:
         physics = dataclasses.replace(physics, robot=at_orientation(physics.robot, at_rad))
     return comp, robot, physics, {TABLE_ORIENTATION_KEY: [float(v) for v in at_rad]}
+
+
+def table_commands(comp: Any, robot: Robot, targets: np.ndarray, kg=None, physics=None):
+    """``(command (N, 3) m, orientation command (N, 3) rad or None)`` of a table at ``targets``
+    (payloads ``kg`` (N,) of a 4-D table, or None): ``t + e(t)``, or with orientation outputs
+    both solved together (:func:`table_orientation`, :func:`model_pose_commands`)."""
+    at = () if kg is None else (kg,)
+    command = np.asarray(comp.command_m(targets, *at), dtype=np.float64)
+    if solves_on_model(comp, robot):  # a model of the commanded orientation: on itself
+        rot, command = model_pose_commands(comp, targets, robot.platform.command_rotvec_rad)
+        return command, rot
+    if getattr(comp, "has_orientation", False):  # the orientation correction to command
+        rot = np.asarray(comp.rotation_error_rad(targets, *at), dtype=np.float64)
+        kg_at = kg if at else table_payload_kg(comp)
+        rot, command = table_orientation(robot, command, rot, kg_at, physics=physics)
+        return command, rot
+    return command, None
+
+
+def table_payload_kg(comp: Any) -> float | None:
+    """The payload a 3-D table is built at: the given one, else the model's."""
+    kg = getattr(comp, "payload_kg", None)
+    return kg if kg is not None else comp.meta.get("payload_kg")
