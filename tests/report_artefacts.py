@@ -1,9 +1,9 @@
 """Small real artefacts for the report tests: datasets, models, tables and results.
 
 The 60 rows of ``datasets/example_17kg.csv`` (a simulated 17 kg set with its sidecar) are split
-into 40 calibration and 20 test rows; two small models are fitted on the calibration rows (few
-iterations, a 2-member ensemble; the second, only where a test needs it, with another seed, so
-its table differs); then the CLI's own ``evaluate --json`` and ``export --json`` are run, as a
+into 40 calibration and 20 test rows; two small models are fitted on 20 of the calibration rows
+(few iterations; the second, only where a test needs it, with another seed, so its table
+differs); then the CLI's own ``evaluate --json`` and ``export --json`` are run, as a
 user would before ``cablecal report``. Everything is built once per test process.
 """
 
@@ -22,7 +22,9 @@ from cablecal.metrics import error_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "datasets" / "example_17kg.csv"
-FIT = ["--epochs", "30", "--ensemble", "2", "--folds", "3"]
+# 20 of the calibration rows, 16-16, the default 10 folds and 5 networks for 20 rows: the
+# programs of test_train's 20-row fits (also test_regions' and test_stations'), not their own
+FIT = ["--hidden", "16,16", "--epochs", "30", "--samples", "20"]
 GRID = ["--grid", "5,4,3"]
 
 
