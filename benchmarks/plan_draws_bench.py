@@ -5,12 +5,14 @@ set is simulated with ``--seeds`` (``simulate --seed S``; a targets file's poses
 for every seed, so the seed draws the tracker's noise only, the config having no
 ``[randomize]``; uniform rows are another draw of poses too), identified (``identify --frame
 none --folds 0``) and compared with the truth: each anchor's Euclidean error, the largest, and
-the errors against the rows' predicted covariance (:func:`cablecal.identify.design.covariance`
-at the nominal robot, both noise models: ``rms``, one noise level for every row, and
-``per-row``, each row's own ``noise_base_m + noise_per_m * distance`` under identify's one
-level): the anchors' Mahalanobis ``e^T C^-1 e`` over their 3 x n coordinates (its mean is 3n
-where the covariance is right) and the predicted median / 90th percentile of the largest
-anchor error and share of draws within 0.5 mm.
+the errors against the rows' predicted covariance at the nominal robot
+(:func:`cablecal.identify.covariance.covariance`, :data:`MODELS`: ``rms``, one noise level for
+every row, the information's inverse; ``per_row``, each row's own ``noise_base_m + noise_per_m
+* distance`` under identify's one level, least squares; ``per_row_huber``, the same with
+identify's Huber clip at its fitted level, the plan's ``expected``): the anchors' Mahalanobis
+``e^T C^-1 e`` over their 3 x n coordinates (its mean is 3n where the covariance is right), the
+predicted median / 90th percentile of the largest anchor error and share of draws within 0.5
+mm, and the rows of the same kind for 90 % odds (:func:`rows_for`).
 
 Pose sets: ``uniform`` (``simulate --samples N --rot-spread-mrad R``) and ``plan:NAME=CSV`` (a
 targets file, ``simulate --targets CSV``); ``--fix GROUPS``: identify (and the prediction) with
