@@ -41,10 +41,11 @@ def _ok(args) -> str:
 
 @pytest.fixture(scope="module")
 def aware_model(tmp_path_factory):
-    """A small payload-aware model of 5 and 17 kg, and a 33 kg file to warm-start on."""
+    """A small payload-aware model of 5, 11, 17 and 33 kg, 60 rows each (the payloads, rows and
+    options of test_payload's model: its compiled programs), and a 40 kg file to warm-start on."""
     d = tmp_path_factory.mktemp("nearest")
-    files = [_write(d / f"p{kg}.csv", kg, i) for i, kg in enumerate((5, 17, 33))]
-    _ok(["fit", files[0], files[1], "--out", str(d / "m"), "--l2", "0.01", *FAST])
+    files = [_write(d / f"p{kg}.csv", kg, i) for i, kg in enumerate((5, 11, 17, 33, 40))]
+    _ok(["fit", *files[:4], "--out", str(d / "m"), "--l2", "0.01", *FAST])
     return d
 
 
@@ -75,16 +76,16 @@ def test_single_payload_refuses_a_payload_free_model(aware_model):
 
 def test_warm_start_from_an_aware_source_scores_the_nearest_payload(aware_model):
     d = aware_model
-    args = ["fit", str(d / "p33.csv"), "--out", str(d / "w"), "--init", str(d / "m")]
+    args = ["fit", str(d / "p40.csv"), "--out", str(d / "w"), "--init", str(d / "m")]
     doc = json.loads(_ok([*args, "--samples", "20", "--seed", "0", "--json"]))
     scores = doc["cv"]["candidates_mm"]
-    near = [k for k in scores if k.startswith("at 17kg:")]
+    near = [k for k in scores if k.startswith("at 33kg:")]
     aware = [k for k in scores if ":" not in k]
     assert near and aware  # both readings of the source were scored on the same folds
     best = min(scores.values())
     assert doc["cv"]["best_mm"] == pytest.approx(best)
     meta = json.loads((d / "w" / "model.json").read_text())
-    if doc["cv"]["chosen"].startswith("at 17kg:"):
-        assert meta["payload_aware"] is False and meta["source_read_at_payload_kg"] == 17.0
+    if doc["cv"]["chosen"].startswith("at 33kg:"):
+        assert meta["payload_aware"] is False and meta["source_read_at_payload_kg"] == 33.0
     else:
         assert meta["payload_aware"] is True
