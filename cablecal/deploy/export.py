@@ -145,13 +145,16 @@ def build_table(
     return Table(lo, hi, shape, targets, command, cables, extra, meta, payloads_kg, boundary, rot)
 
 
-def _check_args(fmt: str, tolerance_mm: float, grid: tuple[int, int, int] | None) -> None:
+def _check_args(fmt: str, tolerance_mm: float, grid, interpolation: str, command_robot: str):
+    """Refuse a bad format, tolerance, grid, interpolation or command robot (one line each)."""
     if fmt not in TABLE_FORMATS:
         raise InputError(f"unknown table format {fmt!r} ({', '.join(TABLE_FORMATS)})", param="fmt")
     if tolerance_mm <= 0:
         raise InputError(f"must be > 0 mm, got {tolerance_mm}", param="tolerance_mm")
     if grid is not None and (len(grid) != 3 or any(int(n) < 2 for n in grid)):
         raise InputError(f"needs at least 2 points on every axis, got {list(grid)}", param="grid")
+    check_interpolation(interpolation)
+    check_command_robot(command_robot)
 
 
 def _box(robot: Robot, lo_m: list[float] | None, hi_m: list[float] | None):
@@ -301,9 +304,7 @@ def export_table(
       InputError: bad grid/box/payloads/interpolation, or (``strict``) a table that misses
         the tolerance (with a suggested grid); nothing is written then.
     """
-    _check_args(fmt, tolerance_mm, grid)
-    check_interpolation(interpolation)
-    check_command_robot(command_robot)
+    _check_args(fmt, tolerance_mm, grid, interpolation, command_robot)
     model = load_compensator(model_dir)
     check_table_format(model, table_format, model_dir)
     comp, kg, preport, warnings = payload_plan(model, payload_kg, payloads_kg)
@@ -338,9 +339,8 @@ def export_table(
         if strict:
             raise InputError(f"{model_dir}: {msg}")
         warnings.append("TOLERANCE NOT MET: " + msg)
-    table.meta.update(
-        interp_mean_mm=check["mean_mm"], interp_max_mm=check["max_mm"], tolerance_mm=tolerance_mm
-    )
+    check_meta = {"interp_mean_mm": check["mean_mm"], "interp_max_mm": check["max_mm"]}
+    table.meta.update(check_meta, tolerance_mm=tolerance_mm)
     n_extra = int(table.extrapolated.sum())
     if n_extra:
         warnings.append(
@@ -358,8 +358,7 @@ def export_table(
                 "(their corners are flagged in the JSON table's region_boundary)"
             )
     rot = rotation_check(comp, table, how, kg, robot, table_payload_kg(comp), physics=physics)
-    if rot:
-        table.meta.update(rot)
+    table.meta.update(rot)  # empty without orientation columns
     path = write_table(table, out, fmt)
     return {
         **preport,

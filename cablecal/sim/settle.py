@@ -24,10 +24,9 @@ On the CPU the settle factorises the 3x3 mass matrix with MJX's sparse (pure-JAX
 instead of LAPACK (:func:`settle_model`): jaxlib 0.10 splits a batched LAPACK call of more than
 22,223 3x3 matrices into tasks on XLA:CPU's pool and blocks the calling pool thread, and the two
 concurrent Cholesky chains of every ``mjx.step`` deadlock a 2-core machine from 32,768 worlds a
-chunk. The mass matrix is diagonal, so both paths give the same positions. On one
-device the traced settle program is kept on disk (:mod:`cablecal.programs`); the step budget,
-the tracker noise and the predictor's steps are its arguments, so robots that differ only there
-share it (:func:`batch_fn`).
+chunk. The mass matrix is diagonal, so both paths give the same positions. On one device the
+traced settle program is kept on disk (:mod:`cablecal.programs`); the step budget, the tracker
+noise and the predictor's steps are its arguments: robots that differ only there share it.
 """
 
 from __future__ import annotations
@@ -274,8 +273,7 @@ def batch_fn(
     configuration and chunk size; ``f.lower(*a)`` lowers it, compiled it takes ``(*a, *f.extra)``.
     """
     ndev = len(jax.devices())
-    if robot.randomization == Randomization():  # no spreads: the worlds are the same either way,
-        randomize_worlds = True  # one program (simulate's) serves verify too, not a copy
+    randomize_worlds = randomize_worlds or robot.randomization == Randomization()  # same worlds
     shared = _program_robot(robot)
     cache_key = (shared.config_hash, repr(shared.sim), repr(robot.randomization), chunk)
     cache_key += (randomize_worlds, ndev)
