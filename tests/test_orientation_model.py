@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import shutil
 import subprocess
 
@@ -208,6 +209,16 @@ def test_export_and_verify_close_the_loop_on_the_orientation(cogiro, runner, tmp
     assert v["orientation_commanded"] and v["orientation_reference"] == "commanded"
     for m in ("table", "model"):  # the commanded exp(-w) R_cmd removes most of the error
         assert v[m]["mae_rot_mrad"] < 0.25 * v["uncompensated"]["mae_rot_mrad"]
+    # the report shows export's recorded check of such a table (its commands were solved with
+    # the orientation command, which the report cannot redo without the robot config)
+    page = tmp_path / "r.html"
+    res = runner.invoke(app, ["report", str(d / "m"), "--table", str(out), "--out", str(page)])
+    assert res.exit_code == 0, res.output
+    data = re.search(r'<script type="application/json" id="report-data">(.*?)</script>',
+                     page.read_text(), re.S)  # fmt: skip
+    table = json.loads(data.group(1).replace("<\\/", "</"))["table"]
+    assert "interpolation" not in table and "orientation columns" in table["note"]
+    assert "interp_max_mm" not in table["recorded"] and "within_tolerance" not in table  # CSV
 
 
 def test_the_orientation_prior_travels_in_model_json():

@@ -130,8 +130,17 @@ def table_section(sources: Sources) -> tuple[dict[str, Any] | None, dict[str, st
         return doc, {}
     comp = m.comp if table.payloads_kg is not None else m.comp.at_payload(kg)
     tol = float(meta.get("tolerance_mm", EXPORT_TOLERANCE_MM))
-    check = interpolation_error(comp, table, points=CHECK_POINTS, seed=0, tolerance_mm=tol)
     outside = _table_extrapolated(m, table)
+    if table.rotation_rad is not None:  # its commands were solved with the orientation command
+        doc["note"] = (
+            "orientation columns: not re-checked (its commands were solved with the orientation "
+            "command on the robot it was exported for); export's check where recorded"
+        )
+        if "interp_max_mm" in meta:
+            doc["within_tolerance"] = float(meta["interp_max_mm"]) <= tol
+        doc["extrapolated"], doc["extrapolated_share"] = int(outside.sum()), float(outside.mean())
+        return doc, {"table": _table_figure(table, outside)}
+    check = interpolation_error(comp, table, points=CHECK_POINTS, seed=0, tolerance_mm=tol)
     doc["interpolation"] = {**check, "tolerance_mm": tol, "points": CHECK_POINTS}
     doc["within_tolerance"] = check["max_mm"] <= tol
     doc["extrapolated"] = int(outside.sum())
