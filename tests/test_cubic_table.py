@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
-import subprocess
 
 import numpy as np
 import pytest
@@ -30,6 +29,7 @@ from cablecal.deploy.table import (
 )
 from cablecal.errors import InputError
 
+from .c_consumer import run_c_consumer
 from .conftest import ROOT
 
 LO, HI = np.array([-1.0, -2.0, 0.0]), np.array([2.0, 1.0, 1.5])
@@ -187,29 +187,15 @@ def test_export_check_and_grid_growth_read_the_table_as_it_says():
 @pytest.mark.parametrize("four", [False, True], ids=["3d", "4d"])
 def test_the_c_header_s_cubic_orientation_matches_python(tmp_path, four):
     t = _table(four=four, shape=(6, 5, 3))
-    (tmp_path / "table.h").write_text(table_to_text(t, "c"))
     rng = np.random.default_rng(2)
     pts = rng.uniform(LO - 0.2, HI + 0.2, (20, 3))  # inside and clamped
     kg = rng.uniform(2.0, 33.0, 20)
-    rows = ",\n".join("{" + ", ".join(f"{v:.9f}f" for v in p) + "}" for p in pts)
     call = "cablecal_command(pts[i], c); cablecal_command_cubic(pts[i], c); "  # all four
     call += "cablecal_rotation(pts[i], w); cablecal_rotation_cubic(pts[i], w);"
     if four:
         call = call.replace("(pts[i], ", "(pts[i], kg[i], ").replace("_cubic(", "4_cubic(")
         call = call.replace("command(", "command4(").replace("rotation(", "rotation4(")
-    (tmp_path / "main.c").write_text(
-        '#include <stdio.h>\n#include "table.h"\n'
-        f"static const float pts[20][3] = {{{rows}}};\n"
-        f"static const float kg[20] = {{{', '.join(f'{v:.9f}f' for v in kg)}}};\n"
-        "int main(void) { float c[3], w[3]; for (int i = 0; i < 20; ++i) {"
-        f' {call} printf("%.9e %.9e %.9e\\n", w[0], w[1], w[2]); }}'
-        " (void)kg; (void)c; return 0; }\n"
-    )
-    exe = tmp_path / "main"
-    cmd = ["cc", "-std=c99", "-Wall", "-Werror", "-O1", "-o", str(exe), str(tmp_path / "main.c")]
-    subprocess.run(cmd, check=True, capture_output=True)
-    out = subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout
-    c_vals = np.array([[float(v) for v in line.split()] for line in out.splitlines()])
+    c_vals = run_c_consumer(tmp_path, t, pts, kg, call, "w", "%.9e")
     at = (kg.astype(np.float32).astype(float),) if four else ()
     np.testing.assert_allclose(c_vals, interpolate_rotation(t, pts, *at), atol=2e-8)
 

@@ -7,7 +7,6 @@ import dataclasses
 import json
 import re
 import shutil
-import subprocess
 
 import numpy as np
 import pytest
@@ -19,7 +18,6 @@ from cablecal.deploy.table import (
     grid_targets,
     interpolate_rotation,
     read_table,
-    table_to_text,
     write_table,
 )
 from cablecal.errors import InputError
@@ -29,6 +27,8 @@ from cablecal.models.orientation import (
     orientation_errors_rad,
     residual_rad,
 )
+
+from .c_consumer import run_c_consumer
 
 
 def _rot_table(four: bool = False) -> Table:
@@ -117,29 +117,15 @@ def test_a_table_with_orientation_columns_reads_back_as_format_2(tmp_path, fmt):
 @pytest.mark.parametrize("four", [False, True], ids=["3d", "4d"])
 def test_the_c_consumer_reads_the_orientation_columns(tmp_path, four):
     t = _rot_table(four)
-    (tmp_path / "table.h").write_text(table_to_text(t, "c"))
     rng = np.random.default_rng(2)
     pts = rng.uniform([-1.2, -1.2, -0.1], [1.2, 1.2, 1.1], (20, 3))
     kg = rng.uniform(2.0, 24.0, 20)
-    rows = ",\n".join("{" + ", ".join(f"{v:.9f}f" for v in p) + "}" for p in pts)
     call = (  # a controller reads both: the command and the orientation correction
         "cablecal_command4(pts[i], kg[i], c); cablecal_rotation4(pts[i], kg[i], w);"
         if four
         else "cablecal_command(pts[i], c); cablecal_rotation(pts[i], w);"
     )
-    (tmp_path / "main.c").write_text(
-        '#include <stdio.h>\n#include "table.h"\n'
-        f"static const float pts[20][3] = {{{rows}}};\n"
-        f"static const float kg[20] = {{{', '.join(f'{v:.9f}f' for v in kg)}}};\n"
-        "int main(void) { float c[3], w[3]; for (int i = 0; i < 20; ++i) {"
-        f' {call} printf("%.9e %.9e %.9e\\n", w[0], w[1], w[2]); }}'
-        " (void)kg; (void)c; return 0; }\n"
-    )
-    exe = tmp_path / "main"
-    cmd = ["cc", "-std=c99", "-Wall", "-Werror", "-O1", "-o", str(exe), str(tmp_path / "main.c")]
-    subprocess.run(cmd, check=True, capture_output=True)
-    out = subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout
-    c_vals = np.array([[float(v) for v in line.split()] for line in out.splitlines()])
+    c_vals = run_c_consumer(tmp_path, t, pts, kg, call, "w", "%.9e")
     at = (kg.astype(np.float32).astype(float),) if four else ()
     np.testing.assert_allclose(c_vals, interpolate_rotation(t, pts, *at), atol=2e-9)
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
-import subprocess
 
 import numpy as np
 import pytest
@@ -24,6 +23,7 @@ from cablecal.deploy.table import (
 )
 from cablecal.errors import InputError
 
+from .c_consumer import run_c_consumer
 from .conftest import ROOT
 
 
@@ -198,31 +198,14 @@ def test_c_header_compiles_and_matches_python(tmp_path, four, how):
     _, t = _table4(payloads=kgs) if four else _table()
     if how == "cubic":  # the header adds cablecal_command[4]_cubic, the table is read so
         t = dataclasses.replace(t, meta={**t.meta, "interpolation": "cubic"})
-    (tmp_path / "table.h").write_text(table_to_text(t, "c"))
     rng = np.random.default_rng(1)
     pts = rng.uniform([-3.5, -1.5, 0], [3.5, 1.5, 1.2], (50, 3))
     kg = rng.uniform(2.0, 24.0, 50)  # between, on and beyond the grid payloads
     kg[:4] = [4.0, 12.0, 20.0, 10.0]
-    rows = ",\n".join("{" + ", ".join(f"{v:.9f}f" for v in p) + "}" for p in pts)
     call = "cablecal_command4(pts[i], kg[i], c);" if four else "cablecal_command(pts[i], c);"
     if how == "cubic":  # the trilinear function stays beside the cubic one
         call = call.replace("(", "_cubic(") + f" {call.replace('c)', 'lin)')} (void)lin;"
         call = "float lin[3]; " + call
-    (tmp_path / "main.c").write_text(
-        '#include <stdio.h>\n#include "table.h"\n'
-        f"static const float pts[50][3] = {{{rows}}};\n"
-        f"static const float kg[50] = {{{', '.join(f'{v:.9f}f' for v in kg)}}};\n"
-        "int main(void) { float c[3]; for (int i = 0; i < 50; ++i) {"
-        f' {call} printf("%.7f %.7f %.7f\\n", c[0], c[1], c[2]); }}'
-        " (void)kg; return 0; }\n"
-    )
-    exe = tmp_path / "main"
-    subprocess.run(
-        ["cc", "-std=c99", "-Wall", "-Werror", "-O1", "-o", str(exe), str(tmp_path / "main.c")],
-        check=True,
-        capture_output=True,
-    )
-    out = subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout
-    c_vals = np.array([[float(v) for v in line.split()] for line in out.splitlines()])
+    c_vals = run_c_consumer(tmp_path, t, pts, kg, call, "c", "%.7f")
     py_vals = interpolate(t, pts, kg.astype(np.float32).astype(float) if four else None)
     np.testing.assert_allclose(c_vals, py_vals, atol=2e-6)
