@@ -114,7 +114,7 @@ def test_the_finish_ends_at_the_statics_of_its_inputs():
         f64 = [np.asarray(v, np.float64) for v in statics]
         q = jax.vmap(
             lambda a, L, e, m, c, rr, R: generalized_force(
-                rr, np.zeros(3), R, platform_statics(a, L, e, att, c, m, radius), pulley=True
+                rr, np.zeros(3), R, platform_statics(a, L, e, att, c, m, radius), pulley=radius > 0
             )
         )(*f64, r, rot)
         turn = log_rotation(np.asarray(pose[1], np.float64) @ np.swapaxes(np.asarray(rot), 1, 2))

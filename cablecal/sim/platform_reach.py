@@ -9,11 +9,10 @@ holding the lengths the controller commands (:func:`cablecal.sim.robot.command_l
 platform IK, or the point-mass lengths where ``controller_attachments`` is off). It settles from
 the commanded pose (:func:`cablecal.sim.platform_settle.platform_settle`, then the float64
 finish of :mod:`cablecal.sim.platform_finish`: two Newton steps of the exact statics, which take
-the float32 settle's last um and urad); the tracker reads the
-true tool point ``r + R t`` with the point mass's noise (``noise_base_m + noise_per_m *
-distance``) and, where the platform has >= 3 reflectors, the orientation with the noise a rigid
-fit of those reflectors has: ``sigma / baseline`` per axis (rad), ``baseline`` the reflectors' RMS
-distance from their centroid.
+the float32 settle's last um and urad); the tracker reads the true tool point ``r + R t`` with
+the point mass's noise (``noise_base_m + noise_per_m * distance``) and, where the platform has
+>= 3 reflectors, the orientation with the noise a rigid fit of those reflectors has: ``sigma /
+baseline`` per axis (rad), ``baseline`` the reflectors' RMS distance from their centroid.
 """
 
 from __future__ import annotations
