@@ -54,7 +54,6 @@ from cablecal.deploy.posecmd import (
     posed_lengths,
     table_at_orientation,
     table_commands,
-    table_payload_kg,
 )
 from cablecal.deploy.table import TABLE_FORMATS, Table, grid_targets, write_table
 from cablecal.errors import InputError
@@ -357,7 +356,7 @@ def export_table(
                 f"({regions.equation()}): interpolation there blends two regions' corrections "
                 "(their corners are flagged in the JSON table's region_boundary)"
             )
-    rot = rotation_check(comp, table, how, kg, robot, table_payload_kg(comp), physics=physics)
+    rot = rotation_check(comp, table, how, kg, robot, physics=physics)
     table.meta.update(rot)  # empty without orientation columns
     path = write_table(table, out, fmt)
     return {

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from cablecal.deploy.posecmd import model_pose_commands, solves_on_model, table_orientation
+from cablecal.deploy.posecmd import table_commands
 from cablecal.deploy.table import Table, interpolate, interpolate_rotation
 from cablecal.errors import InputError
 from cablecal.models.orientation import CORRECTION_COLUMNS
@@ -130,10 +130,10 @@ def check_table_format(model: Any, version: int | None, model_dir: Any) -> None:
 
 
 def rotation_check(
-    comp: Any, table: Table, how: Any, kg: Any, robot: Any, payload_kg: Any, physics: Any = None
+    comp: Any, table: Table, how: Any, kg: Any, robot: Any, physics: Any = None
 ) -> dict[str, float]:
     """The orientation columns' interpolation against the model's correction (solved as the
-    table's, :func:`cablecal.deploy.posecmd.table_orientation`) at ``how.check_points`` random
+    table's, :func:`cablecal.deploy.posecmd.table_commands`) at ``how.check_points`` random
     points of the box (mrad), and the largest correction; {} without them. ``physics``: the
     robot the table's command was solved on (None: the nominal)."""
     if table.rotation_rad is None:
@@ -141,17 +141,7 @@ def rotation_check(
     rng = np.random.default_rng([how.seed, 5])
     pts = rng.uniform(table.lo_m, table.hi_m, size=(how.check_points, 3))
     at = () if kg is None else (rng.uniform(kg[0], kg[-1], how.check_points),)
-    if solves_on_model(comp, robot):  # a model of the commanded orientation: on itself
-        want, _ = model_pose_commands(comp, pts, robot.platform.command_rotvec_rad)
-    else:
-        command = np.asarray(comp.command_m(pts, *at), dtype=np.float64)
-        want, _ = table_orientation(
-            robot,
-            command,
-            comp.rotation_error_rad(pts, *at),
-            at[0] if at else payload_kg,
-            physics=physics,
-        )
+    _, want = table_commands(comp, robot, pts, at[0] if at else None, physics)
     err = interpolate_rotation(table, pts, *at) - want
     angle = np.linalg.norm(err, axis=1) * 1e3
     return {

@@ -381,11 +381,11 @@ def table_commands(comp: Any, robot: Robot, targets: np.ndarray, kg=None, physic
     """``(command (N, 3) m, orientation command (N, 3) rad or None)`` of a table at ``targets``
     (payloads ``kg`` (N,) of a 4-D table, or None): ``t + e(t)``, or with orientation outputs
     both solved together (:func:`table_orientation`, :func:`model_pose_commands`)."""
-    at = () if kg is None else (kg,)
-    command = np.asarray(comp.command_m(targets, *at), dtype=np.float64)
     if solves_on_model(comp, robot):  # a model of the commanded orientation: on itself
         rot, command = model_pose_commands(comp, targets, robot.platform.command_rotvec_rad)
         return command, rot
+    at = () if kg is None else (kg,)
+    command = np.asarray(comp.command_m(targets, *at), dtype=np.float64)
     if getattr(comp, "has_orientation", False):  # the orientation correction to command
         rot = np.asarray(comp.rotation_error_rad(targets, *at), dtype=np.float64)
         kg_at = kg if at else table_payload_kg(comp)
